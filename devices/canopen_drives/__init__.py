@@ -1,0 +1,1 @@
+"""CANopen CiA 402 stepper drives: axis config, state machine, host-side axis group, emulated drives."""
