@@ -1,0 +1,413 @@
+"""pyserial driver for an NDI Aurora: bring-up, a reader thread streaming poses, fault recovery.
+
+Usage::
+
+    with AuroraDriver("/dev/ttyUSB0") as drv:      # or any pyserial URL, or an open port object
+        pose = drv.latest()                        # newest Pose of the first enabled tool
+
+Bring-up (``open``): reset the device (serial break; since a break does not
+cross a pty, fall back to the RESET command, trying the likely baud rates),
+``INIT``, ``COMM`` to raise the baud rate (host follows after OKAY), ``VER``,
+bring up every tool (``PHSR:01`` -> ``PHF``, ``PHSR:02`` -> ``PINIT`` until none
+are left, ``PHSR:03`` -> ``PENA``), ``TSTART``; then a reader thread polls
+``TX`` (or ``BX``) and publishes one :class:`Pose` per tool and new frame.
+
+Faults: a reply with a bad CRC, garbage or a dropped byte is discarded and the
+stream resynchronised at the next reply boundary; a reply time-out is counted
+and the poll repeated; after ``max_consecutive_failures`` failed polls, or a
+``RESET`` seen from the device, the driver re-runs the bring-up (up to
+``max_recoveries`` times in a row), then gives up: ``state == "failed"``, no
+new poses, ``last_error`` says why. ``close`` (also from ``__exit__`` on an
+exception) stops the thread, sends ``TSTOP`` and ``COMM:00000`` (back to 9600
+baud, so the next session can talk without a reset) and closes the port.
+
+Units: positions in metres (the device's millimetres / 1000), RMS error in
+metres, times in seconds on ``time.monotonic``; frame: the tracker's (field
+generator) frame.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import protocol as P
+
+log = logging.getLogger(__name__)
+
+RESET_BAUD_CANDIDATES = (9600, 115200, 921600, 230400, 57600, 38400, 19200)
+
+
+class AuroraTimeout(TimeoutError):
+    """No complete, valid reply within the time-out."""
+
+
+class AuroraBringUpError(RuntimeError):
+    """The device could not be reset, initialised or brought to tracking."""
+
+
+@dataclass(frozen=True)
+class Pose:
+    """One tool's measurement. SI units, tracker frame.
+
+    ``status``: 'valid', 'missing', 'disabled' or 'unoccupied'. ``position_m``
+    and ``quaternion`` (q0, qx, qy, qz) are None unless a transform was
+    reported. ``host_time_s``: ``time.monotonic()`` when the reply had been
+    read. ``frame_number``: the device's measurement counter.
+    """
+
+    handle: int
+    host_time_s: float
+    frame_number: int | None
+    status: str
+    position_m: np.ndarray | None
+    quaternion: tuple | None
+    rms_error_m: float | None
+    port_status: int
+
+    @property
+    def out_of_volume(self) -> bool:
+        return bool(self.port_status & P.PORT_OUT_OF_VOLUME)
+
+    @property
+    def partially_out_of_volume(self) -> bool:
+        return bool(self.port_status & P.PORT_PARTIALLY_OUT_OF_VOLUME)
+
+    @property
+    def usable(self) -> bool:
+        """A transform was reported and the sensor is inside the characterised volume."""
+        return self.status == P.VALID and self.position_m is not None and not self.out_of_volume
+
+    @classmethod
+    def from_sample(cls, s: P.ToolSample, host_time_s: float) -> "Pose":
+        pos = None if s.position_mm is None else np.asarray(s.position_mm, float) / 1000.0
+        err = None if s.rms_error_mm is None else s.rms_error_mm / 1000.0
+        return cls(s.handle, host_time_s, s.frame_number, s.status, pos, s.quaternion, err, s.port_status)
+
+
+class AuroraDriver:
+    """Driver for one Aurora on ``port``: a device path, a pyserial URL, or an open serial-like object.
+
+    ``baudrate``: rate requested with COMM after INIT. ``binary``: poll with BX
+    instead of TX. ``reply_option``: TX/BX reply option (0x0801 = transforms,
+    and transforms of out-of-volume sensors flagged in the port status).
+    ``poll_period_s``: interval between polls (the Aurora measures at ~40 Hz;
+    poll faster so a new frame is seen soon after it exists).
+    """
+
+    def __init__(self, port, *, baudrate: int = 115200, binary: bool = False, reply_option: int = 0x0801,
+                 poll_period_s: float = 0.005, reply_timeout_s: float = 0.5, break_timeout_s: float = 0.3,
+                 max_consecutive_failures: int = 5, max_recoveries: int = 3, comm_settle_s: float = 0.02,
+                 history: int = 256):
+        if baudrate not in P.BAUD_TO_CODE:
+            raise ValueError(f"baudrate {baudrate} has no NDI COMM code; use one of {sorted(P.BAUD_TO_CODE)}")
+        if not reply_option & P.REPLY_TRANSFORMS:
+            raise ValueError(f"reply_option 0x{reply_option:04X} must include 0x0001 (transforms)")
+        self._port_spec = port
+        self.baudrate = baudrate
+        self.binary = binary
+        self.reply_option = reply_option
+        self.poll_period_s = poll_period_s
+        self.reply_timeout_s = reply_timeout_s
+        self.break_timeout_s = break_timeout_s
+        self.max_consecutive_failures = max_consecutive_failures
+        self.max_recoveries = max_recoveries
+        self.comm_settle_s = comm_settle_s
+        self.ser = None
+        self._owns_port = False
+        self._io = threading.RLock()
+        self._data = threading.Lock()
+        self._new = threading.Condition(self._data)
+        self._scanner = P.ReplyScanner()
+        self._pending_events: deque = deque()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.handles: list[int] = []
+        self.version = ""
+        self.state = "closed"
+        self.last_error: str = ""
+        self._latest: dict[int, Pose] = {}
+        self.history: deque = deque(maxlen=history)
+        self._listeners = []
+        self.stats = dict(polls=0, frames=0, crc_errors=0, protocol_errors=0, timeouts=0, device_errors=0,
+                          resets_seen=0, recoveries=0, failed_polls=0, discarded_bytes=0)
+
+    # ------------------------------------------------------------ lifecycle
+    def __enter__(self):
+        if self.state == "closed":
+            self.open()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def open(self) -> "AuroraDriver":
+        """Open the port, bring the device up and start streaming."""
+        if isinstance(self._port_spec, str):
+            import serial
+            self.ser = serial.serial_for_url(self._port_spec, baudrate=9600, timeout=0.01, write_timeout=1.0)
+            self._owns_port = True
+        else:
+            self.ser = self._port_spec
+            self.ser.baudrate = 9600
+        try:
+            self.bring_up()
+        except BaseException:
+            self.close()
+            raise
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="aurora-reader", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self):
+        """Stop streaming, stop tracking, restore 9600 baud, close the port. Safe to call twice."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=max(2.0, 3 * self.reply_timeout_s))
+        self._thread = None
+        if self.ser is not None:
+            with self._io:
+                if self.state in ("tracking", "setup", "recovering", "failed"):
+                    for name, params in (("TSTOP", ""), ("COMM", "00000")):
+                        try:
+                            self.command(name, params, timeout=min(self.reply_timeout_s, 0.3))
+                            if name == "COMM":
+                                time.sleep(self.comm_settle_s)
+                                self.ser.baudrate = 9600
+                        except (P.AuroraDeviceError, P.AuroraProtocolError, AuroraTimeout, OSError) as e:
+                            log.debug("close: %s failed: %s", name, e)
+                if self._owns_port:
+                    try:
+                        self.ser.close()
+                    except OSError:
+                        pass
+        self.state = "closed"
+
+    # ------------------------------------------------------------ commands
+    def _read_frame(self, timeout: float) -> P.Frame:
+        """Next valid reply from the stream; corrupted spans are counted and skipped."""
+        deadline = time.monotonic() + timeout
+        corrupted = None
+        while True:
+            events = self._pending_events
+            while events:
+                ev = events.popleft()
+                if isinstance(ev, P.Frame):
+                    return ev
+                if isinstance(ev, P.AuroraCrcError):
+                    self.stats["crc_errors"] += 1
+                else:
+                    self.stats["protocol_errors"] += 1
+                self.last_error = str(ev)
+                # the awaited reply was probably this corrupted one: wait only as long as
+                # a further reply could take to arrive, then let the caller retry
+                grace = 0.01 + 2000.0 / max(self.ser.baudrate, 1)
+                if time.monotonic() + grace < deadline:
+                    deadline = time.monotonic() + grace
+                    corrupted = ev
+            if time.monotonic() >= deadline:
+                if corrupted is not None:
+                    raise corrupted
+                raise AuroraTimeout(f"no valid reply within {timeout:.3f} s")
+            n = self.ser.in_waiting
+            data = self.ser.read(n if n > 0 else 1)
+            if data:
+                before = self._scanner.discarded_bytes
+                events.extend(self._scanner.feed(data))
+                self.stats["discarded_bytes"] += self._scanner.discarded_bytes - before
+
+
+    def _flush_input(self):
+        self.ser.reset_input_buffer()
+        self._scanner.reset()
+        self._pending_events = deque()
+
+    def command(self, name: str, params: str = "", timeout: float | None = None, expect_binary: bool = False):
+        """Send one command, return the reply text (or BX body). Raises AuroraDeviceError on ERRORxx.
+
+        A ``RESET`` reply to any other command means the device reset itself: it raises
+        AuroraBringUpError after counting it.
+        """
+        timeout = self.reply_timeout_s if timeout is None else timeout
+        with self._io:
+            self._flush_input()
+            self.ser.write(P.encode_command(name, params))
+            while True:
+                frame = self._read_frame(timeout)
+                if frame.binary:
+                    if expect_binary:
+                        return frame.payload
+                    self.stats["protocol_errors"] += 1
+                    continue
+                st = P.classify_reply(frame.payload)
+                if st.kind == "ERROR":
+                    self.stats["device_errors"] += 1
+                    raise P.AuroraDeviceError(st.code, f"{name}:{params}")
+                if st.kind == "RESET" and name != "RESET":
+                    self.stats["resets_seen"] += 1
+                    raise AuroraBringUpError(f"device reset while answering {name}")
+                if st.kind == "WARNING":
+                    log.warning("%s:%s -> WARNING%02X %s", name, params, st.code, P.WARNING_CODES.get(st.code, ""))
+                return frame.payload
+
+    # ------------------------------------------------------------- bring-up
+    def _reset(self):
+        """Reset the device to 9600 baud: a break first, then the RESET command at likely rates."""
+        with self._io:
+            self.ser.baudrate = 9600
+            self._flush_input()
+            try:
+                self.ser.send_break(0.25)
+                frame = self._read_frame(self.break_timeout_s)
+                if not frame.binary and P.classify_reply(frame.payload).kind == "RESET":
+                    return "break"
+            except (AuroraTimeout, OSError, P.AuroraProtocolError):
+                pass
+            for baud in dict.fromkeys((9600, self.baudrate) + RESET_BAUD_CANDIDATES):
+                self.ser.baudrate = baud
+                try:
+                    self.ser.write(b"\r")  # terminate whatever half line the device holds
+                    time.sleep(0.01)
+                    self.command("RESET", "0", timeout=self.break_timeout_s)
+                    self.ser.baudrate = 9600
+                    return f"RESET command at {baud}"
+                except (AuroraTimeout, P.AuroraDeviceError, P.AuroraProtocolError):
+                    continue
+            self.ser.baudrate = 9600
+            raise AuroraBringUpError("device answered neither a serial break nor a RESET command at any baud rate")
+
+    def bring_up(self):
+        """Reset, INIT, COMM, VER, enable every tool, TSTART."""
+        with self._io:
+            self.state = "setup"
+            how = self._reset()
+            log.info("aurora reset by %s", how)
+            time.sleep(0.01)
+            self.command("INIT")
+            if self.baudrate != 9600:
+                self.command("COMM", "%X0000" % P.BAUD_TO_CODE[self.baudrate])
+                time.sleep(self.comm_settle_s)
+                self.ser.baudrate = self.baudrate
+            self.version = self.command("VER", "4").decode("ascii", "replace")
+            for h, _ in P.decode_phsr(self.command("PHSR", "01")):
+                self.command("PHF", "%02X" % h)
+            for _ in range(8):
+                pending = P.decode_phsr(self.command("PHSR", "02"))
+                if not pending:
+                    break
+                for h, _ in pending:
+                    self.command("PINIT", "%02X" % h)
+            for h, _ in P.decode_phsr(self.command("PHSR", "03")):
+                self.command("PENA", "%02XD" % h)
+            self.handles = sorted(h for h, _ in P.decode_phsr(self.command("PHSR", "04")))
+            if not self.handles:
+                raise AuroraBringUpError("no tool could be enabled (PHSR:04 lists none)")
+            self.command("TSTART")
+            self.state = "tracking"
+
+    # ------------------------------------------------------------ streaming
+    def poll(self) -> list[Pose]:
+        """One TX/BX exchange; returns the poses of that reply (all tools)."""
+        opt = "%04X" % self.reply_option
+        reply = self.command("BX" if self.binary else "TX", opt, expect_binary=self.binary)
+        try:
+            frame = (P.decode_bx_body if self.binary else P.decode_tx)(reply, self.reply_option)
+        except P.AuroraProtocolError:
+            self.stats["protocol_errors"] += 1
+            raise
+        t = time.monotonic()
+        self.stats["polls"] += 1
+        return [Pose.from_sample(s, t) for s in frame.samples]
+
+    def _publish(self, poses: list[Pose]):
+        fresh = []
+        with self._new:
+            for p in poses:
+                old = self._latest.get(p.handle)
+                if old is not None and p.frame_number is not None and old.frame_number == p.frame_number:
+                    continue
+                self._latest[p.handle] = p
+                self.history.append(p)
+                fresh.append(p)
+            if fresh:
+                self.stats["frames"] += 1
+                self._new.notify_all()
+        for p in fresh:
+            for fn in self._listeners:
+                fn(p)
+
+    def add_listener(self, fn):
+        """Call ``fn(pose)`` from the reader thread for every new pose."""
+        self._listeners.append(fn)
+
+    def latest(self, handle: int | None = None) -> Pose | None:
+        """Newest pose of ``handle`` (default: the first enabled tool), or None."""
+        with self._data:
+            if handle is None:
+                if not self.handles:
+                    return None
+                handle = self.handles[0]
+            return self._latest.get(handle)
+
+    def wait_for_pose(self, timeout: float = 1.0, after_frame: int | None = None, handle: int | None = None):
+        """Block until a pose newer than ``after_frame`` exists for ``handle``; return it or None."""
+        deadline = time.monotonic() + timeout
+        with self._new:
+            while True:
+                h = handle if handle is not None else (self.handles[0] if self.handles else None)
+                p = self._latest.get(h)
+                if p is not None and (after_frame is None or (p.frame_number or 0) > after_frame):
+                    return p
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._new.wait(left)
+
+    def _run(self):
+        failures = 0
+        recoveries = 0
+        while not self._stop.is_set():
+            t0 = time.monotonic()
+            try:
+                self._publish(self.poll())
+                failures = 0
+                recoveries = 0
+            except AuroraTimeout as e:
+                self.stats["timeouts"] += 1
+                self.last_error = str(e)
+                failures += 1
+            except AuroraBringUpError as e:
+                self.last_error = str(e)
+                failures = self.max_consecutive_failures
+            except (P.AuroraProtocolError, P.AuroraDeviceError) as e:
+                self.stats["failed_polls"] += 1
+                self.last_error = str(e)
+                failures += 1
+            except OSError as e:
+                self.last_error = f"serial I/O error: {e}"
+                failures = self.max_consecutive_failures
+            if failures >= self.max_consecutive_failures and not self._stop.is_set():
+                if recoveries >= self.max_recoveries:
+                    self.state = "failed"
+                    log.error("aurora: giving up after %d recoveries: %s", recoveries, self.last_error)
+                    return
+                recoveries += 1
+                self.stats["recoveries"] += 1
+                self.state = "recovering"
+                log.warning("aurora: recovering (%s)", self.last_error)
+                try:
+                    self.bring_up()
+                    failures = 0
+                except (AuroraBringUpError, AuroraTimeout, P.AuroraProtocolError, P.AuroraDeviceError,
+                        OSError) as e:
+                    self.last_error = f"recovery failed: {e}"
+                    self.state = "recovering"
+                continue
+            left = self.poll_period_s - (time.monotonic() - t0)
+            if left > 0:
+                self._stop.wait(left)
