@@ -1,0 +1,73 @@
+"""Banded symmetric assembly and Cholesky factorisation for a chain of beam elements.
+
+Global DOFs are node-major, 6 per node ([p, theta]); an element couples 12 consecutive
+DOFs, so the stiffness has half-bandwidth 11. It is stored in LAPACK's lower band form
+``ab[i - j, j] = K[i, j]`` (12 x n) and factored with ``dpbtrf``; solves use ``dpbtrs``.
+No dense matrix, no inverse is ever formed.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import lapack
+
+__all__ = ["BandAssembler", "BandedCholesky", "NotPositiveDefinite"]
+
+BW = 12  # band rows (half-bandwidth 11, plus the diagonal)
+
+
+class NotPositiveDefinite(np.linalg.LinAlgError):
+    """The tangent stiffness is not positive definite (e.g. an unconstrained mode)."""
+
+
+class BandAssembler:
+    """Scatters per-element 12x12 matrices of a chain with ``n_nodes`` nodes into band form."""
+
+    def __init__(self, n_nodes: int):
+        self.n_nodes = n_nodes
+        self.n = 6 * n_nodes
+        r, c = np.tril_indices(12)
+        self._r, self._c = r, c
+        ne = n_nodes - 1
+        base = 6 * np.arange(ne)
+        self._rows = np.broadcast_to(r - c, (ne, r.size))
+        self._cols = base[:, None] + c[None, :]
+        self._even = np.arange(0, ne, 2)
+        self._odd = np.arange(1, ne, 2)
+
+    def assemble(self, Ke: np.ndarray) -> np.ndarray:
+        """Band (12, 6N) of the sum of element matrices ``Ke`` (ne, 12, 12)."""
+        ab = np.zeros((BW, self.n))
+        vals = Ke[:, self._r, self._c]
+        # Even elements never share a node with each other, nor odd ones: no duplicate
+        # indices within a group, so plain fancy-index accumulation is exact.
+        for grp in (self._even, self._odd):
+            ab[self._rows[grp], self._cols[grp]] += vals[grp]
+        return ab
+
+    def assemble_vector(self, ge: np.ndarray) -> np.ndarray:
+        """Global vector (6N,) from per-element vectors ``ge`` (ne, 12)."""
+        g = np.zeros((self.n_nodes, 6))
+        g[:-1] += ge[:, :6]
+        g[1:] += ge[:, 6:]
+        return g.reshape(-1)
+
+
+class BandedCholesky:
+    """Cholesky factor of a symmetric positive definite band matrix (lower form)."""
+
+    def __init__(self, ab: np.ndarray):
+        ab = np.asfortranarray(ab)
+        c, info = lapack.dpbtrf(ab, lower=1)
+        if info != 0:
+            raise NotPositiveDefinite(
+                f"stiffness matrix is not positive definite (LAPACK dpbtrf info={info}, "
+                f"at DOF {info - 1})" if info > 0 else f"dpbtrf argument error {info}")
+        self._c = c
+        self.n = ab.shape[1]
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """K^-1 b for b of shape (n,) or (n, k)."""
+        x, info = lapack.dpbtrs(self._c, b, lower=1)
+        if info != 0:  # pragma: no cover - only on argument errors
+            raise ValueError(f"dpbtrs argument error {info}")
+        return x

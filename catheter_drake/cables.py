@@ -1,0 +1,88 @@
+"""Cable actuators routed through the catheter wall.
+
+Cable k passes through a guide at every node i of its routing (first..last), at the
+offset r_k = r (0, cos a, sin a) in the node's cross-section frame, and is anchored at the
+last one. Its path length is L(x) = sum |g_{i+1} - g_i| with g_i = p_i + R_i r_k, and its
+actuator displacement is delta_a = L0 - L(x) (pulling is positive), L0 being the length in
+the straight reference configuration.
+
+The row H_a = d delta_a / dx has translational and rotational parts at every guide, so a
+tension lambda_a gives, through H_a^T lambda_a, the correct force at every guide (pointing
+along the bisector of the cable's turn) and the anchoring force at the termination - not a
+tip wrench. For a straight tip-terminated cable this gives a constant moment T r, i.e. a
+circular arc of curvature T r / EI.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .catheter import CatheterSpec
+
+__all__ = ["Cables"]
+
+
+class Cables:
+    """All cables of one catheter: routing data and the vectorised length/Jacobian."""
+
+    def __init__(self, n_nodes: int, routes: list[tuple[int, int]], offsets: np.ndarray,
+                 names: list[str] | None = None, max_tension=None, displacement_limits=None):
+        self.n_nodes = n_nodes
+        self.routes = [np.arange(a, b + 1) for a, b in routes]
+        self.offsets = np.asarray(offsets, float).reshape(-1, 3)  # local frame, m
+        self.names = names or [f"cable_{k + 1}" for k in range(len(routes))]
+        self.max_tension = (np.full(len(routes), np.inf) if max_tension is None
+                            else np.asarray(max_tension, float))
+        self.displacement_limits = (np.tile([-np.inf, np.inf], (len(routes), 1)) if displacement_limits is None
+                                    else np.asarray(displacement_limits, float))
+        self.L0 = np.zeros(len(routes))
+
+    @classmethod
+    def from_spec(cls, spec: CatheterSpec) -> "Cables":
+        routes = [spec.cable_nodes(c) for c in spec.cables]
+        offsets = [[0.0, c.offset_radius * np.cos(c.angle), c.offset_radius * np.sin(c.angle)]
+                   for c in spec.cables]
+        return cls(spec.nodes, routes, np.array(offsets).reshape(-1, 3), [c.name for c in spec.cables],
+                   [c.max_tension for c in spec.cables],
+                   [[c.min_displacement, c.max_displacement] for c in spec.cables])
+
+    @property
+    def count(self) -> int:
+        return len(self.routes)
+
+    def set_reference(self, p: np.ndarray, R: np.ndarray) -> None:
+        """Take the current path lengths as L0 (call with the straight rest configuration)."""
+        self.L0 = self.lengths(p, R)
+
+    def _segments(self, p, R, k):
+        idx = self.routes[k]
+        w = R[idx] @ self.offsets[k]
+        g = p[idx] + w
+        s = np.diff(g, axis=0)
+        ln = np.linalg.norm(s, axis=1)
+        return idx, w, g, s, ln
+
+    def lengths(self, p: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Path lengths L(x) (a,), m."""
+        return np.array([self._segments(p, R, k)[4].sum() for k in range(self.count)])
+
+    def guide_points(self, p: np.ndarray, R: np.ndarray) -> list[np.ndarray]:
+        """World positions of every cable's guides, one (k_i, 3) array per cable."""
+        return [self._segments(p, R, k)[2] for k in range(self.count)]
+
+    def displacement_and_jacobian(self, p: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """delta_a = L0 - L(x) (a,) and H_a = d delta_a / dq (a, 6N), q node-major [p, theta]."""
+        a = self.count
+        delta = np.zeros(a)
+        H = np.zeros((a, self.n_nodes, 6))
+        for k in range(a):
+            idx, w, g, s, ln = self._segments(p, R, k)
+            if np.any(ln <= 0):
+                raise FloatingPointError(f"cable {self.names[k]}: two guides coincide (zero-length span)")
+            t = s / ln[:, None]
+            f = np.zeros((len(idx), 3))  # dL/dg_i = t_{i-1} - t_i
+            f[1:] += t
+            f[:-1] -= t
+            H[k, idx, :3] = -f
+            H[k, idx, 3:] = -np.cross(w, f)
+            delta[k] = self.L0[k] - ln.sum()
+        return delta, H.reshape(a, -1)

@@ -1,0 +1,103 @@
+"""Collision detection between the catheter surface and its environment.
+
+The catheter surface is swept by spheres of the element's outer radius centred at
+``m`` sample points along every element chord (xi = 0, 1/m, ..., (m-1)/m, plus the tip
+node), so contacts are found between nodes, not only at them. Each sample is queried
+against the environment (``Environment.query``: tube, spheres, capsules, planes); per
+element the closest sample within ``margin`` becomes one contact candidate, a constraint
+row with gap delta_c (m, positive = separated) and normal n (unit gradient of the gap,
+the direction of the contact force on the catheter). Its Jacobian row is
+H_c = n^T d(point)/dq = n^T [(1 - xi) I at node a, xi I at node b].
+
+A soft environment (finite Winkler modulus k_w, N/m^2) adds the compliance
+1 / (k_w * tributary length) to the contact's diagonal of W_cc.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ContactSampler", "Contacts"]
+
+
+@dataclass
+class Contacts:
+    """Contact candidates of one configuration (arrays over the n_c candidates)."""
+
+    gap: np.ndarray            # (c,) m
+    normal: np.ndarray         # (c, 3) unit, force direction on the catheter
+    point: np.ndarray          # (c, 3) sample point on the catheter axis, m
+    surface_point: np.ndarray  # (c, 3) m
+    element: np.ndarray        # (c,) int
+    xi: np.ndarray             # (c,) position along the element chord, 0..1
+    compliance: np.ndarray     # (c,) m/N added to W_cc (0 for rigid)
+    source: np.ndarray         # (c,) 0 = tube, 1+i = obstacle i
+    radius: np.ndarray         # (c,) catheter radius at the point, m
+
+    @property
+    def count(self) -> int:
+        return len(self.gap)
+
+    def jacobian(self, n_nodes: int) -> np.ndarray:
+        """H_c (c, 6N)."""
+        H = np.zeros((self.count, n_nodes, 6))
+        rows = np.arange(self.count)
+        H[rows, self.element, :3] = (1.0 - self.xi)[:, None] * self.normal
+        nb = np.minimum(self.element + 1, n_nodes - 1)
+        H[rows, nb, :3] += self.xi[:, None] * self.normal
+        return H.reshape(self.count, -1)
+
+    @classmethod
+    def empty(cls) -> "Contacts":
+        z = np.zeros(0)
+        return cls(z, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int), z, z,
+                   np.zeros(0, int), z)
+
+
+class ContactSampler:
+    """Samples the catheter chord and asks the environment for contact candidates."""
+
+    def __init__(self, n_nodes: int, radius_per_element: np.ndarray, L0: np.ndarray,
+                 samples_per_element: int = 3, margin: float = 1e-3):
+        self.n_nodes = n_nodes
+        m = int(samples_per_element)
+        ne = n_nodes - 1
+        xi = np.arange(m) / m
+        self.element = np.concatenate([np.repeat(np.arange(ne), m), [ne - 1]])
+        self.xi = np.concatenate([np.tile(xi, ne), [1.0]])
+        self.radius = np.asarray(radius_per_element, float)[self.element]
+        # Length each candidate stands for (one candidate per element).
+        self.tributary = np.asarray(L0, float)[self.element]
+        self.margin = float(margin)
+
+    def points(self, p: np.ndarray) -> np.ndarray:
+        a = p[self.element]
+        b = p[np.minimum(self.element + 1, self.n_nodes - 1)]
+        return a + self.xi[:, None] * (b - a)
+
+    def detect(self, p: np.ndarray, environment) -> Contacts:
+        if environment is None:
+            return Contacts.empty()
+        pts = self.points(p)
+        q = environment.query(pts, self.radius, self.margin)
+        if len(q.index) == 0:
+            return Contacts.empty()
+        idx = np.asarray(q.index)
+        gap = np.asarray(q.gap)
+        el = self.element[idx]
+        # Keep the closest sample per (element, environment part).
+        key = el * 1024 + np.asarray(q.source)
+        order = np.lexsort((gap, key))
+        key_sorted = key[order]
+        first = np.ones(len(order), bool)
+        first[1:] = key_sorted[1:] != key_sorted[:-1]
+        keep = order[first]
+        sel = idx[keep]
+        stiff = np.asarray(q.stiffness, float)[keep]
+        trib = self.tributary[sel]
+        with np.errstate(divide="ignore"):
+            compliance = np.where(np.isfinite(stiff), 1.0 / (stiff * trib), 0.0)
+        return Contacts(gap[keep], np.asarray(q.normal)[keep], pts[sel], np.asarray(q.surface_point)[keep],
+                        self.element[sel], self.xi[sel], compliance, np.asarray(q.source)[keep],
+                        self.radius[sel])

@@ -1,0 +1,504 @@
+"""Quasi-static FE model of the catheter and its environment, in constraint space.
+
+This is the paper's Section II (eqs. 1-8). One linearisation at configuration x:
+
+1. internal forces F(x) = -dE/dx and tangent K(x) of the beam chain (:mod:`.beam`),
+   assembled in band form and factored with a banded Cholesky (:mod:`.banded`); the base
+   node is clamped to the insertion stage (a moving Dirichlet condition, never a DOF);
+2. free motion  K dx_free = f_ext + F(x)  (lambda = 0);
+3. constraint rows H: the effector (tip point, 3), the cables (delta_a = L0 - L(x)), the
+   contacts found by collision detection (gap), and optionally prescribed tip coordinates;
+4. W = H K^-1 H^T and delta_free = delta(x) + H dx_free, from solves with the factor
+   (K^-1 is never formed);
+5. the constraint forces lambda from the inputs (given tensions, position-controlled
+   cables and Signorini contacts as one LCP, i.e. the bound-constrained convex QP
+   min 1/2 l^T W l + q^T l, l >= 0);
+6. dx = dx_free + K^-1 H^T lambda; positions add, rotations update multiplicatively,
+   R <- exp([dtheta]) R.
+
+:meth:`FEModel.step` does this once (the paper's real-time scheme); :meth:`FEModel.solve`
+iterates to a static equilibrium. Both are pure: they return a new :class:`BeamState`
+and never modify the one passed in, so a failed call leaves the caller's state as it was.
+
+Frames and units: world frame; node frames R have the catheter axis as first column;
+lengths in m, forces in N, moments in N m.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import so3
+from .banded import BandAssembler, BandedCholesky, NotPositiveDefinite
+from .beam import effective_shear, element_terms
+from .cables import Cables
+from .catheter import CatheterSpec, Sections, load_catheter
+from .constraint_space import ConstraintSpace
+from .contacts import ContactSampler, Contacts
+
+__all__ = ["BeamState", "Inputs", "StepResult", "FEModel", "ModelError"]
+
+
+class ModelError(ValueError):
+    """Invalid input to the FE model (non-finite values, wrong shapes, out of bounds)."""
+
+
+@dataclass
+class BeamState:
+    """Configuration of the chain: node positions (N,3) m, frames (N,3,3), insertion (m)."""
+
+    p: np.ndarray
+    R: np.ndarray
+    insertion: float = 0.0
+
+    def copy(self) -> "BeamState":
+        return BeamState(self.p.copy(), self.R.copy(), float(self.insertion))
+
+    def to_vector(self) -> np.ndarray:
+        """Flat vector [insertion, p (3N), R (9N)] for a Drake discrete state."""
+        return np.concatenate([[self.insertion], self.p.ravel(), self.R.ravel()])
+
+    @classmethod
+    def from_vector(cls, v: np.ndarray, n_nodes: int) -> "BeamState":
+        v = np.asarray(v, float)
+        p = v[1:1 + 3 * n_nodes].reshape(n_nodes, 3).copy()
+        R = v[1 + 3 * n_nodes:1 + 12 * n_nodes].reshape(n_nodes, 3, 3).copy()
+        return cls(p, R, float(v[0]))
+
+
+@dataclass
+class Inputs:
+    """What drives one step. Forces in N, moments in N m, lengths in m, world frame.
+
+    Give at most one of ``cable_tensions`` (forces imposed) and ``cable_displacements``
+    (position-controlled cables: they only pull, so a cable whose path is shorter than
+    its commanded length goes slack). ``prescribed_tip`` = (D (k,3), values (k,)) imposes
+    D @ tip = values with bilateral reactions (e.g. a tip pushed to a position).
+    """
+
+    insertion: float | None = None
+    cable_tensions: np.ndarray | None = None
+    cable_displacements: np.ndarray | None = None
+    tip_force: np.ndarray | None = None
+    tip_moment: np.ndarray | None = None
+    prescribed_tip: tuple[np.ndarray, np.ndarray] | None = None
+
+
+@dataclass
+class StepResult:
+    """Outcome of :meth:`FEModel.step` or :meth:`FEModel.solve`."""
+
+    state: BeamState
+    converged: bool
+    iterations: int
+    residual: float                 # max out-of-balance nodal force or moment (N, N m)
+    correction: float               # max |dx| of the last linear solve (m or rad)
+    lam_a: np.ndarray               # cable tensions (N)
+    lam_c: np.ndarray               # contact forces (N)
+    lam_tip: np.ndarray             # reactions of prescribed tip rows (N)
+    contacts: Contacts
+    constraint_space: ConstraintSpace
+    complementarity: float          # max |lam_i * delta_i| over unilateral rows (N m)
+    complementarity_rel: float      # the same / (max|lam| * max(|W lam|, |delta_free|))
+    status: str = "ok"
+    time_s: float = 0.0
+
+    @property
+    def tip(self) -> np.ndarray:
+        return self.constraint_space.delta_free[:3] + self.constraint_space.W[:3] @ np.concatenate(
+            [self.lam_a, self.lam_c])
+
+
+@dataclass
+class _Linearisation:
+    K: BandedCholesky
+    f: np.ndarray          # f_ext + F(x) on the free DOFs
+    dx_free: np.ndarray
+    H: np.ndarray          # (m, n_free) rows [e, a, c, b]
+    Y: np.ndarray          # K^-1 H^T (n_free, m)
+    delta: np.ndarray      # (m,) row values at x
+    n_e: int
+    n_a: int
+    n_c: int
+    n_b: int
+    contacts: Contacts
+    Wfull: np.ndarray      # H Y + environment compliance (m, m)
+
+
+class FEModel:
+    """The catheter FE model: constant data (sections, cables, environment) and the solvers.
+
+    Build it from files with :meth:`from_files` or from a :class:`CatheterSpec`; or
+    directly from :class:`Sections` for reference beams (tests).
+    """
+
+    def __init__(self, sections: Sections, cables: Cables | None = None, environment=None,
+                 tip_offset: float = 0.0, gravity=None, base_position=(0.0, 0.0, 0.0),
+                 insertion_axis=(1.0, 0.0, 0.0), base_rotation: np.ndarray | None = None,
+                 contact_samples_per_element: int = 3, contact_margin: float = 1e-3,
+                 geometric_stiffness: bool = True, spec: CatheterSpec | None = None):
+        self.sections = sections
+        self.spec = spec
+        self.n_nodes = len(sections.L0) + 1
+        self.L0 = sections.L0
+        self.C_gamma = effective_shear(sections.C_gamma, sections.C_kappa, sections.L0)
+        self.C_kappa = sections.C_kappa
+        self.cables = cables if cables is not None else Cables(self.n_nodes, [], np.zeros((0, 3)))
+        self.environment = environment
+        self.tip_offset = float(tip_offset)
+        self.axis = np.asarray(insertion_axis, float) / np.linalg.norm(insertion_axis)
+        self.base_position = np.asarray(base_position, float)
+        self.base_rotation = _frame_along(self.axis) if base_rotation is None else np.asarray(base_rotation, float)
+        self.geometric_stiffness = geometric_stiffness
+        self._assembler = BandAssembler(self.n_nodes)
+        self.sampler = ContactSampler(self.n_nodes, sections.radius, sections.L0,
+                                      contact_samples_per_element, contact_margin)
+        # Lumped nodal loads from gravity.
+        self.f_gravity = np.zeros((self.n_nodes, 6))
+        if gravity is not None:
+            g = np.asarray(gravity, float)
+            self.f_gravity[:-1, :3] += 0.5 * sections.mass[:, None] * g
+            self.f_gravity[1:, :3] += 0.5 * sections.mass[:, None] * g
+        rest = self.rest_state(0.0)
+        self.cables.set_reference(rest.p, rest.R)
+        # Forces cannot be resolved below round-off of the stiffest section's axial force.
+        self._force_floor = 100 * np.finfo(float).eps * float(np.max(self.C_gamma))
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_spec(cls, spec: CatheterSpec, environment=None, **kw) -> "FEModel":
+        kw.setdefault("contact_samples_per_element", spec.contact_samples_per_element)
+        return cls(Sections.from_spec(spec), Cables.from_spec(spec), environment, spec.tip_offset,
+                   spec.gravity, spec.base_position, spec.insertion_axis, spec=spec, **kw)
+
+    @classmethod
+    def from_files(cls, catheter: str | Path, environment: str | Path | None = None, **kw) -> "FEModel":
+        """Load a catheter YAML file and, optionally, an environment YAML file."""
+        env = None
+        if environment is not None:
+            from .environment import load_environment
+            env = load_environment(environment)
+        return cls.from_spec(load_catheter(catheter), env, **kw)
+
+    @property
+    def n_cables(self) -> int:
+        return self.cables.count
+
+    @property
+    def length(self) -> float:
+        return float(self.L0.sum())
+
+    def base_pose(self, insertion: float) -> tuple[np.ndarray, np.ndarray]:
+        """World position and frame of the clamped base node for an insertion (m)."""
+        return self.base_position + insertion * self.axis, self.base_rotation
+
+    def rest_state(self, insertion: float = 0.0) -> BeamState:
+        """The straight, unloaded catheter along the insertion axis."""
+        p0, R0 = self.base_pose(insertion)
+        s = np.concatenate([[0.0], np.cumsum(self.L0)])
+        p = p0 + s[:, None] * R0[:, 0]
+        R = np.repeat(R0[None], self.n_nodes, axis=0)
+        return BeamState(p, R, float(insertion))
+
+    # ------------------------------------------------------------------ read-outs
+    def tip_position(self, state: BeamState) -> np.ndarray:
+        return state.p[-1] + state.R[-1][:, 0] * self.tip_offset
+
+    def energy(self, state: BeamState) -> float:
+        return float(element_terms(state.p, state.R, self.L0, self.C_gamma, self.C_kappa, tangent=False).energy.sum())
+
+    def strains(self, state: BeamState) -> np.ndarray:
+        """(ne, 6) material strains [Gamma, kappa] of every element."""
+        return element_terms(state.p, state.R, self.L0, self.C_gamma, self.C_kappa, tangent=False).strain
+
+    def cable_displacements(self, state: BeamState) -> np.ndarray:
+        return self.cables.displacement_and_jacobian(state.p, state.R)[0] if self.n_cables else np.zeros(0)
+
+    def detect_contacts(self, state: BeamState) -> Contacts:
+        return self.sampler.detect(state.p, self.environment)
+
+    # ------------------------------------------------------------------ core
+    def _check_inputs(self, state: BeamState, inputs: Inputs) -> None:
+        def finite(name, v, shape=None):
+            if v is None:
+                return
+            a = np.asarray(v, float)
+            if shape is not None and a.shape != shape:
+                raise ModelError(f"Inputs.{name}: expected shape {shape}, got {a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise ModelError(f"Inputs.{name} = {a.tolist()}: must be finite")
+        if not (np.all(np.isfinite(state.p)) and np.all(np.isfinite(state.R)) and np.isfinite(state.insertion)):
+            raise ModelError("BeamState: node positions, frames or insertion are not finite")
+        finite("insertion", inputs.insertion)
+        finite("cable_tensions", inputs.cable_tensions, (self.n_cables,))
+        finite("cable_displacements", inputs.cable_displacements, (self.n_cables,))
+        finite("tip_force", inputs.tip_force, (3,))
+        finite("tip_moment", inputs.tip_moment, (3,))
+        if inputs.cable_tensions is not None and inputs.cable_displacements is not None:
+            raise ModelError("Inputs: give cable_tensions or cable_displacements, not both")
+        if inputs.cable_tensions is not None:
+            T = np.asarray(inputs.cable_tensions, float)
+            bad = np.nonzero((T < 0) | (T > self.cables.max_tension))[0]
+            if len(bad):
+                k = bad[0]
+                raise ModelError(f"Inputs.cable_tensions[{k}] ({self.cables.names[k]}) = {T[k]:g} N: "
+                                 f"must be in [0, {self.cables.max_tension[k]:g}] (cables only pull)")
+        if inputs.prescribed_tip is not None:
+            D, v = inputs.prescribed_tip
+            D = np.atleast_2d(np.asarray(D, float))
+            finite("prescribed_tip[0]", D, (D.shape[0], 3))
+            finite("prescribed_tip[1]", v, (D.shape[0],))
+
+    def _external(self, state: BeamState, inputs: Inputs) -> np.ndarray:
+        f = self.f_gravity.copy()
+        if inputs.tip_force is not None:
+            F = np.asarray(inputs.tip_force, float)
+            f[-1, :3] += F
+            f[-1, 3:] += np.cross(state.R[-1][:, 0] * self.tip_offset, F)
+        if inputs.tip_moment is not None:
+            f[-1, 3:] += np.asarray(inputs.tip_moment, float)
+        return f.reshape(-1)
+
+    def _linearise(self, state: BeamState, inputs: Inputs, with_contacts: bool = True) -> _Linearisation:
+        p, R = state.p, state.R
+        t = element_terms(p, R, self.L0, self.C_gamma, self.C_kappa, tangent=True,
+                          geometric=self.geometric_stiffness)
+        ab = self._assembler.assemble(t.K)[:, 6:]
+        f = (self._external(state, inputs) - self._assembler.assemble_vector(t.grad))[6:]
+        try:
+            K = BandedCholesky(ab)
+        except NotPositiveDefinite:
+            if not self.geometric_stiffness:
+                raise
+            # Compression can make the geometric part indefinite; the material part never is.
+            t = element_terms(p, R, self.L0, self.C_gamma, self.C_kappa, tangent=True, geometric=False)
+            K = BandedCholesky(self._assembler.assemble(t.K)[:, 6:])
+        dx_free = K.solve(f)
+
+        # Constraint rows at x: effector, cables, contacts, prescribed tip.
+        N = self.n_nodes
+        tip = self.tip_position(state)
+        He = np.zeros((3, N, 6))
+        He[:, -1, :3] = np.eye(3)
+        He[:, -1, 3:] = -so3.hat(state.R[-1][:, 0] * self.tip_offset)
+        He = He.reshape(3, -1)
+        rows = [He]
+        delta = [tip]
+        if self.n_cables:
+            da, Ha = self.cables.displacement_and_jacobian(p, R)
+            rows.append(Ha)
+            delta.append(da)
+        contacts = self.sampler.detect(p, self.environment) if with_contacts else Contacts.empty()
+        if contacts.count:
+            rows.append(contacts.jacobian(N))
+            delta.append(contacts.gap)
+        n_b = 0
+        if inputs.prescribed_tip is not None:
+            D = np.atleast_2d(np.asarray(inputs.prescribed_tip[0], float))
+            rows.append(D @ He)
+            delta.append(D @ tip)
+            n_b = D.shape[0]
+        H = np.vstack(rows)[:, 6:]
+        Y = K.solve(np.ascontiguousarray(H.T))
+        if Y.ndim == 1:
+            Y = Y[:, None]
+        Wfull = H @ Y
+        n_a, n_c = self.n_cables, contacts.count
+        if n_c:
+            i = 3 + n_a + np.arange(n_c)
+            Wfull[i, i] += contacts.compliance
+        return _Linearisation(K, f, dx_free, H, Y, np.concatenate(delta), 3, n_a, n_c, n_b, contacts, Wfull)
+
+    def constraint_space(self, state: BeamState, inputs: Inputs | None = None) -> ConstraintSpace:
+        """W and delta_free at ``state`` (eqs. 5-7), without solving for the forces."""
+        inputs = inputs or Inputs()
+        self._check_inputs(state, inputs)
+        state = self._with_insertion(state, inputs)
+        return self._constraint_space(self._linearise(state, inputs))
+
+    @staticmethod
+    def _constraint_space(lin: _Linearisation) -> ConstraintSpace:
+        m = lin.n_e + lin.n_a + lin.n_c
+        W = lin.Wfull[:m, lin.n_e:m]
+        dfree = lin.delta[:m] + lin.H[:m] @ lin.dx_free
+        c = lin.contacts
+        return ConstraintSpace(W.copy(), dfree, lin.n_e, lin.n_a, lin.n_c, c.point, c.normal,
+                               c.surface_point, c.source)
+
+    def _with_insertion(self, state: BeamState, inputs: Inputs) -> BeamState:
+        ins = state.insertion if inputs.insertion is None else float(inputs.insertion)
+        p0, R0 = self.base_pose(ins)
+        if ins == state.insertion and np.array_equal(state.p[0], p0):
+            return state
+        s = state.copy()
+        s.p[0] = p0
+        s.R[0] = R0
+        s.insertion = ins
+        return s
+
+    def _forces(self, lin: _Linearisation, inputs: Inputs):
+        """Solve for [lam_a, lam_c, lam_b]; returns lam, complementarity (abs, rel), status."""
+        n_a, n_c, n_b = lin.n_a, lin.n_c, lin.n_b
+        e = lin.n_e
+        idx = np.arange(e, e + n_a + n_c + n_b)
+        W = lin.Wfull[np.ix_(idx, idx)]
+        dfree = lin.delta[idx] + lin.H[idx] @ lin.dx_free
+        target = np.zeros(len(idx))
+        kind = np.full(len(idx), "u", dtype="<U1")  # u: unilateral, f: fixed, b: bilateral
+        lam = np.zeros(len(idx))
+        if n_a:
+            if inputs.cable_tensions is not None:
+                kind[:n_a] = "f"
+                lam[:n_a] = inputs.cable_tensions
+            elif inputs.cable_displacements is not None:
+                target[:n_a] = inputs.cable_displacements
+            else:
+                kind[:n_a] = "f"  # no input: cables carry no tension
+        if n_b:
+            kind[n_a + n_c:] = "b"
+            target[n_a + n_c:] = inputs.prescribed_tip[1]
+        F, U, B = (np.nonzero(kind == k)[0] for k in "fub")
+        q = dfree - target + W[:, F] @ lam[F]
+        status = "ok"
+        if len(B):
+            WBB = W[np.ix_(B, B)]
+            S = np.linalg.solve(WBB, np.column_stack([W[np.ix_(B, U)], q[B]]))
+            Wu = W[np.ix_(U, U)] - W[np.ix_(U, B)] @ S[:, :-1]
+            qu = q[U] - W[np.ix_(U, B)] @ S[:, -1]
+        else:
+            Wu, qu = W[np.ix_(U, U)], q[U]
+        comp = comp_rel = 0.0
+        if len(U):
+            from .lcp import solve_lcp
+            res = solve_lcp(0.5 * (Wu + Wu.T), qu)
+            lam[U] = res.lam
+            if res.status != "solved":
+                status = f"lcp: {res.status}"
+            w = Wu @ lam[U] + qu
+            comp = float(np.max(np.abs(lam[U] * w)))
+            scale = float(np.max(np.abs(lam[U]))) * max(float(np.max(np.abs(w))), float(np.max(np.abs(qu))), 1e-300)
+            comp_rel = comp / scale if scale > 0 else 0.0
+        if len(B):
+            lam[B] = -(S[:, -1] + S[:, :-1] @ lam[U])
+        return lam, comp, comp_rel, status
+
+    def _update(self, state: BeamState, lin: _Linearisation, lam: np.ndarray,
+                max_rotation: float = np.inf) -> tuple[BeamState, float]:
+        cols = slice(lin.n_e, lin.n_e + lin.n_a + lin.n_c + lin.n_b)
+        dx = lin.dx_free + lin.Y[:, cols] @ lam if lam.size else lin.dx_free.copy()
+        dq = dx.reshape(-1, 6)
+        rot = float(np.max(np.linalg.norm(dq[:, 3:], axis=1))) if dq.size else 0.0
+        if rot > max_rotation:  # damped Newton: cap the largest nodal rotation increment
+            dx *= max_rotation / rot
+            dq = dx.reshape(-1, 6)
+        new = state.copy()
+        new.p[1:] += dq[:, :3]
+        new.R[1:] = so3.exp(dq[:, 3:]) @ state.R[1:]
+        return new, float(np.max(np.abs(dx))) if dx.size else 0.0
+
+    def _residual(self, state: BeamState, inputs: Inputs, lin: _Linearisation, lam: np.ndarray) -> float:
+        """Out-of-balance force at ``state`` with forces lam along the rows of ``lin`` re-evaluated there."""
+        t = element_terms(state.p, state.R, self.L0, self.C_gamma, self.C_kappa, tangent=False)
+        f = self._external(state, inputs) - self._assembler.assemble_vector(t.grad)
+        N = self.n_nodes
+        if lin.n_a:
+            f += self.cables.displacement_and_jacobian(state.p, state.R)[1].T @ lam[:lin.n_a]
+        if lin.n_c:
+            f += lin.contacts.jacobian(N).T @ lam[lin.n_a:lin.n_a + lin.n_c]
+        if lin.n_b:
+            D = np.atleast_2d(np.asarray(inputs.prescribed_tip[0], float))
+            He = np.zeros((3, N, 6))
+            He[:, -1, :3] = np.eye(3)
+            He[:, -1, 3:] = -so3.hat(state.R[-1][:, 0] * self.tip_offset)
+            f += (D @ He.reshape(3, -1)).T @ lam[lin.n_a + lin.n_c:]
+        return float(np.max(np.abs(f[6:])))
+
+    def _result(self, state, lin, lam, comp, comp_rel, status, it, residual, corr, converged, t0):
+        n_a, n_c = lin.n_a, lin.n_c
+        return StepResult(state, converged, it, residual, corr, lam[:n_a].copy(), lam[n_a:n_a + n_c].copy(),
+                          lam[n_a + n_c:].copy(), lin.contacts, self._constraint_space(lin), comp, comp_rel,
+                          status, time.perf_counter() - t0)
+
+    def step(self, state: BeamState, inputs: Inputs | None = None, tol: float = 1e-9,
+             check_residual: bool = False) -> StepResult:
+        """One linearisation and update (the paper's real-time scheme).
+
+        ``converged`` is true when the Newton correction was below ``tol`` (the input state
+        was already at equilibrium to first order); with ``check_residual`` the residual at
+        the new state is also evaluated (costs one more force evaluation).
+        """
+        t0 = time.perf_counter()
+        inputs = inputs or Inputs()
+        self._check_inputs(state, inputs)
+        s = self._with_insertion(state, inputs)
+        lin = self._linearise(s, inputs)
+        lam, comp, comp_rel, status = self._forces(lin, inputs)
+        new, corr = self._update(s, lin, lam)
+        if not np.all(np.isfinite(new.p)):
+            raise FloatingPointError("FE step produced non-finite positions; state left unchanged")
+        residual = self._residual(new, inputs, lin, lam) if check_residual else float("nan")
+        return self._result(new, lin, lam, comp, comp_rel, status, 1, residual, corr, corr <= tol, t0)
+
+    def solve(self, state: BeamState, inputs: Inputs | None = None, tol: float = 1e-8,
+              max_iterations: int = 100, load_steps: int = 1, max_rotation_step: float = 0.3) -> StepResult:
+        """Iterate to a static equilibrium.
+
+        Converged when the largest out-of-balance nodal force/moment is below ``tol``
+        times the load scale (N, N m; the scale is the largest of the external and
+        constraint forces and 1, and never below the round-off floor of the stiffest
+        section, 100 eps max(EA)) and the last correction was below ``tol`` * length.
+        A Newton correction rotating any node by more than ``max_rotation_step`` (rad) is
+        scaled down to it (damped Newton), which keeps large-deflection solves robust.
+        ``load_steps`` > 1 ramps tip loads and cable tensions (continuation) for very large
+        deflections. Never raises on non-convergence: it returns ``converged=False``.
+        """
+        t0 = time.perf_counter()
+        inputs = inputs or Inputs()
+        self._check_inputs(state, inputs)
+        s = self._with_insertion(state, inputs)
+        it_total = 0
+        res = None
+        for j in range(1, load_steps + 1):
+            frac = j / load_steps
+            inp = _scaled(inputs, frac) if load_steps > 1 else inputs
+            for it in range(max_iterations):
+                it_total += 1
+                lin = self._linearise(s, inp)
+                lam, comp, comp_rel, status = self._forces(lin, inp)
+                new, corr = self._update(s, lin, lam, max_rotation_step)
+                if not np.all(np.isfinite(new.p)):
+                    return self._result(state, lin, lam, comp, comp_rel, "diverged", it_total, float("inf"),
+                                        corr, False, t0)
+                s = new
+                if corr <= tol * self.length:
+                    residual = self._residual(s, inp, lin, lam)
+                    scale = max(1.0, float(np.max(np.abs(lam))) if lam.size else 0.0,
+                                float(np.max(np.abs(self._external(s, inp)))))
+                    if residual <= max(tol * scale, self._force_floor):
+                        res = self._result(s, lin, lam, comp, comp_rel, status, it_total, residual, corr, True, t0)
+                        break
+            else:
+                residual = self._residual(s, inp, lin, lam)
+                return self._result(s, lin, lam, comp, comp_rel, "not converged", it_total, residual, corr,
+                                    False, t0)
+        return res
+
+
+def _scaled(inputs: Inputs, frac: float) -> Inputs:
+    def sc(v):
+        return None if v is None else np.asarray(v, float) * frac
+    return replace(inputs, cable_tensions=sc(inputs.cable_tensions), tip_force=sc(inputs.tip_force),
+                   tip_moment=sc(inputs.tip_moment))
+
+
+def _frame_along(axis: np.ndarray) -> np.ndarray:
+    """A frame whose first column is ``axis``; identity when axis = +x."""
+    x = axis / np.linalg.norm(axis)
+    ref = np.array([0.0, 0.0, 1.0]) if abs(x[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    y = np.cross(ref, x)
+    y /= np.linalg.norm(y)
+    z = np.cross(x, y)
+    return np.column_stack([x, y, z])

@@ -1,0 +1,90 @@
+"""Batched SO(3) utilities: hat, exp, log and the right Jacobian.
+
+All functions take arrays with a leading batch dimension: rotation vectors (n, 3) and
+rotation matrices (n, 3, 3). Rotation vectors are in radians. Conventions: ``exp`` is the
+Rodrigues map; ``right_jacobian(phi)`` is J_r with exp(phi + dphi) ~ exp(phi) exp(J_r dphi).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["hat", "exp", "log", "right_jacobian", "right_jacobian_inv"]
+
+_SMALL = 1e-4  # below this angle the series expansions are used (error ~ theta^4)
+
+
+def hat(v: np.ndarray) -> np.ndarray:
+    """Skew matrices [v]x of vectors ``v`` (..., 3) -> (..., 3, 3)."""
+    v = np.asarray(v, float)
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1] = -v[..., 2]
+    out[..., 0, 2] = v[..., 1]
+    out[..., 1, 0] = v[..., 2]
+    out[..., 1, 2] = -v[..., 0]
+    out[..., 2, 0] = -v[..., 1]
+    out[..., 2, 1] = v[..., 0]
+    return out
+
+
+def _coefficients(phi):
+    """theta^2, and the Rodrigues coefficients a = sin t / t, b = (1 - cos t) / t^2."""
+    t2 = np.einsum("...i,...i->...", phi, phi)
+    t = np.sqrt(t2)
+    small = t < _SMALL
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
+    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / (ts * ts))
+    return t, t2, small, ts, a, b
+
+
+def _poly(phi, c0, c1, c2):
+    """c0 I + c1 [phi] + c2 [phi]^2, using [phi]^2 = phi phi^T - |phi|^2 I."""
+    t2 = np.einsum("...i,...i->...", phi, phi)
+    out = (c1[..., None, None] * hat(phi) + c2[..., None, None] * (phi[..., :, None] * phi[..., None, :]))
+    diag = c0 - c2 * t2
+    out[..., 0, 0] += diag
+    out[..., 1, 1] += diag
+    out[..., 2, 2] += diag
+    return out
+
+
+def exp(phi: np.ndarray) -> np.ndarray:
+    """Rotation matrices exp([phi]x) for rotation vectors phi (..., 3)."""
+    phi = np.asarray(phi, float)
+    _, _, _, _, a, b = _coefficients(phi)
+    return _poly(phi, np.ones_like(a), a, b)
+
+
+def log(R: np.ndarray) -> np.ndarray:
+    """Rotation vectors of rotation matrices R (..., 3, 3), angle in [0, pi).
+
+    Uses theta = atan2(|v|, cos) with v the axial vector of (R - R^T)/2, which is accurate
+    for all angles not close to pi (beam elements never rotate that much relative to each
+    other; angles near pi lose accuracy).
+    """
+    R = np.asarray(R, float)
+    v = 0.5 * np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
+                        R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    s = np.sqrt(np.einsum("...i,...i->...", v, v))
+    c = 0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0)
+    t = np.arctan2(s, c)
+    small = s < _SMALL
+    factor = np.where(small, 1.0 + t * t / 6.0, t / np.where(small, 1.0, s))
+    return factor[..., None] * v
+
+
+def right_jacobian(phi: np.ndarray) -> np.ndarray:
+    """J_r(phi) = I - (1 - cos t)/t^2 [phi] + (t - sin t)/t^3 [phi]^2."""
+    phi = np.asarray(phi, float)
+    t, t2, small, ts, a, b = _coefficients(phi)
+    c = np.where(small, 1.0 / 6.0 - t2 / 120.0, (ts - np.sin(ts)) / (ts ** 3))
+    return _poly(phi, np.ones_like(a), -b, c)
+
+
+def right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
+    """J_r(phi)^-1 = I + [phi]/2 + (1/t^2 - (1 + cos t)/(2 t sin t)) [phi]^2."""
+    phi = np.asarray(phi, float)
+    t, t2, small, ts, a, b = _coefficients(phi)
+    d = np.where(small, 1.0 / 12.0 + t2 / 720.0,
+                 1.0 / (ts * ts) - (1.0 + np.cos(ts)) / (2.0 * ts * np.sin(np.where(small, 1.0, ts))))
+    return _poly(phi, np.ones_like(a), np.full_like(a, 0.5), d)
