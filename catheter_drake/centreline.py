@@ -1,0 +1,620 @@
+"""Arc-length parametrised smooth 3D curves: tube centrelines and desired tip trajectories.
+
+A :class:`Centreline` is built either from *pieces* (straight segments and circular arcs,
+joined tangent-continuously, G1) or from *points* (a C2 cubic spline through them,
+reparametrised by arc length). All lengths are in metres, angles in radians, positions and
+directions in the world frame. Every query is vectorised over arrays of arc lengths ``s``
+(clamped to ``[0, length]``) or of query points ``x`` (shape ``(n, 3)``).
+
+Frames: :meth:`Centreline.frames` returns rotation matrices whose columns are
+``(P_x, P_y, P_z)`` with ``P_x`` the unit tangent, ``P_z`` a rotation-minimising
+(parallel-transported) normal that starts as the component of ``up`` normal to the initial
+direction, and ``P_y = P_z × P_x`` (right-handed). For pieces the frame is exact in closed
+form (along a circular arc the parallel-transported frame rotates about the arc's binormal);
+for splines it is propagated on a fine grid by the double-reflection method and interpolated.
+
+Arc bending directions (``PieceSpec.bend_direction``) are measured about the current tangent
+from the current transported normal ``P_z``: 0 bends towards ``P_z``, π away from it, π/2
+towards ``-P_y``... i.e. the bending direction is ``cos β P_z + sin β (P_x × P_z)``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from scipy.interpolate import CubicHermiteSpline, CubicSpline
+from scipy.spatial import cKDTree
+
+from .yamlio import Where, check, load_dataclass
+
+__all__ = ["PieceSpec", "CentrelineSpec", "Centreline", "Closest", "load_centreline"]
+
+_TWO_PI = 2.0 * math.pi
+
+
+# ----------------------------------------------------------------------------- specs
+def _check_vec3(value, where: Where, name: str) -> np.ndarray:
+    check(len(value) == 3, where, value, f"{name} must have 3 components")
+    return np.asarray(value, dtype=float)
+
+
+def _check_direction(value, where: Where, name: str) -> np.ndarray:
+    v = _check_vec3(value, where, name)
+    n = float(np.linalg.norm(v))
+    check(n > 1e-12, where, value, f"{name} must be a non-zero vector (it is normalised)")
+    return v / n
+
+
+@dataclasses.dataclass
+class PieceSpec:
+    """One piece of a centreline.
+
+    ``straight``: ``length`` (m, > 0). ``arc``: ``radius`` (m, > 0), ``angle`` (rad, in
+    (0, 2π]) and ``bend_direction`` (rad): rotation of the bending direction about the
+    current tangent, measured from the current transported normal ``P_z`` (0 = bend towards
+    ``P_z``, π = bend away from it).
+    """
+
+    kind: Literal["straight", "arc"]
+    length: float | None = None
+    radius: float | None = None
+    angle: float | None = None
+    bend_direction: float = 0.0
+
+    def validate(self, where: Where) -> None:
+        if self.kind == "straight":
+            check(self.length is not None, where.child("length"), self.length,
+                  "a straight piece needs a length (m)")
+            check(self.length > 0, where.child("length"), self.length, "must be > 0 (m)")
+            check(self.radius is None, where.child("radius"), self.radius,
+                  "only arc pieces have a radius")
+            check(self.angle is None, where.child("angle"), self.angle,
+                  "only arc pieces have an angle")
+        else:
+            check(self.length is None, where.child("length"), self.length,
+                  "an arc is given by radius and angle, not length")
+            check(self.radius is not None, where.child("radius"), self.radius,
+                  "an arc piece needs a radius (m)")
+            check(self.radius > 0, where.child("radius"), self.radius, "must be > 0 (m)")
+            check(self.angle is not None, where.child("angle"), self.angle,
+                  "an arc piece needs an angle (rad)")
+            check(0 < self.angle <= _TWO_PI + 1e-12, where.child("angle"), self.angle,
+                  "must be in (0, 2π] rad")
+
+
+@dataclasses.dataclass
+class CentrelineSpec:
+    """A centreline / trajectory as written in a YAML file.
+
+    Exactly one of ``pieces`` and ``points``.
+
+    * pieces: ``start`` (3, m) and ``direction`` (3, normalised, non-zero) are required.
+    * points (each (3,), m, at least 2, no two consecutive equal): a C2 cubic spline through
+      them. ``start``, if given, must equal the first point; ``direction``, if given, clamps
+      the initial tangent (otherwise natural end conditions).
+
+    ``up`` (3, optional): reference for the initial normal ``P_z`` (its component normal to the
+    initial direction); must not be parallel to it. Default: world +z, or world +y when the
+    initial direction is within ~25° of ±z.
+    """
+
+    start: list[float] | None = None
+    direction: list[float] | None = None
+    up: list[float] | None = None
+    pieces: list[PieceSpec] | None = None
+    points: list[list[float]] | None = None
+
+    def validate(self, where: Where) -> None:
+        check((self.pieces is None) != (self.points is None), where.child("pieces"),
+              "both given" if self.pieces is not None else None,
+              "give exactly one of 'pieces' and 'points'")
+        d = None
+        if self.direction is not None:
+            d = _check_direction(self.direction, where.child("direction"), "direction")
+        if self.start is not None:
+            _check_vec3(self.start, where.child("start"), "start")
+        if self.pieces is not None:
+            check(self.start is not None, where.child("start"), None,
+                  "required with 'pieces' (3 numbers, m)")
+            check(d is not None, where.child("direction"), None,
+                  "required with 'pieces' (3 numbers)")
+            check(len(self.pieces) > 0, where.child("pieces"), self.pieces, "must not be empty")
+        else:
+            pts = self.points
+            check(len(pts) >= 2, where.child("points"), pts, "a spline needs at least 2 points")
+            for i, p in enumerate(pts):
+                _check_vec3(p, where.child("points").child(i), "each point")
+            arr = np.asarray(pts, dtype=float)
+            steps = np.linalg.norm(np.diff(arr, axis=0), axis=1)
+            for i, st in enumerate(steps):
+                check(st > 1e-9, where.child("points").child(i + 1), pts[i + 1],
+                      "must differ from the previous point (duplicate consecutive points)")
+            if self.start is not None:
+                check(np.linalg.norm(arr[0] - np.asarray(self.start, float)) <= 1e-9,
+                      where.child("start"), self.start, "must equal points[0] when both are given")
+            if d is None:
+                d = (arr[1] - arr[0]) / steps[0]
+        if self.up is not None:
+            u = _check_direction(self.up, where.child("up"), "up")
+            check(np.linalg.norm(np.cross(u, d)) > 1e-6, where.child("up"), self.up,
+                  "must not be parallel to the initial direction")
+
+
+def _initial_normal(direction: np.ndarray, up) -> np.ndarray:
+    t = direction / np.linalg.norm(direction)
+    if up is None:
+        up = np.array([0.0, 0.0, 1.0]) if abs(t[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    up = np.asarray(up, dtype=float)
+    n = up - np.dot(up, t) * t
+    nn = np.linalg.norm(n)
+    if nn < 1e-9:
+        raise ValueError(f"up {up.tolist()} is parallel to the initial direction {t.tolist()}")
+    return n / nn
+
+
+# ----------------------------------------------------------------------------- results
+@dataclasses.dataclass
+class Closest:
+    """Nearest points on a centreline for ``n`` query points (world frame, m).
+
+    ``s`` (n,) arc length; ``point`` (n, 3); ``tangent`` (n, 3) unit; ``distance`` (n,).
+    """
+
+    s: np.ndarray
+    point: np.ndarray
+    tangent: np.ndarray
+    distance: np.ndarray
+
+
+def _as_s(s, length: float):
+    s = np.asarray(s, dtype=float)
+    return np.clip(s.ravel(), 0.0, length), s.shape
+
+
+def _as_points(x) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1:
+        x = x[None, :]
+    if x.ndim != 2 or x.shape[1] != 3:
+        raise ValueError(f"query points must have shape (n, 3), got {np.shape(x)}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError("query points must be finite")
+    return x
+
+
+def _window_bounds(n: int, length: float, s_hint, window):
+    """Per-point arc-length search interval [lo, hi] (n,), or None for the whole curve."""
+    if s_hint is None and window is None:
+        return None
+    if s_hint is None or window is None:
+        raise ValueError("give both s_hint and window, or neither")
+    if not window >= 0:
+        raise ValueError(f"window must be >= 0 (m), got {window}")
+    hint = np.broadcast_to(np.asarray(s_hint, dtype=float), (n,))
+    if not np.all(np.isfinite(hint)):
+        raise ValueError("s_hint must be finite")
+    hint = np.clip(hint, 0.0, length)
+    return np.maximum(hint - window, 0.0), np.minimum(hint + window, length)
+
+
+# ----------------------------------------------------------------------------- pieces
+class _PieceCurve:
+    """Straight lines and circular arcs. Piece j, local coordinate q = s - s0[j]:
+
+    line:  point = O + q E1, tangent E1, normal N0
+    arc:   ψ = q / R, point = O + R (cos ψ E1 + sin ψ E2),
+           tangent = −sin ψ E1 + cos ψ E2, normal = N0 + V1 (cos ψ E1 + sin ψ E2)
+    """
+
+    def __init__(self, start, direction, up, pieces: list[PieceSpec]):
+        p = np.asarray(start, dtype=float).copy()
+        t = np.asarray(direction, dtype=float)
+        t = t / np.linalg.norm(t)
+        nz = _initial_normal(t, up)
+        m = len(pieces)
+        self.is_arc = np.zeros(m, bool)
+        self.O = np.zeros((m, 3))
+        self.E1 = np.zeros((m, 3))
+        self.E2 = np.zeros((m, 3))
+        self.N0 = np.zeros((m, 3))
+        self.V1 = np.zeros(m)
+        self.R = np.ones(m)
+        self.s0 = np.zeros(m)
+        s = 0.0
+        for j, pc in enumerate(pieces):
+            self.s0[j] = s
+            if pc.kind == "straight":
+                self.O[j], self.E1[j], self.N0[j] = p, t, nz
+                p = p + pc.length * t
+                s += pc.length
+            else:
+                R, th, beta = pc.radius, pc.angle, pc.bend_direction
+                d = math.cos(beta) * nz + math.sin(beta) * np.cross(t, nz)
+                c = p + R * d
+                e1, e2 = -d, t.copy()
+                b = np.cross(e1, e2)
+                v1, v3 = float(np.dot(nz, e1)), float(np.dot(nz, b))
+                self.is_arc[j] = True
+                self.O[j], self.E1[j], self.E2[j], self.R[j] = c, e1, e2, R
+                self.N0[j], self.V1[j] = v3 * b, v1
+                ce, se = math.cos(th), math.sin(th)
+                p = c + R * (ce * e1 + se * e2)
+                t = -se * e1 + ce * e2
+                nz = v3 * b + v1 * (ce * e1 + se * e2)
+                t /= np.linalg.norm(t)
+                nz /= np.linalg.norm(nz)
+                s += R * th
+        self.length = s
+        self.s1 = np.append(self.s0[1:], s)
+        self.radius_min = float(self.R[self.is_arc].min()) if self.is_arc.any() else math.inf
+        self._prepare_projection()
+
+    def _prepare_projection(self):
+        """Tables for the batched projection. Columns: lines first, then arcs. Each column
+        has a local coordinate z (lines: q = s - s0; arcs: ψ measured from the arc's middle)
+        and point | tangent | s = [1, cos z, sin z, z] @ B[col] (B: (4, 7))."""
+        line = np.flatnonzero(~self.is_arc)
+        arc = np.flatnonzero(self.is_arc)
+        self._col_piece = np.concatenate([line, arc])
+        self._mL = len(line)
+        m = len(self._col_piece)
+        half = np.zeros(m)
+        dirs1 = np.zeros((m, 3))  # lines: E1; arcs: mid-angle e1m
+        dirs2 = np.zeros((m, 3))  # arcs: mid-angle e2m
+        B = np.zeros((m, 4, 7))
+        for c, j in enumerate(self._col_piece):
+            O, E1, E2 = self.O[j], self.E1[j], self.E2[j]
+            B[c, 0, :3] = O
+            if not self.is_arc[j]:
+                dirs1[c] = E1
+                B[c, 3, :3] = E1          # point = O + q E1
+                B[c, 0, 3:6] = E1         # tangent = E1
+                B[c, 0, 6] = self.s0[j]   # s = s0 + q
+                B[c, 3, 6] = 1.0
+            else:
+                R = self.R[j]
+                h = 0.5 * (self.s1[j] - self.s0[j]) / R
+                half[c] = h
+                e1m = math.cos(h) * E1 + math.sin(h) * E2
+                e2m = -math.sin(h) * E1 + math.cos(h) * E2
+                dirs1[c], dirs2[c] = e1m, e2m
+                B[c, 1, :3], B[c, 2, :3] = R * e1m, R * e2m     # point = O + R(c e1m + s e2m)
+                B[c, 1, 3:6], B[c, 2, 3:6] = e2m, -e1m          # tangent = c e2m - s e1m
+                B[c, 0, 6] = self.s0[j] + R * h                 # s = s0 + R (z + h)
+                B[c, 3, 6] = R
+        Oc = self.O[self._col_piece]
+        self._Mx = np.concatenate([dirs1, dirs2[self._mL:], -2.0 * Oc]).T.copy()   # x @ _Mx
+        mA = m - self._mL
+        Rc = self.R[self._col_piece][self._mL:]
+        self._bias = np.concatenate([-np.einsum("ij,ij->i", Oc, dirs1),
+                                     -np.einsum("ij,ij->i", Oc[self._mL:], dirs2[self._mL:]),
+                                     np.einsum("ij,ij->i", Oc, Oc) + np.append(np.zeros(self._mL), Rc * Rc)])
+        self._Lc = (self.s1 - self.s0)[self._col_piece][:self._mL]
+        self._halfA = half[self._mL:]
+        self._Rc = Rc
+        self._s0c = self.s0[self._col_piece]
+        self._scale = np.where(self.is_arc, self.R, 1.0)[self._col_piece]
+        self._m, self._mA = m, mA
+        # arcs: rows of a and b are scaled by 2R, so that hypot(a, b) = 2 R r directly
+        scale = np.concatenate([np.ones(self._mL), 2.0 * Rc, 2.0 * Rc, np.ones(m)])[:, None]
+        self._MxT = self._Mx.T * scale
+        self._biasT = self._bias[:, None] * scale
+        self._LcT = self._Lc[:, None].copy()
+        self._halfT = self._halfA[:, None].copy()
+        self._RcT = self._Rc[:, None].copy()
+        self._lenc = (self.s1 - self.s0)[self._col_piece]
+        self._Bflat = B.transpose(1, 0, 2).reshape(4 * m, 7).copy()
+
+    # -- evaluation on a known piece
+    def _locate(self, s):
+        j = np.searchsorted(self.s0, s, side="right") - 1
+        return np.clip(j, 0, len(self.s0) - 1)
+
+    def _eval(self, j, q, what):
+        arc = self.is_arc[j]
+        R = self.R[j]
+        psi = q / R
+        c, sn = np.cos(psi), np.sin(psi)
+        E1, E2 = self.E1[j], self.E2[j]
+        if what == "point":
+            f1 = np.where(arc, R * c, q)
+            f2 = np.where(arc, R * sn, 0.0)
+            return self.O[j] + f1[:, None] * E1 + f2[:, None] * E2
+        if what == "tangent":
+            g1 = np.where(arc, -sn, 1.0)
+            g2 = np.where(arc, c, 0.0)
+            return g1[:, None] * E1 + g2[:, None] * E2
+        if what == "kappa":  # curvature vector dt/ds
+            h1 = np.where(arc, -c / R, 0.0)
+            h2 = np.where(arc, -sn / R, 0.0)
+            return h1[:, None] * E1 + h2[:, None] * E2
+        if what == "normal":
+            v = self.V1[j]
+            return self.N0[j] + (v * c)[:, None] * E1 + (v * sn)[:, None] * E2
+        raise AssertionError(what)
+
+    def evaluate(self, s, what):
+        j = self._locate(s)
+        return self._eval(j, s - self.s0[j], what)
+
+    def curvature(self, s):
+        j = self._locate(s)
+        return np.where(self.is_arc[j], 1.0 / self.R[j], 0.0)
+
+    # -- projection
+    def closest(self, x, bounds):
+        """Exact nearest point over all pieces at once (n × m arrays, m pieces).
+
+        Lines: q = clip((x - O)·E1, 0, L). Arcs, in the plane basis (e1m, e2m) centred on the
+        arc's middle: φ = atan2(b, a), ψ = clip(φ, -θ/2, θ/2) (exact since the squared
+        distance |x - O|² + R² - 2R·r·cos(φ - ψ) is unimodal in ψ on the circle). Squared
+        distances are compared without the common |x|² term."""
+        n, m, mL, mA = len(x), self._m, self._mL, self._mA
+        P = self._MxT @ x.T                   # (2m + mA, n), rows contiguous
+        P += self._biasT
+        a = P[:m]                             # (x - O)·dir1 (arcs: times 2R)
+        b = P[m:m + mA]                       # arcs: 2R (x - O)·e2m
+        dd = P[m + mA:]                       # |O|² - 2 x·O (+ R² for arcs)
+        D = np.empty((m, n))
+        Z = np.empty((m, n))
+        if bounds is not None:
+            blo = bounds[0][None, :] - self._s0c[:, None]   # window in each column's q
+            bhi = bounds[1][None, :] - self._s0c[:, None]
+        if mL:
+            aL = a[:mL]
+            if bounds is None:
+                u = np.minimum(np.maximum(aL, 0.0, out=Z[:mL]), self._LcT, out=Z[:mL])
+            else:
+                lo = np.maximum(blo[:mL], 0.0)
+                hi = np.minimum(bhi[:mL], self._LcT)
+                u = np.minimum(np.maximum(aL, lo), hi, out=Z[:mL])
+            np.subtract(dd[:mL], u * (2.0 * aL - u), out=D[:mL])
+        if mA:
+            aA = a[mL:]
+            phi = np.arctan2(b, aA)
+            h = self._halfT
+            if bounds is None:
+                psi = np.minimum(np.maximum(phi, -h), h, out=Z[mL:])
+            else:
+                lo = np.maximum(blo[mL:] / self._RcT - h, -h)
+                hi = np.minimum(bhi[mL:] / self._RcT - h, h)
+                inside = (phi >= lo) & (phi <= hi)
+                near_lo = np.cos(lo - phi) >= np.cos(hi - phi)
+                Z[mL:] = np.where(inside, phi, np.where(near_lo, lo, hi))
+                psi = Z[mL:]
+            phi -= psi
+            np.cos(phi, out=phi)
+            phi *= np.hypot(aA, b)            # = 2 R r cos(φ - ψ)
+            np.subtract(dd[mL:], phi, out=D[mL:])
+        if bounds is not None:
+            D[(bhi < 0.0) | (blo > self._lenc[:, None])] = np.inf
+        rows = np.arange(n)
+        c = np.argmin(D, axis=0)
+        z = Z[c, rows]
+        K4 = np.empty((4, n))
+        K4[0] = 1.0
+        np.cos(z, out=K4[1])
+        np.sin(z, out=K4[2])
+        K4[3] = z
+        Kx = np.zeros((4, m, n))
+        Kx[:, c, rows] = K4
+        out = Kx.reshape(4 * m, n).T @ self._Bflat       # (n, 7): point | tangent | s
+        point, tangent = out[:, :3], out[:, 3:6]
+        s = np.minimum(np.maximum(out[:, 6], 0.0), self.length)
+        w = x - point
+        return s, point, tangent, np.sqrt(np.einsum("ij,ij->i", w, w))
+
+
+# ----------------------------------------------------------------------------- spline
+class _SplineCurve:
+    """C2 cubic spline through points (chord-length parameter u), with a dense arc-length
+    table s(u) and its inverse u(s) as cubic Hermite interpolants."""
+
+    def __init__(self, points, direction, up, sample_spacing=2e-4):
+        pts = np.asarray(points, dtype=float)
+        u = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        if direction is not None:
+            d0 = np.asarray(direction, float)
+            d0 = d0 / np.linalg.norm(d0)
+            bc = ((1, d0), (2, np.zeros(3)))
+        else:
+            bc = "natural"
+        self.cs = CubicSpline(u, pts, bc_type=bc, axis=0)
+        self.d1, self.d2 = self.cs.derivative(1), self.cs.derivative(2)
+        # arc-length table: 32 sub-intervals per knot span, 5-point Gauss-Legendre on each
+        nsub = 32
+        ug = np.concatenate([np.linspace(u[i], u[i + 1], nsub + 1)[:-1] for i in range(len(u) - 1)]
+                            + [u[-1:]])
+        gx, gw = np.polynomial.legendre.leggauss(5)
+        h = np.diff(ug)
+        mid = 0.5 * (ug[:-1] + ug[1:])
+        uq = mid[:, None] + 0.5 * h[:, None] * gx[None, :]
+        speed_q = np.linalg.norm(self.d1(uq.ravel()), axis=1).reshape(uq.shape)
+        ds = 0.5 * h * (speed_q @ gw)
+        S = np.concatenate([[0.0], np.cumsum(ds)])
+        speed = np.linalg.norm(self.d1(ug), axis=1)
+        if speed_q.min() <= 1e-9 or speed.min() <= 1e-9:
+            raise ValueError("spline through these points has a cusp (zero speed)")
+        self.length = float(S[-1])
+        self.u_of_s = CubicHermiteSpline(S, ug, 1.0 / speed)
+        # dense samples for candidate search
+        M = int(np.clip(math.ceil(self.length / sample_spacing), 200, 50000)) + 1
+        self.h = self.length / (M - 1)
+        self.s_samp = np.linspace(0.0, self.length, M)
+        self.x_samp = self.cs(self.u_of_s(self.s_samp))
+        self.tree = cKDTree(self.x_samp)
+        kap = np.linalg.norm(self._derivs(self.s_samp)[2], axis=1)
+        self.radius_min = float(1.0 / kap.max()) if kap.max() > 0 else math.inf
+        # rotation-minimising frame by double reflection (Wang et al. 2008) on a grid
+        Mf = min(M, 4001)
+        self.s_fr = np.linspace(0.0, self.length, Mf)
+        xs = self.cs(self.u_of_s(self.s_fr))
+        ts = self._derivs(self.s_fr)[1]
+        r = np.empty((Mf, 3))
+        r[0] = _initial_normal(ts[0], up)
+        for i in range(Mf - 1):
+            v1 = xs[i + 1] - xs[i]
+            c1 = v1 @ v1
+            rL = r[i] - (2.0 / c1) * (v1 @ r[i]) * v1
+            tL = ts[i] - (2.0 / c1) * (v1 @ ts[i]) * v1
+            v2 = ts[i + 1] - tL
+            c2 = v2 @ v2
+            ri = rL - (2.0 / c2) * (v2 @ rL) * v2 if c2 > 1e-30 else rL
+            ri = ri - (ri @ ts[i + 1]) * ts[i + 1]
+            r[i + 1] = ri / np.linalg.norm(ri)
+        self.r_fr = r
+
+    def _derivs(self, s):
+        uu = self.u_of_s(s)
+        x, d1, d2 = self.cs(uu), self.d1(uu), self.d2(uu)
+        sp = np.linalg.norm(d1, axis=1)
+        t = d1 / sp[:, None]
+        kv = (d2 - np.einsum("ij,ij->i", d2, t)[:, None] * t) / (sp * sp)[:, None]
+        return x, t, kv
+
+    def evaluate(self, s, what):
+        if what == "normal":
+            nrm = np.stack([np.interp(s, self.s_fr, self.r_fr[:, k]) for k in range(3)], axis=1)
+            t = self._derivs(s)[1]
+            nrm -= np.einsum("ij,ij->i", nrm, t)[:, None] * t
+            return nrm / np.linalg.norm(nrm, axis=1)[:, None]
+        x, t, kv = self._derivs(s)
+        return {"point": x, "tangent": t, "kappa": kv}[what]
+
+    def curvature(self, s):
+        return np.linalg.norm(self._derivs(s)[2], axis=1)
+
+    def closest(self, x, bounds):
+        n = len(x)
+        if bounds is None:
+            _, k = self.tree.query(x)
+            lo_b, hi_b = np.zeros(n), np.full(n, self.length)
+        else:
+            lo_b, hi_b = bounds
+            ilo = np.ceil(lo_b / self.h - 1e-9).astype(int)
+            ihi = np.floor(hi_b / self.h + 1e-9).astype(int)
+            ihi = np.maximum(ihi, ilo)
+            K = int((ihi - ilo).max()) + 1
+            idx = np.minimum(ilo[:, None] + np.arange(K), ihi[:, None])
+            idx = np.clip(idx, 0, len(self.s_samp) - 1)
+            d2 = np.sum((self.x_samp[idx] - x[:, None, :]) ** 2, axis=2)
+            k = idx[np.arange(n), np.argmin(d2, axis=1)]
+        s = np.clip(self.s_samp[k], lo_b, hi_b)
+        blo = np.maximum(s - self.h, lo_b)
+        bhi = np.minimum(s + self.h, hi_b)
+        for _ in range(8):  # safeguarded Newton on f(s) = (c(s) - x)·t(s)
+            c, t, kv = self._derivs(s)
+            w = c - x
+            f = np.einsum("ij,ij->i", w, t)
+            fp = 1.0 + np.einsum("ij,ij->i", w, kv)
+            fp = np.where(fp > 0.1, fp, 1.0)
+            s_new = np.clip(s - f / fp, blo, bhi)
+            if np.max(np.abs(s_new - s)) < 1e-13:
+                s = s_new
+                break
+            s = s_new
+        c, t, _ = self._derivs(s)
+        return s, c, t, np.linalg.norm(x - c, axis=1)
+
+
+# ----------------------------------------------------------------------------- public
+class Centreline:
+    """A smooth, arc-length parametrised 3D curve (world frame, m).
+
+    Build with :meth:`from_spec`, :meth:`straight`, :meth:`from_pieces` or
+    :meth:`from_points`. Arc-length arguments are clamped to ``[0, length]``; a scalar ``s``
+    gives a (3,) vector, an array of shape S gives S + (3,).
+    """
+
+    def __init__(self, backend, spec: CentrelineSpec | None = None):
+        self._b = backend
+        self.spec = spec
+
+    # constructors
+    @classmethod
+    def from_spec(cls, spec: CentrelineSpec) -> "Centreline":
+        if spec.pieces is not None:
+            return cls(_PieceCurve(spec.start, spec.direction, spec.up, spec.pieces), spec)
+        return cls(_SplineCurve(spec.points, spec.direction, spec.up), spec)
+
+    @classmethod
+    def from_pieces(cls, start, direction, pieces: list[PieceSpec], up=None) -> "Centreline":
+        spec = CentrelineSpec(start=list(map(float, start)), direction=list(map(float, direction)),
+                              up=None if up is None else list(map(float, up)), pieces=list(pieces))
+        spec.validate(Where("<Centreline.from_pieces>"))
+        for i, p in enumerate(spec.pieces):
+            p.validate(Where("<Centreline.from_pieces>", f"pieces[{i}]"))
+        return cls.from_spec(spec)
+
+    @classmethod
+    def from_points(cls, points, direction=None, up=None) -> "Centreline":
+        spec = CentrelineSpec(points=np.asarray(points, float).tolist(),
+                              direction=None if direction is None else list(map(float, direction)),
+                              up=None if up is None else list(map(float, up)))
+        spec.validate(Where("<Centreline.from_points>"))
+        return cls.from_spec(spec)
+
+    @classmethod
+    def straight(cls, start, direction, length: float, up=None) -> "Centreline":
+        return cls.from_pieces(start, direction, [PieceSpec("straight", length=float(length))], up)
+
+    # queries
+    @property
+    def length(self) -> float:
+        """Total arc length (m)."""
+        return self._b.length
+
+    @property
+    def min_radius_of_curvature(self) -> float:
+        """Smallest radius of curvature (m; inf for a straight curve; sampled for splines)."""
+        return self._b.radius_min
+
+    def _vec(self, s, what):
+        ss, shape = _as_s(s, self.length)
+        return self._b.evaluate(ss, what).reshape(shape + (3,))
+
+    def point(self, s) -> np.ndarray:
+        """Position c(s) (m)."""
+        return self._vec(s, "point")
+
+    def tangent(self, s) -> np.ndarray:
+        """Unit tangent dc/ds."""
+        return self._vec(s, "tangent")
+
+    def curvature_vector(self, s) -> np.ndarray:
+        """dt/ds = κ N (1/m); zero on straight pieces."""
+        return self._vec(s, "kappa")
+
+    def curvature(self, s) -> np.ndarray:
+        """Curvature κ(s) = |dt/ds| (1/m)."""
+        ss, shape = _as_s(s, self.length)
+        return self._b.curvature(ss).reshape(shape)
+
+    def frames(self, s) -> np.ndarray:
+        """Rotation-minimising frames, shape S + (3, 3), columns (P_x = tangent, P_y, P_z)."""
+        ss, shape = _as_s(s, self.length)
+        t = self._b.evaluate(ss, "tangent")
+        nz = self._b.evaluate(ss, "normal")
+        ny = np.cross(nz, t)
+        return np.stack([t, ny, nz], axis=-1).reshape(shape + (3, 3))
+
+    def closest(self, x, s_hint=None, window: float | None = None) -> Closest:
+        """Nearest points on the curve to query points ``x`` ((n, 3) or (3,), m).
+
+        Exact for pieces (closed form on lines and circular arcs); for splines a dense
+        candidate refined by safeguarded Newton iterations. With ``s_hint`` (scalar or (n,))
+        and ``window`` (m), only ``[s_hint - window, s_hint + window]`` is searched: use the
+        previous step's ``s`` to keep the nearest point continuous along the curve.
+        """
+        xq = _as_points(x)
+        bounds = _window_bounds(len(xq), self.length, s_hint, window)
+        s, p, t, d = self._b.closest(xq, bounds)
+        return Closest(s=s, point=p, tangent=t, distance=d)
+
+
+def load_centreline(path: str | Path) -> Centreline:
+    """Load a :class:`CentrelineSpec` YAML file (e.g. a desired trajectory) into a Centreline."""
+    return Centreline.from_spec(load_dataclass(CentrelineSpec, path))
