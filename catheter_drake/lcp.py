@@ -1,0 +1,396 @@
+"""Exact solver for the (box-)LCP of a symmetric PSD compliance, shared by the forward
+FE model (contacts and position-controlled cables) and the inverse problem.
+
+Problem (``upper`` all infinite, the contact LCP of eq. 4/12)::
+
+    w = W lam + q,   0 <= lam  ⊥  w >= 0
+
+Mixed bounds ``0 <= lam <= u`` (the box-LCP, equivalent to the bound-constrained QP
+``min 1/2 lam^T W lam + q^T lam, 0 <= lam <= u`` for W symmetric PSD)::
+
+    lam_i = 0        ->  w_i >= 0
+    0 < lam_i < u_i  ->  w_i  = 0
+    lam_i = u_i      ->  w_i <= 0
+
+Units are the caller's: in constraint space lam in N, W in m/N, q and w in m.
+
+Method (``solve_lcp``):
+
+1. Block principal pivoting (Judice & Pires 1994, with Murty's single-pivot fallback
+   after ``p_max`` non-improving block exchanges, which is finite for P-matrices, i.e.
+   W positive definite). Each pivot solves the equality system of the current free set
+   ``W_FF lam_F = -(q_F + W_FU u_U)`` exactly (LU; min-norm least squares when W_FF is
+   singular). Warm start with ``lam0`` (its support is the first free set): in a time-
+   stepping loop the active set rarely changes, so one or two solves suffice.
+2. If pivoting fails (singular free-set systems of a rank-deficient W, cycling),
+   Lemke's complementary pivoting method with a lexicographic ratio test (exact for a
+   PSD W; the box-LCP goes through its doubled standard form [[W, I], [-I, 0]], also
+   copositive-plus) either finds a solution or ends on a secondary ray, which proves
+   the LCP infeasible (status ``"failed: infeasible ..."``). Its active set is then
+   re-solved exactly (the "polish": the equality system of the detected free set,
+   least squares allowed) and the better-verified candidate kept.
+3. Every candidate is verified with :func:`lcp_residual`; a result whose relative
+   residual exceeds ``tol`` is returned with ``status`` starting with ``"failed"`` (the
+   best candidate is returned so the caller can inspect it, but it is marked unverified).
+
+Residual (``LcpResidual``), with s_lam = max|lam| and s_w = max(max|q|, max|W lam|)
+(each replaced by 1 when zero):
+
+* ``comp_abs``: max_i of |lam_i| w_i^+ (and, for finite u_i, also (u_i - lam_i) w_i^-;
+  for infinite u_i: |lam_i w_i|), the complementarity products;
+* ``comp_rel`` = comp_abs / (s_lam s_w);
+* ``lam_violation``: max(0, -min lam, max(lam - u)), ``w_violation``: max(0, -min w over
+  components with infinite upper bound) (absolute, and relative /s_lam, /s_w);
+* ``min_lam``, ``min_w``: the raw minima (for logs);
+* ``rel`` = max(comp_rel, lam_violation/s_lam, w_violation/s_w): the single number
+  compared with ``tol``.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg.lapack import dposv as _dposv
+
+__all__ = ["LcpResidual", "LcpResult", "lcp_residual", "solve_lcp"]
+
+_L, _F, _U = 0, 1, 2  # labels: at lower bound, free, at upper bound
+
+
+@dataclass(frozen=True)
+class LcpResidual:
+    """Complementarity and feasibility residuals of a (box-)LCP candidate (see module doc)."""
+
+    comp_abs: float
+    comp_rel: float
+    lam_violation: float
+    w_violation: float
+    min_lam: float
+    min_w: float
+    rel: float
+
+
+@dataclass
+class LcpResult:
+    """Result of :func:`solve_lcp`.
+
+    lam: (n,) solution; w: (n,) = W lam + q; residual: :class:`LcpResidual`;
+    status: ``"solved"`` (block pivoting alone), ``"solved_lemke"`` (Lemke then
+    polish), or ``"failed: <reason>"`` (unverified, do not use as
+    physical); iterations: pivoting iterations (all stages); time_s: wall time (s).
+    """
+
+    lam: np.ndarray
+    w: np.ndarray
+    residual: LcpResidual
+    status: str
+    iterations: int
+    time_s: float
+
+    @property
+    def ok(self) -> bool:
+        return not self.status.startswith("failed")
+
+
+def lcp_residual(W: np.ndarray, q: np.ndarray, lam: np.ndarray,
+                 upper: np.ndarray | None = None, w: np.ndarray | None = None) -> LcpResidual:
+    """Residual of ``lam`` for the (box-)LCP (W, q, upper); definitions in the module doc.
+
+    ``upper`` None means no upper bounds; ``w`` may be passed if already computed.
+    """
+    lam = np.asarray(lam, float)
+    n = lam.shape[0]
+    if n == 0:
+        return LcpResidual(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    Wl = W @ lam
+    if w is None:
+        w = Wl + q
+    abs_lam = np.abs(lam)
+    if upper is None:
+        fin = None
+        prod = np.abs(lam * w)
+        lam_v = max(0.0, -float(lam.min()))
+        w_v = max(0.0, -float(w.min()))
+    else:
+        u = np.broadcast_to(np.asarray(upper, float), (n,))
+        fin = np.isfinite(u)
+        uu = np.where(fin, u, 0.0)
+        prod = np.where(fin, np.maximum(abs_lam * np.maximum(w, 0.0),
+                                        np.abs(uu - lam) * np.maximum(-w, 0.0)),
+                        np.abs(lam * w))
+        lam_v = max(0.0, -float(lam.min()), float((lam - uu)[fin].max()) if fin.any() else 0.0)
+        w_v = max(0.0, -float(w[~fin].min())) if (~fin).any() else 0.0
+    comp_abs = float(prod.max())
+    s_lam = float(abs_lam.max()) or 1.0
+    s_w = max(float(np.abs(q).max()), float(np.abs(Wl).max())) or 1.0
+    comp_rel = comp_abs / (s_lam * s_w)
+    rel = max(comp_rel, lam_v / s_lam, w_v / s_w)
+    return LcpResidual(comp_abs, comp_rel, lam_v, w_v, float(lam.min()), float(w.min()), rel)
+
+
+def _check_args(W, q, upper):
+    W = np.asarray(W, float)
+    q = np.asarray(q, float)
+    if W.ndim != 2 or W.shape[0] != W.shape[1]:
+        raise ValueError(f"solve_lcp: W must be square, got shape {W.shape}")
+    n = W.shape[0]
+    if q.shape != (n,):
+        raise ValueError(f"solve_lcp: q must have shape ({n},), got {q.shape}")
+    if not np.all(np.isfinite(W)):
+        raise ValueError("solve_lcp: W contains non-finite entries")
+    if not np.all(np.isfinite(q)):
+        raise ValueError("solve_lcp: q contains non-finite entries")
+    if upper is None:
+        u = np.full(n, np.inf)
+    else:
+        u = np.broadcast_to(np.asarray(upper, float), (n,)).copy()
+        if np.any(np.isnan(u)) or np.any(u < 0):
+            raise ValueError("solve_lcp: upper must be >= 0 (inf allowed), got "
+                             f"min {np.nanmin(u) if np.any(~np.isnan(u)) else 'nan'}")
+    return W, q, u
+
+
+def _subsolve(W, rhs_full, idx, allow_lstsq):
+    """lam_F solving W_FF lam_F = rhs_full[F] (F = idx); returns (lam_F, ok).
+
+    Cholesky (LAPACK dposv) first; when W_FF is not numerically positive definite the
+    caller either gives up (fast stage) or a min-norm least-squares solve is used and
+    its consistency checked (polish stage). Every final candidate is verified anyway.
+    """
+    if idx.size == 0:
+        return np.zeros(0), True
+    A = W.take(idx, 0).take(idx, 1)
+    b = rhs_full.take(idx)
+    _, x, info = _dposv(A, b)
+    if info == 0:
+        return x, True
+    if not allow_lstsq:
+        return None, False
+    x = np.linalg.lstsq(A, b, rcond=1e-13)[0]
+    r = A @ x - b
+    scale = float(np.abs(A).max())
+    ok = float(np.abs(r).max()) <= 1e-10 * (scale * float(np.abs(x).max()) + float(np.abs(b).max()) + 1e-300)
+    return x, ok
+
+
+def _pivot(W, q, u, labels, max_iter, allow_lstsq, p_max=3):
+    """Block principal pivoting from ``labels``; returns (lam, w, iterations, ok, reason)."""
+    n = q.shape[0]
+    fin = np.isfinite(u)
+    boxed = bool(fin.any())
+    uu = np.where(fin, u, 0.0)
+    best_ninf = n + 1
+    p = p_max
+    s_q = float(np.abs(q).max())
+    lam = np.zeros(n)
+    for it in range(1, max_iter + 1):
+        F = labels == _F
+        idx = np.flatnonzero(F)
+        if boxed:
+            Ub = labels == _U
+            lam = np.where(Ub, uu, 0.0)
+            rhs = -(q + W @ lam)
+        else:
+            lam = np.zeros(n)
+            rhs = -q
+        lamF, ok = _subsolve(W, rhs, idx, allow_lstsq)
+        if lamF is None:
+            return lam, W @ lam + q, it, False, "singular free-set system"
+        lam[idx] = lamF
+        w = W @ lam + q
+        s_lam = float(np.abs(lamF).max()) if idx.size else 0.0
+        if boxed:
+            s_lam = max(s_lam, float(uu.max()))
+        tl = 1e-14 * s_lam
+        tw = 1e-14 * max(s_q, float(np.abs(w).max()))
+        bad_L = (labels == _L) & (w < -tw)
+        bad_Fl = F & (lam < -tl)
+        if boxed:
+            bad_U = Ub & (w > tw)
+            bad_Fu = F & fin & (lam > uu + tl)
+            bad = bad_L | bad_U | bad_Fl | bad_Fu
+        else:
+            bad = bad_L | bad_Fl
+        ninf = int(np.count_nonzero(bad))
+        if ninf == 0:
+            if not ok:
+                return lam, w, it, False, "inconsistent free-set system"
+            return lam, w, it, True, ""
+        if ninf < best_ninf:
+            best_ninf = ninf
+            p = p_max
+            flip = bad
+        elif p > 0:
+            p -= 1
+            flip = bad
+        else:
+            j = int(np.flatnonzero(bad)[-1])
+            flip = np.zeros(n, bool)
+            flip[j] = True
+        labels = labels.copy()
+        if boxed:
+            labels[flip & (bad_L | bad_U)] = _F
+            labels[flip & bad_Fu] = _U
+        else:
+            labels[flip & bad_L] = _F
+        labels[flip & bad_Fl] = _L
+    return lam, W @ lam + q, max_iter, False, "pivoting iteration limit"
+
+
+def _lemke(M, q, max_pivots):
+    """Lemke's complementary pivoting with a lexicographic ratio test.
+
+    Solves w = M z + q, 0 <= z ⊥ w >= 0. For M copositive-plus (e.g. PSD, and the
+    doubled box-LCP matrix [[W, I], [-I, 0]]) it ends either with a solution or on a
+    secondary ray, which proves the LCP infeasible (Cottle, Pang & Stone, Thm 4.4.13).
+    Returns (z, status) with status "ok", "ray" or "pivot limit".
+    """
+    n = q.shape[0]
+    if float(q.min()) >= 0.0:
+        return np.zeros(n), "ok"
+    # Tableau rows: I w - M z - 1 z0 = q ; columns [w (n) | z (n) | z0 | rhs].
+    T = np.hstack([np.eye(n), -M, -np.ones((n, 1)), q[:, None]]).astype(float)
+    basis = np.arange(n)
+    z0 = 2 * n
+    scale = max(float(np.abs(T).max()), 1.0)
+    tol = 1e-13 * scale
+
+    def lex_row(cand, col):
+        c = T[cand, col]
+        for k in [-1] + list(range(n)):
+            v = T[cand, k] / c
+            m = v.min()
+            cand = cand[v <= m + tol * max(1.0, abs(m))]
+            c = T[cand, col]
+            if cand.size == 1:
+                break
+        return int(cand[0])
+
+    # First pivot: z0 enters, the row of the most negative q leaves (lexicographically).
+    r = int(np.argmin(T[:, -1]))
+    entering = z0
+    for _ in range(max_pivots):
+        # pivot on (r, entering)
+        piv = T[r, entering]
+        T[r] /= piv
+        col = T[:, entering].copy()
+        col[r] = 0.0
+        T -= np.outer(col, T[r])
+        leaving = int(basis[r])
+        basis[r] = entering
+        if leaving == z0:
+            break
+        entering = leaving + n if leaving < n else leaving - n
+        c = T[:, entering]
+        cand = np.flatnonzero(c > tol)
+        if cand.size == 0:
+            return None, "ray"
+        zrow = np.flatnonzero(basis[cand] == z0)
+        ratios = T[cand, -1] / c[cand]
+        mr = ratios.min()
+        if zrow.size and ratios[zrow[0]] <= mr + tol * max(1.0, abs(mr)):
+            r = int(cand[zrow[0]])
+        else:
+            r = lex_row(cand, entering)
+    else:
+        return None, "pivot limit"
+    x = np.zeros(2 * n + 1)
+    x[basis] = T[:, -1]
+    return np.maximum(x[n:2 * n], 0.0), "ok"
+
+
+def _lemke_box(W, q, u, max_pivots):
+    """The box-LCP through Lemke on its doubled standard form (finite u_i only)."""
+    fin = np.flatnonzero(np.isfinite(u))
+    n, k = q.shape[0], fin.size
+    if k == 0:
+        return _lemke(W, q, max_pivots)
+    E = np.zeros((n, k))
+    E[fin, np.arange(k)] = 1.0
+    M = np.block([[W, E], [-E.T, np.zeros((k, k))]])
+    z, st = _lemke(M, np.concatenate([q, u[fin]]), max_pivots)
+    return (None if z is None else z[:n]), st
+
+
+def _labels_from(lam, w, u, s_lam, s_w):
+    n = lam.shape[0]
+    labels = np.full(n, _F)
+    fin = np.isfinite(u)
+    tl = 1e-8 * s_lam
+    labels[(lam <= tl) & (w >= -1e-8 * s_w)] = _L
+    labels[fin & (lam >= np.where(fin, u, 0.0) - tl) & (w <= 1e-8 * s_w)] = _U
+    return labels
+
+
+def solve_lcp(W: np.ndarray, q: np.ndarray, upper: np.ndarray | None = None,
+              tol: float = 1e-12, lam0: np.ndarray | None = None,
+              max_iter: int | None = None) -> LcpResult:
+    """Solve ``0 <= lam (<= upper) ⊥ w = W lam + q`` exactly (see module doc).
+
+    Args:
+        W: (n, n) symmetric positive semi-definite (possibly singular).
+        q: (n,).
+        upper: None (no upper bounds), a scalar or (n,) array of upper bounds >= 0
+            (``np.inf`` for none on that component).
+        tol: acceptance threshold on the relative residual ``LcpResidual.rel``.
+        lam0: optional warm start; its support (and components at their upper bound)
+            gives the first free (and upper) sets.
+        max_iter: pivoting iteration limit per stage (default 10 n + 20).
+
+    Raises:
+        ValueError: on shape mismatches or non-finite W, q, or negative ``upper``.
+    """
+    t0 = time.perf_counter()
+    W, q, u = _check_args(W, q, upper)
+    n = q.shape[0]
+    if n == 0:
+        res = lcp_residual(W, q, np.zeros(0), u)
+        return LcpResult(np.zeros(0), np.zeros(0), res, "solved", 0, time.perf_counter() - t0)
+    if max_iter is None:
+        max_iter = 10 * n + 20
+    if lam0 is None:
+        labels = np.where(q < 0, _F, _L)
+    else:
+        lam0 = np.asarray(lam0, float)
+        if lam0.shape != (n,) or not np.all(np.isfinite(lam0)):
+            raise ValueError(f"solve_lcp: lam0 must be finite with shape ({n},), got {lam0.shape}")
+        labels = np.where(lam0 > 0, _F, _L)
+        fin = np.isfinite(u)
+        labels[fin & (lam0 >= np.where(fin, u, 0.0))] = _U
+    lam, w, its, ok, reason = _pivot(W, q, u, labels, max_iter, allow_lstsq=False)
+    if ok:
+        res = lcp_residual(W, q, lam, upper if upper is None else u, w)
+        if res.rel <= tol:
+            return LcpResult(lam, w, res, "solved", its, time.perf_counter() - t0)
+        reason = f"pivoting residual {res.rel:.2e} > tol"
+    first = (lam, w)
+    # Stage 2: Lemke (exact for PSD, certifies infeasibility), then the exact equality
+    # solve of the active set it found ("polish", least squares allowed).
+    z, lstat = _lemke_box(W, q, u, max_pivots=50 * n + 100)
+    if z is None and lstat == "ray":
+        res = lcp_residual(W, q, first[0], u, first[1])
+        return LcpResult(first[0], first[1], res,
+                         "failed: infeasible (Lemke secondary ray: no lam in the bounds with "
+                         "the required sign of w)", its, time.perf_counter() - t0)
+    cands = []
+    if z is not None:
+        wz = W @ z + q
+        resz = lcp_residual(W, q, z, u, wz)
+        cands.append((resz.rel, z, wz, resz))
+        s_lam = max(float(np.abs(z).max()), 1e-300)
+        s_w = max(float(np.abs(q).max()), float(np.abs(wz).max()), 1e-300)
+        labels = _labels_from(z, wz, u, s_lam, s_w)
+        lam2, w2, its2, ok2, reason2 = _pivot(W, q, u, labels, max_iter, allow_lstsq=True)
+        its += its2
+        res2 = lcp_residual(W, q, lam2, u, w2)
+        cands.append((res2.rel, lam2, w2, res2))
+        best = min(cands, key=lambda c: c[0])
+        if best[0] <= tol:
+            return LcpResult(best[1], best[2], best[3], "solved_lemke", its, time.perf_counter() - t0)
+    res = lcp_residual(W, q, first[0], u, first[1])
+    cands.append((res.rel, first[0], first[1], res))
+    best = min(cands, key=lambda c: c[0])
+    return LcpResult(best[1], best[2], best[3],
+                     f"failed: pivoting: {reason}; Lemke: {lstat}; best rel residual "
+                     f"{best[0]:.2e} > tol {tol:.1e} (unverified)", its, time.perf_counter() - t0)
