@@ -1,0 +1,708 @@
+"""Host side of the catheter robot's five CiA 402 stepper drives over CANopen.
+
+:class:`AxisGroup` brings the drives up (NMT reset, boot-up, SDO configuration, PDO mapping,
+NMT start), runs the cyclic exchange in one thread at ``bus.sync_period``:
+
+    watchdog  ->  one RPDO per drive (controlword, target position, mode)  ->  SYNC
+              ->  host heartbeat (every ``bus.host_heartbeat_period``)
+
+and the drives answer every SYNC with one TPDO (statusword, position actual value).
+
+Units: the public API is SI — cable displacements (4,) and insertion in m; conversion to
+drive counts is :mod:`axes`. Commands are limited in range (software limits of the axis
+file, also written to the drives' 0x607D) and in rate (``max_velocity``) before they reach
+the bus.
+
+Safety. Any fault — an EMCY, a drive's statusword fault/following-error bit, a lost
+heartbeat (host-side consumer timeout), missing TPDOs, a silent bus, a bus-off/error
+burst, a measured position outside the limits, an exception in the cycle — *trips* the
+group: a quick-stop controlword (0x0002) is sent to every drive at once (from whichever
+thread saw the fault; no SDO is ever issued from a receive callback), and is repeated in
+every cycle until the operator calls :meth:`acknowledge_fault` and then :meth:`enable`.
+The drives are configured with quick stop option 6 (ramp on 0x6085, then stay in Quick
+stop active, holding); the host never sends transition 16 (Quick stop active -> Operation
+enabled), so a quick-stopped drive cannot resume (the ``BaseNode402`` pitfall). The host
+sends its own heartbeat, which the drives consume (0x1016), so a dead host stops them too.
+
+``canopen`` pitfalls worked around: no host-side heartbeat timeout (watchdog here), error
+frames dropped by its listener (own listener here), LocalNode not applying PDOs (the
+emulator does it), SDO calls inside callbacks (none; callbacks only record and send raw
+frames), BaseNode402 quick stop re-enabling (not used; see above).
+
+For a Drake LeafSystem: :meth:`send_targets` (publish event) and :meth:`read_positions`
+(latching) never block and never raise on a tripped group.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import statistics
+import struct
+import threading
+import time
+from pathlib import Path
+from typing import Callable, Optional
+
+import can
+import canopen
+import numpy as np
+
+from .axes import AxesConfig, AxisConfig
+from .cia402 import (CW, SW, State, MODE_HOMING, MODE_PROFILE_POSITION, QS_OPTION_RAMP_AND_STAY,
+                     command_towards, decode_state)
+from .emulator import EDS_FILE
+
+__all__ = ["AxisGroup", "FaultRecord", "DriveError", "LimitError", "FaultActive"]
+
+log = logging.getLogger(__name__)
+
+RPDO = struct.Struct("<Hib")     # controlword 0x6040, target position 0x607A, modes of operation 0x6060
+TPDO = struct.Struct("<Hi")      # statusword 0x6041, position actual value 0x6064
+RPDO_MAP = [(0x6040, 0, 16), (0x607A, 0, 32), (0x6060, 0, 8)]
+TPDO_MAP = [(0x6041, 0, 16), (0x6064, 0, 32)]
+CAN_ERR_BUSOFF = 0x040           # SocketCAN error class bit (linux/can/error.h)
+ERROR_BURST = 5                  # error frames within 1 s that trip the group
+
+# fault kinds
+EMCY = "emcy"
+DRIVE_FAULT = "drive_fault"
+FOLLOWING_ERROR = "following_error"
+HEARTBEAT_LOST = "heartbeat_lost"
+PDO_LOST = "pdo_lost"
+BUS_SILENT = "bus_silent"
+BUS_ERROR = "bus_error"
+POSITION_LIMIT = "position_limit"
+NMT_STATE = "nmt_state"
+OPERATOR = "operator_quick_stop"
+INTERNAL = "internal_error"
+
+
+class DriveError(RuntimeError):
+    """A drive operation failed (time-out, refused by a drive, bad state)."""
+
+
+class LimitError(DriveError, ValueError):
+    """A commanded position lies outside an axis's software limits."""
+
+
+class FaultActive(DriveError):
+    """The group is tripped; acknowledge_fault() (operator) is needed first."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FaultRecord:
+    """One fault: ``t`` is time.monotonic() when the host saw it."""
+
+    t: float
+    kind: str
+    axis: Optional[str]
+    node_id: Optional[int]
+    detail: str
+
+    def __str__(self):
+        where = f" on {self.axis} (node {self.node_id})" if self.axis else ""
+        return f"{self.kind}{where}: {self.detail}"
+
+
+@dataclasses.dataclass
+class _Axis:
+    cfg: AxisConfig
+    node: canopen.RemoteNode
+    statusword: int = 0
+    position: int = 0               # counts, last TPDO
+    rx_time: float = 0.0
+    rx_sync: int = -1               # SYNC index the last TPDO answered
+    rx_count: int = 0
+    hb_time: Optional[float] = None
+    hb_state: Optional[int] = None
+    booted: threading.Event = dataclasses.field(default_factory=threading.Event)
+    request: Optional[int] = None   # requested target (counts), already range-limited
+    rate_limited: bool = True
+    issued: int = 0                 # target on the bus (counts)
+    issued_t: float = 0.0
+    cw: int = 0
+    mode: int = MODE_PROFILE_POSITION
+    setpoint_busy: bool = False     # bit 4 set, waiting for bit 12
+    seq_sent: int = 0               # set-points issued (for move completion)
+    seq_acked: int = 0
+    fault_bit: bool = False
+
+
+class AxisGroup:
+    """The five drives as one group. ``AxisGroup(config, channel, interface='virtual').start().enable()``."""
+
+    def __init__(self, config: AxesConfig, channel: str, interface: str = "virtual",
+                 eds: Path = EDS_FILE, bus: Optional[can.BusABC] = None,
+                 on_fault: Optional[Callable[[FaultRecord], None]] = None, **bus_kwargs):
+        self.config = config
+        self.bus_cfg = config.bus
+        self.network = canopen.Network(bus)
+        self._bus_args = dict(interface=interface, channel=channel, **bus_kwargs)
+        self._listener = _HostTap(self)
+        self.network.listeners.append(self._listener)
+        self.axes = [_Axis(a, canopen.RemoteNode(a.node_id, str(eds))) for a in config.axes]
+        self._by_id = {ax.cfg.node_id: ax for ax in self.axes}
+        self._tx_lock = threading.RLock()      # orders every RPDO frame against a trip
+        self._fault: Optional[FaultRecord] = None
+        self._fault_log: list[FaultRecord] = []
+        self._active_conditions: set[tuple[str, Optional[int]]] = set()
+        self._on_fault = [on_fault] if on_fault else []
+        self._mode = "idle"                   # idle | disabled | enabling | enabled | resetting
+        self._thread: Optional[threading.Thread] = None
+        self._running = False
+        self._started = False
+        self.sync_count = 0
+        self._last_any_rx = 0.0
+        self._error_frames: list[float] = []
+        self.produce_heartbeat = True         # bench switch: False simulates a hung host
+        self.cycle_stats = _CycleStats()
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def fault(self) -> Optional[FaultRecord]:
+        """The fault that tripped the group (None when healthy). Cleared only by acknowledge_fault()."""
+        return self._fault
+
+    @property
+    def fault_log(self) -> list[FaultRecord]:
+        """Every fault seen since start (oldest first), including those after the trip."""
+        with self._tx_lock:
+            return list(self._fault_log)
+
+    def states(self) -> dict[str, State]:
+        """CiA 402 state of each axis from its last TPDO."""
+        return {ax.cfg.name: decode_state(ax.statusword) for ax in self.axes}
+
+    def statuswords(self) -> dict[str, int]:
+        return {ax.cfg.name: ax.statusword for ax in self.axes}
+
+    @property
+    def enabled(self) -> bool:
+        return self._mode == "enabled" and self._fault is None
+
+    # ------------------------------------------------------------------ start-up
+    def start(self, timeout: float = 3.0) -> "AxisGroup":
+        """NMT reset, wait for every boot-up, configure by SDO, NMT start, begin the cycle."""
+        self.network.connect(**self._bus_args)
+        for ax in self.axes:
+            self.network.add_node(ax.node)
+            ax.node.nmt.add_heartbeat_callback(lambda st, ax=ax: self._on_heartbeat(ax, st))
+            ax.node.emcy.add_callback(lambda e, ax=ax: self._on_emcy(ax, e))
+        for ax in self.axes:
+            ax.booted.clear()
+        self.network.nmt.send_command(0x82)           # reset communication, all nodes
+        self._wait_boot(self.axes, timeout)
+        for ax in self.axes:
+            self._configure(ax)
+        self.network.nmt.send_command(0x01)           # start remote nodes, all
+        now = time.monotonic()
+        for ax in self.axes:
+            ax.rx_time = now
+        self._last_any_rx = now
+        self._running = True
+        self._mode = "disabled"
+        self._thread = threading.Thread(target=self._cycle_loop, name="can-cycle", daemon=True)
+        self._thread.start()
+        self._wait(lambda: all(ax.rx_count > 0 for ax in self.axes), timeout, "first TPDO from every drive")
+        self._started = True
+        return self
+
+    def _wait_boot(self, axes, timeout):
+        end = time.monotonic() + timeout
+        for ax in axes:
+            if not ax.booted.wait(max(0.0, end - time.monotonic())):
+                raise DriveError(f"{ax.cfg.name} (node {ax.cfg.node_id}) sent no boot-up message within {timeout} s")
+
+    def _configure(self, ax: _Axis):
+        """SDO configuration of one drive (user thread only)."""
+        a, b, sdo = ax.cfg, self.bus_cfg, ax.node.sdo
+        lo, hi = a.count_limits
+        sdo[0x1017].raw = int(round(b.heartbeat_period * 1000))
+        sdo[0x1016][1].raw = (b.host_node_id << 16) | int(round(b.host_heartbeat_timeout * 1000))
+        sdo[0x1005].raw = 0x80
+        sdo[0x1006].raw = int(round(b.sync_period * 1e6))
+        sdo[0x605A].raw = QS_OPTION_RAMP_AND_STAY
+        sdo[0x6085].raw = a.speed_counts(a.qs_deceleration)
+        sdo[0x607D][1].raw = lo
+        sdo[0x607D][2].raw = hi
+        sdo[0x6065].raw = a.speed_counts(a.following_error_window)
+        sdo[0x6066].raw = int(round(a.following_error_timeout * 1000))
+        sdo[0x6081].raw = a.speed_counts(a.max_velocity)
+        sdo[0x6083].raw = a.speed_counts(a.max_acceleration)
+        sdo[0x6084].raw = a.speed_counts(a.max_acceleration)
+        sdo[0x6060].raw = MODE_PROFILE_POSITION
+        node = ax.node
+        node.rpdo.read()
+        node.tpdo.read()
+        for maps in (node.rpdo.map, node.tpdo.map):
+            for pdo in maps.values():
+                pdo.clear()
+                pdo.enabled = False
+        r = node.rpdo[1]
+        for idx, sub, _ in RPDO_MAP:
+            r.add_variable(idx, sub)
+        r.cob_id, r.trans_type, r.enabled = 0x200 + a.node_id, 255, True   # applied on reception
+        t = node.tpdo[1]
+        for idx, sub, _ in TPDO_MAP:
+            t.add_variable(idx, sub)
+        t.cob_id, t.trans_type, t.enabled = 0x180 + a.node_id, 1, True     # on every SYNC
+        node.rpdo.save()
+        node.tpdo.save()
+        t.add_callback(lambda m, ax=ax: self._on_tpdo(ax, m.data))
+        ax.mode = MODE_PROFILE_POSITION
+        ax.booted.clear()
+
+    # ------------------------------------------------------------------ receive callbacks (no SDO here)
+    def _on_heartbeat(self, ax: _Axis, state: int):
+        now = time.monotonic()
+        ax.hb_time, ax.hb_state = now, state
+        if state == 0:
+            ax.booted.set()
+            if self._started:
+                self._trip(NMT_STATE, ax, "drive rebooted (boot-up message)")
+        elif self._started and state != 5 and self._mode != "idle":
+            self._trip(NMT_STATE, ax, f"NMT state {canopen.nmt.NMT_STATES.get(state, state)} instead of OPERATIONAL")
+
+    def _on_emcy(self, ax: _Axis, e):
+        if e.code & 0xFF00 == 0:
+            log.info("%s: EMCY error reset", ax.cfg.name)
+            return
+        self._trip(EMCY, ax, f"EMCY 0x{e.code:04X} ({e.get_desc()}), error register 0x{e.register:02X}")
+
+    def _on_tpdo(self, ax: _Axis, data: bytes):
+        if len(data) < TPDO.size:
+            self._trip(PDO_LOST, ax, f"TPDO of {len(data)} bytes, expected {TPDO.size}")
+            return
+        sw, pos = TPDO.unpack_from(data)
+        ax.statusword, ax.position = sw, pos
+        ax.rx_time, ax.rx_sync = time.monotonic(), self.sync_count
+        ax.rx_count += 1
+        if ax.setpoint_busy and sw & SW.SET_POINT_ACK:
+            ax.seq_acked = ax.seq_sent
+        fault_bit = bool(sw & SW.FAULT)
+        if fault_bit and not ax.fault_bit:
+            self._trip(DRIVE_FAULT, ax, f"statusword 0x{sw:04X} reports FAULT")
+        ax.fault_bit = fault_bit
+        if ax.mode == MODE_PROFILE_POSITION and sw & SW.FOLLOWING_ERROR:
+            self._trip(FOLLOWING_ERROR, ax, f"statusword 0x{sw:04X} following error bit")
+        lo, hi = ax.cfg.count_limits
+        margin = max(2, int(0.001 * (hi - lo)))
+        if not lo - margin <= pos <= hi + margin:
+            self._trip(POSITION_LIMIT, ax, f"position {ax.cfg.to_metres(pos):.6f} m outside "
+                                           f"[{ax.cfg.min_position}, {ax.cfg.max_position}] m")
+
+    def _on_any_frame(self, msg: can.Message):
+        now = time.monotonic()
+        if msg.is_error_frame:
+            self._error_frames = [t for t in self._error_frames if now - t < 1.0] + [now]
+            log.warning("CAN error frame 0x%X %s", msg.arbitration_id, bytes(msg.data).hex())
+            if msg.arbitration_id & CAN_ERR_BUSOFF:
+                self._trip(BUS_ERROR, None, "bus-off reported by the CAN controller")
+            elif len(self._error_frames) >= ERROR_BURST:
+                self._trip(BUS_ERROR, None, f"{len(self._error_frames)} CAN error frames within 1 s")
+            return
+        self._last_any_rx = now
+
+    # ------------------------------------------------------------------ trip / quick stop
+    def _trip(self, kind: str, ax: Optional[_Axis], detail: str):
+        key = (kind, ax.cfg.node_id if ax else None)
+        with self._tx_lock:
+            if key in self._active_conditions and self._fault is not None:
+                return
+            self._active_conditions.add(key)
+            rec = FaultRecord(time.monotonic(), kind, ax.cfg.name if ax else None,
+                              ax.cfg.node_id if ax else None, detail)
+            self._fault_log.append(rec)
+            first = self._fault is None
+            if first:
+                self._fault = rec
+                self._send_quick_stop_all()
+        if first:
+            log.error("drive fault, all axes quick-stopped: %s", rec)
+            for cb in self._on_fault:
+                try:
+                    cb(rec)
+                except Exception:
+                    log.exception("on_fault callback failed")
+        else:
+            log.warning("further fault while stopped: %s", rec)
+
+    def _send_quick_stop_all(self):
+        for ax in self.axes:
+            ax.cw = CW.QUICK_STOP_CMD
+            ax.setpoint_busy = False
+            ax.request = None
+            self._send_rpdo(ax)
+
+    def _send_rpdo(self, ax: _Axis):
+        try:
+            self.network.send_message(0x200 + ax.cfg.node_id, RPDO.pack(ax.cw, ax.issued, ax.mode))
+        except can.CanError as e:
+            log.error("RPDO to %s not sent: %s", ax.cfg.name, e)
+
+    def quick_stop(self, reason: str = "operator request"):
+        """Operator quick stop of all axes; latched like any fault."""
+        self._trip(OPERATOR, None, reason)
+
+    # ------------------------------------------------------------------ the cycle
+    def _cycle_loop(self):
+        period = self.bus_cfg.sync_period
+        hb_every = max(1, int(round(self.bus_cfg.host_heartbeat_period / period)))
+        next_t = time.monotonic()
+        k = 0
+        while self._running:
+            t0 = time.monotonic()
+            try:
+                self._cycle(t0, send_heartbeat=(k % hb_every == 0))
+            except Exception as e:   # a bug here must stop the robot, not hide
+                log.exception("CAN cycle failed")
+                self._trip(INTERNAL, None, f"cycle raised {type(e).__name__}: {e}")
+            k += 1
+            t1 = time.monotonic()
+            self.cycle_stats.add(t0 - next_t, t1 - t0)
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -period:
+                next_t = time.monotonic()     # overrun: do not burst to catch up
+
+    def _cycle(self, now: float, send_heartbeat: bool):
+        self._watchdog(now)
+        with self._tx_lock:
+            for ax in self.axes:
+                self._compose(ax, now)
+                self._send_rpdo(ax)
+            self.network.send_message(0x80, b"")
+            self.sync_count += 1
+        if send_heartbeat and self.produce_heartbeat:
+            self.network.send_message(0x700 + self.bus_cfg.host_node_id, b"\x05")
+
+    def _watchdog(self, now: float):
+        b = self.bus_cfg
+        silent_for = now - self._last_any_rx
+        if silent_for > b.missed_pdo_cycles * b.sync_period + b.sync_period:
+            self._trip(BUS_SILENT, None, f"no frame from any drive for {silent_for * 1000:.0f} ms")
+        else:
+            self._active_conditions.discard((BUS_SILENT, None))
+        for ax in self.axes:
+            nid = ax.cfg.node_id
+            missed = self.sync_count - 1 - ax.rx_sync
+            if ax.rx_count and missed >= b.missed_pdo_cycles:
+                self._trip(PDO_LOST, ax, f"no TPDO for {missed} SYNC cycles")
+            elif missed < b.missed_pdo_cycles:
+                self._active_conditions.discard((PDO_LOST, nid))
+            age = now - ax.hb_time if ax.hb_time is not None else math.inf
+            if self._started and age > b.heartbeat_timeout:
+                self._trip(HEARTBEAT_LOST, ax, f"no heartbeat for {min(age, 99.0) * 1000:.0f} ms "
+                                               f"(timeout {b.heartbeat_timeout * 1000:.0f} ms)")
+            elif age <= b.heartbeat_timeout:
+                self._active_conditions.discard((HEARTBEAT_LOST, nid))
+
+    def _compose(self, ax: _Axis, now: float):
+        """Next controlword/target for one axis (called with _tx_lock held)."""
+        if self._fault is not None:
+            ax.cw = CW.QUICK_STOP_CMD
+            return
+        state = decode_state(ax.statusword)
+        if self._mode in ("idle", "disabled"):
+            ax.cw = CW.DISABLE_VOLTAGE
+        elif self._mode == "resetting":
+            if state == State.FAULT:
+                ax.cw = CW.FAULT_RESET_CMD if not ax.cw & CW.FAULT_RESET else CW.DISABLE_VOLTAGE
+            else:
+                ax.cw = CW.DISABLE_VOLTAGE
+        elif self._mode == "enabling" or state != State.OPERATION_ENABLED:
+            if state == State.OPERATION_ENABLED:
+                ax.cw = CW.ENABLE_OPERATION_CMD
+            elif state in (State.QUICK_STOP_ACTIVE, State.FAULT, State.FAULT_REACTION_ACTIVE) \
+                    and self._mode == "enabled":
+                # left Operation enabled on its own: never re-enable from here (trip instead)
+                self._trip(DRIVE_FAULT, ax, f"drive left OPERATION ENABLED for {state.value}")
+                ax.cw = CW.QUICK_STOP_CMD
+            else:
+                ax.cw = command_towards(state, State.OPERATION_ENABLED)
+        else:
+            self._compose_set_point(ax, now)
+
+    def _compose_set_point(self, ax: _Axis, now: float):
+        base = CW.ENABLE_OPERATION_CMD
+        if ax.mode == MODE_HOMING:
+            ax.cw = base | (CW.NEW_SET_POINT if ax.setpoint_busy else 0)
+            return
+        if ax.setpoint_busy:
+            if ax.statusword & SW.SET_POINT_ACK:
+                ax.setpoint_busy = False            # drive took it: release bit 4
+                ax.cw = base | CW.CHANGE_SET_IMMEDIATELY
+            else:
+                ax.cw = base | CW.NEW_SET_POINT | CW.CHANGE_SET_IMMEDIATELY
+            return
+        if ax.statusword & SW.SET_POINT_ACK or ax.request is None or ax.request == ax.issued:
+            ax.cw = base | CW.CHANGE_SET_IMMEDIATELY
+            return
+        target = ax.request
+        if ax.rate_limited:
+            step = ax.cfg.max_velocity * ax.cfg.counts_per_metre * max(now - ax.issued_t, 0.0)
+            target = ax.issued + int(max(-step, min(step, target - ax.issued)))
+        if target == ax.issued:
+            ax.cw = base | CW.CHANGE_SET_IMMEDIATELY
+            return
+        ax.issued, ax.issued_t = target, now
+        ax.seq_sent += 1
+        ax.setpoint_busy = True
+        ax.cw = base | CW.NEW_SET_POINT | CW.CHANGE_SET_IMMEDIATELY
+
+    # ------------------------------------------------------------------ operator actions
+    def enable(self, timeout: float = 2.0) -> None:
+        """Bring every drive to OPERATION ENABLED holding its present position."""
+        self._require_started()
+        if self._fault is not None:
+            raise FaultActive(f"cannot enable: fault {self._fault} not acknowledged (call acknowledge_fault())")
+        with self._tx_lock:
+            now = time.monotonic()
+            for ax in self.axes:
+                ax.issued = ax.position
+                ax.issued_t = now
+                ax.request = None
+                ax.setpoint_busy = False
+                ax.mode = MODE_PROFILE_POSITION
+            self._mode = "enabling"
+        self._wait(lambda: all(s == State.OPERATION_ENABLED for s in self.states().values()), timeout,
+                   "OPERATION ENABLED on every drive")
+        with self._tx_lock:
+            if self._fault is None:
+                self._mode = "enabled"
+
+    def disable(self, timeout: float = 1.0) -> None:
+        """Disable voltage on every drive (SWITCH ON DISABLED)."""
+        self._require_started()
+        self._mode = "disabled"
+        if self._fault is None:
+            self._wait(lambda: all(s == State.SWITCH_ON_DISABLED for s in self.states().values()), timeout,
+                       "SWITCH ON DISABLED on every drive")
+
+    def acknowledge_fault(self, timeout: float = 2.0) -> None:
+        """Operator acknowledgement: check the cause is gone, reset drive faults, leave drives disabled.
+
+        Raises FaultActive (and stays tripped) if a drive is still silent or faulty.
+        Motion needs a further, explicit enable().
+        """
+        self._require_started()
+        now = time.monotonic()
+        b = self.bus_cfg
+        for ax in self.axes:
+            if ax.hb_time is None or now - ax.hb_time > b.heartbeat_timeout:
+                raise FaultActive(f"cannot acknowledge: {ax.cfg.name} (node {ax.cfg.node_id}) has no heartbeat")
+        rebooted = [ax for ax in self.axes if ax.hb_state != 5]
+        for ax in rebooted:   # a drive that rebooted lost its configuration: configure it again
+            self._configure(ax)
+            ax.node.nmt.send_command(0x01)
+        if rebooted:
+            self._wait(lambda: all(ax.hb_state == 5 for ax in rebooted), timeout, "rebooted drives OPERATIONAL")
+        with self._tx_lock:
+            self._fault = None
+            self._active_conditions.clear()
+            self._error_frames.clear()
+            self._mode = "resetting"
+            for ax in self.axes:
+                ax.cw = CW.DISABLE_VOLTAGE
+        sync0 = self.sync_count
+        try:
+            self._wait(lambda: self.sync_count > sync0 + 2 and all(
+                s == State.SWITCH_ON_DISABLED for s in self.states().values()), timeout,
+                "SWITCH ON DISABLED on every drive after fault reset")
+        finally:
+            with self._tx_lock:
+                if self._mode == "resetting":
+                    self._mode = "disabled"
+        if self._fault is not None:
+            raise FaultActive(f"fault again while acknowledging: {self._fault}")
+
+    # ------------------------------------------------------------------ commands
+    def send_targets(self, cable_displacement, insertion: float) -> bool:
+        """Stream new targets (m): clipped to the software limits, rate-limited to max_velocity.
+
+        Non-blocking; returns False (and sends nothing new) while the group is tripped or
+        not enabled. Non-finite values or a wrong shape raise ValueError.
+        """
+        c = np.asarray(cable_displacement, dtype=float).reshape(-1)
+        if c.shape != (4,):
+            raise ValueError(f"send_targets: cable_displacement must have 4 entries (m), got shape {c.shape}")
+        vals = list(c) + [float(insertion)]
+        for ax, v in zip(self.axes, vals):
+            if not math.isfinite(v):
+                raise ValueError(f"send_targets: {ax.cfg.name} target {v!r} is not finite")
+        if not self.enabled:
+            return False
+        with self._tx_lock:
+            for ax, v in zip(self.axes, vals):
+                v = min(max(v, ax.cfg.min_position), ax.cfg.max_position)
+                ax.request, ax.rate_limited = ax.cfg.to_counts(v), True
+        return True
+
+    def move_to(self, cable_displacement, insertion: float, wait: bool = True, timeout: float = 10.0) -> None:
+        """Point-to-point move of all axes in profile position mode (profile limits of the axis file).
+
+        Out-of-limit targets raise LimitError before anything is sent.
+        """
+        c = np.asarray(cable_displacement, dtype=float).reshape(-1)
+        if c.shape != (4,):
+            raise ValueError(f"move_to: cable_displacement must have 4 entries (m), got shape {c.shape}")
+        vals = list(c) + [float(insertion)]
+        for ax, v in zip(self.axes, vals):
+            a = ax.cfg
+            if not (math.isfinite(v) and a.min_position <= v <= a.max_position):
+                raise LimitError(f"move_to: {a.name} target {v!r} m outside software limits "
+                                 f"[{a.min_position}, {a.max_position}] m")
+        self._require_enabled()
+        with self._tx_lock:
+            for ax, v in zip(self.axes, vals):
+                ax.request, ax.rate_limited = ax.cfg.to_counts(v), False
+            goal = [ax.request for ax in self.axes]
+        if wait:
+            self.wait_until_reached(goal, timeout)
+
+    def wait_until_reached(self, goal_counts, timeout: float) -> None:
+        def done():
+            if self._fault is not None:
+                raise FaultActive(f"move aborted: {self._fault}")
+            return all(ax.issued == g and not ax.setpoint_busy and not ax.statusword & SW.SET_POINT_ACK
+                       and ax.statusword & SW.TARGET_REACHED and ax.position == g
+                       for ax, g in zip(self.axes, goal_counts))
+        self._wait(done, timeout, "target reached on every axis")
+
+    def home(self, method: int = 37, timeout: float = 5.0) -> None:
+        """Homing mode (0x6098 = method, default 37: home on the present position), then back to pp."""
+        self._require_enabled()
+        for ax in self.axes:
+            ax.node.sdo[0x6098].raw = method
+        with self._tx_lock:
+            for ax in self.axes:
+                ax.mode, ax.setpoint_busy, ax.request = MODE_HOMING, False, None
+        self._wait_syncs(2)
+        with self._tx_lock:
+            for ax in self.axes:
+                ax.setpoint_busy = True              # bit 4 = homing operation start
+        try:
+            def done():
+                if self._fault is not None:
+                    raise FaultActive(f"homing aborted: {self._fault}")
+                bad = [ax.cfg.name for ax in self.axes if ax.statusword & SW.HOMING_ERROR]
+                if bad:
+                    raise DriveError(f"homing error (method {method}) on {', '.join(bad)}")
+                return all(ax.statusword & SW.HOMING_ATTAINED and ax.statusword & SW.TARGET_REACHED
+                           for ax in self.axes)
+            self._wait(done, timeout, "homing attained on every axis")
+        finally:
+            with self._tx_lock:
+                for ax in self.axes:
+                    ax.setpoint_busy = False
+                    ax.mode = MODE_PROFILE_POSITION
+            self._wait_syncs(2)
+        with self._tx_lock:
+            now = time.monotonic()
+            for ax in self.axes:
+                ax.issued, ax.issued_t, ax.request = ax.position, now, None
+
+    # ------------------------------------------------------------------ measurements
+    def read_positions(self) -> tuple[np.ndarray, float, float]:
+        """(cable displacements (4,) m, insertion m, time.monotonic() of the oldest sample)."""
+        counts = [ax.position for ax in self.axes]
+        cable, ins = self.config.counts_to_si(counts)
+        return cable, ins, min(ax.rx_time for ax in self.axes)
+
+    def pdo_stats(self) -> dict:
+        """SYNCs sent and TPDOs received per axis (lost = syncs - received, minus the one in flight)."""
+        return {"syncs": self.sync_count, "received": {ax.cfg.name: ax.rx_count for ax in self.axes}}
+
+    # ------------------------------------------------------------------ helpers
+    def _require_started(self):
+        if not self._started:
+            raise DriveError("AxisGroup not started (call start())")
+
+    def _require_enabled(self):
+        self._require_started()
+        if self._fault is not None:
+            raise FaultActive(f"group is stopped by fault {self._fault}; acknowledge_fault() then enable()")
+        if self._mode != "enabled":
+            raise DriveError("drives not enabled (call enable())")
+
+    def _wait(self, cond, timeout: float, what: str):
+        end = time.monotonic() + timeout
+        while not cond():
+            if time.monotonic() > end:
+                raise DriveError(f"timed out after {timeout} s waiting for {what}; states {self._state_text()}"
+                                 + (f"; fault {self._fault}" if self._fault else ""))
+            time.sleep(0.002)
+
+    def _wait_syncs(self, n: int):
+        s0 = self.sync_count
+        self._wait(lambda: self.sync_count >= s0 + n, 1.0 + n * self.bus_cfg.sync_period, f"{n} SYNC cycles")
+
+    def _state_text(self) -> str:
+        out = []
+        for ax in self.axes:
+            try:
+                out.append(f"{ax.cfg.name}={decode_state(ax.statusword).value}")
+            except ValueError:
+                out.append(f"{ax.cfg.name}=0x{ax.statusword:04X}")
+        return ", ".join(out)
+
+    def close(self) -> None:
+        """Quick-stop (if enabled), stop the cycle, NMT pre-operational, disconnect."""
+        if self._running:
+            if self._mode in ("enabled", "enabling") and self._fault is None:
+                self._trip(OPERATOR, None, "host closing")
+            time.sleep(2 * self.bus_cfg.sync_period)
+            self._running = False
+            if self._thread is not None:
+                self._thread.join(1.0)
+            try:
+                self.network.nmt.send_command(0x80)
+            except Exception:
+                pass
+        self._started = False
+        self.network.disconnect()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class _HostTap(can.Listener):
+    """Sees every frame, error frames included (canopen's own listener drops those)."""
+
+    def __init__(self, group: AxisGroup):
+        self.group = group
+
+    def on_message_received(self, msg):
+        self.group._on_any_frame(msg)
+
+    def stop(self):
+        pass
+
+
+class _CycleStats:
+    """Wake-up lateness and busy time of the cycle thread (s), last 100 000 cycles."""
+
+    def __init__(self, keep: int = 100_000):
+        self.keep = keep
+        self.late: list[float] = []
+        self.busy: list[float] = []
+
+    def add(self, late: float, busy: float):
+        if len(self.late) >= self.keep:
+            del self.late[: self.keep // 10], self.busy[: self.keep // 10]
+        self.late.append(late)
+        self.busy.append(busy)
+
+    def summary(self) -> dict:
+        def q(xs, p):
+            xs = sorted(xs)
+            return xs[min(len(xs) - 1, int(p * len(xs)))] if xs else float("nan")
+        return {"n": len(self.late), "late_median": q(self.late, 0.5), "late_p95": q(self.late, 0.95),
+                "late_max": max(self.late, default=float("nan")),
+                "busy_median": q(self.busy, 0.5), "busy_p95": q(self.busy, 0.95)}
