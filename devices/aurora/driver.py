@@ -102,7 +102,7 @@ class AuroraDriver:
     def __init__(self, port, *, baudrate: int = 115200, binary: bool = False, reply_option: int = 0x0801,
                  poll_period_s: float = 0.005, reply_timeout_s: float = 0.5, break_timeout_s: float = 0.3,
                  max_consecutive_failures: int = 5, max_recoveries: int = 3, comm_settle_s: float = 0.02,
-                 history: int = 256):
+                 history: int = 256, bring_up_attempts: int = 3):
         if baudrate not in P.BAUD_TO_CODE:
             raise ValueError(f"baudrate {baudrate} has no NDI COMM code; use one of {sorted(P.BAUD_TO_CODE)}")
         if not reply_option & P.REPLY_TRANSFORMS:
@@ -117,6 +117,7 @@ class AuroraDriver:
         self.max_consecutive_failures = max_consecutive_failures
         self.max_recoveries = max_recoveries
         self.comm_settle_s = comm_settle_s
+        self.bring_up_attempts = bring_up_attempts
         self.ser = None
         self._owns_port = False
         self._io = threading.RLock()
@@ -155,7 +156,16 @@ class AuroraDriver:
             self.ser = self._port_spec
             self.ser.baudrate = 9600
         try:
-            self.bring_up()
+            for attempt in range(self.bring_up_attempts):
+                try:
+                    self.bring_up()
+                    break
+                except (AuroraTimeout, P.AuroraProtocolError, P.AuroraDeviceError) as e:
+                    # a reply lost to line noise: start again from the reset
+                    self.last_error = f"bring-up attempt {attempt + 1}: {e}"
+                    log.warning("aurora: %s", self.last_error)
+            else:
+                raise AuroraBringUpError(f"bring-up failed {self.bring_up_attempts} times; last: {self.last_error}")
         except BaseException:
             self.close()
             raise
@@ -288,27 +298,67 @@ class AuroraDriver:
             how = self._reset()
             log.info("aurora reset by %s", how)
             time.sleep(0.01)
-            self.command("INIT")
+            c = self._retrying
+            c("INIT")
             if self.baudrate != 9600:
-                self.command("COMM", "%X0000" % P.BAUD_TO_CODE[self.baudrate])
-                time.sleep(self.comm_settle_s)
-                self.ser.baudrate = self.baudrate
-            self.version = self.command("VER", "4").decode("ascii", "replace")
-            for h, _ in P.decode_phsr(self.command("PHSR", "01")):
-                self.command("PHF", "%02X" % h)
+                self._comm(self.baudrate)
+            self.version = c("VER", "4").decode("ascii", "replace")
+            for h, _ in P.decode_phsr(c("PHSR", "01")):
+                c("PHF", "%02X" % h)
             for _ in range(8):
-                pending = P.decode_phsr(self.command("PHSR", "02"))
+                pending = P.decode_phsr(c("PHSR", "02"))
                 if not pending:
                     break
                 for h, _ in pending:
-                    self.command("PINIT", "%02X" % h)
-            for h, _ in P.decode_phsr(self.command("PHSR", "03")):
-                self.command("PENA", "%02XD" % h)
-            self.handles = sorted(h for h, _ in P.decode_phsr(self.command("PHSR", "04")))
+                    c("PINIT", "%02X" % h)
+            for h, _ in P.decode_phsr(c("PHSR", "03")):
+                c("PENA", "%02XD" % h)
+            self.handles = sorted(h for h, _ in P.decode_phsr(c("PHSR", "04")))
             if not self.handles:
                 raise AuroraBringUpError("no tool could be enabled (PHSR:04 lists none)")
-            self.command("TSTART")
+            c("TSTART")
             self.state = "tracking"
+
+    # device errors that mean "your command arrived damaged": safe to resend
+    _GARBLED = (P.ERR_INVALID_COMMAND, P.ERR_TOO_LONG, P.ERR_TOO_SHORT, P.ERR_BAD_CRC)
+
+    def _retrying(self, name: str, params: str = "", tries: int = 4):
+        """``command`` for idempotent setup commands, resent when the line damaged it or its reply."""
+        for k in range(tries):
+            try:
+                return self.command(name, params)
+            except (AuroraTimeout, P.AuroraProtocolError) as e:
+                err = e
+            except P.AuroraDeviceError as e:
+                if e.code not in self._GARBLED:
+                    raise
+                err = e
+            log.info("aurora: %s:%s retry %d (%s)", name, params, k + 1, err)
+        raise err
+
+    def _comm(self, baud: int):
+        """COMM to ``baud`` on both ends. If the OKAY is lost, find out which rate the device is at."""
+        old = self.ser.baudrate
+        for _ in range(4):
+            try:
+                self.command("COMM", "%X0000" % P.BAUD_TO_CODE[baud])
+                time.sleep(self.comm_settle_s)
+                self.ser.baudrate = baud
+                return
+            except (AuroraTimeout, P.AuroraProtocolError, P.AuroraDeviceError) as e:
+                log.info("aurora: COMM reply lost (%s); probing", e)
+            for rate in (baud, old):
+                self.ser.baudrate = rate
+                try:
+                    self.ser.write(b"\r")
+                    time.sleep(0.005)
+                    self._retrying("VER", "4", tries=2)
+                    if rate == baud:
+                        return
+                    break
+                except (AuroraTimeout, P.AuroraProtocolError, P.AuroraDeviceError):
+                    continue
+        raise AuroraBringUpError(f"could not change the baud rate to {baud}")
 
     # ------------------------------------------------------------ streaming
     def poll(self) -> list[Pose]:

@@ -1,0 +1,156 @@
+"""The driver against the emulator over a real pseudo-terminal, including injected faults."""
+import time
+
+import numpy as np
+import pytest
+
+from devices.aurora import protocol as P
+from devices.aurora.driver import AuroraBringUpError, AuroraDriver
+
+FAST = dict(reply_timeout_s=0.15, break_timeout_s=0.1, max_consecutive_failures=3)
+
+
+def wait_until(cond, timeout=3.0):
+    t = time.monotonic() + timeout
+    while time.monotonic() < t:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def commands_seen(emu):
+    return [line.split(b":")[0].split(b" ")[0] for _, line in emu.log]
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_bring_up_stream_and_close(aurora_pty, binary):
+    moving = lambda t: [((0.01 + 0.001 * t, 0.02, -0.15), (1.0, 0.0, 0.0, 0.0), "ok"),
+                        ((0.0, 0.0, -0.1), (0.0, 0.0, 0.0, 1.0), "ok")]
+    emu, srv = aurora_pty(tools=2, pose_source=moving)
+    with AuroraDriver(srv.port, binary=binary, **FAST) as d:
+        assert d.handles == [0x0A, 0x0B]
+        assert emu.baud == 115200 and srv.host_baud() == 115200  # COMM on both ends
+        assert "Freeze Tag" in d.version
+        p0 = d.wait_for_pose(1.0)
+        p1 = d.wait_for_pose(1.0, after_frame=p0.frame_number + 3)
+        assert p1 is not None and p1.frame_number > p0.frame_number
+        # metres, from the emulator's pose source evaluated at the frame's time
+        t1 = p1.frame_number / emu.rate_hz
+        assert p1.position_m == pytest.approx([0.01 + 0.001 * t1, 0.02, -0.15], abs=2e-5)
+        assert p1.usable and p1.rms_error_m == pytest.approx(emu.rms_error_mm / 1000, rel=1e-3)
+        q = d.latest(0x0B).quaternion
+        assert q == pytest.approx((0, 0, 0, 1))
+        assert p1.host_time_s <= time.monotonic()
+    seen = commands_seen(emu)
+    for cmd in (b"RESET", b"INIT", b"COMM", b"PHSR", b"PINIT", b"PENA", b"TSTART", b"TSTOP"):
+        assert cmd in seen
+    assert (b"BX" if binary else b"TX") in seen
+    assert emu.mode == "setup" and emu.baud == 9600  # tracking stopped, rate restored
+
+
+def test_reply_corruption_is_detected_and_stream_resyncs(aurora_pty):
+    emu, srv = aurora_pty(tools=1)
+    with AuroraDriver(srv.port, **dict(FAST, max_consecutive_failures=20)) as d:
+        d.wait_for_pose(1.0)
+        emu.faults.crc_error_next, emu.faults.garbage_next, emu.faults.drop_byte_next = 3, 3, 2
+        assert wait_until(lambda: emu.faults.crc_error_next == emu.faults.garbage_next
+                          == emu.faults.drop_byte_next == 0)
+        f = d.latest().frame_number
+        assert d.wait_for_pose(1.0, after_frame=f + 2) is not None  # still streaming
+        assert d.stats["crc_errors"] >= 3
+        assert d.stats["discarded_bytes"] > 0
+        assert d.stats["recoveries"] == 0 and d.state == "tracking"
+
+
+def test_random_faults_keep_streaming(aurora_pty):
+    emu, srv = aurora_pty(tools=1, seed=3)
+    emu.faults.crc_error_rate = emu.faults.garbage_rate = emu.faults.drop_byte_rate = 0.05
+    with AuroraDriver(srv.port, **FAST) as d:  # noisy line from the start, bring-up included
+        f = d.wait_for_pose(1.0).frame_number
+        assert d.wait_for_pose(2.0, after_frame=f + 10) is not None
+        assert d.stats["crc_errors"] + d.stats["protocol_errors"] + d.stats["timeouts"] > 0
+
+
+def test_missing_unplugged_and_out_of_volume_tools_are_reported(aurora_pty):
+    emu, srv = aurora_pty(tools=2)
+    with AuroraDriver(srv.port, **FAST) as d:
+        d.wait_for_pose(1.0)
+        emu.faults.tool_status = {0: "missing", 1: "out_of_volume"}
+        assert wait_until(lambda: d.latest(0x0A).status == P.MISSING)
+        assert wait_until(lambda: d.latest(0x0B).out_of_volume)
+        a, b = d.latest(0x0A), d.latest(0x0B)
+        assert not a.usable and a.position_m is None
+        assert not b.usable and b.position_m is not None  # 0x0800: reported but flagged
+        emu.faults.tool_status = {0: "unplugged", 1: "partially_out_of_volume"}
+        assert wait_until(lambda: d.latest(0x0A).status == P.UNOCCUPIED)
+        assert wait_until(lambda: d.latest(0x0B).partially_out_of_volume)
+        assert d.latest(0x0B).usable
+        emu.faults.tool_status = {}
+        assert wait_until(lambda: d.latest(0x0A).usable and d.latest(0x0B).usable)
+
+
+def test_slow_replies_time_out_then_recover(aurora_pty):
+    emu, srv = aurora_pty(tools=1)
+    with AuroraDriver(srv.port, **dict(FAST, max_consecutive_failures=50)) as d:
+        d.wait_for_pose(1.0)
+        emu.faults.reply_delay_s = 0.3  # slower than the 0.15 s time-out
+        assert wait_until(lambda: d.stats["timeouts"] >= 2)
+        emu.faults.reply_delay_s = 0.0
+        f = d.latest().frame_number
+        assert d.wait_for_pose(2.0, after_frame=f + 2) is not None
+        assert d.state == "tracking"
+
+
+def test_device_reset_mid_stream_is_recovered(aurora_pty):
+    emu, srv = aurora_pty(tools=2)
+    emu.faults.reset_after_s = 0.3
+    with AuroraDriver(srv.port, **FAST) as d:
+        assert wait_until(lambda: emu.resets >= 2)  # the driver's own reset, then the fault
+        assert wait_until(lambda: d.stats["recoveries"] >= 1 and d.state == "tracking", 5.0)
+        f = d.latest().frame_number
+        assert d.wait_for_pose(2.0, after_frame=f) is not None
+        assert emu.mode == "tracking" and emu.baud == 115200
+        assert d.handles == [0x0A, 0x0B]
+
+
+def test_dead_device_fails_safe_without_hanging(aurora_pty):
+    emu, srv = aurora_pty(tools=1)
+    d = AuroraDriver(srv.port, max_recoveries=1, **FAST).open()
+    d.wait_for_pose(1.0)
+    emu.faults.mute = True
+    assert wait_until(lambda: d.state == "failed", 10.0)
+    assert "no valid reply" in d.last_error or "recovery failed" in d.last_error
+    n = len(d.history)
+    time.sleep(0.1)
+    assert len(d.history) == n  # no new poses from a dead device
+    t = time.monotonic()
+    d.close()
+    assert d.state == "closed" and time.monotonic() - t < 3.0
+
+
+def test_no_device_raises_bring_up_error(aurora_pty):
+    emu, srv = aurora_pty(tools=1)
+    emu.faults.mute = True
+    with pytest.raises(AuroraBringUpError):
+        AuroraDriver(srv.port, **FAST).open()
+
+
+def test_exception_inside_with_block_stops_tracking(aurora_pty):
+    emu, srv = aurora_pty(tools=1)
+    with pytest.raises(ZeroDivisionError):
+        with AuroraDriver(srv.port, **FAST) as d:
+            d.wait_for_pose(1.0)
+            1 / 0
+    assert emu.mode == "setup" and emu.baud == 9600
+
+
+def test_device_left_at_high_baud_is_found(aurora_pty):
+    emu, srv = aurora_pty(tools=1)
+    emu.receive(P.encode_command("INIT"))
+    emu.receive(P.encode_command("COMM", "60000"))  # a previous session left it at 921600
+    emu.pop_due(time.monotonic() + 1)
+    assert emu.baud == 921600
+    with AuroraDriver(srv.port, **FAST) as d:
+        assert d.wait_for_pose(1.0) is not None
+    assert np.isclose(emu.baud, 9600)
