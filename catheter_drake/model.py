@@ -38,8 +38,9 @@ from .cables import Cables
 from .catheter import CatheterSpec, Sections, load_catheter
 from .constraint_space import ConstraintSpace
 from .contacts import ContactSampler, Contacts
+from .lcp import solve_lcp
 
-__all__ = ["BeamState", "Inputs", "StepResult", "FEModel", "ModelError"]
+__all__ = ["BeamState", "Inputs", "StepResult", "FEModel", "CatheterSim", "ModelError"]
 
 
 class ModelError(ValueError):
@@ -251,6 +252,9 @@ class FEModel:
             D = np.atleast_2d(np.asarray(D, float))
             finite("prescribed_tip[0]", D, (D.shape[0], 3))
             finite("prescribed_tip[1]", v, (D.shape[0],))
+            if D.shape[0] > 3 or np.linalg.matrix_rank(D) < D.shape[0]:
+                raise ModelError(f"Inputs.prescribed_tip = {D.tolist()}: its rows are linearly dependent "
+                                 "(singular bilateral constraint)")
 
     def _external(self, state: BeamState, inputs: Inputs) -> np.ndarray:
         f = self.f_gravity.copy()
@@ -339,7 +343,7 @@ class FEModel:
         s.insertion = ins
         return s
 
-    def _forces(self, lin: _Linearisation, inputs: Inputs):
+    def _forces(self, lin: _Linearisation, inputs: Inputs, lam0: np.ndarray | None = None):
         """Solve for [lam_a, lam_c, lam_b]; returns lam, complementarity (abs, rel), status."""
         n_a, n_c, n_b = lin.n_a, lin.n_c, lin.n_b
         e = lin.n_e
@@ -365,22 +369,22 @@ class FEModel:
         status = "ok"
         if len(B):
             WBB = W[np.ix_(B, B)]
-            S = np.linalg.solve(WBB, np.column_stack([W[np.ix_(B, U)], q[B]]))
+            try:
+                S = np.linalg.solve(WBB, np.column_stack([W[np.ix_(B, U)], q[B]]))
+            except np.linalg.LinAlgError as e:
+                raise ModelError("Inputs.prescribed_tip: its rows are linearly dependent "
+                                 "(singular bilateral constraint)") from e
             Wu = W[np.ix_(U, U)] - W[np.ix_(U, B)] @ S[:, :-1]
             qu = q[U] - W[np.ix_(U, B)] @ S[:, -1]
         else:
             Wu, qu = W[np.ix_(U, U)], q[U]
         comp = comp_rel = 0.0
         if len(U):
-            from .lcp import solve_lcp
-            res = solve_lcp(0.5 * (Wu + Wu.T), qu)
+            res = solve_lcp(0.5 * (Wu + Wu.T), qu, lam0=lam0[U] if lam0 is not None else None)
             lam[U] = res.lam
-            if res.status != "solved":
-                status = f"lcp: {res.status}"
-            w = Wu @ lam[U] + qu
-            comp = float(np.max(np.abs(lam[U] * w)))
-            scale = float(np.max(np.abs(lam[U]))) * max(float(np.max(np.abs(w))), float(np.max(np.abs(qu))), 1e-300)
-            comp_rel = comp / scale if scale > 0 else 0.0
+            if not res.status.startswith("solved"):
+                status = f"lcp {res.status}"
+            comp, comp_rel = res.residual.comp_abs, res.residual.comp_rel
         if len(B):
             lam[B] = -(S[:, -1] + S[:, :-1] @ lam[U])
         return lam, comp, comp_rel, status
@@ -502,3 +506,73 @@ def _frame_along(axis: np.ndarray) -> np.ndarray:
     y /= np.linalg.norm(y)
     z = np.cross(x, y)
     return np.column_stack([x, y, z])
+
+
+class CatheterSim:
+    """A stateful convenience wrapper: one model, its current state and inputs.
+
+    ``step`` and ``solve`` commit the new state only when the call succeeds (``solve``:
+    only when it converged), so a failure leaves the simulation where it was::
+
+        sim = CatheterSim(FEModel.from_files("models/catheters/paper_catheter.yaml",
+                                             "models/environments/paper_rigid_tube.yaml"))
+        sim.set_insertion(0.03)
+        sim.set_cable_tensions([0, 0, 0, 1.0])
+        result = sim.solve()
+        sim.tip, sim.contact_forces(), sim.W
+    """
+
+    def __init__(self, model: FEModel, state: BeamState | None = None):
+        self.model = model
+        self.state = state.copy() if state is not None else model.rest_state(0.0)
+        self.inputs = Inputs(insertion=self.state.insertion)
+        self.last: StepResult | None = None
+
+    def set_insertion(self, insertion_m: float) -> None:
+        self.inputs = replace(self.inputs, insertion=float(insertion_m))
+
+    def set_cable_tensions(self, tensions_n) -> None:
+        self.inputs = replace(self.inputs, cable_tensions=np.asarray(tensions_n, float), cable_displacements=None)
+
+    def set_cable_displacements(self, displacements_m) -> None:
+        self.inputs = replace(self.inputs, cable_displacements=np.asarray(displacements_m, float),
+                              cable_tensions=None)
+
+    def set_tip_load(self, force_n=None, moment_nm=None) -> None:
+        self.inputs = replace(self.inputs, tip_force=force_n, tip_moment=moment_nm)
+
+    def step(self) -> StepResult:
+        r = self.model.step(self.state, self.inputs)
+        self.state, self.last = r.state, r
+        return r
+
+    def solve(self, **kw) -> StepResult:
+        r = self.model.solve(self.state, self.inputs, **kw)
+        if r.converged:
+            self.state = r.state
+        self.last = r
+        return r
+
+    @property
+    def nodes(self) -> np.ndarray:
+        """Node positions (N, 3), m, world frame."""
+        return self.state.p
+
+    @property
+    def frames(self) -> np.ndarray:
+        return self.state.R
+
+    @property
+    def tip(self) -> np.ndarray:
+        return self.model.tip_position(self.state)
+
+    @property
+    def W(self) -> np.ndarray:
+        return self.model.constraint_space(self.state, self.inputs).W
+
+    def contact_forces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(points (c,3) m, normals (c,3), magnitudes (c,) N) of the last step's contacts."""
+        if self.last is None:
+            return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
+        c = self.last.contacts
+        return c.point, c.normal, self.last.lam_c
