@@ -1,0 +1,401 @@
+"""The catheter's environment: a tube around a centreline and primitive obstacles, with
+vectorised contact queries for collision detection at every real-time step.
+
+Units SI (m, N), world frame. The catheter surface is represented by spheres (a point on the
+catheter axis plus the catheter's outer radius); :meth:`Environment.query` returns, for the
+points within a margin of the environment, the signed gap (positive = separated), the unit
+contact normal (direction of the force the environment applies on the catheter, equal to the
+gradient ∂gap/∂x), the environment surface point and the wall stiffness.
+
+Tube (the catheter is inside it): ``gap = (r(s) − ρ − radius) / |∇g|`` with ρ the distance
+to the centreline, s the arc length of the nearest centreline point and r(s) the inner
+radius; g = r(s) − ρ − radius. For a constant radius |∇g| = 1 and ``normal = −(x − c)/ρ``
+exactly. For a varying radius profile ∇g = r'(s) t / (1 − (x − c)·t'(s)) − (x − c)/ρ
+(slope term through ds/dx); the gap is scaled by 1/|∇g| so that the normal is a unit
+vector and the gap is, to first order, the distance to the wall along it: ``normal`` then
+equals ∂gap/∂x exactly on the contact surface (gap = 0) and the linearised constraint
+gap + normal·dx ≥ 0 is the same as g + ∇g·dx ≥ 0.
+
+A soft wall or obstacle is a Winkler foundation of modulus k (N/m²): contact force per unit
+catheter length per unit penetration; rigid ones report ``stiffness = inf``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from .centreline import Centreline, CentrelineSpec, _check_direction, _check_vec3
+from .yamlio import ConfigError, Where, check, load_dataclass
+
+__all__ = ["TubeSpec", "ObstacleSpec", "EnvironmentSpec", "Environment", "Tube", "ContactQuery",
+           "load_environment", "SOURCE_TUBE"]
+
+SOURCE_TUBE = 0
+"""``ContactQuery.source`` of tube contacts; obstacle i has source 1 + i."""
+
+
+# ----------------------------------------------------------------------------- specs
+def _check_stiffness(value, where: Where) -> None:
+    if value is not None:
+        check(value > 0, where, value, "must be > 0 (N/m², Winkler modulus) or null for rigid")
+
+
+@dataclasses.dataclass
+class TubeSpec:
+    """A tube around ``centreline``; exactly one of ``inner_radius`` (m) and
+    ``radius_profile`` ([[s, r], ...], m, piecewise linear in s, s strictly increasing,
+    constant beyond its ends). ``wall``: rigid, or soft with ``wall_stiffness`` (N/m²)."""
+
+    centreline: CentrelineSpec
+    inner_radius: float | None = None
+    radius_profile: list[list[float]] | None = None
+    wall: Literal["rigid", "soft"] = "rigid"
+    wall_stiffness: float | None = None
+    open_ends: bool = True
+
+    def validate(self, where: Where) -> None:
+        check((self.inner_radius is None) != (self.radius_profile is None), where.child("inner_radius"),
+              self.inner_radius, "give exactly one of 'inner_radius' and 'radius_profile'")
+        if self.inner_radius is not None:
+            check(self.inner_radius > 0, where.child("inner_radius"), self.inner_radius, "must be > 0 (m)")
+            r_max = self.inner_radius
+        else:
+            prof = self.radius_profile
+            wp = where.child("radius_profile")
+            check(len(prof) >= 1, wp, prof, "must have at least one [s, r] entry")
+            for i, row in enumerate(prof):
+                check(len(row) == 2, wp.child(i), row, "each entry must be [s (m), r (m)]")
+                check(row[0] >= 0, wp.child(i).child(0), row[0], "s must be >= 0 (m)")
+                check(row[1] > 0, wp.child(i).child(1), row[1], "r must be > 0 (m)")
+                if i:
+                    check(row[0] > prof[i - 1][0], wp.child(i).child(0), row[0],
+                          "s must be strictly increasing")
+            r_max = max(r for _, r in prof)
+        if self.wall == "soft":
+            check(self.wall_stiffness is not None, where.child("wall_stiffness"), None,
+                  "a soft wall needs a wall_stiffness (N/m², Winkler modulus)")
+            _check_stiffness(self.wall_stiffness, where.child("wall_stiffness"))
+        else:
+            check(self.wall_stiffness is None, where.child("wall_stiffness"), self.wall_stiffness,
+                  "only a soft wall has a stiffness (set wall: soft)")
+        try:
+            cl = Centreline.from_spec(self.centreline)
+        except ValueError as e:
+            raise where.child("centreline").fail(None, str(e)) from e
+        check(r_max < cl.min_radius_of_curvature, where.child("inner_radius" if self.inner_radius
+                                                              is not None else "radius_profile"),
+              r_max, f"tube radius must be below the centreline's smallest radius of curvature "
+                     f"({cl.min_radius_of_curvature:.6g} m) so the nearest centreline point is unique")
+
+
+_OBSTACLE_FIELDS = {"sphere": ("center", "radius"), "capsule": ("a", "b", "radius"),
+                    "plane": ("point", "normal")}
+
+
+@dataclasses.dataclass
+class ObstacleSpec:
+    """A rigid (``stiffness: null``) or soft (Winkler modulus, N/m²) obstacle.
+
+    sphere: ``center`` (3, m), ``radius`` (m). capsule/rod: axis ``a``, ``b`` (3, m, distinct),
+    ``radius`` (m). plane: ``point`` (3, m), ``normal`` (3, non-zero, normalised): the catheter
+    stays on the side the normal points to.
+    """
+
+    kind: Literal["sphere", "capsule", "plane"]
+    center: list[float] | None = None
+    radius: float | None = None
+    a: list[float] | None = None
+    b: list[float] | None = None
+    point: list[float] | None = None
+    normal: list[float] | None = None
+    stiffness: float | None = None
+
+    def validate(self, where: Where) -> None:
+        need = _OBSTACLE_FIELDS[self.kind]
+        for f in ("center", "radius", "a", "b", "point", "normal"):
+            v = getattr(self, f)
+            if f in need:
+                check(v is not None, where.child(f), None, f"required for a {self.kind}")
+            else:
+                check(v is None, where.child(f), v, f"not a field of a {self.kind} (it has {', '.join(need)})")
+        for f in ("center", "a", "b", "point"):
+            if getattr(self, f) is not None:
+                _check_vec3(getattr(self, f), where.child(f), f)
+        if self.radius is not None:
+            check(self.radius > 0, where.child("radius"), self.radius, "must be > 0 (m)")
+        if self.normal is not None:
+            _check_direction(self.normal, where.child("normal"), "normal")
+        if self.kind == "capsule":
+            check(np.linalg.norm(np.subtract(self.b, self.a)) > 1e-9, where.child("b"), self.b,
+                  "capsule axis end points a and b must differ")
+        _check_stiffness(self.stiffness, where.child("stiffness"))
+
+
+@dataclasses.dataclass
+class EnvironmentSpec:
+    """An environment file: an optional tube and a list of obstacles."""
+
+    name: str
+    description: str = ""
+    tube: TubeSpec | None = None
+    obstacles: list[ObstacleSpec] = dataclasses.field(default_factory=list)
+
+    def validate(self, where: Where) -> None:
+        check(self.name.strip() != "", where.child("name"), self.name, "must not be empty")
+
+
+# ----------------------------------------------------------------------------- results
+@dataclasses.dataclass
+class ContactQuery:
+    """Contact candidates: arrays over the k query points whose gap < margin.
+
+    ``index`` (k,) query point; ``gap`` (k,) m, positive = separated; ``normal`` (k, 3) unit,
+    direction of the force on the catheter (= ∂gap/∂x); ``surface_point`` (k, 3) m, on the
+    environment surface; ``stiffness`` (k,) N/m² (inf = rigid); ``source`` (k,) 0 = tube,
+    1 + i = obstacle i; ``s`` (k,) tube arc length of tube contacts (nan otherwise).
+    """
+
+    index: np.ndarray
+    gap: np.ndarray
+    normal: np.ndarray
+    surface_point: np.ndarray
+    stiffness: np.ndarray
+    source: np.ndarray
+    s: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return len(self.index)
+
+
+def _perpendicular(v: np.ndarray) -> np.ndarray:
+    """A unit vector perpendicular to unit v, chosen deterministically."""
+    e = np.array([0.0, 0.0, 1.0]) if abs(v[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    p = e - np.dot(e, v) * v
+    return p / np.linalg.norm(p)
+
+
+def _unit_rows(w: np.ndarray, d: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """w / d row-wise, with ``fallback`` rows where d == 0."""
+    out = np.empty_like(w)
+    ok = d > 0
+    out[ok] = w[ok] / d[ok, None]
+    if not ok.all():
+        out[~ok] = fallback
+    return out
+
+
+# ----------------------------------------------------------------------------- tube
+class Tube:
+    """A tube: centreline, inner radius r(s) (m) and wall stiffness (N/m², inf = rigid)."""
+
+    def __init__(self, centreline: Centreline, radius_profile: np.ndarray, stiffness: float,
+                 open_ends: bool = True):
+        self.centreline = centreline
+        prof = np.atleast_2d(np.asarray(radius_profile, dtype=float))
+        self._ps, self._pr = prof[:, 0].copy(), prof[:, 1].copy()
+        self._slopes = np.diff(self._pr) / np.diff(self._ps) if len(self._ps) > 1 else np.zeros(0)
+        self.constant_radius = bool(np.all(self._pr == self._pr[0]))
+        self.stiffness = float(stiffness)
+        self.open_ends = bool(open_ends)
+
+    @classmethod
+    def from_spec(cls, spec: TubeSpec) -> "Tube":
+        prof = [[0.0, spec.inner_radius]] if spec.inner_radius is not None else spec.radius_profile
+        k = spec.wall_stiffness if spec.wall == "soft" else math.inf
+        return cls(Centreline.from_spec(spec.centreline), prof, k, spec.open_ends)
+
+    def radius(self, s) -> np.ndarray:
+        """Inner radius r(s) (m), piecewise linear, constant beyond the profile's ends."""
+        return np.interp(s, self._ps, self._pr)
+
+    def radius_slope(self, s) -> np.ndarray:
+        """dr/ds (dimensionless); at a profile vertex the slope of the following segment."""
+        s = np.asarray(s, dtype=float)
+        if self._slopes.size == 0:
+            return np.zeros_like(s)
+        i = np.searchsorted(self._ps, s, side="right") - 1
+        inside = (i >= 0) & (i < len(self._slopes))
+        return np.where(inside, self._slopes[np.clip(i, 0, len(self._slopes) - 1)], 0.0)
+
+    def query(self, x, radii, margin, s_hint=None, window=None):
+        """Tube contact candidates: (index, gap, normal, surface_point, s) arrays."""
+        cl = self.centreline
+        L = cl.length
+        cq = cl.closest(x, s_hint, window)
+        s, c, t = cq.s, cq.point, cq.tangent
+        w = x - c
+        wt = np.einsum("ij,ij->i", w, t)
+        at0, atL = s <= 0.0, s >= L
+        beyond = (at0 & (wt < 0.0)) | (atL & (wt > 0.0))
+        if self.open_ends:
+            rho = cq.distance
+            sel = ~beyond
+        else:  # capped ends: beyond a cap, the lateral wall is the end's straight extension
+            sel = np.ones(len(x), bool)
+            rho = cq.distance.copy()
+            if beyond.any():
+                wp = w[beyond] - wt[beyond, None] * t[beyond]
+                w[beyond] = wp
+                rho[beyond] = np.linalg.norm(wp, axis=1)
+        r = self.radius(s) if not self.constant_radius else self._pr[0]
+        g = r - rho - radius_arr(radii, len(x))
+        cand = sel & (g < margin)  # |∇g| ≥ 1, so gap = g/|∇g| < margin implies g < margin
+        idx = np.flatnonzero(cand)
+        out = self._rows(idx, x, w, rho, s, t, g, r, beyond, margin)
+        if not self.open_ends:
+            caps = self._caps(x, radii, margin)
+            out = tuple(np.concatenate([a, b]) for a, b in zip(out, caps))
+        return out
+
+    def _rows(self, idx, x, w, rho, s, t, g, r, beyond, margin):
+        w, rho, s, t, g = w[idx], rho[idx], s[idx], t[idx], g[idx]
+        zero = rho <= 0
+        fallback = self.centreline.frames(s[zero])[..., 2] if zero.any() else None
+        e = _unit_rows(w, rho, fallback)
+        if self.constant_radius:
+            return idx, g, -e, x[idx] - w + r * e, s
+        slope = np.where(beyond[idx], 0.0, self.radius_slope(s))   # s clamped there: ds/dx = 0
+        kv = self.centreline.curvature_vector(s)
+        denom = 1.0 - np.einsum("ij,ij->i", w, kv)
+        grad = (slope / denom)[:, None] * t - e
+        nrm = np.linalg.norm(grad, axis=1)
+        gap = g / nrm
+        keep = gap < margin
+        idx, s, w, e = idx[keep], s[keep], w[keep], e[keep]
+        return idx, gap[keep], grad[keep] / nrm[keep, None], x[idx] - w + self.radius(s)[:, None] * e, s
+
+    def _caps(self, x, radii, margin):
+        cl = self.centreline
+        L = cl.length
+        rad = radius_arr(radii, len(x))
+        parts = []
+        for s_end, sign in ((0.0, 1.0), (L, -1.0)):
+            c, t = cl.point(s_end), cl.tangent(s_end) * sign   # t: into the tube
+            g = (x - c) @ t - rad
+            idx = np.flatnonzero(g < margin)
+            sp = x[idx] - ((x[idx] - c) @ t)[:, None] * t
+            parts.append((idx, g[idx], np.tile(t, (len(idx), 1)), sp, np.full(len(idx), s_end)))
+        return tuple(np.concatenate([p[i] for p in parts]) for i in range(5))
+
+
+def radius_arr(radii, n: int) -> np.ndarray:
+    """Catheter radii as an (n,) array (a scalar applies to every point)."""
+    r = np.asarray(radii, dtype=float)
+    if r.ndim == 0:
+        return np.full(n, float(r))
+    if r.shape != (n,):
+        raise ValueError(f"radii must be a scalar or have shape ({n},), got {r.shape}")
+    return r
+
+
+# ----------------------------------------------------------------------------- obstacles
+class _Obstacle:
+    def __init__(self, spec: ObstacleSpec):
+        self.kind = spec.kind
+        self.stiffness = math.inf if spec.stiffness is None else float(spec.stiffness)
+        if self.kind == "sphere":
+            self.center = np.asarray(spec.center, float)
+            self.radius = float(spec.radius)
+        elif self.kind == "capsule":
+            self.a = np.asarray(spec.a, float)
+            self.ab = np.asarray(spec.b, float) - self.a
+            self.ab2 = float(self.ab @ self.ab)
+            self.radius = float(spec.radius)
+            self.fallback = _perpendicular(self.ab / math.sqrt(self.ab2))
+        else:
+            n = np.asarray(spec.normal, float)
+            self.normal = n / np.linalg.norm(n)
+            self.offset = float(self.normal @ np.asarray(spec.point, float))
+
+    def query(self, x, rad, margin):
+        """(index, gap, normal, surface_point) of the points with gap < margin."""
+        if self.kind == "plane":
+            h = x @ self.normal - self.offset
+            g = h - rad
+            idx = np.flatnonzero(g < margin)
+            n = np.broadcast_to(self.normal, (len(idx), 3))
+            return idx, g[idx], n, x[idx] - h[idx, None] * self.normal
+        if self.kind == "sphere":
+            w = x - self.center
+        else:
+            u = np.clip(((x - self.a) @ self.ab) / self.ab2, 0.0, 1.0)
+            w = x - self.a - u[:, None] * self.ab
+        d = np.sqrt(np.einsum("ij,ij->i", w, w))
+        g = d - self.radius - rad
+        idx = np.flatnonzero(g < margin)
+        w, d = w[idx], d[idx]
+        fb = np.array([0.0, 0.0, 1.0]) if self.kind == "sphere" else self.fallback
+        n = _unit_rows(w, d, fb)
+        return idx, g[idx], n, x[idx] - w + self.radius * n
+
+
+# ----------------------------------------------------------------------------- environment
+class Environment:
+    """Tube (optional) and obstacles, with :meth:`query` for contact detection."""
+
+    def __init__(self, tube: Tube | None, obstacles: list[ObstacleSpec], name: str = "",
+                 description: str = "", spec: EnvironmentSpec | None = None):
+        self.tube = tube
+        self._obstacles = [_Obstacle(o) for o in obstacles]
+        self.obstacle_specs = list(obstacles)
+        self.name = name
+        self.description = description
+        self.spec = spec
+
+    @classmethod
+    def from_spec(cls, spec: EnvironmentSpec) -> "Environment":
+        tube = Tube.from_spec(spec.tube) if spec.tube is not None else None
+        return cls(tube, spec.obstacles, spec.name, spec.description, spec)
+
+    @property
+    def centreline(self) -> Centreline | None:
+        """The tube's centreline (the default desired trajectory), or None without a tube."""
+        return None if self.tube is None else self.tube.centreline
+
+    def query(self, points, radii, margin: float, tube_s_hint=None, tube_window=None) -> ContactQuery:
+        """Contact candidates of catheter spheres (``points`` (n, 3) m, ``radii`` scalar or
+        (n,) m) whose gap to the environment is below ``margin`` (m).
+
+        ``tube_s_hint`` / ``tube_window`` (m) restrict the tube's nearest-centreline search to
+        an arc-length window (see :meth:`Centreline.closest`); by default the whole
+        centreline is searched (unambiguous inside the tube, whose radius is below the
+        centreline's radius of curvature).
+        """
+        x = np.asarray(points, dtype=float)
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ValueError(f"points must have shape (n, 3), got {x.shape}")
+        if not np.isfinite(x).all():
+            raise ValueError("points must be finite")
+        n = len(x)
+        rad = radius_arr(radii, n)
+        margin = float(margin)
+        parts = []
+        if self.tube is not None and n:
+            idx, gap, nrm, sp, s = self.tube.query(x, rad, margin, tube_s_hint, tube_window)
+            parts.append((idx, gap, nrm, sp, np.full(len(idx), self.tube.stiffness),
+                          np.full(len(idx), SOURCE_TUBE), s))
+        for i, ob in enumerate(self._obstacles):
+            idx, gap, nrm, sp = ob.query(x, rad, margin)
+            if len(idx):
+                k = len(idx)
+                parts.append((idx, gap, nrm, sp, np.full(k, ob.stiffness), np.full(k, 1 + i),
+                              np.full(k, np.nan)))
+        if not parts:
+            z = np.zeros(0)
+            return ContactQuery(np.zeros(0, int), z, np.zeros((0, 3)), np.zeros((0, 3)), z,
+                                np.zeros(0, int), z)
+        if len(parts) == 1:
+            p = parts[0]
+            return ContactQuery(p[0], p[1], np.ascontiguousarray(p[2]), p[3], p[4], p[5], p[6])
+        cols = [np.concatenate([p[j] for p in parts]) for j in range(7)]
+        return ContactQuery(*cols)
+
+
+def load_environment(path: str | Path) -> Environment:
+    """Load and validate an environment YAML file (raises :class:`ConfigError`)."""
+    return Environment.from_spec(load_dataclass(EnvironmentSpec, path))
