@@ -1,0 +1,103 @@
+"""Benchmark the Aurora driver: CPU cost per frame and write-to-latch latency at 40 Hz.
+
+    python -m tools.bench_aurora [--seconds 5] [--out BENCHMARKS_aurora.md]
+
+1. CPU: the emulator runs in a separate process (tools.aurora_emulator on a pty);
+   this process runs only the driver; CPU time (user+sys, time.process_time) is
+   divided by the number of new frames (and of polls) received.
+2. Latency: the emulator runs in this process on a pty (one monotonic clock); for
+   each frame, the time from the emulator writing the first reply carrying it to
+   (a) the driver publishing it and (b) an AuroraTracker LeafSystem latching it in
+   a real-time Drake Simulator (latch period 25 ms = 40 Hz, and 5 ms).
+"""
+import argparse
+import os
+import platform
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from devices.aurora.driver import AuroraDriver
+from devices.aurora.emulator import AuroraEmulator, PtyServer
+
+
+def cpu_run(seconds: float, binary: bool):
+    proc = subprocess.Popen([sys.executable, "-m", "tools.aurora_emulator", "--tools", "1", "--rate", "40"],
+                            stdout=subprocess.PIPE, text=True, cwd=os.path.dirname(os.path.dirname(__file__)))
+    try:
+        port = proc.stdout.readline().strip()
+        with AuroraDriver(port, binary=binary) as d:
+            d.wait_for_pose(1.0)
+            c0, f0, p0, t0 = time.process_time(), d.stats["frames"], d.stats["polls"], time.monotonic()
+            time.sleep(seconds)
+            c1, f1, p1, t1 = time.process_time(), d.stats["frames"], d.stats["polls"], time.monotonic()
+        return dict(cpu_s=c1 - c0, frames=f1 - f0, polls=p1 - p0, wall_s=t1 - t0)
+    finally:
+        proc.terminate()
+        proc.wait(5)
+
+
+def latency_run(seconds: float, latch_period_s: float, binary: bool):
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    from devices.aurora.system import AuroraTracker
+
+    emu = AuroraEmulator(1, rate_hz=40.0)
+    with PtyServer(emu) as srv:
+        b = DiagramBuilder()
+        tr = b.AddSystem(AuroraTracker(AuroraDriver(srv.port, binary=binary), None, period_s=latch_period_s,
+                                       stale_after_s=0.1))
+        published = {}
+        tr.driver.add_listener(lambda p: published.setdefault(p.frame_number, p.host_time_s))
+        sim = Simulator(b.Build())
+        sim.set_target_realtime_rate(1.0)
+        sim.Initialize()
+        sim.AdvanceTo(seconds)
+        tr.driver.close()
+    w = emu.write_times
+    drv = np.array([published[f] - w[f] for f in published if f in w])
+    latch = np.array([t - w[f] for f, t in tr.latch_log if f in w and f is not None])
+    return drv, latch, sim.get_actual_realtime_rate()
+
+
+def ms(a):
+    return f"{np.median(a) * 1e3:.2f} / {np.percentile(a, 95) * 1e3:.2f}"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--out", default="BENCHMARKS_aurora.md")
+    a = ap.parse_args(argv)
+    lines = ["## NDI Aurora driver (tools/bench_aurora.py)", "",
+             f"Command: `python -m tools.bench_aurora --seconds {a.seconds:g}`. Emulator at 40 Hz on a Linux pty, "
+             "1 tool, driver at 115200 baud polling every 5 ms.", ""]
+    lines += ["| poll | CPU per new frame (ms) | CPU per poll (ms) | frames/s | polls/s |", "|---|---|---|---|---|"]
+    for binary in (False, True):
+        r = cpu_run(a.seconds, binary)
+        lines.append(f"| {'BX:0801' if binary else 'TX:0801'} | {r['cpu_s'] / r['frames'] * 1e3:.3f} | "
+                     f"{r['cpu_s'] / r['polls'] * 1e3:.3f} | {r['frames'] / r['wall_s']:.1f} | "
+                     f"{r['polls'] / r['wall_s']:.1f} |")
+    lines += ["", "Latency from the emulator writing a frame's first reply to the pty, median / p95 (ms):", "",
+              "| poll | latch period | write -> driver publish | write -> latched in AuroraTracker | realtime rate |",
+              "|---|---|---|---|---|"]
+    for binary in (False, True):
+        for period in (0.025, 0.005):
+            drv, latch, rt = latency_run(a.seconds, period, binary)
+            lines.append(f"| {'BX' if binary else 'TX'} | {period * 1e3:g} ms | {ms(drv)} (n={len(drv)}) | "
+                         f"{ms(latch)} (n={len(latch)}) | {rt:.2f} |")
+    lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()[:10]
+    lines += ["", f"Machine: nproc={os.cpu_count()}, Python {platform.python_version()}; `lscpu | head`:", "", "```"]
+    lines += lscpu + ["```", ""]
+    text = "\n".join(lines)
+    print(text)
+    with open(a.out, "w") as f:
+        f.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
