@@ -16,6 +16,10 @@ vector and the gap is, to first order, the distance to the wall along it: ``norm
 equals ∂gap/∂x exactly on the contact surface (gap = 0) and the linearised constraint
 gap + normal·dx ≥ 0 is the same as g + ∇g·dx ≥ 0.
 
+A point on the centreline (ρ ≤ 1e-12 m, where the radial direction is rounding noise) gets
+the frame normal P_z(s) as its normal, deterministically; likewise a point at a sphere's
+centre gets +z and one on a capsule's axis a fixed perpendicular of the axis.
+
 A soft wall or obstacle is a Winkler foundation of modulus k (N/m²): contact force per unit
 catheter length per unit penetration; rigid ones report ``stiffness = inf``.
 """
@@ -179,10 +183,14 @@ def _perpendicular(v: np.ndarray) -> np.ndarray:
     return p / np.linalg.norm(p)
 
 
+_RHO_ZERO = 1e-12
+"""Distances (m) at or below this count as zero: the direction of w is rounding noise there."""
+
+
 def _unit_rows(w: np.ndarray, d: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """w / d row-wise, with ``fallback`` rows where d == 0."""
+    """w / d row-wise, with ``fallback`` rows where d <= _RHO_ZERO."""
     out = np.empty_like(w)
-    ok = d > 0
+    ok = d > _RHO_ZERO
     out[ok] = w[ok] / d[ok, None]
     if not ok.all():
         out[~ok] = fallback
@@ -254,7 +262,7 @@ class Tube:
 
     def _rows(self, idx, x, w, rho, s, t, g, r, beyond, margin):
         w, rho, s, t, g = w[idx], rho[idx], s[idx], t[idx], g[idx]
-        zero = rho <= 0
+        zero = rho <= _RHO_ZERO
         fallback = self.centreline.frames(s[zero])[..., 2] if zero.any() else None
         e = _unit_rows(w, rho, fallback)
         if self.constant_radius:
