@@ -138,6 +138,7 @@ class AxisGroup:
         self.config = config
         self.bus_cfg = config.bus
         self.network = canopen.Network(bus)
+        self.network.NOTIFIER_CYCLE = 0.05   # receive-thread poll: close() returns promptly
         self._bus_args = dict(interface=interface, channel=channel, **bus_kwargs)
         self._listener = _HostTap(self)
         self.network.listeners.append(self._listener)
@@ -319,7 +320,7 @@ class AxisGroup:
                 self._fault = rec
                 self._send_quick_stop_all()
         if first:
-            log.error("drive fault, all axes quick-stopped: %s", rec)
+            (log.warning if kind == OPERATOR else log.error)("all axes quick-stopped: %s", rec)
             for cb in self._on_fault:
                 try:
                     cb(rec)
@@ -381,24 +382,29 @@ class AxisGroup:
 
     def _watchdog(self, now: float):
         b = self.bus_cfg
-        silent_for = now - self._last_any_rx
-        if silent_for > b.missed_pdo_cycles * b.sync_period + b.sync_period:
-            self._trip(BUS_SILENT, None, f"no frame from any drive for {silent_for * 1000:.0f} ms")
-        else:
-            self._active_conditions.discard((BUS_SILENT, None))
+        lost: list[tuple[str, _Axis, str]] = []
         for ax in self.axes:
             nid = ax.cfg.node_id
             missed = self.sync_count - 1 - ax.rx_sync
             if ax.rx_count and missed >= b.missed_pdo_cycles:
-                self._trip(PDO_LOST, ax, f"no TPDO for {missed} SYNC cycles")
+                lost.append((PDO_LOST, ax, f"no TPDO for {missed} SYNC cycles"))
             elif missed < b.missed_pdo_cycles:
                 self._active_conditions.discard((PDO_LOST, nid))
             age = now - ax.hb_time if ax.hb_time is not None else math.inf
             if self._started and age > b.heartbeat_timeout:
-                self._trip(HEARTBEAT_LOST, ax, f"no heartbeat for {min(age, 99.0) * 1000:.0f} ms "
-                                               f"(timeout {b.heartbeat_timeout * 1000:.0f} ms)")
+                lost.append((HEARTBEAT_LOST, ax, f"no heartbeat for {min(age, 99.0) * 1000:.0f} ms "
+                                                 f"(timeout {b.heartbeat_timeout * 1000:.0f} ms)"))
             elif age <= b.heartbeat_timeout:
                 self._active_conditions.discard((HEARTBEAT_LOST, nid))
+        # Every drive answers every SYNC, so a live bus is never quiet for 1.5 periods: when it is,
+        # the losses are one fault of the bus (cable, transceiver, supply), not of a drive.
+        silent_for = now - self._last_any_rx
+        if silent_for > 1.5 * b.sync_period and (lost or silent_for > b.missed_pdo_cycles * b.sync_period):
+            self._trip(BUS_SILENT, None, f"no frame from any drive for {silent_for * 1000:.0f} ms")
+        else:
+            self._active_conditions.discard((BUS_SILENT, None))
+        for kind, ax, detail in lost:
+            self._trip(kind, ax, detail)
 
     def _compose(self, ax: _Axis, now: float):
         """Next controlword/target for one axis (called with _tx_lock held)."""
@@ -443,7 +449,10 @@ class AxisGroup:
             return
         target = ax.request
         if ax.rate_limited:
-            step = ax.cfg.max_velocity * ax.cfg.counts_per_metre * max(now - ax.issued_t, 0.0)
+            # the elapsed time is capped (a handshake takes 2 cycles) so that idling does not
+            # bank a jump: a streamed target moves by at most max_velocity * elapsed
+            dt = min(max(now - ax.issued_t, 0.0), 3.0 * self.bus_cfg.sync_period)
+            step = ax.cfg.max_velocity * ax.cfg.counts_per_metre * dt
             target = ax.issued + int(max(-step, min(step, target - ax.issued)))
         if target == ax.issued:
             ax.cw = base | CW.CHANGE_SET_IMMEDIATELY
@@ -491,11 +500,13 @@ class AxisGroup:
         self._require_started()
         now = time.monotonic()
         b = self.bus_cfg
+        # a drive that sent a boot-up message lost its configuration (heartbeat producer
+        # included): it is configured and started again here, by SDO, in this (user) thread
+        rebooted = [ax for ax in self.axes if ax.booted.is_set()]
         for ax in self.axes:
-            if ax.hb_time is None or now - ax.hb_time > b.heartbeat_timeout:
+            if ax not in rebooted and (ax.hb_time is None or now - ax.hb_time > b.heartbeat_timeout):
                 raise FaultActive(f"cannot acknowledge: {ax.cfg.name} (node {ax.cfg.node_id}) has no heartbeat")
-        rebooted = [ax for ax in self.axes if ax.hb_state != 5]
-        for ax in rebooted:   # a drive that rebooted lost its configuration: configure it again
+        for ax in rebooted:
             self._configure(ax)
             ax.node.nmt.send_command(0x01)
         if rebooted:
@@ -529,7 +540,7 @@ class AxisGroup:
         c = np.asarray(cable_displacement, dtype=float).reshape(-1)
         if c.shape != (4,):
             raise ValueError(f"send_targets: cable_displacement must have 4 entries (m), got shape {c.shape}")
-        vals = list(c) + [float(insertion)]
+        vals = [float(x) for x in c] + [float(insertion)]
         for ax, v in zip(self.axes, vals):
             if not math.isfinite(v):
                 raise ValueError(f"send_targets: {ax.cfg.name} target {v!r} is not finite")
@@ -549,7 +560,7 @@ class AxisGroup:
         c = np.asarray(cable_displacement, dtype=float).reshape(-1)
         if c.shape != (4,):
             raise ValueError(f"move_to: cable_displacement must have 4 entries (m), got shape {c.shape}")
-        vals = list(c) + [float(insertion)]
+        vals = [float(x) for x in c] + [float(insertion)]
         for ax, v in zip(self.axes, vals):
             a = ax.cfg
             if not (math.isfinite(v) and a.min_position <= v <= a.max_position):

@@ -86,7 +86,7 @@ class EmulatedDrive:
         # NMT commands reach the drive only through DriveEmulator._on_nmt (so the library's
         # NmtSlave and this drive see them in a fixed order, and a powered-off node ignores them)
         self._nmt_on_command = self.node.nmt.on_command
-        self.node.nmt.on_command = _ignore_frame
+        self.node.nmt.on_command = lambda can_id, data, timestamp: None   # one object per drive
         self.powered = False
         self.heartbeat_producing = True
         self._reset_application()
@@ -466,6 +466,7 @@ class DriveEmulator:
         self.lock = threading.RLock()
         self.tick = tick
         self.network = canopen.Network(bus)
+        self.network.NOTIFIER_CYCLE = 0.05   # receive-thread poll: close() returns promptly
         self._bus_args = dict(interface=interface, channel=channel, **bus_kwargs)
         self.drives: dict[int, EmulatedDrive] = {}
         for nid in node_ids:
@@ -627,10 +628,6 @@ class DriveEmulator:
         with self.lock:
             return [e for e in self.events
                     if e.kind == kind and (node_id is None or e.node_id == node_id) and e.t >= after]
-
-
-def _ignore_frame(can_id, data, timestamp):
-    pass
 
 
 class _Tap(can.Listener):

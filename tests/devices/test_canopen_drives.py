@@ -1,0 +1,347 @@
+"""Host AxisGroup against emulated CiA 402 drives over python-can's virtual bus (real frames both ways).
+
+References used: hand-computed unit conversions, the CiA 301/402 frame layouts (SDO expedited
+download, NMT, boot-up, PDO mapping entries index<<16|sub<<8|bits), the closed-form time of a
+rest-to-rest trapezoidal move, and the CiA 402 state coding of the statusword.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import struct
+import threading
+import time
+
+import can
+import numpy as np
+import pytest
+
+from catheter_drake.yamlio import ConfigError, from_dict
+from devices.canopen_drives import drive as dr
+from devices.canopen_drives.axes import AxesConfig, load_axes
+from devices.canopen_drives.cia402 import State, decode_state
+from devices.canopen_drives.drive import AxisGroup, FaultActive, LimitError
+from devices.canopen_drives.emulator import DriveEmulator
+
+_chan = itertools.count()
+CFG = load_axes()
+IDS = [a.node_id for a in CFG.axes]
+
+
+class Sniffer(can.Listener):
+    """A third bus on the channel that records every frame with its arrival time."""
+
+    def __init__(self, channel):
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.frames: list[tuple[float, can.Message]] = []
+        self.lock = threading.Lock()
+        self.notifier = can.Notifier(self.bus, [self], timeout=0.05)
+
+    def on_message_received(self, msg):
+        with self.lock:
+            self.frames.append((time.monotonic(), msg))
+
+    def of(self, cob, after=float("-inf")):
+        with self.lock:
+            return [m for t, m in self.frames if m.arbitration_id == cob and t >= after and not m.is_error_frame]
+
+    def close(self):
+        self.notifier.stop()
+        self.bus.shutdown()
+
+
+@pytest.fixture
+def rig():
+    ch = f"canopen-test-{next(_chan)}"
+    sniff = Sniffer(ch)
+    emu = DriveEmulator.from_axes(CFG, ch).start()
+    group = AxisGroup(CFG, ch)
+    yield emu, group, sniff
+    group.close()
+    emu.close()
+    sniff.close()
+
+
+def wait_for(cond, timeout=2.0, what="condition"):
+    end = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < end, f"timed out waiting for {what}"
+        time.sleep(0.002)
+
+
+# ------------------------------------------------------------------ units and configuration
+def test_unit_conversion_matches_hand_computed_values():
+    c1, c2, ins = CFG.axes[0], CFG.axes[1], CFG.axes[4]
+    # 200 steps * 16 microsteps * 5 gear / (2 pi * 5 mm) = 509295.8179 counts/m
+    assert c1.counts_per_metre == pytest.approx(509295.8179, rel=1e-9)
+    # 200 * 16 * 1 / 2 mm lead = 1.6e6 counts/m
+    assert ins.counts_per_metre == pytest.approx(1.6e6, rel=1e-12)
+    counts = CFG.si_to_counts([0.001, 0.001, -0.002, 0.0], 0.05)
+    assert list(counts) == [509, -509, -1019, 0, 80000]        # cable_2 is wound the other way (direction -1)
+    cable, insertion = CFG.counts_to_si([2546, -2546, 0, 0, 16000])
+    assert cable == pytest.approx([0.0049990, 0.0049990, 0, 0], abs=1e-7)
+    assert insertion == pytest.approx(0.010, abs=1e-12)
+    assert c1.count_limits == (-5093, 5093) and ins.count_limits == (0, 320000)
+
+
+def test_axes_file_errors_name_field_value_and_rule():
+    import dataclasses
+    data = {"axes": [dataclasses.asdict(a) for a in CFG.axes]}
+    data["axes"][2]["capstan_radius"] = -0.005
+    with pytest.raises(ConfigError, match=r"axes\[2\]\.capstan_radius = -0.005: must be > 0"):
+        from_dict(AxesConfig, data, "axes.yaml")
+    data["axes"][2]["capstan_radius"] = 0.005
+    data["axes"][4]["node_id"] = 1
+    with pytest.raises(ConfigError, match="node ids must be distinct"):
+        from_dict(AxesConfig, data, "axes.yaml")
+
+
+# ------------------------------------------------------------------ start-up, mapping, state machine
+def _sdo_downloads(sniff, node_id):
+    """{(index, sub): value} from expedited SDO download requests (CiA 301: 0x23/0x27/0x2B/0x2F)."""
+    out = {}
+    for m in sniff.of(0x600 + node_id):
+        cmd = m.data[0]
+        if cmd & 0xE3 == 0x23:        # ccs=1, expedited, size indicated
+            n = 4 - ((cmd >> 2) & 3)
+            index, sub = struct.unpack_from("<HB", m.data, 1)
+            out[(index, sub)] = int.from_bytes(m.data[4:4 + n], "little")
+    return out
+
+
+def test_boot_up_pdo_mapping_and_sync_driven_tpdos(rig):
+    emu, g, sniff = rig
+    g.start()
+    for nid in IDS:
+        assert any(bytes(m.data) == b"\x00" for m in sniff.of(0x700 + nid)), f"no boot-up from node {nid}"
+        sdo = _sdo_downloads(sniff, nid)
+        # RPDO1: controlword 0x6040 (16 bit), target position 0x607A (32), modes of operation 0x6060 (8)
+        assert [sdo[(0x1600, k)] for k in (1, 2, 3)] == [0x60400010, 0x607A0020, 0x60600008]
+        assert sdo[(0x1600, 0)] == 3 and sdo[(0x1401, 1)] & 0x80000000  # RPDO2 disabled
+        assert sdo[(0x1400, 1)] == 0x200 + nid and sdo[(0x1400, 2)] == 255
+        # TPDO1: statusword 0x6041 (16), position actual value 0x6064 (32), on every SYNC (type 1)
+        assert [sdo[(0x1A00, k)] for k in (1, 2)] == [0x60410010, 0x60640020]
+        assert sdo[(0x1800, 1)] == 0x180 + nid and sdo[(0x1800, 2)] == 1
+        assert sdo[(0x1017, 0)] == 20 and sdo[(0x1016, 1)] == (127 << 16) | 60
+        assert (sdo[(0x607D, 1)] - 2**32 if sdo[(0x607D, 1)] >= 2**31 else sdo[(0x607D, 1)],
+                sdo[(0x607D, 2)]) == CFG.axes[IDS.index(nid)].count_limits
+    nmt = [bytes(m.data) for m in sniff.of(0x000)]
+    assert nmt[0] == b"\x82\x00" and b"\x01\x00" in nmt        # reset communication, then start all
+    time.sleep(0.1)
+    syncs = sniff.of(0x80)
+    assert len(syncs) >= 5 and all(len(m.data) == 0 for m in syncs)
+    for nid in IDS:
+        rp, tp = sniff.of(0x200 + nid), sniff.of(0x180 + nid)
+        assert rp and all(len(m.data) == 7 for m in rp)
+        assert len(tp) >= len(syncs) - 2 and all(len(m.data) == 6 for m in tp)
+        sw, pos = struct.unpack("<Hi", tp[-1].data)
+        assert sw & 0x4F == 0x40 and pos == 0                  # "switch on disabled" coding
+
+
+def test_state_machine_to_operation_enabled_by_the_cia402_sequence(rig):
+    emu, g, sniff = rig
+    g.start()
+    t0 = time.monotonic()
+    g.enable()
+    assert set(g.states().values()) == {State.OPERATION_ENABLED}
+    for nid in IDS:
+        cws = [struct.unpack_from("<H", m.data)[0] for m in sniff.of(0x200 + nid, after=t0)]
+        seq = [c for i, c in enumerate(cws) if i == 0 or c != cws[i - 1]]
+        assert seq[:3] == [0x0006, 0x0007, 0x000F], seq       # shutdown, switch on, enable operation
+        tp = sniff.of(0x180 + nid)
+        assert struct.unpack("<Hi", tp[-1].data)[0] & 0x6F == 0x27
+
+
+# ------------------------------------------------------------------ profile position
+def _trapezoid_time(d, v, a):
+    """Closed-form rest-to-rest time for distance d at speed v, acceleration = deceleration a."""
+    return d / v + v / a if d >= v * v / a else 2.0 * math.sqrt(d / a)
+
+
+def test_profile_position_move_matches_closed_form_trapezoid(rig):
+    emu, g, sniff = rig
+    g.start().enable()
+    t0 = time.monotonic()
+    samples = []
+    stop = threading.Event()
+
+    def sample():
+        while not stop.is_set():
+            c, i, t = g.read_positions()
+            samples.append((time.monotonic(), c[0]))
+            time.sleep(0.01)
+    th = threading.Thread(target=sample)
+    th.start()
+    g.move_to([0.005, 0.001, 0.0, -0.002], 0.010, timeout=5.0)
+    stop.set()
+    th.join()
+    cable, ins, _ = g.read_positions()
+    want = CFG.si_to_counts([0.005, 0.001, 0.0, -0.002], 0.010)
+    assert list(CFG.si_to_counts(cable, ins)) == list(want)
+    for ax, target in zip(CFG.axes, want):
+        if target == 0:
+            continue
+        v = round(ax.max_velocity * ax.counts_per_metre)
+        a = round(ax.max_acceleration * ax.counts_per_metre)
+        T = _trapezoid_time(abs(target), v, a)
+        (prof,) = emu.events_of("profile", ax.node_id, after=t0)
+        assert prof.detail[0] == target and prof.detail[1] == pytest.approx(T, rel=1e-9)
+        (sp,) = emu.events_of("set_point", ax.node_id, after=t0)
+        (reached,) = emu.events_of("target_reached", ax.node_id, after=t0)
+        assert reached.t - sp.t >= T - 0.002                     # cannot arrive earlier than the limits allow
+    # velocity over 100 ms windows never above the profile velocity (10 mm/s) by more than sampling noise
+    for (ta, pa), (tb, pb) in zip(samples, samples[10:]):
+        assert abs(pb - pa) / (tb - ta) <= 0.010 * 1.15
+    assert max(p for _, p in samples) <= 0.005 + 1e-6
+
+
+def test_software_limits_rejected_and_clipped_before_the_bus(rig):
+    emu, g, sniff = rig
+    g.start().enable()
+    t0 = time.monotonic()
+    with pytest.raises(LimitError, match=r"cable_3 target 0.02 m outside software limits \[-0.01, 0.01\]"):
+        g.move_to([0.0, 0.0, 0.02, 0.0], 0.0)
+    with pytest.raises(LimitError, match="insertion"):
+        g.move_to([0.0] * 4, -0.001)
+    time.sleep(0.05)
+    assert not emu.events_of("set_point", after=t0)            # nothing reached the drives
+    # streaming: clipped to the limit, and rate-limited (10 mm/s => 0.5 s for 5 mm)
+    ts = time.monotonic()
+    assert g.send_targets([0.0, 0.0, 0.0, 0.5], 0.0)
+    wait_for(lambda: g.statuswords()["cable_4"] & 0x0400 and g.read_positions()[0][3] > 0.0099, 3.0,
+             "cable_4 at its limit")
+    assert time.monotonic() - ts >= 0.9 * 0.010 / 0.010
+    rp = [struct.unpack("<Hib", m.data)[1] for m in sniff.of(0x204, after=ts)]
+    # cable_4 has direction -1: +10 mm is -5093 counts; the bus never saw more, and steps were small
+    assert min(rp) == CFG.axes[3].count_limits[0] == -5093 and max(rp) <= 0
+    steps = np.diff([0] + rp)
+    assert np.max(np.abs(steps)) <= 0.010 * CFG.axes[3].counts_per_metre * 3 * CFG.bus.sync_period + 1
+    assert g.read_positions()[0][3] == pytest.approx(0.010, abs=2e-6)
+
+
+def test_homing_on_current_position(rig):
+    emu, g, sniff = rig
+    g.start().enable()
+    g.move_to([0.002, 0.0, 0.0, 0.0], 0.004)
+    t0 = time.monotonic()
+    g.home(method=37)
+    cable, ins, _ = g.read_positions()
+    assert np.allclose(cable, 0.0) and ins == 0.0            # home offset 0x607C = 0
+    modes = [struct.unpack("<Hib", m.data)[2] for m in sniff.of(0x201, after=t0)]
+    assert 6 in modes and modes[-1] == 1                       # homing mode, then profile position again
+    g.move_to([0.001, 0.0, 0.0, 0.0], 0.001)
+    assert g.read_positions()[1] == pytest.approx(0.001)
+
+
+# ------------------------------------------------------------------ faults
+LATENCIES: dict[str, float] = {}
+
+FAULTS = [
+    # (fault kind injected, node, host fault kinds accepted as the first one)
+    ("heartbeat_loss", 3, {dr.HEARTBEAT_LOST}),
+    ("power_loss", 2, {dr.PDO_LOST, dr.HEARTBEAT_LOST}),
+    ("emcy", 4, {dr.EMCY}),
+    ("limit", 5, {dr.EMCY}),
+    ("following_error", 1, {dr.EMCY, dr.FOLLOWING_ERROR}),
+    ("bus_silent", None, {dr.BUS_SILENT}),
+]
+
+
+@pytest.mark.parametrize("kind,node,expected", FAULTS, ids=[f[0] for f in FAULTS])
+def test_fault_quick_stops_all_axes_and_holds(rig, kind, node, expected):
+    emu, g, sniff = rig
+    g.start().enable()
+    g.move_to([0.0, 0.0, 0.0, 0.0], 0.002, wait=True)
+    g.move_to([0.004, 0.004, 0.004, 0.004], 0.030, wait=False)     # moving when the fault strikes
+    time.sleep(0.15)
+    t_inj = emu.inject(node, kind, code=0x2310)
+    wait_for(lambda: g.fault is not None, 2.0, "host fault")
+    assert g.fault.kind in expected and g.fault.t > t_inj
+    if node is not None and g.fault.node_id is not None:
+        assert g.fault.node_id == node
+    alive = [d for d in emu.drives.values() if d.powered]
+    wait_for(lambda: all(emu.events_of("cw_quick_stop", d.id, after=t_inj) for d in alive), 1.0, "quick stops")
+    qs = [emu.events_of("cw_quick_stop", d.id, after=t_inj)[0].t for d in alive]
+    assert all(t >= g.fault.t for t in qs)                      # fault seen, then the quick-stop frames
+    emcys = [e.t for e in emu.events_of("emcy", node, after=t_inj)] if node else []
+    t_fault = emcys[0] if emcys else t_inj          # the drive's own fault time, else the injection
+    LATENCIES[kind] = max(qs, default=g.fault.t) - t_fault
+    # every powered drive stops and holds; nothing moves afterwards, even when asked to
+    wait_for(lambda: all(d.profile is None for d in alive), 1.0, "drives at rest")
+    for d in alive:
+        assert d.state in (State.QUICK_STOP_ACTIVE, State.FAULT)
+    held = {d.id: d.p_act for d in alive}
+    assert g.send_targets([0.004] * 4, 0.03) is False
+    with pytest.raises(FaultActive):
+        g.move_to([0.0] * 4, 0.0)
+    with pytest.raises(FaultActive):
+        g.enable()
+    time.sleep(0.15)
+    assert {d.id: d.p_act for d in alive} == held
+    assert g.fault_log[0] == g.fault
+
+
+def test_no_resume_without_acknowledge_then_enable(rig):
+    emu, g, sniff = rig
+    g.start().enable()
+    emu.inject(2, "power_loss")
+    wait_for(lambda: g.fault is not None, 2.0, "host fault")
+    with pytest.raises(FaultActive, match="cable_2 .*no heartbeat"):
+        g.acknowledge_fault()                                     # cause still present
+    emu.clear(2)                                                  # power back: the drive reboots
+    wait_for(lambda: any(r.kind == dr.NMT_STATE for r in g.fault_log), 1.0, "reboot seen")
+    time.sleep(0.1)
+    assert g.fault is not None                                    # still latched after the cause went away
+    assert {d.state for d in emu.drives.values()} <= {State.QUICK_STOP_ACTIVE, State.SWITCH_ON_DISABLED}
+    t_ack = time.monotonic()
+    g.acknowledge_fault()
+    assert g.fault is None and set(g.states().values()) == {State.SWITCH_ON_DISABLED}
+    cws = {struct.unpack_from("<H", m.data)[0] for nid in IDS for m in sniff.of(0x200 + nid, after=t_ack)}
+    assert not cws & {0x0F, 0x1F, 0x2F, 0x3F}                    # acknowledgement alone enables nothing
+    assert g.send_targets([0.001] * 4, 0.001) is False
+    g.enable()
+    g.move_to([0.001, 0.0, 0.0, 0.0], 0.001)
+    assert g.read_positions()[0][0] == pytest.approx(0.001, abs=2e-6)
+
+
+def test_quick_stop_is_never_followed_by_enable_operation(rig):
+    emu, g, sniff = rig
+    g.start().enable()
+    g.move_to([0.005, 0.0, 0.0, 0.0], 0.0, wait=False)
+    time.sleep(0.2)
+    t = time.monotonic()
+    g.quick_stop("test")
+    time.sleep(0.3)
+    for nid in IDS:
+        cws = {struct.unpack_from("<H", m.data)[0] for m in sniff.of(0x200 + nid, after=t)}
+        assert cws == {0x0002}, cws
+    assert emu.drives[1].state == State.QUICK_STOP_ACTIVE and 0 < emu.drives[1].p_act < 2546
+
+
+def test_host_heartbeat_loss_stops_the_drives_themselves(rig):
+    emu, g, sniff = rig
+    g.start().enable()
+    t = time.monotonic()
+    g.produce_heartbeat = False                                  # the host hangs (its cycle keeps running)
+    wait_for(lambda: len({e.node_id for e in emu.events_of("emcy", after=t)}) == 5, 1.0, "EMCY from all")
+    assert {e.detail for e in emu.events_of("emcy", after=t)} == {0x8130}
+    wait_for(lambda: g.fault is not None, 1.0, "host fault")
+    assert g.fault.kind in (dr.EMCY, dr.DRIVE_FAULT) and "0x8130" in str(g.fault_log[0]) + str(g.fault)
+
+
+def test_bus_off_error_frame_trips(rig):
+    emu, g, sniff = rig
+    g.start().enable()
+    sniff.bus.send(can.Message(is_error_frame=True, arbitration_id=dr.CAN_ERR_BUSOFF, data=bytes(8),
+                               is_extended_id=False))
+    wait_for(lambda: g.fault is not None, 1.0, "host fault")
+    assert g.fault.kind == dr.BUS_ERROR and "bus-off" in g.fault.detail
+
+
+def test_fault_latencies_report(capsys):
+    """Not an assertion on timing: prints the emulator-side fault -> quick-stop frame times."""
+    if LATENCIES:
+        with capsys.disabled():
+            print("\nfault (EMCY sent, or injection) -> last quick-stop frame received, emulator clock: "
+                  + ", ".join(f"{k} {v * 1000:.1f} ms" for k, v in LATENCIES.items()))
+    assert all(v > 0 for v in LATENCIES.values())
