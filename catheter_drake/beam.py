@@ -31,6 +31,16 @@ from . import so3
 __all__ = ["effective_shear", "element_terms", "ElementTerms"]
 
 _EX = np.array([1.0, 0.0, 0.0])
+_I1 = np.array([2, 0, 1])
+_I2 = np.array([1, 2, 0])
+_DIAG6 = np.arange(6)
+_DIAG3 = np.arange(3)
+# C maps element DOFs [p_a, th_a, p_b, th_b] to [p_b - p_a, th_a + th_b]: the geometric
+# stiffness is C^T G C with G = [[0, -S], [S, T]] (see element_terms).
+_C = np.zeros((6, 12))
+_C[:3, 0:3], _C[:3, 6:9] = -np.eye(3), np.eye(3)
+_C[3:, 3:6], _C[3:, 9:12] = np.eye(3), np.eye(3)
+_CT = np.ascontiguousarray(_C.T)
 
 
 def effective_shear(C_gamma: np.ndarray, C_kappa: np.ndarray, L0: np.ndarray) -> np.ndarray:
@@ -43,24 +53,36 @@ def effective_shear(C_gamma: np.ndarray, C_kappa: np.ndarray, L0: np.ndarray) ->
 
 
 class ElementTerms:
-    """Energy, nodal gradient and tangent of every element, evaluated together.
+    """Gradient and tangent of every element, evaluated together.
 
     Attributes:
-        energy: (ne,) J.
         grad: (ne, 12) dE/dq per element (N for p rows, N m for theta rows).
         K: (ne, 12, 12) symmetric tangent (or None when not requested).
-        strain: (ne, 6) [Gamma, kappa].
-        stress: (ne, 6) material-frame resultants [n (N), m (N m)].
+        gam, kap: (ne, 3) strains Gamma and kappa; n, m: (ne, 3) material-frame force
+            (N) and moment (N m) resultants; ``energy`` (ne,) J and ``strain``/``stress``
+            (ne, 6) are derived on request.
     """
 
-    __slots__ = ("energy", "grad", "K", "strain", "stress")
+    __slots__ = ("grad", "K", "gam", "kap", "n", "m", "L0")
+
+    @property
+    def energy(self) -> np.ndarray:
+        return 0.5 * self.L0 * (np.einsum("ei,ei->e", self.gam, self.n) + np.einsum("ei,ei->e", self.kap, self.m))
+
+    @property
+    def strain(self) -> np.ndarray:
+        return np.concatenate([self.gam, self.kap], axis=1)
+
+    @property
+    def stress(self) -> np.ndarray:
+        return np.concatenate([self.n, self.m], axis=1)
 
 
 def _relative_rotation_terms(Dr: np.ndarray):
     """For relative rotations Dr (ne,3,3): phi = log Dr, exp(phi/2), J_r(phi)^-1 and
     M = J_r(phi/2) J_r(phi)^-1 / 2, all as polynomials in K = [phi] sharing one set of
     trigonometric values (K^3 = -t^2 K reduces the product M to degree 2)."""
-    v = 0.5 * np.stack([Dr[:, 2, 1] - Dr[:, 1, 2], Dr[:, 0, 2] - Dr[:, 2, 0], Dr[:, 1, 0] - Dr[:, 0, 1]], axis=1)
+    v = 0.5 * (Dr[:, _I1, _I2] - Dr[:, _I2, _I1])
     s = np.sqrt(np.einsum("ei,ei->e", v, v))
     c = 0.5 * (Dr[:, 0, 0] + Dr[:, 1, 1] + Dr[:, 2, 2] - 1.0)
     t = np.arctan2(s, c)
@@ -95,13 +117,14 @@ def _relative_rotation_terms(Dr: np.ndarray):
     m2 = 0.5 * (a2 + b2 + a1 * b1 - t2 * a2 * b2)
     K = so3.hat(phi)
     P = phi[:, :, None] * phi[:, None, :]
-    eye = np.eye(3)
-
-    def poly(c0, c1, c2):
-        return (c0 - c2 * t2)[:, None, None] * eye + c1[:, None, None] * K + c2[:, None, None] * P
-
+    # The three polynomials c0 I + c1 K + c2 K^2 (K^2 = P - t^2 I) in one broadcast.
     one = np.ones_like(t)
-    return phi, poly(one, e1, e2), poly(one, np.full_like(t, b1), b2), poly(0.5 * one, m1, m2)
+    c0 = np.stack([one, one, 0.5 * one], axis=1)
+    c1 = np.stack([e1, np.full_like(t, b1), m1], axis=1)
+    c2 = np.stack([e2, b2, m2], axis=1)
+    out = (c1[:, :, None, None] * K[:, None] + c2[:, :, None, None] * P[:, None]
+           + (c0 - c2 * t2[:, None])[:, :, None, None] * np.eye(3))
+    return phi, out[:, 0], out[:, 1], out[:, 2]
 
 
 def element_terms(p: np.ndarray, R: np.ndarray, L0: np.ndarray, C_gamma: np.ndarray,
@@ -138,28 +161,26 @@ def element_terms(p: np.ndarray, R: np.ndarray, L0: np.ndarray, C_gamma: np.ndar
     B[:, 3:, 3:6] = -JRbT
     B[:, 3:, 9:12] = JRbT
 
-    stress = np.concatenate([n, m], axis=1)
     out = ElementTerms()
-    out.energy = 0.5 * L0 * (np.einsum("ei,ei->e", gam, n) + np.einsum("ei,ei->e", kap, m))
-    out.grad = (stress[:, None, :] @ B)[:, 0]
-    out.strain = np.concatenate([gam, kap], axis=1)
-    out.stress = stress
+    out.gam, out.kap, out.n, out.m, out.L0 = gam, kap, n, m, L0
+    out.grad = (np.concatenate([n, m], axis=1)[:, None, :] @ B)[:, 0]
     out.K = None
     if tangent:
         Dm = np.concatenate([C_gamma, C_kappa], axis=1) / L
-        K = np.swapaxes(B * Dm[:, :, None], 1, 2) @ B
+        K = np.swapaxes(B * Dm[:, :, None], 1, 2) @ B  # symmetric by construction
         if geometric:
+            # K_g = C^T G C: G holds the leading-order geometric stiffness of the rotating
+            # force resultant N_w = R_m n, -S = -[N_w]x / 2 between p_b - p_a and
+            # th_a + th_b, and T = sym(N_w d^T) / 8 - (N_w . d) I / 4 between the summed
+            # rotations; C (constant) maps element DOFs to those two groups.
             Nw = (Rm @ n[:, :, None])[:, :, 0]
+            G = np.zeros((ne, 6, 6))
             S = 0.5 * so3.hat(Nw)
-            for t in (slice(3, 6), slice(9, 12)):
-                K[:, 0:3, t] += S
-                K[:, t, 0:3] -= S
-                K[:, 6:9, t] -= S
-                K[:, t, 6:9] += S
-            outer = 0.5 * (Nw[:, :, None] * d[:, None, :] + d[:, :, None] * Nw[:, None, :])
-            Ktt = 0.25 * (outer - np.einsum("ei,ei->e", Nw, d)[:, None, None] * np.eye(3))
-            for ti in (slice(3, 6), slice(9, 12)):
-                for tj in (slice(3, 6), slice(9, 12)):
-                    K[:, ti, tj] += Ktt
-        out.K = 0.5 * (K + np.swapaxes(K, 1, 2))
+            G[:, 0:3, 3:6] = -S
+            G[:, 3:6, 0:3] = S
+            T = 0.125 * (Nw[:, :, None] * d[:, None, :] + d[:, :, None] * Nw[:, None, :])
+            T[:, _DIAG3, _DIAG3] -= 0.25 * np.einsum("ei,ei->e", Nw, d)[:, None]
+            G[:, 3:6, 3:6] = T
+            K += _CT @ (G @ _C)
+        out.K = K
     return out

@@ -53,36 +53,54 @@ class Cables:
         """Take the current path lengths as L0 (call with the straight rest configuration)."""
         self.L0 = self.lengths(p, R)
 
-    def _segments(self, p, R, k):
-        idx = self.routes[k]
-        w = R[idx] @ self.offsets[k]
-        g = p[idx] + w
-        s = np.diff(g, axis=0)
-        ln = np.linalg.norm(s, axis=1)
-        return idx, w, g, s, ln
+    def _prepare(self):
+        """Concatenated routing of all cables, so every cable is evaluated at once."""
+        self._idx = np.concatenate(self.routes)
+        self._off = np.concatenate([np.tile(self.offsets[k], (len(r), 1)) for k, r in enumerate(self.routes)])
+        ends = np.cumsum([len(r) for r in self.routes])
+        # Span j joins guides j and j+1; spans across two cables are masked out.
+        valid = np.ones(len(self._idx) - 1, bool) if len(self._idx) else np.zeros(0, bool)
+        valid[ends[:-1] - 1] = False
+        self._span = np.nonzero(valid)[0]
+        self._cable_of_span = np.searchsorted(ends, self._span, side="right")
+        self._cable_of_guide = np.repeat(np.arange(self.count), [len(r) for r in self.routes])
+
+    def _spans(self, p, R):
+        if not hasattr(self, "_idx"):
+            self._prepare()
+        w = (R[self._idx] @ self._off[:, :, None])[:, :, 0]
+        g = p[self._idx] + w
+        s = g[self._span + 1] - g[self._span]
+        ln = np.sqrt(np.einsum("ij,ij->i", s, s))
+        return w, g, s, ln
 
     def lengths(self, p: np.ndarray, R: np.ndarray) -> np.ndarray:
         """Path lengths L(x) (a,), m."""
-        return np.array([self._segments(p, R, k)[4].sum() for k in range(self.count)])
+        if not self.count:
+            return np.zeros(0)
+        ln = self._spans(p, R)[3]
+        return np.bincount(self._cable_of_span, ln, minlength=self.count)
 
     def guide_points(self, p: np.ndarray, R: np.ndarray) -> list[np.ndarray]:
         """World positions of every cable's guides, one (k_i, 3) array per cable."""
-        return [self._segments(p, R, k)[2] for k in range(self.count)]
+        g = self._spans(p, R)[1]
+        return [g[self._cable_of_guide == k] for k in range(self.count)]
 
     def displacement_and_jacobian(self, p: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """delta_a = L0 - L(x) (a,) and H_a = d delta_a / dq (a, 6N), q node-major [p, theta]."""
         a = self.count
-        delta = np.zeros(a)
         H = np.zeros((a, self.n_nodes, 6))
-        for k in range(a):
-            idx, w, g, s, ln = self._segments(p, R, k)
-            if np.any(ln <= 0):
-                raise FloatingPointError(f"cable {self.names[k]}: two guides coincide (zero-length span)")
-            t = s / ln[:, None]
-            f = np.zeros((len(idx), 3))  # dL/dg_i = t_{i-1} - t_i
-            f[1:] += t
-            f[:-1] -= t
-            H[k, idx, :3] = -f
-            H[k, idx, 3:] = -np.cross(w, f)
-            delta[k] = self.L0[k] - ln.sum()
+        if not a:
+            return np.zeros(0), H.reshape(0, -1)
+        w, g, s, ln = self._spans(p, R)
+        if np.any(ln <= 0):
+            k = self._cable_of_span[np.argmax(ln <= 0)]
+            raise FloatingPointError(f"cable {self.names[k]}: two guides coincide (zero-length span)")
+        t = s / ln[:, None]
+        f = np.zeros((len(self._idx), 3))  # dL/dg_i = t_{i-1} - t_i
+        f[self._span + 1] += t
+        f[self._span] -= t
+        H[self._cable_of_guide, self._idx, :3] = -f
+        H[self._cable_of_guide, self._idx, 3:] = -np.cross(w, f)
+        delta = self.L0 - np.bincount(self._cable_of_span, ln, minlength=a)
         return delta, H.reshape(a, -1)

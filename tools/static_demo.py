@@ -1,0 +1,105 @@
+"""Static demo: the paper's catheter bent by its cables inside the paper's S-shaped tube.
+
+Prints the equilibrium (tip, cable displacements, contact forces) and writes a
+matplotlib figure of the XZ plane. Usage::
+
+    catheter-static-demo [--insertion 0.06] [--tension 2.0] [--out out/static_demo.png]
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from catheter_drake.model import FEModel, Inputs
+
+ROOT = Path(__file__).resolve().parents[1]
+MODELS = ROOT / "models"
+
+
+def run(insertion: float, tension: float, cable: int, out: Path | None) -> dict:
+    model = FEModel.from_files(MODELS / "catheters" / "paper_catheter.yaml",
+                               MODELS / "environments" / "paper_rigid_tube.yaml")
+    T = np.zeros(model.n_cables)
+    T[cable] = tension
+    # Insert first, then pull the cable (continuation keeps each solve well inside Newton's basin).
+    state = model.rest_state(0.0)
+    steps = max(1, int(np.ceil(insertion / 0.01)))
+    for j in range(1, steps + 1):
+        r = model.solve(state, Inputs(insertion=insertion * j / steps), tol=1e-8)
+        state = r.state
+    r = model.solve(state, Inputs(insertion=insertion, cable_tensions=T), tol=1e-8, load_steps=4)
+    if not r.converged:
+        raise SystemExit(f"equilibrium not reached: {r.status} (residual {r.residual:.3g} N)")
+    tip = model.tip_position(r.state)
+    active = r.lam_c > 1e-6
+    print(f"catheter: {model.spec.name}, {model.n_nodes} nodes, length {model.length * 1e3:.1f} mm")
+    print(f"insertion {insertion * 1e3:.1f} mm, tension on {model.cables.names[cable]}: {tension:.3f} N")
+    print(f"equilibrium in {r.iterations} iterations, residual {r.residual:.2e} N, "
+          f"complementarity {r.complementarity_rel:.1e} (relative)")
+    print("tip position (mm):", np.array2string(tip * 1e3, precision=3))
+    print("cable displacements (mm):", np.array2string(model.cable_displacements(r.state) * 1e3, precision=4))
+    print(f"contacts: {active.sum()} active of {r.contacts.count} candidates")
+    for i in np.nonzero(active)[0]:
+        pt = r.contacts.point[i] * 1e3
+        print(f"  at x={pt[0]:7.2f} y={pt[1]:6.2f} z={pt[2]:7.2f} mm  force {r.lam_c[i] * 1e3:8.3f} mN  "
+              f"normal {np.array2string(r.contacts.normal[i], precision=3)}")
+    if out is not None:
+        _plot(model, r, out)
+        print(f"figure written to {out}")
+    return {"tip": tip, "lam_c": r.lam_c, "result": r}
+
+
+def _plot(model, r, out: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cl = model.environment.centreline
+    s = np.linspace(0.0, cl.length, 400)
+    c = cl.point(s)
+    t = cl.tangent(s)
+    nrm = np.column_stack([-t[:, 2], np.zeros_like(s), t[:, 0]])  # in-plane normal (XZ)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    rad = model.environment.tube.radius(s)
+    fig, ax = plt.subplots(figsize=(9, 5))
+    for sign in (1, -1):
+        wall = c + sign * rad[:, None] * nrm
+        ax.plot(wall[:, 0] * 1e3, wall[:, 2] * 1e3, color="0.4", lw=2)
+    ax.plot(c[:, 0] * 1e3, c[:, 2] * 1e3, "--", color="0.6", lw=1, label="tube centreline")
+    p = r.state.p
+    ax.plot(p[:, 0] * 1e3, p[:, 2] * 1e3, "-", color="tab:blue", lw=3.5, label="catheter")
+    bend = model.spec.elements_per_segment()[0] if model.spec else 0
+    ax.plot(p[bend:, 0] * 1e3, p[bend:, 2] * 1e3, "-", color="tab:orange", lw=3.5, label="bending section")
+    active = r.lam_c > 1e-6
+    if active.any():
+        scale = 15.0 / max(r.lam_c.max(), 1e-9)  # mm per N
+        for pt, n, f in zip(r.contacts.point[active], r.contacts.normal[active], r.lam_c[active]):
+            ax.annotate("", xy=(pt[0] * 1e3, pt[2] * 1e3),
+                        xytext=(pt[0] * 1e3 - n[0] * f * scale, pt[2] * 1e3 - n[2] * f * scale),
+                        arrowprops=dict(arrowstyle="->", color="tab:red", lw=1.5))
+        ax.plot([], [], color="tab:red", label=f"contact forces (max {r.lam_c.max() * 1e3:.0f} mN)")
+    ax.set_aspect("equal")
+    ax.set_xlabel("X (mm)")
+    ax.set_ylabel("Z (mm)")
+    ax.set_title("Catheter bent by a cable inside the rigid S-tube (static equilibrium)")
+    ax.legend(loc="lower left", fontsize=8)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--insertion", type=float, default=0.06, help="insertion in m (default 0.06)")
+    ap.add_argument("--tension", type=float, default=2.0, help="cable tension in N (default 2.0)")
+    ap.add_argument("--cable", type=int, default=3, help="cable index 0..3 (default 3: bends towards -z)")
+    ap.add_argument("--out", type=Path, default=Path("out/static_demo.png"))
+    a = ap.parse_args(argv)
+    run(a.insertion, a.tension, a.cable, a.out)
+
+
+if __name__ == "__main__":
+    main()
