@@ -1,0 +1,564 @@
+"""FEM controller: the inverse problem of Section IV.B (eqs. 9-17).
+
+Given the FE model linearised in constraint space (``ConstraintSpace``, effector rows
+already projected on the bending plane, n_e = 2, or the 3D coupled variant, n_e = 3),
+find cable forces lam_a (N) and contact forces lam_c (N) solving QP (10)-(12)::
+
+    min 1/2 || W_e lam + delta_e_free - delta_d ||^2
+    s.t. 0 <= lam_a <= lam_a_max,  0 <= lam_c (<= lam_c_max),
+         0 <= delta_c = W_c lam + delta_c_free  ⊥  lam_c >= 0            (12)
+
+Derivation of (14)-(16) (checked here, the code follows it): with lam_c = [0 I] lam the
+LCP merit f = lam_c^T delta_c = lam_c^T (W_c lam + delta_c_free) = lam^T Q_lcc lam +
+c_lcc^T lam with Q_lcc = [[0, 0], [W_ca, W_cc]] (rows a then c) and c_lcc = [0; delta_c_free].
+As a quadratic form lam^T Q_lcc lam = 1/2 lam^T (Q_lcc + Q_lcc^T) lam, so Q2 = [[0, W_ca^T],
+[W_ca, 2 W_cc]] and c2 = [0; delta_c_free]: 1/2 lam^T Q2 lam + c2^T lam = lam_c^T delta_c,
+which is >= 0 on the feasible set of (16) and 0 exactly when (12) holds. Likewise
+1/2 lam^T Q1 lam + c1^T lam = Gamma(lam) - 1/2 ||delta_e_free - delta_d||^2 (eq. 9).
+
+Methods (``solve_inverse(..., method=...)``):
+
+* ``"converted"``: the paper's QP (17), Q = Q1 + eps Q2, c = c1 + eps c2, with the box and
+  W_c lam + delta_c_free >= 0, on proxsuite's dense QP given the smallest eigenvalue of Q
+  (non-convex mode; Q is indefinite whenever W_ca != 0), warm-started. A local solution;
+  complementarity is only a penalty, so for unreachable targets it trades tracking
+  against complementarity (DESIGN.md section 4).
+* ``"modes"`` (exact, the default): a descent over contact modes. With the active set A
+  fixed (delta_A = 0, lam_I = 0), (10)-(12) restricted to that mode is the convex QP in
+  z = (lam_a, lam_A): min 1/2 ||W_ea lam_a + W_eA lam_A + delta_e_free - delta_d||^2 s.t.
+  W_Aa lam_a + W_AA lam_A + delta_A_free = 0, delta_I = W_Ia lam_a + W_IA lam_A +
+  delta_I_free >= 0, box bounds on lam_a and lam_A (lam_A keeps its own variables, so a
+  singular W_AA needs no inverse). Its solution satisfies complementarity by
+  construction. The start mode is that of the exact contact LCP at the warm start. A
+  mode QP whose optimum sits on a mode boundary with a non-zero multiplier (lam_A,i = 0
+  pushing to go negative: the contact wants to open; delta_I,j = 0 pushing to go
+  negative: the contact wants to close) is continued in the neighbouring mode with that
+  contact flipped; the current point is feasible there, so the objective never
+  increases; the search stops when no flip decreases it. This finds a local minimum
+  over the piecewise-quadratic landscape (B-stationary w.r.t. single flips). The
+  landscape is non-convex (measured: a random reachable instance where the search from
+  lam_a = 0 stalls at 7.6e-5 m), so when the target is not reached the search restarts
+  from a few fixed actuations and keeps the best (``restarts``).
+* ``"enumerate"``: the global minimum over all 2^n_c modes (same mode QP), for n_c <= 12;
+  a reference and a fallback for very few contacts.
+
+Every method ends by re-solving the contact LCP exactly for the chosen lam_a
+(:func:`catheter_drake.lcp.solve_lcp`): the returned lam_c, delta_e_pred and
+tracking_error are those physical forces, never the method's internal lam_c (which, for
+"converted", may violate complementarity; it is kept as ``method_lam_c`` with its
+residual ``method_complementarity``).
+
+Why "modes" is the default (measured, see tests/test_fem_controller.py and
+BENCHMARKS_controller.md): on reachable targets both reach the target, (17) is usually
+faster; on unreachable targets (17) with small eps returns contact forces that violate
+complementarity (relative residuals of order 1e-2..1, i.e. its predicted tip position is
+not what the FE model would do), while the mode search keeps complementarity at machine
+precision and its tracking error is that of the true constrained problem. Contact forces
+that are only physical when complementarity holds decide it: the mode method is exact,
+(17) is an approximation whose error is not bounded by eps.
+
+Contact-force caps: lam_c <= lam_c_max is a constraint of the inverse problem (the
+controller avoids actuations that would press harder). When no such actuation is found
+from the start point, the cap is dropped, the physical force is returned and flagged
+(``over_limit``, ``over_limit_values``): never clipped into an unphysical state.
+
+Units: forces N, compliances m/N, effector/gap values m. Internally the problem is
+scaled (forces by F0 = the largest finite force bound, lengths by max|W| F0).
+"""
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .constraint_space import ConstraintSpace
+from .lcp import LcpResidual, lcp_residual, solve_lcp
+
+__all__ = ["FemControlResult", "FemController", "solve_inverse", "estimate_contact_forces",
+           "ContactForces", "METHODS"]
+
+METHODS = ("modes", "converted", "enumerate")
+_BIG = 1e20
+
+
+@dataclass
+class ContactForces:
+    """Contact forces on the catheter (world frame): points (n_c,3) m, normals (n_c,3)
+    unit, magnitudes (n_c,) N, forces (n_c,3) N = magnitude * normal, gaps (n_c,) m
+    (delta_c after the forces), residual of the contact LCP, LCP status."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    magnitudes: np.ndarray
+    forces: np.ndarray
+    gaps: np.ndarray
+    residual: LcpResidual
+    status: str
+
+
+@dataclass
+class FemControlResult:
+    """Result of one inverse solve.
+
+    lam_a (n_a,) N: the cable forces to apply. lam_c (n_c,) N: the physical contact forces
+    for lam_a (exact contact LCP). delta_e_pred (n_e,): effector rows predicted with
+    (lam_a, lam_c) (m, projected frame). tracking_error: ||delta_e_pred - delta_d|| (m).
+    complementarity: LCP residual (abs in N m, rel dimensionless, see lcp.py) of the
+    returned lam_c. contact_points/normals (n_c,3) world, contact_forces_world (n_c,3) N.
+    status: "solved" | "solved_contact_over_limit" | "solved_complementarity_violated"
+    (converted QP whose own lam_c is unphysical) | "failed: ...; kept last safe
+    actuation". over_limit (n_c,) bool, over_limit_values (n_c,) N above lam_c_max.
+    method_lam_c / method_complementarity / method_tracking_error: what the method itself
+    computed. iterations: proxsuite solves (modes visited) or QP iterations.
+    """
+
+    lam_a: np.ndarray
+    lam_c: np.ndarray
+    delta_e_pred: np.ndarray
+    tracking_error: float
+    complementarity: LcpResidual
+    contact_points: np.ndarray
+    contact_normals: np.ndarray
+    contact_forces_world: np.ndarray
+    status: str
+    solve_time_s: float
+    method: str
+    over_limit: np.ndarray
+    over_limit_values: np.ndarray
+    method_lam_c: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    method_complementarity: LcpResidual | None = None
+    method_tracking_error: float = float("nan")
+    iterations: int = 0
+    active_set: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+
+    @property
+    def ok(self) -> bool:
+        return not self.status.startswith("failed")
+
+
+# ------------------------------------------------------------------ validation
+def _vec(x, n, name, allow_inf=False):
+    a = np.asarray(x, float)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},) (or be a scalar), got {a.shape}")
+    if np.any(np.isnan(a)) or (not allow_inf and not np.all(np.isfinite(a))):
+        raise ValueError(f"{name} must be finite, got {a}")
+    return a
+
+
+def _check_cs(cs: ConstraintSpace):
+    if not isinstance(cs, ConstraintSpace):
+        raise ValueError(f"cs must be a ConstraintSpace, got {type(cs).__name__}")
+    m = cs.n_e + cs.n_a + cs.n_c
+    W = np.asarray(cs.W, float)
+    if W.shape != (m, cs.n_a + cs.n_c):
+        raise ValueError(f"cs.W must have shape ({m}, {cs.n_a + cs.n_c}), got {W.shape}")
+    if np.asarray(cs.delta_free).shape != (m,):
+        raise ValueError(f"cs.delta_free must have shape ({m},), got {np.shape(cs.delta_free)}")
+    if not np.all(np.isfinite(W)):
+        raise ValueError("cs.W contains non-finite entries")
+    if not np.all(np.isfinite(cs.delta_free)):
+        raise ValueError("cs.delta_free contains non-finite entries")
+
+
+def _contact_geometry(cs):
+    n_c = cs.n_c
+    P = np.asarray(cs.contact_points, float)
+    N = np.asarray(cs.contact_normals, float)
+    if P.shape != (n_c, 3):
+        P = np.full((n_c, 3), np.nan) if n_c else np.zeros((0, 3))
+    if N.shape != (n_c, 3):
+        N = np.full((n_c, 3), np.nan) if n_c else np.zeros((0, 3))
+    return P, N
+
+
+# ------------------------------------------------------------------ contact forces
+def estimate_contact_forces(cs: ConstraintSpace, lam_a: np.ndarray, lam_c0=None,
+                            tol: float = 1e-12) -> ContactForces:
+    """Contact forces along the catheter for the actuation ``lam_a`` (N): the contact LCP
+    0 <= delta_c = W_cc lam_c + (W_ca lam_a + delta_c_free) ⊥ lam_c >= 0 solved exactly.
+    Returned as world-frame (point, normal, magnitude); see :class:`ContactForces`."""
+    _check_cs(cs)
+    lam_a = _vec(lam_a, cs.n_a, "lam_a")
+    q = cs.W_ca @ lam_a + cs.delta_c_free
+    Wcc = 0.5 * (cs.W_cc + cs.W_cc.T)
+    r = solve_lcp(Wcc, q, tol=tol, lam0=lam_c0)
+    P, N = _contact_geometry(cs)
+    lam_c = r.lam if r.ok else np.maximum(r.lam, 0.0)
+    return ContactForces(P, N, lam_c, lam_c[:, None] * N, r.w, r.residual, r.status)
+
+
+# ------------------------------------------------------------------ scaled problem
+class _Scaled:
+    """The problem in scaled units: lam~ = lam / F0, delta~ = delta / L0, W~ = W F0 / L0."""
+
+    def __init__(self, cs, delta_d, amax, cmax):
+        finite = np.concatenate([amax[np.isfinite(amax)], cmax[np.isfinite(cmax)]])
+        F0 = float(finite.max()) if finite.size and finite.max() > 0 else 1.0
+        wmax = float(np.abs(cs.W).max()) if cs.W.size else 0.0
+        L0 = wmax * F0 if wmax > 0 else max(float(np.abs(cs.delta_free).max()), 1.0)
+        self.F0, self.L0 = F0, L0
+        W = cs.W * (F0 / L0)
+        d = cs.delta_free / L0
+        ne, na, nc = cs.n_e, cs.n_a, cs.n_c
+        self.ne, self.na, self.nc = ne, na, nc
+        self.We = W[:ne]
+        self.Wc = W[ne + na:]
+        Wcc = self.Wc[:, na:]
+        self.Wc = np.hstack([self.Wc[:, :na], 0.5 * (Wcc + Wcc.T)])
+        self.r = (d[:ne] - delta_d / L0)
+        self.dc = d[ne + na:]
+        self.amax = amax / F0
+        self.cmax = cmax / F0
+
+    def objective(self, lam_s):
+        e = self.We @ lam_s + self.r
+        return 0.5 * float(e @ e)
+
+
+def _proxsuite_qp(n, H, g, A, b, C, l, lb, ub, x0=None, eps=1e-10, max_iter=1000, min_eig=None):
+    from proxsuite import proxqp
+
+    n_eq = 0 if A is None else A.shape[0]
+    n_in = 0 if C is None else C.shape[0]
+    qp = proxqp.dense.QP(n, n_eq, n_in, True)
+    s = qp.settings
+    s.eps_abs = eps
+    s.eps_rel = 0.0
+    s.max_iter = max_iter
+    s.verbose = False
+    u = None if C is None else np.full(n_in, _BIG)
+    kw = {} if min_eig is None else {"manual_minimal_H_eigenvalue": float(min_eig)}
+    qp.init(H, g, A, b, C, l, u, lb, ub, **kw)
+    if x0 is not None:
+        s.initial_guess = proxqp.InitialGuess.WARM_START
+        qp.solve(np.clip(x0, lb, ub), None, None)
+    else:
+        qp.solve()
+    st = qp.results.info.status
+    ok = st == proxqp.PROXQP_SOLVED and np.all(np.isfinite(qp.results.x))
+    return (np.asarray(qp.results.x, float).copy(), np.asarray(qp.results.z, float).copy(),
+            ok, str(st).split(".")[-1], int(qp.results.info.iter))
+
+
+# ------------------------------------------------------------------ (17)
+def _solve_converted(S: _Scaled, eps_w, x0, effort):
+    na, nc = S.na, S.nc
+    n = na + nc
+    Q1 = S.We.T @ S.We
+    c1 = S.We.T @ S.r
+    Q2 = np.zeros((n, n))
+    Q2[na:, :na] = S.Wc[:, :na]
+    Q2[:na, na:] = S.Wc[:, :na].T
+    Q2[na:, na:] = 2.0 * S.Wc[:, na:]
+    c2 = np.concatenate([np.zeros(na), S.dc])
+    Q = Q1 + eps_w * Q2
+    if effort:
+        Q[:na, :na] += effort * np.eye(na)
+    c = c1 + eps_w * c2
+    lb = np.zeros(n)
+    ub = np.minimum(np.concatenate([S.amax, S.cmax]), _BIG)
+    min_eig = float(np.linalg.eigvalsh(Q)[0]) if n else 0.0
+    C = S.Wc if nc else None
+    l = -S.dc if nc else None
+    x, _, ok, st, its = _proxsuite_qp(n, Q, c, None, None, C, l, lb, ub, x0=x0, eps=1e-9,
+                                      max_iter=3000,
+                                      min_eig=min(min_eig, 0.0) if min_eig < 0 else None)
+    return x, ok, st, its
+
+
+# ------------------------------------------------------------------ mode QPs
+def _mode_qp(S: _Scaled, act, x0_a, x0_A, effort, capped):
+    """Convex QP of mode ``act`` (bool n_c); returns dict or None on failure."""
+    na = S.na
+    A_idx = np.flatnonzero(act)
+    I_idx = np.flatnonzero(~act)
+    k = A_idx.size
+    E = np.hstack([S.We[:, :na], S.We[:, na + A_idx]])
+    H = E.T @ E
+    if effort:
+        H[:na, :na] += effort * np.eye(na)
+    g = E.T @ S.r
+    cols = np.concatenate([np.arange(na), na + A_idx])
+    Aeq = S.Wc[np.ix_(A_idx, cols)] if k else None
+    beq = -S.dc[A_idx] if k else None
+    Cin = S.Wc[np.ix_(I_idx, cols)] if I_idx.size else None
+    lin = -S.dc[I_idx] if I_idx.size else None
+    lb = np.zeros(na + k)
+    cmaxA = np.minimum(S.cmax[A_idx], _BIG) if capped else np.full(k, _BIG)
+    ub = np.concatenate([np.minimum(S.amax, _BIG), cmaxA])
+    x0 = np.concatenate([x0_a, x0_A])
+    x, z, ok, st, its = _proxsuite_qp(na + k, H, g, Aeq, beq, Cin, lin, lb, ub, x0=x0, eps=1e-12)
+    if not ok:
+        return None, st
+    n_in = I_idx.size
+    z_in = z[:n_in]
+    z_box = z[n_in:]
+    f = 0.5 * float(x @ H @ x) + float(g @ x)
+    # flip candidates: lam_A,i at its lower bound with a negative multiplier (wants < 0)
+    # -> open contact; gap of I at 0 with a negative multiplier -> close contact.
+    cand = []
+    for j, i in enumerate(A_idx):
+        if z_box[na + j] < 0:
+            cand.append((-z_box[na + j], int(i)))
+    for j, i in enumerate(I_idx):
+        if z_in[j] < 0:
+            cand.append((-z_in[j], int(i)))
+    cand.sort(reverse=True)
+    lam_c = np.zeros(S.nc)
+    lam_c[A_idx] = x[na:]
+    return dict(lam_a=x[:na], lam_c=lam_c, f=f, cand=cand, its=its), st
+
+
+def _mode_search(S: _Scaled, act0, lam_a0, lam_c0, effort, capped, max_modes=200, tol_mult=1e-9):
+    act = act0.copy()
+    sol, st = _mode_qp(S, act, lam_a0, lam_c0[act], effort, capped)
+    if sol is None:
+        return None, f"mode QP {st}", 1
+    visited = {act.tobytes()}
+    n_qp = 1
+    while n_qp < max_modes:
+        improved = False
+        for mult, i in sol["cand"]:
+            if mult <= tol_mult:
+                break
+            new = act.copy()
+            new[i] = not new[i]
+            key = new.tobytes()
+            if key in visited:
+                continue
+            visited.add(key)
+            s2, _ = _mode_qp(S, new, sol["lam_a"], sol["lam_c"][new], effort, capped)
+            n_qp += 1
+            if s2 is not None and s2["f"] < sol["f"] - 1e-13 * max(1.0, abs(sol["f"])):
+                act, sol = new, s2
+                visited = {act.tobytes()}
+                improved = True
+                break
+            if n_qp >= max_modes:
+                break
+        if not improved:
+            break
+    sol["act"] = act
+    return sol, "", n_qp
+
+
+def _enumerate(S: _Scaled, effort, capped):
+    best, n_qp = None, 0
+    for bits in itertools.product((False, True), repeat=S.nc):
+        act = np.array(bits, bool)
+        sol, _ = _mode_qp(S, act, np.zeros(S.na), np.zeros(int(act.sum())), effort, capped)
+        n_qp += 1
+        if sol is not None:
+            e = S.objective(np.concatenate([sol["lam_a"], sol["lam_c"]]))
+            sol["f_true"] = e
+            sol["act"] = act
+            if best is None or e < best["f_true"]:
+                best = sol
+    return best, n_qp
+
+
+def _tracking(S: _Scaled, sol):
+    return float(np.linalg.norm(S.We @ np.concatenate([sol["lam_a"], sol["lam_c"]]) + S.r))
+
+
+def _restart_points(amax):
+    n = amax.size
+    pts = [np.zeros(n), 0.5 * amax, amax.copy()]
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = amax[i]
+        pts.append(e)
+    return pts
+
+
+# ------------------------------------------------------------------ public core
+def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
+                  method: str = "modes", eps: float = 1.0, warm_start=None,
+                  last_safe=None, effort_weight: float = 0.0,
+                  complementarity_tol: float = 1e-9, restarts: bool = True,
+                  reach_tol: float = 1e-9) -> FemControlResult:
+    """Solve the inverse problem (10)-(12) for one step (see module doc).
+
+    Args:
+        cs: ConstraintSpace with projected effector rows (n_e = 2 or 3).
+        delta_d: (n_e,) desired effector value (m, same frame as the effector rows).
+        lam_a_max: (n_a,) or scalar cable-force limit (N, > 0, finite).
+        lam_c_max: (n_c,) or scalar contact-force limit (N, inf allowed).
+        method: "modes" (exact, default), "converted" (paper's (17)), "enumerate".
+        eps: weight of the LCP merit in (17) (dimensionless in the scaled problem:
+            forces / F0, lengths / (max|W| F0)).
+        warm_start: previous lam_a (n_a,) or full [lam_a, lam_c] (n_a + n_c,) (N).
+        last_safe: actuation kept if this solve fails (default: warm start, else 0).
+        effort_weight: optional Tikhonov weight on lam_a (scaled units), 0 = paper.
+        complementarity_tol: relative residual above which the method's own contact
+            forces are declared complementarity-violating in ``status``.
+        restarts: ("modes") when the search from the warm start ends without reaching
+            the target (scaled tracking error > reach_tol), restart it from lam_a = 0,
+            lam_a_max / 2, lam_a_max and each single cable at its limit; keep the best.
+        reach_tol: scaled tracking error (|error| / (max|W| F0)) counted as "reached".
+
+    Raises:
+        ValueError: invalid arguments (shapes, non-finite values, unknown method).
+    """
+    t0 = time.perf_counter()
+    _check_cs(cs)
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    ne, na, nc = cs.n_e, cs.n_a, cs.n_c
+    delta_d = _vec(delta_d, ne, "delta_d")
+    amax = _vec(lam_a_max, na, "lam_a_max")
+    if np.any(amax <= 0):
+        raise ValueError(f"lam_a_max must be > 0, got {amax}")
+    cmax = _vec(lam_c_max, nc, "lam_c_max", allow_inf=True)
+    if np.any(cmax <= 0):
+        raise ValueError(f"lam_c_max must be > 0, got {cmax}")
+    if not np.isfinite(eps) or eps < 0:
+        raise ValueError(f"eps must be finite and >= 0, got {eps}")
+    if not np.isfinite(effort_weight) or effort_weight < 0:
+        raise ValueError(f"effort_weight must be finite and >= 0, got {effort_weight}")
+    ws_a, ws_c = np.zeros(na), None
+    if warm_start is not None:
+        w = np.asarray(warm_start, float)
+        if w.shape == (na,):
+            ws_a = w.copy()
+        elif w.shape == (na + nc,):
+            ws_a, ws_c = w[:na].copy(), w[na:].copy()
+        else:
+            raise ValueError(f"warm_start must have shape ({na},) or ({na + nc},), got {w.shape}")
+        if not np.all(np.isfinite(w)):
+            raise ValueError("warm_start must be finite")
+        ws_a = np.clip(ws_a, 0.0, amax)
+    safe = ws_a.copy() if last_safe is None else _vec(last_safe, na, "last_safe")
+
+    if method == "enumerate" and nc > 12:
+        raise ValueError(f"method 'enumerate' supports n_c <= 12, got n_c = {nc}")
+    S = _Scaled(cs, delta_d, amax, cmax)
+    status, its, m_lam_c, lam_a, act_out = "", 0, None, None, np.zeros(nc, bool)
+    try:
+        if method == "converted":
+            x0 = None
+            if warm_start is not None:
+                lc0 = ws_c if ws_c is not None else estimate_contact_forces(cs, ws_a).magnitudes
+                x0 = np.concatenate([ws_a, lc0]) / S.F0
+            x, ok, st, its = _solve_converted(S, eps, x0, effort_weight)
+            if ok:
+                lam_a, m_lam_c = x[:na] * S.F0, x[na:] * S.F0
+            else:
+                status = f"failed: proxsuite {st}"
+        else:
+            cf0 = estimate_contact_forces(cs, ws_a, lam_c0=ws_c)
+            act0 = cf0.magnitudes > 0
+            sol = None
+            capped_ok = not np.any(cf0.magnitudes > cmax)
+            if method == "modes":
+                if capped_ok:
+                    sol, st, its = _mode_search(S, act0, ws_a / S.F0, cf0.magnitudes / S.F0,
+                                                effort_weight, True)
+                if sol is None:
+                    sol, st, its2 = _mode_search(S, act0, ws_a / S.F0, cf0.magnitudes / S.F0,
+                                                 effort_weight, False)
+                    its += its2
+                if sol is not None and restarts and _tracking(S, sol) > reach_tol:
+                    # target not reached: the landscape is non-convex, try other starts
+                    for a0 in _restart_points(amax):
+                        cfr = estimate_contact_forces(cs, a0)
+                        capped = not np.any(cfr.magnitudes > cmax)
+                        s2, _, its2 = _mode_search(S, cfr.magnitudes > 0, a0 / S.F0,
+                                                   cfr.magnitudes / S.F0, effort_weight, capped)
+                        its += its2
+                        if s2 is not None and _tracking(S, s2) < _tracking(S, sol) - 1e-12:
+                            sol = s2
+                        if _tracking(S, sol) <= reach_tol:
+                            break
+            else:
+                sol, its = _enumerate(S, effort_weight, True)
+                if sol is None:
+                    sol, its2 = _enumerate(S, effort_weight, False)
+                    its += its2
+                st = "no feasible mode"
+            if sol is None:
+                status = f"failed: {st}"
+            else:
+                lam_a, m_lam_c, act_out = sol["lam_a"] * S.F0, sol["lam_c"] * S.F0, sol["act"]
+    except Exception as exc:  # solver crash: keep the last safe actuation
+        status = f"failed: {type(exc).__name__}: {exc}"
+    if lam_a is not None and not np.all(np.isfinite(lam_a)):
+        status, lam_a = "failed: non-finite actuation", None
+    if lam_a is None:
+        lam_a = safe.copy()
+        status += "; kept last safe actuation"
+    lam_a = np.clip(lam_a, 0.0, amax)  # solver tolerance only (<= eps_abs F0)
+
+    cf = estimate_contact_forces(cs, lam_a, lam_c0=m_lam_c if m_lam_c is not None else None)
+    lam_c = cf.magnitudes
+    if not cf.status.startswith("solved"):
+        status = (status + "; " if status else "") + f"contact LCP {cf.status}"
+        if not status.startswith("failed"):
+            status = "failed: " + status
+    pred = cs.W_ea @ lam_a + cs.W_ec @ lam_c + cs.delta_e_free
+    err = float(np.linalg.norm(pred - delta_d))
+    over = lam_c > cmax * (1 + 1e-9)
+    over_vals = np.where(over, lam_c - np.where(np.isfinite(cmax), cmax, 0.0), 0.0)
+    m_res, m_err = None, float("nan")
+    if m_lam_c is not None:
+        qc = cs.W_ca @ lam_a + cs.delta_c_free
+        m_res = lcp_residual(0.5 * (cs.W_cc + cs.W_cc.T), qc, m_lam_c)
+        m_err = float(np.linalg.norm(cs.W_ea @ lam_a + cs.W_ec @ m_lam_c + cs.delta_e_free - delta_d))
+    if not status:
+        status = "solved"
+        if m_res is not None and m_res.rel > complementarity_tol:
+            status = "solved_complementarity_violated"
+        if over.any():
+            status = "solved_contact_over_limit" if status == "solved" else status + "+contact_over_limit"
+    return FemControlResult(
+        lam_a=lam_a, lam_c=lam_c, delta_e_pred=pred, tracking_error=err,
+        complementarity=cf.residual, contact_points=cf.points, contact_normals=cf.normals,
+        contact_forces_world=cf.forces, status=status, solve_time_s=time.perf_counter() - t0,
+        method=method, over_limit=over, over_limit_values=over_vals,
+        method_lam_c=np.zeros(nc) if m_lam_c is None else m_lam_c,
+        method_complementarity=m_res, method_tracking_error=m_err, iterations=its,
+        active_set=act_out if method != "converted" else (lam_c > 0))
+
+
+class FemController:
+    """Stateful wrapper: holds the parameters, the warm start and the last safe actuation.
+
+    ``step(cs, delta_d)`` solves one inverse problem, warm-started from the previous
+    solution; a failed solve keeps the last safe actuation (reported in the status).
+    """
+
+    def __init__(self, lam_a_max, lam_c_max=np.inf, method: str = "modes", eps: float = 1.0,
+                 effort_weight: float = 0.0):
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        self.lam_a_max = np.asarray(lam_a_max, float)
+        self.lam_c_max = lam_c_max
+        self.method = method
+        self.eps = eps
+        self.effort_weight = effort_weight
+        self.last_safe: np.ndarray | None = None
+        self._warm: np.ndarray | None = None
+        self.last_result: FemControlResult | None = None
+
+    def reset(self):
+        self.last_safe = None
+        self._warm = None
+        self.last_result = None
+
+    def step(self, cs: ConstraintSpace, delta_d) -> FemControlResult:
+        warm = self._warm
+        if warm is not None and warm.shape != (cs.n_a + cs.n_c,):
+            warm = warm[: cs.n_a]  # the contact set changed: keep the cable forces only
+        r = solve_inverse(cs, delta_d, self.lam_a_max, self.lam_c_max, method=self.method,
+                          eps=self.eps, warm_start=warm, last_safe=self.last_safe,
+                          effort_weight=self.effort_weight)
+        if r.ok:
+            self.last_safe = r.lam_a.copy()
+            self._warm = np.concatenate([r.lam_a, r.lam_c])
+        self.last_result = r
+        return r
