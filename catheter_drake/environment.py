@@ -237,22 +237,27 @@ class Tube:
         cq = cl.closest(x, s_hint, window)
         s, c, t = cq.s, cq.point, cq.tangent
         w = x - c
-        wt = np.einsum("ij,ij->i", w, t)
-        at0, atL = s <= 0.0, s >= L
-        beyond = (at0 & (wt < 0.0)) | (atL & (wt > 0.0))
+        rho = cq.distance
+        beyond = np.zeros(len(x), bool)
+        ends = np.flatnonzero((s <= 0.0) | (s >= L))
+        if ends.size:   # clamped at an end: beyond it when outside the end cap's plane
+            wt = np.einsum("ij,ij->i", w[ends], t[ends])
+            beyond[ends] = ((s[ends] <= 0.0) & (wt < 0.0)) | ((s[ends] >= L) & (wt > 0.0))
         if self.open_ends:
-            rho = cq.distance
             sel = ~beyond
         else:  # capped ends: beyond a cap, the lateral wall is the end's straight extension
-            sel = np.ones(len(x), bool)
-            rho = cq.distance.copy()
-            if beyond.any():
-                wp = w[beyond] - wt[beyond, None] * t[beyond]
-                w[beyond] = wp
-                rho[beyond] = np.linalg.norm(wp, axis=1)
+            sel = None
+            b = np.flatnonzero(beyond)
+            if b.size:
+                rho = rho.copy()
+                wp = w[b] - np.einsum("ij,ij->i", w[b], t[b])[:, None] * t[b]
+                w[b] = wp
+                rho[b] = np.linalg.norm(wp, axis=1)
         r = self.radius(s) if not self.constant_radius else self._pr[0]
         g = r - rho - radius_arr(radii, len(x))
-        cand = sel & (g < margin)  # |∇g| ≥ 1, so gap = g/|∇g| < margin implies g < margin
+        cand = g < margin  # |∇g| ≥ 1, so gap = g/|∇g| < margin implies g < margin
+        if sel is not None:
+            cand &= sel
         idx = np.flatnonzero(cand)
         out = self._rows(idx, x, w, rho, s, t, g, r, beyond, margin)
         if not self.open_ends:
