@@ -1,0 +1,142 @@
+"""Robot controller: the PD law of Section IV.C (eqs. 18-23) on the real robot.
+
+The FE model gives the actuator Jacobian (eq. 20, from (18)-(19))::
+
+    J_a = W_ea W_aa^-1        (3 x n_a, world frame, m of tip per m of cable)
+
+computed with a linear solve (``actuator_jacobian``), never an explicit inverse. In the
+decoupled scheme (paper, Fig. 2) the tip error e_k = tip - P (P: the trajectory point
+nearest the tip, Algorithm 1) and J_a are projected on the bending plane (P_y, P_z)::
+
+    u_k = -J^+ [K_P e_k + K_D (e_k - e_{k-1})]                      (21)-(23)
+
+u_k (m) is the change of the n_a cable displacements (pulling positive), J^+ = J^T (J
+J^T)^-1. When J is near singular (smallest singular value sigma_min below
+``sigma_threshold``) the damped least squares J^T (J J^T + mu^2 I)^-1 is used with
+mu^2 = damping^2 (1 - (sigma_min / sigma_threshold)^2) (Nakamura-Hanafusa style: zero
+damping, i.e. the exact pseudo-inverse, on well-conditioned Jacobians; the damping grows
+smoothly as sigma_min -> 0); ``last_damping`` reports the mu used.
+
+The command is then limited: per-step change |u_i| <= max_step_i (the whole u vector is
+scaled down uniformly, preserving its direction), and cable displacement in
+[d_min_i, d_max_i] (clipped per cable). Insertion is never servoed (the operator owns it).
+
+``mode="coupled"`` is the alternative of the paper's Fig. 1 / Fig. 10: the 3D error
+tip - target (insertion axis included) and the unprojected 3 x n_a Jacobian.
+
+First valid sample: e_{k-1} := e_k (no derivative kick). Invalid tip (tracker dropout):
+the last command is held and e_{k-1} is not updated.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .constraint_space import ConstraintSpace
+
+__all__ = ["RobotController", "actuator_jacobian", "damped_pinv"]
+
+
+def actuator_jacobian(cs: ConstraintSpace) -> np.ndarray:
+    """J_a = W_ea W_aa^-1 (eq. 20), (n_e, n_a), by solving W_aa^T J^T = W_ea^T."""
+    Wea, Waa = cs.W_ea, cs.W_aa
+    return np.linalg.solve(Waa.T, Wea.T).T
+
+
+def damped_pinv(J: np.ndarray, sigma_threshold: float, damping: float) -> tuple[np.ndarray, float]:
+    """(J^+, mu): exact right pseudo-inverse J^T (J J^T)^-1 when sigma_min(J) >=
+    sigma_threshold, else the damped J^T (J J^T + mu^2 I)^-1 (see module doc)."""
+    s = np.linalg.svd(J, compute_uv=False)
+    smin = float(s[-1]) if s.size and J.shape[0] <= J.shape[1] else 0.0
+    mu2 = 0.0
+    if smin < sigma_threshold:
+        mu2 = damping ** 2 * (1.0 - (smin / sigma_threshold) ** 2)
+    JJ = J @ J.T + mu2 * np.eye(J.shape[0])
+    return np.linalg.solve(JJ, J).T, float(np.sqrt(mu2))
+
+
+class RobotController:
+    """PD bending controller with the FE model's Jacobian (eqs. 21-23).
+
+    Args:
+        n_a: number of cables.
+        K_P, K_D: gains (paper: 0.2, 0.002 at the tracker rate).
+        d_min, d_max: cable displacement limits (m), scalar or (n_a,).
+        max_step: maximum change of any cable displacement per update (m).
+        mode: "decoupled" (projected, default) or "coupled" (3D, Fig. 1).
+        sigma_threshold, damping: damped least squares near singularity (m/m).
+        d0: initial cable displacement (m).
+    """
+
+    def __init__(self, n_a: int = 4, K_P: float = 0.2, K_D: float = 0.002,
+                 d_min=-0.01, d_max=0.01, max_step=1e-3, mode: str = "decoupled",
+                 sigma_threshold: float = 1e-3, damping: float = 1e-2, d0=None):
+        if mode not in ("decoupled", "coupled"):
+            raise ValueError(f"mode must be 'decoupled' or 'coupled', got {mode!r}")
+        self.n_a = int(n_a)
+        self.K_P, self.K_D = float(K_P), float(K_D)
+        self.d_min = np.broadcast_to(np.asarray(d_min, float), (n_a,)).copy()
+        self.d_max = np.broadcast_to(np.asarray(d_max, float), (n_a,)).copy()
+        if np.any(self.d_min > self.d_max):
+            raise ValueError(f"d_min must be <= d_max, got {self.d_min} > {self.d_max}")
+        self.max_step = np.broadcast_to(np.asarray(max_step, float), (n_a,)).copy()
+        if np.any(self.max_step <= 0):
+            raise ValueError(f"max_step must be > 0, got {self.max_step}")
+        self.mode = mode
+        self.sigma_threshold, self.damping = float(sigma_threshold), float(damping)
+        d = np.zeros(n_a) if d0 is None else np.asarray(d0, float)
+        if d.shape != (n_a,):
+            raise ValueError(f"d0 must have shape ({n_a},), got {d.shape}")
+        self.cable_displacement = np.clip(d, self.d_min, self.d_max)
+        self.e_prev: np.ndarray | None = None
+        self.last_error: np.ndarray | None = None
+        self.last_damping = 0.0
+        self.last_u = np.zeros(n_a)
+
+    def reset(self, d0=None):
+        self.e_prev = None
+        self.last_error = None
+        self.last_u = np.zeros(self.n_a)
+        if d0 is not None:
+            self.cable_displacement = np.clip(np.asarray(d0, float), self.d_min, self.d_max)
+
+    def error(self, tip_measured, P, frame, target=None) -> np.ndarray:
+        """Decoupled: [P_y, P_z]^T (tip - P) (2,); coupled: tip - target (3,), target
+        defaulting to P. ``frame`` (3,3) has columns P_x, P_y, P_z (world)."""
+        d = np.asarray(tip_measured, float) - np.asarray(P if target is None else target, float)
+        if self.mode == "decoupled":
+            return np.asarray(frame, float)[:, 1:3].T @ d
+        return d
+
+    def update(self, tip_measured, P, frame, J_a_3d, valid: bool = True, target=None) -> np.ndarray:
+        """One control step; returns the new cable displacement command (n_a,) (m).
+
+        tip_measured (3,) m world; P (3,) nearest trajectory point (m, world); frame
+        (3,3) rotation with columns [P_x, P_y, P_z]; J_a_3d (3, n_a) = W_ea W_aa^-1 in the
+        world frame; valid: tracker sample valid; target: coupled mode goal (default P).
+        """
+        if not valid:
+            return self.cable_displacement.copy()
+        tip = np.asarray(tip_measured, float)
+        J3 = np.asarray(J_a_3d, float)
+        R = np.asarray(frame, float)
+        for name, a, shape in (("tip_measured", tip, (3,)), ("P", np.asarray(P, float), (3,)),
+                               ("frame", R, (3, 3)), ("J_a_3d", J3, (3, self.n_a))):
+            if a.shape != shape:
+                raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"{name} must be finite")
+        e = self.error(tip, P, R, target)
+        J = R[:, 1:3].T @ J3 if self.mode == "decoupled" else J3
+        if self.e_prev is None:
+            self.e_prev = e
+        Jp, self.last_damping = damped_pinv(J, self.sigma_threshold, self.damping)
+        u = -Jp @ (self.K_P * e + self.K_D * (e - self.e_prev))
+        ratio = float(np.max(np.abs(u) / self.max_step)) if u.size else 0.0
+        if ratio > 1.0:
+            u = u / ratio
+        new = np.clip(self.cable_displacement + u, self.d_min, self.d_max)
+        self.last_u = new - self.cable_displacement
+        self.cable_displacement = new
+        self.e_prev = e
+        self.last_error = e
+        return new.copy()
