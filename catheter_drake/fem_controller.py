@@ -49,8 +49,10 @@ tracking_error are those physical forces, never the method's internal lam_c (whi
 residual ``method_complementarity``).
 
 Why "modes" is the default (measured, see tests/test_fem_controller.py and
-BENCHMARKS_controller.md): on reachable targets both reach the target, (17) is usually
-faster; on unreachable targets (17) with small eps returns contact forces that violate
+BENCHMARKS_controller.md): on reachable targets both reach the target when (17)
+converges, but proxsuite's non-convex mode needs hundreds to thousands of iterations on
+(17) (10-50 ms at 10-20 contacts vs about 0.5 ms for the mode method, and a few percent
+of random instances stop at the iteration limit); on unreachable targets (17) with small eps returns contact forces that violate
 complementarity (relative residuals of order 1e-2..1, i.e. its predicted tip position is
 not what the FE model would do), while the mode search keeps complementarity at machine
 precision and its tracking error is that of the true constrained problem. Contact forces
