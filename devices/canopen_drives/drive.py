@@ -34,6 +34,7 @@ For a Drake LeafSystem: :meth:`send_targets` (publish event) and :meth:`read_pos
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import logging
 import math
@@ -156,8 +157,10 @@ class AxisGroup:
         self.sync_count = 0
         self._last_any_rx = 0.0
         self._error_frames: list[float] = []
+        self._sync_times: collections.deque[float] = collections.deque(maxlen=16)
         self.produce_heartbeat = True         # bench switch: False simulates a hung host
         self.cycle_stats = _CycleStats()
+        self.cycle_cpu = 0.0
 
     # ------------------------------------------------------------------ properties
     @property
@@ -360,6 +363,7 @@ class AxisGroup:
                 log.exception("CAN cycle failed")
                 self._trip(INTERNAL, None, f"cycle raised {type(e).__name__}: {e}")
             k += 1
+            self.cycle_cpu = time.thread_time()      # CPU s used by the cycle thread so far
             t1 = time.monotonic()
             self.cycle_stats.add(t0 - next_t, t1 - t0)
             next_t += period
@@ -376,6 +380,7 @@ class AxisGroup:
                 self._compose(ax, now)
                 self._send_rpdo(ax)
             self.network.send_message(0x80, b"")
+            self._sync_times.append(time.monotonic())
             self.sync_count += 1
         if send_heartbeat and self.produce_heartbeat:
             self.network.send_message(0x700 + self.bus_cfg.host_node_id, b"\x05")
@@ -396,13 +401,18 @@ class AxisGroup:
                                                  f"(timeout {b.heartbeat_timeout * 1000:.0f} ms)"))
             elif age <= b.heartbeat_timeout:
                 self._active_conditions.discard((HEARTBEAT_LOST, nid))
-        # Every drive answers every SYNC, so a live bus is never quiet for 1.5 periods: when it is,
-        # the losses are one fault of the bus (cable, transceiver, supply), not of a drive.
+        # Every drive answers every SYNC, so on a live bus some frame follows each SYNC. Nothing
+        # received since the SYNC sent `missed_pdo_cycles` cycles ago is one fault of the bus
+        # (cable, transceiver, supply), not of a drive. Referenced to SYNCs actually sent, so a
+        # late host cycle (no SYNC, no answer expected) is not mistaken for a silent bus.
+        n = b.missed_pdo_cycles
+        ref = self._sync_times[-n] if len(self._sync_times) >= n else None
+        quiet = ref is not None and self._last_any_rx < ref
         silent_for = now - self._last_any_rx
-        if silent_for > 1.5 * b.sync_period and (lost or silent_for > b.missed_pdo_cycles * b.sync_period):
+        if quiet or (lost and self._sync_times and self._last_any_rx < self._sync_times[-1] - b.sync_period):
             self._trip(BUS_SILENT, None, f"no frame from any drive for {silent_for * 1000:.0f} ms")
-        else:
-            self._active_conditions.discard((BUS_SILENT, None))
+            return
+        self._active_conditions.discard((BUS_SILENT, None))
         for kind, ax, detail in lost:
             self._trip(kind, ax, detail)
 

@@ -22,7 +22,7 @@ Faults on demand (``DriveEmulator.inject``): ``limit`` (limit switch hit: EMCY 0
 ``following_error`` (the rotor stalls while the demand moves on: EMCY 0x8611 after the
 timeout), ``power_loss`` (the node falls silent: no heartbeat, PDO or SDO), ``heartbeat_loss``
 (its heartbeat producer stops), ``emcy`` (any error code, with fault reaction), and
-``bus_silent`` (every node falls silent).
+``bus_silent`` (no drive's frame reaches the bus any more, while the drives still receive).
 
 Every event of interest is logged with ``time.monotonic()`` in ``DriveEmulator.events`` —
 fault injections, EMCYs sent, controlwords received that request a quick stop, state
@@ -478,7 +478,13 @@ class DriveEmulator:
         self._host_hb_cobs: set[int] = set()
         self._thread: Optional[threading.Thread] = None
         self._running = False
-        self.silent = False
+        self.muted = False
+        send = self.network.send_message
+
+        def send_unless_muted(can_id, data, remote=False):
+            if not self.muted:
+                send(can_id, data, remote)
+        self.network.send_message = send_unless_muted
         self.frames_in = 0
         self.tpdos_sent = 0
 
@@ -556,7 +562,7 @@ class DriveEmulator:
                     d.on_nmt(cmd)
 
     def on_frame(self, msg: can.Message):
-        if msg.is_error_frame or msg.is_remote_frame or self.silent:
+        if msg.is_error_frame or msg.is_remote_frame:
             return
         now = time.monotonic()
         cob = msg.arbitration_id
@@ -589,9 +595,10 @@ class DriveEmulator:
         with self.lock:
             now = time.monotonic()
             self.events.append(Event(now, node_id or 0, "inject", kind))
-            if kind == "bus_silent":
+            if kind == "bus_silent":     # every drive's transmissions are lost; they still receive
+                self.muted = True
                 for d in self.drives.values():
-                    d.power_off()
+                    d.node.nmt.stop_heartbeat()
                 return now
             d = self._drive(node_id)
             if kind == "limit":
@@ -608,9 +615,15 @@ class DriveEmulator:
                 d._emcy(code, ERR_REG_GENERIC, fault=True, now=now)
             return now
 
-    def clear(self, node_id: int):
-        """Remove the cause of an injected fault (power back on reboots the drive)."""
+    def clear(self, node_id: Optional[int]):
+        """Remove the cause of an injected fault (power back on reboots the drive; None: the bus)."""
         with self.lock:
+            if node_id is None:
+                self.muted = False
+                for d in self.drives.values():
+                    if d.powered and d.heartbeat_producing:
+                        d.node.nmt.start_heartbeat(d._od(0x1017))
+                return
             d = self._drive(node_id)
             d.stalled = False
             if not d.powered:

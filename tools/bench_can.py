@@ -1,0 +1,121 @@
+"""Benchmark of the CAN cycle: 5 axes at 100 Hz SYNC, lost PDOs, cycle timing, CPU, fault reaction.
+
+    python -m tools.bench_can                 # 10 s streaming + 5 trials per fault kind
+    python -m tools.bench_can --seconds 30 --trials 10
+
+Host (AxisGroup) and emulated drives run in this one process on python-can's virtual bus;
+a third thread streams sinusoidal targets with send_targets() at 100 Hz as a Drake publish
+event would. Reported:
+
+* SYNCs sent, TPDOs received per axis, lost TPDOs (= SYNCs - received, one in flight allowed);
+* cycle-thread wake-up lateness and busy time per cycle (median, p95, max);
+* CPU: the cycle thread's own CPU time, and the whole process (host + emulator + streamer);
+* fault -> quick-stop frame at the drives (emulator clock), per fault kind (median, max).
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import statistics
+import threading
+import time
+
+from devices.canopen_drives.axes import load_axes
+from devices.canopen_drives.drive import AxisGroup
+from devices.canopen_drives.emulator import DriveEmulator
+
+
+def stream(group: AxisGroup, seconds: float) -> dict:
+    stop = threading.Event()
+
+    def publisher():
+        t0 = time.monotonic()
+        k = 0
+        while not stop.is_set():
+            t = time.monotonic() - t0
+            a = 0.004 * math.sin(2 * math.pi * 0.5 * t)
+            group.send_targets([a, -a, 0.5 * a, -0.5 * a], 0.01 + 0.5 * a)
+            k += 1
+            time.sleep(max(0.0, t0 + k * 0.01 - time.monotonic()))
+
+    group.cycle_stats.late.clear()
+    group.cycle_stats.busy.clear()
+    s0 = group.pdo_stats()
+    cpu0, cyc_cpu0, w0 = time.process_time(), group.cycle_cpu, time.monotonic()
+    th = threading.Thread(target=publisher, daemon=True)
+    th.start()
+    time.sleep(seconds)
+    stop.set()
+    th.join()
+    wall = time.monotonic() - w0
+    s1 = group.pdo_stats()
+    syncs = s1["syncs"] - s0["syncs"]
+    lost = {k: max(0, syncs - (s1["received"][k] - s0["received"][k]) - 1) for k in s1["received"]}
+    return {"wall": wall, "syncs": syncs, "lost": lost, "rate": syncs / wall,
+            "cpu_process": (time.process_time() - cpu0) / wall,
+            "cpu_cycle_thread": (group.cycle_cpu - cyc_cpu0) / wall,
+            "cycle": group.cycle_stats.summary(), "fault": group.fault}
+
+
+def fault_trials(cfg, channel: str, trials: int) -> dict:
+    out = {}
+    kinds = [("emcy", 4), ("heartbeat_loss", 3), ("power_loss", 2), ("bus_silent", None)]
+    with DriveEmulator.from_axes(cfg, channel) as emu:
+        g = AxisGroup(cfg, channel).start()
+        try:
+            for kind, node in kinds:
+                lat = []
+                for _ in range(trials):
+                    g.enable()
+                    time.sleep(0.05 + 0.02 * len(lat) / max(trials, 1))   # vary the heartbeat phase
+                    t = emu.inject(node, kind, code=0x2310)
+                    end = time.monotonic() + 2.0
+                    alive = [d.id for d in emu.drives.values() if d.powered]
+                    while time.monotonic() < end and not all(emu.events_of("cw_quick_stop", n, after=t) for n in alive):
+                        time.sleep(0.002)
+                    qs = [emu.events_of("cw_quick_stop", n, after=t) for n in alive]
+                    if all(qs):
+                        lat.append(max(e[0].t for e in qs) - t)
+                    emu.clear(node)
+                    time.sleep(0.05)
+                    g.acknowledge_fault()
+                out[kind] = lat
+        finally:
+            g.close()
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--trials", type=int, default=5)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.CRITICAL)   # the fault trials trip on purpose
+    cfg = load_axes()
+    with DriveEmulator.from_axes(cfg, "bench-can") as emu:
+        g = AxisGroup(cfg, "bench-can").start()
+        g.enable()
+        r = stream(g, args.seconds)
+        g.close()
+    c = r["cycle"]
+    print(f"streaming {r['wall']:.1f} s: {r['syncs']} SYNCs ({r['rate']:.2f} Hz), 5 axes")
+    print(f"lost TPDOs per axis: {r['lost']}   fault during run: {r['fault'] or 'none'}")
+    print(f"cycle wake-up lateness: median {c['late_median'] * 1e3:.3f} ms, p95 {c['late_p95'] * 1e3:.3f} ms, "
+          f"max {c['late_max'] * 1e3:.3f} ms")
+    print(f"cycle busy time: median {c['busy_median'] * 1e3:.3f} ms, p95 {c['busy_p95'] * 1e3:.3f} ms")
+    print(f"CPU: cycle thread {100 * r['cpu_cycle_thread']:.1f} % of one core; whole process "
+          f"(host + 5 emulated drives + streamer) {100 * r['cpu_process']:.1f} %")
+    if args.trials:
+        lat = fault_trials(cfg, "bench-can-faults", args.trials)
+        for kind, xs in lat.items():
+            if xs:
+                print(f"fault {kind:15s} -> quick-stop frame at all drives: median {statistics.median(xs) * 1e3:.1f} ms,"
+                      f" max {max(xs) * 1e3:.1f} ms (n={len(xs)})")
+            else:
+                print(f"fault {kind}: no quick stop observed")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
