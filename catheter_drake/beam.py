@@ -35,11 +35,12 @@ _I1 = np.array([2, 0, 1])
 _I2 = np.array([1, 2, 0])
 _DIAG6 = np.arange(6)
 _DIAG3 = np.arange(3)
-# C maps element DOFs [p_a, th_a, p_b, th_b] to [p_b - p_a, th_a + th_b]: the geometric
+# C maps element DOFs [p_a, th_a, p_b, th_b] to [p_b - p_a, th_a + th_b, th_b - th_a]: the geometric
 # stiffness is C^T G C with G = [[0, -S], [S, T]] (see element_terms).
-_C = np.zeros((6, 12))
+_C = np.zeros((9, 12))
 _C[:3, 0:3], _C[:3, 6:9] = -np.eye(3), np.eye(3)
-_C[3:, 3:6], _C[3:, 9:12] = np.eye(3), np.eye(3)
+_C[3:6, 3:6], _C[3:6, 9:12] = np.eye(3), np.eye(3)
+_C[6:, 3:6], _C[6:, 9:12] = -np.eye(3), np.eye(3)
 _CT = np.ascontiguousarray(_C.T)
 
 
@@ -169,18 +170,24 @@ def element_terms(p: np.ndarray, R: np.ndarray, L0: np.ndarray, C_gamma: np.ndar
         Dm = np.concatenate([C_gamma, C_kappa], axis=1) / L
         K = np.swapaxes(B * Dm[:, :, None], 1, 2) @ B  # symmetric by construction
         if geometric:
-            # K_g = C^T G C: G holds the leading-order geometric stiffness of the rotating
-            # force resultant N_w = R_m n, -S = -[N_w]x / 2 between p_b - p_a and
-            # th_a + th_b, and T = sym(N_w d^T) / 8 - (N_w . d) I / 4 between the summed
-            # rotations; C (constant) maps element DOFs to those two groups.
+            # K_g = C^T G C over [dp = p_b - p_a, S = th_a + th_b, D = th_b - th_a]: the
+            # leading-order (symmetrised) geometric stiffness of the rotating resultants.
+            # Force N_w = R_m n: -[N_w]x / 2 between dp and S, and sym(N_w d^T) / 8 -
+            # (N_w . d) I / 4 within S. Moment mu_w = R_m m: [mu_w]x / 4 between S and D
+            # (the frame's rotation of mu_w plus the variation of J_r^-T; it couples
+            # torsion with bending and governs lateral-torsional modes of a bent rod).
             Nw = (Rm @ n[:, :, None])[:, :, 0]
-            G = np.zeros((ne, 6, 6))
+            mw = (Rm @ m[:, :, None])[:, :, 0]
+            G = np.zeros((ne, 9, 9))
             S = 0.5 * so3.hat(Nw)
             G[:, 0:3, 3:6] = -S
             G[:, 3:6, 0:3] = S
             T = 0.125 * (Nw[:, :, None] * d[:, None, :] + d[:, :, None] * Nw[:, None, :])
             T[:, _DIAG3, _DIAG3] -= 0.25 * np.einsum("ei,ei->e", Nw, d)[:, None]
             G[:, 3:6, 3:6] = T
+            Mh = 0.25 * so3.hat(mw)
+            G[:, 3:6, 6:9] = Mh
+            G[:, 6:9, 3:6] = -Mh
             K += _CT @ (G @ _C)
         out.K = K
     return out

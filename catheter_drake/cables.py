@@ -104,3 +104,51 @@ class Cables:
         H[self._cable_of_guide, self._idx, 3:] = -np.cross(w, f)
         delta = self.L0 - np.bincount(self._cable_of_span, ln, minlength=a)
         return delta, H.reshape(a, -1)
+
+    def geometric_stiffness(self, p: np.ndarray, R: np.ndarray, tensions: np.ndarray) -> np.ndarray:
+        """Tangent of the cable loads, T d^2 L / dq^2, as per-element blocks (ne, 12, 12).
+
+        A tensioned cable resists being pulled off its straight spans: each span (guides
+        at nodes i, i+1) adds E^T (T / l)(I - t t^T) E with E = [I, -[w_a]x, -I, [w_b]x],
+        and each guide adds T (sym(f w^T) - (f . w) I) on its rotation (the second-order
+        rotation of its offset w). This term balances the compressive geometric stiffness
+        a tendon puts into the beam; without it Newton steps drift out of the bending
+        plane under large tensions.
+        """
+        ne = self.n_nodes - 1
+        K = np.zeros((ne, 12, 12))
+        T = np.asarray(tensions, float)
+        if not self.count or not np.any(T):
+            return K
+        w, g, s, ln = self._spans(p, R)
+        t = s / ln[:, None]
+        Ts = T[self._cable_of_span]
+        P = (Ts / ln)[:, None, None] * (np.eye(3) - t[:, :, None] * t[:, None, :])
+        a_node = self._idx[self._span]
+        wa, wb = w[self._span], w[self._span + 1]
+        E = np.zeros((len(self._span), 3, 12))
+        E[:, :, 0:3] = np.eye(3)
+        E[:, :, 3:6] = -so3_hat(wa)
+        E[:, :, 6:9] = -np.eye(3)
+        E[:, :, 9:12] = so3_hat(wb)
+        np.add.at(K, a_node, np.swapaxes(E, 1, 2) @ P @ E)
+        f = np.zeros((len(self._idx), 3))
+        f[self._span + 1] += t
+        f[self._span] -= t
+        Tg = T[self._cable_of_guide]
+        fw = 0.5 * (f[:, :, None] * w[:, None, :] + w[:, :, None] * f[:, None, :])
+        fw -= np.einsum("ij,ij->i", f, w)[:, None, None] * np.eye(3)
+        fw *= Tg[:, None, None]
+        node = self._idx
+        el = np.minimum(node, ne - 1)
+        off = np.where(node < ne, 3, 9)
+        for o in (3, 9):
+            sel = off == o
+            if sel.any():
+                np.add.at(K[:, o:o + 3, o:o + 3], el[sel], fw[sel])
+        return K
+
+
+def so3_hat(v: np.ndarray) -> np.ndarray:
+    from .so3 import hat
+    return hat(v)

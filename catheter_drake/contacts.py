@@ -34,6 +34,7 @@ class Contacts:
     compliance: np.ndarray     # (c,) m/N added to W_cc (0 for rigid)
     source: np.ndarray         # (c,) 0 = tube, 1+i = obstacle i
     radius: np.ndarray         # (c,) catheter radius at the point, m
+    s: np.ndarray = None       # (c,) tube arc length of tube contacts (nan otherwise)
 
     @property
     def count(self) -> int:
@@ -52,7 +53,39 @@ class Contacts:
     def empty(cls) -> "Contacts":
         z = np.zeros(0)
         return cls(z, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int), z, z,
-                   np.zeros(0, int), z)
+                   np.zeros(0, int), z, z)
+
+    def curvature_stiffness(self, environment, lam_per_element: np.ndarray, n_elements: int) -> np.ndarray:
+        """Tangent of the contact forces from the wall's curvature, per element (ne, 12, 12).
+
+        A force lambda pressing on the inside of a tube of radial distance rho varies as
+        the point slides round the wall; that is -lambda d^2 gap / dx^2 = (lambda / rho)
+        (I - n n^T - t t^T), t the centreline tangent. It is stabilising and, like the
+        other geometric terms, only improves the Newton rate (lambda is the last solve's).
+        Obstacle contacts (convex, destabilising) are left out.
+        """
+        K = np.zeros((n_elements, 12, 12))
+        sel = np.nonzero((self.source == 0) & np.isfinite(self.s))[0] if self.count else np.zeros(0, int)
+        if not len(sel) or environment is None or environment.tube is None:
+            return K
+        lam = lam_per_element[self.element[sel]]
+        keep = lam > 0
+        if not keep.any():
+            return K
+        sel, lam = sel[keep], lam[keep]
+        tube = environment.tube
+        s = self.s[sel]
+        rho = tube.radius(s) - self.radius[sel] - self.gap[sel]
+        t = tube.centreline.tangent(s)
+        n = self.normal[sel]
+        P = np.eye(3) - n[:, :, None] * n[:, None, :] - t[:, :, None] * t[:, None, :]
+        Kp = (lam / np.maximum(rho, 1e-6))[:, None, None] * P
+        xi = self.xi[sel]
+        el = self.element[sel]
+        for (i, j), wgt in (((0, 0), (1 - xi) ** 2), ((0, 6), (1 - xi) * xi), ((6, 0), (1 - xi) * xi),
+                            ((6, 6), xi ** 2)):
+            np.add.at(K[:, i:i + 3, j:j + 3], el, wgt[:, None, None] * Kp)
+        return K
 
 
 class ContactSampler:
@@ -100,4 +133,4 @@ class ContactSampler:
             compliance = np.where(np.isfinite(stiff), 1.0 / (stiff * trib), 0.0)
         return Contacts(gap[keep], np.asarray(q.normal)[keep], pts[sel], np.asarray(q.surface_point)[keep],
                         self.element[sel], self.xi[sel], compliance, np.asarray(q.source)[keep],
-                        self.radius[sel])
+                        self.radius[sel], np.asarray(q.s, float)[keep])

@@ -54,9 +54,13 @@ class BeamState:
     p: np.ndarray
     R: np.ndarray
     insertion: float = 0.0
+    lam_a: np.ndarray | None = None  # last solved cable tensions (N): tangent estimate only
+    lam_c_elem: np.ndarray | None = None  # last contact force per element (N): tangent only
 
     def copy(self) -> "BeamState":
-        return BeamState(self.p.copy(), self.R.copy(), float(self.insertion))
+        return BeamState(self.p.copy(), self.R.copy(), float(self.insertion),
+                         None if self.lam_a is None else self.lam_a.copy(),
+                         None if self.lam_c_elem is None else self.lam_c_elem.copy())
 
     def to_vector(self) -> np.ndarray:
         """Flat vector [insertion, p (3N), R (9N)] for a Drake discrete state."""
@@ -270,7 +274,15 @@ class FEModel:
         p, R = state.p, state.R
         t = element_terms(p, R, self.L0, self.C_gamma, self.C_kappa, tangent=True,
                           geometric=self.geometric_stiffness)
-        ab = self._assembler.assemble(t.K)[:, 6:]
+        Ke = t.K
+        contacts = self.sampler.detect(p, self.environment) if with_contacts else Contacts.empty()
+        if self.geometric_stiffness and self.n_cables:
+            T = inputs.cable_tensions if inputs.cable_tensions is not None else state.lam_a
+            if T is not None:
+                Ke = Ke + self.cables.geometric_stiffness(p, R, T)
+        if self.geometric_stiffness and contacts.count and state.lam_c_elem is not None:
+            Ke = Ke + contacts.curvature_stiffness(self.environment, state.lam_c_elem, self.n_nodes - 1)
+        ab = self._assembler.assemble(Ke)[:, 6:]
         f = (self._external(state, inputs) - self._assembler.assemble_vector(t.grad))[6:]
         try:
             K = BandedCholesky(ab)
@@ -295,7 +307,6 @@ class FEModel:
             da, Ha = self.cables.displacement_and_jacobian(p, R)
             rows.append(Ha)
             delta.append(da)
-        contacts = self.sampler.detect(p, self.environment) if with_contacts else Contacts.empty()
         if contacts.count:
             rows.append(contacts.jacobian(N))
             delta.append(contacts.gap)
@@ -401,6 +412,10 @@ class FEModel:
         new = state.copy()
         new.p[1:] += dq[:, :3]
         new.R[1:] = so3.exp(dq[:, 3:]) @ state.R[1:]
+        if lin.n_a:
+            new.lam_a = np.array(lam[:lin.n_a], float)
+        new.lam_c_elem = np.bincount(lin.contacts.element, lam[lin.n_a:lin.n_a + lin.n_c],
+                                     minlength=self.n_nodes - 1) if lin.n_c else None
         return new, float(np.max(np.abs(dx))) if dx.size else 0.0
 
     def _residual(self, state: BeamState, inputs: Inputs, lin: _Linearisation, lam: np.ndarray) -> float:

@@ -94,7 +94,7 @@ def _plot(model, r, out: Path) -> None:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--insertion", type=float, default=0.06, help="insertion in m (default 0.06)")
-    ap.add_argument("--tension", type=float, default=2.0, help="cable tension in N (default 2.0)")
+    ap.add_argument("--tension", type=float, default=1.0, help="cable tension in N (default 1.0)")
     ap.add_argument("--cable", type=int, default=3, help="cable index 0..3 (default 3: bends towards -z)")
     ap.add_argument("--out", type=Path, default=Path("out/static_demo.png"))
     a = ap.parse_args(argv)
