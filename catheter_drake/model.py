@@ -40,7 +40,7 @@ from .constraint_space import ConstraintSpace
 from .contacts import ContactSampler, Contacts
 from .lcp import solve_lcp
 
-__all__ = ["BeamState", "Inputs", "StepResult", "FEModel", "CatheterSim", "ModelError"]
+__all__ = ["BeamState", "Inputs", "StepResult", "FEModel", "CatheterSim", "Linearisation", "ModelError"]
 
 
 class ModelError(ValueError):
@@ -131,6 +131,19 @@ class _Linearisation:
     n_b: int
     contacts: Contacts
     Wfull: np.ndarray      # H Y + environment compliance (m, m)
+
+
+@dataclass
+class Linearisation:
+    """Public handle on one linearisation: the state it was taken at and its constraint space."""
+
+    state: BeamState
+    _lin: _Linearisation
+    constraint_space: ConstraintSpace
+
+    @property
+    def contacts(self) -> Contacts:
+        return self._lin.contacts
 
 
 class FEModel:
@@ -326,6 +339,34 @@ class FEModel:
             i = 3 + n_a + np.arange(n_c)
             Wfull[i, i] += contacts.compliance
         return _Linearisation(K, f, dx_free, H, Y, np.concatenate(delta), 3, n_a, n_c, n_b, contacts, Wfull)
+
+    def linearise(self, state: BeamState, inputs: Inputs | None = None) -> "Linearisation":
+        """One linearisation at ``state`` (insertion from ``inputs`` applied), for controllers.
+
+        Returns the constraint space (``.constraint_space``: W, delta_free, contacts) and what
+        :meth:`apply` needs to move the model with forces chosen elsewhere (e.g. by the FEM
+        controller). The state passed in is not modified.
+        """
+        inputs = inputs or Inputs()
+        self._check_inputs(state, inputs)
+        s = self._with_insertion(state, inputs)
+        lin = self._linearise(s, inputs)
+        return Linearisation(s, lin, self._constraint_space(lin))
+
+    def apply(self, lin: "Linearisation", lam_a: np.ndarray, lam_c: np.ndarray) -> BeamState:
+        """New state dx = dx_free + K^-1 H^T lambda for the forces ``lam_a`` (N) and ``lam_c`` (N)
+        on the rows of ``lin`` (eq. 8)."""
+        lam_a = np.asarray(lam_a, float).reshape(-1)
+        lam_c = np.asarray(lam_c, float).reshape(-1)
+        if lam_a.shape != (lin._lin.n_a,) or lam_c.shape != (lin._lin.n_c,):
+            raise ModelError(f"apply: expected lam_a ({lin._lin.n_a},) and lam_c ({lin._lin.n_c},), "
+                             f"got {lam_a.shape} and {lam_c.shape}")
+        if not (np.all(np.isfinite(lam_a)) and np.all(np.isfinite(lam_c))):
+            raise ModelError("apply: forces must be finite")
+        new, _ = self._update(lin.state, lin._lin, np.concatenate([lam_a, lam_c]))
+        if not np.all(np.isfinite(new.p)):
+            raise FloatingPointError("FE update produced non-finite positions; state left unchanged")
+        return new
 
     def constraint_space(self, state: BeamState, inputs: Inputs | None = None) -> ConstraintSpace:
         """W and delta_free at ``state`` (eqs. 5-7), without solving for the forces."""
