@@ -36,10 +36,21 @@ from .constraint_space import ConstraintSpace
 __all__ = ["RobotController", "actuator_jacobian", "damped_pinv"]
 
 
-def actuator_jacobian(cs: ConstraintSpace) -> np.ndarray:
-    """J_a = W_ea W_aa^-1 (eq. 20), (n_e, n_a), by solving W_aa^T J^T = W_ea^T."""
+def actuator_jacobian(cs: ConstraintSpace, rcond: float = 1e-9) -> np.ndarray:
+    """J_a = W_ea W_aa^-1 (eq. 20), (n_e, n_a), m of tip per m of cable displacement.
+
+    W_aa is symmetric PSD but singular whenever the cables' displacements are dependent:
+    four cables at 90 degrees on a straight catheter have rank-3 H_a (pulling cables 1+3
+    shortens the path exactly as 2+4 does), so W_aa has a zero eigenvalue. Eq. 20 is then
+    taken with the pseudo-inverse, singular values below ``rcond`` times the largest
+    dropped (the minimum-norm tension change for a cable displacement change; on
+    well-conditioned W_aa this equals the inverse)."""
     Wea, Waa = cs.W_ea, cs.W_aa
-    return np.linalg.solve(Waa.T, Wea.T).T
+    Ws = 0.5 * (Waa + Waa.T)
+    w, V = np.linalg.eigh(Ws)
+    keep = w > rcond * max(float(np.abs(w).max(initial=0.0)), 1e-300)
+    Vk = V[:, keep]
+    return (Wea @ Vk / w[keep]) @ Vk.T
 
 
 def damped_pinv(J: np.ndarray, sigma_threshold: float, damping: float) -> tuple[np.ndarray, float]:

@@ -1,0 +1,152 @@
+"""The FE model loop of the paper's Fig. 2: the FE catheter driven along the trajectory.
+
+One :meth:`FEControlLoop.step` (plain numpy; the Drake controller block wraps it):
+
+1. linearise the FE model at the new insertion (eqs. 3-7; insertion is the operator's
+   input, a moving Dirichlet condition, never servoed);
+2. Algorithm 1 on the *predicted* tip: the tip the model would reach in this step if the
+   actuation did not change, delta_e,pred = delta_e,free + W_ea lam_a,last + W_ec lam_c,
+   lam_c from the exact contact LCP for lam_a,last. Why not the current tip: the current
+   tip is where the catheter was *before* the insertion increment and the contact changes
+   of this step; the predicted tip already includes both, so P is (to first order) the
+   trajectory point nearest the tip at the end of the step and the window search sees
+   the same motion the model will make. The extra cost is one warm-started contact LCP,
+   whose lam_c is also the warm start of the inverse solve. (At 2.4 mm/s and 100 Hz the
+   two choices differ by 24 um along the tangent, i.e. by nm in the plane; the choice
+   matters at larger steps.)
+3. the constraint space projected on (P_y, P_z) (eqs. 5-7 in plane coordinates) and the
+   inverse problem (10)-(12) with delta_d = 0: the FE tip driven onto the trajectory;
+4. apply lam = (lam_a, lam_c) (eq. 8). A failed solve keeps the last safe actuation: the
+   last lam_a is applied with the contact forces of the exact contact LCP for it (the
+   physical response of the model), and the status says so;
+5. return the new state, the forces, the contacts, the projection of the new tip, the
+   actuator Jacobian J_a = W_ea W_aa^-1 (world frame, for the robot loop) and the cable
+   displacements delta_a of the FE model after the step.
+
+Units: SI (m, N); world frame everywhere except the plane coordinates of the error.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .centreline import Centreline
+from .fem_controller import METHODS, estimate_contact_forces, solve_inverse
+from .model import BeamState, FEModel, Inputs
+from .projection import Projection, ProjectionFrame
+from .robot_controller import actuator_jacobian
+
+__all__ = ["LoopMemory", "FELoopResult", "FEControlLoop"]
+
+
+@dataclass
+class LoopMemory:
+    """What the loop carries from one step to the next."""
+
+    lam_a: np.ndarray        # (a,) last cable tensions (N) = warm start / last safe actuation
+    s: float | None          # last P arc length (m); None = global search next step
+
+
+@dataclass
+class FELoopResult:
+    """Outcome of one FE loop step (world frame, SI)."""
+
+    state: BeamState
+    memory: LoopMemory
+    lam_a: np.ndarray               # (a,) cable tensions applied (N)
+    lam_c: np.ndarray               # (c,) contact forces applied (N), magnitudes along the normals
+    contact_points: np.ndarray      # (c,3) points on the catheter axis where they act (m)
+    contact_normals: np.ndarray     # (c,3) unit force directions on the catheter
+    projection: ProjectionFrame     # of the FE tip after the step
+    J_a: np.ndarray                 # (3, a) W_ea W_aa^-1, world frame (m tip / m cable)
+    cable_displacement: np.ndarray  # (a,) delta_a of the FE model after the step (m)
+    tip: np.ndarray                 # (3,) FE tip after the step (m)
+    status: str                     # inverse-solve status ("solved", "failed: ...; kept last safe actuation", ...)
+    complementarity: float          # relative LCP residual of the applied contact forces
+    solve_time_s: float             # wall time of the whole step (s)
+    timing: dict | None = None      # breakdown (s): linearise, predict, inverse, apply, outputs
+
+    @property
+    def ok(self) -> bool:
+        return not self.status.startswith("failed")
+
+
+class FEControlLoop:
+    """The FE model driven along ``trajectory`` by the FEM controller.
+
+    Args:
+        model: the FE model (cables, environment).
+        trajectory: desired trajectory (e.g. ``environment.centreline``).
+        method: inverse-problem method, "modes" (exact, default) or "converted" (17).
+        eps: weight of the LCP merit in (17) (used by "converted").
+        lam_a_max: cable-force limits (N), default the cables' ``max_tension``.
+        lam_c_max: contact-force limits (N), default none.
+        window: half-width of the projection's arc-length search window (m).
+    """
+
+    def __init__(self, model: FEModel, trajectory: Centreline, method: str = "modes",
+                 eps: float = 1.0, lam_a_max=None, lam_c_max=None, window: float = 0.01):
+        if method not in METHODS:
+            raise ValueError(f"FEControlLoop: method must be one of {METHODS}, got {method!r}")
+        if model.n_cables == 0:
+            raise ValueError("FEControlLoop: the model has no cables to control")
+        self.model = model
+        self.projection = Projection(trajectory, window)
+        self.method = method
+        self.eps = float(eps)
+        amax = model.cables.max_tension if lam_a_max is None else lam_a_max
+        amax = np.broadcast_to(np.asarray(amax, float), (model.n_cables,)).copy()
+        if not np.all(np.isfinite(amax)) or np.any(amax <= 0):
+            raise ValueError(f"FEControlLoop: lam_a_max must be finite and > 0 (N), got {amax.tolist()}")
+        self.lam_a_max = amax
+        self.lam_c_max = np.inf if lam_c_max is None else lam_c_max
+
+    def initial_memory(self, state: BeamState) -> LoopMemory:
+        """Memory for the first step: the state's last tensions (or none) and the arc
+        length of its tip found by a global search."""
+        n_a = self.model.n_cables
+        lam = np.zeros(n_a) if state.lam_a is None else np.clip(np.asarray(state.lam_a, float), 0, self.lam_a_max)
+        s = self.projection.project(self.model.tip_position(state), None).s
+        return LoopMemory(lam, s)
+
+    def step(self, state: BeamState, insertion: float, memory: LoopMemory) -> FELoopResult:
+        """One step of the FE loop at insertion ``insertion`` (m); pure (``state`` and
+        ``memory`` are not modified)."""
+        t0 = time.perf_counter()
+        lam_last = np.asarray(memory.lam_a, float)
+        if lam_last.shape != (self.model.n_cables,) or not np.all(np.isfinite(lam_last)):
+            raise ValueError(f"FEControlLoop.step: memory.lam_a must be ({self.model.n_cables},) finite, "
+                             f"got {lam_last}")
+        lin = self.model.linearise(state, Inputs(insertion=float(insertion)))
+        cs = lin.constraint_space
+        t1 = time.perf_counter()
+        # 2. predicted tip under the last actuation (contacts by the exact LCP)
+        cf0 = estimate_contact_forces(cs, lam_last)
+        lam_c0 = cf0.magnitudes
+        tip_pred = cs.delta_e_free + cs.W_ea @ lam_last + cs.W_ec @ lam_c0
+        pf0 = self.projection.project(tip_pred, memory.s)
+        cs2 = self.projection.project_constraint_space(cs, pf0)
+        t2 = time.perf_counter()
+        # 3. inverse problem, delta_d = 0 in the plane
+        r = solve_inverse(cs2, np.zeros(2), self.lam_a_max, self.lam_c_max, method=self.method,
+                          eps=self.eps, warm_start=np.concatenate([lam_last, lam_c0]), last_safe=lam_last)
+        t3 = time.perf_counter()
+        # 4. apply (a failed solve already returns lam_a = last safe, lam_c = exact LCP for it)
+        new = self.model.apply(lin, r.lam_a, r.lam_c)
+        t4 = time.perf_counter()
+        # 5. outputs
+        tip = self.model.tip_position(new)
+        pf = self.projection.project(tip, pf0.s)
+        J_a = actuator_jacobian(cs)
+        d_a = cs.W_aa @ r.lam_a + cs.W_ac @ r.lam_c + cs.delta_a_free  # = delta_a after eq. 8 (first order)
+        t5 = time.perf_counter()
+        mem = LoopMemory(r.lam_a.copy() if r.ok else lam_last.copy(), pf.s)
+        return FELoopResult(
+            state=new, memory=mem, lam_a=r.lam_a, lam_c=r.lam_c,
+            contact_points=np.asarray(cs.contact_points, float), contact_normals=np.asarray(cs.contact_normals, float),
+            projection=pf, J_a=J_a, cable_displacement=d_a, tip=tip, status=r.status,
+            complementarity=float(r.complementarity.rel), solve_time_s=t5 - t0,
+            timing=dict(linearise=t1 - t0, predict_project=t2 - t1, inverse=t3 - t2, apply=t4 - t3,
+                        outputs=t5 - t4))
