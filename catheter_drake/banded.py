@@ -65,6 +65,35 @@ class BandedCholesky:
         self._c = c
         self.n = ab.shape[1]
 
+    def forward(self, b: np.ndarray, first: np.ndarray | None = None, groups: int = 3) -> np.ndarray:
+        """L^-1 b (K = L L^T) for b of shape (n, k): half a solve, e.g. for W = Z^T Z.
+
+        ``first[j]`` is the first row where column j of b may be non-zero. Forward
+        substitution keeps rows above it at zero, so columns are solved in ``groups``
+        batches, each only on the trailing block L[k:, k:] (itself banded: the band
+        columns k..n). A tip effector row, whose support is the last node, then costs
+        almost nothing; a cable row along the whole catheter costs a full solve.
+        """
+        b = np.asarray(b, float)
+        if b.ndim == 1:
+            b = b[:, None]
+        if first is None or b.shape[1] <= 1:
+            x, info = lapack.dtbtrs(self._c, b, uplo="L")
+            if info != 0:  # pragma: no cover - only on argument errors
+                raise ValueError(f"dtbtrs argument error {info}")
+            return x
+        order = np.argsort(first, kind="stable")
+        out = np.zeros_like(b, order="F")
+        for chunk in np.array_split(order, min(groups, len(order))):
+            if not len(chunk):
+                continue
+            k = int(first[chunk].min())
+            x, info = lapack.dtbtrs(self._c[:, k:], np.asfortranarray(b[k:, chunk]), uplo="L")
+            if info != 0:  # pragma: no cover
+                raise ValueError(f"dtbtrs argument error {info}")
+            out[k:, chunk] = x
+        return out
+
     def solve(self, b: np.ndarray) -> np.ndarray:
         """K^-1 b for b of shape (n,) or (n, k)."""
         x, info = lapack.dpbtrs(self._c, b, lower=1)

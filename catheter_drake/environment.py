@@ -355,6 +355,12 @@ class Environment:
                  description: str = "", spec: EnvironmentSpec | None = None):
         self.tube = tube
         self._obstacles = [_Obstacle(o) for o in obstacles]
+        # All spheres are tested in one vectorised pass (environments may hold many).
+        sph = [i for i, o in enumerate(self._obstacles) if o.kind == "sphere"]
+        self._sphere_ids = np.array(sph, int)
+        self._sphere_c = np.array([self._obstacles[i].center for i in sph]).reshape(-1, 3)
+        self._sphere_r = np.array([self._obstacles[i].radius for i in sph])
+        self._sphere_k = np.array([self._obstacles[i].stiffness for i in sph])
         self.obstacle_specs = list(obstacles)
         self.name = name
         self.description = description
@@ -392,7 +398,19 @@ class Environment:
             idx, gap, nrm, sp, s = self.tube.query(x, rad, margin, tube_s_hint, tube_window)
             parts.append((idx, gap, nrm, sp, np.full(len(idx), self.tube.stiffness),
                           np.full(len(idx), SOURCE_TUBE), s))
+        if len(self._sphere_ids) and n:
+            w = x[:, None, :] - self._sphere_c[None]
+            d = np.sqrt(np.einsum("ijk,ijk->ij", w, w))
+            g = d - self._sphere_r[None] - rad[:, None]
+            ip, js = np.nonzero(g < margin)
+            if len(ip):
+                wv, dv = w[ip, js], d[ip, js]
+                nrm = _unit_rows(wv, dv, np.array([0.0, 0.0, 1.0]))
+                parts.append((ip, g[ip, js], nrm, x[ip] - wv + self._sphere_r[js, None] * nrm,
+                              self._sphere_k[js], 1 + self._sphere_ids[js], np.full(len(ip), np.nan)))
         for i, ob in enumerate(self._obstacles):
+            if ob.kind == "sphere":
+                continue
             idx, gap, nrm, sp = ob.query(x, rad, margin)
             if len(idx):
                 k = len(idx)

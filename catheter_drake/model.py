@@ -123,7 +123,7 @@ class _Linearisation:
     f: np.ndarray          # f_ext + F(x) on the free DOFs
     dx_free: np.ndarray
     H: np.ndarray          # (m, n_free) rows [e, a, c, b]
-    Y: np.ndarray          # K^-1 H^T (n_free, m)
+    Z: np.ndarray          # L^-1 H^T (n_free, m), K = L L^T: W = Z^T Z
     delta: np.ndarray      # (m,) row values at x
     n_e: int
     n_a: int
@@ -330,15 +330,18 @@ class FEModel:
             delta.append(D @ tip)
             n_b = D.shape[0]
         H = np.vstack(rows)[:, 6:]
-        Y = K.solve(np.ascontiguousarray(H.T))
-        if Y.ndim == 1:
-            Y = Y[:, None]
-        Wfull = H @ Y
+        # First non-zero column of each row (rows are only supported near their nodes).
+        nz = H != 0
+        first = np.where(nz.any(axis=1), nz.argmax(axis=1), H.shape[1] - 1)
+        # W = H K^-1 H^T = Z^T Z with Z = L^-1 H^T: one triangular band solve instead of two;
+        # the update then solves K dx = f + H^T lambda for the chosen lambda (one column).
+        Z = K.forward(H.T, first)
+        Wfull = Z.T @ Z
         n_a, n_c = self.n_cables, contacts.count
         if n_c:
             i = 3 + n_a + np.arange(n_c)
             Wfull[i, i] += contacts.compliance
-        return _Linearisation(K, f, dx_free, H, Y, np.concatenate(delta), 3, n_a, n_c, n_b, contacts, Wfull)
+        return _Linearisation(K, f, dx_free, H, Z, np.concatenate(delta), 3, n_a, n_c, n_b, contacts, Wfull)
 
     def linearise(self, state: BeamState, inputs: Inputs | None = None) -> "Linearisation":
         """One linearisation at ``state`` (insertion from ``inputs`` applied), for controllers.
@@ -395,6 +398,15 @@ class FEModel:
         s.insertion = ins
         return s
 
+    @staticmethod
+    def _warm_start(state: BeamState, lin: _Linearisation) -> np.ndarray | None:
+        """Last step's forces on the current rows: in a stepping loop the active set rarely changes."""
+        if state.lam_a is None and state.lam_c_elem is None:
+            return None
+        la = state.lam_a if state.lam_a is not None and len(state.lam_a) == lin.n_a else np.zeros(lin.n_a)
+        lc = state.lam_c_elem[lin.contacts.element] if state.lam_c_elem is not None and lin.n_c else np.zeros(lin.n_c)
+        return np.concatenate([la, lc, np.zeros(lin.n_b)])
+
     def _forces(self, lin: _Linearisation, inputs: Inputs, lam0: np.ndarray | None = None):
         """Solve for [lam_a, lam_c, lam_b]; returns lam, complementarity (abs, rel), status."""
         n_a, n_c, n_b = lin.n_a, lin.n_c, lin.n_b
@@ -444,7 +456,7 @@ class FEModel:
     def _update(self, state: BeamState, lin: _Linearisation, lam: np.ndarray,
                 max_rotation: float = np.inf) -> tuple[BeamState, float]:
         cols = slice(lin.n_e, lin.n_e + lin.n_a + lin.n_c + lin.n_b)
-        dx = lin.dx_free + lin.Y[:, cols] @ lam if lam.size else lin.dx_free.copy()
+        dx = lin.dx_free + lin.K.solve(lin.H[cols].T @ lam) if lam.size and np.any(lam) else lin.dx_free.copy()
         dq = dx.reshape(-1, 6)
         rot = float(np.max(np.linalg.norm(dq[:, 3:], axis=1))) if dq.size else 0.0
         if rot > max_rotation:  # damped Newton: cap the largest nodal rotation increment
@@ -495,7 +507,7 @@ class FEModel:
         self._check_inputs(state, inputs)
         s = self._with_insertion(state, inputs)
         lin = self._linearise(s, inputs)
-        lam, comp, comp_rel, status = self._forces(lin, inputs)
+        lam, comp, comp_rel, status = self._forces(lin, inputs, self._warm_start(s, lin))
         new, corr = self._update(s, lin, lam)
         if not np.all(np.isfinite(new.p)):
             raise FloatingPointError("FE step produced non-finite positions; state left unchanged")
@@ -527,7 +539,7 @@ class FEModel:
             for it in range(max_iterations):
                 it_total += 1
                 lin = self._linearise(s, inp)
-                lam, comp, comp_rel, status = self._forces(lin, inp)
+                lam, comp, comp_rel, status = self._forces(lin, inp, self._warm_start(s, lin))
                 new, corr = self._update(s, lin, lam, max_rotation_step)
                 if not np.all(np.isfinite(new.p)):
                     return self._result(state, lin, lam, comp, comp_rel, "diverged", it_total, float("inf"),
