@@ -130,7 +130,8 @@ class CatheterSpec:
         names = [c.name for c in self.cables]
         for i, cable in enumerate(self.cables):
             w = where.child("cables").child(i)
-            check(names.count(cable.name) == 1, w.child("name"), cable.name, "cable names must be unique")
+            check(cable.name not in names[:i], w.child("name"), cable.name,
+                  f"cable names must be unique (cables[{names.index(cable.name)}] has it already)")
             first, last = self._node(cable.first_node), self._node(cable.last_node)
             check(0 <= first < self.nodes, w.child("first_node"), cable.first_node,
                   f"must index a node (0..{self.nodes - 1}, or negative from the tip)")
