@@ -77,6 +77,7 @@ import numpy as np
 
 from .constraint_space import ConstraintSpace
 from .lcp import LcpResidual, lcp_residual, solve_lcp
+from .mode_qp import active_set_qp, mode_maps
 
 __all__ = ["FemControlResult", "FemController", "solve_inverse", "estimate_contact_forces",
            "ContactForces", "METHODS"]
@@ -192,6 +193,23 @@ def estimate_contact_forces(cs: ConstraintSpace, lam_a: np.ndarray, lam_c0=None,
     P, N = _contact_geometry(cs)
     lam_c = r.lam if r.ok else np.maximum(r.lam, 0.0)
     return ContactForces(P, N, lam_c, lam_c[:, None] * N, r.w, r.residual, r.status)
+
+
+def _contact_forces(cs: ConstraintSpace, lam_a, lam_c_candidate=None, tol: float = 1e-12) -> ContactForces:
+    """Exact contact forces for ``lam_a``: ``lam_c_candidate`` when it verifies as the
+    contact LCP's solution to relative residual ``tol`` (W_cc positive definite: the
+    solution is unique, so a verified candidate *is* the LCP solution), otherwise
+    :func:`estimate_contact_forces` (the LCP solved, warm-started from the candidate)."""
+    if lam_c_candidate is not None and cs.n_c:
+        lc = np.asarray(lam_c_candidate, float)
+        Wcc = 0.5 * (cs.W_cc + cs.W_cc.T)
+        q = cs.W_ca @ lam_a + cs.delta_c_free
+        w = Wcc @ lc + q
+        res = lcp_residual(Wcc, q, lc, w=w)
+        if res.rel <= tol:
+            P, N = _contact_geometry(cs)
+            return ContactForces(P, N, lc, lc[:, None] * N, w, res, "solved")
+    return estimate_contact_forces(cs, lam_a, lam_c0=lam_c_candidate, tol=tol)
 
 
 # ------------------------------------------------------------------ scaled problem
@@ -316,7 +334,98 @@ def _mode_qp(S: _Scaled, act, x0_a, x0_A, effort, capped):
     return dict(lam_a=x[:na], lam_c=lam_c, f=f, cand=cand, its=its), st
 
 
-def _mode_search(S: _Scaled, act0, lam_a0, lam_c0, effort, capped, max_modes=200, tol_mult=1e-9):
+def _mode_constraints(S: _Scaled, maps, capped):
+    """G x >= h over lam_a (scaled) for one mode, rows normalised; ``flip`` (rows,) is the
+    contact a row's activity would flip (-1 for box and cap rows)."""
+    na = S.na
+    rows, rhs, flip = [np.eye(na)], [np.zeros(na)], [np.full(na, -1)]
+    fin = np.isfinite(S.amax) & (S.amax < _BIG)
+    if fin.any():
+        rows.append(-np.eye(na)[fin])
+        rhs.append(-S.amax[fin])
+        flip.append(np.full(int(fin.sum()), -1))
+    if maps.A.size:
+        rows.append(maps.MA)
+        rhs.append(-maps.mA)
+        flip.append(maps.A)
+        if capped:
+            cfin = np.isfinite(S.cmax[maps.A]) & (S.cmax[maps.A] < _BIG)
+            if cfin.any():
+                rows.append(-maps.MA[cfin])
+                rhs.append(maps.mA[cfin] - S.cmax[maps.A][cfin])
+                flip.append(np.full(int(cfin.sum()), -1))
+    if maps.I.size:
+        rows.append(maps.MI)
+        rhs.append(-maps.mI)
+        flip.append(maps.I)
+    G = np.vstack(rows)
+    h = np.concatenate(rhs)
+    nrm = np.linalg.norm(G, axis=1)
+    nrm[nrm == 0] = 1.0
+    return G / nrm[:, None], h / nrm, np.concatenate(flip)
+
+
+def _solve_mode(S: _Scaled, act, x0, effort, capped):
+    """The reduced mode QP (:mod:`.mode_qp`) of mode ``act`` from the feasible ``x0``."""
+    maps = mode_maps(S.We, S.r, S.Wc, S.dc, S.na, act)
+    J, b = maps.J, maps.b
+    if effort:
+        J = np.vstack([J, np.sqrt(effort) * np.eye(S.na)])
+        b = np.concatenate([b, np.zeros(S.na)])
+    G, h, flip = _mode_constraints(S, maps, capped)
+    res = active_set_qp(J, b, G, h, x0)
+    x = res.x
+    e = J @ x + b
+    lam_c = np.zeros(S.nc)
+    lam_c[maps.A] = np.maximum(maps.MA @ x + maps.mA, 0.0)
+    tol = 1e-9 * max(float(np.abs(res.multipliers).max(initial=0.0)), 1e-300)
+    cand = sorted(((float(m), int(flip[w])) for w, m in zip(res.working, res.multipliers)
+                   if flip[w] >= 0 and m > tol), reverse=True)
+    return dict(lam_a=x, lam_c=lam_c, f=0.5 * float(e @ e), cand=cand, its=res.iterations,
+                converged=res.converged)
+
+
+def _mode_search(S: _Scaled, act0, lam_a0, lam_c0, effort, capped, max_modes=200):
+    """Descent over contact modes with the reduced active-set mode QPs (see module doc).
+    From the contact LCP's mode at lam_a0 (a feasible point of that mode); a flip is tried
+    for every boundary whose multiplier pushes out of the mode, best first, and kept when
+    it strictly decreases the objective. ``lam_c0`` is unused (kept for the signature)."""
+    act = act0.copy()
+    x0 = np.clip(lam_a0, 0.0, S.amax)
+    try:
+        sol = _solve_mode(S, act, x0, effort, capped)
+    except np.linalg.LinAlgError:
+        return _mode_search_proxsuite(S, act0, lam_a0, lam_c0, effort, capped, max_modes)
+    visited = {act.tobytes()}
+    n_qp = 1
+    while n_qp < max_modes:
+        improved = False
+        for _, i in sol["cand"]:
+            new = act.copy()
+            new[i] = not new[i]
+            key = new.tobytes()
+            if key in visited:
+                continue
+            visited.add(key)
+            try:
+                s2 = _solve_mode(S, new, sol["lam_a"], effort, capped)
+            except np.linalg.LinAlgError:
+                continue
+            n_qp += 1
+            if s2["f"] < sol["f"] - 1e-13 * max(1.0, abs(sol["f"])):
+                act, sol = new, s2
+                visited = {act.tobytes()}
+                improved = True
+                break
+            if n_qp >= max_modes:
+                break
+        if not improved:
+            break
+    sol["act"] = act
+    return sol, "", n_qp
+
+
+def _mode_search_proxsuite(S: _Scaled, act0, lam_a0, lam_c0, effort, capped, max_modes=200, tol_mult=1e-9):
     act = act0.copy()
     sol, st = _mode_qp(S, act, lam_a0, lam_c0[act], effort, capped)
     if sol is None:
@@ -453,7 +562,7 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
             else:
                 status = f"failed: proxsuite {st}"
         else:
-            cf0 = estimate_contact_forces(cs, ws_a, lam_c0=ws_c)
+            cf0 = _contact_forces(cs, ws_a, ws_c)
             act0 = cf0.magnitudes > 0
             sol = None
             capped_ok = not np.any(cf0.magnitudes > cmax)
@@ -496,7 +605,7 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
         status += "; kept last safe actuation"
     lam_a = np.clip(lam_a, 0.0, amax)  # solver tolerance only (<= eps_abs F0)
 
-    cf = estimate_contact_forces(cs, lam_a, lam_c0=m_lam_c if m_lam_c is not None else None)
+    cf = _contact_forces(cs, lam_a, m_lam_c)
     lam_c = cf.magnitudes
     if not cf.status.startswith("solved"):
         status = (status + "; " if status else "") + f"contact LCP {cf.status}"
