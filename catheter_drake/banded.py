@@ -82,9 +82,11 @@ class BandedCholesky:
             if info != 0:  # pragma: no cover - only on argument errors
                 raise ValueError(f"dtbtrs argument error {info}")
             return x
+        m = b.shape[1]
+        groups = 1 if m <= 4 else min(groups, m)
         order = np.argsort(first, kind="stable")
-        out = np.zeros_like(b, order="F")
-        for chunk in np.array_split(order, min(groups, len(order))):
+        out = np.zeros(b.shape, order="F")
+        for chunk in (np.array_split(order, groups) if groups > 1 else (order,)):
             if not len(chunk):
                 continue
             k = int(first[chunk].min())

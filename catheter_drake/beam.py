@@ -59,12 +59,14 @@ class ElementTerms:
     Attributes:
         grad: (ne, 12) dE/dq per element (N for p rows, N m for theta rows).
         K: (ne, 12, 12) symmetric tangent (or None when not requested).
+        K_material: (ne, 12, 12) its material part B^T D B / L0 alone (always positive
+            semi-definite), when the geometric part was added; else None (K is material).
         gam, kap: (ne, 3) strains Gamma and kappa; n, m: (ne, 3) material-frame force
             (N) and moment (N m) resultants; ``energy`` (ne,) J and ``strain``/``stress``
             (ne, 6) are derived on request.
     """
 
-    __slots__ = ("grad", "K", "gam", "kap", "n", "m", "L0")
+    __slots__ = ("grad", "K", "K_material", "gam", "kap", "n", "m", "L0")
 
     @property
     def energy(self) -> np.ndarray:
@@ -166,6 +168,7 @@ def element_terms(p: np.ndarray, R: np.ndarray, L0: np.ndarray, C_gamma: np.ndar
     out.gam, out.kap, out.n, out.m, out.L0 = gam, kap, n, m, L0
     out.grad = (np.concatenate([n, m], axis=1)[:, None, :] @ B)[:, 0]
     out.K = None
+    out.K_material = None
     if tangent:
         Dm = np.concatenate([C_gamma, C_kappa], axis=1) / L
         K = np.swapaxes(B * Dm[:, :, None], 1, 2) @ B  # symmetric by construction
@@ -188,6 +191,7 @@ def element_terms(p: np.ndarray, R: np.ndarray, L0: np.ndarray, C_gamma: np.ndar
             Mh = 0.25 * so3.hat(mw)
             G[:, 3:6, 6:9] = Mh
             G[:, 6:9, 3:6] = -Mh
-            K += _CT @ (G @ _C)
+            out.K_material = K
+            K = K + _CT @ (G @ _C)
         out.K = K
     return out

@@ -273,6 +273,13 @@ class FEModel:
                 raise ModelError(f"Inputs.prescribed_tip = {D.tolist()}: its rows are linearly dependent "
                                  "(singular bilateral constraint)")
 
+    def _effector_block(self, state: BeamState) -> np.ndarray:
+        """d tip / d [p, theta] of the last node (3, 6)."""
+        He = np.zeros((3, 6))
+        He[:, :3] = np.eye(3)
+        He[:, 3:] = -so3.hat(state.R[-1][:, 0] * self.tip_offset)
+        return He
+
     def _external(self, state: BeamState, inputs: Inputs) -> np.ndarray:
         f = self.f_gravity.copy()
         if inputs.tip_force is not None:
@@ -303,41 +310,43 @@ class FEModel:
             if not self.geometric_stiffness:
                 raise
             # Compression can make the geometric part indefinite; the material part never is.
-            t = element_terms(p, R, self.L0, self.C_gamma, self.C_kappa, tangent=True, geometric=False)
-            K = BandedCholesky(self._assembler.assemble(t.K)[:, 6:])
+            K = BandedCholesky(self._assembler.assemble(t.K_material)[:, 6:])
         dx_free = K.solve(f)
 
-        # Constraint rows at x: effector, cables, contacts, prescribed tip.
+        # Constraint rows at x: effector, cables, contacts, prescribed tip, filled straight
+        # into H over the free DOFs; ``first`` is each row's first possibly non-zero column
+        # (rows are supported only from their first node on).
         N = self.n_nodes
+        n_a, n_c = self.n_cables, contacts.count
+        D = None if inputs.prescribed_tip is None else np.atleast_2d(np.asarray(inputs.prescribed_tip[0], float))
+        n_b = 0 if D is None else D.shape[0]
+        m = 3 + n_a + n_c + n_b
+        H = np.zeros((m, 6 * N))
+        first = np.empty(m, int)
         tip = self.tip_position(state)
-        He = np.zeros((3, N, 6))
-        He[:, -1, :3] = np.eye(3)
-        He[:, -1, 3:] = -so3.hat(state.R[-1][:, 0] * self.tip_offset)
-        He = He.reshape(3, -1)
-        rows = [He]
+        He = self._effector_block(state)
+        H[:3, -6:] = He
+        first[:3] = 6 * (N - 1)
         delta = [tip]
-        if self.n_cables:
+        if n_a:
             da, Ha = self.cables.displacement_and_jacobian(p, R)
-            rows.append(Ha)
+            H[3:3 + n_a] = Ha
+            first[3:3 + n_a] = 6 * np.array([r[0] for r in self.cables.routes])
             delta.append(da)
-        if contacts.count:
-            rows.append(contacts.jacobian(N))
+        if n_c:
+            H[3 + n_a:3 + n_a + n_c] = contacts.jacobian(N)
+            first[3 + n_a:3 + n_a + n_c] = 6 * contacts.element
             delta.append(contacts.gap)
-        n_b = 0
-        if inputs.prescribed_tip is not None:
-            D = np.atleast_2d(np.asarray(inputs.prescribed_tip[0], float))
-            rows.append(D @ He)
+        if n_b:
+            H[3 + n_a + n_c:, -6:] = D @ He
+            first[3 + n_a + n_c:] = 6 * (N - 1)
             delta.append(D @ tip)
-            n_b = D.shape[0]
-        H = np.vstack(rows)[:, 6:]
-        # First non-zero column of each row (rows are only supported near their nodes).
-        nz = H != 0
-        first = np.where(nz.any(axis=1), nz.argmax(axis=1), H.shape[1] - 1)
+        H = H[:, 6:]
+        first = np.maximum(first - 6, 0)
         # W = H K^-1 H^T = Z^T Z with Z = L^-1 H^T: one triangular band solve instead of two;
         # the update then solves K dx = f + H^T lambda for the chosen lambda (one column).
         Z = K.forward(H.T, first)
         Wfull = Z.T @ Z
-        n_a, n_c = self.n_cables, contacts.count
         if n_c:
             i = 3 + n_a + np.arange(n_c)
             Wfull[i, i] += contacts.compliance
@@ -482,10 +491,7 @@ class FEModel:
             f += lin.contacts.jacobian(N).T @ lam[lin.n_a:lin.n_a + lin.n_c]
         if lin.n_b:
             D = np.atleast_2d(np.asarray(inputs.prescribed_tip[0], float))
-            He = np.zeros((3, N, 6))
-            He[:, -1, :3] = np.eye(3)
-            He[:, -1, 3:] = -so3.hat(state.R[-1][:, 0] * self.tip_offset)
-            f += (D @ He.reshape(3, -1)).T @ lam[lin.n_a + lin.n_c:]
+            f[-6:] += (D @ self._effector_block(state)).T @ lam[lin.n_a + lin.n_c:]
         return float(np.max(np.abs(f[6:])))
 
     def _result(self, state, lin, lam, comp, comp_rel, status, it, residual, corr, converged, t0):

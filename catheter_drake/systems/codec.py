@@ -1,0 +1,62 @@
+"""Fixed-layout packing of an FE state and a contact set into a Drake discrete-state vector.
+
+Layout: [BeamState.to_vector() (1 + 12 N) | lam_a hint (a) | lam_c per element (N-1) |
+contacts: count (1), then max_contacts x (point 3, normal 3, magnitude 1)]. The tension
+and per-element contact-force hints are the tangent estimates the FE model uses on its
+next linearisation (BeamState.lam_a / lam_c_elem); NaN-free zeros mean "none yet".
+Contacts beyond ``max_contacts`` are dropped from the output (largest kept) and counted.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..model import BeamState
+from .ports import ContactSet
+
+__all__ = ["BeamCodec"]
+
+
+class BeamCodec:
+    def __init__(self, n_nodes: int, n_cables: int, max_contacts: int):
+        self.n, self.a, self.cmax = int(n_nodes), int(n_cables), int(max_contacts)
+        self.nb = 1 + 12 * self.n
+        self.o_la = self.nb
+        self.o_lc = self.o_la + self.a
+        self.o_c = self.o_lc + self.n - 1
+        self.size = self.o_c + 1 + 7 * self.cmax
+
+    def pack_state(self, v: np.ndarray, s: BeamState) -> None:
+        v[:self.nb] = s.to_vector()
+        v[self.o_la:self.o_lc] = 0.0 if s.lam_a is None else s.lam_a
+        v[self.o_lc:self.o_c] = 0.0 if s.lam_c_elem is None else s.lam_c_elem
+
+    def state(self, v: np.ndarray) -> BeamState:
+        s = BeamState.from_vector(v[:self.nb], self.n)
+        s.lam_a = np.array(v[self.o_la:self.o_lc])
+        s.lam_c_elem = np.array(v[self.o_lc:self.o_c])
+        return s
+
+    def positions(self, v: np.ndarray) -> np.ndarray:
+        return np.asarray(v[1:1 + 3 * self.n]).reshape(self.n, 3)
+
+    def frames(self, v: np.ndarray) -> np.ndarray:
+        return np.asarray(v[1 + 3 * self.n:self.nb]).reshape(self.n, 3, 3)
+
+    def pack_contacts(self, v: np.ndarray, points, normals, magnitudes) -> int:
+        """Store up to max_contacts contacts (largest first); returns how many were dropped."""
+        m = np.asarray(magnitudes, float).ravel()
+        idx = np.argsort(-m)[:self.cmax] if m.size > self.cmax else np.arange(m.size)
+        k = idx.size
+        block = np.zeros((self.cmax, 7))
+        if k:
+            block[:k, 0:3] = np.asarray(points, float)[idx]
+            block[:k, 3:6] = np.asarray(normals, float)[idx]
+            block[:k, 6] = m[idx]
+        v[self.o_c] = k
+        v[self.o_c + 1:] = block.ravel()
+        return int(m.size - k)
+
+    def contacts(self, v: np.ndarray) -> ContactSet:
+        k = int(v[self.o_c])
+        block = np.asarray(v[self.o_c + 1:]).reshape(self.cmax, 7)[:k]
+        return ContactSet(block[:, 0:3].copy(), block[:, 3:6].copy(), block[:, 6].copy())

@@ -1,0 +1,272 @@
+"""The simulated robot: a second FE model (deliberately mismatched), stepper drives and a
+tracker model, exposing the plant ports of DESIGN.md section 5.
+
+* :class:`FEPlantSystem`: the "real" catheter. Each period (``plant.rate``) one
+  :meth:`FEModel.step` with position-controlled cables (unilateral cables and contacts
+  as one LCP) at the drives' actual cable displacements and insertion. Discrete state:
+  the beam state, tangent hints and the last contacts (:class:`~.codec.BeamCodec`).
+* :class:`StepperDrives`: four cable axes and the insertion axis as stepper motors:
+  commands quantised to whole steps (``drives.cable_step`` / ``insertion_step`` m) and
+  followed at most at ``*_max_speed`` (m/s), one update per plant period.
+* :class:`TrackerModel`: samples the true tip at ``tracker.rate`` Hz, adds isotropic
+  Gaussian noise of 3D RMS ``noise_rms`` (per axis sigma = noise_rms / sqrt 3), delays
+  by ``latency`` (rounded to whole tracker periods) and drops a frame with probability
+  ``drop_probability`` (then ``tip_valid`` = 0 and ``tip_position`` holds the last valid
+  sample). The random numbers are a pure function of (seed, frame index), so the
+  Context alone determines the output.
+
+:func:`add_plant` wires either variant into a builder and returns its ports by the
+shared names (:data:`~.ports.PLANT_INPUTS` / :data:`~.ports.PLANT_OUTPUTS`), so the
+station never depends on which variant it got; :func:`make_plant` wraps it in a
+Diagram exporting exactly those ports. The hardware variant is issue 6.
+
+Units: SI, world frame.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import Value
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
+
+from ..model import FEModel, Inputs, ModelError
+from ..scenario import Scenario
+from .codec import BeamCodec
+from .ports import N_CABLES, PLANT_INPUTS, PLANT_OUTPUTS, ContactSet, Shape
+
+__all__ = ["FEPlantSystem", "StepperDrives", "TrackerModel", "PlantPorts", "add_plant", "make_plant",
+           "plant_model"]
+
+
+def plant_model(scenario: Scenario) -> FEModel:
+    """The simulated robot's FE model: plant catheter (with the mismatch) in the environment."""
+    return FEModel.from_spec(scenario.plant_catheter_spec(), scenario.load_environment())
+
+
+class FEPlantSystem(LeafSystem):
+    """The simulated catheter (FE model with position-controlled cables).
+
+    Inputs ``cable_displacement`` (4, m, pulling positive), ``insertion`` (1, m).
+    Outputs ``true_tip_position`` (3, m), ``shape`` (:class:`Shape`), ``contact_forces``
+    (:class:`ContactSet`, the "real" forces), ``step_failures`` (1: steps that failed and
+    left the state unchanged).
+    """
+
+    def __init__(self, model: FEModel, period: float, max_contacts: int = 32, initial_insertion: float = 0.0):
+        super().__init__()
+        self.model = model
+        self.codec = BeamCodec(model.n_nodes, model.n_cables, max_contacts)
+        self.period = float(period)
+        self._u = self.DeclareVectorInputPort("cable_displacement", model.n_cables)
+        self._ins = self.DeclareVectorInputPort("insertion", 1)
+        v0 = np.zeros(self.codec.size + 1)
+        self.codec.pack_state(v0, model.rest_state(initial_insertion))
+        self._xi = self.DeclareDiscreteState(v0)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        xd = {self.xd_ticket()}
+        self.DeclareVectorOutputPort("true_tip_position", 3, self._calc_tip, xd)
+        self.DeclareAbstractOutputPort("shape", lambda: Value(Shape()), self._calc_shape, xd)
+        self.DeclareAbstractOutputPort("contact_forces", lambda: Value(ContactSet()), self._calc_contacts, xd)
+        self.DeclareVectorOutputPort("step_failures", 1, self._calc_failures, xd)
+
+    def _update(self, context, discrete_state):
+        v = context.get_discrete_state(self._xi).get_value()
+        s = self.codec.state(v)
+        u = np.asarray(self._u.Eval(context), float)
+        ins = float(self._ins.Eval(context)[0])
+        out = discrete_state.get_mutable_vector(self._xi).get_mutable_value()
+        try:
+            r = self.model.step(s, Inputs(insertion=ins, cable_displacements=u))
+            ok = bool(np.all(np.isfinite(r.state.p))) and bool(np.all(np.isfinite(r.state.R)))
+        except (ModelError, np.linalg.LinAlgError, ValueError):
+            ok = False
+        if not ok:
+            out[-1] = v[-1] + 1
+            return EventStatus.Succeeded()
+        self.codec.pack_state(out, r.state)
+        self.codec.pack_contacts(out, r.contacts.point, r.contacts.normal, r.lam_c)
+        return EventStatus.Succeeded()
+
+    def _v(self, context):
+        return context.get_discrete_state(self._xi).get_value()
+
+    def _calc_tip(self, context, output):
+        output.SetFromVector(self.model.tip_position(self.codec.state(self._v(context))))
+
+    def _calc_shape(self, context, output):
+        v = self._v(context)
+        s = self.codec.state(v)
+        output.set_value(Shape(s.p, s.R, self.model.tip_position(s)))
+
+    def _calc_contacts(self, context, output):
+        output.set_value(self.codec.contacts(self._v(context)))
+
+    def _calc_failures(self, context, output):
+        output.SetFromVector([self._v(context)[-1]])
+
+
+class StepperDrives(LeafSystem):
+    """Cable and insertion stepper axes: quantisation to whole steps and speed limits.
+
+    Inputs ``cable_displacement`` (4, m) and ``insertion`` (1, m) commands; outputs
+    ``cable_displacement`` (4) and ``insertion`` (1): the axes' actual positions (m).
+    """
+
+    def __init__(self, period: float, cable_step: float, cable_max_speed: float, insertion_step: float,
+                 insertion_max_speed: float, initial_insertion: float = 0.0, n_cables: int = N_CABLES):
+        super().__init__()
+        self.n = int(n_cables)
+        self.period = float(period)
+        self.step = np.array([cable_step] * self.n + [insertion_step], float)
+        self.vmax = np.array([cable_max_speed] * self.n + [insertion_max_speed], float)
+        self._u = self.DeclareVectorInputPort("cable_displacement", self.n)
+        self._ins = self.DeclareVectorInputPort("insertion", 1)
+        x0 = np.zeros(self.n + 1)
+        x0[-1] = self._quantise(np.array([initial_insertion]), self.step[-1:])[0]
+        self._x = self.DeclareDiscreteState(x0)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        xd = {self.xd_ticket()}
+        self.DeclareVectorOutputPort("cable_displacement", self.n,
+                                     lambda c, o: o.SetFromVector(self._xv(c)[:self.n]), xd)
+        self.DeclareVectorOutputPort("insertion", 1, lambda c, o: o.SetFromVector(self._xv(c)[self.n:]), xd)
+
+    @staticmethod
+    def _quantise(x, step):
+        return np.where(step > 0, np.round(x / np.where(step > 0, step, 1.0)) * step, x)
+
+    def _xv(self, context):
+        return context.get_discrete_state(self._x).get_value()
+
+    def _update(self, context, discrete_state):
+        x = self._xv(context)
+        cmd = np.concatenate([self._u.Eval(context), self._ins.Eval(context)])
+        if not np.all(np.isfinite(cmd)):
+            return EventStatus.Succeeded()  # hold position on a non-finite command
+        target = self._quantise(cmd, self.step)
+        dmax = self.vmax * self.period
+        # whole steps per period at most (never zero: at least one step can always be made)
+        dmax = np.where(self.step > 0, np.maximum(np.floor(dmax / np.where(self.step > 0, self.step, 1.0)), 1.0)
+                        * self.step, dmax)
+        new = x + np.clip(target - x, -dmax, dmax)
+        discrete_state.get_mutable_vector(self._x).SetFromVector(self._quantise(new, self.step))
+        return EventStatus.Succeeded()
+
+
+class TrackerModel(LeafSystem):
+    """Electromagnetic tracker: rate, latency (whole periods), noise, dropped frames.
+
+    Input ``true_tip_position`` (3, m); outputs ``tip_position`` (3, m) and ``tip_valid``
+    (1: 1.0 valid, 0.0 dropped or not yet available).
+    """
+
+    def __init__(self, rate: float, latency: float = 0.0, noise_rms: float = 0.0, drop_probability: float = 0.0,
+                 seed: int = 0, initial_tip=(0.0, 0.0, 0.0)):
+        super().__init__()
+        self.period = 1.0 / float(rate)
+        self.delay = int(round(float(latency) * float(rate)))
+        self.sigma = float(noise_rms) / math.sqrt(3.0)
+        self.drop = float(drop_probability)
+        self.seed = int(seed)
+        self._in = self.DeclareVectorInputPort("true_tip_position", 3)
+        # state: [frame index k, buffer (delay+1) x (xyz, valid), output xyz, output valid]
+        nb = self.delay + 1
+        x0 = np.zeros(1 + 4 * nb + 4)
+        x0[-4:-1] = initial_tip
+        self._nb = nb
+        self._x = self.DeclareDiscreteState(x0)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        xd = {self.xd_ticket()}
+        self.DeclareVectorOutputPort("tip_position", 3, lambda c, o: o.SetFromVector(self._xv(c)[-4:-1]), xd)
+        self.DeclareVectorOutputPort("tip_valid", 1, lambda c, o: o.SetFromVector(self._xv(c)[-1:]), xd)
+
+    def _xv(self, context):
+        return context.get_discrete_state(self._x).get_value()
+
+    def _update(self, context, discrete_state):
+        x = np.array(self._xv(context))
+        k = int(x[0])
+        rng = np.random.default_rng([self.seed, k])
+        noise = rng.normal(0.0, self.sigma, 3) if self.sigma > 0 else np.zeros(3)
+        dropped = self.drop > 0 and rng.random() < self.drop
+        sample = np.concatenate([np.asarray(self._in.Eval(context), float) + noise, [0.0 if dropped else 1.0]])
+        buf = x[1:1 + 4 * self._nb].reshape(self._nb, 4)
+        buf = np.vstack([buf[1:], sample])            # oldest first
+        out = buf[0] if k >= self.delay else np.concatenate([x[-4:-1], [0.0]])
+        x[0] = k + 1
+        x[1:1 + 4 * self._nb] = buf.ravel()
+        if out[3] > 0.5:
+            x[-4:] = out
+        else:
+            x[-1] = 0.0                                # hold the last valid position
+        discrete_state.get_mutable_vector(self._x).SetFromVector(x)
+        return EventStatus.Succeeded()
+
+
+@dataclass
+class PlantPorts:
+    """The ports of a plant variant wired into a builder, by the shared names, plus
+    variant-only extras (simulation truth: ``sim_tip_position``, ``sim_shape``,
+    ``sim_contact_forces``, ``sim_step_failures``)."""
+
+    inputs: dict
+    outputs: dict
+    extras: dict = field(default_factory=dict)
+
+
+def add_plant(builder: DiagramBuilder, scenario: Scenario, hardware: bool = False,
+              initial_insertion: float | None = None) -> PlantPorts:
+    """Add the simulated (or hardware) plant to ``builder``; ports keyed by the shared names."""
+    if hardware:
+        raise NotImplementedError("hardware plant (Aurora tracker + CANopen drives): see issue 6; it must "
+                                  f"return PlantPorts with inputs {list(PLANT_INPUTS)} and outputs "
+                                  f"{list(PLANT_OUTPUTS)}")
+    ps = scenario.plant
+    ins0 = scenario.insertion.value(0.0) if initial_insertion is None else initial_insertion
+    model = plant_model(scenario)
+    h = 1.0 / ps.rate
+    fe = builder.AddNamedSystem("plant_fe", FEPlantSystem(model, h, ps.max_contacts, ins0))
+    d = ps.drives
+    drives = builder.AddNamedSystem("plant_drives", StepperDrives(h, d.cable_step, d.cable_max_speed,
+                                                                  d.insertion_step, d.insertion_max_speed, ins0,
+                                                                  model.n_cables))
+    t = ps.tracker
+    tip0 = model.tip_position(model.rest_state(ins0))
+    tracker = builder.AddNamedSystem("plant_tracker", TrackerModel(t.rate, t.latency, t.noise_rms,
+                                                                   t.drop_probability, t.seed, tip0))
+    builder.Connect(drives.GetOutputPort("cable_displacement"), fe.GetInputPort("cable_displacement"))
+    builder.Connect(drives.GetOutputPort("insertion"), fe.GetInputPort("insertion"))
+    builder.Connect(fe.GetOutputPort("true_tip_position"), tracker.GetInputPort("true_tip_position"))
+    return PlantPorts(
+        inputs={"cable_displacement": drives.GetInputPort("cable_displacement"),
+                "insertion": drives.GetInputPort("insertion")},
+        outputs={"tip_position": tracker.GetOutputPort("tip_position"),
+                 "tip_valid": tracker.GetOutputPort("tip_valid"),
+                 "measured_cable_displacement": drives.GetOutputPort("cable_displacement"),
+                 "measured_insertion": drives.GetOutputPort("insertion")},
+        extras={"sim_tip_position": fe.GetOutputPort("true_tip_position"),
+                "sim_shape": fe.GetOutputPort("shape"),
+                "sim_contact_forces": fe.GetOutputPort("contact_forces"),
+                "sim_step_failures": fe.GetOutputPort("step_failures")})
+
+
+def export_plant_ports(builder: DiagramBuilder, ports: PlantPorts) -> None:
+    """Export a plant's shared ports (and only those), in the shared order."""
+    if list(ports.inputs) != list(PLANT_INPUTS) or list(ports.outputs) != list(PLANT_OUTPUTS):
+        raise ValueError(f"plant ports {list(ports.inputs)} -> {list(ports.outputs)} differ from the shared "
+                         f"declaration {list(PLANT_INPUTS)} -> {list(PLANT_OUTPUTS)}")
+    for name, port in ports.inputs.items():
+        builder.ExportInput(port, name)
+    for name, port in ports.outputs.items():
+        builder.ExportOutput(port, name)
+
+
+def make_plant(scenario: Scenario, hardware: bool = False):
+    """A plant Diagram with exactly the shared plant ports (simulated, or hardware: issue 6)."""
+    builder = DiagramBuilder()
+    ports = add_plant(builder, scenario, hardware)
+    export_plant_ports(builder, ports)
+    d = builder.Build()
+    d.set_name("hardware_plant" if hardware else "simulated_plant")
+    return d
