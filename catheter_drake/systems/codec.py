@@ -53,10 +53,10 @@ class BeamCodec:
             block[:k, 3:6] = np.asarray(normals, float)[idx]
             block[:k, 6] = m[idx]
         v[self.o_c] = k
-        v[self.o_c + 1:] = block.ravel()
+        v[self.o_c + 1:self.size] = block.ravel()
         return int(m.size - k)
 
     def contacts(self, v: np.ndarray) -> ContactSet:
         k = int(v[self.o_c])
-        block = np.asarray(v[self.o_c + 1:]).reshape(self.cmax, 7)[:k]
+        block = np.asarray(v[self.o_c + 1:self.size]).reshape(self.cmax, 7)[:k]
         return ContactSet(block[:, 0:3].copy(), block[:, 3:6].copy(), block[:, 6].copy())
