@@ -1,0 +1,70 @@
+"""Position-controlled (unilateral) cables: the forward problem as an LCP in W."""
+import numpy as np
+import pytest
+
+from catheter_drake.cables import Cables
+from catheter_drake.catheter import Sections
+from catheter_drake.model import FEModel, Inputs
+
+LB, EI, R_OFF, EA = 0.05, 8e-5, 0.0025, 1e5
+
+
+def tendon_model(ne=25):
+    cab = Cables(ne + 1, [(0, ne), (0, ne)], np.array([[0.0, 0.0, -R_OFF], [0.0, 0.0, R_OFF]]))
+    return FEModel(Sections.uniform(LB, ne, EA=EA, GA=EA, EI=EI, GJ=EI / 1.3), cab)
+
+
+def test_pulled_cable_gives_the_closed_form_tension():
+    """Pull cable 1 by u: a circular arc of angle theta with u = theta r + T L / EA and
+    T = theta EI / (r L). The opposite cable's path grows by theta r on the outside of the
+    bend; paid out by more than that it stays slack (held at 0, it would stop the bend)."""
+    m = tendon_model()
+    theta = np.pi / 3
+    T = theta * EI / (R_OFF * LB)
+    u = theta * R_OFF + T * LB / EA
+    u2 = -1.2 * theta * R_OFF
+    r = m.solve(m.rest_state(), Inputs(cable_displacements=[u, u2]), tol=1e-11)
+    assert r.converged
+    assert r.lam_a[0] == pytest.approx(T, rel=1e-2)
+    assert r.lam_a[1] == 0.0  # slack
+    d = m.cable_displacements(r.state)
+    assert d[0] == pytest.approx(u, abs=1e-9)
+    # Its path is shorter than the cable paid out (delta_2 > u2): slack, complementary.
+    assert d[1] == pytest.approx(-theta * R_OFF + T * LB / EA, rel=2e-2)
+    assert d[1] > u2
+    assert r.complementarity_rel <= 1e-9
+    t = r.state.R[-1][:, 0]
+    assert np.arctan2(-t[2], t[0]) == pytest.approx(theta, rel=1e-2)
+
+
+def test_paid_out_cables_do_nothing():
+    m = tendon_model()
+    r = m.solve(m.rest_state(), Inputs(cable_displacements=[-1e-3, -2e-3]), tol=1e-11)
+    assert r.converged
+    assert np.all(r.lam_a == 0.0)
+    assert np.abs(r.state.p[:, 2]).max() < 1e-12
+
+
+def test_cable_held_at_zero_stops_the_bend():
+    """Held at 0, the antagonist is inextensible: pulling cable 1 mostly compresses the
+    catheter: with W_aa = [[a+b, a-b], [a-b, a+b]] (a = L/EA axial, b = r^2 L/EI bending),
+    delta_1 = u and delta_2 = 0 give T_1 + T_2 = u / (2a) and T_1 - T_2 = u / (2b)."""
+    m = tendon_model()
+    u = 1e-5
+    r = m.solve(m.rest_state(), Inputs(cable_displacements=[u, 0.0]), tol=1e-12)
+    assert r.converged
+    a, b = LB / EA, R_OFF ** 2 * LB / EI
+    assert r.lam_a.sum() == pytest.approx(u / (2 * a), rel=1e-3)
+    assert r.lam_a[0] - r.lam_a[1] == pytest.approx(u / (2 * b), rel=1e-2)
+    # The small difference bends it: kappa = (T_1 - T_2) r / EI = u / (2 r L), w = kappa L^2 / 2.
+    assert -m.tip_position(r.state)[2] == pytest.approx(u * LB / (4 * R_OFF), rel=1e-2)
+
+
+def test_antagonistic_pair_pulled_equally_only_compresses():
+    """Both cables pulled by the compression they cause: T = u EA / L each, no bending."""
+    m = tendon_model()
+    u = 1e-5
+    r = m.solve(m.rest_state(), Inputs(cable_displacements=[u, u]), tol=1e-12)
+    assert r.converged
+    assert r.lam_a == pytest.approx([u * EA / (2 * LB)] * 2, rel=1e-3)
+    assert np.abs(r.state.p[:, 2]).max() < 1e-9
