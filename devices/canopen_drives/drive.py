@@ -38,7 +38,6 @@ import collections
 import dataclasses
 import logging
 import math
-import statistics
 import struct
 import threading
 import time
@@ -161,6 +160,7 @@ class AxisGroup:
         self.produce_heartbeat = True         # bench switch: False simulates a hung host
         self.cycle_stats = _CycleStats()
         self.cycle_cpu = 0.0
+        self.overruns = 0                     # cycles that woke > 2 periods late
 
     # ------------------------------------------------------------------ properties
     @property
@@ -357,6 +357,16 @@ class AxisGroup:
         k = 0
         while self._running:
             t0 = time.monotonic()
+            if t0 - next_t > 2 * period:
+                # This thread was not scheduled for a while: what it did not see (frames from
+                # the drives) is no evidence against them. Restart the timeout clocks and count it.
+                self.overruns += 1
+                with self._tx_lock:
+                    for ax in self.axes:
+                        if ax.hb_time is not None:
+                            ax.hb_time = max(ax.hb_time, t0 - self.bus_cfg.heartbeat_period)
+                        ax.rx_sync = max(ax.rx_sync, self.sync_count - 1)
+                    self._last_any_rx = max(self._last_any_rx, t0)
             try:
                 self._cycle(t0, send_heartbeat=(k % hb_every == 0))
             except Exception as e:   # a bug here must stop the robot, not hide
@@ -520,7 +530,9 @@ class AxisGroup:
             self._configure(ax)
             ax.node.nmt.send_command(0x01)
         if rebooted:
-            self._wait(lambda: all(ax.hb_state == 5 for ax in rebooted), timeout, "rebooted drives OPERATIONAL")
+            s0 = self.sync_count
+            self._wait(lambda: all(ax.hb_state == 5 and ax.rx_sync > s0 for ax in rebooted), timeout,
+                       "rebooted drives OPERATIONAL and answering SYNC")
         with self._tx_lock:
             self._fault = None
             self._active_conditions.clear()

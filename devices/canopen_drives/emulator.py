@@ -1,8 +1,9 @@
 """Emulated CiA 402 stepper drives on a python-can bus (e.g. the in-process ``virtual`` bus).
 
 Each drive is a ``canopen.LocalNode`` whose object dictionary is read from the shipped
-``stepper.eds``; its SDO server, NMT slave and heartbeat producer are the library's. What
-the library does not do for a LocalNode is done here, as a real drive would:
+``stepper.eds``; its SDO server, NMT slave and EMCY producer are the library's (the
+heartbeat is sent from the emulator's motion thread at the 0x1017 period, one thread for all
+drives). What the library does not do for a LocalNode is done here, as a real drive would:
 
 * received RPDOs are decoded with the mapping the host wrote (0x1400/0x1600) and applied
   to the object dictionary (``LocalNode`` itself ignores PDOs);
@@ -33,7 +34,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import struct
 import threading
 import time
 from pathlib import Path
@@ -58,7 +58,6 @@ EMCY_HEARTBEAT = 0x8130
 ERR_REG_GENERIC, ERR_REG_COMM, ERR_REG_DEVICE_PROFILE = 0x01, 0x10, 0x20
 
 _NMT_OPERATIONAL = 5
-_STRUCTS = {8: "<b", 16: "<h", 32: "<i"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,6 +86,12 @@ class EmulatedDrive:
         # NmtSlave and this drive see them in a fixed order, and a powered-off node ignores them)
         self._nmt_on_command = self.node.nmt.on_command
         self.node.nmt.on_command = lambda can_id, data, timestamp: None   # one object per drive
+        # heartbeat producer driven by the emulator's motion thread (one thread for all drives,
+        # instead of one python-can periodic-send thread per drive)
+        self.hb_period = 0.0
+        self.hb_next = 0.0
+        self.node.nmt.start_heartbeat = self._start_heartbeat
+        self.node.nmt.stop_heartbeat = self._stop_heartbeat
         self.powered = False
         self.heartbeat_producing = True
         self._reset_application()
@@ -121,6 +126,19 @@ class EmulatedDrive:
         self.host_hb_expired = False
         self._batch = False
         self._pending_cw = None
+
+    def _start_heartbeat(self, heartbeat_time_ms: int):
+        self.hb_period = heartbeat_time_ms / 1000.0
+        self.hb_next = time.monotonic()
+
+    def _stop_heartbeat(self):
+        self.hb_period = 0.0
+
+    def heartbeat_due(self, now: float) -> bool:
+        if not (self.powered and self.heartbeat_producing and self.hb_period > 0 and now >= self.hb_next):
+            return False
+        self.hb_next = max(self.hb_next + self.hb_period, now - self.hb_period)
+        return True
 
     def power_on(self):
         """Boot: reset the application, send the boot-up message, enter PRE-OPERATIONAL."""
@@ -530,12 +548,17 @@ class DriveEmulator:
         while self._running:
             next_t += self.tick
             now = time.monotonic()
+            beats = []
             with self.lock:
                 for d in self.drives.values():
                     try:
                         d.step(now)
                     except Exception:   # keep the other drives alive; a drive bug is logged
                         log.exception("emulated drive %d step failed", d.id)
+                    if d.heartbeat_due(now):
+                        beats.append((0x700 + d.id, bytes([d.node.nmt._state])))
+            for cob, data in beats:
+                self.network.send_message(cob, data)
             delay = next_t - time.monotonic()
             if delay > 0:
                 time.sleep(delay)

@@ -19,7 +19,7 @@ import pytest
 from catheter_drake.yamlio import ConfigError, from_dict
 from devices.canopen_drives import drive as dr
 from devices.canopen_drives.axes import AxesConfig, load_axes
-from devices.canopen_drives.cia402 import State, decode_state
+from devices.canopen_drives.cia402 import State
 from devices.canopen_drives.drive import AxisGroup, FaultActive, LimitError
 from devices.canopen_drives.emulator import DriveEmulator
 
