@@ -21,10 +21,10 @@ import numpy as np
 from .catheter import CatheterSpec, load_catheter
 from .centreline import Centreline, PieceSpec
 from .environment import Environment, load_environment
-from .yamlio import ConfigError, Where, check, load_dataclass
+from .yamlio import ConfigError, Where, check, from_dict, load_dataclass, load_yaml
 
 __all__ = ["MismatchSpec", "DrivesSpec", "TrackerSpec", "PlantSpec", "TrajectorySpec", "InsertionSpec",
-           "FELoopSpec", "RobotLoopSpec", "ContactCase", "Scenario", "load_scenario", "SCENARIO_DIR"]
+           "FELoopSpec", "RobotLoopSpec", "ContactCase", "Scenario", "load_scenario", "find_scenario", "SCENARIO_DIR"]
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "models" / "scenarios"
 
@@ -329,12 +329,41 @@ class Scenario:
         self.build_trajectory(env)
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Load and check a scenario file (file references resolved relative to it)."""
-    path = Path(path)
+def find_scenario(name: str | Path) -> Path:
+    """A scenario path, or the name of a file in models/scenarios/ (without .yaml)."""
+    path = Path(name)
     if not path.exists() and not path.suffix and (SCENARIO_DIR / f"{path}.yaml").exists():
         path = SCENARIO_DIR / f"{path}.yaml"
-    sc = load_dataclass(Scenario, path)
+    return path
+
+
+def load_scenario(path: str | Path, overrides: dict[str, object] | None = None) -> Scenario:
+    """Load and check a scenario file (file references resolved relative to it).
+
+    ``overrides``: {"dotted.field": value} applied to the file's data before it is
+    checked (e.g. {"robot_loop.feedforward": True}); a string value is parsed as YAML.
+    Errors name the file and the field either way.
+    """
+    path = find_scenario(path)
+    if not overrides:
+        sc = load_dataclass(Scenario, path)
+    else:
+        try:
+            data = load_yaml(path.read_text())
+        except OSError as e:
+            raise ConfigError(str(path), "", None, f"cannot be read ({e.strerror})") from e
+        if not isinstance(data, dict):
+            raise ConfigError(str(path), "", data, "must be a mapping")
+        for key, value in overrides.items():
+            if isinstance(value, str):
+                value = load_yaml(value)
+            node, parts = data, key.split(".")
+            for p in parts[:-1]:
+                node = node.setdefault(p, {})
+                if not isinstance(node, dict):
+                    raise ConfigError(str(path), key, value, f"cannot override: {p!r} is not a mapping")
+            node[parts[-1]] = value
+        sc = from_dict(Scenario, data, str(path) + " (with overrides)")
     sc.source = str(path)
     sc.resolve()
     return sc

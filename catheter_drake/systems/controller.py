@@ -154,7 +154,7 @@ class RobotControllerSystem(LeafSystem):
         self.a = int(n_a)
         self.feedforward = bool(feedforward)
         self.start_time = float(start_time)
-        self.target = None if target is None else np.asarray(target, float)
+        self.target = None if (target is None or mode != "coupled") else np.asarray(target, float)
         self.d_min, self.d_max = float(d_min), float(d_max)
         lim = 1.0 if feedforward else None  # the correction is limited by the total range below
         self.rc = RobotController(self.a, K_P, K_D, d_min=-lim if lim else d_min, d_max=lim if lim else d_max,
