@@ -1,0 +1,153 @@
+"""The FE model loop (catheter_drake.fe_loop) closed on the real FE model.
+
+Insertion through the paper's rigid S-tube at 2.4 mm/s with the loop at 100 Hz (24 um of
+insertion per step: the one-Newton-step linearisation error per step is O(step^2) and the
+next step corrects it; 100 Hz keeps the whole 130 mm insertion at ~5400 steps, ~20 s).
+References: the tube's centreline distance by a global nearest-point search (itself
+tested against brute force), the contact gaps re-detected on the new configurations,
+the exact cable lengths of the new configurations and a static equilibrium solve of
+the FE model with the loop's tensions.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from catheter_drake.fe_loop import FEControlLoop, FELoopResult, LoopMemory
+from catheter_drake.model import FEModel, Inputs
+
+CATH = "models/catheters/paper_catheter.yaml"
+TUBE = "models/environments/paper_rigid_tube.yaml"
+RATE = 100.0        # Hz
+SPEED = 2.4e-3      # m/s
+
+
+@pytest.fixture(scope="module")
+def model():
+    return FEModel.from_files(CATH, TUBE)
+
+
+@pytest.fixture(scope="module")
+def insertion_run(model):
+    """Insert until the tip is 2 mm before the end of the trajectory (~130 mm)."""
+    traj = model.environment.centreline
+    loop = FEControlLoop(model, traj)
+    state = model.rest_state(0.0)
+    mem = loop.initial_memory(state)
+    hist = []
+    k = 0
+    while True:
+        k += 1
+        ins = SPEED * k / RATE
+        r = loop.step(state, ins, mem)
+        d = float(traj.closest(r.tip).distance[0])  # global search: independent of the window
+        rec = dict(ins=ins, dist=d, s=r.projection.s, n_act=int(np.sum(r.lam_c > 0)), ok=r.ok,
+                   comp=r.complementarity, lam_a=r.lam_a.copy(), status=r.status)
+        if k % 250 == 0:  # spot checks against the exact nonlinear read-outs
+            rec["d_a"] = r.cable_displacement.copy()
+            rec["d_a_exact"] = model.cable_displacements(r.state)
+            c = model.detect_contacts(r.state)
+            rec["touching_gaps"] = c.gap  # gaps of the new configuration's candidates
+            rec["lam_c_max"] = float(r.lam_c.max(initial=0.0))
+        hist.append(rec)
+        state, mem = r.state, r.memory
+        if r.projection.s > traj.length - 0.002:
+            break
+    return loop, state, mem, hist, r
+
+
+def test_tip_stays_on_the_centreline_with_contacts_active(insertion_run):
+    loop, state, mem, hist, last = insertion_run
+    ins = np.array([h["ins"] for h in hist])
+    dist = np.array([h["dist"] for h in hist])
+    assert ins[-1] > 0.125  # the tip went through both bends
+    past = ins > 0.005
+    print(f"\n{len(hist)} steps, insertion {ins[-1] * 1e3:.1f} mm, max distance past 5 mm "
+          f"{dist[past].max() * 1e6:.3g} um")
+    assert dist[past].max() <= 1e-4
+    n_act = np.array([h["n_act"] for h in hist])
+    assert np.sum(n_act > 0) > 0.1 * len(hist), "contacts must be active for a good part of the run"
+    assert all(h["ok"] for h in hist), {h["status"] for h in hist}
+    assert max(h["comp"] for h in hist) <= 1e-9
+    lam = np.array([h["lam_a"] for h in hist])
+    assert np.all(lam >= 0) and np.all(lam <= loop.lam_a_max)
+
+
+def test_contact_forces_act_where_the_catheter_touches_the_wall(insertion_run):
+    *_, hist, _ = insertion_run
+    checked = 0
+    for h in hist:
+        if "touching_gaps" in h and h["lam_c_max"] > 0:
+            # after applying a positive contact force the catheter touches the wall: the
+            # re-detected closest gap is ~0 (first-order step, so within a few um), never
+            # a penetration
+            assert h["touching_gaps"].min() >= -5e-6
+            assert h["touching_gaps"].min() <= 5e-6
+            checked += 1
+    assert checked >= 3
+
+
+def test_cable_displacement_output_matches_the_exact_cable_lengths(insertion_run):
+    *_, hist, _ = insertion_run
+    pairs = [(h["d_a"], h["d_a_exact"]) for h in hist if "d_a" in h]
+    assert len(pairs) >= 10
+    for d, ex in pairs:
+        assert np.allclose(d, ex, atol=1e-7), (d, ex)
+
+
+def test_loop_state_is_a_static_equilibrium_of_the_model_with_its_tensions(model, insertion_run):
+    """The quasi-static loop leaves the model where the full Newton solve with the same
+    tensions puts it (the FE model's own forward problem, contacts by its LCP)."""
+    *_, state, mem, hist, last = insertion_run
+    r = model.solve(state, Inputs(insertion=state.insertion, cable_tensions=last.lam_a), tol=1e-8,
+                    max_iterations=50)
+    assert r.converged, r.status
+    assert np.linalg.norm(model.tip_position(r.state) - last.tip) <= 2e-5
+
+
+def test_step_is_pure_and_returns_consistent_outputs(model):
+    loop = FEControlLoop(model, model.environment.centreline)
+    st = model.rest_state(0.0)
+    mem = loop.initial_memory(st)
+    p0, m0 = st.p.copy(), (mem.lam_a.copy(), mem.s)
+    r = loop.step(st, 0.001, mem)
+    assert isinstance(r, FELoopResult) and isinstance(r.memory, LoopMemory)
+    assert np.array_equal(st.p, p0) and np.array_equal(mem.lam_a, m0[0]) and mem.s == m0[1]
+    assert r.state.insertion == 0.001
+    assert np.allclose(r.tip, model.tip_position(r.state))
+    assert r.J_a.shape == (3, 4) and np.all(np.isfinite(r.J_a))
+    assert r.contact_points.shape == (len(r.lam_c), 3)
+    assert r.projection.s == pytest.approx(0.006, abs=1e-9)  # straight start: tip at 5 + 1 mm
+
+
+def test_actuator_jacobian_predicts_the_forward_model():
+    """J_a of a bent, contact-free configuration (no environment: in the tube the bent
+    tip already touches the wall, and J_a ignores contacts) against the FE model's own
+    response: a
+    small tension change on one cable moves the tip by dtip and changes the four exact
+    cable displacements by d_delta; eq. 20 says dtip = J_a d_delta."""
+    from catheter_drake.robot_controller import actuator_jacobian
+    model = FEModel.from_files(CATH)
+    T = np.array([0.0, 0.3, 0.0, 0.0])
+    base = model.solve(model.rest_state(0.0), Inputs(insertion=0.0, cable_tensions=T))
+    assert base.converged
+    moved = model.solve(base.state, Inputs(insertion=0.0, cable_tensions=T + [0.0, 0.005, 0.0, 0.0]))
+    assert moved.converged
+    dtip = model.tip_position(moved.state) - model.tip_position(base.state)
+    dd = model.cable_displacements(moved.state) - model.cable_displacements(base.state)
+    st = base.state.copy()
+    st.lam_a = T  # the linearisation's geometric stiffness uses the current tensions
+    J = actuator_jacobian(model.linearise(st, Inputs(insertion=0.0)).constraint_space)
+    assert np.linalg.norm(dtip) > 1e-4
+    assert np.linalg.norm(dtip - J @ dd) <= 0.02 * np.linalg.norm(dtip)
+
+
+def test_invalid_arguments(model):
+    traj = model.environment.centreline
+    with pytest.raises(ValueError, match="method"):
+        FEControlLoop(model, traj, method="nope")
+    with pytest.raises(ValueError, match="lam_a_max"):
+        FEControlLoop(model, traj, lam_a_max=-1.0)
+    loop = FEControlLoop(model, traj)
+    with pytest.raises(ValueError, match="memory.lam_a"):
+        loop.step(model.rest_state(0.0), 0.0, LoopMemory(np.zeros(3), None))

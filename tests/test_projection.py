@@ -1,0 +1,166 @@
+"""Algorithm 1 (catheter_drake.projection) against independent references: brute-force
+nearest points on a dense sampling of the curve, finite-difference tangents, hand-made
+curves whose branches come close (hairpin), and the definition of the projected rows."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from catheter_drake.centreline import Centreline, PieceSpec
+from catheter_drake.constraint_space import ConstraintSpace
+from catheter_drake.environment import load_environment
+from catheter_drake.projection import Projection, ProjectionFrame
+
+TUBE = "models/environments/paper_rigid_tube.yaml"
+
+
+@pytest.fixture(scope="module")
+def s_curve() -> Centreline:
+    return load_environment(TUBE).centreline
+
+
+def brute_nearest(curve: Centreline, x: np.ndarray, lo: float = 0.0, hi: float | None = None,
+                  n: int = 200_001):
+    """Nearest point by dense sampling (spacing <= 1 um on the S-tube) then a golden-section
+    refinement on the best sample's neighbourhood: independent of Centreline.closest."""
+    hi = curve.length if hi is None else hi
+    s = np.linspace(lo, hi, n)
+    d = np.linalg.norm(curve.point(s) - x, axis=1)
+    k = int(np.argmin(d))
+    a, b = s[max(k - 1, 0)], s[min(k + 1, n - 1)]
+    g = (math.sqrt(5) - 1) / 2
+    f = lambda u: float(np.linalg.norm(curve.point(u) - x))
+    for _ in range(60):
+        c, e = b - g * (b - a), a + g * (b - a)
+        if f(c) < f(e):
+            b = e
+        else:
+            a = c
+    u = 0.5 * (a + b)
+    return u, f(u)
+
+
+def test_nearest_point_matches_brute_force_on_the_whole_s_curve(s_curve):
+    rng = np.random.default_rng(0)
+    proj = Projection(s_curve)
+    L = s_curve.length
+    for s0 in np.linspace(0.0, L, 25):
+        # a point inside the 28 mm tube around c(s0), in a random normal direction
+        F = s_curve.frames(s0)
+        r = 0.012 * rng.random()
+        phi = rng.uniform(0, 2 * np.pi)
+        x = s_curve.point(s0) + r * (np.cos(phi) * F[:, 1] + np.sin(phi) * F[:, 2])
+        x = x + rng.uniform(-2e-3, 2e-3) * F[:, 0]
+        s_ref, d_ref = brute_nearest(s_curve, x)
+        for hint in (None, s0):
+            pf = proj.project(x, hint)
+            assert np.linalg.norm(pf.error_3d) == pytest.approx(d_ref, abs=1e-9)
+            assert pf.s == pytest.approx(s_ref, abs=1e-6)
+            assert np.allclose(pf.P, s_curve.point(pf.s), atol=1e-12)
+            assert np.allclose(pf.error_3d, x - pf.P, atol=1e-15)
+
+
+def test_frame_is_orthonormal_tangent_from_finite_differences_and_error_in_plane(s_curve):
+    proj = Projection(s_curve)
+    h = 1e-6
+    for s0 in np.linspace(0.003, s_curve.length - 0.003, 40):
+        F = s_curve.frames(s0)
+        x = s_curve.point(s0) + 0.004 * F[:, 1] - 0.007 * F[:, 2]
+        pf = proj.project(x, s0)
+        R = pf.frame
+        assert np.allclose(R.T @ R, np.eye(3), atol=1e-12) and np.linalg.det(R) == pytest.approx(1.0)
+        t_fd = (s_curve.point(pf.s + h) - s_curve.point(pf.s - h)) / (2 * h)
+        assert np.allclose(R[:, 0], t_fd / np.linalg.norm(t_fd), atol=1e-8)
+        # the nearest point of an interior point: the error is normal to the tangent
+        assert abs(R[:, 0] @ pf.error_3d) <= 1e-10
+        assert np.allclose(pf.plane, R[:, 1:3].T)
+        assert np.allclose(pf.error_2d, [0.004, -0.007], atol=1e-9)
+        assert np.allclose(pf.plane.T @ pf.error_2d, pf.error_3d, atol=1e-10)
+
+
+def test_continuity_along_the_s_curve_and_frames_never_flip(s_curve):
+    """A tip wandering inside the tube while advancing 24 um per step (2.4 mm/s at 100 Hz):
+    with the previous s as hint, s advances smoothly and consecutive frames stay close."""
+    rng = np.random.default_rng(1)
+    proj = Projection(s_curve)
+    s_true = np.arange(0.0, s_curve.length, 24e-6)
+    F = s_curve.frames(s_true)
+    wob = 0.01 * np.column_stack([np.sin(40 * s_true), np.cos(25 * s_true)])
+    tips = s_curve.point(s_true) + wob[:, :1] * F[:, :, 1] + wob[:, 1:] * F[:, :, 2]
+    pf = proj.project(tips[0], None)
+    prev = pf
+    for k in range(1, len(tips), 7):
+        pf = proj.project(tips[k], prev.s)
+        assert abs(pf.s - s_true[k]) <= 1e-9 + 0.01 * 0.012 * 40  # |offset| x curvature bound
+        assert 0 <= pf.s - prev.s <= 7 * 24e-6 * 2
+        # no flips: each column of the frame moves by less than the tangent's rotation
+        # over the arc length advanced (curvature <= 1/60 mm)
+        dcol = np.linalg.norm(pf.frame - prev.frame, axis=0)
+        assert np.all(dcol <= (pf.s - prev.s) / 0.060 * 1.001 + 1e-12)
+        prev = pf
+    del rng
+
+
+def hairpin() -> Centreline:
+    """Straight 50 mm along +x, a 180-degree arc of radius 8 mm, straight 50 mm back: the
+    two legs are 16 mm apart."""
+    return Centreline.from_pieces([0, 0, 0], [1, 0, 0], [
+        PieceSpec("straight", length=0.05), PieceSpec("arc", radius=0.008, angle=math.pi),
+        PieceSpec("straight", length=0.05)], up=[0, 0, 1])
+
+
+def test_windowed_projection_never_jumps_to_the_other_branch():
+    curve = hairpin()
+    proj = Projection(curve, window=0.01)
+    # the bend goes towards +z (bend_direction 0 = towards P_z = +z): second leg at z = 16 mm
+    far_leg_s0 = 0.05 + math.pi * 0.008
+    prev = proj.project(np.array([0.0, 0.0, 0.009]), 0.0)  # the tip starts at s = 0
+    assert prev.s < 1e-12
+    jumped_globally = False
+    for x in np.linspace(0.0, 0.04, 400):
+        tip = np.array([x, 0.0, 0.009])  # 9 mm from leg 1, 7 mm from leg 2
+        pf = proj.project(tip, prev.s)
+        s_ref, d_ref = brute_nearest(curve, tip, 0.0, 0.05, 20001)  # restricted to leg 1
+        assert pf.s == pytest.approx(s_ref, abs=1e-6)
+        assert np.linalg.norm(pf.error_3d) == pytest.approx(0.009, abs=1e-9)
+        g = proj.project(tip, None)
+        jumped_globally |= g.s > far_leg_s0  # the global search picks the other leg
+        prev = pf
+    assert jumped_globally
+
+
+def test_project_constraint_space_is_the_plane_projection_of_the_effector_rows():
+    rng = np.random.default_rng(2)
+    W = rng.standard_normal((3 + 4 + 2, 6))
+    d = rng.standard_normal(9)
+    cs = ConstraintSpace(W, d, 3, 4, 2, rng.standard_normal((2, 3)), np.eye(3)[:2])
+    curve = Centreline.straight([0, 0, 0], [0, 1, 0], 0.1)
+    pf = Projection(curve).project(np.array([0.01, 0.05, -0.02]), None)
+    cs2 = Projection.project_constraint_space(cs, pf)
+    Py, Pz = pf.frame[:, 1], pf.frame[:, 2]
+    assert cs2.n_e == 2 and (cs2.n_a, cs2.n_c) == (4, 2)
+    assert np.allclose(cs2.W[0], Py @ W[:3]) and np.allclose(cs2.W[1], Pz @ W[:3])
+    assert np.allclose(cs2.delta_free[:2], [Py @ (d[:3] - pf.P), Pz @ (d[:3] - pf.P)])
+    assert np.array_equal(cs2.W[2:], W[3:]) and np.array_equal(cs2.delta_free[2:], d[3:])
+    # the projected free rows of a tip at the free position equal its plane error
+    tip_free = d[:3]
+    assert np.allclose(cs2.delta_free[:2], Projection(curve).project(tip_free, None).plane @ (tip_free - pf.P))
+    with pytest.raises(ValueError, match="n_e"):
+        Projection.project_constraint_space(cs2, pf)
+
+
+def test_invalid_inputs(s_curve):
+    with pytest.raises(ValueError, match="window"):
+        Projection(s_curve, window=0.0)
+    with pytest.raises(TypeError, match="Centreline"):
+        Projection(np.zeros(3))
+    p = Projection(s_curve)
+    with pytest.raises(ValueError, match="tip"):
+        p.project(np.zeros(2), None)
+    with pytest.raises(ValueError, match="tip"):
+        p.project(np.array([0, np.nan, 0]), None)
+    with pytest.raises(ValueError, match="s_hint"):
+        p.project(np.zeros(3), float("inf"))
+    assert isinstance(p.project(np.zeros(3), 0.0), ProjectionFrame)
