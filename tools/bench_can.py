@@ -22,7 +22,7 @@ import threading
 import time
 
 from devices.canopen_drives.axes import load_axes
-from devices.canopen_drives.drive import AxisGroup
+from devices.canopen_drives.drive import AxisGroup, FaultActive
 from devices.canopen_drives.emulator import DriveEmulator
 
 
@@ -55,7 +55,7 @@ def stream(group: AxisGroup, seconds: float) -> dict:
     return {"wall": wall, "syncs": syncs, "lost": lost, "rate": syncs / wall,
             "cpu_process": (time.process_time() - cpu0) / wall,
             "cpu_cycle_thread": (group.cycle_cpu - cyc_cpu0) / wall,
-            "cycle": group.cycle_stats.summary(), "fault": group.fault}
+            "cycle": group.cycle_stats.summary(), "fault": group.fault, "overruns": group.overruns}
 
 
 def fault_trials(cfg, channel: str, trials: int) -> dict:
@@ -78,8 +78,14 @@ def fault_trials(cfg, channel: str, trials: int) -> dict:
                     if all(qs):
                         lat.append(max(e[0].t for e in qs) - t)
                     emu.clear(node)
-                    time.sleep(0.05)
-                    g.acknowledge_fault()
+                    for attempt in range(20):          # the rebooted drive's boot-up may still be in flight
+                        time.sleep(0.05)
+                        try:
+                            g.acknowledge_fault()
+                            break
+                        except FaultActive:
+                            if attempt == 19:
+                                raise
                 out[kind] = lat
         finally:
             g.close()
@@ -102,7 +108,7 @@ def main(argv=None) -> int:
     print(f"streaming {r['wall']:.1f} s: {r['syncs']} SYNCs ({r['rate']:.2f} Hz), 5 axes")
     print(f"lost TPDOs per axis: {r['lost']}   fault during run: {r['fault'] or 'none'}")
     print(f"cycle wake-up lateness: median {c['late_median'] * 1e3:.3f} ms, p95 {c['late_p95'] * 1e3:.3f} ms, "
-          f"max {c['late_max'] * 1e3:.3f} ms")
+          f"max {c['late_max'] * 1e3:.3f} ms; cycles woken > 2 periods late: {r['overruns']}")
     print(f"cycle busy time: median {c['busy_median'] * 1e3:.3f} ms, p95 {c['busy_p95'] * 1e3:.3f} ms")
     print(f"CPU: cycle thread {100 * r['cpu_cycle_thread']:.1f} % of one core; whole process "
           f"(host + 5 emulated drives + streamer) {100 * r['cpu_process']:.1f} %")

@@ -380,8 +380,8 @@ class AxisGroup:
             delay = next_t - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -period:
-                next_t = time.monotonic()     # overrun: do not burst to catch up
+            elif delay < -0.5 * period:
+                next_t = time.monotonic()     # late: do not burst SYNCs to catch up
 
     def _cycle(self, now: float, send_heartbeat: bool):
         self._watchdog(now)
@@ -417,7 +417,7 @@ class AxisGroup:
         # late host cycle (no SYNC, no answer expected) is not mistaken for a silent bus.
         n = b.missed_pdo_cycles
         ref = self._sync_times[-n] if len(self._sync_times) >= n else None
-        quiet = ref is not None and self._last_any_rx < ref
+        quiet = ref is not None and self._last_any_rx < ref and now - ref >= (n - 0.5) * b.sync_period
         silent_for = now - self._last_any_rx
         if quiet or (lost and self._sync_times and self._last_any_rx < self._sync_times[-1] - b.sync_period):
             self._trip(BUS_SILENT, None, f"no frame from any drive for {silent_for * 1000:.0f} ms")
