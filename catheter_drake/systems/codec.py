@@ -1,9 +1,8 @@
 """Fixed-layout packing of an FE state and a contact set into a Drake discrete-state vector.
 
-Layout: [BeamState.to_vector() (1 + 12 N) | lam_a hint (a) | lam_c per element (N-1) |
-contacts: count (1), then max_contacts x (point 3, normal 3, magnitude 1)]. The tension
-and per-element contact-force hints are the tangent estimates the FE model uses on its
-next linearisation (BeamState.lam_a / lam_c_elem); NaN-free zeros mean "none yet".
+Layout: [FEModel.state_vector(state) (state + lam_a and per-contact-sample force hints,
+the tangent estimates the FE model uses on its next linearisation) | contacts: count (1),
+then max_contacts x (point 3, normal 3, magnitude 1)]; zeros in the hints mean "none yet".
 Contacts beyond ``max_contacts`` are dropped from the output (largest kept) and counted.
 """
 from __future__ import annotations
@@ -17,24 +16,18 @@ __all__ = ["BeamCodec"]
 
 
 class BeamCodec:
-    def __init__(self, n_nodes: int, n_cables: int, max_contacts: int):
-        self.n, self.a, self.cmax = int(n_nodes), int(n_cables), int(max_contacts)
+    def __init__(self, model, max_contacts: int):
+        self.model = model
+        self.n, self.a, self.cmax = int(model.n_nodes), int(model.n_cables), int(max_contacts)
         self.nb = 1 + 12 * self.n
-        self.o_la = self.nb
-        self.o_lc = self.o_la + self.a
-        self.o_c = self.o_lc + self.n - 1
+        self.o_c = model.state_vector_size
         self.size = self.o_c + 1 + 7 * self.cmax
 
     def pack_state(self, v: np.ndarray, s: BeamState) -> None:
-        v[:self.nb] = s.to_vector()
-        v[self.o_la:self.o_lc] = 0.0 if s.lam_a is None else s.lam_a
-        v[self.o_lc:self.o_c] = 0.0 if s.lam_c_elem is None else s.lam_c_elem
+        v[:self.o_c] = self.model.state_vector(s)
 
     def state(self, v: np.ndarray) -> BeamState:
-        s = BeamState.from_vector(v[:self.nb], self.n)
-        s.lam_a = np.array(v[self.o_la:self.o_lc])
-        s.lam_c_elem = np.array(v[self.o_lc:self.o_c])
-        return s
+        return self.model.state_from_vector(v[:self.o_c])
 
     def positions(self, v: np.ndarray) -> np.ndarray:
         return np.asarray(v[1:1 + 3 * self.n]).reshape(self.n, 3)

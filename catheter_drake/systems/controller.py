@@ -65,7 +65,7 @@ class FELoopSystem(LeafSystem):
         m = loop.model
         self.model = m
         self.a = m.n_cables
-        self.codec = BeamCodec(m.n_nodes, self.a, max_contacts)
+        self.codec = BeamCodec(m, max_contacts)
         self.period = float(period)
         c = self.codec.size
         # extra layout after the codec: memory s (1), J_a (3a), d_a (a), failures (1), solve time (1)
@@ -103,7 +103,7 @@ class FELoopSystem(LeafSystem):
     def _update(self, context, discrete_state):
         v = self._v(context)
         s = self.codec.state(v)
-        mem = LoopMemory(np.array(v[self.codec.o_la:self.codec.o_lc]),
+        mem = LoopMemory(np.zeros(self.a) if s.lam_a is None else np.array(s.lam_a, float),
                          None if np.isnan(v[self.o_s]) else float(v[self.o_s]))
         ins = float(self._ins.Eval(context)[0])
         out = discrete_state.get_mutable_vector(self._xi).get_mutable_value()

@@ -57,7 +57,7 @@ class FEPlantSystem(LeafSystem):
     def __init__(self, model: FEModel, period: float, max_contacts: int = 32, initial_insertion: float = 0.0):
         super().__init__()
         self.model = model
-        self.codec = BeamCodec(model.n_nodes, model.n_cables, max_contacts)
+        self.codec = BeamCodec(model, max_contacts)
         self.period = float(period)
         self._u = self.DeclareVectorInputPort("cable_displacement", model.n_cables)
         self._ins = self.DeclareVectorInputPort("insertion", 1)
