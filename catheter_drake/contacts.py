@@ -3,14 +3,18 @@
 The catheter surface is swept by spheres of the element's outer radius centred at
 ``m`` sample points along every element chord (xi = 0, 1/m, ..., (m-1)/m, plus the tip
 node), so contacts are found between nodes, not only at them. Each sample is queried
-against the environment (``Environment.query``: tube, spheres, capsules, planes); per
-element the closest sample within ``margin`` becomes one contact candidate, a constraint
-row with gap delta_c (m, positive = separated) and normal n (unit gradient of the gap,
-the direction of the contact force on the catheter). Its Jacobian row is
+against the environment (``Environment.query``: tube, spheres, capsules, planes); every
+sample within ``margin`` of a part becomes a contact candidate, a constraint row with
+gap delta_c (m, positive = separated) and normal n (unit gradient of the gap, the
+direction of the contact force on the catheter). Samples are fixed material points, so
+the active set changes only as points come into or out of contact: choosing instead the
+closest sample per element makes the contact point jump along the chord between
+iterations and Newton cycle between two active sets (seen in the S-tube). Its Jacobian row is
 H_c = n^T d(point)/dq = n^T [(1 - xi) I at node a, xi I at node b].
 
 A soft environment (finite Winkler modulus k_w, N/m^2) adds the compliance
-1 / (k_w * tributary length) to the contact's diagonal of W_cc.
+1 / (k_w * tributary length) to the contact's diagonal of W_cc, the tributary length
+being the chord length a sample stands for (L0 / m).
 """
 from __future__ import annotations
 
@@ -35,6 +39,7 @@ class Contacts:
     source: np.ndarray         # (c,) 0 = tube, 1+i = obstacle i
     radius: np.ndarray         # (c,) catheter radius at the point, m
     s: np.ndarray = None       # (c,) tube arc length of tube contacts (nan otherwise)
+    sample: np.ndarray = None  # (c,) index of the sample point (fixed material point)
 
     @property
     def count(self) -> int:
@@ -53,9 +58,9 @@ class Contacts:
     def empty(cls) -> "Contacts":
         z = np.zeros(0)
         return cls(z, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int), z, z,
-                   np.zeros(0, int), z, z)
+                   np.zeros(0, int), z, z, np.zeros(0, int))
 
-    def curvature_stiffness(self, environment, lam_per_element: np.ndarray, n_elements: int) -> np.ndarray:
+    def curvature_stiffness(self, environment, lam_per_sample: np.ndarray, n_elements: int) -> np.ndarray:
         """Tangent of the contact forces from the wall's curvature, per element (ne, 12, 12).
 
         A force lambda pressing on the inside of a tube of radial distance rho varies as
@@ -68,7 +73,7 @@ class Contacts:
         sel = np.nonzero((self.source == 0) & np.isfinite(self.s))[0] if self.count else np.zeros(0, int)
         if not len(sel) or environment is None or environment.tube is None:
             return K
-        lam = lam_per_element[self.element[sel]]
+        lam = lam_per_sample[self.sample[sel]]
         keep = lam > 0
         if not keep.any():
             return K
@@ -100,9 +105,12 @@ class ContactSampler:
         self.element = np.concatenate([np.repeat(np.arange(ne), m), [ne - 1]])
         self.xi = np.concatenate([np.tile(xi, ne), [1.0]])
         self.radius = np.asarray(radius_per_element, float)[self.element]
-        # Length each candidate stands for (one candidate per element).
-        self.tributary = np.asarray(L0, float)[self.element]
+        # Length of catheter each sample stands for (a soft wall's Winkler modulus times it
+        # is the sample's contact stiffness).
+        self.tributary = np.asarray(L0, float)[self.element] / m
         self.margin = float(margin)
+        self.n_samples = len(self.xi)
+        self.m = m
 
     def points(self, p: np.ndarray) -> np.ndarray:
         a = p[self.element]
@@ -118,19 +126,10 @@ class ContactSampler:
             return Contacts.empty()
         idx = np.asarray(q.index)
         gap = np.asarray(q.gap)
-        el = self.element[idx]
-        # Keep the closest sample per (element, environment part).
-        key = el * 1024 + np.asarray(q.source)
-        order = np.lexsort((gap, key))
-        key_sorted = key[order]
-        first = np.ones(len(order), bool)
-        first[1:] = key_sorted[1:] != key_sorted[:-1]
-        keep = order[first]
-        sel = idx[keep]
-        stiff = np.asarray(q.stiffness, float)[keep]
-        trib = self.tributary[sel]
+        stiff = np.asarray(q.stiffness, float)
+        trib = self.tributary[idx]
         with np.errstate(divide="ignore"):
             compliance = np.where(np.isfinite(stiff), 1.0 / (stiff * trib), 0.0)
-        return Contacts(gap[keep], np.asarray(q.normal)[keep], pts[sel], np.asarray(q.surface_point)[keep],
-                        self.element[sel], self.xi[sel], compliance, np.asarray(q.source)[keep],
-                        self.radius[sel], np.asarray(q.s, float)[keep])
+        return Contacts(gap, np.asarray(q.normal), pts[idx], np.asarray(q.surface_point), self.element[idx],
+                        self.xi[idx], compliance, np.asarray(q.source), self.radius[idx], np.asarray(q.s, float),
+                        idx)

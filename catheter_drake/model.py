@@ -55,12 +55,12 @@ class BeamState:
     R: np.ndarray
     insertion: float = 0.0
     lam_a: np.ndarray | None = None  # last solved cable tensions (N): tangent estimate only
-    lam_c_elem: np.ndarray | None = None  # last contact force per element (N): tangent only
+    lam_c_sample: np.ndarray | None = None  # last contact force per sample point (N): tangent hint
 
     def copy(self) -> "BeamState":
         return BeamState(self.p.copy(), self.R.copy(), float(self.insertion),
                          None if self.lam_a is None else self.lam_a.copy(),
-                         None if self.lam_c_elem is None else self.lam_c_elem.copy())
+                         None if self.lam_c_sample is None else self.lam_c_sample.copy())
 
     def to_vector(self) -> np.ndarray:
         """Flat vector [insertion, p (3N), R (9N)] for a Drake discrete state."""
@@ -222,6 +222,27 @@ class FEModel:
         return BeamState(p, R, float(insertion))
 
     # ------------------------------------------------------------------ read-outs
+    # ------------------------------------------------------------------ flat state (Drake)
+    @property
+    def state_vector_size(self) -> int:
+        """Length of :meth:`state_vector`: [insertion, p (3N), R (9N), lam_a hint (a),
+        lam_c hint per contact sample]."""
+        return 1 + 12 * self.n_nodes + self.n_cables + self.sampler.n_samples
+
+    def state_vector(self, state: BeamState) -> np.ndarray:
+        """The state and its tangent hints as one flat vector (for a Drake discrete state)."""
+        la = np.zeros(self.n_cables) if state.lam_a is None else state.lam_a
+        lc = np.zeros(self.sampler.n_samples) if state.lam_c_sample is None else state.lam_c_sample
+        return np.concatenate([state.to_vector(), la, lc])
+
+    def state_from_vector(self, v: np.ndarray) -> BeamState:
+        v = np.asarray(v, float)
+        nb = 1 + 12 * self.n_nodes
+        s = BeamState.from_vector(v[:nb], self.n_nodes)
+        s.lam_a = np.array(v[nb:nb + self.n_cables])
+        s.lam_c_sample = np.array(v[nb + self.n_cables:nb + self.n_cables + self.sampler.n_samples])
+        return s
+
     def tip_position(self, state: BeamState) -> np.ndarray:
         return state.p[-1] + state.R[-1][:, 0] * self.tip_offset
 
@@ -300,8 +321,8 @@ class FEModel:
             T = inputs.cable_tensions if inputs.cable_tensions is not None else state.lam_a
             if T is not None:
                 Ke = Ke + self.cables.geometric_stiffness(p, R, T)
-        if self.geometric_stiffness and contacts.count and state.lam_c_elem is not None:
-            Ke = Ke + contacts.curvature_stiffness(self.environment, state.lam_c_elem, self.n_nodes - 1)
+        if self.geometric_stiffness and contacts.count and state.lam_c_sample is not None:
+            Ke = Ke + contacts.curvature_stiffness(self.environment, state.lam_c_sample, self.n_nodes - 1)
         ab = self._assembler.assemble(Ke)[:, 6:]
         f = (self._external(state, inputs) - self._assembler.assemble_vector(t.grad))[6:]
         try:
@@ -410,10 +431,10 @@ class FEModel:
     @staticmethod
     def _warm_start(state: BeamState, lin: _Linearisation) -> np.ndarray | None:
         """Last step's forces on the current rows: in a stepping loop the active set rarely changes."""
-        if state.lam_a is None and state.lam_c_elem is None:
+        if state.lam_a is None and state.lam_c_sample is None:
             return None
         la = state.lam_a if state.lam_a is not None and len(state.lam_a) == lin.n_a else np.zeros(lin.n_a)
-        lc = state.lam_c_elem[lin.contacts.element] if state.lam_c_elem is not None and lin.n_c else np.zeros(lin.n_c)
+        lc = state.lam_c_sample[lin.contacts.sample] if state.lam_c_sample is not None and lin.n_c else np.zeros(lin.n_c)
         return np.concatenate([la, lc, np.zeros(lin.n_b)])
 
     def _forces(self, lin: _Linearisation, inputs: Inputs, lam0: np.ndarray | None = None):
@@ -476,8 +497,8 @@ class FEModel:
         new.R[1:] = so3.exp(dq[:, 3:]) @ state.R[1:]
         if lin.n_a:
             new.lam_a = np.array(lam[:lin.n_a], float)
-        new.lam_c_elem = np.bincount(lin.contacts.element, lam[lin.n_a:lin.n_a + lin.n_c],
-                                     minlength=self.n_nodes - 1) if lin.n_c else None
+        new.lam_c_sample = np.bincount(lin.contacts.sample, lam[lin.n_a:lin.n_a + lin.n_c],
+                                       minlength=self.sampler.n_samples) if lin.n_c else None
         return new, float(np.max(np.abs(dx))) if dx.size else 0.0
 
     def _residual(self, state: BeamState, inputs: Inputs, lin: _Linearisation, lam: np.ndarray) -> float:

@@ -87,7 +87,7 @@ def test_soft_wall_adds_its_compliance():
     assert rf.converged and rs.converged
     i = np.argmax(rf.lam_c)
     comp = rf.contacts.compliance[i]
-    assert comp == pytest.approx(1.0 / (k_w * L / 20), rel=1e-12)
+    assert comp == pytest.approx(1.0 / (k_w * L / 20 / soft.sampler.m), rel=1e-12)  # chord per sample
     # The soft support lets the beam sink into it by lambda * compliance.
     assert rf.contacts.gap.min() < -1e-7
     gap_after = soft.sampler.detect(rf.state.p, soft.environment).gap
@@ -95,3 +95,28 @@ def test_soft_wall_adds_its_compliance():
     assert -gap_after[j] == pytest.approx(rf.lam_c.sum() * comp, rel=0.05)
     # And carries less than the rigid one (the tip load is shared differently).
     assert rf.lam_c.sum() < rs.lam_c.sum()
+
+
+def test_catheter_pushed_through_the_s_tube_follows_it_without_penetrating():
+    """Insertion alone (no cable tension) through the paper's S-tube: the walls guide the
+    catheter round both bends; every equilibrium is complementary and penetration-free."""
+    m = FEModel.from_files(MODELS / "catheters" / "paper_catheter.yaml",
+                           MODELS / "environments" / "paper_rigid_tube.yaml")
+    s = m.rest_state(0.0)
+    cl = m.environment.centreline
+    worst_gap, max_active = np.inf, 0
+    for ins in np.arange(0.004, 0.1201, 0.004):
+        r = m.solve(s, Inputs(insertion=float(ins)), tol=1e-9)
+        assert r.converged, (ins, r.status)
+        s = r.state
+        gaps = m.sampler.detect(s.p, m.environment).gap
+        worst_gap = min(worst_gap, gaps.min() if len(gaps) else np.inf)
+        max_active = max(max_active, int((r.lam_c > 1e-6).sum()))
+        assert r.complementarity_rel <= 1e-9
+    assert worst_gap > -1e-6
+    assert max_active >= 2
+    # The tip went round both bends: it is inside the tube near its exit, 40 mm lower.
+    tip = m.tip_position(s)
+    c = cl.closest(tip[None])
+    assert c.s[0] > 0.11 and c.distance[0] < 0.014 - 0.0035 + 1e-6
+    assert tip[2] < -0.03

@@ -34,7 +34,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def contact_environment(model: FEModel, state, k: int) -> Environment | None:
-    """k rigid spheres (r = 1 mm) touching the catheter from below at k distinct nodes."""
+    """k rigid spheres touching the catheter from below at k distinct nodes (radius a fifth
+    of an element, overlap 50 nm, contact margin 100 nm: one candidate per sphere)."""
     if k == 0:
         return None
     ne = model.n_nodes - 1
@@ -42,8 +43,9 @@ def contact_environment(model: FEModel, state, k: int) -> Environment | None:
     obstacles = []
     for e in np.unique(els):
         r = model.sections.radius[e]
-        c = state.p[e] + np.array([0.0, 0.0, -(r + 0.001 - 1e-5)])  # 10 um overlap: active
-        obstacles.append({"kind": "sphere", "center": c.tolist(), "radius": 0.001})
+        rs = 0.2 * model.L0[e]
+        c = state.p[e] + np.array([0.0, 0.0, -(r + rs - 5e-8)])
+        obstacles.append({"kind": "sphere", "center": c.tolist(), "radius": rs})
     return Environment.from_spec(from_dict(EnvironmentSpec, {"name": "bench", "obstacles": obstacles}))
 
 
@@ -62,7 +64,7 @@ def bench_step(n_nodes: int, n_contacts: int, reps: int) -> dict:
     probe = FEModel.from_spec(spec)
     s0 = probe.rest_state(0.0)
     env = contact_environment(probe, s0, n_contacts)
-    model = FEModel.from_spec(spec, env, contact_margin=2e-5)
+    model = FEModel.from_spec(spec, env, contact_margin=1e-7)
     inp = Inputs(insertion=1e-5, cable_displacements=np.array([0.0, 0.0, 0.0, 1e-4]))
     lin = model.linearise(s0, inp)
     got = lin.constraint_space.n_c
