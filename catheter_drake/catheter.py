@@ -112,6 +112,7 @@ class CatheterSpec:
     tip_offset: float = 0.0           # m along the tip's axis, effector point beyond the last node
     gravity: list[float] | None = None  # m/s^2 in the world frame; None: no gravity
     contact_samples_per_element: int = 3
+    contact_margin: float = 3e-4      # m: samples closer than this to the environment are candidates
     insertion_axis: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.0])
     base_position: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # at insertion 0, m
 
@@ -120,6 +121,7 @@ class CatheterSpec:
         check(self.nodes >= len(self.segments) + 1, where.child("nodes"), self.nodes,
               f"must be >= number of segments + 1 ({len(self.segments) + 1}) so each segment has an element")
         check(self.nodes <= 20000, where.child("nodes"), self.nodes, "must be <= 20000")
+        check(self.contact_margin > 0, where.child("contact_margin"), self.contact_margin, "must be > 0 (m)")
         check(self.contact_samples_per_element >= 1, where.child("contact_samples_per_element"),
               self.contact_samples_per_element, "must be >= 1")
         for name in ("insertion_axis", "base_position") + (("gravity",) if self.gravity is not None else ()):

@@ -156,7 +156,7 @@ class FEModel:
     def __init__(self, sections: Sections, cables: Cables | None = None, environment=None,
                  tip_offset: float = 0.0, gravity=None, base_position=(0.0, 0.0, 0.0),
                  insertion_axis=(1.0, 0.0, 0.0), base_rotation: np.ndarray | None = None,
-                 contact_samples_per_element: int = 3, contact_margin: float = 1e-3,
+                 contact_samples_per_element: int = 3, contact_margin: float = 3e-4,
                  geometric_stiffness: bool = True, spec: CatheterSpec | None = None):
         self.sections = sections
         self.spec = spec
@@ -189,6 +189,7 @@ class FEModel:
     @classmethod
     def from_spec(cls, spec: CatheterSpec, environment=None, **kw) -> "FEModel":
         kw.setdefault("contact_samples_per_element", spec.contact_samples_per_element)
+        kw.setdefault("contact_margin", spec.contact_margin)
         return cls(Sections.from_spec(spec), Cables.from_spec(spec), environment, spec.tip_offset,
                    spec.gravity, spec.base_position, spec.insertion_axis, spec=spec, **kw)
 

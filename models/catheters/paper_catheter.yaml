@@ -36,7 +36,8 @@ cables:           # angle in rad from the local y axis towards local z
   - {name: cable_4, offset_radius: 0.0025, angle: 4.7123890, max_tension: 3.0}
 tip_offset: 0.0
 gravity: null
-contact_samples_per_element: 3
+contact_samples_per_element: 3   # contact points along each 2 mm element (fixed material points)
+contact_margin: 3.0e-4           # m: candidates within 0.3 mm of a wall (a step moves far less)
 insertion_axis: [1.0, 0.0, 0.0]
 # At insertion 0 the tip is 5 mm inside the tube, whose entrance is the world origin.
 base_position: [-0.195, 0.0, 0.0]
