@@ -530,8 +530,9 @@ class AxisGroup:
             self._configure(ax)
             ax.node.nmt.send_command(0x01)
         if rebooted:
-            s0 = self.sync_count
-            self._wait(lambda: all(ax.hb_state == 5 and ax.rx_sync > s0 for ax in rebooted), timeout,
+            n0 = {ax.cfg.node_id: ax.rx_count for ax in rebooted}
+            self._wait(lambda: all(ax.hb_state == 5 and ax.rx_count > n0[ax.cfg.node_id] + 1 for ax in rebooted),
+                       timeout,
                        "rebooted drives OPERATIONAL and answering SYNC")
         with self._tx_lock:
             self._fault = None

@@ -6,6 +6,7 @@ rest-to-rest trapezoidal move, and the CiA 402 state coding of the statusword.
 """
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import struct
@@ -16,7 +17,7 @@ import can
 import numpy as np
 import pytest
 
-from catheter_drake.yamlio import ConfigError, from_dict
+from catheter_drake.yamlio import ConfigError, Where, from_dict
 from devices.canopen_drives import drive as dr
 from devices.canopen_drives.axes import AxesConfig, load_axes
 from devices.canopen_drives.cia402 import State
@@ -26,6 +27,12 @@ from devices.canopen_drives.emulator import DriveEmulator
 _chan = itertools.count()
 CFG = load_axes()
 IDS = [a.node_id for a in CFG.axes]
+# The bus runs with the axis file's rules but the loosest timing they allow: host, emulated
+# drives and this test share one Python process on a shared 2-core machine, where stalls of
+# tens of ms occur; the file's own (tighter) timing is measured in tools/bench_can.py.
+RIG_CFG = dataclasses.replace(CFG, bus=dataclasses.replace(
+    CFG.bus, heartbeat_timeout=0.08, missed_pdo_cycles=6, host_heartbeat_timeout=0.1))
+RIG_CFG.bus.validate(Where("test", "bus"))
 
 
 class Sniffer(can.Listener):
@@ -54,8 +61,8 @@ class Sniffer(can.Listener):
 def rig():
     ch = f"canopen-test-{next(_chan)}"
     sniff = Sniffer(ch)
-    emu = DriveEmulator.from_axes(CFG, ch).start()
-    group = AxisGroup(CFG, ch)
+    emu = DriveEmulator.from_axes(RIG_CFG, ch).start()
+    group = AxisGroup(RIG_CFG, ch)
     yield emu, group, sniff
     group.close()
     emu.close()
@@ -85,7 +92,6 @@ def test_unit_conversion_matches_hand_computed_values():
 
 
 def test_axes_file_errors_name_field_value_and_rule():
-    import dataclasses
     data = {"axes": [dataclasses.asdict(a) for a in CFG.axes]}
     data["axes"][2]["capstan_radius"] = -0.005
     with pytest.raises(ConfigError, match=r"axes\[2\]\.capstan_radius = -0.005: must be > 0"):
@@ -122,7 +128,7 @@ def test_boot_up_pdo_mapping_and_sync_driven_tpdos(rig):
         # TPDO1: statusword 0x6041 (16), position actual value 0x6064 (32), on every SYNC (type 1)
         assert [sdo[(0x1A00, k)] for k in (1, 2)] == [0x60410010, 0x60640020]
         assert sdo[(0x1800, 1)] == 0x180 + nid and sdo[(0x1800, 2)] == 1
-        assert sdo[(0x1017, 0)] == 20 and sdo[(0x1016, 1)] == (127 << 16) | 60
+        assert sdo[(0x1017, 0)] == 20 and sdo[(0x1016, 1)] == (127 << 16) | 100   # 20 ms; host id 127, 100 ms
         assert (sdo[(0x607D, 1)] - 2**32 if sdo[(0x607D, 1)] >= 2**31 else sdo[(0x607D, 1)],
                 sdo[(0x607D, 2)]) == CFG.axes[IDS.index(nid)].count_limits
     nmt = [bytes(m.data) for m in sniff.of(0x000)]
@@ -312,9 +318,11 @@ def test_quick_stop_is_never_followed_by_enable_operation(rig):
     t = time.monotonic()
     g.quick_stop("test")
     time.sleep(0.3)
-    for nid in IDS:
-        cws = {struct.unpack_from("<H", m.data)[0] for m in sniff.of(0x200 + nid, after=t)}
-        assert cws == {0x0002}, cws
+    for nid in IDS:   # by frame order on the bus: once 0x0002 was sent, nothing else follows
+        cws = [struct.unpack_from("<H", m.data)[0] for m in sniff.of(0x200 + nid)]
+        first = cws.index(0x0002)
+        assert set(cws[first:]) == {0x0002}, cws[first:]
+        assert not [e for e in emu.events_of("state", nid, after=t) if e.detail == "OPERATION ENABLED"]
     assert emu.drives[1].state == State.QUICK_STOP_ACTIVE and 0 < emu.drives[1].p_act < 2546
 
 
