@@ -147,13 +147,13 @@ def test_boot_up_pdo_mapping_and_sync_driven_tpdos(rig):
 def test_state_machine_to_operation_enabled_by_the_cia402_sequence(rig):
     emu, g, sniff = rig
     g.start()
-    t0 = time.monotonic()
     g.enable()
     assert set(g.states().values()) == {State.OPERATION_ENABLED}
     for nid in IDS:
-        cws = [struct.unpack_from("<H", m.data)[0] for m in sniff.of(0x200 + nid, after=t0)]
+        cws = [struct.unpack_from("<H", m.data)[0] for m in sniff.of(0x200 + nid)]   # in bus order
         seq = [c for i, c in enumerate(cws) if i == 0 or c != cws[i - 1]]
-        assert seq[:3] == [0x0006, 0x0007, 0x000F], seq       # shutdown, switch on, enable operation
+        # disable voltage while disabled, then shutdown, switch on, enable operation
+        assert seq[:4] == [0x0000, 0x0006, 0x0007, 0x000F], seq
         tp = sniff.of(0x180 + nid)
         assert struct.unpack("<Hi", tp[-1].data)[0] & 0x6F == 0x27
 
