@@ -1,0 +1,50 @@
+"""The run log survives SIGKILL mid-run: a real run in a subprocess, killed with kill -9
+while it simulates, leaves a log whose every complete line parses, with the header and
+samples up to (about) the moment of the kill."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from catheter_drake.systems.logger import read_log
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_log_survives_sigkill(tmp_path):
+    log = tmp_path / "killed.log.jsonl"
+    cmd = [sys.executable, "-m", "tools.run_scenario", "contact_force_rod", "--out", str(tmp_path),
+           "--name", "killed", "--duration", "60", "--quiet"]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 90
+        n = 0
+        while time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.2)
+            if log.exists():
+                n = log.read_text().count("\n")
+                if n >= 12:          # header + >= 11 samples (0.5 s of simulated time at 20 Hz)
+                    break
+        assert p.poll() is None, p.stderr.read().decode()[-2000:]
+        assert n >= 12
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait(timeout=10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == -signal.SIGKILL
+    header, samples, end = read_log(log)
+    assert header["kind"] == "header" and header["scenario"] == "killed"
+    assert end is None                                  # killed: no end record
+    assert len(samples) >= n - 1
+    t = [s["t"] for s in samples]
+    assert t == sorted(t) and t[0] == 0.0 and all(abs(b - a - 0.05) < 1e-9 for a, b in zip(t, t[1:]))
+    for s in samples:                                    # complete records
+        assert len(s["tip_position"]) == 3 and len(s["cable_displacement"]) == 4
+    # every line but possibly a cut last one is valid JSON
+    lines = log.read_text().split("\n")
+    for line in lines[:-2]:
+        json.loads(line)

@@ -1,0 +1,120 @@
+"""Plant variants and their pieces: shared port declaration, stepper drives against the
+closed-form step/rate limits, tracker statistics against the configured noise/drop rate."""
+import inspect
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from catheter_drake.scenario import load_scenario
+from catheter_drake.systems import plant as plant_mod
+from catheter_drake.systems.controller import make_controller
+from catheter_drake.systems.plant import StepperDrives, TrackerModel, make_plant
+from catheter_drake.systems.ports import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS, PLANT_OUTPUTS,
+                                          check_ports, port_names)
+from catheter_drake.systems.station import make_station
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario("tracking_rigid_1p2")
+
+
+def test_simulated_plant_has_exactly_the_shared_ports(scenario):
+    p = make_plant(scenario, hardware=False)
+    check_ports(p, PLANT_INPUTS, PLANT_OUTPUTS, "simulated plant")
+    assert port_names(p) == (list(PLANT_INPUTS), list(PLANT_OUTPUTS))
+
+
+def test_hardware_variant_uses_the_same_declaration(scenario):
+    # both variants go through add_plant + export_plant_ports, which accept nothing but the
+    # shared declaration; the hardware body is issue 6 and says which ports it must give
+    src = inspect.getsource(plant_mod.make_plant)
+    assert "export_plant_ports" in src and "add_plant(builder, scenario, hardware)" in src
+    with pytest.raises(NotImplementedError) as ei:
+        make_plant(scenario, hardware=True)
+    assert "issue 6" in str(ei.value) and str(list(PLANT_OUTPUTS)) in str(ei.value)
+    with pytest.raises(NotImplementedError):
+        make_station(scenario, hardware=True)
+
+
+def test_export_rejects_other_port_lists(scenario):
+    b = DiagramBuilder()
+    ports = plant_mod.add_plant(b, scenario)
+    ports.outputs["extra"] = ports.extras["sim_tip_position"]
+    with pytest.raises(ValueError, match="shared declaration"):
+        plant_mod.export_plant_ports(b, ports)
+
+
+def test_controller_block_ports(scenario):
+    c = make_controller(scenario)
+    ins, outs = port_names(c)
+    assert ins == list(CONTROLLER_INPUTS)
+    assert outs[:len(CONTROLLER_OUTPUTS)] == list(CONTROLLER_OUTPUTS)
+    for name, n in CONTROLLER_OUTPUTS.items():
+        if n is not None:
+            assert c.GetOutputPort(name).size() == n
+
+
+def _run_drives(cmd, h, step, vmax, T):
+    b = DiagramBuilder()
+    d = b.AddSystem(StepperDrives(h, step, vmax, step, vmax, 0.0, 4))
+    src = b.AddSystem(ConstantVectorSource(np.asarray(cmd[:4], float)))
+    srci = b.AddSystem(ConstantVectorSource(np.asarray(cmd[4:], float)))
+    b.Connect(src.get_output_port(), d.GetInputPort("cable_displacement"))
+    b.Connect(srci.get_output_port(), d.GetInputPort("insertion"))
+    sim = Simulator(b.Build())
+    sim.AdvanceTo(T)
+    ctx = d.GetMyContextFromRoot(sim.get_context())
+    return np.concatenate([d.GetOutputPort("cable_displacement").Eval(ctx), d.GetOutputPort("insertion").Eval(ctx)])
+
+
+def test_stepper_drives_quantise_and_rate_limit():
+    h, step, vmax = 0.005, 1e-5, 2e-3   # 2 mm/s = 0.4 steps... per period: 1e-5 m = 1 step
+    cmd = [3.3333e-4, -1.23456e-3, 0.0, 3e-3, 5e-4]
+    # long enough to arrive: the position is the command rounded to whole steps
+    x = _run_drives(cmd, h, step, vmax, 2.0)
+    np.testing.assert_allclose(x, np.round(np.array(cmd) / step) * step, atol=1e-12)
+    # rate limit: floor(vmax h / step) = 1 step per period; after k periods (one step per event)
+    T = 0.1
+    k = int(round(T / h))  # events at 0, h, ..., T - h (the one at T is not yet processed)
+    x = _run_drives(cmd, h, step, vmax, T)
+    expect = np.sign(cmd) * np.minimum(np.abs(np.round(np.array(cmd) / step)), k) * step
+    np.testing.assert_allclose(x, expect, atol=1e-12)
+
+
+def test_tracker_noise_rms_latency_and_drops():
+    rate, rms, p_drop, lat = 40.0, 3e-4, 0.1, 0.05
+    b = DiagramBuilder()
+    tr = b.AddSystem(TrackerModel(rate, lat, rms, p_drop, seed=7))
+    # a tip moving at constant speed: the delayed sample lags by latency * speed
+    v = 1e-3
+    from pydrake.systems.framework import LeafSystem
+
+    class Ramp(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            self.DeclareVectorOutputPort("x", 3, lambda c, o: o.SetFromVector([v * c.get_time(), 0.0, 0.0]))
+
+    r = b.AddSystem(Ramp())
+    b.Connect(r.get_output_port(), tr.GetInputPort("true_tip_position"))
+    sim = Simulator(b.Build())
+    ctx = tr.GetMyContextFromRoot(sim.get_context())
+    xs, valid = [], []
+    n = 4000
+    for k in range(1, n + 1):
+        sim.AdvanceTo((k - 1) / rate + 0.5 / rate)   # between the k-th and (k+1)-th frame
+        xs.append(np.array(tr.GetOutputPort("tip_position").Eval(ctx)))
+        valid.append(tr.GetOutputPort("tip_valid").Eval(ctx)[0])
+    xs, valid = np.array(xs), np.array(valid) > 0.5
+    t_frame = np.arange(n) / rate
+    delay = round(lat * rate) / rate
+    ok = valid & (t_frame >= delay)
+    err = xs[ok] - np.column_stack([v * (t_frame[ok] - delay), np.zeros(ok.sum()), np.zeros(ok.sum())])
+    rms_meas = np.sqrt(np.mean(np.sum(err ** 2, axis=1)))
+    # chi-square: the 3D RMS of ~3600 samples is within 3 % of its expectation
+    assert rms_meas == pytest.approx(rms, rel=0.03)
+    drop = 1.0 - valid[t_frame >= delay].mean()
+    assert drop == pytest.approx(p_drop, abs=4 * np.sqrt(p_drop * (1 - p_drop) / n))
