@@ -15,6 +15,7 @@ circular arc of curvature T r / EI.
 from __future__ import annotations
 
 import numpy as np
+from scipy import sparse
 
 from .catheter import CatheterSpec
 
@@ -64,6 +65,21 @@ class Cables:
         self._span = np.nonzero(valid)[0]
         self._cable_of_span = np.searchsorted(ends, self._span, side="right")
         self._cable_of_guide = np.repeat(np.arange(self.count), [len(r) for r in self.routes])
+        ne = self.n_nodes - 1
+
+        def summing(keys):
+            """Sparse 0/1 matrix adding the rows with equal keys, and the distinct keys."""
+            uniq, inv = np.unique(keys, return_inverse=True)
+            S = sparse.csr_matrix((np.ones(len(keys)), (inv, np.arange(len(keys)))), shape=(len(uniq), len(keys)))
+            return S, uniq
+
+        a_node = self._idx[self._span]  # span j lies on element a_node[j]
+        self._span_sum, self._span_el = summing(a_node)
+        # A guide's rotation term sits on node i: element i (block 1) or, for the tip node,
+        # element ne-1 (block 3).
+        key = np.where(self._idx < ne, 2 * self._idx, 2 * (ne - 1) + 1)
+        self._guide_sum, gk = summing(key)
+        self._guide_el, self._guide_blk = gk // 2, np.where(gk % 2 == 0, 1, 3)
 
     def _spans(self, p, R):
         if not hasattr(self, "_idx"):
@@ -88,10 +104,28 @@ class Cables:
 
     def displacement_and_jacobian(self, p: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """delta_a = L0 - L(x) (a,) and H_a = d delta_a / dq (a, 6N), q node-major [p, theta]."""
+        delta, H, _ = self.evaluate(p, R)
+        return delta, H
+
+    def geometric_stiffness(self, p: np.ndarray, R: np.ndarray, tensions: np.ndarray) -> np.ndarray:
+        """Tangent of the cable loads T d^2 L / dq^2 as per-element blocks (ne, 12, 12)."""
+        return self.evaluate(p, R, tensions)[2]
+
+    def evaluate(self, p: np.ndarray, R: np.ndarray, tensions: np.ndarray | None = None):
+        """delta_a (a,), H_a (a, 6N) and, with ``tensions`` (N), the tangent of the cable
+        loads T d^2 L / dq^2 as per-element blocks (ne, 12, 12) (else None).
+
+        A tensioned cable resists being pulled off its straight spans: each span (guides
+        at nodes i, i+1) adds E^T (T / l)(I - t t^T) E with E = [I, -[w_a]x, -I, [w_b]x],
+        and each guide adds T (sym(f w^T) - (f . w) I) on its rotation (the second-order
+        rotation of its offset w). This term balances the compressive geometric stiffness
+        a tendon puts into the beam; without it Newton steps drift out of the bending
+        plane under large tensions.
+        """
         a = self.count
         H = np.zeros((a, self.n_nodes, 6))
         if not a:
-            return np.zeros(0), H.reshape(0, -1)
+            return np.zeros(0), H.reshape(0, -1), None
         w, g, s, ln = self._spans(p, R)
         if np.any(ln <= 0):
             k = self._cable_of_span[np.argmax(ln <= 0)]
@@ -103,50 +137,27 @@ class Cables:
         H[self._cable_of_guide, self._idx, :3] = -f
         H[self._cable_of_guide, self._idx, 3:] = -np.cross(w, f)
         delta = self.L0 - np.bincount(self._cable_of_span, ln, minlength=a)
-        return delta, H.reshape(a, -1)
-
-    def geometric_stiffness(self, p: np.ndarray, R: np.ndarray, tensions: np.ndarray) -> np.ndarray:
-        """Tangent of the cable loads, T d^2 L / dq^2, as per-element blocks (ne, 12, 12).
-
-        A tensioned cable resists being pulled off its straight spans: each span (guides
-        at nodes i, i+1) adds E^T (T / l)(I - t t^T) E with E = [I, -[w_a]x, -I, [w_b]x],
-        and each guide adds T (sym(f w^T) - (f . w) I) on its rotation (the second-order
-        rotation of its offset w). This term balances the compressive geometric stiffness
-        a tendon puts into the beam; without it Newton steps drift out of the bending
-        plane under large tensions.
-        """
-        ne = self.n_nodes - 1
-        K = np.zeros((ne, 12, 12))
-        T = np.asarray(tensions, float)
-        if not self.count or not np.any(T):
-            return K
-        w, g, s, ln = self._spans(p, R)
-        t = s / ln[:, None]
-        Ts = T[self._cable_of_span]
-        P = (Ts / ln)[:, None, None] * (np.eye(3) - t[:, :, None] * t[:, None, :])
-        a_node = self._idx[self._span]
-        wa, wb = w[self._span], w[self._span + 1]
-        E = np.zeros((len(self._span), 3, 12))
-        E[:, :, 0:3] = np.eye(3)
-        E[:, :, 3:6] = -so3_hat(wa)
-        E[:, :, 6:9] = -np.eye(3)
-        E[:, :, 9:12] = so3_hat(wb)
-        np.add.at(K, a_node, np.swapaxes(E, 1, 2) @ P @ E)
-        f = np.zeros((len(self._idx), 3))
-        f[self._span + 1] += t
-        f[self._span] -= t
-        Tg = T[self._cable_of_guide]
-        fw = 0.5 * (f[:, :, None] * w[:, None, :] + w[:, :, None] * f[:, None, :])
-        fw -= np.einsum("ij,ij->i", f, w)[:, None, None] * np.eye(3)
-        fw *= Tg[:, None, None]
-        node = self._idx
-        el = np.minimum(node, ne - 1)
-        off = np.where(node < ne, 3, 9)
-        for o in (3, 9):
-            sel = off == o
-            if sel.any():
-                np.add.at(K[:, o:o + 3, o:o + 3], el[sel], fw[sel])
-        return K
+        K = None
+        T = None if tensions is None else np.asarray(tensions, float)
+        if T is not None and np.any(T):
+            K = np.zeros((self.n_nodes - 1, 12, 12))
+            Ts = T[self._cable_of_span]
+            P = (Ts / ln)[:, None, None] * (np.eye(3) - t[:, :, None] * t[:, None, :])
+            E = np.zeros((len(self._span), 3, 12))
+            E[:, :, 0:3] = np.eye(3)
+            E[:, :, 3:6] = -so3_hat(w[self._span])
+            E[:, :, 6:9] = -np.eye(3)
+            E[:, :, 9:12] = so3_hat(w[self._span + 1])
+            blocks = np.swapaxes(E, 1, 2) @ (P @ E)
+            # Sum the spans of all cables element by element (topology fixed: order precomputed).
+            K[self._span_el] = (self._span_sum @ blocks.reshape(len(blocks), -1)).reshape(-1, 12, 12)
+            fw = 0.5 * (f[:, :, None] * w[:, None, :] + w[:, :, None] * f[:, None, :])
+            fw -= np.einsum("ij,ij->i", f, w)[:, None, None] * np.eye(3)
+            fw *= T[self._cable_of_guide][:, None, None]
+            sums = (self._guide_sum @ fw.reshape(len(fw), -1)).reshape(-1, 3, 3)
+            K4 = K.reshape(-1, 4, 3, 4, 3)
+            K4[self._guide_el, self._guide_blk, :, self._guide_blk, :] += sums
+        return delta, H.reshape(a, -1), K
 
 
 def so3_hat(v: np.ndarray) -> np.ndarray:

@@ -318,10 +318,12 @@ class FEModel:
                           geometric=self.geometric_stiffness)
         Ke = t.K
         contacts = self.sampler.detect(p, self.environment) if with_contacts else Contacts.empty()
-        if self.geometric_stiffness and self.n_cables:
+        cable_rows = None
+        if self.n_cables:
             T = inputs.cable_tensions if inputs.cable_tensions is not None else state.lam_a
-            if T is not None:
-                Ke = Ke + self.cables.geometric_stiffness(p, R, T)
+            cable_rows = self.cables.evaluate(p, R, T if self.geometric_stiffness else None)
+            if cable_rows[2] is not None:
+                Ke = Ke + cable_rows[2]
         if self.geometric_stiffness and contacts.count and state.lam_c_sample is not None:
             Ke = Ke + contacts.curvature_stiffness(self.environment, state.lam_c_sample, self.n_nodes - 1)
         ab = self._assembler.assemble(Ke)[:, 6:]
@@ -351,7 +353,7 @@ class FEModel:
         first[:3] = 6 * (N - 1)
         delta = [tip]
         if n_a:
-            da, Ha = self.cables.displacement_and_jacobian(p, R)
+            da, Ha, _ = cable_rows
             H[3:3 + n_a] = Ha
             first[3:3 + n_a] = 6 * np.array([r[0] for r in self.cables.routes])
             delta.append(da)

@@ -68,3 +68,29 @@ def test_antagonistic_pair_pulled_equally_only_compresses():
     assert r.converged
     assert r.lam_a == pytest.approx([u * EA / (2 * LB)] * 2, rel=1e-3)
     assert np.abs(r.state.p[:, 2]).max() < 1e-9
+
+
+def test_cable_load_tangent_is_the_derivative_of_the_cable_forces():
+    """T d^2 L/dq^2 (used in the tangent) against central differences of -H_a(x)^T T."""
+    from catheter_drake import so3
+    m = FEModel.from_files(__import__("pathlib").Path(__file__).resolve().parents[1]
+                           / "models" / "catheters" / "paper_catheter.yaml")
+    s = m.solve(m.rest_state(), Inputs(cable_tensions=[0.2, 0, 0.1, 0.5])).state
+    T = np.array([0.2, 0.3, 0.1, 0.5])
+    K = m.cables.evaluate(s.p, s.R, T)[2]
+    N = m.n_nodes
+
+    def force(q):
+        q = q.reshape(N, 6)
+        return -(m.cables.displacement_and_jacobian(s.p + q[:, :3], so3.exp(q[:, 3:]) @ s.R)[1].T @ T)
+
+    Kfull = np.zeros((6 * N, 6 * N))
+    for e in range(N - 1):
+        Kfull[6 * e:6 * e + 12, 6 * e:6 * e + 12] += K[e]
+    h = 1e-7
+    for node in (10, 60, 95):  # shaft, bending section, near the tip
+        for j in range(6):
+            e = np.zeros(6 * N)
+            e[6 * node + j] = h
+            col = -(force(e) - force(-e)) / (2 * h)
+            assert np.abs(Kfull[:, 6 * node + j] - col).max() <= 1e-4 * np.abs(col).max()
