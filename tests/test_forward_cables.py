@@ -71,7 +71,7 @@ def test_antagonistic_pair_pulled_equally_only_compresses():
 
 
 def test_cable_load_tangent_is_the_derivative_of_the_cable_forces():
-    """T d^2 L/dq^2 (used in the tangent) against central differences of -H_a(x)^T T."""
+    """T d^2 L/dq^2 (used in the tangent) is -d/dq of the cable forces H_a(x)^T T (central differences)."""
     from catheter_drake import so3
     m = FEModel.from_files(__import__("pathlib").Path(__file__).resolve().parents[1]
                            / "models" / "catheters" / "paper_catheter.yaml")
@@ -82,7 +82,7 @@ def test_cable_load_tangent_is_the_derivative_of_the_cable_forces():
 
     def force(q):
         q = q.reshape(N, 6)
-        return -(m.cables.displacement_and_jacobian(s.p + q[:, :3], so3.exp(q[:, 3:]) @ s.R)[1].T @ T)
+        return m.cables.displacement_and_jacobian(s.p + q[:, :3], so3.exp(q[:, 3:]) @ s.R)[1].T @ T
 
     Kfull = np.zeros((6 * N, 6 * N))
     for e in range(N - 1):
