@@ -130,6 +130,12 @@ def _relative_rotation_terms(Dr: np.ndarray):
     return phi, out[:, 0], out[:, 1], out[:, 2]
 
 
+def mid_frames(R: np.ndarray) -> np.ndarray:
+    """Mid frames R_m = R_a exp(log(R_a^T R_b) / 2) of all elements of a chain (ne, 3, 3)."""
+    Ra = R[:-1]
+    return Ra @ _relative_rotation_terms(np.swapaxes(Ra, 1, 2) @ R[1:])[1]
+
+
 def element_terms(p: np.ndarray, R: np.ndarray, L0: np.ndarray, C_gamma: np.ndarray,
                   C_kappa: np.ndarray, kappa0: np.ndarray | None = None,
                   tangent: bool = True, geometric: bool = True) -> ElementTerms:

@@ -487,7 +487,7 @@ class FEModel:
         return lam, comp, comp_rel, status
 
     def _update(self, state: BeamState, lin: _Linearisation, lam: np.ndarray,
-                max_rotation: float = np.inf) -> tuple[BeamState, float]:
+                max_rotation: float = np.inf, consistent: bool = False) -> tuple[BeamState, float]:
         cols = slice(lin.n_e, lin.n_e + lin.n_a + lin.n_c + lin.n_b)
         dx = lin.dx_free + lin.K.solve(lin.H[cols].T @ lam) if lam.size and np.any(lam) else lin.dx_free.copy()
         dq = dx.reshape(-1, 6)
@@ -498,11 +498,36 @@ class FEModel:
         new = state.copy()
         new.p[1:] += dq[:, :3]
         new.R[1:] = so3.exp(dq[:, 3:]) @ state.R[1:]
+        if consistent and rot > 1e-3 and lin.n_c == 0 and lin.n_b == 0:
+            new.p = self._chord_consistent_positions(state, new, dq)
         if lin.n_a:
             new.lam_a = np.array(lam[:lin.n_a], float)
         new.lam_c_sample = np.bincount(lin.contacts.sample, lam[lin.n_a:lin.n_a + lin.n_c],
                                        minlength=self.sampler.n_samples) if lin.n_c else None
         return new, float(np.max(np.abs(dx))) if dx.size else 0.0
+
+    def _chord_consistent_positions(self, old: BeamState, new: BeamState, dq: np.ndarray) -> np.ndarray:
+        """Positions rebuilt from the new frames and each element's linearised chord.
+
+        A Newton step adds dp linearly while rotations update exactly, so after a large
+        rotation every chord is stretched by O(dtheta^2) and the next iterations are spent
+        undoing huge axial forces. Here each element keeps its material-frame chord h =
+        R_m^T d advanced by its linearised change dh = R_m^T dd + h x omega_m (first-order
+        identical to the Newton step), and the chain is re-integrated from the base with the
+        new mid frames. Used by :meth:`solve` for steps that rotate nodes by > 1e-3 rad and
+        have no contact or prescribed rows (whose linearised satisfaction it would perturb
+        at second order; in the S-tube that cost convergence).
+        """
+        from .beam import mid_frames
+        Rm_old = mid_frames(old.R)
+        d = np.diff(old.p, axis=0)
+        dd = np.diff(np.concatenate([np.zeros((1, 3)), dq[:, :3]]), axis=0)
+        th = np.concatenate([np.zeros((1, 3)), dq[:, 3:]])
+        om = 0.5 * (th[:-1] + th[1:])  # world spin of the mid frame, first order
+        h = np.einsum("eji,ej->ei", Rm_old, d)
+        dh = np.einsum("eji,ej->ei", Rm_old, dd + np.cross(d, om))
+        d_new = np.einsum("eij,ej->ei", mid_frames(new.R), h + dh)
+        return np.concatenate([new.p[:1], new.p[:1] + np.cumsum(d_new, axis=0)])
 
     def _residual(self, state: BeamState, inputs: Inputs, lin: _Linearisation, lam: np.ndarray) -> float:
         """Out-of-balance force at ``state`` with forces lam along the rows of ``lin`` re-evaluated there."""
@@ -570,7 +595,7 @@ class FEModel:
                 it_total += 1
                 lin = self._linearise(s, inp)
                 lam, comp, comp_rel, status = self._forces(lin, inp, self._warm_start(s, lin))
-                new, corr = self._update(s, lin, lam, max_rotation_step)
+                new, corr = self._update(s, lin, lam, max_rotation_step, consistent=True)
                 if not np.all(np.isfinite(new.p)):
                     return self._result(state, lin, lam, comp, comp_rel, "diverged", it_total, float("inf"),
                                         corr, False, t0)

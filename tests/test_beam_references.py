@@ -111,7 +111,8 @@ def test_pure_tip_moment_gives_circular_arc(theta):
     M = theta * EI / L
     r = m.solve(m.rest_state(), Inputs(tip_moment=[0, M, 0]), tol=1e-11)
     assert r.converged
-    assert tip_angle_xz(m, r.state) == pytest.approx(theta, abs=1e-9)
+    t = r.state.R[-1][:, 0]  # tip tangent (cos theta, 0, -sin theta), compared without wrapping
+    assert np.allclose(t, [np.cos(theta), 0.0, -np.sin(theta)], atol=1e-9)
     rho_poly = (L / ne) / (2 * np.sin(theta / (2 * ne)))
     dist = np.linalg.norm(r.state.p - [0, 0, -rho_poly], axis=1)
     assert np.abs(dist - rho_poly).max() < 1e-9
