@@ -1,0 +1,119 @@
+"""Settings of the hardware plant (Aurora tracker + CANopen stepper drives).
+
+Two levels:
+
+* :class:`HardwareSpec` is the scenario's optional ``hardware:`` field (what a run on
+  the robot allows): which device file to use, how long the tracker may be invalid,
+  how many FE solver failures are tolerated. Missing in a scenario = the defaults.
+* :class:`DevicesSpec` is a device file under ``models/hardware/`` (how the robot is
+  wired): the axes file, the CAN interface and channel, the Aurora port, the
+  tracker-to-world calibration, the block periods and the command limits applied
+  before anything reaches the bus.
+
+Loaded with :func:`catheter_drake.yamlio.load_dataclass` (unknown keys rejected; every
+rule failure names file, field and value). Relative paths in a device file are resolved
+against that file's directory. Units: SI (m, m/s, s).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..yamlio import Where, check, load_dataclass
+
+__all__ = ["HardwareSpec", "DevicesSpec", "CommandLimits", "load_devices", "HARDWARE_DIR"]
+
+HARDWARE_DIR = Path(__file__).resolve().parents[2] / "models" / "hardware"
+
+
+@dataclass
+class HardwareSpec:
+    """The scenario's ``hardware:`` field.
+
+    ``devices``: device file (relative to the scenario file, or a bare name in
+    models/hardware/ without ``.yaml``). ``aurora_port``: overrides the device file's
+    port (a serial device, a pyserial URL; the virtual bench passes its pty here).
+    ``tracker_invalid_timeout`` (s, host clock): longest time the tip may be invalid
+    (no fresh usable Aurora sample) before all axes are stopped.
+    ``max_solver_failures``: failed FE-loop steps (controller ``fe_status``) tolerated.
+    """
+
+    devices: str = "virtual_bench"
+    aurora_port: str | None = None
+    tracker_invalid_timeout: float = 0.25
+    max_solver_failures: int = 0
+
+    def validate(self, where: Where) -> None:
+        check(0.02 <= self.tracker_invalid_timeout <= 5.0, where.child("tracker_invalid_timeout"),
+              self.tracker_invalid_timeout, "must be in [0.02, 5] s")
+        check(self.max_solver_failures >= 0, where.child("max_solver_failures"), self.max_solver_failures,
+              "must be >= 0")
+
+    def devices_path(self, scenario_source: str) -> Path:
+        p = Path(self.devices)
+        if not p.suffix and not p.is_absolute() and (HARDWARE_DIR / f"{p}.yaml").exists():
+            return HARDWARE_DIR / f"{p}.yaml"
+        if not p.is_absolute():
+            p = Path(scenario_source).resolve().parent / p
+        return p
+
+
+@dataclass
+class CommandLimits:
+    """Range (m) and rate (m/s) of the commands sent to the drives (applied in SI before
+    the bus; the drives' own software limits and the host's rate limit act as well)."""
+
+    cable_min: float = -0.008
+    cable_max: float = 0.008
+    cable_max_speed: float = 0.005
+    insertion_min: float = 0.0
+    insertion_max: float = 0.15
+    insertion_max_speed: float = 0.005
+
+    def validate(self, where: Where) -> None:
+        check(self.cable_min < self.cable_max, where.child("cable_max"), self.cable_max,
+              f"must be > cable_min ({self.cable_min} m)")
+        check(self.insertion_min < self.insertion_max, where.child("insertion_max"), self.insertion_max,
+              f"must be > insertion_min ({self.insertion_min} m)")
+        for name in ("cable_max_speed", "insertion_max_speed"):
+            check(getattr(self, name) > 0, where.child(name), getattr(self, name), "must be > 0 m/s")
+
+
+@dataclass
+class DevicesSpec:
+    """A device file (see module doc). Periods in s."""
+
+    axes: str = "../axes/catheter_robot_axes.yaml"
+    can_interface: str = "virtual"
+    can_channel: str = "catheter_bench"
+    aurora_port: str = "/dev/ttyUSB0"
+    aurora_baudrate: int = 115200
+    aurora_binary: bool = False
+    calibration: str | None = None          # tracker -> world (devices.aurora.calibration file)
+    tool_index: int = 0
+    tracker_period: float = 0.01            # AuroraTracker latch period
+    tracker_stale_after: float = 0.1        # sample age (host clock) beyond which tip_valid = 0
+    drives_period: float = 0.01             # HardwareDrives latch/publish period
+    supervisor_period: float = 0.01         # SafetySupervisor check period (sim clock)
+    watchdog_period: float = 0.005          # host-thread tracker watchdog period (wall clock)
+    limits: CommandLimits = field(default_factory=CommandLimits)
+    source: str = "<devices>"
+
+    def validate(self, where: Where) -> None:
+        for name in ("tracker_period", "drives_period", "supervisor_period", "watchdog_period"):
+            v = getattr(self, name)
+            check(0.001 <= v <= 0.05, where.child(name), v, "must be in [1, 50] ms (100 ms stop budget)")
+        check(self.tracker_stale_after > 0, where.child("tracker_stale_after"), self.tracker_stale_after,
+              "must be > 0 s")
+        check(self.tool_index >= 0, where.child("tool_index"), self.tool_index, "must be >= 0")
+
+    def path(self, p: str) -> Path:
+        q = Path(p)
+        return q if q.is_absolute() else Path(self.source).resolve().parent / q
+
+
+def load_devices(path) -> DevicesSpec:
+    """Load a device file (errors name file, field, value)."""
+    d = load_dataclass(DevicesSpec, path)
+    d.source = str(path)
+    return d

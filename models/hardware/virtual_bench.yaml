@@ -1,0 +1,26 @@
+# Devices of the virtual bench (catheter_drake.systems.bench): the five emulated CiA 402
+# drives on python-can's in-process "virtual" bus and the emulated NDI Aurora on a pty.
+# The bench passes the pty it serves as the scenario's hardware.aurora_port; the port
+# below is only used when no override is given. SI units (m, m/s, s).
+axes: ../axes/catheter_robot_axes.yaml
+can_interface: virtual
+can_channel: catheter_bench
+aurora_port: /dev/ttyUSB0
+aurora_baudrate: 115200
+aurora_binary: false
+# tracker -> world registration; the bench mounts its field generator with the same
+# transform (p_world = R p_tracker + t), so a wrong calibration shows as a tip offset
+calibration: bench_calibration.yaml
+tool_index: 0
+tracker_period: 0.01
+tracker_stale_after: 0.1
+drives_period: 0.01
+supervisor_period: 0.01
+watchdog_period: 0.005
+limits:
+  cable_min: -0.008
+  cable_max: 0.008
+  cable_max_speed: 0.005
+  insertion_min: 0.0
+  insertion_max: 0.15
+  insertion_max_speed: 0.005
