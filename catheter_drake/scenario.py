@@ -21,6 +21,7 @@ import numpy as np
 from .catheter import CatheterSpec, load_catheter
 from .centreline import Centreline, PieceSpec
 from .environment import Environment, load_environment
+from .systems.hardware_spec import HardwareSpec
 from .yamlio import ConfigError, Where, check, from_dict, load_dataclass, load_yaml
 
 __all__ = ["MismatchSpec", "DrivesSpec", "TrackerSpec", "PlantSpec", "TrajectorySpec", "InsertionSpec",
@@ -284,6 +285,7 @@ class Scenario:
     contact_cases: list[ContactCase] = field(default_factory=list)
     log_rate: float = 20.0             # Hz
     source: str = "<scenario>"         # set by the loader: the file it came from
+    hardware: HardwareSpec | None = None  # hardware plant settings (systems/hardware_spec.py)
 
     def validate(self, where: Where) -> None:
         check(0 < self.duration <= 36000, where.child("duration"), self.duration, "must be in (0, 10 h] s")

@@ -218,12 +218,11 @@ class PlantPorts:
 def add_plant(builder: DiagramBuilder, scenario: Scenario, hardware: bool = False,
               initial_insertion: float | None = None) -> PlantPorts:
     """Add the simulated (or hardware) plant to ``builder``; ports keyed by the shared names."""
-    if hardware:
-        raise NotImplementedError("hardware plant (Aurora tracker + CANopen drives): see issue 6; it must "
-                                  f"return PlantPorts with inputs {list(PLANT_INPUTS)} and outputs "
-                                  f"{list(PLANT_OUTPUTS)}")
-    ps = scenario.plant
     ins0 = scenario.insertion.value(0.0) if initial_insertion is None else initial_insertion
+    if hardware:  # Aurora tracker + CANopen drives (issue 6)
+        from .hardware import add_hardware_plant
+        return add_hardware_plant(builder, scenario, ins0)
+    ps = scenario.plant
     model = plant_model(scenario)
     h = 1.0 / ps.rate
     fe = builder.AddNamedSystem("plant_fe", FEPlantSystem(model, h, ps.max_contacts, ins0))
