@@ -97,6 +97,7 @@ class DevicesSpec:
     supervisor_period: float = 0.01         # SafetySupervisor check period (sim clock)
     watchdog_period: float = 0.005          # host-thread tracker watchdog period (wall clock)
     limits: CommandLimits = field(default_factory=CommandLimits)
+    bus: dict[str, float] = field(default_factory=dict)   # overrides of the axes file's bus timing
     source: str = "<devices>"
 
     def validate(self, where: Where) -> None:
@@ -106,6 +107,22 @@ class DevicesSpec:
         check(self.tracker_stale_after > 0, where.child("tracker_stale_after"), self.tracker_stale_after,
               "must be > 0 s")
         check(self.tool_index >= 0, where.child("tool_index"), self.tool_index, "must be >= 0")
+
+    def load_axes(self):
+        """The axes file (``devices.canopen_drives.axes``) with ``bus`` overrides applied
+        and checked by the axes file's own rules."""
+        import dataclasses
+        from devices.canopen_drives.axes import BusConfig, load_axes
+        axes = load_axes(self.path(self.axes))
+        where = Where(self.source, "bus")
+        for k in self.bus:
+            if k not in {f.name for f in dataclasses.fields(BusConfig)}:
+                raise where.child(k).fail(self.bus[k], "is not a bus timing field of the axes file")
+        bus = dataclasses.replace(axes.bus, **{k: (int(v) if isinstance(getattr(axes.bus, k), int) else float(v))
+                                              for k, v in self.bus.items()})
+        bus.validate(where)
+        axes.bus = bus
+        return axes
 
     def path(self, p: str) -> Path:
         q = Path(p)
