@@ -532,6 +532,7 @@ def run_hardware(scenario, out_dir, duration: float | None = None, truth=None, i
         (out_dir / f"{scenario.name}.summary.json").write_text(json.dumps(summary, indent=2))
         summary["log_path"] = str(log_path)
         summary["drives_send_log"] = list(station.GetSubsystemByName("hardware_drives").send_log)
+        summary["tracker_latch_log"] = list(station.GetSubsystemByName("hardware_tracker").latch_log)
         return summary
     finally:
         session.close()

@@ -28,8 +28,8 @@ limits:
 # its GIL) with the controller's FE model, so they answer late more often than real drives;
 # the bench uses timeouts nearer the 100 ms budget (rules of the axes file still apply):
 # a lost drive is seen after 60 ms (heartbeat) or 6 unanswered SYNCs, a dead host by the
-# drives after 80 ms.
+# drives after 90 ms.
 bus:
   heartbeat_timeout: 0.06
   missed_pdo_cycles: 6
-  host_heartbeat_timeout: 0.08
+  host_heartbeat_timeout: 0.09

@@ -1,0 +1,163 @@
+"""System-level tests of the hardware plant on the virtual bench (issue 6).
+
+The bench (catheter_drake.systems.bench) runs the emulated CiA 402 drives, the emulated
+Aurora on a pty and the scenario's simulated robot in real time; the hardware station
+opens them like real devices. Runs are short (about 1-3 s simulated, paced to real
+time); the whole module takes about 60 s.
+
+Scenario: models/scenarios/tracking_rigid_1p2.yaml (rigid S-tube, 1.2 mm/s, K_P 0.2,
+mismatched robot, tracker noise 0.3 mm RMS) started at insertion 25 mm: the tip is 10 mm
+into the first R = 60 mm arc while the catheter is still straight, so the robot starts
+sqrt(10^2 + 60^2) - 60 = 0.83 mm off the centreline and must bend onto it.
+"""
+import json
+import math
+
+import numpy as np
+import pytest
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+
+from catheter_drake.scenario import load_scenario
+from catheter_drake.systems.bench import VirtualBench
+from catheter_drake.systems.hardware import FAULT_CODES, hardware_session, run_hardware
+from catheter_drake.systems.logger import read_log
+from catheter_drake.systems.plant import make_plant
+from catheter_drake.systems.ports import PLANT_INPUTS, PLANT_OUTPUTS, check_ports
+from catheter_drake.systems.run import run_scenario
+
+START = 0.025
+
+
+def _scenario(**extra):
+    return load_scenario("tracking_rigid_1p2", {"insertion.start": START, **extra})
+
+
+def test_hardware_plant_has_the_shared_ports_and_limits_commands():
+    sc = _scenario()
+    with VirtualBench(sc) as bench:
+        plant = make_plant(bench.scenario_for(), hardware=True)
+        try:
+            check_ports(plant, PLANT_INPUTS, PLANT_OUTPUTS, "hardware plant")
+            check_ports(make_plant(sc), PLANT_INPUTS, PLANT_OUTPUTS, "simulated plant")
+            drives = plant.GetSubsystemByName("hardware_drives")
+            lim = hardware_session(plant).devices.limits
+            # range: clipped to the device file's limits; rate: max_speed * period per update
+            x = np.array([0, 0, 0, 0, 0.02])
+            y = drives.limit(x, np.array([0.05, -0.05, 1e-6, 0.0, 0.5]))
+            dc, di = lim.cable_max_speed * drives.period, lim.insertion_max_speed * drives.period
+            np.testing.assert_allclose(y, [dc, -dc, 1e-6, 0.0, 0.02 + di])
+            z = x.copy()
+            for _ in range(10_000):
+                z = drives.limit(z, np.array([0.05, -0.05, 0, 0, 0.5]))
+            np.testing.assert_allclose(z, [lim.cable_max, lim.cable_min, 0, 0, lim.insertion_max])
+            # the drives' measured positions are the bench's power-up pose (insertion 25 mm)
+            ctx = plant.CreateDefaultContext()
+            assert plant.GetOutputPort("measured_insertion").Eval(ctx)[0] == pytest.approx(START, abs=1e-6)
+        finally:
+            hardware_session(plant).close()
+
+
+def test_same_controller_same_scenario_on_both_plants(tmp_path):
+    """Both plants reach and follow the trajectory; their error figures agree.
+
+    Tolerance. After the first second both runs are in the noise-driven regime of the
+    incremental PD (see tests/test_systems_closed_loop.py): per axis the stationary true
+    error has sigma_n sqrt(K_P / (2 - K_P)) = 0.17 mm x 0.333 = 0.058 mm, so the mean of
+    the bending-plane (2D) error norm is about sqrt(pi/2) x 0.058 = 0.072 mm. Both runs
+    see the same noise level (the bench's Aurora adds the scenario's noise), the same
+    mismatch and the same gains; they differ in stepper resolution (10 um vs 2 um of
+    cable), tracker timing (20 Hz model with 50 ms latency vs a 40 Hz device polled in
+    wall time) and the bench robot's 50 Hz update. Over 40 correlated samples the mean
+    scatters by about +-30 % (2 sigma), i.e. +-0.03 mm; we allow 0.1 mm between the two
+    means and 0.25 mm (3.5x the expected mean) for each, far below the 0.83 mm start.
+    """
+    T = 3.0
+    sc = _scenario()
+    sim = run_scenario(sc, tmp_path / "sim", duration=T, progress=False).summary
+    with VirtualBench(sc) as bench:
+        hw = run_hardware(bench.scenario_for(), tmp_path / "hw", duration=T, truth=bench.truth_system())
+        assert bench.step_failures == 0
+    _, samples, end = read_log(hw["log_path"])
+    tip0 = np.array(samples[0]["sim_tip_position"])
+    # the robot starts straight, 0.83 mm off the arc (closed form in the module doc)
+    assert abs(np.linalg.norm(tip0[[0, 2]] - [0.020, -0.060]) - 0.060) == pytest.approx(0.00083, abs=1e-4)
+    for s in (sim, hw):
+        assert s["true"]["mean"] < 0.25e-3 and s["true"]["max"] < 0.5e-3, s["true"]
+        assert s["fe_failures"] == 0
+    assert abs(sim["true"]["mean"] - hw["true"]["mean"]) < 0.1e-3, (sim["true"], hw["true"])
+    assert hw["faults"] == [] and end is not None
+    assert all(r["safety_fault"] == [0.0, 0.0] for r in samples)
+
+
+class GlitchingInsertion(LeafSystem):
+    """The operator's insertion device (the scenario's constant-speed request) that emits
+    NaN from ``t_glitch`` on: the controller's FE loop fails on it (fe_status counts)."""
+
+    def __init__(self, spec, t_glitch):
+        super().__init__()
+        self.DeclareVectorOutputPort("insertion_request", 1, lambda c, o: o.SetFromVector(
+            [spec.value(c.get_time()) if c.get_time() < t_glitch else math.nan]))
+
+
+FAULTS = {  # name -> (expected session fault source, expected kind)
+    "emcy": ("drives", "emcy"),
+    "heartbeat_loss": ("drives", "heartbeat_lost"),
+    "bus_silent": ("drives", "bus_silent"),
+    "tracker_invalid": ("tracker_invalid", "tracker_invalid"),
+    "solver_failure": ("solver_failure", "solver_failure"),
+}
+
+
+@pytest.mark.parametrize("fault", list(FAULTS))
+def test_fault_stops_all_axes_and_holds(tmp_path, fault):
+    """Inject one fault at t = 0.5 s of a 1.5 s run: every drive is in quick stop (or its
+    own fault reaction) within 100 ms of the fault on the drives' clock, stands still,
+    no set-point is accepted afterwards although the controller keeps commanding, and
+    the fault is in the fault log and in the run log's safety_fault column."""
+    sc = _scenario(**{"insertion.speed": 2.0e-3})
+    t_inj = 0.5
+    injected = {}
+    with VirtualBench(sc) as bench:
+        def on_step(sim, session):
+            if "t" in injected or sim.get_context().get_time() < t_inj - 1e-9:
+                return
+            if fault == "emcy":
+                injected["t"] = bench.inject_drive("emcy", "cable_3", 0x5530)
+            elif fault == "heartbeat_loss":
+                injected["t"] = bench.inject_drive("heartbeat_loss", "cable_2")
+            elif fault == "bus_silent":
+                injected["t"] = bench.inject_drive("bus_silent", None)
+            elif fault == "tracker_invalid":
+                injected["t"] = bench.inject_tracker("missing")
+            else:
+                injected["t"] = None
+        src = GlitchingInsertion(sc.insertion, t_inj) if fault == "solver_failure" else None
+        hw = run_hardware(bench.scenario_for(), tmp_path, duration=1.5, truth=bench.truth_system(),
+                          insertion_source=src, on_step=on_step, step=0.05)
+        source, kind = FAULTS[fault]
+        faults = [f for f in hw["faults"] if f["source"] == source and f["kind"] == kind]
+        assert faults, hw["faults"]
+        if fault in ("tracker_invalid", "solver_failure"):
+            t_fault = faults[0]["t"]           # allowance ran out / failed step seen
+            if fault == "tracker_invalid":
+                allowed = bench.scenario_for().hardware.tracker_invalid_timeout
+                assert faults[0]["t"] - injected["t"] <= allowed + 0.03 + 1e-9    # <= one 40 Hz frame
+        else:
+            t_fault = injected["t"]
+        first = min(f["t"] for f in hw["faults"])
+        assert first >= t_fault - 0.03 or fault == "solver_failure"   # no earlier, unrelated fault
+        rep = bench.stop_report(min(t_fault, first))
+        assert set(rep.t_stop_cmd) == {a.name for a in bench.axes.axes}, rep
+        assert rep.worst_stop < 0.100, rep
+        # held: nothing moved once every drive stood still, and no set-point after the stop
+        assert all(v == 0.0 for v in rep.moved_after_still.values()), rep
+        t_stopped = rep.t_fault + rep.worst_stop
+        assert sum(len(bench.drives.events_of("set_point", a.node_id, after=t_stopped))
+                   for a in bench.axes.axes) == 0
+    _, samples, end = read_log(hw["log_path"])
+    code = FAULT_CODES[source if source != "drives" else "drives"]
+    assert samples[-1]["safety_fault"] == [1.0, float(FAULT_CODES[hw["faults"][0]["source"]])]
+    assert any(r["safety_fault"][1] == code for r in samples) or hw["faults"][0]["source"] != source
+    lines = [json.loads(x) for x in open(hw["log_path"].replace(".log.jsonl", ".faults.jsonl"))]
+    assert any(r["source"] == source and r["kind"] == kind for r in lines)
+    assert any(f["kind"] == kind for f in end["faults"])
