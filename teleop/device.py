@@ -36,7 +36,8 @@ class Reading:
     * ``rate``: fraction of full deflection in [-1, 1] (rate mode; positive inserts), or
       None if the device has no continuous input;
     * ``position``: m of insertion relative to the device's own zero (position mode), or
-      None;
+      None; with ``absolute`` the position *is* the insertion target (no clutch offset:
+      the Meshcat position slider, which shows the insertion);
     * ``steps``: step inputs since the last poll (+ forward, - back), each
       ``TeleopSpec.step_size`` m;
     * ``enable``: the dead-man switch is held (True for devices without one);
@@ -48,6 +49,7 @@ class Reading:
 
     rate: float | None = None
     position: float | None = None
+    absolute: bool = False
     steps: int = 0
     enable: bool = True
     stop: bool = False
@@ -78,6 +80,11 @@ class InsertionDevice(ABC):
     def reset(self, insertion: float) -> None:
         """Called once before the run with the initial insertion (m): a device that
         shows the insertion (the Meshcat position slider) puts itself there."""
+
+    def on_hold(self, insertion: float) -> None:
+        """Called at every update in which the request holds (silent, disabled, stopped)
+        with the held insertion (m): an absolute device shows it, so that resuming does
+        not jump."""
 
     def shutdown(self) -> None:
         """Release the device (idempotent)."""

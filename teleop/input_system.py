@@ -7,7 +7,8 @@ insertion request (the modes, deadband, scaling and limits of :mod:`teleop.spec`
 * rate mode: ``speed = shaped(rate) * rate_scale``, clipped to ``max_speed``; the target
   advances by ``speed * h`` per period ``h``;
 * position mode: ``target = device position + clutch offset`` (offset captured when the
-  input becomes live and enabled, so engaging never jumps; position changes below
+  input becomes live and enabled, so engaging never jumps; 0 for an absolute device,
+  which is shown the held insertion through ``on_hold`` instead; position changes below
   ``position_deadband`` ignored);
 * steps add ``step_size`` m each to the target (rate mode) or to the clutch offset
   (position mode);
@@ -107,6 +108,7 @@ class InsertionInput(LeafSystem):
         enabled = bool(r.enable)
         if stop or not live or not enabled:   # no motion
             tgt, x[_CLUTCH], x[_LASTPOS] = req, np.nan, np.nan
+            self.device.on_hold(req)
         elif sp.mode == "rate":
             v = 0.0 if r.rate is None else shape_rate(r.rate, sp.deadband) * sp.rate_scale
             v = float(np.clip(v, -sp.max_speed, sp.max_speed))
@@ -117,7 +119,7 @@ class InsertionInput(LeafSystem):
             else:
                 p = float(r.position)
                 if math.isnan(x[_CLUTCH]):
-                    x[_CLUTCH], x[_LASTPOS] = req - p, p
+                    x[_CLUTCH], x[_LASTPOS] = (0.0 if r.absolute else req - p), p
                 elif abs(p - x[_LASTPOS]) > sp.position_deadband:
                     x[_LASTPOS] = p
                 x[_CLUTCH] += r.steps * sp.step_size

@@ -5,8 +5,10 @@ it, DESIGN.md section 7; :meth:`MeshcatControls.poll` runs in the simulator's th
 
 * rate mode: slider :data:`RATE_SLIDER` in mm/s, range +-``rate_scale``; a button
   :data:`ZERO_BUTTON` puts it back to 0;
-* position mode: slider :data:`POSITION_SLIDER`, the insertion target in mm, range
-  [``min_insertion``, ``max_insertion``], initialised to the initial insertion;
+* position mode: slider :data:`POSITION_SLIDER`, the insertion target in mm (absolute:
+  no clutch), range [``min_insertion``, ``max_insertion``], initialised to the initial
+  insertion and put back on the held insertion whenever the input holds (no browser,
+  stop), so a browser that reconnects does not make the insertion jump;
 * buttons :data:`STEP_FORWARD_BUTTON` / :data:`STEP_BACK_BUTTON` (one ``step_size``
   each click, in position mode by moving the slider; keyboard shortcuts ``MeshcatInputSpec.step_forward_key`` /
   ``step_back_key`` in the browser) and :data:`STOP_BUTTON` (latched stop; shortcut
@@ -99,7 +101,11 @@ class MeshcatControls(InsertionDevice):
             pos = min(max(pos + steps * self.spec.step_size * 1e3, self.spec.min_insertion * 1e3),
                       self.spec.max_insertion * 1e3)
             mc.SetSliderValue(POSITION_SLIDER, pos)
-        return Reading(position=pos * 1e-3, stop=stop, stamp=self._stamp)
+        return Reading(position=pos * 1e-3, absolute=True, stop=stop, stamp=self._stamp)
+
+    def on_hold(self, insertion: float) -> None:
+        if self.mode == "position" and abs(self.mc.GetSliderValue(POSITION_SLIDER) - insertion * 1e3) > 1e-9:
+            self.mc.SetSliderValue(POSITION_SLIDER, insertion * 1e3)
 
     def shutdown(self) -> None:
         if self._closed:

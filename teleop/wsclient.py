@@ -96,16 +96,12 @@ class MeshcatPeer:
             self.sock.sendall(head + mask + body)
 
     def _recv_exact(self, n: int) -> bytes:
-        out = b""
-        while len(out) < n:
-            if self._rest:
-                take, self._rest = self._rest[:n - len(out)], self._rest[n - len(out):]
-                out += take
-                continue
-            chunk = self.sock.recv(max(65536, n - len(out)))
+        while len(self._rest) < n:
+            chunk = self.sock.recv(65536)
             if not chunk:
                 raise ConnectionError("closed")
-            out += chunk
+            self._rest += chunk
+        out, self._rest = self._rest[:n], self._rest[n:]
         return out
 
     def _drain(self) -> None:
