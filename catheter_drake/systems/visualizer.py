@@ -8,8 +8,9 @@ chain of cylinders), the controller FE model's catheter (translucent blue chain)
 sphere) and its frame (P_x cyan, P_y blue, P_z grey), the measured tip (yellow sphere)
 and its trace (a ring of small yellow dots, one every ``trace_period`` s), and the
 estimated contact forces as arrows (cylinder shaft + ``MeshcatCone`` head, length
-``arrow_scale`` m per N between ``arrow_min`` and ``arrow_max``) pushing on the catheter
-surface, coloured from magenta (0 N) to red (``force_ref`` N and above).
+``arrow_scale`` m per N between ``arrow_min`` and ``arrow_max``) along the force on the
+catheter, drawn from the catheter surface opposite the contact (so that the obstacle does
+not hide them), coloured from magenta (0 N) to red (``force_ref`` N and above).
 
 Colours are chosen to be told apart from pixels (tests count them): catheter green
 (hue 120), arrows magenta-red (hue 300-360), FE model blue (hue ~215), trace yellow.
@@ -142,7 +143,7 @@ class CatheterVisualizer(LeafSystem):
         hi[0] = min(hi[0], max(lo[0] + 0.12, 0.16))
         c = 0.5 * (lo + hi)
         span = float(max(hi[0] - lo[0], hi[2] - lo[2], 0.08))
-        self.mc.SetCameraPose(c + np.array([0.0, -1.1 * span, 0.25 * span]), c)
+        self.mc.SetCameraPose(c + np.array([0.0, -0.8 * span, 0.2 * span]), c)
 
     def _draw_tube(self, tube):
         c = tube.centreline
@@ -218,10 +219,11 @@ class CatheterVisualizer(LeafSystem):
             f = float(cs.magnitudes[i])
             nrm = np.asarray(cs.normals[i], float)
             L = float(np.clip(self.arrow_scale * f, self.arrow_min, self.arrow_max))
-            apex = np.asarray(cs.points[i], float) - self.r * nrm
-            self.mc.SetTransform(a, RigidTransform(_z_to(-nrm), apex), t)
-            self.mc.SetTransform(f"{a}/shaft", RigidTransform([0.0, 0.0, 0.005 + 0.5 * L]), t)
+            tail = np.asarray(cs.points[i], float) + self.r * nrm   # on the surface, away from the contact
+            self.mc.SetTransform(a, RigidTransform(_z_to(nrm), tail), t)
+            self.mc.SetTransform(f"{a}/shaft", RigidTransform([0.0, 0.0, 0.5 * L]), t)
             self.mc.SetProperty(f"{a}/shaft", "scale", [1.0, 1.0, L], t)
+            self.mc.SetTransform(f"{a}/head", RigidTransform(RotationMatrix.MakeXRotation(np.pi), [0.0, 0.0, L + 0.005]), t)
             rgba = arrow_rgba(f, self.force_ref)
             self.mc.SetProperty(f"{a}/shaft/<object>", "color", rgba, t)
             self.mc.SetProperty(f"{a}/head/<object>", "color", rgba, t)
