@@ -24,7 +24,8 @@ scenario's ``hardware`` section, or ``hardware_overrides`` such as
 :class:`TeleopApp.run` advances the simulator paced to real time in short chunks and
 stops, safely, on the first of: Ctrl-C (SIGINT; the handler only sets a flag, checked
 between chunks), SIGTERM, the input's stop (Meshcat STOP button, ``q`` key, gamepad
-stop button, handle stop bit), the browser closed (a Meshcat connection had existed and
+stop button, handle stop bit), a hardware fault (the session has already quick-stopped
+every axis), the browser closed (a Meshcat connection had existed and
 none is left for ``browser_grace`` s), ``duration``, or an error. Safe stop: the input
 is halted (the request holds where it is) and the loop runs ``settle`` s more so the
 drives come to rest on the held insertion; the hardware plant's session is closed
@@ -248,6 +249,8 @@ class TeleopApp:
                     reason = self._stop_reason
                 elif b.input.stop_requested(in_ctx):
                     reason = "stop requested by the operator (input device)"
+                elif b.session is not None and b.session.active_fault() is not None:
+                    reason = f"hardware fault: {b.session.active_fault()}"
                 elif self._browser_closed(browser):
                     reason = "browser closed"
                 elif duration is not None and t >= duration - 1e-9:

@@ -16,7 +16,7 @@ until the operator retracts.
 
 Force measure: ``sum`` or ``max`` of the contact magnitudes (:class:`ForceLimitSpec`).
 Transitions at each update: open -> blocked when force >= ``limit`` (the blocking point
-is the last gate output); blocked -> open when the request is at least
+is the request at that update, i.e. what the station is being sent: no step back); blocked -> open when the request is at least
 ``retract_release`` m below the blocking point *and* force < ``limit``.
 """
 from __future__ import annotations
@@ -82,7 +82,7 @@ class InsertionGate(LeafSystem):
                 x[_HOLD] = np.inf
         elif f >= sp.limit:
             blocked = True
-            x[_POINT] = x[_HOLD] = min(x[_OUT], req)
+            x[_POINT] = x[_HOLD] = req      # what the station is being sent now (open: output = request)
             x[_COUNT] += 1
         x[_STATE] = GATE_BLOCKED if blocked else (GATE_WARNING if f >= sp.warning else GATE_OK)
         x[_FORCE] = f

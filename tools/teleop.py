@@ -1,0 +1,134 @@
+"""Teleoperate the catheter's insertion (the controller bends it), in real time.
+
+    catheter-teleop SCENARIO [--teleop default] [--input meshcat|keyboard|gamepad|serial|constant|replay]
+        [--device PATH] [--plant sim|bench|hardware] [--devices FILE] [--aurora-port PORT]
+        [--duration S] [--out out] [--name NAME] [--no-meshcat] [--set KEY=VALUE ...]
+
+Inputs: ``meshcat`` (default; sliders and buttons in the browser page printed at start),
+``keyboard`` (this terminal: arrows / w s hold to move, + - step, space halt, q stop),
+``gamepad`` (``--device /dev/input/eventN``; the first pad found otherwise),
+``serial`` (``--device /dev/ttyUSB0``: the handle line protocol of teleop/serial_handle.py),
+``constant`` (``--fraction F`` of full scale), ``replay`` (``--device LOG``: a run log or
+a ``t, insertion`` text file, position mode).
+
+Plants: ``sim`` (simulated robot), ``bench`` (virtual bench: emulated drives and Aurora),
+``hardware`` (the devices of the scenario's ``hardware`` section, or ``--devices FILE`` /
+``--aurora-port PORT``).
+
+Stop with Ctrl-C, the STOP button, ``q`` (keyboard), the gamepad's stop button, or by
+closing the browser: the insertion holds, the drives come to rest and the run log
+``<out>/<name>.log.jsonl`` (+ ``.summary.json``) is written. Exit status 0 on a stop,
+1 on an error, 2 on bad arguments or files.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from catheter_drake.yamlio import ConfigError
+
+
+def _device(a, spec, meshcat):
+    from teleop.device import open_device
+    kind = a.input
+    if kind == "meshcat":
+        return open_device("meshcat", meshcat, spec)
+    if kind == "keyboard":
+        return open_device("keyboard", spec.keyboard)
+    if kind == "gamepad":
+        path = a.device
+        if path is None:
+            from teleop.gamepad import find_gamepads
+            pads = find_gamepads()
+            if not pads:
+                raise SystemExit("error: no gamepad found under /dev/input (give --device)")
+            path = pads[0]
+        return open_device("gamepad", path, spec.gamepad, mode=spec.mode)
+    if kind == "serial":
+        if a.device is None:
+            raise SystemExit("error: --input serial needs --device PORT")
+        return open_device("serial", a.device, spec.serial, mode=spec.mode)
+    if kind == "constant":
+        return open_device("constant", a.fraction)
+    if kind == "replay":
+        if a.device is None:
+            raise SystemExit("error: --input replay needs --device LOG")
+        return open_device("replay", a.device)
+    raise SystemExit(f"error: unknown input {kind!r}")
+
+
+def main(argv=None):
+    from tools.run_scenario import parse_sets
+    ap = argparse.ArgumentParser(prog="catheter-teleop", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("scenario", help="scenario file or name in models/scenarios/")
+    ap.add_argument("--teleop", default="default", help="teleop file or name in models/teleop/")
+    ap.add_argument("--input", default="meshcat", choices=["meshcat", "keyboard", "gamepad", "serial", "constant",
+                                                           "replay"])
+    ap.add_argument("--device", help="device path / serial port / replay log")
+    ap.add_argument("--fraction", type=float, default=0.5, help="constant input: fraction of full scale")
+    ap.add_argument("--mode", choices=["rate", "position"], help="override the teleop file's mode")
+    ap.add_argument("--plant", default="sim", choices=["sim", "bench", "hardware"])
+    ap.add_argument("--devices", help="hardware: device file (scenario hardware.devices)")
+    ap.add_argument("--aurora-port", help="hardware: Aurora serial port (scenario hardware.aurora_port)")
+    ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario field")
+    ap.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    ap.add_argument("--realtime", type=float, default=1.0, help="target real-time rate (default 1)")
+    ap.add_argument("--out", default="out")
+    ap.add_argument("--name")
+    ap.add_argument("--no-meshcat", action="store_true", help="no Meshcat (not with --input meshcat)")
+    a = ap.parse_args(argv)
+    from catheter_drake.scenario import load_scenario
+    from teleop.device import DeviceError
+    from teleop.spec import load_teleop
+    try:
+        sc = load_scenario(a.scenario, parse_sets(a.set))
+        spec = load_teleop(a.teleop)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if a.mode:
+        import dataclasses
+        spec = dataclasses.replace(spec, mode=a.mode)
+    if a.input == "replay" and spec.mode != "position":
+        import dataclasses
+        spec = dataclasses.replace(spec, mode="position")
+    if a.no_meshcat and a.input == "meshcat":
+        print("error: --no-meshcat with --input meshcat", file=sys.stderr)
+        return 2
+    overrides = {}
+    if a.devices:
+        overrides["hardware.devices"] = a.devices
+    if a.aurora_port:
+        overrides["hardware.aurora_port"] = a.aurora_port
+    if overrides and a.plant != "hardware":
+        print("error: --devices / --aurora-port are for --plant hardware", file=sys.stderr)
+        return 2
+    meshcat = None
+    if not a.no_meshcat:
+        from pydrake.geometry import Meshcat, MeshcatParams
+        meshcat = Meshcat(MeshcatParams(host="localhost"))
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    from teleop.app import TeleopApp
+    try:
+        dev = _device(a, spec, meshcat)
+        app = TeleopApp(sc, spec, dev, plant=a.plant, meshcat=meshcat, out_dir=a.out, name=a.name,
+                        hardware_overrides={**(parse_sets(a.set)), **overrides} if overrides else None)
+    except (DeviceError, ValueError, ConfigError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"teleop: {a.plant} plant, input {dev.channel_info}, {spec.mode} mode; Ctrl-C to stop", flush=True)
+    try:
+        out = app.run(duration=a.duration, realtime_rate=a.realtime)
+    except Exception as e:  # noqa: BLE001 - the app has already stopped and logged
+        print(f"error: {type(e).__name__}: {e}\nlog: {app.log_path}", file=sys.stderr)
+        return 1
+    print(f"stopped: {out.reason}")
+    print(json.dumps({k: v for k, v in out.summary.items() if k != "faults"}, indent=None))
+    print(f"log: {out.log_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
