@@ -17,9 +17,10 @@ import os
 import socket
 import struct
 import threading
+import time
 from urllib.parse import urlparse
 
-__all__ = ["MeshcatPeer", "msgpack_map"]
+__all__ = ["MeshcatPeer", "msgpack_map", "wait_until"]
 
 _GUID = "258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
 
@@ -152,3 +153,15 @@ class MeshcatPeer:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def wait_until(cond, timeout: float = 10.0, poll: float = 0.005) -> bool:
+    """Poll ``cond()`` until true or ``timeout`` s (wall) pass; returns its last value.
+    Meshcat applies a peer's messages in its own thread, so a click is visible through
+    the Meshcat API a moment after :meth:`MeshcatPeer.click` returns."""
+    t0 = time.monotonic()
+    while not cond():
+        if time.monotonic() - t0 > timeout:
+            return bool(cond())
+        time.sleep(poll)
+    return True

@@ -10,6 +10,8 @@ the FE model with the loop's tensions.
 """
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -35,6 +37,7 @@ def insertion_run(model):
     state = model.rest_state(0.0)
     mem = loop.initial_memory(state)
     hist = []
+    saved = {}
     k = 0
     while True:
         k += 1
@@ -50,14 +53,18 @@ def insertion_run(model):
             rec["touching_gaps"] = c.gap  # gaps of the new configuration's candidates
             rec["lam_c_max"] = float(r.lam_c.max(initial=0.0))
         hist.append(rec)
+        if rec["n_act"] >= 1 and len(r.lam_c) >= 3 and len(r.lam_c) < saved.get("few_nc", 13):
+            saved["few"] = (r.state, ins, r.memory)  # the smallest instance with active contacts
+            saved["few_nc"] = len(r.lam_c)
+        saved["last"] = (r.state, ins, r.memory)
         state, mem = r.state, r.memory
         if r.projection.s > traj.length - 0.002:
             break
-    return loop, state, mem, hist, r
+    return SimpleNamespace(loop=loop, state=state, memory=mem, hist=hist, last=r, saved=saved)
 
 
 def test_tip_stays_on_the_centreline_with_contacts_active(insertion_run):
-    loop, state, mem, hist, last = insertion_run
+    loop, hist = insertion_run.loop, insertion_run.hist
     ins = np.array([h["ins"] for h in hist])
     dist = np.array([h["dist"] for h in hist])
     assert ins[-1] > 0.125  # the tip went through both bends
@@ -74,7 +81,7 @@ def test_tip_stays_on_the_centreline_with_contacts_active(insertion_run):
 
 
 def test_contact_forces_act_where_the_catheter_touches_the_wall(insertion_run):
-    *_, hist, _ = insertion_run
+    hist = insertion_run.hist
     checked = 0
     for h in hist:
         if "touching_gaps" in h and h["lam_c_max"] > 0:
@@ -88,7 +95,7 @@ def test_contact_forces_act_where_the_catheter_touches_the_wall(insertion_run):
 
 
 def test_cable_displacement_output_matches_the_exact_cable_lengths(insertion_run):
-    *_, hist, _ = insertion_run
+    hist = insertion_run.hist
     pairs = [(h["d_a"], h["d_a_exact"]) for h in hist if "d_a" in h]
     assert len(pairs) >= 10
     for d, ex in pairs:
@@ -98,7 +105,7 @@ def test_cable_displacement_output_matches_the_exact_cable_lengths(insertion_run
 def test_loop_state_is_a_static_equilibrium_of_the_model_with_its_tensions(model, insertion_run):
     """The quasi-static loop leaves the model where the full Newton solve with the same
     tensions puts it (the FE model's own forward problem, contacts by its LCP)."""
-    *_, state, mem, hist, last = insertion_run
+    state, last = insertion_run.state, insertion_run.last
     r = model.solve(state, Inputs(insertion=state.insertion, cable_tensions=last.lam_a), tol=1e-8,
                     max_iterations=50)
     assert r.converged, r.status
@@ -151,3 +158,101 @@ def test_invalid_arguments(model):
     loop = FEControlLoop(model, traj)
     with pytest.raises(ValueError, match="memory.lam_a"):
         loop.step(model.rest_state(0.0), 0.0, LoopMemory(np.zeros(3), None))
+
+
+# ------------------------------------------------------------------ FE-derived inverse problems
+def fe_instance(model, loop, saved):
+    """The projected constraint space of a real FE configuration in the S-tube (tube
+    contacts active), linearised at its insertion, P of its tip."""
+    state, ins, mem = saved
+    cs = model.linearise(state, Inputs(insertion=ins)).constraint_space
+    pf = loop.projection.project(model.tip_position(state), mem.s)
+    return loop.projection.project_constraint_space(cs, pf)
+
+
+def static_instance(model, loop, insertion, tensions):
+    """A static equilibrium in the S-tube pulled against the wall by ``tensions`` (N)."""
+    r = model.solve(model.rest_state(insertion), Inputs(insertion=insertion, cable_tensions=tensions),
+                    load_steps=3)
+    assert r.converged and np.any(r.lam_c > 0)
+    st = r.state
+    return fe_instance(model, loop, (st, insertion, LoopMemory(np.asarray(tensions, float), None)))
+
+
+@pytest.mark.parametrize("which", ["static_a", "static_b", "loop"])
+def test_appendix_corollary_on_fe_instances(model, insertion_run, which):
+    """Reachable target planted on a real FE instance with tube contacts (lam_a* inside
+    the box, lam_c* the exact contact LCP for it, delta_d = W_e lam* + delta_e_free): the
+    exact method, the enumeration of all modes and (17) all reach it, (17)'s optimum has
+    the value the Appendix predicts (F1 = F4), and, for n_c <= 5, the brute-force
+    enumeration with SLSQP (independent of the code) finds the same optimum 0."""
+    from test_fem_controller import assert_physical, brute_force_modes, objective_17
+
+    from catheter_drake.fem_controller import estimate_contact_forces, solve_inverse
+
+    loop = insertion_run.loop
+    if which == "static_a":
+        cs, lam0 = static_instance(model, loop, 0.02, [0.0, 0.3, 0.0, 0.0]), np.array([0.0, 0.3, 0.0, 0.0])
+    elif which == "static_b":
+        cs, lam0 = static_instance(model, loop, 0.01, [0.0, 0.6, 0.0, 0.0]), np.array([0.0, 0.6, 0.0, 0.0])
+    else:
+        cs = fe_instance(model, loop, insertion_run.saved["few"])
+        lam0 = insertion_run.saved["few"][2].lam_a
+    assert cs.n_c >= 1
+    rng = np.random.default_rng(0)
+    amax = 3.0
+    n_checked = 0
+    for trial in range(6):
+        la = np.clip(lam0 * rng.uniform(0.7, 1.3, 4) + rng.uniform(0.0, 0.05, 4), 0.0, amax)
+        lc = estimate_contact_forces(cs, la).magnitudes
+        if not np.any(lc > 0):
+            continue  # the corollary is about active contacts
+        assert_physical(cs, la, lc, amax)  # lam* feasible and complementary
+        dd = cs.W_ea @ la + cs.W_ec @ lc + cs.delta_e_free
+        L = max(np.abs(cs.delta_e_free - dd).max(), 1e-6)
+        F_min = -0.5 * np.sum((cs.delta_e_free - dd) ** 2)
+        if cs.n_c <= 5:
+            ref_err, _, _ = brute_force_modes(cs, dd, amax)
+            assert ref_err <= 1e-5 * L
+        for method in ("modes", "enumerate"):
+            r = solve_inverse(cs, dd, amax, method=method)
+            assert r.ok, r.status
+            assert r.tracking_error <= 1e-9 * L, (method, r.tracking_error)
+            assert r.complementarity.rel <= 1e-9
+            assert_physical(cs, r.lam_a, r.lam_c, amax)
+        cv = solve_inverse(cs, dd, amax, method="converted", eps=1.0)
+        assert cv.ok, cv.status
+        lam17 = np.concatenate([cv.lam_a, cv.method_lam_c])
+        assert objective_17(cs, lam17, dd, 1.0) == pytest.approx(F_min, abs=1e-6 * L * L)
+        # proxsuite stops at an objective accuracy ~1e-9 (scaled), i.e. a tracking error
+        # ~sqrt(1e-9) of the scale max|W| F0 ~ 3 m: below 1 um, far inside 0.1 mm
+        assert cv.tracking_error <= max(1e-5 * L, 1e-6), cv.tracking_error
+        assert_physical(cs, cv.lam_a, cv.lam_c, amax, rtol=1e-6)
+        n_checked += 1
+    assert n_checked >= 2
+
+
+def test_unreachable_target_on_fe_instances_exact_vs_converted(model, insertion_run):
+    """delta_d far outside the workspace (20 cm off in the plane): the exact method keeps
+    complementarity at round-off, (17) with a small eps trades it for tracking."""
+    from test_fem_controller import assert_physical
+
+    from catheter_drake.fem_controller import solve_inverse
+
+    rows = []
+    for key in ("few", "last"):
+        cs = fe_instance(model, insertion_run.loop, insertion_run.saved[key])
+        assert cs.n_c >= 3
+        for far in ([0.2, 0.0], [0.0, -0.2], [-0.14, 0.14]):
+            ex = solve_inverse(cs, np.array(far), 3.0, method="modes")
+            cv = solve_inverse(cs, np.array(far), 3.0, method="converted", eps=1e-3)
+            assert ex.ok and ex.method_complementarity.rel <= 1e-9 and ex.complementarity.rel <= 1e-9
+            assert_physical(cs, ex.lam_a, ex.lam_c, 3.0)
+            mc = cv.method_complementarity.rel if cv.method_complementarity is not None else np.nan
+            rows.append((key, cs.n_c, ex.method_complementarity.rel, mc, ex.tracking_error,
+                         cv.method_tracking_error, cv.tracking_error))
+    print("\nFE unreachable: instance, n_c, rel compl. exact, rel compl. (17) eps=1e-3, error exact, "
+          "error (17) own lam_c, error (17) physical lam_c")
+    for r in rows:
+        print("  ", r)
+    assert sum(r[3] > 1e-6 for r in rows) >= len(rows) // 2

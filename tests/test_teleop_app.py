@@ -32,7 +32,7 @@ from teleop.gate import GATE_BLOCKED, GATE_WARNING
 from teleop.meshcat_controls import STOP_BUTTON, MeshcatControls
 from teleop.scripted import ConstantSpeed, LogReplay
 from teleop.spec import ForceLimitSpec, TeleopSpec
-from teleop.wsclient import MeshcatPeer
+from teleop.wsclient import MeshcatPeer, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 CATHETER = ROOT / "models" / "catheters" / "paper_catheter.yaml"
@@ -57,14 +57,6 @@ def post_scenario(tmp_path_factory):
         "plant:\n  tracker: {rate: 20.0, latency: 0.0, noise_rms: 0.0, drop_probability: 0.0, seed: 1}\n")
     return load_scenario(d / "sc.yaml")
 
-
-def wait_for(cond, timeout=10.0):
-    t0 = time.monotonic()
-    while not cond():
-        if time.monotonic() - t0 > timeout:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 def test_force_limit_blocks_insertion_until_the_operator_retracts(post_scenario, meshcat, tmp_path):
@@ -114,7 +106,7 @@ def test_force_limit_blocks_insertion_until_the_operator_retracts(post_scenario,
 def test_stop_button_stops_and_writes_the_log(post_scenario, meshcat, tmp_path):
     spec = TeleopSpec(rate_scale=2e-3, timeout=0.25)
     peer = MeshcatPeer(meshcat.ws_url())
-    assert wait_for(lambda: meshcat.GetNumActiveConnections() >= 1)
+    assert wait_until(lambda: meshcat.GetNumActiveConnections() >= 1)
     app = TeleopApp(post_scenario, spec, MeshcatControls(meshcat, spec), meshcat=meshcat, out_dir=tmp_path,
                     print_status=False)
     clicked = []
@@ -123,7 +115,7 @@ def test_stop_button_stops_and_writes_the_log(post_scenario, meshcat, tmp_path):
         if t >= 0.2 and not clicked:
             clicked.append(t)
             peer.click(STOP_BUTTON)
-            assert wait_for(lambda: meshcat.GetButtonClicks(STOP_BUTTON) >= 1)
+            assert wait_until(lambda: meshcat.GetButtonClicks(STOP_BUTTON) >= 1)
 
     out = app.run(duration=5.0, realtime_rate=0.0, on_chunk=operator)
     peer.close()
@@ -138,7 +130,7 @@ def test_stop_button_stops_and_writes_the_log(post_scenario, meshcat, tmp_path):
 def test_browser_closed_stops(post_scenario, meshcat, tmp_path):
     spec = TeleopSpec(timeout=0.25)
     peer = MeshcatPeer(meshcat.ws_url())
-    assert wait_for(lambda: meshcat.GetNumActiveConnections() >= 1)
+    assert wait_until(lambda: meshcat.GetNumActiveConnections() >= 1)
     app = TeleopApp(post_scenario, spec, ConstantSpeed(0.5), meshcat=meshcat, out_dir=tmp_path,
                     browser_grace=0.2, print_status=False)
     out = app.run(duration=20.0, realtime_rate=0.0,
@@ -183,7 +175,7 @@ def test_console_command_stops_on_ctrl_c(tmp_path):
                 break
         assert any("Ctrl-C to stop" in ln for ln in lines), "".join(lines)
         log = tmp_path / "cli.log.jsonl"
-        assert wait_for(lambda: log.exists() and len(read_log(log)[1]) >= 3, timeout=60)
+        assert wait_until(lambda: log.exists() and len(read_log(log)[1]) >= 3, timeout=60)
         p.send_signal(signal.SIGINT)
         rest, _ = p.communicate(timeout=60)
     finally:

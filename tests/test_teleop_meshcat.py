@@ -5,7 +5,6 @@ and sends the messages Drake's control callbacks send ({"type": "slider" | "butt
 Meshcat API. Closing the peer is closing the browser.
 """
 import dataclasses
-import time
 
 import pytest
 from pydrake.geometry import Meshcat, MeshcatParams
@@ -16,7 +15,7 @@ from teleop.input_system import InsertionInput
 from teleop.meshcat_controls import (POSITION_SLIDER, RATE_SLIDER, STEP_BACK_BUTTON, STEP_FORWARD_BUTTON,
                                      STOP_BUTTON, MeshcatControls)
 from teleop.spec import TeleopSpec
-from teleop.wsclient import MeshcatPeer, msgpack_map
+from teleop.wsclient import MeshcatPeer, msgpack_map, wait_until
 
 SPEC = TeleopSpec(rate=50.0, deadband=0.0, rate_scale=2e-3, max_speed=3e-3, step_size=5e-4, timeout=0.1)
 
@@ -25,14 +24,6 @@ SPEC = TeleopSpec(rate=50.0, deadband=0.0, rate_scale=2e-3, max_speed=3e-3, step
 def meshcat():
     return Meshcat(MeshcatParams(host="localhost"))
 
-
-def wait_for(cond, timeout=10.0):
-    t0 = time.monotonic()
-    while not cond():
-        if time.monotonic() - t0 > timeout:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 def rig(meshcat, spec, x0=0.05):
@@ -54,9 +45,9 @@ def test_rate_slider_buttons_and_browser_close(meshcat):
     sim.AdvanceTo(0.1)
     assert inp.request(ctx) == 0.05                    # no browser yet: silent
     peer = MeshcatPeer(meshcat.ws_url())
-    assert wait_for(lambda: meshcat.GetNumActiveConnections() == 1)
+    assert wait_until(lambda: meshcat.GetNumActiveConnections() == 1)
     peer.slide(RATE_SLIDER, 1.0)                       # 1 mm/s = half of rate_scale
-    assert wait_for(lambda: meshcat.GetSliderValue(RATE_SLIDER) == 1.0)
+    assert wait_until(lambda: meshcat.GetSliderValue(RATE_SLIDER) == 1.0)
     sim.AdvanceTo(0.3)                                 # 10 updates at 1 mm/s
     x1 = inp.request(ctx)
     assert x1 == pytest.approx(0.05 + 10 * 0.02 * 1e-3, abs=1e-12)
@@ -64,14 +55,14 @@ def test_rate_slider_buttons_and_browser_close(meshcat):
     peer.click(STEP_FORWARD_BUTTON)
     peer.click(STEP_FORWARD_BUTTON)
     peer.click(STEP_BACK_BUTTON)
-    assert wait_for(lambda: meshcat.GetButtonClicks(STEP_BACK_BUTTON) == 1 and
+    assert wait_until(lambda: meshcat.GetButtonClicks(STEP_BACK_BUTTON) == 1 and
                     meshcat.GetButtonClicks(STEP_FORWARD_BUTTON) == 2 and meshcat.GetSliderValue(RATE_SLIDER) == 0)
     sim.AdvanceTo(0.8)
     assert inp.request(ctx) == pytest.approx(x1 + SPEC.step_size, abs=1e-12)
     peer.slide(RATE_SLIDER, 2.0)
-    assert wait_for(lambda: meshcat.GetSliderValue(RATE_SLIDER) == 2.0)
+    assert wait_until(lambda: meshcat.GetSliderValue(RATE_SLIDER) == 2.0)
     peer.close()                                       # the browser goes away with the slider at full speed
-    assert wait_for(lambda: meshcat.GetNumActiveConnections() == 0)
+    assert wait_until(lambda: meshcat.GetNumActiveConnections() == 0)
     x2 = inp.request(ctx)
     sim.AdvanceTo(1.2)
     assert inp.request(ctx) == x2                      # no motion
@@ -86,19 +77,19 @@ def test_position_slider_and_stop_button(meshcat):
     dev, inp, sim, ctx = rig(meshcat, spec, x0=0.05)
     assert meshcat.GetSliderValue(POSITION_SLIDER) == pytest.approx(50.0)    # shows the insertion (mm)
     with MeshcatPeer(meshcat.ws_url()) as peer:
-        assert wait_for(lambda: meshcat.GetNumActiveConnections() == 1)
+        assert wait_until(lambda: meshcat.GetNumActiveConnections() == 1)
         peer.slide(POSITION_SLIDER, 51.0)
-        assert wait_for(lambda: meshcat.GetSliderValue(POSITION_SLIDER) == 51.0)
+        assert wait_until(lambda: meshcat.GetSliderValue(POSITION_SLIDER) == 51.0)
         sim.AdvanceTo(1.0)
         assert inp.request(ctx) == pytest.approx(0.051, abs=1e-12)
         peer.click(STEP_FORWARD_BUTTON)                # a step moves the slider itself
-        assert wait_for(lambda: meshcat.GetButtonClicks(STEP_FORWARD_BUTTON) == 1)
+        assert wait_until(lambda: meshcat.GetButtonClicks(STEP_FORWARD_BUTTON) == 1)
         sim.AdvanceTo(1.5)
         assert meshcat.GetSliderValue(POSITION_SLIDER) == pytest.approx(51.5)
         assert inp.request(ctx) == pytest.approx(0.0515, abs=1e-12)
         peer.click(STOP_BUTTON)
         peer.slide(POSITION_SLIDER, 60.0)
-        assert wait_for(lambda: meshcat.GetButtonClicks(STOP_BUTTON) == 1 and
+        assert wait_until(lambda: meshcat.GetButtonClicks(STOP_BUTTON) == 1 and
                         meshcat.GetSliderValue(POSITION_SLIDER) == 60.0)
         sim.AdvanceTo(2.0)
         assert inp.stop_requested(ctx) and inp.request(ctx) == pytest.approx(0.0515, abs=1e-12)
