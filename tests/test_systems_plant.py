@@ -30,14 +30,11 @@ def test_simulated_plant_has_exactly_the_shared_ports(scenario):
 
 def test_hardware_variant_uses_the_same_declaration(scenario):
     # both variants go through add_plant + export_plant_ports, which accept nothing but the
-    # shared declaration; the hardware body is issue 6 and says which ports it must give
+    # shared declaration (test below); building the hardware variant needs the devices or
+    # their emulators (issue 6's tests), so here only the shared path is checked
     src = inspect.getsource(plant_mod.make_plant)
     assert "export_plant_ports" in src and "add_plant(builder, scenario, hardware)" in src
-    with pytest.raises(NotImplementedError) as ei:
-        make_plant(scenario, hardware=True)
-    assert "issue 6" in str(ei.value) and str(list(PLANT_OUTPUTS)) in str(ei.value)
-    with pytest.raises(NotImplementedError):
-        make_station(scenario, hardware=True)
+    assert "hardware" in inspect.getsource(plant_mod.add_plant)
 
 
 def test_export_rejects_other_port_lists(scenario):
