@@ -18,8 +18,8 @@ error, insertion).
 Plants (``plant``): ``sim`` (the simulated robot), ``bench`` (the hardware plant on the
 virtual bench: emulated drives and Aurora backed by a simulated robot,
 :mod:`catheter_drake.systems.bench`), ``hardware`` (the real devices named by the
-scenario's ``hardware`` section, or ``hardware_overrides`` such as
-``{"hardware.devices": "rig.yaml", "hardware.aurora_port": "/dev/ttyUSB0"}``).
+scenario's ``hardware`` section, with ``hardware_overrides`` such as
+``{"devices": "rig.yaml", "aurora_port": "/dev/ttyUSB0"}`` applied, :func:`with_hardware`).
 
 :class:`TeleopApp.run` advances the simulator paced to real time in short chunks and
 stops, safely, on the first of: Ctrl-C (SIGINT; the handler only sets a flag, checked
@@ -56,7 +56,7 @@ from .gate import InsertionGate
 from .input_system import InsertionInput
 from .spec import TeleopSpec
 
-__all__ = ["TeleopApp", "TeleopOutcome", "build_teleop", "PLANTS", "effective_spec"]
+__all__ = ["TeleopApp", "TeleopOutcome", "build_teleop", "PLANTS", "effective_spec", "with_hardware"]
 
 PLANTS = ("sim", "bench", "hardware")
 
@@ -80,6 +80,20 @@ def effective_spec(spec: TeleopSpec, scenario: Scenario) -> TeleopSpec:
                          f"[min_insertion, max_insertion] = [{spec.min_insertion}, {spec.max_insertion}] m")
     vmax = min(spec.max_speed, scenario.plant.drives.insertion_max_speed)
     return dataclasses.replace(spec, max_speed=vmax)
+
+
+def with_hardware(scenario: Scenario, **fields) -> Scenario:
+    """A copy of ``scenario`` whose ``hardware`` section has these fields replaced
+    (``devices``: device file or name in models/hardware/; ``aurora_port``: serial port
+    or pyserial URL; see ``catheter_drake.systems.hardware_spec.HardwareSpec``)."""
+    from catheter_drake.systems.hardware_spec import HardwareSpec
+    hw = getattr(scenario, "hardware", None) or HardwareSpec()
+    names = {f.name for f in dataclasses.fields(hw)}
+    bad = sorted(set(fields) - names)
+    if bad:
+        raise ValueError(f"hardware override {bad[0]!r}: not a field of the scenario's hardware section "
+                         f"(fields: {', '.join(sorted(names))})")
+    return dataclasses.replace(scenario, hardware=dataclasses.replace(hw, **fields))
 
 
 @dataclass
@@ -117,9 +131,7 @@ def build_teleop(scenario: Scenario, spec: TeleopSpec, device: InsertionDevice, 
             bench = VirtualBench(scenario).start()
             sc = bench.scenario_for(scenario)
         elif hardware_overrides:
-            from catheter_drake.scenario import load_scenario
-            sc = load_scenario(scenario.source, hardware_overrides)
-            sc.name = scenario.name
+            sc = with_hardware(scenario, **hardware_overrides)
         try:
             station = b.AddNamedSystem("station", make_station(sc, hardware=True, meshcat=meshcat))
         except BaseException:

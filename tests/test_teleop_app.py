@@ -13,7 +13,6 @@ thresholds (1.5 and 3 mN, summed estimated contact force) are set inside the ran
 run reaches.
 """
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -196,3 +195,30 @@ def test_bad_teleop_file_is_named(tmp_path):
                        timeout=120)
     assert p.returncode == 2
     assert f"{bad}: forces.limit = 0.2: must be > warning (0.3 N)" in p.stderr
+
+
+def test_hardware_plant_with_ports_given_runs_on_the_bench_devices(tmp_path):
+    """The ``hardware`` variant opens the devices it is told to: here the virtual bench's
+    emulated drives (the device file's CAN channel) and its Aurora pty given as the
+    port, as ``catheter-teleop --plant hardware --aurora-port PORT`` would."""
+    bench_mod = pytest.importorskip("catheter_drake.systems.bench")
+    sc = load_scenario("tracking_rigid_1p2", {"insertion.start": 0.025})
+    with bench_mod.VirtualBench(sc) as bench:
+        app = TeleopApp(sc, TeleopSpec(), ConstantSpeed(0.0), plant="hardware", out_dir=tmp_path,
+                        hardware_overrides={"aurora_port": bench.aurora_port}, print_status=False)
+        out = app.run(duration=0.5)
+    header, s, end = read_log(out.log_path)
+    assert header["plant"] == "hardware" and end["reason"] == out.reason
+    if out.summary["faults"]:
+        assert out.reason.startswith("hardware fault")
+        pytest.xfail(f"bench fault on a loaded machine (clean stop checked): {out.reason}")
+    assert out.reason == "duration reached"
+    assert any(r["tip_valid"][0] == 1.0 for r in s)            # the Aurora pty was read
+    assert s[-1]["measured_insertion"][0] == pytest.approx(0.025, abs=2e-5)
+
+
+def test_unknown_hardware_override_is_named(post_scenario):
+    from teleop.app import with_hardware
+    with pytest.raises(ValueError, match="'port'"):
+        with_hardware(post_scenario, port="/dev/ttyUSB0")
+

@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from catheter_drake.yamlio import ConfigError
 
@@ -99,9 +100,9 @@ def main(argv=None):
         return 2
     overrides = {}
     if a.devices:
-        overrides["hardware.devices"] = a.devices
+        overrides["devices"] = str(Path(a.devices).resolve()) if Path(a.devices).exists() else a.devices
     if a.aurora_port:
-        overrides["hardware.aurora_port"] = a.aurora_port
+        overrides["aurora_port"] = a.aurora_port
     if overrides and a.plant != "hardware":
         print("error: --devices / --aurora-port are for --plant hardware", file=sys.stderr)
         return 2
@@ -114,7 +115,7 @@ def main(argv=None):
     try:
         dev = _device(a, spec, meshcat)
         app = TeleopApp(sc, spec, dev, plant=a.plant, meshcat=meshcat, out_dir=a.out, name=a.name,
-                        hardware_overrides={**(parse_sets(a.set)), **overrides} if overrides else None)
+                        hardware_overrides=overrides or None)
     except (DeviceError, ValueError, ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
