@@ -60,10 +60,11 @@ def mode_maps(We: np.ndarray, r: np.ndarray, Wc: np.ndarray, dc: np.ndarray, n_a
     Wca = Wc[:, :n_a]
     Wcc = Wc[:, n_a:]
     if A.size:
-        X = np.linalg.solve(Wcc[np.ix_(A, A)], np.column_stack([Wca[A], dc[A]]))
+        WcA = Wcc[:, A]
+        X = np.linalg.solve(WcA[A], np.column_stack([Wca[A], dc[A]]))
         MA, mA = -X[:, :n_a], -X[:, n_a]
         WeA = We[:, n_a + A]
-        WIA = Wcc[np.ix_(I, A)]
+        WIA = WcA[I]
         return ModeMaps(A, I, MA, mA, Wca[I] + WIA @ MA, dc[I] + WIA @ mA,
                         We[:, :n_a] + WeA @ MA, r + WeA @ mA)
     return ModeMaps(A, I, np.zeros((0, n_a)), np.zeros(0), Wca[I].copy(), dc[I].copy(),

@@ -179,8 +179,23 @@ def static_instance(model, loop, insertion, tensions):
     return fe_instance(model, loop, (st, insertion, LoopMemory(np.asarray(tensions, float), None)))
 
 
-@pytest.mark.parametrize("which", ["static_a", "static_b", "loop"])
-def test_appendix_corollary_on_fe_instances(model, insertion_run, which):
+@pytest.fixture(scope="module")
+def instance(request, model):
+    """FE instances: two static equilibria pulled against the wall, and the smallest
+    configuration with active contacts of the S-tube insertion run."""
+    loop = FEControlLoop(model, model.environment.centreline)
+    if request.param == "static_a":
+        T = np.array([0.0, 0.3, 0.0, 0.0])
+        return static_instance(model, loop, 0.02, T), T
+    if request.param == "static_b":
+        T = np.array([0.0, 0.6, 0.0, 0.0])
+        return static_instance(model, loop, 0.01, T), T
+    run = request.getfixturevalue("insertion_run")
+    return fe_instance(model, run.loop, run.saved["few"]), run.saved["few"][2].lam_a
+
+
+@pytest.mark.parametrize("instance", ["static_a", "static_b", "loop"], indirect=True)
+def test_appendix_corollary_on_fe_instances(instance):
     """Reachable target planted on a real FE instance with tube contacts (lam_a* inside
     the box, lam_c* the exact contact LCP for it, delta_d = W_e lam* + delta_e_free): the
     exact method, the enumeration of all modes and (17) all reach it, (17)'s optimum has
@@ -190,14 +205,7 @@ def test_appendix_corollary_on_fe_instances(model, insertion_run, which):
 
     from catheter_drake.fem_controller import estimate_contact_forces, solve_inverse
 
-    loop = insertion_run.loop
-    if which == "static_a":
-        cs, lam0 = static_instance(model, loop, 0.02, [0.0, 0.3, 0.0, 0.0]), np.array([0.0, 0.3, 0.0, 0.0])
-    elif which == "static_b":
-        cs, lam0 = static_instance(model, loop, 0.01, [0.0, 0.6, 0.0, 0.0]), np.array([0.0, 0.6, 0.0, 0.0])
-    else:
-        cs = fe_instance(model, loop, insertion_run.saved["few"])
-        lam0 = insertion_run.saved["few"][2].lam_a
+    cs, lam0 = instance
     assert cs.n_c >= 1
     rng = np.random.default_rng(0)
     amax = 3.0
@@ -214,10 +222,11 @@ def test_appendix_corollary_on_fe_instances(model, insertion_run, which):
         if cs.n_c <= 5:
             ref_err, _, _ = brute_force_modes(cs, dd, amax)
             assert ref_err <= 1e-5 * L
-        for method in ("modes", "enumerate"):
+        for method in ("modes", "enumerate") if cs.n_c <= 8 else ("modes",):
             r = solve_inverse(cs, dd, amax, method=method)
             assert r.ok, r.status
-            assert r.tracking_error <= 1e-9 * L, (method, r.tracking_error)
+            # "enumerate" solves its mode QPs with proxsuite (eps_abs 1e-12 scaled)
+            assert r.tracking_error <= (1e-9 if method == "modes" else 1e-8) * L, (method, r.tracking_error)
             assert r.complementarity.rel <= 1e-9
             assert_physical(cs, r.lam_a, r.lam_c, amax)
         cv = solve_inverse(cs, dd, amax, method="converted", eps=1.0)

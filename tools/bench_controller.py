@@ -10,7 +10,11 @@ reachable; effector rows projected on a 2D plane. Medians over repetitions, each
 warm-started from the previous step's solution with a slightly moved target (the
 closed-loop situation), and cold (no warm start).
 
-Run: /work/venv/bin/python tools/bench_controller.py [--reps N]
+FE loop: one FEControlLoop.step on the real FE model (paper catheter, 101 nodes, rigid
+S-tube), in closed loop at 100 Hz / 2.4 mm/s after driving the loop (at 25 Hz) to
+insertions with no contacts and with ~15-20 contact candidates; median and breakdown.
+
+Run: /work/venv/bin/python tools/bench_controller.py [--reps N] [--no-fe-loop]
 """
 from __future__ import annotations
 
@@ -77,6 +81,7 @@ def median_us(f, reps):
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--reps", type=int, default=60)
+    ap.add_argument("--no-fe-loop", action="store_true")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(0)
     print(f"{'case':44s} {'median us':>10s}  notes")
@@ -125,6 +130,41 @@ def main(argv=None):
           f"{median_us(lambda: ctl.update(tip, np.zeros(3), frame, J3), args.reps * 10):10.0f}")
     print(f"{'actuator_jacobian (eq. 20, 3x4)':44s} "
           f"{median_us(lambda: actuator_jacobian(cs3), args.reps * 10):10.0f}")
+
+    if not args.no_fe_loop:
+        bench_fe_loop(args.reps * 3)
+
+
+def bench_fe_loop(n_steps):
+    from catheter_drake.fe_loop import FEControlLoop
+    from catheter_drake.model import FEModel
+
+    model = FEModel.from_files("models/catheters/paper_catheter.yaml",
+                               "models/environments/paper_rigid_tube.yaml")
+    loop = FEControlLoop(model, model.environment.centreline)
+    state = model.rest_state(0.0)
+    mem = loop.initial_memory(state)
+    ins = 0.0
+    for target in (0.04, 0.125):
+        while ins < target:  # drive there at 25 Hz
+            ins += 2.4e-3 / 25
+            r = loop.step(state, ins, mem)
+            state, mem = r.state, r.memory
+        rows = []
+        for _ in range(n_steps):  # then measure at 100 Hz
+            ins += 2.4e-3 / 100
+            r = loop.step(state, ins, mem)
+            state, mem = r.state, r.memory
+            rows.append([r.solve_time_s] + [r.timing[k] for k in
+                                           ("linearise", "predict_project", "inverse", "apply", "outputs")]
+                        + [len(r.lam_c), np.sum(r.lam_c > 0), np.linalg.norm(r.projection.error_2d)])
+        a = np.array(rows)
+        med = 1e6 * np.median(a[:, :6], axis=0)
+        print(f"FEControlLoop.step at {ins * 1e3:.0f} mm (n_c {a[:, 6].min():.0f}-{a[:, 6].max():.0f}, "
+              f"active {a[:, 7].min():.0f}-{a[:, 7].max():.0f}): median {med[0]:.0f} us = linearise "
+              f"{med[1]:.0f} + predict/project {med[2]:.0f} + inverse {med[3]:.0f} + apply {med[4]:.0f} "
+              f"+ outputs {med[5]:.0f}; p95 {1e6 * np.percentile(a[:, 0], 95):.0f} us; "
+              f"max plane error {a[:, 8].max():.1e} m")
 
 
 if __name__ == "__main__":
