@@ -156,3 +156,81 @@ def test_invalid_arguments():
         ctl.update(np.array([np.nan, 0, 0]), np.zeros(3), np.eye(3), np.zeros((3, 4)))
     with pytest.raises(ValueError, match="mode"):
         RobotController(4, mode="x")
+
+
+# ------------------------------------------------------------------ on the real FE model
+@pytest.fixture(scope="module")
+def wall_contact():
+    """The paper catheter 20 mm into the rigid S-tube, cable 2 at 0.6 N: its bent tip
+    presses on the tube wall (one active contact)."""
+    from catheter_drake.model import FEModel, Inputs
+    from catheter_drake.projection import Projection
+
+    m = FEModel.from_files("models/catheters/paper_catheter.yaml", "models/environments/paper_rigid_tube.yaml")
+    ins = 0.02
+    b = m.solve(m.rest_state(ins), Inputs(insertion=ins, cable_tensions=[0.0, 0.6, 0.0, 0.0]), load_steps=3)
+    assert b.converged and np.any(b.lam_c > 0)
+    d0 = m.cable_displacements(b.state)
+    r0 = m.solve(b.state, Inputs(insertion=ins, cable_displacements=d0))  # position-controlled robot
+    assert r0.converged and np.any(r0.lam_c > 0)
+    return m, ins, r0.state, d0, Projection(m.environment.centreline)
+
+
+def test_fe_contact_inverts_the_coupled_mapping_not_the_decoupled_one(wall_contact):
+    """Paper Fig. 10 on the FE model: the true cable-to-tip map (finite differences of the
+    FE forward model with position-controlled cables, contacts included) against the
+    controller's J_a = W_ea W_aa^-1 (contacts ignored). The coupled loop gain J_true J_a^+
+    (3D) has an eigenvalue < 0 (the contact inverts the mapping: positive feedback);
+    the decoupled gain (projected on the bending plane) has none."""
+    from catheter_drake.model import Inputs
+
+    m, ins, st, d0, proj = wall_contact
+    tip0 = m.tip_position(st)
+    h = 2e-6
+    Jt = np.zeros((3, 4))
+    for i in range(4):
+        d = d0.copy()
+        d[i] += h
+        r = m.solve(st, Inputs(insertion=ins, cable_displacements=d))
+        assert r.converged
+        Jt[:, i] = (m.tip_position(r.state) - tip0) / h
+    Ja = actuator_jacobian(m.linearise(st, Inputs(insertion=ins)).constraint_space)
+    Pl = proj.project(tip0, None).plane
+    g3 = np.linalg.eigvals(Jt @ damped_pinv(Ja, 1e-3, 1e-2)[0])
+    g2 = np.linalg.eigvals((Pl @ Jt) @ damped_pinv(Pl @ Ja, 1e-3, 1e-2)[0])
+    print("\nloop gain eigenvalues: coupled", np.round(g3, 3), "decoupled", np.round(g2, 3))
+    assert g3.real.min() < -0.5
+    assert g2.real.min() > -1e-2 and g2.real.max() == pytest.approx(1.0, abs=0.05)
+
+
+def test_fe_coupled_control_stalls_where_decoupled_reaches_the_goal(wall_contact):
+    """Closed loop on the FE model as the robot (position-controlled cables, contacts by
+    its LCP), J_a from its linearisation each step, goal = the centreline point nearest
+    the initial tip (off the wall): decoupled control brings the tip onto the centreline,
+    coupled control (3D error, unprojected J_a) stays stuck against the wall."""
+    from catheter_drake.model import Inputs
+
+    m, ins, st0, d0, proj = wall_contact
+    pf0 = proj.project(m.tip_position(st0), None)
+    G = pf0.P
+    e0 = np.linalg.norm(m.tip_position(st0) - G)
+    assert e0 > 5e-3
+    final = {}
+    for mode in ("decoupled", "coupled"):
+        st, s = st0, pf0.s
+        ctl = RobotController(4, K_P=0.5, K_D=0.0, d_min=-0.02, d_max=0.02, max_step=2e-4, mode=mode, d0=d0)
+        for _ in range(15):
+            J = actuator_jacobian(m.linearise(st, Inputs(insertion=ins)).constraint_space)
+            tip = m.tip_position(st)
+            pf = proj.project(tip, s)
+            s = pf.s
+            d = ctl.update(tip, pf.P, pf.frame, J, target=G if mode == "coupled" else None)
+            r = m.solve(st, Inputs(insertion=ins, cable_displacements=d), max_iterations=60)
+            assert r.converged, (mode, r.status)
+            st = r.state
+        tip = m.tip_position(st)
+        final[mode] = (np.linalg.norm(proj.project(tip, s).error_2d), np.linalg.norm(tip - G))
+    print("\nafter 15 steps: decoupled plane error %.3g mm, coupled 3D error %.3g mm (initial %.3g mm)"
+          % (1e3 * final["decoupled"][0], 1e3 * final["coupled"][1], 1e3 * e0))
+    assert final["decoupled"][0] <= 1e-4
+    assert final["coupled"][1] >= 0.8 * e0
