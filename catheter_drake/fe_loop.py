@@ -123,7 +123,11 @@ class FEControlLoop:
         cs = lin.constraint_space
         t1 = time.perf_counter()
         # 2. predicted tip under the last actuation (contacts by the exact LCP)
-        cf0 = estimate_contact_forces(cs, lam_last)
+        guess = None  # warm start: last step's contact force at each contact's sample point
+        hint = getattr(state, "lam_c_sample", None)
+        if hint is not None and cs.n_c and lin.contacts.sample is not None:
+            guess = np.asarray(hint, float)[lin.contacts.sample]
+        cf0 = estimate_contact_forces(cs, lam_last, lam_c0=guess)
         lam_c0 = cf0.magnitudes
         tip_pred = cs.delta_e_free + cs.W_ea @ lam_last + cs.W_ec @ lam_c0
         pf0 = self.projection.project(tip_pred, memory.s)
