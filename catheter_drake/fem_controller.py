@@ -27,9 +27,14 @@ Methods (``solve_inverse(..., method=...)``):
   fixed (delta_A = 0, lam_I = 0), (10)-(12) restricted to that mode is the convex QP in
   z = (lam_a, lam_A): min 1/2 ||W_ea lam_a + W_eA lam_A + delta_e_free - delta_d||^2 s.t.
   W_Aa lam_a + W_AA lam_A + delta_A_free = 0, delta_I = W_Ia lam_a + W_IA lam_A +
-  delta_I_free >= 0, box bounds on lam_a and lam_A (lam_A keeps its own variables, so a
-  singular W_AA needs no inverse). Its solution satisfies complementarity by
-  construction. The start mode is that of the exact contact LCP at the warm start. A
+  delta_I_free >= 0, box bounds on lam_a and lam_A. Its solution satisfies
+  complementarity by construction. The mode QP is solved reduced to lam_a alone
+  (lam_A = M_A lam_a + m_A from W_AA, see :mod:`.mode_qp`) by a numpy primal active-set
+  method with least-change steps (no drift along the redundant co-contraction
+  directions of 4 cables for 2 plane rows); a singular W_AA falls back to the unreduced
+  QP in z on proxsuite (``_mode_search_proxsuite``). The proxsuite version reached its
+  iteration limit on an S-tube configuration (15 contacts, cond(W_cc) ~ 1e8) where the
+  active-set method solves it in one mode. The start mode is that of the exact contact LCP at the warm start. A
   mode QP whose optimum sits on a mode boundary with a non-zero multiplier (lam_A,i = 0
   pushing to go negative: the contact wants to open; delta_I,j = 0 pushing to go
   negative: the contact wants to close) is continued in the neighbouring mode with that
@@ -51,7 +56,7 @@ residual ``method_complementarity``).
 Why "modes" is the default (measured, see tests/test_fem_controller.py and
 BENCHMARKS_controller.md): on reachable targets both reach the target when (17)
 converges, but proxsuite's non-convex mode needs hundreds to thousands of iterations on
-(17) (10-50 ms at 10-20 contacts vs about 0.5 ms for the mode method, and a few percent
+(17) (10-50 ms at 10-20 contacts vs 0.3-0.5 ms for the mode method, and a few percent
 of random instances stop at the iteration limit); on unreachable targets (17) with small eps returns contact forces that violate
 complementarity (relative residuals of order 1e-2..1, i.e. its predicted tip position is
 not what the FE model would do), while the mode search keeps complementarity at machine
@@ -114,7 +119,7 @@ class FemControlResult:
     (converted QP whose own lam_c is unphysical) | "failed: ...; kept last safe
     actuation". over_limit (n_c,) bool, over_limit_values (n_c,) N above lam_c_max.
     method_lam_c / method_complementarity / method_tracking_error: what the method itself
-    computed. iterations: proxsuite solves (modes visited) or QP iterations.
+    computed. iterations: mode QPs solved (modes visited) or proxsuite QP iterations.
     """
 
     lam_a: np.ndarray
