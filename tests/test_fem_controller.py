@@ -285,3 +285,34 @@ def test_invalid_arguments(kw, name):
     bad = ConstraintSpace(np.ones((3, 3)), np.zeros(3), 2, 4, 2)
     with pytest.raises(ValueError, match="cs.W"):
         solve_inverse(bad, np.zeros(2), 1.0)
+
+
+# ------------------------------------------------------------------ the mode-QP solver itself
+def test_active_set_qp_matches_slsqp_on_random_inequality_qps():
+    """min 1/2 ||J x + b||^2 s.t. G x >= h (rank-2 J in 4 variables, like the reduced mode
+    QP), from a feasible start: same optimal value as SLSQP, KKT multipliers >= 0."""
+    from catheter_drake.mode_qp import active_set_qp
+
+    rng = np.random.default_rng(12)
+    for _ in range(20):
+        n, m = 4, 10
+        J = rng.standard_normal((2, n))
+        b = rng.standard_normal(2) * 3
+        x0 = rng.random(n)
+        G = rng.standard_normal((m, n))
+        G /= np.linalg.norm(G, axis=1, keepdims=True)
+        h = G @ x0 - rng.random(m) * 0.5  # x0 strictly feasible
+        G = np.vstack([G, np.eye(n), -np.eye(n)])
+        h = np.concatenate([h, np.zeros(n), -np.ones(n) * 2])
+        r = active_set_qp(J, b, G, h, x0)
+        assert r.converged
+        assert np.all(G @ r.x >= h - 1e-12)
+        f = 0.5 * np.sum((J @ r.x + b) ** 2)
+        ref = minimize(lambda x: 0.5 * np.sum((J @ x + b) ** 2), x0, jac=lambda x: J.T @ (J @ x + b),
+                       constraints=[dict(type="ineq", fun=lambda x: G @ x - h, jac=lambda x: G)],
+                       method="SLSQP", options=dict(ftol=1e-15, maxiter=500))
+        assert f <= ref.fun + 1e-9
+        assert np.all(r.multipliers >= -1e-10)
+        # stationarity: grad = G_W^T mu
+        grad = J.T @ (J @ r.x + b)
+        assert np.allclose(G[r.working].T @ r.multipliers if r.working else 0 * grad, grad, atol=1e-9)
