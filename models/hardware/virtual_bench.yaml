@@ -27,9 +27,12 @@ limits:
 # Host-side bus timing for the bench: the emulated drives share this Python process (and
 # its GIL) with the controller's FE model, so they answer late more often than real drives;
 # the bench uses timeouts nearer the 100 ms budget (rules of the axes file still apply):
-# a lost drive is seen after 60 ms (heartbeat) or 6 unanswered SYNCs, a dead host by the
-# drives after 90 ms.
+# a lost drive is seen after 60 ms (heartbeat) or 6 unanswered SYNCs. The drives' own
+# watch on the host's heartbeat (a dead host: not one of the faults the host must stop on
+# within 100 ms, a second line of defence) is given 250 ms here: at 90 ms a GIL stall of
+# the shared process tripped it now and then in the test suite (EMCY 0x8130 before any
+# injected fault). The axes file keeps 60 ms for real drives.
 bus:
   heartbeat_timeout: 0.06
   missed_pdo_cycles: 6
-  host_heartbeat_timeout: 0.09
+  host_heartbeat_timeout: 0.25
