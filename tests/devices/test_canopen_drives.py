@@ -149,9 +149,18 @@ def test_state_machine_to_operation_enabled_by_the_cia402_sequence(rig):
     g.start()
     g.enable()
     assert set(g.states().values()) == {State.OPERATION_ENABLED}
-    for nid in IDS:
+
+    def controlwords(nid):
         cws = [struct.unpack_from("<H", m.data)[0] for m in sniff.of(0x200 + nid)]   # in bus order
-        seq = [c for i, c in enumerate(cws) if i == 0 or c != cws[i - 1]]
+        return [c for i, c in enumerate(cws) if i == 0 or c != cws[i - 1]]
+
+    # The sniffer is a third bus with its own notifier thread: it may lag the drives by a
+    # frame or two under load, so give it up to 1 s to see what the drives already acted on.
+    deadline = time.monotonic() + 1.0
+    while time.monotonic() < deadline and any(len(controlwords(n)) < 4 for n in IDS):
+        time.sleep(0.01)
+    for nid in IDS:
+        seq = controlwords(nid)
         # disable voltage while disabled, then shutdown, switch on, enable operation
         assert seq[:4] == [0x0000, 0x0006, 0x0007, 0x000F], seq
         tp = sniff.of(0x180 + nid)
