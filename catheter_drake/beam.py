@@ -121,12 +121,16 @@ def _relative_rotation_terms(Dr: np.ndarray):
     K = so3.hat(phi)
     P = phi[:, :, None] * phi[:, None, :]
     # The three polynomials c0 I + c1 K + c2 K^2 (K^2 = P - t^2 I) in one broadcast.
-    one = np.ones_like(t)
-    c0 = np.stack([one, one, 0.5 * one], axis=1)
-    c1 = np.stack([e1, np.full_like(t, b1), m1], axis=1)
-    c2 = np.stack([e2, b2, m2], axis=1)
-    out = (c1[:, :, None, None] * K[:, None] + c2[:, :, None, None] * P[:, None]
-           + (c0 - c2 * t2[:, None])[:, :, None, None] * np.eye(3))
+    ne = len(t)
+    c1 = np.empty((ne, 3))
+    c1[:, 0], c1[:, 1], c1[:, 2] = e1, b1, m1
+    c2 = np.empty((ne, 3))
+    c2[:, 0], c2[:, 1], c2[:, 2] = e2, b2, m2
+    diag = c2 * (-t2[:, None])
+    diag[:, :2] += 1.0
+    diag[:, 2] += 0.5
+    out = c1[:, :, None, None] * K[:, None] + c2[:, :, None, None] * P[:, None]
+    out[:, :, _DIAG3, _DIAG3] += diag[:, :, None]
     return phi, out[:, 0], out[:, 1], out[:, 2]
 
 
@@ -187,17 +191,21 @@ def element_terms(p: np.ndarray, R: np.ndarray, L0: np.ndarray, C_gamma: np.ndar
             # torsion with bending and governs lateral-torsional modes of a bent rod).
             Nw = (Rm @ n[:, :, None])[:, :, 0]
             mw = (Rm @ m[:, :, None])[:, :, 0]
-            G = np.zeros((ne, 9, 9))
             S = 0.5 * so3.hat(Nw)
-            G[:, 0:3, 3:6] = -S
-            G[:, 3:6, 0:3] = S
             T = 0.125 * (Nw[:, :, None] * d[:, None, :] + d[:, :, None] * Nw[:, None, :])
             T[:, _DIAG3, _DIAG3] -= 0.25 * np.einsum("ei,ei->e", Nw, d)[:, None]
-            G[:, 3:6, 3:6] = T
-            Mh = 0.25 * so3.hat(mw)
-            G[:, 3:6, 6:9] = Mh
-            G[:, 6:9, 3:6] = -Mh
+            Mh = 0.5 * so3.hat(mw)          # 2 x [mu_w]x / 4
             out.K_material = K
-            K = K + _CT @ (G @ _C)
+            # C^T G C written out block by block over [p_a, th_a, p_b, th_b]
+            K = K.copy()
+            K4 = K.reshape(ne, 4, 3, 4, 3)
+            for (i, j) in ((0, 1), (0, 3), (3, 2), (1, 2)):
+                K4[:, i, :, j, :] += S
+            for (i, j) in ((2, 1), (2, 3), (1, 0), (3, 0)):
+                K4[:, i, :, j, :] -= S
+            K4[:, 1, :, 1, :] += T
+            K4[:, 3, :, 3, :] += T
+            K4[:, 1, :, 3, :] += T + Mh
+            K4[:, 3, :, 1, :] += T - Mh
         out.K = K
     return out

@@ -18,6 +18,7 @@ import numpy as np
 from scipy import sparse
 
 from .catheter import CatheterSpec
+from .so3 import cross, hat
 
 __all__ = ["Cables"]
 
@@ -135,22 +136,31 @@ class Cables:
         f[self._span + 1] += t
         f[self._span] -= t
         H[self._cable_of_guide, self._idx, :3] = -f
-        H[self._cable_of_guide, self._idx, 3:] = -np.cross(w, f)
+        H[self._cable_of_guide, self._idx, 3:] = -cross(w, f)
         delta = self.L0 - np.bincount(self._cable_of_span, ln, minlength=a)
         K = None
         T = None if tensions is None else np.asarray(tensions, float)
         if T is not None and np.any(T):
-            K = np.zeros((self.n_nodes - 1, 12, 12))
+            # Span blocks E^T P E with E = [I, -Wa, -I, Wb] (W = [w]x, P symmetric): with
+            # A = P Wa, B = P Wb every 3x3 block is +-P, +-A, +-B, their transposes, or one of
+            # C11 = -Wa A, C13 = Wa B, C33 = -Wb B. Only these are summed over the spans of each
+            # element; the 12x12 blocks are laid out once per element.
             Ts = T[self._cable_of_span]
             P = (Ts / ln)[:, None, None] * (np.eye(3) - t[:, :, None] * t[:, None, :])
-            E = np.zeros((len(self._span), 3, 12))
-            E[:, :, 0:3] = np.eye(3)
-            E[:, :, 3:6] = -so3_hat(w[self._span])
-            E[:, :, 6:9] = -np.eye(3)
-            E[:, :, 9:12] = so3_hat(w[self._span + 1])
-            blocks = np.swapaxes(E, 1, 2) @ (P @ E)
-            # Sum the spans of all cables element by element (topology fixed: order precomputed).
-            K[self._span_el] = (self._span_sum @ blocks.reshape(len(blocks), -1)).reshape(-1, 12, 12)
+            Wa, Wb = hat(w[self._span]), hat(w[self._span + 1])
+            A, B = P @ Wa, P @ Wb
+            parts = np.stack([P, A, B, -Wa @ A, Wa @ B, -Wb @ B], axis=1)       # (spans, 6, 3, 3)
+            S = (self._span_sum @ parts.reshape(len(parts), -1)).reshape(-1, 6, 3, 3)
+            Pe, Ae, Be, C11, C13, C33 = (S[:, i] for i in range(6))
+            AeT, BeT = np.swapaxes(Ae, 1, 2), np.swapaxes(Be, 1, 2)
+            Ke = np.empty((len(S), 4, 3, 4, 3))
+            for (i, j), blk in (((0, 0), Pe), ((0, 1), -Ae), ((0, 2), -Pe), ((0, 3), Be),
+                                ((1, 0), -AeT), ((1, 1), C11), ((1, 2), AeT), ((1, 3), C13),
+                                ((2, 0), -Pe), ((2, 1), Ae), ((2, 2), Pe), ((2, 3), -Be),
+                                ((3, 0), BeT), ((3, 1), np.swapaxes(C13, 1, 2)), ((3, 2), -BeT), ((3, 3), C33)):
+                Ke[:, i, :, j, :] = blk
+            K = np.zeros((self.n_nodes - 1, 12, 12))
+            K[self._span_el] = Ke.reshape(-1, 12, 12)
             fw = 0.5 * (f[:, :, None] * w[:, None, :] + w[:, :, None] * f[:, None, :])
             fw -= np.einsum("ij,ij->i", f, w)[:, None, None] * np.eye(3)
             fw *= T[self._cable_of_guide][:, None, None]
@@ -158,8 +168,3 @@ class Cables:
             K4 = K.reshape(-1, 4, 3, 4, 3)
             K4[self._guide_el, self._guide_blk, :, self._guide_blk, :] += sums
         return delta, H.reshape(a, -1), K
-
-
-def so3_hat(v: np.ndarray) -> np.ndarray:
-    from .so3 import hat
-    return hat(v)

@@ -359,7 +359,9 @@ class Environment:
         sph = [i for i, o in enumerate(self._obstacles) if o.kind == "sphere"]
         self._sphere_ids = np.array(sph, int)
         self._sphere_c = np.array([self._obstacles[i].center for i in sph]).reshape(-1, 3)
+        self._sphere_c2 = np.einsum("ij,ij->i", self._sphere_c, self._sphere_c)
         self._sphere_r = np.array([self._obstacles[i].radius for i in sph])
+        self._others = [(i, o) for i, o in enumerate(self._obstacles) if o.kind != "sphere"]
         self._sphere_k = np.array([self._obstacles[i].stiffness for i in sph])
         self.obstacle_specs = list(obstacles)
         self.name = name
@@ -399,18 +401,24 @@ class Environment:
             parts.append((idx, gap, nrm, sp, np.full(len(idx), self.tube.stiffness),
                           np.full(len(idx), SOURCE_TUBE), s))
         if len(self._sphere_ids) and n:
-            w = x[:, None, :] - self._sphere_c[None]
-            d = np.sqrt(np.einsum("ijk,ijk->ij", w, w))
-            g = d - self._sphere_r[None] - rad[:, None]
-            ip, js = np.nonzero(g < margin)
+            # Screen all point-sphere pairs with |x - c|^2 = |x|^2 + |c|^2 - 2 x.c (one matrix
+            # product; its rounding, ~eps |x|^2, is far below the 1 nm slack), then evaluate
+            # the candidates exactly.
+            c = self._sphere_c
+            d2 = np.einsum("ij,ij->i", x, x)[:, None] + self._sphere_c2[None] - 2.0 * (x @ c.T)
+            reach = (self._sphere_r[None] + rad[:, None] + (margin + 1e-9))
+            ip, js = np.nonzero(d2 < reach * reach)
             if len(ip):
-                wv, dv = w[ip, js], d[ip, js]
+                wv = x[ip] - c[js]
+                dv = np.sqrt(np.einsum("ij,ij->i", wv, wv))
+                gv = dv - self._sphere_r[js] - rad[ip]
+                keep = gv < margin
+                ip, js, wv, dv, gv = ip[keep], js[keep], wv[keep], dv[keep], gv[keep]
+            if len(ip):
                 nrm = _unit_rows(wv, dv, np.array([0.0, 0.0, 1.0]))
-                parts.append((ip, g[ip, js], nrm, x[ip] - wv + self._sphere_r[js, None] * nrm,
+                parts.append((ip, gv, nrm, x[ip] - wv + self._sphere_r[js, None] * nrm,
                               self._sphere_k[js], 1 + self._sphere_ids[js], np.full(len(ip), np.nan)))
-        for i, ob in enumerate(self._obstacles):
-            if ob.kind == "sphere":
-                continue
+        for i, ob in self._others:
             idx, gap, nrm, sp = ob.query(x, rad, margin)
             if len(idx):
                 k = len(idx)

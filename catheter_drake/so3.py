@@ -8,22 +8,28 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["hat", "exp", "log", "right_jacobian", "right_jacobian_inv"]
+__all__ = ["hat", "cross", "exp", "log", "right_jacobian", "right_jacobian_inv"]
 
 _SMALL = 1e-4  # below this angle the series expansions are used (error ~ theta^4)
+
+
+# hat(v).reshape(9) = v @ _HAT: one small matrix product instead of six strided writes.
+_HAT = np.zeros((3, 9))
+_HAT[2, 1], _HAT[1, 2], _HAT[2, 3], _HAT[0, 5], _HAT[1, 6], _HAT[0, 7] = -1, 1, 1, -1, -1, 1
+_I1 = np.array([1, 2, 0])
+_I2 = np.array([2, 0, 1])
 
 
 def hat(v: np.ndarray) -> np.ndarray:
     """Skew matrices [v]x of vectors ``v`` (..., 3) -> (..., 3, 3)."""
     v = np.asarray(v, float)
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1] = -v[..., 2]
-    out[..., 0, 2] = v[..., 1]
-    out[..., 1, 0] = v[..., 2]
-    out[..., 1, 2] = -v[..., 0]
-    out[..., 2, 0] = -v[..., 1]
-    out[..., 2, 1] = v[..., 0]
-    return out
+    return (v @ _HAT).reshape(v.shape[:-1] + (3, 3))
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products a x b of (n, 3) arrays (np.cross's checks cost more than the
+    product at the sizes of a beam model)."""
+    return a[:, _I1] * b[:, _I2] - a[:, _I2] * b[:, _I1]
 
 
 def _coefficients(phi):
