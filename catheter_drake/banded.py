@@ -26,23 +26,17 @@ class BandAssembler:
         self.n_nodes = n_nodes
         self.n = 6 * n_nodes
         r, c = np.tril_indices(12)
-        self._r, self._c = r, c
         ne = n_nodes - 1
-        base = 6 * np.arange(ne)
-        self._rows = np.broadcast_to(r - c, (ne, r.size))
-        self._cols = base[:, None] + c[None, :]
-        self._even = np.arange(0, ne, 2)
-        self._odd = np.arange(1, ne, 2)
+        # Entry (r, c) of element e goes to band slot ab[r - c, 6e + c]; the lower triangle of
+        # every element is gathered once and summed into the band by one bincount (shared
+        # nodes add up there).
+        self._src = (np.arange(ne)[:, None] * 144 + (r * 12 + c)[None, :]).ravel()
+        self._dst = ((r - c)[None, :] * self.n + 6 * np.arange(ne)[:, None] + c[None, :]).ravel()
 
     def assemble(self, Ke: np.ndarray) -> np.ndarray:
         """Band (12, 6N) of the sum of element matrices ``Ke`` (ne, 12, 12)."""
-        ab = np.zeros((BW, self.n))
-        vals = Ke[:, self._r, self._c]
-        # Even elements never share a node with each other, nor odd ones: no duplicate
-        # indices within a group, so plain fancy-index accumulation is exact.
-        for grp in (self._even, self._odd):
-            ab[self._rows[grp], self._cols[grp]] += vals[grp]
-        return ab
+        vals = np.ascontiguousarray(Ke).reshape(-1)[self._src]
+        return np.bincount(self._dst, vals, minlength=BW * self.n).reshape(BW, self.n)
 
     def assemble_vector(self, ge: np.ndarray) -> np.ndarray:
         """Global vector (6N,) from per-element vectors ``ge`` (ne, 12)."""

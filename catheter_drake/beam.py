@@ -28,7 +28,7 @@ import numpy as np
 
 from . import so3
 
-__all__ = ["effective_shear", "element_terms", "ElementTerms"]
+__all__ = ["effective_shear", "element_terms", "ElementTerms", "mid_frames", "rotation_terms"]
 
 _EX = np.array([1.0, 0.0, 0.0])
 _I1 = np.array([2, 0, 1])
@@ -37,11 +37,6 @@ _DIAG6 = np.arange(6)
 _DIAG3 = np.arange(3)
 # C maps element DOFs [p_a, th_a, p_b, th_b] to [p_b - p_a, th_a + th_b, th_b - th_a]: the geometric
 # stiffness is C^T G C with G = [[0, -S], [S, T]] (see element_terms).
-_C = np.zeros((9, 12))
-_C[:3, 0:3], _C[:3, 6:9] = -np.eye(3), np.eye(3)
-_C[3:6, 3:6], _C[3:6, 9:12] = np.eye(3), np.eye(3)
-_C[6:, 3:6], _C[6:, 9:12] = -np.eye(3), np.eye(3)
-_CT = np.ascontiguousarray(_C.T)
 
 
 def effective_shear(C_gamma: np.ndarray, C_kappa: np.ndarray, L0: np.ndarray) -> np.ndarray:
@@ -61,12 +56,13 @@ class ElementTerms:
         K: (ne, 12, 12) symmetric tangent (or None when not requested).
         K_material: (ne, 12, 12) its material part B^T D B / L0 alone (always positive
             semi-definite), when the geometric part was added; else None (K is material).
+        Rm: (ne, 3, 3) mid frames.
         gam, kap: (ne, 3) strains Gamma and kappa; n, m: (ne, 3) material-frame force
             (N) and moment (N m) resultants; ``energy`` (ne,) J and ``strain``/``stress``
             (ne, 6) are derived on request.
     """
 
-    __slots__ = ("grad", "K", "K_material", "gam", "kap", "n", "m", "L0")
+    __slots__ = ("grad", "K", "K_material", "gam", "kap", "n", "m", "L0", "Rm")
 
     @property
     def energy(self) -> np.ndarray:
@@ -134,22 +130,28 @@ def _relative_rotation_terms(Dr: np.ndarray):
     return phi, out[:, 0], out[:, 1], out[:, 2]
 
 
-def mid_frames(R: np.ndarray) -> np.ndarray:
-    """Mid frames R_m = R_a exp(log(R_a^T R_b) / 2) of all elements of a chain (ne, 3, 3)."""
+def rotation_terms(R: np.ndarray):
+    """(phi, exp(phi/2), J_r(phi)^-1, M) of every element of a chain with frames R (N, 3, 3);
+    what :func:`element_terms` needs from the frames alone (pass it as ``rot`` to reuse)."""
     Ra = R[:-1]
-    return Ra @ _relative_rotation_terms(np.swapaxes(Ra, 1, 2) @ R[1:])[1]
+    return _relative_rotation_terms(np.swapaxes(Ra, 1, 2) @ R[1:])
+
+
+def mid_frames(R: np.ndarray, rot=None) -> np.ndarray:
+    """Mid frames R_m = R_a exp(log(R_a^T R_b) / 2) of all elements of a chain (ne, 3, 3)."""
+    return R[:-1] @ (rotation_terms(R) if rot is None else rot)[1]
 
 
 def element_terms(p: np.ndarray, R: np.ndarray, L0: np.ndarray, C_gamma: np.ndarray,
                   C_kappa: np.ndarray, kappa0: np.ndarray | None = None,
-                  tangent: bool = True, geometric: bool = True) -> ElementTerms:
+                  tangent: bool = True, geometric: bool = True, rot=None) -> ElementTerms:
     """Evaluate all elements of a chain with node positions ``p`` (N,3) and frames ``R`` (N,3,3).
 
     ``C_gamma`` must already hold the effective shear stiffnesses (:func:`effective_shear`).
+    ``rot``: :func:`rotation_terms` of these frames, when already computed.
     """
     Ra, Rb = R[:-1], R[1:]
-    Dr = np.swapaxes(Ra, 1, 2) @ Rb
-    phi, Eh, Jinv, M = _relative_rotation_terms(Dr)
+    phi, Eh, Jinv, M = rotation_terms(R) if rot is None else rot
     Rm = Ra @ Eh
     d = p[1:] - p[:-1]
     h = (d[:, None, :] @ Rm)[:, 0]  # R_m^T d
@@ -175,7 +177,7 @@ def element_terms(p: np.ndarray, R: np.ndarray, L0: np.ndarray, C_gamma: np.ndar
     B[:, 3:, 9:12] = JRbT
 
     out = ElementTerms()
-    out.gam, out.kap, out.n, out.m, out.L0 = gam, kap, n, m, L0
+    out.gam, out.kap, out.n, out.m, out.L0, out.Rm = gam, kap, n, m, L0, Rm
     out.grad = (np.concatenate([n, m], axis=1)[:, None, :] @ B)[:, 0]
     out.K = None
     out.K_material = None
@@ -196,16 +198,15 @@ def element_terms(p: np.ndarray, R: np.ndarray, L0: np.ndarray, C_gamma: np.ndar
             T[:, _DIAG3, _DIAG3] -= 0.25 * np.einsum("ei,ei->e", Nw, d)[:, None]
             Mh = 0.5 * so3.hat(mw)          # 2 x [mu_w]x / 4
             out.K_material = K
-            # C^T G C written out block by block over [p_a, th_a, p_b, th_b]
-            K = K.copy()
-            K4 = K.reshape(ne, 4, 3, 4, 3)
-            for (i, j) in ((0, 1), (0, 3), (3, 2), (1, 2)):
-                K4[:, i, :, j, :] += S
-            for (i, j) in ((2, 1), (2, 3), (1, 0), (3, 0)):
-                K4[:, i, :, j, :] -= S
-            K4[:, 1, :, 1, :] += T
-            K4[:, 3, :, 3, :] += T
-            K4[:, 1, :, 3, :] += T + Mh
-            K4[:, 3, :, 1, :] += T - Mh
+            # C^T G C written out over the blocks [p_a, th_a, p_b, th_b]: S couples the
+            # positions (0, 2) with the rotations (1, 3); T and Mh sit among the rotations.
+            Kg = np.empty((ne, 4, 3, 4, 3))
+            Kg[:, 0, :, 0] = Kg[:, 2, :, 2] = Kg[:, 0, :, 2] = Kg[:, 2, :, 0] = 0.0
+            Kg[:, 0, :, 1] = Kg[:, 0, :, 3] = Kg[:, 1, :, 2] = Kg[:, 3, :, 2] = S
+            Kg[:, 2, :, 1] = Kg[:, 2, :, 3] = Kg[:, 1, :, 0] = Kg[:, 3, :, 0] = -S
+            Kg[:, 1, :, 1] = Kg[:, 3, :, 3] = T
+            Kg[:, 1, :, 3] = T + Mh
+            Kg[:, 3, :, 1] = T - Mh
+            K = K + Kg.reshape(ne, 12, 12)
         out.K = K
     return out

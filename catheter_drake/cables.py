@@ -141,26 +141,30 @@ class Cables:
         K = None
         T = None if tensions is None else np.asarray(tensions, float)
         if T is not None and np.any(T):
-            # Span blocks E^T P E with E = [I, -Wa, -I, Wb] (W = [w]x, P symmetric): with
-            # A = P Wa, B = P Wb every 3x3 block is +-P, +-A, +-B, their transposes, or one of
-            # C11 = -Wa A, C13 = Wa B, C33 = -Wb B. Only these are summed over the spans of each
-            # element; the 12x12 blocks are laid out once per element.
+            # Span block E^T P E with E = [I, -Wa, -I, Wb] = [Ga, -Gb], G = [I, -W] (W = [w]x):
+            # [[Ga^T P Ga, -Ga^T P Gb], [-Gb^T P Ga, Gb^T P Gb]]. The three 6x6 products are
+            # summed over the spans of each element, then laid out once per element.
             Ts = T[self._cable_of_span]
             P = (Ts / ln)[:, None, None] * (np.eye(3) - t[:, :, None] * t[:, None, :])
-            Wa, Wb = hat(w[self._span]), hat(w[self._span + 1])
-            A, B = P @ Wa, P @ Wb
-            parts = np.stack([P, A, B, -Wa @ A, Wa @ B, -Wb @ B], axis=1)       # (spans, 6, 3, 3)
-            S = (self._span_sum @ parts.reshape(len(parts), -1)).reshape(-1, 6, 3, 3)
-            Pe, Ae, Be, C11, C13, C33 = (S[:, i] for i in range(6))
-            AeT, BeT = np.swapaxes(Ae, 1, 2), np.swapaxes(Be, 1, 2)
-            Ke = np.empty((len(S), 4, 3, 4, 3))
-            for (i, j), blk in (((0, 0), Pe), ((0, 1), -Ae), ((0, 2), -Pe), ((0, 3), Be),
-                                ((1, 0), -AeT), ((1, 1), C11), ((1, 2), AeT), ((1, 3), C13),
-                                ((2, 0), -Pe), ((2, 1), Ae), ((2, 2), Pe), ((2, 3), -Be),
-                                ((3, 0), BeT), ((3, 1), np.swapaxes(C13, 1, 2)), ((3, 2), -BeT), ((3, 3), C33)):
-                Ke[:, i, :, j, :] = blk
+            ns = len(P)
+            G = np.empty((2, ns, 3, 6))
+            G[:, :, :, :3] = np.eye(3)
+            G[0, :, :, 3:] = -hat(w[self._span])
+            G[1, :, :, 3:] = -hat(w[self._span + 1])
+            Q = P[None] @ G                                      # P Ga, P Gb
+            GT = np.swapaxes(G, 2, 3)
+            parts = np.empty((ns, 3, 6, 6))
+            np.matmul(GT[0], Q[0], out=parts[:, 0])
+            np.matmul(GT[0], Q[1], out=parts[:, 1])
+            np.matmul(GT[1], Q[1], out=parts[:, 2])
+            S = (self._span_sum @ parts.reshape(ns, -1)).reshape(-1, 3, 6, 6)
+            Ke = np.empty((len(S), 12, 12))
+            Ke[:, :6, :6] = S[:, 0]
+            Ke[:, :6, 6:] = -S[:, 1]
+            Ke[:, 6:, :6] = -np.swapaxes(S[:, 1], 1, 2)
+            Ke[:, 6:, 6:] = S[:, 2]
             K = np.zeros((self.n_nodes - 1, 12, 12))
-            K[self._span_el] = Ke.reshape(-1, 12, 12)
+            K[self._span_el] = Ke
             fw = 0.5 * (f[:, :, None] * w[:, None, :] + w[:, :, None] * f[:, None, :])
             fw -= np.einsum("ij,ij->i", f, w)[:, None, None] * np.eye(3)
             fw *= T[self._cable_of_guide][:, None, None]

@@ -27,13 +27,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
 from . import so3
 from .banded import BandAssembler, BandedCholesky, NotPositiveDefinite
-from .beam import effective_shear, element_terms
+from .beam import effective_shear, element_terms, mid_frames, rotation_terms
 from .cables import Cables
 from .catheter import CatheterSpec, Sections, load_catheter
 from .constraint_space import ConstraintSpace
@@ -123,14 +124,27 @@ class _Linearisation:
     f: np.ndarray          # f_ext + F(x) on the free DOFs
     dx_free: np.ndarray
     H: np.ndarray          # (m, n_free) rows [e, a, c, b]
-    Z: np.ndarray          # L^-1 H^T (n_free, m), K = L L^T: W = Z^T Z
+    first: np.ndarray      # (m,) first free DOF where each row may be non-zero
     delta: np.ndarray      # (m,) row values at x
     n_e: int
     n_a: int
     n_c: int
     n_b: int
     contacts: Contacts
-    Wfull: np.ndarray      # H Y + environment compliance (m, m)
+    Rm: np.ndarray | None = None   # element mid frames at x (ne, 3, 3)
+
+    @cached_property
+    def Wfull(self) -> np.ndarray:
+        """H K^-1 H^T + environment compliance (m, m), computed on first use (an equilibrium
+        iteration without constraint rows never needs it)."""
+        # W = Z^T Z with Z = L^-1 H^T (K = L L^T): one triangular band solve instead of two;
+        # the update then solves K dx = f + H^T lambda for the chosen lambda (one column).
+        Z = self.K.forward(self.H.T, self.first)
+        W = Z.T @ Z
+        if self.n_c:
+            i = self.n_e + self.n_a + np.arange(self.n_c)
+            W[i, i] += self.contacts.compliance
+        return W
 
 
 @dataclass
@@ -307,15 +321,16 @@ class FEModel:
         if inputs.tip_force is not None:
             F = np.asarray(inputs.tip_force, float)
             f[-1, :3] += F
-            f[-1, 3:] += np.cross(state.R[-1][:, 0] * self.tip_offset, F)
+            f[-1, 3:] += so3.cross((state.R[-1][:, 0] * self.tip_offset)[None], F[None])[0]
         if inputs.tip_moment is not None:
             f[-1, 3:] += np.asarray(inputs.tip_moment, float)
         return f.reshape(-1)
 
-    def _linearise(self, state: BeamState, inputs: Inputs, with_contacts: bool = True) -> _Linearisation:
+    def _linearise(self, state: BeamState, inputs: Inputs, with_contacts: bool = True,
+                   rot=None) -> _Linearisation:
         p, R = state.p, state.R
         t = element_terms(p, R, self.L0, self.C_gamma, self.C_kappa, tangent=True,
-                          geometric=self.geometric_stiffness)
+                          geometric=self.geometric_stiffness, rot=rot)
         Ke = t.K
         contacts = self.sampler.detect(p, self.environment) if with_contacts else Contacts.empty()
         cable_rows = None
@@ -367,14 +382,7 @@ class FEModel:
             delta.append(D @ tip)
         H = H[:, 6:]
         first = np.maximum(first - 6, 0)
-        # W = H K^-1 H^T = Z^T Z with Z = L^-1 H^T: one triangular band solve instead of two;
-        # the update then solves K dx = f + H^T lambda for the chosen lambda (one column).
-        Z = K.forward(H.T, first)
-        Wfull = Z.T @ Z
-        if n_c:
-            i = 3 + n_a + np.arange(n_c)
-            Wfull[i, i] += contacts.compliance
-        return _Linearisation(K, f, dx_free, H, Z, np.concatenate(delta), 3, n_a, n_c, n_b, contacts, Wfull)
+        return _Linearisation(K, f, dx_free, H, first, np.concatenate(delta), 3, n_a, n_c, n_b, contacts, t.Rm)
 
     def linearise(self, state: BeamState, inputs: Inputs | None = None) -> "Linearisation":
         """One linearisation at ``state`` (insertion from ``inputs`` applied), for controllers.
@@ -399,7 +407,7 @@ class FEModel:
                              f"got {lam_a.shape} and {lam_c.shape}")
         if not (np.all(np.isfinite(lam_a)) and np.all(np.isfinite(lam_c))):
             raise ModelError("apply: forces must be finite")
-        new, _ = self._update(lin.state, lin._lin, np.concatenate([lam_a, lam_c]))
+        new = self._update(lin.state, lin._lin, np.concatenate([lam_a, lam_c]))[0]
         if not np.all(np.isfinite(new.p)):
             raise FloatingPointError("FE update produced non-finite positions; state left unchanged")
         return new
@@ -443,6 +451,8 @@ class FEModel:
     def _forces(self, lin: _Linearisation, inputs: Inputs, lam0: np.ndarray | None = None):
         """Solve for [lam_a, lam_c, lam_b]; returns lam, complementarity (abs, rel), status."""
         n_a, n_c, n_b = lin.n_a, lin.n_c, lin.n_b
+        if n_a + n_c + n_b == 0:
+            return np.zeros(0), 0.0, 0.0, "ok"
         e = lin.n_e
         idx = np.arange(e, e + n_a + n_c + n_b)
         W = lin.Wfull[np.ix_(idx, idx)]
@@ -487,26 +497,32 @@ class FEModel:
         return lam, comp, comp_rel, status
 
     def _update(self, state: BeamState, lin: _Linearisation, lam: np.ndarray,
-                max_rotation: float = np.inf, consistent: bool = False) -> tuple[BeamState, float]:
+                max_rotation: float = np.inf, consistent: bool = False) -> tuple[BeamState, float, tuple | None]:
+        """New state, the largest correction, and (for a chord-consistent update) the
+        new frames' :func:`~.beam.rotation_terms` for the next linearisation, else None."""
         cols = slice(lin.n_e, lin.n_e + lin.n_a + lin.n_c + lin.n_b)
         dx = lin.dx_free + lin.K.solve(lin.H[cols].T @ lam) if lam.size and np.any(lam) else lin.dx_free.copy()
         dq = dx.reshape(-1, 6)
-        rot = float(np.max(np.linalg.norm(dq[:, 3:], axis=1))) if dq.size else 0.0
+        rot = float(np.sqrt(np.max(np.einsum("ij,ij->i", dq[:, 3:], dq[:, 3:])))) if dq.size else 0.0
         if rot > max_rotation:  # damped Newton: cap the largest nodal rotation increment
             dx *= max_rotation / rot
             dq = dx.reshape(-1, 6)
         new = state.copy()
         new.p[1:] += dq[:, :3]
         new.R[1:] = so3.exp(dq[:, 3:]) @ state.R[1:]
+        rot_new = None
         if consistent and rot > 1e-3 and lin.n_c == 0 and lin.n_b == 0:
-            new.p = self._chord_consistent_positions(state, new, dq)
+            new.p, rot_new = self._chord_consistent_positions(state, new, dq, lin.Rm)
+        elif consistent:
+            rot_new = rotation_terms(new.R)  # the next linearisation (or residual) needs them
         if lin.n_a:
             new.lam_a = np.array(lam[:lin.n_a], float)
         new.lam_c_sample = np.bincount(lin.contacts.sample, lam[lin.n_a:lin.n_a + lin.n_c],
                                        minlength=self.sampler.n_samples) if lin.n_c else None
-        return new, float(np.max(np.abs(dx))) if dx.size else 0.0
+        return new, (float(np.max(np.abs(dx))) if dx.size else 0.0), rot_new
 
-    def _chord_consistent_positions(self, old: BeamState, new: BeamState, dq: np.ndarray) -> np.ndarray:
+    def _chord_consistent_positions(self, old: BeamState, new: BeamState, dq: np.ndarray,
+                                    Rm_old: np.ndarray | None = None) -> tuple[np.ndarray, tuple]:
         """Positions rebuilt from the new frames and each element's linearised chord.
 
         A Newton step adds dp linearly while rotations update exactly, so after a large
@@ -516,22 +532,25 @@ class FEModel:
         identical to the Newton step), and the chain is re-integrated from the base with the
         new mid frames. Used by :meth:`solve` for steps that rotate nodes by > 1e-3 rad and
         have no contact or prescribed rows (whose linearised satisfaction it would perturb
-        at second order; in the S-tube that cost convergence).
+        at second order; in the S-tube that cost convergence). ``Rm_old``: the old mid
+        frames when known. Returns the positions and the new frames' rotation terms.
         """
-        from .beam import mid_frames
-        Rm_old = mid_frames(old.R)
+        if Rm_old is None:
+            Rm_old = mid_frames(old.R)
         d = np.diff(old.p, axis=0)
         dd = np.diff(np.concatenate([np.zeros((1, 3)), dq[:, :3]]), axis=0)
         th = np.concatenate([np.zeros((1, 3)), dq[:, 3:]])
         om = 0.5 * (th[:-1] + th[1:])  # world spin of the mid frame, first order
         h = np.einsum("eji,ej->ei", Rm_old, d)
-        dh = np.einsum("eji,ej->ei", Rm_old, dd + np.cross(d, om))
-        d_new = np.einsum("eij,ej->ei", mid_frames(new.R), h + dh)
-        return np.concatenate([new.p[:1], new.p[:1] + np.cumsum(d_new, axis=0)])
+        dh = np.einsum("eji,ej->ei", Rm_old, dd + so3.cross(d, om))
+        rot_new = rotation_terms(new.R)
+        d_new = np.einsum("eij,ej->ei", mid_frames(new.R, rot_new), h + dh)
+        return np.concatenate([new.p[:1], new.p[:1] + np.cumsum(d_new, axis=0)]), rot_new
 
-    def _residual(self, state: BeamState, inputs: Inputs, lin: _Linearisation, lam: np.ndarray) -> float:
+    def _residual(self, state: BeamState, inputs: Inputs, lin: _Linearisation, lam: np.ndarray,
+                  rot=None) -> float:
         """Out-of-balance force at ``state`` with forces lam along the rows of ``lin`` re-evaluated there."""
-        t = element_terms(state.p, state.R, self.L0, self.C_gamma, self.C_kappa, tangent=False)
+        t = element_terms(state.p, state.R, self.L0, self.C_gamma, self.C_kappa, tangent=False, rot=rot)
         f = self._external(state, inputs) - self._assembler.assemble_vector(t.grad)
         N = self.n_nodes
         if lin.n_a:
@@ -563,7 +582,7 @@ class FEModel:
         s = self._with_insertion(state, inputs)
         lin = self._linearise(s, inputs)
         lam, comp, comp_rel, status = self._forces(lin, inputs, self._warm_start(s, lin))
-        new, corr = self._update(s, lin, lam)
+        new, corr, _ = self._update(s, lin, lam)
         if not np.all(np.isfinite(new.p)):
             raise FloatingPointError("FE step produced non-finite positions; state left unchanged")
         residual = self._residual(new, inputs, lin, lam) if check_residual else float("nan")
@@ -588,20 +607,21 @@ class FEModel:
         s = self._with_insertion(state, inputs)
         it_total = 0
         res = None
+        rot = None  # the frames' rotation terms, when the last update computed them
         for j in range(1, load_steps + 1):
             frac = j / load_steps
             inp = _scaled(inputs, frac) if load_steps > 1 else inputs
             for it in range(max_iterations):
                 it_total += 1
-                lin = self._linearise(s, inp)
+                lin = self._linearise(s, inp, rot=rot)
                 lam, comp, comp_rel, status = self._forces(lin, inp, self._warm_start(s, lin))
-                new, corr = self._update(s, lin, lam, max_rotation_step, consistent=True)
+                new, corr, rot = self._update(s, lin, lam, max_rotation_step, consistent=True)
                 if not np.all(np.isfinite(new.p)):
                     return self._result(state, lin, lam, comp, comp_rel, "diverged", it_total, float("inf"),
                                         corr, False, t0)
                 s = new
                 if corr <= tol * self.length:
-                    residual = self._residual(s, inp, lin, lam)
+                    residual = self._residual(s, inp, lin, lam, rot)
                     scale = max(1.0, float(np.max(np.abs(lam))) if lam.size else 0.0,
                                 float(np.max(np.abs(self._external(s, inp)))))
                     if residual <= max(tol * scale, self._force_floor):

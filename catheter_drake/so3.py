@@ -18,6 +18,7 @@ _HAT = np.zeros((3, 9))
 _HAT[2, 1], _HAT[1, 2], _HAT[2, 3], _HAT[0, 5], _HAT[1, 6], _HAT[0, 7] = -1, 1, 1, -1, -1, 1
 _I1 = np.array([1, 2, 0])
 _I2 = np.array([2, 0, 1])
+_D3 = np.arange(3)
 
 
 def hat(v: np.ndarray) -> np.ndarray:
@@ -57,8 +58,23 @@ def _poly(phi, c0, c1, c2):
 def exp(phi: np.ndarray) -> np.ndarray:
     """Rotation matrices exp([phi]x) for rotation vectors phi (..., 3)."""
     phi = np.asarray(phi, float)
-    _, _, _, _, a, b = _coefficients(phi)
-    return _poly(phi, np.ones_like(a), a, b)
+    if phi.ndim != 2:
+        _, _, _, _, a, b = _coefficients(phi)
+        return _poly(phi, np.ones_like(a), a, b)
+    # (n, 3): the same formulas with fewer temporaries (this is on the FE update's path)
+    t2 = np.einsum("ij,ij->i", phi, phi)
+    t = np.sqrt(t2)
+    small = t < _SMALL
+    if small.any():
+        ts = np.where(small, 1.0, t)
+        a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
+        b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / (ts * ts))
+    else:
+        a = np.sin(t) / t
+        b = (1.0 - np.cos(t)) / t2
+    out = a[:, None, None] * hat(phi) + b[:, None, None] * (phi[:, :, None] * phi[:, None, :])
+    out[:, _D3, _D3] += (1.0 - b * t2)[:, None]
+    return out
 
 
 def log(R: np.ndarray) -> np.ndarray:
