@@ -601,6 +601,41 @@ class Centreline:
         ny = np.cross(nz, t)
         return np.stack([t, ny, nz], axis=-1).reshape(shape + (3, 3))
 
+    def _frame1(self, s: float) -> np.ndarray:
+        """``frames(s)`` for one finite arc length (3, 3): the same arithmetic, with the
+        piece located once and cos/sin shared by the tangent and the normal."""
+        b = self._b
+        if not isinstance(b, _PieceCurve):
+            return np.asarray(self.frames(s), float)
+        ss = np.clip(np.asarray(s, dtype=float).ravel(), 0.0, b.length)  # = _as_s
+        j = int(b._locate(ss)[0])
+        E1, E2 = b.E1[j], b.E2[j]
+        psi = (ss - b.s0[j]) / b.R[j]  # (lines: R = 1), as in _PieceCurve._eval
+        c = float(np.cos(psi)[0])
+        sn = float(np.sin(psi)[0])
+        t = (-sn) * E1 + c * E2 if b.is_arc[j] else 1.0 * E1 + 0.0 * E2
+        v = b.V1[j]
+        nz = b.N0[j] + (v * c) * E1 + (v * sn) * E2
+        F = np.empty((3, 3))
+        F[:, 0] = t
+        F[0, 1] = nz[1] * t[2] - nz[2] * t[1]  # ny = nz x t (np.cross's products)
+        F[1, 1] = nz[2] * t[0] - nz[0] * t[2]
+        F[2, 1] = nz[0] * t[1] - nz[1] * t[0]
+        F[:, 2] = nz
+        return F
+
+    def _closest1(self, x: np.ndarray, s_hint: float | None, window: float | None):
+        """``closest(x, s_hint, window)`` for one validated finite point (3,) and a finite
+        ``s_hint`` (or None with window None): (s, point) as (float, (3,) array)."""
+        if s_hint is None:
+            bounds = None
+        else:
+            L = self.length
+            hint = min(max(s_hint, 0.0), L)  # = np.clip (s_hint finite)
+            bounds = (np.array([max(hint - window, 0.0)]), np.array([min(hint + window, L)]))
+        s, p, _, _ = self._b.closest(x[None, :], bounds)
+        return float(s[0]), p[0].copy()
+
     def closest(self, x, s_hint=None, window: float | None = None) -> Closest:
         """Nearest points on the curve to query points ``x`` ((n, 3) or (3,), m).
 

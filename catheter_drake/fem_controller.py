@@ -56,7 +56,7 @@ residual ``method_complementarity``).
 Why "modes" is the default (measured, see tests/test_fem_controller.py and
 BENCHMARKS_controller.md): on reachable targets both reach the target when (17)
 converges, but proxsuite's non-convex mode needs hundreds to thousands of iterations on
-(17) (10-50 ms at 10-20 contacts vs 0.3-0.5 ms for the mode method, and a few percent
+(17) (10-50 ms at 10-20 contacts vs 0.1-0.25 ms for the mode method, and a few percent
 of random instances stop at the iteration limit); on unreachable targets (17) with small eps returns contact forces that violate
 complementarity (relative residuals of order 1e-2..1, i.e. its predicted tip position is
 not what the FE model would do), while the mode search keeps complementarity at machine
@@ -75,13 +75,16 @@ scaled (forces by F0 = the largest finite force bound, lengths by max|W| F0).
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .constraint_space import ConstraintSpace
-from .lcp import LcpResidual, lcp_residual, solve_lcp
+from .lcp import LcpResidual, _lcp_residual_free, lcp_residual, solve_lcp
+from .mode_qp import _active_set
+from .mode_qp import _solve as _lin_solve
 from .mode_qp import active_set_qp, mode_maps
 
 __all__ = ["FemControlResult", "FemController", "solve_inverse", "estimate_contact_forces",
@@ -148,29 +151,46 @@ class FemControlResult:
 
 # ------------------------------------------------------------------ validation
 def _vec(x, n, name, allow_inf=False):
-    a = np.asarray(x, float)
-    if a.ndim == 0:
-        a = np.full(n, float(a))
+    if type(x) is float:  # a Python float (the usual scalar bound): no 0-d array
+        a = np.empty(n)
+        a.fill(x)
+    else:
+        a = np.asarray(x, float)
+        if a.ndim == 0:
+            a = np.full(n, float(a))
     if a.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},) (or be a scalar), got {a.shape}")
-    if np.any(np.isnan(a)) or (not allow_inf and not np.all(np.isfinite(a))):
+    # one test: without allow_inf "no NaN and all finite" is "all finite"
+    if (np.isnan(a).any() if allow_inf else not np.isfinite(a).all()):
         raise ValueError(f"{name} must be finite, got {a}")
     return a
 
 
+def _finite_scalar(x) -> bool:
+    """np.isfinite(x) for a scalar argument (math.isfinite on Python numbers)."""
+    if type(x) is float or type(x) is int:
+        return math.isfinite(x)
+    return bool(np.isfinite(x))
+
+
 def _check_cs(cs: ConstraintSpace):
+    """Validate ``cs``; returns (W, delta_free) as float arrays and max|W| (0 if empty)."""
     if not isinstance(cs, ConstraintSpace):
         raise ValueError(f"cs must be a ConstraintSpace, got {type(cs).__name__}")
     m = cs.n_e + cs.n_a + cs.n_c
     W = np.asarray(cs.W, float)
     if W.shape != (m, cs.n_a + cs.n_c):
         raise ValueError(f"cs.W must have shape ({m}, {cs.n_a + cs.n_c}), got {W.shape}")
-    if np.asarray(cs.delta_free).shape != (m,):
+    d = np.asarray(cs.delta_free, float)
+    if d.shape != (m,):
         raise ValueError(f"cs.delta_free must have shape ({m},), got {np.shape(cs.delta_free)}")
-    if not np.all(np.isfinite(W)):
+    # max|W| is finite exactly when every entry is (a NaN or inf propagates into it)
+    wmax = float(np.abs(W).max()) if W.size else 0.0
+    if not math.isfinite(wmax):
         raise ValueError("cs.W contains non-finite entries")
-    if not np.all(np.isfinite(cs.delta_free)):
+    if not np.isfinite(d).all():
         raise ValueError("cs.delta_free contains non-finite entries")
+    return W, d, wmax
 
 
 def _contact_geometry(cs):
@@ -184,20 +204,88 @@ def _contact_geometry(cs):
     return P, N
 
 
+_NO_CONTACT_RESIDUAL = LcpResidual(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+_NO_CAPS: dict = {}
+
+
+def _no_caps(nc):
+    """(cmax, isfinite(cmax)) of lam_c_max = inf: read-only arrays, shared per n_c."""
+    r = _NO_CAPS.get(nc)
+    if r is None:
+        cmax = np.full(nc, math.inf)
+        cfin = np.zeros(nc, bool)
+        cmax.flags.writeable = False
+        cfin.flags.writeable = False
+        r = _NO_CAPS[nc] = (cmax, cfin)
+    return r
+
+
+class _Contacts:
+    """Per-call constants of the contact LCP of ``cs`` (validated W, delta_free): W_ca,
+    the symmetrised W_cc, delta_c_free and the contact geometry, computed once and
+    shared by every contact-force evaluation of one solve."""
+
+    __slots__ = ("n_c", "Wca", "Wcc", "dcf", "P", "N")
+
+    def __init__(self, cs, W, d):
+        ne, na, nc = cs.n_e, cs.n_a, cs.n_c
+        self.n_c = nc
+        c0 = ne + na
+        self.Wca = W[c0:, :na]
+        Wcc = W[c0:, na:]
+        self.Wcc = 0.5 * (Wcc + Wcc.T)
+        self.dcf = d[c0:]
+        self.P, self.N = _contact_geometry(cs)
+
+    def solve(self, lam_a, lam_c0=None, tol: float = 1e-12, full=True):
+        """:func:`estimate_contact_forces` (validated ``lam_a``): the LCP solved exactly.
+        ``full=False``: only the magnitudes."""
+        if not self.n_c:  # what solve_lcp returns for n = 0
+            z = np.zeros(0)
+            if not full:
+                return z
+            return ContactForces(self.P, self.N, z, z[:, None] * self.N, np.zeros(0),
+                                 _NO_CONTACT_RESIDUAL, "solved")
+        q = self.Wca @ lam_a + self.dcf
+        r = solve_lcp(self.Wcc, q, tol=tol, lam0=lam_c0)
+        lam_c = r.lam if r.ok else np.maximum(r.lam, 0.0)
+        if not full:
+            return lam_c
+        return ContactForces(self.P, self.N, lam_c, lam_c[:, None] * self.N, r.w, r.residual, r.status)
+
+    def forces(self, lam_a, lam_c_candidate=None, tol: float = 1e-12, full=True):
+        """:func:`_contact_forces` (validated ``lam_a``). ``full=False``: only the
+        magnitudes."""
+        if lam_c_candidate is not None and self.n_c:
+            lc = np.asarray(lam_c_candidate, float)
+            q = self.Wca @ lam_a + self.dcf
+            Wl = self.Wcc @ lc
+            w = Wl + q
+            res = _lcp_residual_free(lc, w, q, Wl)  # = lcp_residual(Wcc, q, lc, w=w)
+            if res.rel <= tol:
+                if not full:
+                    return lc
+                return ContactForces(self.P, self.N, lc, lc[:, None] * self.N, w, res, "solved")
+        return self.solve(lam_a, lam_c_candidate, tol, full)
+
+    def residual(self, lam_a, lam_c) -> LcpResidual:
+        """lcp_residual(W_cc (sym.), W_ca lam_a + delta_c_free, lam_c)."""
+        if not self.n_c:
+            return _NO_CONTACT_RESIDUAL
+        q = self.Wca @ lam_a + self.dcf
+        Wl = self.Wcc @ lam_c
+        return _lcp_residual_free(lam_c, Wl + q, q, Wl)
+
+
 # ------------------------------------------------------------------ contact forces
 def estimate_contact_forces(cs: ConstraintSpace, lam_a: np.ndarray, lam_c0=None,
                             tol: float = 1e-12) -> ContactForces:
     """Contact forces along the catheter for the actuation ``lam_a`` (N): the contact LCP
     0 <= delta_c = W_cc lam_c + (W_ca lam_a + delta_c_free) ⊥ lam_c >= 0 solved exactly.
     Returned as world-frame (point, normal, magnitude); see :class:`ContactForces`."""
-    _check_cs(cs)
+    W, d, _ = _check_cs(cs)
     lam_a = _vec(lam_a, cs.n_a, "lam_a")
-    q = cs.W_ca @ lam_a + cs.delta_c_free
-    Wcc = 0.5 * (cs.W_cc + cs.W_cc.T)
-    r = solve_lcp(Wcc, q, tol=tol, lam0=lam_c0)
-    P, N = _contact_geometry(cs)
-    lam_c = r.lam if r.ok else np.maximum(r.lam, 0.0)
-    return ContactForces(P, N, lam_c, lam_c[:, None] * N, r.w, r.residual, r.status)
+    return _Contacts(cs, W, d).solve(lam_a, lam_c0, tol)
 
 
 def _contact_forces(cs: ConstraintSpace, lam_a, lam_c_candidate=None, tol: float = 1e-12) -> ContactForces:
@@ -205,44 +293,106 @@ def _contact_forces(cs: ConstraintSpace, lam_a, lam_c_candidate=None, tol: float
     contact LCP's solution to relative residual ``tol`` (W_cc positive definite: the
     solution is unique, so a verified candidate *is* the LCP solution), otherwise
     :func:`estimate_contact_forces` (the LCP solved, warm-started from the candidate)."""
-    if lam_c_candidate is not None and cs.n_c:
-        lc = np.asarray(lam_c_candidate, float)
-        Wcc = 0.5 * (cs.W_cc + cs.W_cc.T)
-        q = cs.W_ca @ lam_a + cs.delta_c_free
-        w = Wcc @ lc + q
-        res = lcp_residual(Wcc, q, lc, w=w)
-        if res.rel <= tol:
-            P, N = _contact_geometry(cs)
-            return ContactForces(P, N, lc, lc[:, None] * N, w, res, "solved")
-    return estimate_contact_forces(cs, lam_a, lam_c0=lam_c_candidate, tol=tol)
+    W, d, _ = _check_cs(cs)
+    return _Contacts(cs, W, d).forces(_vec(lam_a, cs.n_a, "lam_a"), lam_c_candidate, tol)
 
 
 # ------------------------------------------------------------------ scaled problem
 class _Scaled:
-    """The problem in scaled units: lam~ = lam / F0, delta~ = delta / L0, W~ = W F0 / L0."""
+    """The problem in scaled units: lam~ = lam / F0, delta~ = delta / L0, W~ = W F0 / L0.
 
-    def __init__(self, cs, delta_d, amax, cmax):
-        finite = np.concatenate([amax[np.isfinite(amax)], cmax[np.isfinite(cmax)]])
-        F0 = float(finite.max()) if finite.size and finite.max() > 0 else 1.0
-        wmax = float(np.abs(cs.W).max()) if cs.W.size else 0.0
-        L0 = wmax * F0 if wmax > 0 else max(float(np.abs(cs.delta_free).max()), 1.0)
-        self.F0, self.L0 = F0, L0
-        W = cs.W * (F0 / L0)
-        d = cs.delta_free / L0
+    Besides the blocks (We, Wc = [W_ca | sym W_cc], r, dc, amax, cmax) it holds the
+    per-call constants of the reduced mode QPs (:func:`_solve_mode`): the augmented
+    blocks Wc_aug = [W_ca | -dc], We_aug = [W_ea | -r], the contact columns of the
+    effector rows WeC, and the box rows of the mode constraints (normalised).
+
+    ``W``, ``d``, ``wmax`` may be passed from :func:`_check_cs`; ``checked`` says amax
+    is finite and > 0 and ``cfin`` = np.isfinite(cmax) (from :func:`solve_inverse`)."""
+
+    def __init__(self, cs, delta_d, amax, cmax, W=None, d=None, wmax=None, checked=False,
+                 cfin=None):
+        W = np.asarray(cs.W, float) if W is None else W
+        d = np.asarray(cs.delta_free, float) if d is None else d
         ne, na, nc = cs.n_e, cs.n_a, cs.n_c
+        cfin = np.isfinite(cmax) if cfin is None else cfin
+        any_cap = bool(cfin.any())
+        if na and (checked or (np.isfinite(amax).all() and (amax > 0).all())):
+            # = the largest finite bound (amax is finite and > 0 here)
+            F0 = float(amax.max())
+            if any_cap:
+                F0 = max(F0, float(cmax[cfin].max()))
+        else:
+            finite = np.concatenate([amax[np.isfinite(amax)], cmax[cfin]])
+            F0 = float(finite.max()) if finite.size and finite.max() > 0 else 1.0
+        if wmax is None:
+            wmax = float(np.abs(W).max()) if W.size else 0.0
+        L0 = wmax * F0 if wmax > 0 else max(float(np.abs(d).max()), 1.0)
+        self.F0, self.L0 = F0, L0
         self.ne, self.na, self.nc = ne, na, nc
-        self.We = W[:ne]
-        self.Wc = W[ne + na:]
-        Wcc = self.Wc[:, na:]
-        self.Wc = np.hstack([self.Wc[:, :na], 0.5 * (Wcc + Wcc.T)])
-        self.r = (d[:ne] - delta_d / L0)
-        self.dc = d[ne + na:]
+        c0 = ne + na
+        Ws = W * (F0 / L0)
+        self.We = Ws[:ne]
+        self.Wca = Ws[c0:, :na]
+        Wcc = Ws[c0:, na:]
+        self.Wcc = Wcc + Wcc.T
+        self.Wcc *= 0.5  # = 0.5 * (Wcc + Wcc.T)
+        ds = d / L0
+        self.r = ds[:ne] - delta_d / L0
+        self.dc = ds[c0:]
         self.amax = amax / F0
-        self.cmax = cmax / F0
+        self.cmax = cmax / F0 if any_cap else cmax  # (inf / F0 = inf)
+        self.any_cap = any_cap
+        self._Wc = None
+        self._mode = None
+
+    @property
+    def Wc(self):
+        """[W_ca | sym W_cc] (scaled)."""
+        if self._Wc is None:
+            self._Wc = np.hstack([self.Wca, self.Wcc])
+        return self._Wc
+
+    def mode_constants(self):
+        """(Wc_aug, We_aug, WeC, box rows) for :func:`_solve_mode`."""
+        if self._mode is None:
+            na, nc, ne = self.na, self.nc, self.ne
+            Wc_aug = np.empty((nc, na + 1))
+            Wc_aug[:, :na] = self.Wca
+            np.negative(self.dc, out=Wc_aug[:, na])
+            We_aug = np.empty((ne, na + 1))
+            We_aug[:, :na] = self.We[:, :na]
+            np.negative(self.r, out=We_aug[:, na])
+            self._mode = (Wc_aug, We_aug, self.We[:, na:], _box_rows(self.amax))
+        return self._mode
 
     def objective(self, lam_s):
         e = self.We @ lam_s + self.r
         return 0.5 * float(e @ e)
+
+
+_BOX_CACHE: dict = {}
+
+
+def _box_rows(amax_s):
+    """Box rows [G | h] of the mode constraints, lam_a >= 0 and -lam_a >= -amax (finite
+    amax): unit rows, so the normalisation of :func:`_mode_constraints` leaves them
+    unchanged. A pure function of amax_s, memoised on its value (read-only result)."""
+    key = amax_s.tobytes()
+    box = _BOX_CACHE.get(key)
+    if box is None:
+        na = amax_s.size
+        fin = np.isfinite(amax_s) & (amax_s < _BIG)
+        nfin = int(np.count_nonzero(fin))
+        box = np.zeros((na + nfin, na + 1))
+        box[:na, :na] = np.eye(na)
+        if nfin:
+            box[na:, :na] = -np.eye(na)[fin]
+            box[na:, na] = -amax_s[fin]
+        box.flags.writeable = False
+        if len(_BOX_CACHE) > 64:
+            _BOX_CACHE.clear()
+        _BOX_CACHE[key] = box
+    return box
 
 
 def _proxsuite_qp(n, H, g, A, b, C, l, lb, ub, x0=None, eps=1e-10, max_iter=1000, min_eig=None):
@@ -371,21 +521,78 @@ def _mode_constraints(S: _Scaled, maps, capped):
 
 
 def _solve_mode(S: _Scaled, act, x0, effort, capped):
-    """The reduced mode QP (:mod:`.mode_qp`) of mode ``act`` from the feasible ``x0``."""
-    maps = mode_maps(S.We, S.r, S.Wc, S.dc, S.na, act)
-    J, b = maps.J, maps.b
+    """The reduced mode QP (:mod:`.mode_qp`) of mode ``act`` from the feasible ``x0``.
+
+    Same maps as :func:`.mode_qp.mode_maps` and rows as :func:`_mode_constraints`, built
+    in one pass in augmented form [G | h] (rows: box, A, caps, I): with
+    Y = -W_AA^-1 [W_Aa | -dc_A] = [M_A | -m_A] the A rows are Y itself, the I rows
+    [M_I | -m_I] = [W_Ia | -dc_I] + W_IA Y and [J | -b] = [W_ea | -r] + W_eA Y."""
+    na = S.na
+    Wc_aug, We_aug, WeC, box = S.mode_constants()
+    A = act.nonzero()[0]
+    I = (~act).nonzero()[0]
+    k, nI, nb = A.size, I.size, box.shape[0]
+    ncap = 0
+    if k:
+        WcA = S.Wcc.take(A, 1)
+        Y = _lin_solve(WcA.take(A, 0), Wc_aug.take(A, 0))
+        np.negative(Y, out=Y)
+        JB = We_aug + WeC.take(A, 1) @ Y
+        if capped and S.any_cap:
+            cA = S.cmax.take(A)
+            cfin = np.isfinite(cA) & (cA < _BIG)
+            ncap = int(np.count_nonzero(cfin))
+    else:
+        JB = We_aug
+    i0 = nb + k + ncap
+    Gh = np.empty((i0 + nI, na + 1))
+    Gh[:nb] = box
+    if k:
+        Gh[nb:nb + k] = Y
+        if ncap:
+            Yc = Y[cfin]
+            np.negative(Yc[:, :na], out=Gh[nb + k:i0, :na])
+            np.subtract(-Yc[:, na], cA[cfin], out=Gh[nb + k:i0, na])  # m_A - cmax
+    if nI:
+        if k:
+            np.matmul(WcA.take(I, 0), Y, out=Gh[i0:])
+            Gh[i0:] += Wc_aug.take(I, 0)
+        else:
+            Gh[i0:] = Wc_aug if nI == S.nc else Wc_aug.take(I, 0)
+    if i0 + nI > nb:  # normalise the mode rows (the box rows have unit norm)
+        Gm = Gh[nb:, :na]
+        nrm = np.sqrt(np.add.reduce(Gm * Gm, axis=1))  # = np.linalg.norm(Gm, axis=1)
+        if not nrm.all():
+            nrm[nrm == 0] = 1.0
+        Gh[nb:] /= nrm[:, None]
+    G, h = Gh[:, :na], Gh[:, na]
+    J = JB[:, :na]
+    b = -JB[:, na]
     if effort:
-        J = np.vstack([J, np.sqrt(effort) * np.eye(S.na)])
-        b = np.concatenate([b, np.zeros(S.na)])
-    G, h, flip = _mode_constraints(S, maps, capped)
-    res = active_set_qp(J, b, G, h, x0)
+        J = np.vstack([J, np.sqrt(effort) * np.eye(na)])
+        b = np.concatenate([b, np.zeros(na)])
+    res, e = _active_set(J, b, G, h, x0)
     x = res.x
-    e = J @ x + b
+    if e is None:
+        e = J @ x + b  # (else: the solver's last residual, at this very x)
     lam_c = np.zeros(S.nc)
-    lam_c[maps.A] = np.maximum(maps.MA @ x + maps.mA, 0.0)
-    tol = 1e-9 * max(float(np.abs(res.multipliers).max(initial=0.0)), 1e-300)
-    cand = sorted(((float(m), int(flip[w])) for w, m in zip(res.working, res.multipliers)
-                   if flip[w] >= 0 and m > tol), reverse=True)
+    if k:
+        lA = Y[:, :na] @ x - Y[:, na]  # = M_A x + m_A
+        lam_c.put(A, np.maximum(lA, 0.0, out=lA))
+    cand = []
+    if res.working:
+        tol = 1e-9 * max(float(np.abs(res.multipliers).max()), 1e-300)
+        for w, m in zip(res.working, res.multipliers):
+            # the contact a row's activity would flip (box and cap rows: none)
+            if nb <= w < nb + k:
+                c = int(A[w - nb])
+            elif w >= i0:
+                c = int(I[w - i0])
+            else:
+                continue
+            if m > tol:
+                cand.append((float(m), c))
+        cand.sort(reverse=True)
     return dict(lam_a=x, lam_c=lam_c, f=0.5 * float(e @ e), cand=cand, its=res.iterations,
                 converged=res.converged)
 
@@ -396,7 +603,10 @@ def _mode_search(S: _Scaled, act0, lam_a0, lam_c0, effort, capped, max_modes=200
     for every boundary whose multiplier pushes out of the mode, best first, and kept when
     it strictly decreases the objective. ``lam_c0`` is unused (kept for the signature)."""
     act = act0.copy()
-    x0 = np.clip(lam_a0, 0.0, S.amax)
+    # np.clip(lam_a0, 0, amax) is lam_a0 itself here: every caller passes a point of the
+    # box (the clipped warm start or a restart point, divided by F0 > 0, which keeps
+    # 0 <= x <= amax / F0 exactly since division is monotonic)
+    x0 = lam_a0
     try:
         sol = _solve_mode(S, act, x0, effort, capped)
     except np.linalg.LinAlgError:
@@ -479,7 +689,12 @@ def _enumerate(S: _Scaled, effort, capped):
 
 
 def _tracking(S: _Scaled, sol):
-    return float(np.linalg.norm(S.We @ np.concatenate([sol["lam_a"], sol["lam_c"]]) + S.r))
+    """||We lam + r|| (scaled) of a mode solution, computed once per solution."""
+    t = sol.get("trk")
+    if t is None:
+        v = S.We @ np.concatenate([sol["lam_a"], sol["lam_c"]]) + S.r
+        t = sol["trk"] = math.sqrt(float(v.dot(v)))  # = np.linalg.norm(v)
+    return t
 
 
 def _restart_points(amax):
@@ -522,44 +737,56 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
         ValueError: invalid arguments (shapes, non-finite values, unknown method).
     """
     t0 = time.perf_counter()
-    _check_cs(cs)
+    W, dfree, wmax = _check_cs(cs)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     ne, na, nc = cs.n_e, cs.n_a, cs.n_c
     delta_d = _vec(delta_d, ne, "delta_d")
-    amax = _vec(lam_a_max, na, "lam_a_max")
-    if np.any(amax <= 0):
-        raise ValueError(f"lam_a_max must be > 0, got {amax}")
-    cmax = _vec(lam_c_max, nc, "lam_c_max", allow_inf=True)
-    if np.any(cmax <= 0):
-        raise ValueError(f"lam_c_max must be > 0, got {cmax}")
-    if not np.isfinite(eps) or eps < 0:
+    if type(lam_a_max) is float and math.isfinite(lam_a_max) and lam_a_max > 0:
+        amax = np.empty(na)  # (a valid scalar bound: the checks below hold)
+        amax.fill(lam_a_max)
+    else:
+        amax = _vec(lam_a_max, na, "lam_a_max")
+        if not (amax > 0).all():  # (amax is finite here)
+            raise ValueError(f"lam_a_max must be > 0, got {amax}")
+    if type(lam_c_max) is float and lam_c_max == math.inf:  # the default: no caps
+        cmax, cfin = _no_caps(nc)
+    else:
+        cmax = _vec(lam_c_max, nc, "lam_c_max", allow_inf=True)
+        if not (cmax > 0).all():  # (no NaN here)
+            raise ValueError(f"lam_c_max must be > 0, got {cmax}")
+        cfin = np.isfinite(cmax)
+    any_cap = bool(cfin.any())
+    if not _finite_scalar(eps) or eps < 0:
         raise ValueError(f"eps must be finite and >= 0, got {eps}")
-    if not np.isfinite(effort_weight) or effort_weight < 0:
+    if not _finite_scalar(effort_weight) or effort_weight < 0:
         raise ValueError(f"effort_weight must be finite and >= 0, got {effort_weight}")
-    ws_a, ws_c = np.zeros(na), None
+    ws_a, ws_c = None, None
     if warm_start is not None:
         w = np.asarray(warm_start, float)
         if w.shape == (na,):
-            ws_a = w.copy()
+            ws_a = w
         elif w.shape == (na + nc,):
-            ws_a, ws_c = w[:na].copy(), w[na:].copy()
+            ws_a, ws_c = w[:na], w[na:].copy()
         else:
             raise ValueError(f"warm_start must have shape ({na},) or ({na + nc},), got {w.shape}")
-        if not np.all(np.isfinite(w)):
+        if not np.isfinite(w).all():
             raise ValueError("warm_start must be finite")
-        ws_a = np.clip(ws_a, 0.0, amax)
-    safe = ws_a.copy() if last_safe is None else _vec(last_safe, na, "last_safe")
+        ws_a = np.minimum(np.maximum(ws_a, 0.0), amax)  # = np.clip(ws_a, 0, amax) (a new array)
+    else:
+        ws_a = np.zeros(na)
+    safe = ws_a if last_safe is None else _vec(last_safe, na, "last_safe")  # (copied when used)
 
     if method == "enumerate" and nc > 12:
         raise ValueError(f"method 'enumerate' supports n_c <= 12, got n_c = {nc}")
-    S = _Scaled(cs, delta_d, amax, cmax)
+    S = _Scaled(cs, delta_d, amax, cmax, W, dfree, wmax, True, cfin)
+    C = _Contacts(cs, W, dfree)  # the contact LCP's constants, shared by every evaluation
     status, its, m_lam_c, lam_a, act_out = "", 0, None, None, np.zeros(nc, bool)
     try:
         if method == "converted":
             x0 = None
             if warm_start is not None:
-                lc0 = ws_c if ws_c is not None else estimate_contact_forces(cs, ws_a).magnitudes
+                lc0 = ws_c if ws_c is not None else C.solve(ws_a, full=False)
                 x0 = np.concatenate([ws_a, lc0]) / S.F0
             x, ok, st, its = _solve_converted(S, eps, x0, effort_weight)
             if ok:
@@ -567,25 +794,24 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
             else:
                 status = f"failed: proxsuite {st}"
         else:
-            cf0 = _contact_forces(cs, ws_a, ws_c)
-            act0 = cf0.magnitudes > 0
+            mag0 = C.forces(ws_a, ws_c, full=False)
+            act0 = mag0 > 0
             sol = None
-            capped_ok = not np.any(cf0.magnitudes > cmax)
+            capped_ok = not any_cap or not (mag0 > cmax).any()  # (lam_c > inf: never)
             if method == "modes":
+                la0, lc0 = ws_a / S.F0, mag0 / S.F0
                 if capped_ok:
-                    sol, st, its = _mode_search(S, act0, ws_a / S.F0, cf0.magnitudes / S.F0,
-                                                effort_weight, True)
+                    sol, st, its = _mode_search(S, act0, la0, lc0, effort_weight, True)
                 if sol is None:
-                    sol, st, its2 = _mode_search(S, act0, ws_a / S.F0, cf0.magnitudes / S.F0,
-                                                 effort_weight, False)
+                    sol, st, its2 = _mode_search(S, act0, la0, lc0, effort_weight, False)
                     its += its2
                 if sol is not None and restarts and _tracking(S, sol) > reach_tol:
                     # target not reached: the landscape is non-convex, try other starts
                     for a0 in _restart_points(amax):
-                        cfr = estimate_contact_forces(cs, a0)
-                        capped = not np.any(cfr.magnitudes > cmax)
-                        s2, _, its2 = _mode_search(S, cfr.magnitudes > 0, a0 / S.F0,
-                                                   cfr.magnitudes / S.F0, effort_weight, capped)
+                        magr = C.solve(a0, full=False)
+                        capped = not any_cap or not (magr > cmax).any()
+                        s2, _, its2 = _mode_search(S, magr > 0, a0 / S.F0,
+                                                   magr / S.F0, effort_weight, capped)
                         its += its2
                         if s2 is not None and _tracking(S, s2) < _tracking(S, sol) - 1e-12:
                             sol = s2
@@ -603,28 +829,40 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
                 lam_a, m_lam_c, act_out = sol["lam_a"] * S.F0, sol["lam_c"] * S.F0, sol["act"]
     except Exception as exc:  # solver crash: keep the last safe actuation
         status = f"failed: {type(exc).__name__}: {exc}"
-    if lam_a is not None and not np.all(np.isfinite(lam_a)):
+    if lam_a is not None and not np.isfinite(lam_a).all():
         status, lam_a = "failed: non-finite actuation", None
     if lam_a is None:
         lam_a = safe.copy()
         status += "; kept last safe actuation"
-    lam_a = np.clip(lam_a, 0.0, amax)  # solver tolerance only (<= eps_abs F0)
+    lam_a = np.minimum(np.maximum(lam_a, 0.0), amax)  # solver tolerance only (<= eps_abs F0)
 
-    cf = _contact_forces(cs, lam_a, m_lam_c)
+    cf = C.forces(lam_a, m_lam_c)
     lam_c = cf.magnitudes
     if not cf.status.startswith("solved"):
         status = (status + "; " if status else "") + f"contact LCP {cf.status}"
         if not status.startswith("failed"):
             status = "failed: " + status
-    pred = cs.W_ea @ lam_a + cs.W_ec @ lam_c + cs.delta_e_free
-    err = float(np.linalg.norm(pred - delta_d))
-    over = lam_c > cmax * (1 + 1e-9)
-    over_vals = np.where(over, lam_c - np.where(np.isfinite(cmax), cmax, 0.0), 0.0)
+    We = W[:ne]
+    pred = We[:, :na] @ lam_a + We[:, na:] @ lam_c + dfree[:ne]
+    e = pred - delta_d
+    err = math.sqrt(float(e.dot(e)))  # = np.linalg.norm(e)
+    if any_cap:
+        over = lam_c > cmax * (1 + 1e-9)
+        over_vals = np.where(over, lam_c - np.where(cfin, cmax, 0.0), 0.0)
+    else:  # no finite cap: lam_c (finite) is never above it
+        over = np.zeros(nc, bool)
+        over_vals = np.zeros(nc)
     m_res, m_err = None, float("nan")
     if m_lam_c is not None:
-        qc = cs.W_ca @ lam_a + cs.delta_c_free
-        m_res = lcp_residual(0.5 * (cs.W_cc + cs.W_cc.T), qc, m_lam_c)
-        m_err = float(np.linalg.norm(cs.W_ea @ lam_a + cs.W_ec @ m_lam_c + cs.delta_e_free - delta_d))
+        if lam_c is m_lam_c or not nc:
+            # the method's forces verified as the LCP solution (or no contacts): the
+            # residual and the tracking error just computed are those of m_lam_c (the
+            # same operations on the same arrays)
+            m_res, m_err = cf.residual, err
+        else:
+            m_res = C.residual(lam_a, m_lam_c)
+            e = We[:, :na] @ lam_a + We[:, na:] @ m_lam_c + dfree[:ne] - delta_d
+            m_err = math.sqrt(float(e.dot(e)))
     if not status:
         status = "solved"
         if m_res is not None and m_res.rel > complementarity_tol:

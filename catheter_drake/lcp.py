@@ -56,6 +56,7 @@ from scipy.linalg.lapack import dposv as _dposv
 __all__ = ["LcpResidual", "LcpResult", "lcp_residual", "solve_lcp"]
 
 _L, _F, _U = 0, 1, 2  # labels: at lower bound, free, at upper bound
+_MAX = np.maximum.reduce
 
 
 @dataclass(frozen=True)
@@ -106,27 +107,42 @@ def lcp_residual(W: np.ndarray, q: np.ndarray, lam: np.ndarray,
     Wl = W @ lam
     if w is None:
         w = Wl + q
-    abs_lam = np.abs(lam)
     if upper is None:
-        fin = None
-        prod = np.abs(lam * w)
-        lam_v = max(0.0, -float(lam.min()))
-        w_v = max(0.0, -float(w.min()))
-    else:
-        u = np.broadcast_to(np.asarray(upper, float), (n,))
-        fin = np.isfinite(u)
-        uu = np.where(fin, u, 0.0)
-        prod = np.where(fin, np.maximum(abs_lam * np.maximum(w, 0.0),
-                                        np.abs(uu - lam) * np.maximum(-w, 0.0)),
-                        np.abs(lam * w))
-        lam_v = max(0.0, -float(lam.min()), float((lam - uu)[fin].max()) if fin.any() else 0.0)
-        w_v = max(0.0, -float(w[~fin].min())) if (~fin).any() else 0.0
+        return _lcp_residual_free(lam, w, q, Wl)
+    abs_lam = np.abs(lam)
+    u = np.broadcast_to(np.asarray(upper, float), (n,))
+    fin = np.isfinite(u)
+    uu = np.where(fin, u, 0.0)
+    prod = np.where(fin, np.maximum(abs_lam * np.maximum(w, 0.0),
+                                    np.abs(uu - lam) * np.maximum(-w, 0.0)),
+                    np.abs(lam * w))
+    lam_v = max(0.0, -float(lam.min()), float((lam - uu)[fin].max()) if fin.any() else 0.0)
+    w_v = max(0.0, -float(w[~fin].min())) if (~fin).any() else 0.0
     comp_abs = float(prod.max())
     s_lam = float(abs_lam.max()) or 1.0
     s_w = max(float(np.abs(q).max()), float(np.abs(Wl).max())) or 1.0
     comp_rel = comp_abs / (s_lam * s_w)
     rel = max(comp_rel, lam_v / s_lam, w_v / s_w)
     return LcpResidual(comp_abs, comp_rel, lam_v, w_v, float(lam.min()), float(w.min()), rel)
+
+
+def _lcp_residual_free(lam, w, q, Wl) -> LcpResidual:
+    """:func:`lcp_residual` without upper bounds, from lam (n > 0), w = Wl + q, q and
+    Wl = W lam (the same operations, each reduction done once)."""
+    lam_min = float(lam.min())
+    w_min = float(w.min())
+    lam_v = max(0.0, -lam_min)
+    w_v = max(0.0, -w_min)
+    n = lam.shape[0]
+    # max|lam w|, max|q|, max|W lam| in one reduction over the stacked rows
+    a = np.concatenate((lam * w, q, Wl))
+    np.abs(a, out=a)
+    comp_abs, q_max, wl_max = _MAX(a.reshape(3, n), axis=1).tolist()
+    s_lam = max(float(lam.max()), -lam_min) or 1.0  # = max|lam| (NaN propagates alike)
+    s_w = max(q_max, wl_max) or 1.0
+    comp_rel = comp_abs / (s_lam * s_w)
+    rel = max(comp_rel, lam_v / s_lam, w_v / s_w)
+    return LcpResidual(comp_abs, comp_rel, lam_v, w_v, lam_min, w_min, rel)
 
 
 def _check_args(W, q, upper):
@@ -137,12 +153,12 @@ def _check_args(W, q, upper):
     n = W.shape[0]
     if q.shape != (n,):
         raise ValueError(f"solve_lcp: q must have shape ({n},), got {q.shape}")
-    if not np.all(np.isfinite(W)):
+    if not np.isfinite(W).all():
         raise ValueError("solve_lcp: W contains non-finite entries")
-    if not np.all(np.isfinite(q)):
+    if not np.isfinite(q).all():
         raise ValueError("solve_lcp: q contains non-finite entries")
     if upper is None:
-        u = np.full(n, np.inf)
+        u = None  # no upper bounds (the callers make np.full(n, inf) where needed)
     else:
         u = np.broadcast_to(np.asarray(upper, float), (n,)).copy()
         if np.any(np.isnan(u)) or np.any(u < 0):
@@ -172,6 +188,53 @@ def _subsolve(W, rhs_full, idx, allow_lstsq):
     scale = float(np.abs(A).max())
     ok = float(np.abs(r).max()) <= 1e-10 * (scale * float(np.abs(x).max()) + float(np.abs(b).max()) + 1e-300)
     return x, ok
+
+
+def _pivot_free(W, q, F, max_iter, allow_lstsq, p_max=3):
+    """:func:`_pivot` without upper bounds (all u_i infinite), the labels given as the
+    free mask ``F`` (labels == _F; the others are _L): the same iterates, flips and
+    results, with the loop invariants (rhs = -q) hoisted and the infeasibility mask
+    bad_L | bad_Fl formed in one pass (F, ~F partition the components)."""
+    n = q.shape[0]
+    best_ninf = n + 1
+    p = p_max
+    s_q = float(np.abs(q).max())
+    rhs = -q
+    lam = np.zeros(n)
+    for it in range(1, max_iter + 1):
+        idx = F.nonzero()[0]
+        lam = np.zeros(n)
+        lamF, ok = _subsolve(W, rhs, idx, allow_lstsq)
+        if lamF is None:
+            return lam, W @ lam + q, it, False, "singular free-set system"
+        lam[idx] = lamF
+        Wl = W @ lam
+        w = Wl + q
+        s_lam = float(np.abs(lamF).max()) if idx.size else 0.0
+        tl = 1e-14 * s_lam
+        tw = 1e-14 * max(s_q, float(np.abs(w).max()))
+        bad = np.where(F, lam < -tl, w < -tw)  # = bad_Fl | bad_L
+        ninf = int(np.count_nonzero(bad))
+        if ninf == 0:
+            if not ok:
+                return lam, w, it, False, "inconsistent free-set system"
+            return lam, w, it, True, Wl  # (ok: the 5th item is W lam instead of a reason)
+        flip, best_ninf, p = _choose_flip(bad, ninf, best_ninf, p, p_max)
+        F = F ^ flip  # bad_L -> free, bad_Fl -> at the lower bound
+    return lam, W @ lam + q, max_iter, False, "pivoting iteration limit"
+
+
+def _choose_flip(bad, ninf, best_ninf, p, p_max):
+    """Judice-Pires block pivoting: flip every infeasible index while their number falls
+    (``p`` tries of grace when it does not), else only the last one (Murty's rule, which
+    terminates). Returns (flip mask, best count so far, grace left)."""
+    if ninf < best_ninf:
+        return bad, ninf, p_max
+    if p > 0:
+        return bad, best_ninf, p - 1
+    flip = np.zeros(bad.shape[0], bool)
+    flip[int(np.flatnonzero(bad)[-1])] = True
+    return flip, best_ninf, p
 
 
 def _pivot(W, q, u, labels, max_iter, allow_lstsq, p_max=3):
@@ -217,17 +280,7 @@ def _pivot(W, q, u, labels, max_iter, allow_lstsq, p_max=3):
             if not ok:
                 return lam, w, it, False, "inconsistent free-set system"
             return lam, w, it, True, ""
-        if ninf < best_ninf:
-            best_ninf = ninf
-            p = p_max
-            flip = bad
-        elif p > 0:
-            p -= 1
-            flip = bad
-        else:
-            j = int(np.flatnonzero(bad)[-1])
-            flip = np.zeros(n, bool)
-            flip[j] = True
+        flip, best_ninf, p = _choose_flip(bad, ninf, best_ninf, p, p_max)
         labels = labels.copy()
         if boxed:
             labels[flip & (bad_L | bad_U)] = _F
@@ -345,25 +398,36 @@ def solve_lcp(W: np.ndarray, q: np.ndarray, upper: np.ndarray | None = None,
     W, q, u = _check_args(W, q, upper)
     n = q.shape[0]
     if n == 0:
-        res = lcp_residual(W, q, np.zeros(0), u)
+        res = LcpResidual(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # = lcp_residual of n = 0
         return LcpResult(np.zeros(0), np.zeros(0), res, "solved", 0, time.perf_counter() - t0)
     if max_iter is None:
         max_iter = 10 * n + 20
     if lam0 is None:
-        labels = np.where(q < 0, _F, _L)
+        free = q < 0
     else:
         lam0 = np.asarray(lam0, float)
-        if lam0.shape != (n,) or not np.all(np.isfinite(lam0)):
+        if lam0.shape != (n,) or not np.isfinite(lam0).all():
             raise ValueError(f"solve_lcp: lam0 must be finite with shape ({n},), got {lam0.shape}")
-        labels = np.where(lam0 > 0, _F, _L)
-        fin = np.isfinite(u)
-        labels[fin & (lam0 >= np.where(fin, u, 0.0))] = _U
-    lam, w, its, ok, reason = _pivot(W, q, u, labels, max_iter, allow_lstsq=False)
-    if ok:
-        res = lcp_residual(W, q, lam, upper if upper is None else u, w)
-        if res.rel <= tol:
-            return LcpResult(lam, w, res, "solved", its, time.perf_counter() - t0)
-        reason = f"pivoting residual {res.rel:.2e} > tol"
+        free = lam0 > 0
+    if u is None:  # no upper bounds: labels are free / at the lower bound only
+        lam, w, its, ok, reason = _pivot_free(W, q, free, max_iter, allow_lstsq=False)
+        if ok:  # = lcp_residual(W, q, lam, None, w), with the pivot's W lam
+            res = _lcp_residual_free(lam, w, q, reason)
+            if res.rel <= tol:
+                return LcpResult(lam, w, res, "solved", its, time.perf_counter() - t0)
+            reason = f"pivoting residual {res.rel:.2e} > tol"
+        u = np.full(n, np.inf)
+    else:
+        labels = np.where(free, _F, _L)
+        if lam0 is not None:
+            fin = np.isfinite(u)
+            labels[fin & (lam0 >= np.where(fin, u, 0.0))] = _U
+        lam, w, its, ok, reason = _pivot(W, q, u, labels, max_iter, allow_lstsq=False)
+        if ok:
+            res = lcp_residual(W, q, lam, u, w)
+            if res.rel <= tol:
+                return LcpResult(lam, w, res, "solved", its, time.perf_counter() - t0)
+            reason = f"pivoting residual {res.rel:.2e} > tol"
     first = (lam, w)
     # Stage 2: Lemke (exact for PSD, certifies infeasibility), then the exact equality
     # solve of the active set it found ("polish", least squares allowed).

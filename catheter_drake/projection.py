@@ -22,6 +22,7 @@ Units: m; frames are world-frame rotation matrices with columns (P_x, P_y, P_z).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,18 +75,18 @@ class Projection:
         x = np.asarray(tip, float)
         if x.shape != (3,):
             raise ValueError(f"Projection.project: tip must have shape (3,), got {x.shape}")
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise ValueError(f"Projection.project: tip must be finite, got {x.tolist()}")
         if s_hint is None:
-            c = self.trajectory.closest(x)
+            s, P = self.trajectory._closest1(x, None, None)
         else:
             h = float(s_hint)
-            if not np.isfinite(h):
+            if not math.isfinite(h):
                 raise ValueError(f"Projection.project: s_hint must be finite or None, got {s_hint}")
-            c = self.trajectory.closest(x, s_hint=h, window=self.window)
-        s = float(c.s[0])
-        P = c.point[0].copy()
-        frame = np.asarray(self.trajectory.frames(s), float)
+            s, P = self.trajectory._closest1(x, h, self.window)
+        # (one point, already validated: Centreline.closest and .frames without their
+        # per-call argument handling; the same arithmetic)
+        frame = self.trajectory._frame1(s)
         e3 = x - P
         return ProjectionFrame(s, P, frame, e3, frame[:, 1:3].T @ e3)
 
