@@ -122,6 +122,9 @@ class PlantSpec:
     drives: DrivesSpec = field(default_factory=DrivesSpec)
     tracker: TrackerSpec = field(default_factory=TrackerSpec)
     max_contacts: int = 32               # capacity of the contact-force output
+    # Step the FE model one period ahead in a worker process (the second core), from the
+    # state and drive positions it will have: same result, sooner (FEPlantSystem doc).
+    parallel: bool = True
 
     def validate(self, where: Where) -> None:
         check(20 <= self.rate <= 5000, where.child("rate"), self.rate, "must be in [20, 5000] Hz")

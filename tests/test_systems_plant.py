@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.primitives import ConstantVectorSource, Sine
 
 from catheter_drake.scenario import load_scenario
 from catheter_drake.systems import plant as plant_mod
@@ -115,3 +115,45 @@ def test_tracker_noise_rms_latency_and_drops():
     assert rms_meas == pytest.approx(rms, rel=0.03)
     drop = 1.0 - valid[t_frame >= delay].mean()
     assert drop == pytest.approx(p_drop, abs=4 * np.sqrt(p_drop * (1 - p_drop) / n))
+
+
+def _plant_run(parallel, T, perturb_at=None):
+    """Simulated plant under a sinusoidal cable command; returns (tip samples, FE plant system)."""
+    sc = load_scenario("tracking_rigid_1p2", {"plant.parallel": parallel})
+    b = DiagramBuilder()
+    ports = plant_mod.add_plant(b, sc)
+    cmd = b.AddSystem(Sine(np.array([0.0, 2e-3, 0.0, 0.0]), np.full(4, 2.0), np.zeros(4)))
+    ins = b.AddSystem(ConstantVectorSource(np.array([0.03])))
+    b.Connect(cmd.get_output_port(0), ports.inputs["cable_displacement"])
+    b.Connect(ins.get_output_port(), ports.inputs["insertion"])
+    d = b.Build()
+    fe = d.GetSubsystemByName("plant_fe")
+    sim = Simulator(d)
+    sim.Initialize()
+    tips = []
+    for k in range(1, int(round(T / 0.005)) + 1):
+        sim.AdvanceTo(k * 0.005)
+        if perturb_at is not None and k == perturb_at:  # move the beam state behind the worker's back
+            ctx = fe.GetMyMutableContextFromRoot(sim.get_mutable_context())
+            v = np.array(ctx.get_discrete_state(0).get_value())
+            v[1:1 + 3 * fe.model.n_nodes] += 1e-6
+            ctx.SetDiscreteState(0, v)
+        tips.append(ports.extras["sim_tip_position"].Eval(ports.extras["sim_tip_position"].get_system()
+                    .GetMyContextFromRoot(sim.get_context())).copy())
+    return np.array(tips), fe
+
+
+def test_parallel_plant_step_is_the_inline_step_one_period_ahead():
+    """The worker computes step k+1 from the state and drive positions after step k (the
+    drives' next state predicted from their command): every step it is used for must be
+    the one the plant computes in line, and a state changed behind its back (a miss) must
+    be recomputed, not taken."""
+    T = 0.4
+    ref, fe0 = _plant_run(False, T)
+    par, fe1 = _plant_run(True, T)
+    assert fe0.parallel_hits == 0 and fe1.parallel_hits >= int(T / 0.005) - 2
+    assert np.array_equal(ref, par)
+    ref_p, _ = _plant_run(False, T, perturb_at=40)
+    par_p, fe2 = _plant_run(True, T, perturb_at=40)
+    assert fe2.parallel_misses == 1
+    assert np.array_equal(ref_p, par_p) and not np.array_equal(ref_p, ref)

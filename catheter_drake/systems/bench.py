@@ -37,7 +37,6 @@ import collections
 import dataclasses
 import logging
 import math
-import multiprocessing
 import sys
 import threading
 import time
@@ -54,6 +53,7 @@ from ..model import Inputs, ModelError
 from .hardware_spec import HardwareSpec, load_devices
 from .plant import plant_model
 from .ports import ContactSet
+from .worker import start_worker, stop_worker
 
 __all__ = ["VirtualBench", "BenchTruth", "StopReport"]
 
@@ -135,12 +135,7 @@ class VirtualBench:
         try:
             self.state = self.model.rest_state(self.start_insertion)
             self.tip = self.model.tip_position(self.state)
-            ctx = multiprocessing.get_context("fork")
-            self._conn, child = ctx.Pipe()
-            self._proc = ctx.Process(target=_robot_process, args=(child, self.model, self.state),
-                                     name="bench-robot-fe", daemon=True)
-            self._proc.start()
-            child.close()
+            self._conn, self._proc = start_worker(_RobotStepper(self.model, self.state), "bench-robot-fe")
             self.drives = DriveEmulator.from_axes(self.axes, self.devices.can_channel,
                                                   self.devices.can_interface).start()
             with self.drives.lock:
@@ -166,13 +161,7 @@ class VirtualBench:
             self._thread.join(2.0)
             self._thread = None
         if self._proc is not None:
-            try:
-                self._conn.send(None)
-            except (OSError, ValueError):
-                pass
-            self._proc.join(2.0)
-            if self._proc.is_alive():
-                self._proc.terminate()
+            stop_worker(self._conn, self._proc, 2.0)
             self._proc = None
         if self.pty is not None:
             self.pty.stop()
@@ -293,28 +282,26 @@ class VirtualBench:
         return BenchTruth(self)
 
 
-def _robot_process(conn, model, state) -> None:
-    """Child process: one FEModel.step per (cable displacements (4,) m, insertion m)
-    received; replies (ok, tip (3,), contact points (c,3), normals (c,3), forces (c,))."""
-    while True:
-        try:
-            msg = conn.recv()
-        except (EOFError, OSError):
-            return
-        if msg is None:
-            return
+class _RobotStepper:
+    """Worker side: the bench robot's state, one FEModel.step per (cable displacements (4,)
+    m, insertion m); replies (ok, tip (3,), contact points (c,3), normals (c,3), forces (c,))."""
+
+    def __init__(self, model, state):
+        self.model, self.state = model, state
+
+    def __call__(self, msg):
         cable, ins = msg
+        model = self.model
         try:
-            r = model.step(state, Inputs(insertion=float(ins), cable_displacements=np.asarray(cable, float)))
+            r = model.step(self.state, Inputs(insertion=float(ins), cable_displacements=np.asarray(cable, float)))
             ok = bool(np.all(np.isfinite(r.state.p))) and bool(np.all(np.isfinite(r.state.R)))
         except (ModelError, np.linalg.LinAlgError, ValueError):
             ok = False
-        if ok:
-            state = r.state
-            conn.send((True, model.tip_position(state), np.asarray(r.contacts.point, float).reshape(-1, 3),
-                       np.asarray(r.contacts.normal, float).reshape(-1, 3), np.asarray(r.lam_c, float).ravel()))
-        else:
-            conn.send((False, None, None, None, None))
+        if not ok:
+            return (False, None, None, None, None)
+        self.state = r.state
+        return (True, model.tip_position(r.state), np.asarray(r.contacts.point, float).reshape(-1, 3),
+                np.asarray(r.contacts.normal, float).reshape(-1, 3), np.asarray(r.lam_c, float).ravel())
 
 
 class BenchTruth(LeafSystem):

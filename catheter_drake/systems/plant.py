@@ -5,6 +5,8 @@ tracker model, exposing the plant ports of DESIGN.md section 5.
   :meth:`FEModel.step` with position-controlled cables (unilateral cables and contacts
   as one LCP) at the drives' actual cable displacements and insertion. Discrete state:
   the beam state, tangent hints and the last contacts (:class:`~.codec.BeamCodec`).
+  With ``plant.parallel`` the step is computed one period ahead on the second core (see
+  the class doc): the same inputs and the same result, only sooner.
 * :class:`StepperDrives`: four cable axes and the insertion axis as stepper motors:
   commands quantised to whole steps (``drives.cable_step`` / ``insertion_step`` m) and
   followed at most at ``*_max_speed`` (m/s), one update per plant period.
@@ -24,17 +26,21 @@ Units: SI, world frame.
 """
 from __future__ import annotations
 
+import functools
 import math
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import Value
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
+from pydrake.systems.primitives import PassThrough
 
 from ..model import FEModel, Inputs, ModelError
 from ..scenario import Scenario
 from .codec import BeamCodec
 from .ports import N_CABLES, PLANT_INPUTS, PLANT_OUTPUTS, ContactSet, Shape
+from .worker import start_worker, stop_worker
 
 __all__ = ["FEPlantSystem", "StepperDrives", "TrackerModel", "PlantPorts", "add_plant", "make_plant",
            "plant_model"]
@@ -48,19 +54,34 @@ def plant_model(scenario: Scenario) -> FEModel:
 class FEPlantSystem(LeafSystem):
     """The simulated catheter (FE model with position-controlled cables).
 
-    Inputs ``cable_displacement`` (4, m, pulling positive), ``insertion`` (1, m).
-    Outputs ``true_tip_position`` (3, m), ``shape`` (:class:`Shape`), ``contact_forces``
-    (:class:`ContactSet`, the "real" forces), ``step_failures`` (1: steps that failed and
-    left the state unchanged).
+    Inputs ``cable_displacement`` (4, m, pulling positive), ``insertion`` (1, m): the
+    drives' actual positions. Outputs ``true_tip_position`` (3, m), ``shape``
+    (:class:`Shape`), ``contact_forces`` (:class:`ContactSet`, the "real" forces),
+    ``step_failures`` (1: steps that failed and left the state unchanged).
+
+    Parallel stepping (``drives`` given): the step taken at t_k only depends on the FE
+    state after t_(k-1) and on the drives' state after t_(k-1), and the latter follows
+    from their state and command at t_(k-1) (:meth:`StepperDrives.next_state`). So right
+    after its update at t_(k-1) this system sends both to a worker process (forked, the
+    model copied), which computes the t_k step while the controller's FE loop runs here.
+    At t_k the worker's result is used only if the Context holds exactly (bit for bit) the
+    state and inputs it was computed for; otherwise, or if the worker fails, the step is
+    computed here as without parallelism. Extra inputs ``cable_command`` (4, m) and
+    ``insertion_command`` (1, m): the drives' commands, for the prediction.
     """
 
-    def __init__(self, model: FEModel, period: float, max_contacts: int = 32, initial_insertion: float = 0.0):
+    def __init__(self, model: FEModel, period: float, max_contacts: int = 32, initial_insertion: float = 0.0,
+                 drives: "StepperDrives | None" = None):
         super().__init__()
         self.model = model
         self.codec = BeamCodec(model, max_contacts)
         self.period = float(period)
+        self.drives = drives
         self._u = self.DeclareVectorInputPort("cable_displacement", model.n_cables)
         self._ins = self.DeclareVectorInputPort("insertion", 1)
+        if drives is not None:
+            self._cmd = self.DeclareVectorInputPort("cable_command", model.n_cables)
+            self._ins_cmd = self.DeclareVectorInputPort("insertion_command", 1)
         v0 = np.zeros(self.codec.size + 1)
         self.codec.pack_state(v0, model.rest_state(initial_insertion))
         self._xi = self.DeclareDiscreteState(v0)
@@ -70,25 +91,83 @@ class FEPlantSystem(LeafSystem):
         self.DeclareAbstractOutputPort("shape", lambda: Value(Shape()), self._calc_shape, xd)
         self.DeclareAbstractOutputPort("contact_forces", lambda: Value(ContactSet()), self._calc_contacts, xd)
         self.DeclareVectorOutputPort("step_failures", 1, self._calc_failures, xd)
+        self._worker = None          # (connection, process) once started
+        self._pending = None         # (state vector, cable (a,), insertion) sent to the worker
+        self.parallel_hits = 0       # steps taken from the worker / computed here
+        self.parallel_misses = 0
 
-    def _update(self, context, discrete_state):
-        v = context.get_discrete_state(self._xi).get_value()
-        s = self.codec.state(v)
-        u = np.asarray(self._u.Eval(context), float)
-        ins = float(self._ins.Eval(context)[0])
-        out = discrete_state.get_mutable_vector(self._xi).get_mutable_value()
+    # ------------------------------------------------------------------ the step
+    def _step_into(self, out: np.ndarray, v: np.ndarray, u: np.ndarray, ins: float) -> None:
+        """out <- the state vector after one step from v with drives at (u, ins)."""
+        out[:] = v
         try:
-            r = self.model.step(s, Inputs(insertion=ins, cable_displacements=u))
+            r = self.model.step(self.codec.state(v), Inputs(insertion=ins, cable_displacements=u))
             ok = bool(np.all(np.isfinite(r.state.p))) and bool(np.all(np.isfinite(r.state.R)))
         except (ModelError, np.linalg.LinAlgError, ValueError):
             ok = False
         if not ok:
             out[-1] = v[-1] + 1
-            return EventStatus.Succeeded()
+            return
         self.codec.pack_state(out, r.state)
         self.codec.pack_contacts(out, r.contacts.point, r.contacts.normal, r.lam_c)
+
+    def _update(self, context, discrete_state):
+        v = np.array(context.get_discrete_state(self._xi).get_value())
+        u = np.array(self._u.Eval(context), float)
+        ins = float(self._ins.Eval(context)[0])
+        out = discrete_state.get_mutable_vector(self._xi).get_mutable_value()
+        if not self._take_pending(out, v, u, ins):
+            self._step_into(out, v, u, ins)
+        if self.drives is not None:
+            nxt = self.drives.next_state(np.concatenate([u, [ins]]),
+                                         np.concatenate([self._cmd.Eval(context), self._ins_cmd.Eval(context)]))
+            self._submit(np.array(out), nxt[:-1], float(nxt[-1]))
         return EventStatus.Succeeded()
 
+    # ------------------------------------------------------------------ the worker
+    def _submit(self, v, u, ins) -> None:
+        if self._worker is False:
+            return
+        if self._worker is None:
+            try:
+                conn, proc = start_worker(functools.partial(_plant_step, self), "plant-fe-step")
+            except (OSError, ValueError):
+                self._worker = False  # no worker on this machine: every step is computed here
+                return
+            self._worker = (conn, proc)
+            weakref.finalize(self, stop_worker, conn, proc)
+        try:
+            self._worker[0].send((v, u, ins))
+            self._pending = (v, u, ins)
+        except (OSError, ValueError, BrokenPipeError):
+            self._drop_worker()
+
+    def _take_pending(self, out, v, u, ins) -> bool:
+        """Copy the worker's result into ``out`` if it was computed for exactly (v, u, ins)."""
+        if self._pending is None:
+            return False
+        pv, pu, pins = self._pending
+        self._pending = None
+        try:
+            if not self._worker[0].poll(30.0):
+                raise TimeoutError("plant worker silent for 30 s")
+            res = self._worker[0].recv()
+        except (OSError, EOFError, TimeoutError):
+            self._drop_worker()
+            return False
+        if res is None or not (pins == ins and np.array_equal(pu, u) and np.array_equal(pv, v)):
+            self.parallel_misses += 1
+            return False
+        out[:] = res
+        self.parallel_hits += 1
+        return True
+
+    def _drop_worker(self) -> None:
+        if self._worker:
+            stop_worker(*self._worker)
+        self._worker, self._pending = False, None
+
+    # ------------------------------------------------------------------ outputs
     def _v(self, context):
         return context.get_discrete_state(self._xi).get_value()
 
@@ -105,6 +184,19 @@ class FEPlantSystem(LeafSystem):
 
     def _calc_failures(self, context, output):
         output.SetFromVector([self._v(context)[-1]])
+
+
+def _plant_step(system: FEPlantSystem, msg):
+    """Worker side: the next state vector for (state vector, cable (a,), insertion), or
+    None when the step raised something :meth:`FEPlantSystem._step_into` does not catch
+    (the parent then computes that step itself and meets the same error)."""
+    v, u, ins = msg
+    out = np.empty_like(v)
+    try:
+        system._step_into(out, v, u, ins)
+    except Exception:  # noqa: BLE001 - reported to the parent as "compute it yourself"
+        return None
+    return out
 
 
 class StepperDrives(LeafSystem):
@@ -139,18 +231,23 @@ class StepperDrives(LeafSystem):
     def _xv(self, context):
         return context.get_discrete_state(self._x).get_value()
 
-    def _update(self, context, discrete_state):
-        x = self._xv(context)
-        cmd = np.concatenate([self._u.Eval(context), self._ins.Eval(context)])
+    def next_state(self, x: np.ndarray, cmd: np.ndarray) -> np.ndarray:
+        """Axis positions after one period from ``x`` (a + 1) under command ``cmd`` (a + 1)."""
+        x = np.asarray(x, float)
+        cmd = np.asarray(cmd, float)
         if not np.all(np.isfinite(cmd)):
-            return EventStatus.Succeeded()  # hold position on a non-finite command
+            return x.copy()  # hold position on a non-finite command
         target = self._quantise(cmd, self.step)
         dmax = self.vmax * self.period
         # whole steps per period at most (never zero: at least one step can always be made)
         dmax = np.where(self.step > 0, np.maximum(np.floor(dmax / np.where(self.step > 0, self.step, 1.0)), 1.0)
                         * self.step, dmax)
         new = x + np.clip(target - x, -dmax, dmax)
-        discrete_state.get_mutable_vector(self._x).SetFromVector(self._quantise(new, self.step))
+        return self._quantise(new, self.step)
+
+    def _update(self, context, discrete_state):
+        cmd = np.concatenate([self._u.Eval(context), self._ins.Eval(context)])
+        discrete_state.get_mutable_vector(self._x).SetFromVector(self.next_state(self._xv(context), cmd))
         return EventStatus.Succeeded()
 
 
@@ -225,11 +322,21 @@ def add_plant(builder: DiagramBuilder, scenario: Scenario, hardware: bool = Fals
     ps = scenario.plant
     model = plant_model(scenario)
     h = 1.0 / ps.rate
-    fe = builder.AddNamedSystem("plant_fe", FEPlantSystem(model, h, ps.max_contacts, ins0))
     d = ps.drives
     drives = builder.AddNamedSystem("plant_drives", StepperDrives(h, d.cable_step, d.cable_max_speed,
                                                                   d.insertion_step, d.insertion_max_speed, ins0,
                                                                   model.n_cables))
+    fe = builder.AddNamedSystem("plant_fe", FEPlantSystem(model, h, ps.max_contacts, ins0,
+                                                          drives if ps.parallel else None))
+    cable_in, ins_in = drives.GetInputPort("cable_displacement"), drives.GetInputPort("insertion")
+    if ps.parallel:  # the commands go to the drives and, for the prediction, to the FE plant
+        cmd = builder.AddNamedSystem("plant_cable_command", PassThrough(model.n_cables))
+        icmd = builder.AddNamedSystem("plant_insertion_command", PassThrough(1))
+        builder.Connect(cmd.get_output_port(), cable_in)
+        builder.Connect(icmd.get_output_port(), ins_in)
+        builder.Connect(cmd.get_output_port(), fe.GetInputPort("cable_command"))
+        builder.Connect(icmd.get_output_port(), fe.GetInputPort("insertion_command"))
+        cable_in, ins_in = cmd.get_input_port(), icmd.get_input_port()
     t = ps.tracker
     tip0 = model.tip_position(model.rest_state(ins0))
     tracker = builder.AddNamedSystem("plant_tracker", TrackerModel(t.rate, t.latency, t.noise_rms,
@@ -238,8 +345,7 @@ def add_plant(builder: DiagramBuilder, scenario: Scenario, hardware: bool = Fals
     builder.Connect(drives.GetOutputPort("insertion"), fe.GetInputPort("insertion"))
     builder.Connect(fe.GetOutputPort("true_tip_position"), tracker.GetInputPort("true_tip_position"))
     return PlantPorts(
-        inputs={"cable_displacement": drives.GetInputPort("cable_displacement"),
-                "insertion": drives.GetInputPort("insertion")},
+        inputs={"cable_displacement": cable_in, "insertion": ins_in},
         outputs={"tip_position": tracker.GetOutputPort("tip_position"),
                  "tip_valid": tracker.GetOutputPort("tip_valid"),
                  "measured_cable_displacement": drives.GetOutputPort("cable_displacement"),

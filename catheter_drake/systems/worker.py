@@ -1,0 +1,51 @@
+"""A forked worker process that answers requests from its parent over a Pipe.
+
+Used to run an FE model's step on the second core (the simulated robot's step ahead of
+time, the virtual bench's robot). Forked, so the model and everything it needs are the
+parent's memory at the fork (nothing is pickled but the requests and the replies).
+"""
+from __future__ import annotations
+
+import multiprocessing
+from typing import Any, Callable
+
+__all__ = ["start_worker", "stop_worker"]
+
+
+def _serve(conn, handle: Callable[[Any], Any]) -> None:
+    """Reply ``handle(request)`` to every request until ``None`` or the pipe closes."""
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        reply = handle(msg)
+        try:
+            conn.send(reply)
+        except (OSError, ValueError):
+            return
+
+
+def start_worker(handle: Callable[[Any], Any], name: str):
+    """Fork a daemon process serving ``handle``; returns (parent connection, process)."""
+    ctx = multiprocessing.get_context("fork")
+    conn, child = ctx.Pipe()
+    proc = ctx.Process(target=_serve, args=(child, handle), name=name, daemon=True)
+    proc.start()
+    child.close()
+    return conn, proc
+
+
+def stop_worker(conn, proc, timeout: float = 1.0) -> None:
+    """Ask the worker to stop, then terminate it if it does not."""
+    try:
+        conn.send(None)
+    except (OSError, ValueError):
+        pass
+    proc.join(timeout)
+    if proc.is_alive():
+        proc.terminate()
+        proc.join(timeout)
+    conn.close()
