@@ -47,6 +47,7 @@ class LoopMemory:
 
     lam_a: np.ndarray        # (a,) last cable tensions (N) = warm start / last safe actuation
     s: float | None          # last P arc length (m); None = global search next step
+    unreached: int = 0       # consecutive steps that ended short of their target
 
 
 @dataclass
@@ -84,10 +85,27 @@ class FEControlLoop:
         lam_a_max: cable-force limits (N), default the cables' ``max_tension``.
         lam_c_max: contact-force limits (N), default none.
         window: half-width of the projection's arc-length search window (m).
+        effort_weight: Tikhonov weight on the cable forces in the inverse problem (scaled
+            units, see :func:`~.fem_controller.solve_inverse`). With four cables and a
+            2D error the paper's objective (9) leaves a 2D null space of cable forces
+            (antagonist co-contraction) that it does not care about; the solver then
+            keeps whatever tensions it reached, and co-contraction compresses the soft
+            bending section axially (10 mm at 1.7 N on two antagonists, measured in
+            the rod-contact case). A small weight picks the least-tension solution; its
+            bias on the tip is ~weight x max|W| x force (1e-10 -> below 1e-9 m).
+        max_tip_step: largest tip motion asked of one step (m; default the model's contact
+            margin). Contact candidates are found at the start of a step, within the
+            margin: a step that moves the catheter further can carry it through an
+            obstacle it did not see (measured: a target 18 mm away, reached in one step,
+            put the catheter under the rod post instead of on it). A far target is then
+            approached at max_tip_step per step (0.3 mm x 200 Hz = 60 mm/s).
     """
 
+    RESTART_EVERY = 20  # steps between mode-search restarts while the target stays out of reach
+
     def __init__(self, model: FEModel, trajectory: Centreline, method: str = "modes",
-                 eps: float = 1.0, lam_a_max=None, lam_c_max=None, window: float = 0.01):
+                 eps: float = 1.0, lam_a_max=None, lam_c_max=None, window: float = 0.01,
+                 effort_weight: float = 0.0, max_tip_step: float | None = None):
         if method not in METHODS:
             raise ValueError(f"FEControlLoop: method must be one of {METHODS}, got {method!r}")
         if model.n_cables == 0:
@@ -96,6 +114,11 @@ class FEControlLoop:
         self.projection = Projection(trajectory, window)
         self.method = method
         self.eps = float(eps)
+        self.effort_weight = float(effort_weight)
+        step = model.sampler.margin if max_tip_step is None else float(max_tip_step)
+        if not (np.isfinite(step) and step > 0):
+            raise ValueError(f"FEControlLoop: max_tip_step must be finite and > 0 (m), got {max_tip_step}")
+        self.max_tip_step = step
         amax = model.cables.max_tension if lam_a_max is None else lam_a_max
         amax = np.broadcast_to(np.asarray(amax, float), (model.n_cables,)).copy()
         if not np.all(np.isfinite(amax)) or np.any(amax <= 0):
@@ -133,8 +156,18 @@ class FEControlLoop:
         pf0 = self.projection.project(tip_pred, memory.s)
         cs2 = self.projection.project_constraint_space(cs, pf0)
         t2 = time.perf_counter()
-        # 3. inverse problem, delta_d = 0 in the plane
-        r = solve_inverse(cs2, np.zeros(2), self.lam_a_max, self.lam_c_max, method=self.method,
+        # 3. inverse problem: the plane error to zero (delta_d = 0), or by max_tip_step
+        #    towards it when further (then delta_d is what remains of the predicted error)
+        e_pred = pf0.error_2d
+        n_e = float(np.hypot(e_pred[0], e_pred[1]))
+        delta_d = np.zeros(2) if n_e <= self.max_tip_step else e_pred * (1.0 - self.max_tip_step / n_e)
+        # The mode search restarts from other points when it stops short of the target (the
+        # problem is non-convex over contact modes). Held against an obstacle the target
+        # stays out of reach step after step, and the restarts (several mode searches)
+        # would find the same optimum each time: then they run every RESTART_EVERY steps.
+        restarts = memory.unreached % self.RESTART_EVERY == 0
+        r = solve_inverse(cs2, delta_d, self.lam_a_max, self.lam_c_max, method=self.method,
+                          effort_weight=self.effort_weight, restarts=restarts,
                           eps=self.eps, warm_start=np.concatenate([lam_last, lam_c0]), last_safe=lam_last)
         t3 = time.perf_counter()
         # 4. apply (a failed solve already returns lam_a = last safe, lam_c = exact LCP for it)
@@ -146,7 +179,8 @@ class FEControlLoop:
         J_a = actuator_jacobian(cs)
         d_a = cs.W_aa @ r.lam_a + cs.W_ac @ r.lam_c + cs.delta_a_free  # = delta_a after eq. 8 (first order)
         t5 = time.perf_counter()
-        mem = LoopMemory(r.lam_a.copy() if r.ok else lam_last.copy(), pf.s)
+        reached = r.tracking_error <= max(1e-9, 1e-6 * self.max_tip_step)
+        mem = LoopMemory(r.lam_a.copy() if r.ok else lam_last.copy(), pf.s, 0 if reached else memory.unreached + 1)
         return FELoopResult(
             state=new, memory=mem, lam_a=r.lam_a, lam_c=r.lam_c,
             contact_points=np.asarray(cs.contact_points, float), contact_normals=np.asarray(cs.contact_normals, float),

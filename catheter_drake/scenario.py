@@ -225,9 +225,19 @@ class FELoopSpec:
     rate: float = 200.0                # Hz (>= 200)
     method: Literal["modes", "converted", "enumerate"] = "modes"
     max_contacts: int = 32             # capacity of the contact-force output
+    # Tikhonov weight on the cable forces (scaled units; FEControlLoop doc): picks the
+    # least-tension solution among those the paper's objective cannot tell apart
+    # (antagonist co-contraction); 0 = the paper's objective alone.
+    effort_weight: float = 1e-10
+    max_tip_step: float | None = None  # m per FE step; default the contact margin (FEControlLoop doc)
 
     def validate(self, where: Where) -> None:
         check(200 <= self.rate <= 5000, where.child("rate"), self.rate, "must be in [200, 5000] Hz")
+        check(0 <= self.effort_weight <= 1e-2, where.child("effort_weight"), self.effort_weight,
+              "must be in [0, 1e-2] (scaled units)")
+        if self.max_tip_step is not None:
+            check(0 < self.max_tip_step <= 0.01, where.child("max_tip_step"), self.max_tip_step,
+                  "must be in (0, 10 mm] (m)")
         check(1 <= self.max_contacts <= 1000, where.child("max_contacts"), self.max_contacts, "must be in [1, 1000]")
 
 

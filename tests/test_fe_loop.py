@@ -265,3 +265,53 @@ def test_unreachable_target_on_fe_instances_exact_vs_converted(model, insertion_
     for r in rows:
         print("  ", r)
     assert sum(r[3] > 1e-6 for r in rows) >= len(rows) // 2
+
+
+# ------------------------------------------------------------------ a far target, a post
+ROD = "models/environments/soft_rod.yaml"   # capsule post: axis along y at x = 60 mm, z = -10 mm, r = 3 mm
+
+
+def _rod_run(effort_weight, insertion, target_z, steps=250):
+    from catheter_drake.centreline import Centreline
+    m = FEModel.from_files(CATH, ROD)
+    traj = Centreline.straight(np.array([0.0, 0.0, target_z]), np.array([1.0, 0.0, 0.0]), 0.2)
+    loop = FEControlLoop(m, traj, window=0.02, effort_weight=effort_weight)
+    st = m.rest_state(insertion)
+    mem = loop.initial_memory(st)
+    tips = [m.tip_position(st)]
+    for _ in range(steps):
+        r = loop.step(st, insertion, mem)
+        st, mem = r.state, r.memory
+        tips.append(r.tip)
+    return m, loop, st, r, np.array(tips)
+
+
+def test_far_target_is_approached_without_tunnelling_through_the_post():
+    """The straight catheter 18 mm above a target line that the post (top at z = -7 mm)
+    blocks at 75 mm insertion: the tip moves at most max_tip_step (the contact margin)
+    per step in the bending plane (y, z here; along x the tip follows the bend), so the
+    catheter comes to rest ON the post (the post pushes it up and no node passes below
+    the post's axis), short of the target; a one-step jump there used to carry it
+    through the post and under it."""
+    m, loop, st, r, tips = _rod_run(1e-10, 0.075, -0.018)
+    steps = np.linalg.norm(np.diff(tips[:, 1:], axis=0), axis=1)
+    assert steps.max() <= loop.max_tip_step * (1 + 0.2)   # + the one-step linearisation error
+    assert loop.max_tip_step == pytest.approx(m.sampler.margin)
+    act = r.lam_c > 0
+    assert act.any()
+    assert np.all(r.contact_normals[act, 2] > 0.3)          # pushed up by the post
+    near = np.abs(st.p[:, 0] - 0.060) < 0.006
+    assert np.all(st.p[near, 2] > -0.010)                   # the catheter stays above the post's axis
+    assert np.linalg.norm(r.projection.error_2d) > 3e-3     # the post keeps the target out of reach
+
+
+def test_effort_weight_removes_antagonist_co_contraction():
+    """Four cables, a 2D plane error: the paper's objective alone leaves the antagonist
+    pairs (1, 3) and (2, 4) free to co-contract. With the small Tikhonov weight the
+    solution reaches the target with at most one cable of each pair in tension, and the
+    bias on the tip stays far below a micrometre."""
+    m, loop, st, r, _ = _rod_run(1e-10, 0.085, -0.016)
+    assert np.linalg.norm(r.projection.error_2d) < 1e-8
+    lam = r.lam_a
+    assert min(lam[0], lam[2]) < 1e-3 * lam.max() and min(lam[1], lam[3]) < 1e-3 * lam.max(), lam
+    assert np.any(r.lam_c > 0)

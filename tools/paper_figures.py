@@ -117,15 +117,18 @@ def summary_table(runs: Path, out: Path) -> str:
     return text
 
 
-def table1(out: Path, duration: float | None = None):
+def table1(out: Path, duration: float | None = None, overrides: dict | None = None, tag: str = ""):
+    """The nine cases of ``contact_force_rod`` (with ``overrides`` applied to each), written
+    as ``table1_contact_force<tag>.md`` / ``.json``."""
     from catheter_drake.systems.run import run_scenario
-    base = load_scenario("contact_force_rod")
+    overrides = dict(overrides or {})
+    base = load_scenario("contact_force_rod", overrides)
     rows, res = [], []
     for case in base.contact_cases:
-        ov = {"insertion.start": case.insertion, "insertion.stop": case.insertion,
+        ov = {**overrides, "insertion.start": case.insertion, "insertion.stop": case.insertion,
               "trajectory.start": f"[0.0, 0.0, {case.target_z}]"}
         sc = load_scenario("contact_force_rod", ov)
-        sc.name = f"contact_force_{case.name}"
+        sc.name = f"contact_force{tag}_{case.name}"
         r = run_scenario(sc, out / "table1", duration=duration, progress=False)
         _, samples, _ = read_log(r.log_path)
         t = np.array([x["t"] for x in samples])
@@ -143,8 +146,8 @@ def table1(out: Path, duration: float | None = None):
             "agreement | final tip error (mm) |\n|---|---|---|---|---|---|---|\n" + "\n".join(rows) +
             f"\n\nmean agreement over {len(ok)} cases with contact: {100 * np.mean(ok):.1f} %"
             if ok else "no case had a reference contact")
-    (out / "table1_contact_force.md").write_text(text + "\n")
-    (out / "table1_contact_force.json").write_text(json.dumps(res, indent=2))
+    (out / f"table1_contact_force{tag}.md").write_text(text + "\n")
+    (out / f"table1_contact_force{tag}.json").write_text(json.dumps(res, indent=2))
     return text
 
 
@@ -154,12 +157,22 @@ def main(argv=None):
     ap.add_argument("--out", default=None)
     ap.add_argument("--table1", action="store_true", help="run the nine contact-force cases first")
     ap.add_argument("--no-figures", action="store_true")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a scenario field of the Table I runs (repeatable), e.g. "
+                         "plant.mismatch.stiffness_scale.shaft=1.0")
+    ap.add_argument("--tag", default="", help="suffix of the Table I files (e.g. _calibrated)")
     a = ap.parse_args(argv)
     runs = Path(a.runs)
     out = Path(a.out or a.runs)
     out.mkdir(parents=True, exist_ok=True)
     if a.table1:
-        print(table1(out))
+        ov = {}
+        for item in a.set:
+            k, sep, v = item.partition("=")
+            if not sep:
+                ap.error(f"--set {item!r}: expected FIELD=VALUE")
+            ov[k] = v
+        print(table1(out, overrides=ov, tag=a.tag))
     if not a.no_figures:
         figures(runs, out)
     print(summary_table(runs, out))

@@ -68,8 +68,9 @@ class FELoopSystem(LeafSystem):
         self.codec = BeamCodec(m, max_contacts)
         self.period = float(period)
         c = self.codec.size
-        # extra layout after the codec: memory s (1), J_a (3a), d_a (a), failures (1), solve time (1)
-        self.o_s, self.o_J = c, c + 1
+        # extra layout after the codec: memory s (1), memory unreached (1), J_a (3a), d_a (a),
+        # failures (1), solve time (1)
+        self.o_s, self.o_u, self.o_J = c, c + 1, c + 2
         self.o_d = self.o_J + 3 * self.a
         self.o_f = self.o_d + self.a
         self.o_t = self.o_f + 1
@@ -104,7 +105,7 @@ class FELoopSystem(LeafSystem):
         v = self._v(context)
         s = self.codec.state(v)
         mem = LoopMemory(np.zeros(self.a) if s.lam_a is None else np.array(s.lam_a, float),
-                         None if np.isnan(v[self.o_s]) else float(v[self.o_s]))
+                         None if np.isnan(v[self.o_s]) else float(v[self.o_s]), int(v[self.o_u]))
         ins = float(self._ins.Eval(context)[0])
         out = discrete_state.get_mutable_vector(self._xi).get_mutable_value()
         try:
@@ -121,6 +122,7 @@ class FELoopSystem(LeafSystem):
         self.codec.pack_state(out, st)
         self.codec.pack_contacts(out, r.contact_points, r.contact_normals, r.lam_c)
         out[self.o_s] = np.nan if r.memory.s is None else r.memory.s
+        out[self.o_u] = r.memory.unreached
         out[self.o_J:self.o_d] = np.asarray(r.J_a, float).ravel()
         out[self.o_d:self.o_f] = r.cable_displacement
         out[self.o_t] = r.solve_time_s
@@ -236,7 +238,8 @@ def make_controller(scenario: Scenario, trajectory: Centreline | None = None, mo
         trajectory = scenario.build_trajectory(model.environment)
     ins0 = scenario.insertion.value(0.0) if initial_insertion is None else initial_insertion
     fl, rl = scenario.fe_loop, scenario.robot_loop
-    loop = FEControlLoop(model, trajectory, method=fl.method, window=scenario.trajectory.window)
+    loop = FEControlLoop(model, trajectory, method=fl.method, window=scenario.trajectory.window,
+                         effort_weight=fl.effort_weight, max_tip_step=fl.max_tip_step)
     builder = DiagramBuilder()
     gate = builder.AddNamedSystem("insertion_gate", PassThrough(1))
     fe = builder.AddNamedSystem("fe_loop", FELoopSystem(loop, 1.0 / fl.rate, fl.max_contacts, ins0))
