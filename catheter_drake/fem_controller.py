@@ -688,6 +688,16 @@ def _enumerate(S: _Scaled, effort, capped):
     return best, n_qp
 
 
+def _better(S: _Scaled, new, old, effort) -> bool:
+    """Whether a restart's solution beats the current one. Without an effort weight:
+    a smaller tracking error. With one, the objective the mode QPs minimise (tracking +
+    effort): comparing the tracking error alone picked, at a target just out of reach, a
+    restart from lam_a_max with all four cables near 3 N for a 1e-10 smaller error."""
+    if effort:
+        return new["f"] < old["f"] - 1e-12 * max(abs(old["f"]), 1e-300)
+    return _tracking(S, new) < _tracking(S, old) - 1e-12
+
+
 def _tracking(S: _Scaled, sol):
     """||We lam + r|| (scaled) of a mode solution, computed once per solution."""
     t = sol.get("trk")
@@ -813,7 +823,7 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
                         s2, _, its2 = _mode_search(S, magr > 0, a0 / S.F0,
                                                    magr / S.F0, effort_weight, capped)
                         its += its2
-                        if s2 is not None and _tracking(S, s2) < _tracking(S, sol) - 1e-12:
+                        if s2 is not None and _better(S, s2, sol, effort_weight):
                             sol = s2
                         if _tracking(S, sol) <= reach_tol:
                             break

@@ -58,11 +58,13 @@ def assert_physical(cs, lam_a, lam_c, lam_a_max, rtol=1e-9):
     assert np.max(np.abs(lam_c * gap), initial=0) <= rtol * s_f * s_g
 
 
-def brute_force_modes(cs, delta_d, lam_a_max):
+def brute_force_modes(cs, delta_d, lam_a_max, effort=0.0):
     """Global minimum of (10)-(12) by enumerating the 2^n_c modes, each a convex QP in
-    z = (lam_a, lam_A) solved with scipy SLSQP. Returns (best error, lam_a, lam_c)."""
+    z = (lam_a, lam_A) solved with scipy SLSQP. Returns (best error, lam_a, lam_c).
+    ``effort``: the Tikhonov weight of solve_inverse (its scaled units: lam / F0 and
+    lengths / (max|W| F0), F0 = lam_a_max here); then the best is by that objective."""
     na, nc = cs.n_a, cs.n_c
-    best = (np.inf, None, None)
+    best, best_key = (np.inf, None, None), np.inf
     sc = 1.0 / np.abs(cs.W).max()  # SLSQP works in O(1) units
     for bits in itertools.product((False, True), repeat=nc):
         A = np.flatnonzero(bits)
@@ -82,8 +84,12 @@ def brute_force_modes(cs, delta_d, lam_a_max):
             cons.append(dict(type="ineq", fun=lambda z, C=C, dI=dI: C @ z + dI,
                              jac=lambda z, C=C: C))
         bnds = [(0, lam_a_max)] * na + [(0, None)] * A.size
-        res = minimize(lambda z: 0.5 * np.sum((E @ z + r) ** 2), np.full(cols.size, 0.1 * lam_a_max),
-                       jac=lambda z: E.T @ (E @ z + r), bounds=bnds, constraints=cons,
+        # in these units (lengths x sc) the scaled effort term is effort/2 |lam_a|^2 (F0 cancels)
+        mu = np.zeros(cols.size)
+        mu[:na] = effort
+        res = minimize(lambda z: 0.5 * np.sum((E @ z + r) ** 2) + 0.5 * np.sum(mu * z * z),
+                       np.full(cols.size, 0.1 * lam_a_max),
+                       jac=lambda z: E.T @ (E @ z + r) + mu * z, bounds=bnds, constraints=cons,
                        method="SLSQP", options=dict(ftol=1e-16, maxiter=500))
         z = res.x
         feas = all(np.all(np.abs(c["fun"](z)) <= 1e-7) if c["type"] == "eq" else
@@ -93,8 +99,9 @@ def brute_force_modes(cs, delta_d, lam_a_max):
         lam_c = np.zeros(nc)
         lam_c[A] = z[na:]
         err = tracking(cs, z[:na], lam_c, delta_d)
-        if err < best[0]:
-            best = (err, z[:na], lam_c)
+        key = err if not effort else 0.5 * (err * sc) ** 2 + 0.5 * effort * float(z[:na] @ z[:na])
+        if key < best_key:
+            best, best_key = (err, z[:na], lam_c), key
     return best
 
 
@@ -191,6 +198,54 @@ def test_unreachable_exact_keeps_complementarity_converted_does_not():
     # (17) with small eps returns contact forces violating Signorini in most instances
     assert np.sum(rows[:, 1] > 1e-6) >= 4
     assert np.all(rows[:, 0] <= 1e-9)
+
+
+def test_effort_weight_restarts_keep_the_least_effort_optimum():
+    """Targets just out of reach (so the mode search restarts, from lam_a_max among other
+    points) with a small effort weight: the solution must be the global optimum of
+    tracking + effort (exhaustive modes with SLSQP), not the restart with the smallest
+    tracking error alone (which can be all cables near their limit for a negligibly
+    smaller error)."""
+    rng = np.random.default_rng(17)
+    w = 1e-6
+    for _ in range(6):
+        cs, dd, _, _ = planted_instance(rng, n_e=2, n_a=4, n_c=3)
+        far = dd + 1.5 * np.abs(dd).max() * np.array([1.0, -1.0])
+        r = solve_inverse(cs, far, 1.0, method="modes", effort_weight=w)
+        _, la_ref, lc_ref = brute_force_modes(cs, far, 1.0, effort=w)
+        sc = 1.0 / np.abs(cs.W).max()
+        f = lambda la, lc: 0.5 * (tracking(cs, la, lc, far) * sc) ** 2 + 0.5 * w * float(la @ la)
+        assert r.ok, r.status
+        assert f(r.lam_a, r.lam_c) <= f(la_ref, lc_ref) * (1 + 1e-6) + 1e-15
+        assert r.lam_a.sum() <= la_ref.sum() + 1e-4
+
+
+def test_restarts_never_raise_the_minimised_objective_on_a_recorded_s_tube_instance():
+    """A constraint space recorded from the FE loop in the S-tube (14 contacts, target a
+    hair out of reach, effort weight 1e-10): the restarts (one starts from lam_a_max) may
+    only return a solution with a lower tracking + effort objective than the search from
+    the warm start. Comparing the tracking error alone took all four cables to 2.3-3 N
+    here for a 1e-10 smaller error, and the co-contraction threw the FE tip 30 mm."""
+    import pathlib
+    from catheter_drake.constraint_space import ConstraintSpace
+
+    d = np.load(pathlib.Path(__file__).parent / "data" / "inverse_restart_s_tube.npz")
+    cs = ConstraintSpace(d["W"], d["delta_free"], int(d["n_e"]), int(d["n_a"]), int(d["n_c"]),
+                         d["contact_points"], d["contact_normals"])
+    w = float(d["effort_weight"])
+    amax = d["lam_a_max"]
+    F0, L0 = float(amax.max()), float(np.abs(cs.W).max() * amax.max())
+
+    def objective(r):
+        return 0.5 * (r.tracking_error / L0) ** 2 + 0.5 * w * float((r.lam_a / F0) @ (r.lam_a / F0))
+
+    kw = dict(method="modes", effort_weight=w, warm_start=d["warm_start"], last_safe=d["last_safe"])
+    plain = solve_inverse(cs, d["delta_d"], amax, restarts=False, **kw)
+    best = solve_inverse(cs, d["delta_d"], amax, restarts=True, **kw)
+    assert plain.ok and best.ok
+    assert objective(best) <= objective(plain) * (1 + 1e-9)
+    assert best.lam_a.max() < 1.0, best.lam_a      # no co-contraction towards the 3 N limits
+    assert best.complementarity.rel <= 1e-9
 
 
 # ------------------------------------------------------------------ limits and failures
