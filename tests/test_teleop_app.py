@@ -67,7 +67,7 @@ def test_force_limit_blocks_insertion_until_the_operator_retracts(post_scenario,
                     print_status=False)
     display = app.built.display
     seen_buttons = set()
-    out = app.run(duration=1.9, realtime_rate=0.0,
+    out = app.run(duration=2.6, realtime_rate=0.0,
                   on_chunk=lambda a, tt: seen_buttons.update(meshcat.GetButtonNames()))
     assert out.reason == "duration reached"
     _, s, end = read_log(out.log_path)
@@ -87,7 +87,11 @@ def test_force_limit_blocks_insertion_until_the_operator_retracts(post_scenario,
     # while the operator keeps pushing (recording rises to 1 s), nothing advances past the point
     assert rec.max() + 0.084 > point + 0.5e-3         # the operator asked for > 0.5 mm more
     assert np.all(req[blocked] <= point + 1e-12)
-    assert np.all(dev[blocked] <= point + 1e-12)      # the device's request does not wind up
+    # the device's request does not wind up: it hears of the block one input period after
+    # the gate (the logged sample where the gate blocks may hold one more device step,
+    # max_speed / rate), and holds at the point from then on
+    assert dev[blocked][0] <= point + spec.max_speed / spec.rate + 1e-12
+    assert np.all(dev[blocked][1:] <= point + 1e-12)
     assert meas.max() <= point + 1e-5                 # the drive (1 um steps) never went past it
     # released only after retracting retract_release below the point, with the force below the limit
     released = np.flatnonzero(blocked[:-1] & ~blocked[1:])

@@ -30,8 +30,13 @@ IDS = [a.node_id for a in CFG.axes]
 # The bus runs with the axis file's rules but the loosest timing they allow: host, emulated
 # drives and this test share one Python process on a shared 2-core machine, where stalls of
 # tens of ms occur; the file's own (tighter) timing is measured in tools/bench_can.py.
+# Host and emulated drives share this process (and its GIL): the host's watch on the drives
+# keeps a timeout inside the 100 ms fault budget, while the drives' own watch on the host
+# heartbeat (a second line of defence, not one of the budgeted faults) gets 250 ms as on the
+# virtual bench: at 100 ms a stall of the shared process tripped EMCY 0x8130 in full-suite
+# runs (a drive in FAULT where a test expected QUICK STOP ACTIVE).
 RIG_CFG = dataclasses.replace(CFG, bus=dataclasses.replace(
-    CFG.bus, heartbeat_timeout=0.08, missed_pdo_cycles=6, host_heartbeat_timeout=0.1))
+    CFG.bus, heartbeat_timeout=0.08, missed_pdo_cycles=6, host_heartbeat_timeout=0.25))
 RIG_CFG.bus.validate(Where("test", "bus"))
 
 
@@ -128,7 +133,8 @@ def test_boot_up_pdo_mapping_and_sync_driven_tpdos(rig):
         # TPDO1: statusword 0x6041 (16), position actual value 0x6064 (32), on every SYNC (type 1)
         assert [sdo[(0x1A00, k)] for k in (1, 2)] == [0x60410010, 0x60640020]
         assert sdo[(0x1800, 1)] == 0x180 + nid and sdo[(0x1800, 2)] == 1
-        assert sdo[(0x1017, 0)] == 20 and sdo[(0x1016, 1)] == (127 << 16) | 100   # 20 ms; host id 127, 100 ms
+        host_ms = round(1000 * RIG_CFG.bus.host_heartbeat_timeout)
+        assert sdo[(0x1017, 0)] == 20 and sdo[(0x1016, 1)] == (127 << 16) | host_ms   # 20 ms; host id 127
         assert (sdo[(0x607D, 1)] - 2**32 if sdo[(0x607D, 1)] >= 2**31 else sdo[(0x607D, 1)],
                 sdo[(0x607D, 2)]) == CFG.axes[IDS.index(nid)].count_limits
     nmt = [bytes(m.data) for m in sniff.of(0x000)]
@@ -181,9 +187,11 @@ def test_profile_position_move_matches_closed_form_trapezoid(rig):
     stop = threading.Event()
 
     def sample():
+        # stamped with the TPDOs' arrival (the drives sample at SYNC), not with this
+        # thread's wake-up, whose jitter under load alone exceeded the 15 % below
         while not stop.is_set():
             c, i, t = g.read_positions()
-            samples.append((time.monotonic(), c[0]))
+            samples.append((t, c[0]))
             time.sleep(0.01)
     th = threading.Thread(target=sample)
     th.start()
