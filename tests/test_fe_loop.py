@@ -307,11 +307,26 @@ def test_far_target_is_approached_without_tunnelling_through_the_post():
 
 def test_effort_weight_removes_antagonist_co_contraction():
     """Four cables, a 2D plane error: the paper's objective alone leaves the antagonist
-    pairs (1, 3) and (2, 4) free to co-contract. With the small Tikhonov weight the
-    solution reaches the target with at most one cable of each pair in tension, and the
-    bias on the tip stays far below a micrometre."""
-    m, loop, st, r, _ = _rod_run(1e-10, 0.085, -0.016)
-    assert np.linalg.norm(r.projection.error_2d) < 1e-8
-    lam = r.lam_a
-    assert min(lam[0], lam[2]) < 1e-3 * lam.max() and min(lam[1], lam[3]) < 1e-3 * lam.max(), lam
-    assert np.any(r.lam_c > 0)
+    pairs (1, 3) and (2, 4) free to co-contract, and keeps whatever co-contraction the
+    loop starts from (here 1 N on cables 1 and 3): the tip reaches the target line with
+    the pair still pulling, the soft bending section compressed (tip x 5 mm short) and
+    the post pressed harder. With the small Tikhonov weight the same start ends with at
+    most one cable of each pair in tension, the target reached to a nanometre."""
+    from catheter_drake.centreline import Centreline
+    m = FEModel.from_files(CATH, ROD)
+    traj = Centreline.straight(np.array([0.0, 0.0, -0.016]), np.array([1.0, 0.0, 0.0]), 0.2)
+    out = {}
+    for w in (0.0, 1e-10):
+        loop = FEControlLoop(m, traj, window=0.02, effort_weight=w)
+        st = m.rest_state(0.085)
+        mem = LoopMemory(np.array([1.0, 0.0, 1.0, 0.3]), loop.initial_memory(st).s)
+        for _ in range(250):
+            r = loop.step(st, 0.085, mem)
+            st, mem = r.state, r.memory
+        assert np.linalg.norm(r.projection.error_2d) < 1e-8
+        assert np.any(r.lam_c > 0)
+        out[w] = r
+    paper, tied = out[0.0].lam_a, out[1e-10].lam_a
+    assert min(paper[0], paper[2]) > 0.3                       # co-contraction kept
+    assert min(tied[0], tied[2]) < 1e-3 * tied.max() and min(tied[1], tied[3]) < 1e-3 * tied.max(), tied
+    assert out[1e-10].tip[0] - out[0.0].tip[0] > 2e-3           # the section is no longer compressed
