@@ -82,10 +82,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .constraint_space import ConstraintSpace
-from .lcp import LcpResidual, _lcp_residual_free, lcp_residual, solve_lcp
+from .lcp import LcpResidual, _lcp_residual_free, solve_lcp
 from .mode_qp import _active_set
 from .mode_qp import _solve as _lin_solve
-from .mode_qp import active_set_qp, mode_maps
+from .mode_qp import mode_maps
 
 __all__ = ["FemControlResult", "FemController", "solve_inverse", "estimate_contact_forces",
            "ContactForces", "METHODS"]
@@ -205,19 +205,6 @@ def _contact_geometry(cs):
 
 
 _NO_CONTACT_RESIDUAL = LcpResidual(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-_NO_CAPS: dict = {}
-
-
-def _no_caps(nc):
-    """(cmax, isfinite(cmax)) of lam_c_max = inf: read-only arrays, shared per n_c."""
-    r = _NO_CAPS.get(nc)
-    if r is None:
-        cmax = np.full(nc, math.inf)
-        cfin = np.zeros(nc, bool)
-        cmax.flags.writeable = False
-        cfin.flags.writeable = False
-        r = _NO_CAPS[nc] = (cmax, cfin)
-    return r
 
 
 class _Contacts:
@@ -752,20 +739,13 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     ne, na, nc = cs.n_e, cs.n_a, cs.n_c
     delta_d = _vec(delta_d, ne, "delta_d")
-    if type(lam_a_max) is float and math.isfinite(lam_a_max) and lam_a_max > 0:
-        amax = np.empty(na)  # (a valid scalar bound: the checks below hold)
-        amax.fill(lam_a_max)
-    else:
-        amax = _vec(lam_a_max, na, "lam_a_max")
-        if not (amax > 0).all():  # (amax is finite here)
-            raise ValueError(f"lam_a_max must be > 0, got {amax}")
-    if type(lam_c_max) is float and lam_c_max == math.inf:  # the default: no caps
-        cmax, cfin = _no_caps(nc)
-    else:
-        cmax = _vec(lam_c_max, nc, "lam_c_max", allow_inf=True)
-        if not (cmax > 0).all():  # (no NaN here)
-            raise ValueError(f"lam_c_max must be > 0, got {cmax}")
-        cfin = np.isfinite(cmax)
+    amax = _vec(lam_a_max, na, "lam_a_max")
+    if not (amax > 0).all():  # (amax is finite here)
+        raise ValueError(f"lam_a_max must be > 0, got {amax}")
+    cmax = _vec(lam_c_max, nc, "lam_c_max", allow_inf=True)
+    if not (cmax > 0).all():  # (no NaN here)
+        raise ValueError(f"lam_c_max must be > 0, got {cmax}")
+    cfin = np.isfinite(cmax)
     any_cap = bool(cfin.any())
     if not _finite_scalar(eps) or eps < 0:
         raise ValueError(f"eps must be finite and >= 0, got {eps}")

@@ -158,7 +158,7 @@ def _check_args(W, q, upper):
     if not np.isfinite(q).all():
         raise ValueError("solve_lcp: q contains non-finite entries")
     if upper is None:
-        u = None  # no upper bounds (the callers make np.full(n, inf) where needed)
+        u = np.full(n, np.inf)
     else:
         u = np.broadcast_to(np.asarray(upper, float), (n,)).copy()
         if np.any(np.isnan(u)) or np.any(u < 0):
@@ -188,40 +188,6 @@ def _subsolve(W, rhs_full, idx, allow_lstsq):
     scale = float(np.abs(A).max())
     ok = float(np.abs(r).max()) <= 1e-10 * (scale * float(np.abs(x).max()) + float(np.abs(b).max()) + 1e-300)
     return x, ok
-
-
-def _pivot_free(W, q, F, max_iter, allow_lstsq, p_max=3):
-    """:func:`_pivot` without upper bounds (all u_i infinite), the labels given as the
-    free mask ``F`` (labels == _F; the others are _L): the same iterates, flips and
-    results, with the loop invariants (rhs = -q) hoisted and the infeasibility mask
-    bad_L | bad_Fl formed in one pass (F, ~F partition the components)."""
-    n = q.shape[0]
-    best_ninf = n + 1
-    p = p_max
-    s_q = float(np.abs(q).max())
-    rhs = -q
-    lam = np.zeros(n)
-    for it in range(1, max_iter + 1):
-        idx = F.nonzero()[0]
-        lam = np.zeros(n)
-        lamF, ok = _subsolve(W, rhs, idx, allow_lstsq)
-        if lamF is None:
-            return lam, W @ lam + q, it, False, "singular free-set system"
-        lam[idx] = lamF
-        Wl = W @ lam
-        w = Wl + q
-        s_lam = float(np.abs(lamF).max()) if idx.size else 0.0
-        tl = 1e-14 * s_lam
-        tw = 1e-14 * max(s_q, float(np.abs(w).max()))
-        bad = np.where(F, lam < -tl, w < -tw)  # = bad_Fl | bad_L
-        ninf = int(np.count_nonzero(bad))
-        if ninf == 0:
-            if not ok:
-                return lam, w, it, False, "inconsistent free-set system"
-            return lam, w, it, True, Wl  # (ok: the 5th item is W lam instead of a reason)
-        flip, best_ninf, p = _choose_flip(bad, ninf, best_ninf, p, p_max)
-        F = F ^ flip  # bad_L -> free, bad_Fl -> at the lower bound
-    return lam, W @ lam + q, max_iter, False, "pivoting iteration limit"
 
 
 def _choose_flip(bad, ninf, best_ninf, p, p_max):
@@ -403,31 +369,20 @@ def solve_lcp(W: np.ndarray, q: np.ndarray, upper: np.ndarray | None = None,
     if max_iter is None:
         max_iter = 10 * n + 20
     if lam0 is None:
-        free = q < 0
+        labels = np.where(q < 0, _F, _L)
     else:
         lam0 = np.asarray(lam0, float)
         if lam0.shape != (n,) or not np.isfinite(lam0).all():
             raise ValueError(f"solve_lcp: lam0 must be finite with shape ({n},), got {lam0.shape}")
-        free = lam0 > 0
-    if u is None:  # no upper bounds: labels are free / at the lower bound only
-        lam, w, its, ok, reason = _pivot_free(W, q, free, max_iter, allow_lstsq=False)
-        if ok:  # = lcp_residual(W, q, lam, None, w), with the pivot's W lam
-            res = _lcp_residual_free(lam, w, q, reason)
-            if res.rel <= tol:
-                return LcpResult(lam, w, res, "solved", its, time.perf_counter() - t0)
-            reason = f"pivoting residual {res.rel:.2e} > tol"
-        u = np.full(n, np.inf)
-    else:
-        labels = np.where(free, _F, _L)
-        if lam0 is not None:
-            fin = np.isfinite(u)
-            labels[fin & (lam0 >= np.where(fin, u, 0.0))] = _U
-        lam, w, its, ok, reason = _pivot(W, q, u, labels, max_iter, allow_lstsq=False)
-        if ok:
-            res = lcp_residual(W, q, lam, u, w)
-            if res.rel <= tol:
-                return LcpResult(lam, w, res, "solved", its, time.perf_counter() - t0)
-            reason = f"pivoting residual {res.rel:.2e} > tol"
+        labels = np.where(lam0 > 0, _F, _L)
+        fin = np.isfinite(u)
+        labels[fin & (lam0 >= np.where(fin, u, 0.0))] = _U
+    lam, w, its, ok, reason = _pivot(W, q, u, labels, max_iter, allow_lstsq=False)
+    if ok:
+        res = lcp_residual(W, q, lam, upper if upper is None else u, w)
+        if res.rel <= tol:
+            return LcpResult(lam, w, res, "solved", its, time.perf_counter() - t0)
+        reason = f"pivoting residual {res.rel:.2e} > tol"
     first = (lam, w)
     # Stage 2: Lemke (exact for PSD, certifies infeasibility), then the exact equality
     # solve of the active set it found ("polish", least squares allowed).

@@ -157,9 +157,9 @@ def _active_set(J, b, G, h, x0, max_iter=60, working0=()):
     """:func:`active_set_qp`, also returning the residual J x + b at the returned x
     (None when the iteration limit was hit)."""
     n = x0.size
-    if n == 0:
-        return _active_set_qp_reference(J, b, G, h, x0, max_iter, working0), None
     x = x0.astype(float, copy=True)
+    if n == 0:  # nothing to move: stationary, with zero multipliers on any working rows
+        return ActiveSetResult(x, list(working0), np.zeros(len(working0)), True, 1), J @ x + b
     work = list(working0)
     sub_opt = False  # x is the optimum of the current working set's subproblem
     for it in range(1, max_iter + 1):
@@ -220,53 +220,3 @@ def _active_set(J, b, G, h, x0, max_iter=60, working0=()):
             x = x + p  # the full step (alpha = 1: 1.0 * p is p)
             sub_opt = True  # full least-squares step: next iteration checks the multipliers
     return ActiveSetResult(x, work, np.zeros(len(work)), False, max_iter), None
-
-
-def _active_set_qp_reference(J, b, G, h, x0, max_iter=60, working0=()):
-    """The straightforward numpy.linalg version of :func:`active_set_qp` (kept for n = 0)."""
-    n = x0.size
-    x = x0.astype(float, copy=True)
-    work = list(working0)
-    sub_opt = False
-    for it in range(1, max_iter + 1):
-        g = J @ x + b
-        Z = None if sub_opt else (np.eye(n) if not work else _null_space(G[work], n))
-        if sub_opt:
-            p = np.zeros(n)
-        elif Z.shape[1]:
-            JZ = J @ Z
-            y = np.linalg.lstsq(JZ, -g, rcond=1e-12)[0]
-            p = Z @ y
-        else:
-            p = np.zeros(n)
-        pn = float(np.abs(p).max(initial=0.0))
-        if pn <= 1e-15 * (1.0 + float(np.abs(x).max(initial=0.0))):
-            grad = J.T @ g
-            if not work:
-                return ActiveSetResult(x, work, np.zeros(0), True, it)
-            mu = np.linalg.lstsq(G[work].T, grad, rcond=1e-12)[0]
-            tol_mu = 1e-12 * max(float(np.abs(grad).max(initial=0.0)), 1e-300) + 1e-18
-            j = int(np.argmin(mu))
-            if mu[j] >= -tol_mu:
-                return ActiveSetResult(x, work, mu, True, it)
-            work.pop(j)
-            sub_opt = False
-            continue
-        Gp = G @ p
-        slack = np.maximum(G @ x - h, 0.0)
-        cand = Gp < -1e-14 * pn
-        if work:
-            cand[work] = False
-        alpha, block = 1.0, None
-        if cand.any():
-            idx = np.flatnonzero(cand)
-            ratios = slack[idx] / -Gp[idx]
-            k = int(np.argmin(ratios))
-            if ratios[k] < 1.0:
-                alpha, block = float(ratios[k]), int(idx[k])
-        x = x + alpha * p
-        if block is not None:
-            work.append(block)
-        else:
-            sub_opt = True
-    return ActiveSetResult(x, work, np.zeros(len(work)), False, max_iter)

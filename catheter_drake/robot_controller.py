@@ -30,9 +30,6 @@ the last command is held and e_{k-1} is not updated.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg.lapack import dgesdd as _dgesdd, dgesdd_lwork as _dgesdd_lwork
-from scipy.linalg.lapack import dgesv as _dgesv
-from scipy.linalg.lapack import dsyevd as _dsyevd, dsyevd_lwork as _dsyevd_lwork
 
 from .constraint_space import ConstraintSpace
 
@@ -48,72 +45,23 @@ def actuator_jacobian(cs: ConstraintSpace, rcond: float = 1e-9) -> np.ndarray:
     taken with the pseudo-inverse, singular values below ``rcond`` times the largest
     dropped (the minimum-norm tension change for a cable displacement change; on
     well-conditioned W_aa this equals the inverse)."""
-    W = cs.W
-    ne, na = cs.n_e, cs.n_a
-    Wea, Waa = W[:ne, :na], W[ne:ne + na, :na]  # = cs.W_ea, cs.W_aa
+    Wea, Waa = cs.W_ea, cs.W_aa
     Ws = 0.5 * (Waa + Waa.T)
-    w, V = _eigh(Ws)
+    w, V = np.linalg.eigh(Ws)
     keep = w > rcond * max(float(np.abs(w).max(initial=0.0)), 1e-300)
     Vk = V[:, keep]
     return (Wea @ Vk / w[keep]) @ Vk.T
 
 
-# LAPACK drivers called directly: numpy.linalg.eigh is dsyevd (lower), the singular
-# values of numpy.linalg.svd are dgesdd (jobz 'N'), numpy.linalg.solve is dgesv; same
-# routines and workspace, without numpy's per-call wrapper. Anything unusual (a LAPACK
-# failure, non-finite results) goes through numpy itself, which then behaves as before.
-_EIGH_WORK: dict = {}
-_SVDS_WORK: dict = {}
-_EYE: dict = {}
-
-
-def _eigh(A):
-    n = A.shape[0]
-    if A.ndim == 2 and A.shape == (n, n) and n:
-        lw = _EIGH_WORK.get(n)
-        if lw is None:
-            r = _dsyevd_lwork(n, compute_v=1, lower=1)
-            lw = _EIGH_WORK[n] = (int(r[0]), int(r[1]))
-        w, V, info = _dsyevd(A, compute_v=1, lower=1, lwork=lw[0], liwork=lw[1])
-        if info == 0 and np.isfinite(w).all():
-            return w, np.ascontiguousarray(V)
-    return np.linalg.eigh(A)
-
-
-def _singular_values(J):
-    if J.ndim == 2 and J.size:
-        m, n = J.shape
-        lw = _SVDS_WORK.get((m, n))
-        if lw is None:
-            lw = _SVDS_WORK[(m, n)] = int(_dgesdd_lwork(m, n, compute_uv=0, full_matrices=0)[0])
-        _, s, _, info = _dgesdd(J, compute_uv=0, full_matrices=0, lwork=lw)
-        if info == 0 and np.isfinite(s).all():
-            return s
-    return np.linalg.svd(J, compute_uv=False)
-
-
-def _eye(n):
-    e = _EYE.get(n)
-    if e is None:
-        e = _EYE[n] = np.eye(n)
-        e.flags.writeable = False
-    return e
-
-
 def damped_pinv(J: np.ndarray, sigma_threshold: float, damping: float) -> tuple[np.ndarray, float]:
     """(J^+, mu): exact right pseudo-inverse J^T (J J^T)^-1 when sigma_min(J) >=
     sigma_threshold, else the damped J^T (J J^T + mu^2 I)^-1 (see module doc)."""
-    J = np.asarray(J)
-    s = _singular_values(J) if J.dtype == np.float64 else np.linalg.svd(J, compute_uv=False)
+    s = np.linalg.svd(J, compute_uv=False)
     smin = float(s[-1]) if s.size and J.shape[0] <= J.shape[1] else 0.0
     mu2 = 0.0
     if smin < sigma_threshold:
         mu2 = damping ** 2 * (1.0 - (smin / sigma_threshold) ** 2)
-    JJ = J @ J.T + mu2 * _eye(J.shape[0])
-    if JJ.dtype == np.float64 and J.dtype == np.float64 and np.isfinite(JJ).all():
-        _, _, X, info = _dgesv(JJ, J)
-        if info == 0:
-            return np.ascontiguousarray(X).T, float(np.sqrt(mu2))
+    JJ = J @ J.T + mu2 * np.eye(J.shape[0])
     return np.linalg.solve(JJ, J).T, float(np.sqrt(mu2))
 
 
@@ -182,32 +130,22 @@ class RobotController:
         tip = np.asarray(tip_measured, float)
         J3 = np.asarray(J_a_3d, float)
         R = np.asarray(frame, float)
-        Pa = np.asarray(P, float)
-        arrays = (("tip_measured", tip, (3,)), ("P", Pa, (3,)), ("frame", R, (3, 3)),
-                  ("J_a_3d", J3, (3, self.n_a)))
-        # each array's shape, then its finiteness, in this order (one finiteness test
-        # for all when the shapes are right; the first offender is then looked up)
-        for i, (name, a, shape) in enumerate(arrays):
+        for name, a, shape in (("tip_measured", tip, (3,)), ("P", np.asarray(P, float), (3,)),
+                               ("frame", R, (3, 3)), ("J_a_3d", J3, (3, self.n_a))):
             if a.shape != shape:
-                for name2, a2, _ in arrays[:i]:
-                    if not np.isfinite(a2).all():
-                        raise ValueError(f"{name2} must be finite")
                 raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
-        if not np.isfinite(np.concatenate((tip, Pa, R.ravel(), J3.ravel()))).all():
-            for name, a, _ in arrays:
-                if not np.isfinite(a).all():
-                    raise ValueError(f"{name} must be finite")
-        e = self.error(tip, Pa, R, target)
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"{name} must be finite")
+        e = self.error(tip, P, R, target)
         J = R[:, 1:3].T @ J3 if self.mode == "decoupled" else J3
         if self.e_prev is None:
             self.e_prev = e
         Jp, self.last_damping = damped_pinv(J, self.sigma_threshold, self.damping)
         u = -Jp @ (self.K_P * e + self.K_D * (e - self.e_prev))
-        ratio = float((np.abs(u) / self.max_step).max()) if u.size else 0.0
+        ratio = float(np.max(np.abs(u) / self.max_step)) if u.size else 0.0
         if ratio > 1.0:
             u = u / ratio
-        # = np.clip(d + u, d_min, d_max) (d_min <= d_max)
-        new = np.minimum(np.maximum(self.cable_displacement + u, self.d_min), self.d_max)
+        new = np.clip(self.cable_displacement + u, self.d_min, self.d_max)
         self.last_u = new - self.cable_displacement
         self.cable_displacement = new
         self.e_prev = e
