@@ -511,7 +511,7 @@ class FEModel:
         new.p[1:] += dq[:, :3]
         new.R[1:] = so3.exp(dq[:, 3:]) @ state.R[1:]
         rot_new = None
-        if consistent and rot > 1e-3 and lin.n_c == 0 and lin.n_b == 0:
+        if consistent and rot > 0.0 and lin.n_c == 0 and lin.n_b == 0:
             new.p, rot_new = self._chord_consistent_positions(state, new, dq, lin.Rm)
         elif consistent:
             rot_new = rotation_terms(new.R)  # the next linearisation (or residual) needs them
@@ -530,7 +530,7 @@ class FEModel:
         undoing huge axial forces. Here each element keeps its material-frame chord h =
         R_m^T d advanced by its linearised change dh = R_m^T dd + h x omega_m (first-order
         identical to the Newton step), and the chain is re-integrated from the base with the
-        new mid frames. Used by :meth:`solve` for steps that rotate nodes by > 1e-3 rad and
+        new mid frames. Used by :meth:`solve` for steps that
         have no contact or prescribed rows (whose linearised satisfaction it would perturb
         at second order; in the S-tube that cost convergence). ``Rm_old``: the old mid
         frames when known. Returns the positions and the new frames' rotation terms.
@@ -595,7 +595,9 @@ class FEModel:
         Converged when the largest out-of-balance nodal force/moment is below ``tol``
         times the load scale (N, N m; the scale is the largest of the external and
         constraint forces and 1, and never below the round-off floor of the stiffest
-        section, 100 eps max(EA)) and the last correction was below ``tol`` * length.
+        section, 100 eps max(EA)). The residual is evaluated once a Newton correction has
+        fallen below sqrt(``tol``) * length: Newton converges quadratically, so the next
+        correction would be of the order of ``tol`` * length.
         A Newton correction rotating any node by more than ``max_rotation_step`` (rad) is
         scaled down to it (damped Newton), which keeps large-deflection solves robust.
         ``load_steps`` > 1 ramps tip loads and cable tensions (continuation) for very large
@@ -608,6 +610,7 @@ class FEModel:
         it_total = 0
         res = None
         rot = None  # the frames' rotation terms, when the last update computed them
+        screen = np.sqrt(tol) * self.length
         for j in range(1, load_steps + 1):
             frac = j / load_steps
             inp = _scaled(inputs, frac) if load_steps > 1 else inputs
@@ -620,7 +623,7 @@ class FEModel:
                     return self._result(state, lin, lam, comp, comp_rel, "diverged", it_total, float("inf"),
                                         corr, False, t0)
                 s = new
-                if corr <= tol * self.length:
+                if corr <= screen:
                     residual = self._residual(s, inp, lin, lam, rot)
                     scale = max(1.0, float(np.max(np.abs(lam))) if lam.size else 0.0,
                                 float(np.max(np.abs(self._external(s, inp)))))

@@ -166,3 +166,29 @@ def test_internal_forces_are_the_exact_energy_gradient():
     h = 1e-6
     fd = np.array([(energy(h * e) - energy(-h * e)) / (2 * h) for e in np.eye(6 * N)])
     assert np.abs(g.ravel() - fd).max() < 1e-7 * np.abs(fd).max()
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 0.03, 0.5, 0.999999, 1.000001, 1.7, 2.9])
+def test_relative_rotation_terms_match_closed_forms(angle):
+    """The element's rotation terms (series in t^2 below 1 rad, closed forms above) against
+    scipy's log/exp and the Rodrigues forms of the right Jacobian and its inverse."""
+    from scipy.spatial.transform import Rotation
+
+    from catheter_drake.beam import rotation_terms
+    rng = np.random.default_rng(int(angle * 1e6) + 1)
+    axes = rng.standard_normal((7, 3))
+    axes /= np.linalg.norm(axes, axis=1)[:, None]
+    phi = np.vstack([np.zeros(3), axes * angle])            # relative rotations node -> node
+    R = Rotation.from_rotvec(0.3 * rng.standard_normal(3)).as_matrix()
+    frames = [R]
+    for ph in phi:
+        frames.append(frames[-1] @ Rotation.from_rotvec(ph).as_matrix())
+    got_phi, half, JM = rotation_terms(np.array(frames))
+    assert np.abs(got_phi - phi).max() <= 1e-15 * max(angle, 1.0) * 4
+    assert np.abs(half - Rotation.from_rotvec(phi / 2).as_matrix()).max() < 1e-15 * 4
+    big = angle > 1e-3  # so3's closed-form Jacobians lose digits below (their own series start at 1e-4)
+    Jinv = so3.right_jacobian_inv(phi)
+    M = 0.5 * so3.right_jacobian(phi / 2) @ Jinv
+    tol = 1e-14 if big else 1e-10
+    assert np.abs(JM[:, :3] - Jinv).max() < tol
+    assert np.abs(JM[:, 3:] - M).max() < tol
