@@ -15,12 +15,12 @@ circular arc of curvature T r / EI.
 from __future__ import annotations
 
 import numpy as np
-from scipy import sparse
-
 from .catheter import CatheterSpec
 from .so3 import cross, hat
 
 __all__ = ["Cables"]
+
+_D3 = np.arange(3)
 
 
 class Cables:
@@ -56,39 +56,29 @@ class Cables:
         self.L0 = self.lengths(p, R)
 
     def _prepare(self):
-        """Concatenated routing of all cables, so every cable is evaluated at once."""
-        self._idx = np.concatenate(self.routes)
-        self._off = np.concatenate([np.tile(self.offsets[k], (len(r), 1)) for k, r in enumerate(self.routes)])
-        ends = np.cumsum([len(r) for r in self.routes])
-        # Span j joins guides j and j+1; spans across two cables are masked out.
-        valid = np.ones(len(self._idx) - 1, bool) if len(self._idx) else np.zeros(0, bool)
-        valid[ends[:-1] - 1] = False
-        self._span = np.nonzero(valid)[0]
-        self._cable_of_span = np.searchsorted(ends, self._span, side="right")
-        self._cable_of_guide = np.repeat(np.arange(self.count), [len(r) for r in self.routes])
-        ne = self.n_nodes - 1
-
-        def summing(keys):
-            """Sparse 0/1 matrix adding the rows with equal keys, and the distinct keys."""
-            uniq, inv = np.unique(keys, return_inverse=True)
-            S = sparse.csr_matrix((np.ones(len(keys)), (inv, np.arange(len(keys)))), shape=(len(uniq), len(keys)))
-            return S, uniq
-
-        a_node = self._idx[self._span]  # span j lies on element a_node[j]
-        self._span_sum, self._span_el = summing(a_node)
-        # A guide's rotation term sits on node i: element i (block 1) or, for the tip node,
-        # element ne-1 (block 3).
-        key = np.where(self._idx < ne, 2 * self._idx, 2 * (ne - 1) + 1)
-        self._guide_sum, gk = summing(key)
-        self._guide_el, self._guide_blk = gk // 2, np.where(gk % 2 == 0, 1, 3)
+        """Guides on a (node, cable) grid, so every cable is evaluated at once: guide (i, k)
+        exists where node i is on cable k's routing, span (i, k) joins guides (i, k) and
+        (i + 1, k)."""
+        N, a = self.n_nodes, self.count
+        on = np.zeros((N, a), bool)
+        for k, r in enumerate(self.routes):
+            on[r, k] = True
+        self._on = on
+        self._span_on = on[:-1] & on[1:]
+        self._full = bool(on.all())
+        self._offT = np.ascontiguousarray(self.offsets.T)   # (3, a)
 
     def _spans(self, p, R):
-        if not hasattr(self, "_idx"):
+        """Guide offsets w and points g (N, a, 3), spans s (ne, a, 3) and their lengths (ne, a)
+        (spans off a routing: length 1, direction masked by the caller)."""
+        if not hasattr(self, "_on"):
             self._prepare()
-        w = (R[self._idx] @ self._off[:, :, None])[:, :, 0]
-        g = p[self._idx] + w
-        s = g[self._span + 1] - g[self._span]
-        ln = np.sqrt(np.einsum("ij,ij->i", s, s))
+        w = np.swapaxes(R @ self._offT, 1, 2)               # w_ik = R_i r_k
+        g = p[:, None, :] + w
+        s = g[1:] - g[:-1]
+        ln = np.sqrt(np.einsum("eki,eki->ek", s, s))
+        if not self._full:
+            ln = np.where(self._span_on, ln, 1.0)
         return w, g, s, ln
 
     def lengths(self, p: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -96,12 +86,12 @@ class Cables:
         if not self.count:
             return np.zeros(0)
         ln = self._spans(p, R)[3]
-        return np.bincount(self._cable_of_span, ln, minlength=self.count)
+        return ln.sum(axis=0) if self._full else np.where(self._span_on, ln, 0.0).sum(axis=0)
 
     def guide_points(self, p: np.ndarray, R: np.ndarray) -> list[np.ndarray]:
         """World positions of every cable's guides, one (k_i, 3) array per cable."""
         g = self._spans(p, R)[1]
-        return [g[self._cable_of_guide == k] for k in range(self.count)]
+        return [g[r, k] for k, r in enumerate(self.routes)]
 
     def displacement_and_jacobian(self, p: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """delta_a = L0 - L(x) (a,) and H_a = d delta_a / dq (a, 6N), q node-major [p, theta]."""
@@ -124,51 +114,52 @@ class Cables:
         plane under large tensions.
         """
         a = self.count
-        H = np.zeros((a, self.n_nodes, 6))
+        N = self.n_nodes
         if not a:
-            return np.zeros(0), H.reshape(0, -1), None
+            return np.zeros(0), np.zeros((0, 6 * N)), None
         w, g, s, ln = self._spans(p, R)
         if np.any(ln <= 0):
-            k = self._cable_of_span[np.argmax(ln <= 0)]
-            raise FloatingPointError(f"cable {self.names[k]}: two guides coincide (zero-length span)")
-        t = s / ln[:, None]
-        f = np.zeros((len(self._idx), 3))  # dL/dg_i = t_{i-1} - t_i
-        f[self._span + 1] += t
-        f[self._span] -= t
-        H[self._cable_of_guide, self._idx, :3] = -f
-        H[self._cable_of_guide, self._idx, 3:] = -cross(w, f)
-        delta = self.L0 - np.bincount(self._cable_of_span, ln, minlength=a)
+            e, k = np.argwhere(ln <= 0)[0]
+            raise FloatingPointError(f"cable {self.names[k]}: two guides coincide (zero-length span at "
+                                     f"nodes {e}-{e + 1})")
+        t = s / ln[:, :, None]
+        if not self._full:
+            t *= self._span_on[:, :, None]
+        f = np.zeros((N, a, 3))  # dL/dg_i = t_{i-1} - t_i
+        f[1:] = t
+        f[:-1] -= t
+        H = np.empty((a, N, 6))
+        H[:, :, :3] = -np.swapaxes(f, 0, 1)
+        H[:, :, 3:] = np.swapaxes(cross(f.reshape(-1, 3), w.reshape(-1, 3)).reshape(N, a, 3), 0, 1)
+        delta = self.L0 - (ln.sum(axis=0) if self._full else np.where(self._span_on, ln, 0.0).sum(axis=0))
         K = None
         T = None if tensions is None else np.asarray(tensions, float)
-        if T is not None and np.any(T):
-            # Span block E^T P E with E = [I, -Wa, -I, Wb] = [Ga, -Gb], G = [I, -W] (W = [w]x):
-            # [[Ga^T P Ga, -Ga^T P Gb], [-Gb^T P Ga, Gb^T P Gb]]. The three 6x6 products are
-            # summed over the spans of each element, then laid out once per element.
-            Ts = T[self._cable_of_span]
-            P = (Ts / ln)[:, None, None] * (np.eye(3) - t[:, :, None] * t[:, None, :])
-            ns = len(P)
-            G = np.empty((2, ns, 3, 6))
-            G[:, :, :, :3] = np.eye(3)
-            G[0, :, :, 3:] = -hat(w[self._span])
-            G[1, :, :, 3:] = -hat(w[self._span + 1])
-            Q = P[None] @ G                                      # P Ga, P Gb
-            GT = np.swapaxes(G, 2, 3)
-            parts = np.empty((ns, 3, 6, 6))
-            np.matmul(GT[0], Q[0], out=parts[:, 0])
-            np.matmul(GT[0], Q[1], out=parts[:, 1])
-            np.matmul(GT[1], Q[1], out=parts[:, 2])
-            S = (self._span_sum @ parts.reshape(ns, -1)).reshape(-1, 3, 6, 6)
-            Ke = np.empty((len(S), 12, 12))
-            Ke[:, :6, :6] = S[:, 0]
-            Ke[:, :6, 6:] = -S[:, 1]
-            Ke[:, 6:, :6] = -np.swapaxes(S[:, 1], 1, 2)
-            Ke[:, 6:, 6:] = S[:, 2]
-            K = np.zeros((self.n_nodes - 1, 12, 12))
-            K[self._span_el] = Ke
-            fw = 0.5 * (f[:, :, None] * w[:, None, :] + w[:, :, None] * f[:, None, :])
-            fw -= np.einsum("ij,ij->i", f, w)[:, None, None] * np.eye(3)
-            fw *= T[self._cable_of_guide][:, None, None]
-            sums = (self._guide_sum @ fw.reshape(len(fw), -1)).reshape(-1, 3, 3)
-            K4 = K.reshape(-1, 4, 3, 4, 3)
-            K4[self._guide_el, self._guide_blk, :, self._guide_blk, :] += sums
+        sel = None if T is None else np.flatnonzero(T > 0)   # slack cables add nothing
+        if sel is not None and len(sel):
+            # Span block E^T P E, P = (T / l)(I - t t^T), E = [I, -Wa, -I, Wb] (W = [w]x):
+            # with the projector Q = sqrt(T / l)(I - t t^T) (Q^T Q = P) it is A^T A for
+            # A = Q E = [Q, -Q Wa, -Q, Q Wb]; the spans of one element (one per cable) are
+            # stacked so that a single product per element sums them.
+            ne, na = N - 1, len(sel)
+            ts = t[:, sel]
+            sq = np.sqrt(T[sel] / ln[:, sel])                   # (ne, na)
+            Q = -ts[:, :, :, None] * ts[:, :, None, :]
+            Q[:, :, _D3, _D3] += 1.0
+            Q *= sq[:, :, None, None]
+            if not self._full:
+                Q *= self._span_on[:, sel, None, None]
+            A = np.empty((ne, na, 3, 12))
+            A[..., 0:3] = Q
+            A[..., 6:9] = -Q
+            A[..., 3:6] = -(Q @ hat(w[:-1, sel]))
+            A[..., 9:12] = Q @ hat(w[1:, sel])
+            A = A.reshape(ne, 3 * na, 12)
+            K = np.swapaxes(A, 1, 2) @ A
+            # Each guide adds T (sym(f w^T) - (f . w) I) on its node's rotation.
+            X = np.swapaxes(f[:, sel] * T[sel][None, :, None], 1, 2) @ w[:, sel]   # (N, 3, 3)
+            Mg = 0.5 * (X + np.swapaxes(X, 1, 2))
+            Mg[:, _D3, _D3] -= np.trace(X, axis1=1, axis2=2)[:, None]
+            K4 = K.reshape(ne, 4, 3, 4, 3)
+            K4[:, 1, :, 1, :] += Mg[:ne]
+            K4[ne - 1, 3, :, 3, :] += Mg[ne]
         return delta, H.reshape(a, -1), K

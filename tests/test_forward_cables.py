@@ -94,3 +94,47 @@ def test_cable_load_tangent_is_the_derivative_of_the_cable_forces():
             e[6 * node + j] = h
             col = -(force(e) - force(-e)) / (2 * h)
             assert np.abs(Kfull[:, 6 * node + j] - col).max() <= 1e-4 * np.abs(col).max()
+
+
+def test_cable_rows_and_load_tangent_match_finite_differences_of_the_path_length():
+    """H_a = -dL/dq and the load tangent K = sum_k T_k d^2 L_k / dq^2 (the symmetric
+    Hessian, rotations varied as R <- exp([dtheta]) R) against central differences of the
+    path lengths themselves, on a bent chain with partial routings and one slack cable."""
+    from catheter_drake import so3
+    rng = np.random.default_rng(7)
+    N = 6
+    offs = np.array([[0.0, 0.003, 0.0], [0.0, 0.0, -0.002], [0.0, -0.0025, 0.001]])
+    cab = Cables(N, [(0, 5), (1, 4), (2, 5)], offs)
+    p = np.cumsum(np.tile([0.01, 0.0, 0.0], (N, 1)), 0) + 1e-3 * rng.standard_normal((N, 3))
+    R = so3.exp(0.2 * rng.standard_normal((N, 3)))
+    cab.set_reference(p, R)
+    T = np.array([0.7, 0.0, 1.3])
+
+    def lengths(q):
+        q = q.reshape(N, 6)
+        return cab.lengths(p + q[:, :3], so3.exp(q[:, 3:]) @ R)
+
+    delta, H, Ke = cab.evaluate(p, R, T)
+    n = 6 * N
+    h = 1e-5
+    E = np.eye(n)
+    grad = np.array([(lengths(h * E[i]) - lengths(-h * E[i])) / (2 * h) for i in range(n)]).T
+    assert np.abs(H + grad).max() < 1e-6 * np.abs(grad).max()   # O(h^2 / l^2) truncation
+    assert np.allclose(delta, 0.0, atol=1e-15)
+    # assemble the element blocks
+    K = np.zeros((n, n))
+    for e in range(N - 1):
+        K[6 * e:6 * e + 12, 6 * e:6 * e + 12] += Ke[e]
+    hh = 1e-5
+    phi = lambda q: T @ lengths(q)  # noqa: E731
+    fd = np.empty((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            fd[i, j] = fd[j, i] = (phi(hh * (E[i] + E[j])) - phi(hh * (E[i] - E[j]))
+                                   - phi(hh * (E[j] - E[i])) + phi(-hh * (E[i] + E[j]))) / (4 * hh * hh)
+    assert np.abs(K - fd).max() < 1e-5 * np.abs(fd).max()   # O(hh^2 / l^2) truncation
+    # The rotation-rotation part (guide terms of the offsets' second-order rotation, far
+    # smaller than the span stiffness) on its own scale.
+    rot = (np.arange(n) % 6) >= 3
+    Kr, fr = K[np.ix_(rot, rot)], fd[np.ix_(rot, rot)]
+    assert np.abs(Kr - fr).max() < 1e-4 * np.abs(fr).max()
