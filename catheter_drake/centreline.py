@@ -171,7 +171,7 @@ class Closest:
 
 def _as_s(s, length: float):
     s = np.asarray(s, dtype=float)
-    return np.clip(s.ravel(), 0.0, length), s.shape
+    return np.minimum(np.maximum(s.ravel(), 0.0), length), s.shape
 
 
 def _as_points(x) -> np.ndarray:
@@ -196,7 +196,7 @@ def _window_bounds(n: int, length: float, s_hint, window):
     hint = np.broadcast_to(np.asarray(s_hint, dtype=float), (n,))
     if not np.all(np.isfinite(hint)):
         raise ValueError("s_hint must be finite")
-    hint = np.clip(hint, 0.0, length)
+    hint = np.minimum(np.maximum(hint, 0.0), length)
     return np.maximum(hint - window, 0.0), np.minimum(hint + window, length)
 
 
@@ -311,7 +311,7 @@ class _PieceCurve:
     # -- evaluation on a known piece
     def _locate(self, s):
         j = np.searchsorted(self.s0, s, side="right") - 1
-        return np.clip(j, 0, len(self.s0) - 1)
+        return np.minimum(np.maximum(j, 0), len(self.s0) - 1)
 
     def _eval(self, j, q, what):
         arc = self.is_arc[j]
@@ -441,7 +441,7 @@ class _SplineCurve:
         self.length = float(S[-1])
         self.u_of_s = CubicHermiteSpline(S, ug, 1.0 / speed)
         # dense samples for candidate search
-        M = int(np.clip(math.ceil(self.length / sample_spacing), 200, 50000)) + 1
+        M = min(max(math.ceil(self.length / sample_spacing), 200), 50000) + 1
         self.h = self.length / (M - 1)
         self.s_samp = np.linspace(0.0, self.length, M)
         self.x_samp = self.cs(self.u_of_s(self.s_samp))
@@ -499,10 +499,10 @@ class _SplineCurve:
             ihi = np.maximum(ihi, ilo)
             K = int((ihi - ilo).max()) + 1
             idx = np.minimum(ilo[:, None] + np.arange(K), ihi[:, None])
-            idx = np.clip(idx, 0, len(self.s_samp) - 1)
+            idx = np.minimum(np.maximum(idx, 0), len(self.s_samp) - 1)
             d2 = np.sum((self.x_samp[idx] - x[:, None, :]) ** 2, axis=2)
             k = idx[np.arange(n), np.argmin(d2, axis=1)]
-        s = np.clip(self.s_samp[k], lo_b, hi_b)
+        s = np.minimum(np.maximum(self.s_samp[k], lo_b), hi_b)
         blo = np.maximum(s - self.h, lo_b)
         bhi = np.minimum(s + self.h, hi_b)
         for _ in range(8):  # safeguarded Newton on f(s) = (c(s) - x)·t(s)
@@ -511,7 +511,7 @@ class _SplineCurve:
             f = np.einsum("ij,ij->i", w, t)
             fp = 1.0 + np.einsum("ij,ij->i", w, kv)
             fp = np.where(fp > 0.1, fp, 1.0)
-            s_new = np.clip(s - f / fp, blo, bhi)
+            s_new = np.minimum(np.maximum(s - f / fp, blo), bhi)
             if np.max(np.abs(s_new - s)) < 1e-13:
                 s = s_new
                 break
@@ -607,7 +607,7 @@ class Centreline:
         b = self._b
         if not isinstance(b, _PieceCurve):
             return np.asarray(self.frames(s), float)
-        ss = np.clip(np.asarray(s, dtype=float).ravel(), 0.0, b.length)  # = _as_s
+        ss = np.minimum(np.maximum(np.asarray(s, dtype=float).ravel(), 0.0), b.length)  # = _as_s
         j = int(b._locate(ss)[0])
         E1, E2 = b.E1[j], b.E2[j]
         psi = (ss - b.s0[j]) / b.R[j]  # (lines: R = 1), as in _PieceCurve._eval

@@ -60,8 +60,9 @@ class Contacts:
         return cls(z, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int), z, z,
                    np.zeros(0, int), z, z, np.zeros(0, int))
 
-    def curvature_stiffness(self, environment, lam_per_sample: np.ndarray, n_elements: int) -> np.ndarray:
-        """Tangent of the contact forces from the wall's curvature, per element (ne, 12, 12).
+    def curvature_blocks(self, environment, lam_per_sample: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tangent of the contact forces from the wall's curvature: element indices (k,) and
+        their 12x12 blocks (k, 12, 12), one per loaded tube contact (add them up per element).
 
         A force lambda pressing on the inside of a tube of radial distance rho varies as
         the point slides round the wall; that is -lambda d^2 gap / dx^2 = (lambda / rho)
@@ -69,15 +70,14 @@ class Contacts:
         other geometric terms, only improves the Newton rate (lambda is the last solve's).
         Obstacle contacts (convex, destabilising) are left out.
         """
-        K = np.zeros((n_elements, 12, 12))
-        sel = np.nonzero((self.source == 0) & np.isfinite(self.s))[0] if self.count else np.zeros(0, int)
-        if not len(sel) or environment is None or environment.tube is None:
-            return K
-        lam = lam_per_sample[self.sample[sel]]
-        keep = lam > 0
-        if not keep.any():
-            return K
-        sel, lam = sel[keep], lam[keep]
+        none = np.zeros(0, int), np.zeros((0, 12, 12))
+        if not self.count or environment is None or environment.tube is None:
+            return none
+        lam = lam_per_sample[self.sample]
+        sel = np.flatnonzero((lam > 0) & (self.source == 0) & np.isfinite(self.s))
+        if not len(sel):
+            return none
+        lam = lam[sel]
         tube = environment.tube
         s = self.s[sel]
         rho = tube.radius(s) - self.radius[sel] - self.gap[sel]
@@ -86,11 +86,12 @@ class Contacts:
         P = np.eye(3) - n[:, :, None] * n[:, None, :] - t[:, :, None] * t[:, None, :]
         Kp = (lam / np.maximum(rho, 1e-6))[:, None, None] * P
         xi = self.xi[sel]
-        el = self.element[sel]
-        for (i, j), wgt in (((0, 0), (1 - xi) ** 2), ((0, 6), (1 - xi) * xi), ((6, 0), (1 - xi) * xi),
-                            ((6, 6), xi ** 2)):
-            np.add.at(K[:, i:i + 3, j:j + 3], el, wgt[:, None, None] * Kp)
-        return K
+        # the point is (1 - xi) p_a + xi p_b: blocks w w^T (x) Kp on the two positions
+        wv = np.zeros((len(sel), 4))
+        wv[:, 0], wv[:, 2] = 1.0 - xi, xi
+        blocks = (wv[:, :, None, None, None] * wv[:, None, None, :, None]  # (k, 4, 1, 4, 1)
+                  * Kp[:, None, :, None, :]).reshape(len(sel), 12, 12)
+        return self.element[sel], blocks
 
 
 class ContactSampler:

@@ -228,7 +228,7 @@ class Tube:
             return np.zeros_like(s)
         i = np.searchsorted(self._ps, s, side="right") - 1
         inside = (i >= 0) & (i < len(self._slopes))
-        return np.where(inside, self._slopes[np.clip(i, 0, len(self._slopes) - 1)], 0.0)
+        return np.where(inside, self._slopes[np.minimum(np.maximum(i, 0), len(self._slopes) - 1)], 0.0)
 
     def query(self, x, radii, margin, s_hint=None, window=None):
         """Tube contact candidates: (index, gap, normal, surface_point, s) arrays."""
@@ -336,7 +336,7 @@ class _Obstacle:
         if self.kind == "sphere":
             w = x - self.center
         else:
-            u = np.clip(((x - self.a) @ self.ab) / self.ab2, 0.0, 1.0)
+            u = np.minimum(np.maximum(((x - self.a) @ self.ab) / self.ab2, 0.0), 1.0)
             w = x - self.a - u[:, None] * self.ab
         d = np.sqrt(np.einsum("ij,ij->i", w, w))
         g = d - self.radius - rad

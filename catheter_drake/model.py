@@ -340,7 +340,9 @@ class FEModel:
             if cable_rows[2] is not None:
                 Ke = Ke + cable_rows[2]
         if self.geometric_stiffness and contacts.count and state.lam_c_sample is not None:
-            Ke = Ke + contacts.curvature_stiffness(self.environment, state.lam_c_sample, self.n_nodes - 1)
+            el, blocks = contacts.curvature_blocks(self.environment, state.lam_c_sample)
+            if len(el):  # Ke is this call's own array (element_terms or the cable sum)
+                np.add.at(Ke, el, blocks)
         ab = self._assembler.assemble(Ke)[:, 6:]
         f = (self._external(state, inputs) - self._assembler.assemble_vector(t.grad))[6:]
         try:

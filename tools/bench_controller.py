@@ -141,7 +141,8 @@ def bench_fe_loop(n_steps):
 
     model = FEModel.from_files("models/catheters/paper_catheter.yaml",
                                "models/environments/paper_rigid_tube.yaml")
-    loop = FEControlLoop(model, model.environment.centreline)
+    # effort_weight as in every scenario (FELoopConfig's default): the least-tension solution
+    loop = FEControlLoop(model, model.environment.centreline, effort_weight=1e-10)
     state = model.rest_state(0.0)
     mem = loop.initial_memory(state)
     ins = 0.0
