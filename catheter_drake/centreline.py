@@ -19,6 +19,7 @@ towards ``-P_y``... i.e. the bending direction is ``cos β P_z + sin β (P_x × 
 """
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from pathlib import Path
@@ -307,6 +308,57 @@ class _PieceCurve:
         self._RcT = self._Rc[:, None].copy()
         self._lenc = (self.s1 - self.s0)[self._col_piece]
         self._Bflat = B.transpose(1, 0, 2).reshape(4 * m, 7).copy()
+        # One point at a time (the projection's hot path): plain floats per piece, in the
+        # same local coordinates as above (lines: q from O along E1; arcs: psi from the
+        # arc's middle in the basis (e1m, e2m)).
+        self._s0_list = [float(v) for v in self.s0]
+        self._frame_pieces = [(bool(self.is_arc[j]), tuple(map(float, self.E1[j])), tuple(map(float, self.E2[j])),
+                               tuple(map(float, self.N0[j])), float(self.V1[j]), float(self.R[j]), float(self.s0[j]))
+                              for j in range(len(self.s0))]
+        self._scalar_pieces = []
+        for c, j in enumerate(self._col_piece):
+            O = tuple(float(v) for v in self.O[j])
+            if not self.is_arc[j]:
+                self._scalar_pieces.append((False, O, tuple(float(v) for v in dirs1[c]), None, 1.0, 0.0,
+                                            float(self.s0[j]), float(self.s1[j] - self.s0[j])))
+            else:
+                self._scalar_pieces.append((True, O, tuple(float(v) for v in dirs1[c]),
+                                            tuple(float(v) for v in dirs2[c]), float(self.R[j]), float(half[c]),
+                                            float(self.s0[j]), float(self.s1[j] - self.s0[j])))
+
+    def closest1(self, x, lo: float, hi: float):
+        """:meth:`closest` for one point (3 floats) within the arc-length window [lo, hi]
+        (the whole curve: [0, length]): (s, point) as (float, tuple), in plain floats (a
+        batched call costs ~30 array operations for one point)."""
+        x0, x1, x2 = x
+        best = (math.inf, 0.0, None)
+        for arc, O, d1, d2, R, h, s0, L in self._scalar_pieces:
+            qlo, qhi = max(lo - s0, 0.0), min(hi - s0, L)
+            if qhi < qlo:
+                continue  # the window misses this piece
+            w0, w1, w2 = x0 - O[0], x1 - O[1], x2 - O[2]
+            a = w0 * d1[0] + w1 * d1[1] + w2 * d1[2]
+            if not arc:
+                q = min(max(a, qlo), qhi)
+                p = (O[0] + q * d1[0], O[1] + q * d1[1], O[2] + q * d1[2])
+                sq = s0 + q
+            else:
+                b = w0 * d2[0] + w1 * d2[1] + w2 * d2[2]
+                phi = math.atan2(b, a)
+                plo, phi_hi = qlo / R - h, qhi / R - h
+                if plo <= phi <= phi_hi:
+                    psi = phi
+                else:  # the window end nearer on the circle
+                    psi = plo if math.cos(plo - phi) >= math.cos(phi_hi - phi) else phi_hi
+                c, sn = R * math.cos(psi), R * math.sin(psi)
+                p = (O[0] + c * d1[0] + sn * d2[0], O[1] + c * d1[1] + sn * d2[1],
+                     O[2] + c * d1[2] + sn * d2[2])
+                sq = s0 + R * (psi + h)
+            e0, e1, e2 = x0 - p[0], x1 - p[1], x2 - p[2]
+            dd = e0 * e0 + e1 * e1 + e2 * e2
+            if dd < best[0]:
+                best = (dd, sq, p)
+        return min(max(best[1], 0.0), self.length), best[2]
 
     # -- evaluation on a known piece
     def _locate(self, s):
@@ -602,37 +654,36 @@ class Centreline:
         return np.stack([t, ny, nz], axis=-1).reshape(shape + (3, 3))
 
     def _frame1(self, s: float) -> np.ndarray:
-        """``frames(s)`` for one finite arc length (3, 3): the same arithmetic, with the
-        piece located once and cos/sin shared by the tangent and the normal."""
+        """``frames(s)`` for one finite arc length (3, 3): the same arithmetic as
+        ``_PieceCurve._eval`` in plain floats, the piece located once."""
         b = self._b
         if not isinstance(b, _PieceCurve):
             return np.asarray(self.frames(s), float)
-        ss = np.minimum(np.maximum(np.asarray(s, dtype=float).ravel(), 0.0), b.length)  # = _as_s
-        j = int(b._locate(ss)[0])
-        E1, E2 = b.E1[j], b.E2[j]
-        psi = (ss - b.s0[j]) / b.R[j]  # (lines: R = 1), as in _PieceCurve._eval
-        c = float(np.cos(psi)[0])
-        sn = float(np.sin(psi)[0])
-        t = (-sn) * E1 + c * E2 if b.is_arc[j] else 1.0 * E1 + 0.0 * E2
-        v = b.V1[j]
-        nz = b.N0[j] + (v * c) * E1 + (v * sn) * E2
-        F = np.empty((3, 3))
-        F[:, 0] = t
-        F[0, 1] = nz[1] * t[2] - nz[2] * t[1]  # ny = nz x t (np.cross's products)
-        F[1, 1] = nz[2] * t[0] - nz[0] * t[2]
-        F[2, 1] = nz[0] * t[1] - nz[1] * t[0]
-        F[:, 2] = nz
-        return F
+        ss = min(max(float(s), 0.0), b.length)  # = _as_s
+        j = min(max(bisect.bisect_right(b._s0_list, ss) - 1, 0), len(b._s0_list) - 1)  # = _locate
+        arc, E1, E2, N0, v, R, s0 = b._frame_pieces[j]
+        psi = (ss - s0) / R  # (lines: R = 1)
+        c, sn = math.cos(psi), math.sin(psi)
+        g1, g2 = (-sn, c) if arc else (1.0, 0.0)
+        t = [g1 * E1[i] + g2 * E2[i] for i in range(3)]
+        nz = [N0[i] + (v * c) * E1[i] + (v * sn) * E2[i] for i in range(3)]
+        return np.array([[t[0], nz[1] * t[2] - nz[2] * t[1], nz[0]],      # ny = nz x t
+                         [t[1], nz[2] * t[0] - nz[0] * t[2], nz[1]],
+                         [t[2], nz[0] * t[1] - nz[1] * t[0], nz[2]]])
 
     def _closest1(self, x: np.ndarray, s_hint: float | None, window: float | None):
         """``closest(x, s_hint, window)`` for one validated finite point (3,) and a finite
         ``s_hint`` (or None with window None): (s, point) as (float, (3,) array)."""
+        L = self.length
         if s_hint is None:
-            bounds = None
+            lo, hi = 0.0, L
         else:
-            L = self.length
             hint = min(max(s_hint, 0.0), L)  # = np.clip (s_hint finite)
-            bounds = (np.array([max(hint - window, 0.0)]), np.array([min(hint + window, L)]))
+            lo, hi = max(hint - window, 0.0), min(hint + window, L)
+        if isinstance(self._b, _PieceCurve):
+            s, p = self._b.closest1(x.tolist(), lo, hi)
+            return s, np.array(p)
+        bounds = None if s_hint is None else (np.array([lo]), np.array([hi]))
         s, p, _, _ = self._b.closest(x[None, :], bounds)
         return float(s[0]), p[0].copy()
 

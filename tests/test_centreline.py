@@ -218,3 +218,26 @@ def test_load_centreline_file(tmp_path):
     c = load_centreline(f)
     np.testing.assert_allclose(c.point(c.length), [0.1, 0, 0.01], atol=1e-12)
     assert isinstance(c.spec, CentrelineSpec)
+
+
+def test_single_point_closest_matches_brute_force_in_windows():
+    """The one-point path of the projection (plain floats per piece) against dense sampling
+    of the window it is given, on the S-tube: global and windowed searches, points on
+    both sides of the curve and beyond its ends."""
+    c = s_tube()
+    rng = np.random.default_rng(5)
+    for k in range(300):
+        x = c.point(rng.uniform(0, c.length)) + rng.normal(0, 0.01, 3)
+        if k % 3 == 0:
+            hint, win, lo, hi = None, None, 0.0, c.length
+        else:
+            hint, win = float(rng.uniform(0, c.length)), float(rng.uniform(0.001, 0.04))
+            lo, hi = max(hint - win, 0.0), min(hint + win, c.length)
+        s, P = c._closest1(x, hint, win)
+        d = np.linalg.norm(c.point(np.linspace(lo, hi, 40001)) - x, axis=1)   # window ends exact
+        j = int(np.argmin(d))
+        assert np.linalg.norm(x - P) <= d[j] + 1e-12
+        assert np.linalg.norm(x - P) >= d[j] - 1e-9            # dense-sampling error
+        np.testing.assert_allclose(c.point(s), P, atol=1e-12)
+        if hint is not None:
+            assert lo - 1e-12 <= s <= hi + 1e-12
