@@ -29,14 +29,15 @@ class BandAssembler:
         ne = n_nodes - 1
         # Entry (r, c) of element e goes to band slot ab[r - c, 6e + c]; the lower triangle of
         # every element is gathered once and summed into the band by one bincount (shared
-        # nodes add up there).
+        # nodes add up there), column-major so that the band is Fortran-ordered for LAPACK.
         self._src = (np.arange(ne)[:, None] * 144 + (r * 12 + c)[None, :]).ravel()
-        self._dst = ((r - c)[None, :] * self.n + 6 * np.arange(ne)[:, None] + c[None, :]).ravel()
+        self._dst = ((6 * np.arange(ne)[:, None] + c[None, :]) * BW + (r - c)[None, :]).ravel()
 
     def assemble(self, Ke: np.ndarray) -> np.ndarray:
-        """Band (12, 6N) of the sum of element matrices ``Ke`` (ne, 12, 12)."""
+        """Band (12, 6N) of the sum of element matrices ``Ke`` (ne, 12, 12), Fortran-ordered
+        (its column slices stay contiguous)."""
         vals = np.ascontiguousarray(Ke).reshape(-1)[self._src]
-        return np.bincount(self._dst, vals, minlength=BW * self.n).reshape(BW, self.n)
+        return np.bincount(self._dst, vals, minlength=BW * self.n).reshape(self.n, BW).T
 
     def assemble_vector(self, ge: np.ndarray) -> np.ndarray:
         """Global vector (6N,) from per-element vectors ``ge`` (ne, 12)."""
@@ -49,9 +50,11 @@ class BandAssembler:
 class BandedCholesky:
     """Cholesky factor of a symmetric positive definite band matrix (lower form)."""
 
-    def __init__(self, ab: np.ndarray):
+    def __init__(self, ab: np.ndarray, overwrite: bool = False):
+        """Factor the band ``ab`` (12, n); ``overwrite``: ``ab`` may be destroyed (saves a
+        copy when it is Fortran-ordered)."""
         ab = np.asfortranarray(ab)
-        c, info = lapack.dpbtrf(ab, lower=1)
+        c, info = lapack.dpbtrf(ab, lower=1, overwrite_ab=int(overwrite))
         if info != 0:
             raise NotPositiveDefinite(
                 f"stiffness matrix is not positive definite (LAPACK dpbtrf info={info}, "

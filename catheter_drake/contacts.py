@@ -47,12 +47,20 @@ class Contacts:
 
     def jacobian(self, n_nodes: int) -> np.ndarray:
         """H_c (c, 6N)."""
-        H = np.zeros((self.count, n_nodes, 6))
+        H = np.zeros((self.count, 6 * n_nodes))
+        self.jacobian_into(H)
+        return H
+
+    def jacobian_into(self, H: np.ndarray) -> None:
+        """Write H_c into the zero rows ``H`` (c, 6N) (a view: the model's H block)."""
+        if not H.flags.c_contiguous:
+            raise ValueError("Contacts.jacobian_into: H must be C-contiguous (written through a view)")
+        n_nodes = H.shape[1] // 6
+        H3 = H.reshape(self.count, n_nodes, 6)
         rows = np.arange(self.count)
-        H[rows, self.element, :3] = (1.0 - self.xi)[:, None] * self.normal
+        H3[rows, self.element, :3] = (1.0 - self.xi)[:, None] * self.normal
         nb = np.minimum(self.element + 1, n_nodes - 1)
-        H[rows, nb, :3] += self.xi[:, None] * self.normal
-        return H.reshape(self.count, -1)
+        H3[rows, nb, :3] += self.xi[:, None] * self.normal
 
     @classmethod
     def empty(cls) -> "Contacts":

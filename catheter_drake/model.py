@@ -43,6 +43,8 @@ from .lcp import solve_lcp
 
 __all__ = ["BeamState", "Inputs", "StepResult", "FEModel", "CatheterSim", "Linearisation", "ModelError"]
 
+_D3 = np.arange(3)
+
 
 class ModelError(ValueError):
     """Invalid input to the FE model (non-finite values, wrong shapes, out of bounds)."""
@@ -186,6 +188,7 @@ class FEModel:
         self.base_rotation = _frame_along(self.axis) if base_rotation is None else np.asarray(base_rotation, float)
         self.geometric_stiffness = geometric_stiffness
         self._assembler = BandAssembler(self.n_nodes)
+        self._cable_first = 6 * np.array([r[0] for r in self.cables.routes], int)  # first DOF of each cable row
         self.sampler = ContactSampler(self.n_nodes, sections.radius, sections.L0,
                                       contact_samples_per_element, contact_margin)
         # Lumped nodal loads from gravity.
@@ -310,10 +313,11 @@ class FEModel:
                                  "(singular bilateral constraint)")
 
     def _effector_block(self, state: BeamState) -> np.ndarray:
-        """d tip / d [p, theta] of the last node (3, 6)."""
+        """d tip / d [p, theta] of the last node (3, 6): [I, -[R e_x offset]x]."""
         He = np.zeros((3, 6))
-        He[:, :3] = np.eye(3)
-        He[:, 3:] = -so3.hat(state.R[-1][:, 0] * self.tip_offset)
+        He[_D3, _D3] = 1.0
+        if self.tip_offset:
+            He[:, 3:] = -so3.hat(state.R[-1][:, 0] * self.tip_offset)
         return He
 
     def _external(self, state: BeamState, inputs: Inputs) -> np.ndarray:
@@ -346,7 +350,7 @@ class FEModel:
         ab = self._assembler.assemble(Ke)[:, 6:]
         f = (self._external(state, inputs) - self._assembler.assemble_vector(t.grad))[6:]
         try:
-            K = BandedCholesky(ab)
+            K = BandedCholesky(ab, overwrite=True)  # (this call's own band)
         except NotPositiveDefinite:
             if not self.geometric_stiffness:
                 raise
@@ -372,10 +376,10 @@ class FEModel:
         if n_a:
             da, Ha, _ = cable_rows
             H[3:3 + n_a] = Ha
-            first[3:3 + n_a] = 6 * np.array([r[0] for r in self.cables.routes])
+            first[3:3 + n_a] = self._cable_first
             delta.append(da)
         if n_c:
-            H[3 + n_a:3 + n_a + n_c] = contacts.jacobian(N)
+            contacts.jacobian_into(H[3 + n_a:3 + n_a + n_c])
             first[3 + n_a:3 + n_a + n_c] = 6 * contacts.element
             delta.append(contacts.gap)
         if n_b:

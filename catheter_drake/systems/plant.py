@@ -213,6 +213,12 @@ class StepperDrives(LeafSystem):
         self.period = float(period)
         self.step = np.array([cable_step] * self.n + [insertion_step], float)
         self.vmax = np.array([cable_max_speed] * self.n + [insertion_max_speed], float)
+        # Per-period constants of next_state: the largest move, whole steps per period at
+        # most (never zero: at least one step can always be made).
+        pos = self.step > 0
+        dmax = self.vmax * self.period
+        self._dmax = np.where(pos, np.maximum(np.floor(dmax / np.where(pos, self.step, 1.0)), 1.0) * self.step, dmax)
+        self._all_steps = bool(pos.all())
         self._u = self.DeclareVectorInputPort("cable_displacement", self.n)
         self._ins = self.DeclareVectorInputPort("insertion", 1)
         x0 = np.zeros(self.n + 1)
@@ -237,13 +243,12 @@ class StepperDrives(LeafSystem):
         cmd = np.asarray(cmd, float)
         if not np.all(np.isfinite(cmd)):
             return x.copy()  # hold position on a non-finite command
-        target = self._quantise(cmd, self.step)
-        dmax = self.vmax * self.period
-        # whole steps per period at most (never zero: at least one step can always be made)
-        dmax = np.where(self.step > 0, np.maximum(np.floor(dmax / np.where(self.step > 0, self.step, 1.0)), 1.0)
-                        * self.step, dmax)
-        new = x + np.clip(target - x, -dmax, dmax)
-        return self._quantise(new, self.step)
+        step, dmax = self.step, self._dmax
+        if self._all_steps:  # = _quantise with every axis stepped
+            target = np.round(cmd / step) * step
+            return np.round((x + np.minimum(np.maximum(target - x, -dmax), dmax)) / step) * step
+        target = self._quantise(cmd, step)
+        return self._quantise(x + np.minimum(np.maximum(target - x, -dmax), dmax), step)
 
     def _update(self, context, discrete_state):
         cmd = np.concatenate([self._u.Eval(context), self._ins.Eval(context)])
