@@ -102,6 +102,11 @@ class FEControlLoop:
     """
 
     RESTART_EVERY = 20  # steps between mode-search restarts while the target stays out of reach
+    # Tracking error (m) of the FE tip counted as "on target" (no restarts): what a restart
+    # could still gain is then below 0.1 um, nothing against the tracker's 0.3 mm noise or
+    # a 10 um cable step; the least-tension solution's bias (effort_weight 1e-10) is 1-13 nm
+    # in the S-tube, and restarts (up to ~50 mode QPs) cannot remove it.
+    REACHED = 1e-7
 
     def __init__(self, model: FEModel, trajectory: Centreline, method: str = "modes",
                  eps: float = 1.0, lam_a_max=None, lam_c_max=None, window: float = 0.01,
@@ -166,8 +171,9 @@ class FEControlLoop:
         # stays out of reach step after step, and the restarts (several mode searches)
         # would find the same optimum each time: then they run every RESTART_EVERY steps.
         restarts = memory.unreached % self.RESTART_EVERY == 0
+        reached_tol = max(self.REACHED, 1e-6 * self.max_tip_step)
         r = solve_inverse(cs2, delta_d, self.lam_a_max, self.lam_c_max, method=self.method,
-                          effort_weight=self.effort_weight, restarts=restarts,
+                          effort_weight=self.effort_weight, restarts=restarts, reach_abs=reached_tol,
                           eps=self.eps, warm_start=np.concatenate([lam_last, lam_c0]), last_safe=lam_last)
         t3 = time.perf_counter()
         # 4. apply (a failed solve already returns lam_a = last safe, lam_c = exact LCP for it)
@@ -179,7 +185,7 @@ class FEControlLoop:
         J_a = actuator_jacobian(cs)
         d_a = cs.W_aa @ r.lam_a + cs.W_ac @ r.lam_c + cs.delta_a_free  # = delta_a after eq. 8 (first order)
         t5 = time.perf_counter()
-        reached = r.tracking_error <= max(1e-9, 1e-6 * self.max_tip_step)
+        reached = r.tracking_error <= reached_tol
         mem = LoopMemory(r.lam_a.copy() if r.ok else lam_last.copy(), pf.s, 0 if reached else memory.unreached + 1)
         return FELoopResult(
             state=new, memory=mem, lam_a=r.lam_a, lam_c=r.lam_c,

@@ -709,7 +709,7 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
                   method: str = "modes", eps: float = 1.0, warm_start=None,
                   last_safe=None, effort_weight: float = 0.0,
                   complementarity_tol: float = 1e-9, restarts: bool = True,
-                  reach_tol: float = 1e-9) -> FemControlResult:
+                  reach_tol: float = 1e-9, reach_abs: float = 0.0) -> FemControlResult:
     """Solve the inverse problem (10)-(12) for one step (see module doc).
 
     Args:
@@ -729,6 +729,9 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
             the target (scaled tracking error > reach_tol), restart it from lam_a = 0,
             lam_a_max / 2, lam_a_max and each single cable at its limit; keep the best.
         reach_tol: scaled tracking error (|error| / (max|W| F0)) counted as "reached".
+        reach_abs: tracking error (m) counted as "reached" too (the larger of the two
+            applies): with an effort weight the least-tension solution stops a few nm
+            short of the target, and restarts cannot do better.
 
     Raises:
         ValueError: invalid arguments (shapes, non-finite values, unknown method).
@@ -795,7 +798,8 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
                 if sol is None:
                     sol, st, its2 = _mode_search(S, act0, la0, lc0, effort_weight, False)
                     its += its2
-                if sol is not None and restarts and _tracking(S, sol) > reach_tol:
+                reach = max(reach_tol, reach_abs / S.L0) if reach_abs > 0 else reach_tol
+                if sol is not None and restarts and _tracking(S, sol) > reach:
                     # target not reached: the landscape is non-convex, try other starts
                     for a0 in _restart_points(amax):
                         magr = C.solve(a0, full=False)
@@ -805,7 +809,7 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
                         its += its2
                         if s2 is not None and _better(S, s2, sol, effort_weight):
                             sol = s2
-                        if _tracking(S, sol) <= reach_tol:
+                        if _tracking(S, sol) <= reach:
                             break
             else:
                 sol, its = _enumerate(S, effort_weight, True)

@@ -248,6 +248,25 @@ def test_restarts_never_raise_the_minimised_objective_on_a_recorded_s_tube_insta
     assert best.complementarity.rel <= 1e-9
 
 
+def test_reach_abs_skips_restarts_that_cannot_matter():
+    """The same recorded instance: its target is 12.8 nm out of reach (the least-tension
+    bias). With reach_abs below that the restarts run (dozens of mode QPs) and find
+    nothing better; with reach_abs = 0.1 um they are skipped and the solution is the same."""
+    import pathlib
+    from catheter_drake.constraint_space import ConstraintSpace
+
+    d = np.load(pathlib.Path(__file__).parent / "data" / "inverse_restart_s_tube.npz")
+    cs = ConstraintSpace(d["W"], d["delta_free"], int(d["n_e"]), int(d["n_a"]), int(d["n_c"]),
+                         d["contact_points"], d["contact_normals"])
+    kw = dict(method="modes", effort_weight=float(d["effort_weight"]), warm_start=d["warm_start"],
+              last_safe=d["last_safe"], restarts=True)
+    searched = solve_inverse(cs, d["delta_d"], d["lam_a_max"], reach_abs=1e-8, **kw)
+    skipped = solve_inverse(cs, d["delta_d"], d["lam_a_max"], reach_abs=1e-7, **kw)
+    assert 1e-8 < skipped.tracking_error < 1e-7
+    assert searched.iterations > 10 * skipped.iterations
+    np.testing.assert_allclose(skipped.lam_a, searched.lam_a, atol=1e-12)
+
+
 # ------------------------------------------------------------------ limits and failures
 def test_contact_force_over_limit_is_flagged_not_clipped():
     rng = np.random.default_rng(3)
