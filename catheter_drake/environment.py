@@ -208,6 +208,15 @@ class Tube:
         self._ps, self._pr = prof[:, 0].copy(), prof[:, 1].copy()
         self._slopes = np.diff(self._pr) / np.diff(self._ps) if len(self._ps) > 1 else np.zeros(0)
         self.constant_radius = bool(np.all(self._pr == self._pr[0]))
+        # Upper bound of |grad g| (g = r(s) - rho - radius): sqrt(1 + (r' / (1 - rho kappa))^2),
+        # rho <= max r, kappa <= 1 / min radius of curvature. A point is a candidate when
+        # its gap g / |grad g| is below the margin, which needs g < margin * this bound.
+        if self.constant_radius or self._slopes.size == 0:
+            self._grad_max = 1.0
+        else:
+            kappa = 1.0 / centreline.min_radius_of_curvature
+            denom = max(1.0 - float(self._pr.max()) * kappa, 1e-3)
+            self._grad_max = math.sqrt(1.0 + (float(np.abs(self._slopes).max()) / denom) ** 2)
         self.stiffness = float(stiffness)
         self.open_ends = bool(open_ends)
 
@@ -255,7 +264,7 @@ class Tube:
                 rho[b] = np.linalg.norm(wp, axis=1)
         r = self.radius(s) if not self.constant_radius else self._pr[0]
         g = r - rho - radius_arr(radii, len(x))
-        cand = g < margin  # |∇g| ≥ 1, so gap = g/|∇g| < margin implies g < margin
+        cand = g < margin * self._grad_max  # gap = g / |∇g| < margin needs g < margin |∇g|
         if sel is not None:
             cand &= sel
         idx = np.flatnonzero(cand)

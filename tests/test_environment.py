@@ -248,3 +248,29 @@ def test_bad_radius_profile_and_points(tmp_path):
     f.write_text(pts.replace("points: [[0, 0, 0], [0.1, 0, 0], [0.1, 0, 0]]", "points: [[0, 0, 0]]"))
     with pytest.raises(ConfigError, match="at least 2 points"):
         load_environment(f)
+
+
+def test_tapered_tube_candidates_are_every_point_whose_gap_is_below_the_margin():
+    """On a tube whose radius changes (slope 0.4) the gap is g / |grad g| < g: every point
+    whose gap (from a query with a large margin) is below the margin must be a candidate,
+    including those whose g is above it."""
+    prof = [[0.0, 0.010], [0.02, 0.018], [0.07, 0.014], [0.15, 0.016]]   # slopes 0.4, -0.08, 0.025
+    tube = TubeSpec(centreline=load_environment(MODELS / "paper_rigid_tube.yaml").tube.centreline.spec,
+                    radius_profile=prof)
+    env = Environment.from_spec(EnvironmentSpec(name="cone", tube=tube))
+    c = env.centreline
+    rng = np.random.default_rng(8)
+    s0 = rng.uniform(0.001, 0.019, 400)                          # on the steep piece
+    t = c.tangent(s0)
+    u = rng.normal(size=(len(s0), 3))
+    u -= np.einsum("ij,ij->i", u, t)[:, None] * t
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    margin = 1e-3
+    g = rng.uniform(0.9 * margin, 1.2 * margin, len(s0))         # r - rho - RAD around the margin
+    r = np.interp(s0, *np.array(prof).T)
+    x = c.point(s0) + (r - RAD - g)[:, None] * u
+    ref = env.query(x, RAD, 1.0)                                  # every point, exact gaps
+    want = set(ref.index[ref.gap < margin].tolist())
+    got = env.query(x, RAD, margin)
+    assert set(got.index.tolist()) == want
+    assert any(g[i] >= margin for i in want)                      # the case the g-filter missed
