@@ -33,8 +33,6 @@ __all__ = ["effective_shear", "element_terms", "ElementTerms", "mid_frames", "ro
 _EX = np.array([1.0, 0.0, 0.0])
 _I1 = np.array([2, 0, 1])
 _I2 = np.array([1, 2, 0])
-_DIAG6 = np.arange(6)
-_DIAG3 = np.arange(3)
 # C maps element DOFs [p_a, th_a, p_b, th_b] to [p_b - p_a, th_a + th_b, th_b - th_a]: the geometric
 # stiffness is C^T G C with G = [[0, -S], [S, T]] (see element_terms).
 

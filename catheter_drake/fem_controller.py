@@ -85,7 +85,6 @@ from .constraint_space import ConstraintSpace
 from .lcp import LcpResidual, _lcp_residual_free, solve_lcp
 from .mode_qp import _active_set
 from .mode_qp import _solve as _lin_solve
-from .mode_qp import mode_maps
 
 __all__ = ["FemControlResult", "FemController", "solve_inverse", "estimate_contact_forces",
            "ContactForces", "METHODS"]

@@ -26,7 +26,7 @@ lengths in m, forces in N, moments in N m.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
 

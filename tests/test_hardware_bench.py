@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from catheter_drake.scenario import load_scenario
 from catheter_drake.systems.bench import VirtualBench

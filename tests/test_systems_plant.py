@@ -14,7 +14,6 @@ from catheter_drake.systems.controller import make_controller
 from catheter_drake.systems.plant import StepperDrives, TrackerModel, make_plant
 from catheter_drake.systems.ports import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS, PLANT_OUTPUTS,
                                           check_ports, port_names)
-from catheter_drake.systems.station import make_station
 
 
 @pytest.fixture(scope="module")

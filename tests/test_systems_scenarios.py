@@ -1,6 +1,5 @@
 """Scenario files: every shipped scenario loads and its station Diagram builds; bad files
 get errors naming the file, the field and the value."""
-from pathlib import Path
 
 import pytest
 

@@ -71,7 +71,6 @@ def test_force_limit_blocks_insertion_until_the_operator_retracts(post_scenario,
                   on_chunk=lambda a, tt: seen_buttons.update(meshcat.GetButtonNames()))
     assert out.reason == "duration reached"
     _, s, end = read_log(out.log_path)
-    tt = np.array([r["t"] for r in s])
     dev = np.array([r["device_request"][0] for r in s])
     req = np.array([r["insertion_request"][0] for r in s])
     meas = np.array([r["measured_insertion"][0] for r in s])

@@ -99,7 +99,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.CRITICAL)   # the fault trials trip on purpose
     cfg = load_axes()
-    with DriveEmulator.from_axes(cfg, "bench-can") as emu:
+    with DriveEmulator.from_axes(cfg, "bench-can"):
         g = AxisGroup(cfg, "bench-can").start()
         g.enable()
         r = stream(g, args.seconds)

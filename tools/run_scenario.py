@@ -10,7 +10,6 @@ summary (errors in mm). A scenario is a path or a name in models/scenarios/.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from catheter_drake.scenario import load_scenario

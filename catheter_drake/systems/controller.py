@@ -40,7 +40,7 @@ from ..projection import Projection, ProjectionFrame
 from ..robot_controller import RobotController
 from ..scenario import Scenario
 from .codec import BeamCodec
-from .ports import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, ContactSet, Shape
+from .ports import CONTROLLER_INPUTS, ContactSet, Shape
 
 __all__ = ["FELoopSystem", "RobotControllerSystem", "make_controller", "controller_model"]
 
