@@ -14,6 +14,28 @@ from catheter_drake.systems.logger import read_log
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def _children(pid: int) -> list[int]:
+    """PIDs of the live children of ``pid`` (from /proc)."""
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        out.append(int(d))
+            except (OSError, ValueError, IndexError):
+                pass
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 def test_log_survives_sigkill(tmp_path):
     log = tmp_path / "killed.log.jsonl"
     cmd = [sys.executable, "-m", "tools.run_scenario", "contact_force_rod", "--out", str(tmp_path),
@@ -30,12 +52,19 @@ def test_log_survives_sigkill(tmp_path):
                     break
         assert p.poll() is None, p.stderr.read().decode()[-2000:]
         assert n >= 12
+        workers = _children(p.pid)            # the simulated robot's forked FE worker
         os.kill(p.pid, signal.SIGKILL)
         p.wait(timeout=10)
     finally:
         if p.poll() is None:
             p.kill()
     assert p.returncode == -signal.SIGKILL
+    # the worker notices its parent is gone and exits (no orphan left holding memory)
+    assert workers, "expected the plant's worker process"
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(_alive(w) for w in workers):
+        time.sleep(0.1)
+    assert not any(_alive(w) for w in workers), f"orphaned workers {workers}"
     header, samples, end = read_log(log)
     assert header["kind"] == "header" and header["scenario"] == "killed"
     assert end is None                                  # killed: no end record

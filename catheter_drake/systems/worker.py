@@ -7,15 +7,29 @@ parent's memory at the fork (nothing is pickled but the requests and the replies
 from __future__ import annotations
 
 import multiprocessing
+import os
 from typing import Any, Callable
 
 __all__ = ["start_worker", "stop_worker"]
 
+_PARENT_CHECK = 1.0  # s between checks that the parent is still alive while idle
 
-def _serve(conn, handle: Callable[[Any], Any]) -> None:
-    """Reply ``handle(request)`` to every request until ``None`` or the pipe closes."""
+
+def _serve(conn, handle: Callable[[Any], Any], parent_end=None, parent_pid: int | None = None) -> None:
+    """Reply ``handle(request)`` to every request until ``None``, the pipe closes or the
+    parent dies. The parent's end of the pipe, inherited by the fork, is closed here: else
+    this process itself would keep the pipe open and never see the parent go. A pipe end
+    inherited by another child of the parent can still hide that, so while idle the
+    worker also checks that its parent is the one that forked it (a SIGKILLed parent
+    leaves it to init)."""
+    if parent_end is not None:
+        parent_end.close()
     while True:
         try:
+            if not conn.poll(_PARENT_CHECK):
+                if parent_pid is not None and os.getppid() != parent_pid:
+                    return
+                continue
             msg = conn.recv()
         except (EOFError, OSError):
             return
@@ -32,7 +46,7 @@ def start_worker(handle: Callable[[Any], Any], name: str):
     """Fork a daemon process serving ``handle``; returns (parent connection, process)."""
     ctx = multiprocessing.get_context("fork")
     conn, child = ctx.Pipe()
-    proc = ctx.Process(target=_serve, args=(child, handle), name=name, daemon=True)
+    proc = ctx.Process(target=_serve, args=(child, handle, conn, os.getpid()), name=name, daemon=True)
     proc.start()
     child.close()
     return conn, proc
