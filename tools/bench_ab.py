@@ -1,0 +1,143 @@
+"""A/B speed comparison of the numerical core against an earlier git revision.
+
+This machine's speed drifts by up to ~40 % within minutes, so two benchmark runs minutes
+apart cannot tell a 10 % change from noise. Here the base revision's ``catheter_drake`` is
+extracted (``git archive``) into a temporary directory as the package
+``catheter_drake_base`` and both versions are called alternately, call by call, on the
+same inputs: the drift is common to both, and the ratio of the medians is the figure.
+The FE-loop ramp runs each version on its own trajectory; where a version changed the
+loop's behaviour (not only its speed) the largest tip difference printed at the end
+shows it.
+
+Cases: one real-time linearisation (paper catheter re-meshed to 100 nodes, 20 contacts,
+as ``tools.bench_fe``), the k = 1 elastica to equilibrium (50 elements), and
+``FEControlLoop.step`` of the paper catheter through the rigid S-tube on an insertion
+ramp (``--rate`` Hz, ``--speed`` m/s; effort weight 1e-10 as in the scenarios), reported
+without and with contact candidates. The FE cases' results are checked to agree (tips to
+1e-9 m), so that equal work is timed.
+
+    python -m tools.bench_ab --base 2fa9a51 [--rate 500] [--speed 0.01] [--reps 300]
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import subprocess
+import sys
+import tarfile
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+FILES = (ROOT / "models/catheters/paper_catheter.yaml", ROOT / "models/environments/paper_rigid_tube.yaml")
+
+
+def load_base(rev: str, where: Path):
+    """Import ``catheter_drake`` of git revision ``rev`` as the package catheter_drake_base."""
+    tar = where / "base.tar"
+    with open(tar, "wb") as f:
+        subprocess.run(["git", "-C", str(ROOT), "archive", rev, "catheter_drake"], stdout=f, check=True)
+    with tarfile.open(tar) as t:
+        t.extractall(where, filter="data")
+    (where / "catheter_drake").rename(where / "catheter_drake_base")
+    sys.path.insert(0, str(where))
+    return importlib.import_module("catheter_drake_base")
+
+
+def modules(pkg: str):
+    return {name: importlib.import_module(f"{pkg}.{name}")
+            for name in ("model", "catheter", "environment", "yamlio", "fe_loop")}
+
+
+def fe_cases(m):
+    """(linearise, elastica) closures for one version's modules ``m``."""
+    M, C, E, Y = m["model"], m["catheter"], m["environment"], m["yamlio"]
+    spec = dataclasses.replace(C.load_catheter(FILES[0]), nodes=100)
+    probe = M.FEModel.from_spec(spec)
+    s0 = probe.rest_state(0.0)
+    ne = probe.n_nodes - 1
+    obstacles = []   # as tools.bench_fe.contact_environment: 20 small spheres touching 20 nodes
+    for e in np.unique(np.linspace(ne * 0.2, ne - 2, 20).astype(int)):
+        r, rs = probe.sections.radius[e], 0.2 * probe.L0[e]
+        obstacles.append({"kind": "sphere", "center": (s0.p[e] + [0.0, 0.0, -(r + rs - 5e-8)]).tolist(),
+                          "radius": rs})
+    env = E.Environment.from_spec(Y.from_dict(E.EnvironmentSpec, {"name": "bench", "obstacles": obstacles}))
+    model = M.FEModel.from_spec(spec, env, contact_margin=1e-7)
+    inp = M.Inputs(insertion=1e-5, cable_displacements=np.array([0.0, 0.0, 0.0, 1e-4]))
+    el = M.FEModel(C.Sections.uniform(1.0, 50, EA=1e8, GA=1e8, EI=1.0, GJ=1 / 1.3))
+    ein = M.Inputs(tip_force=[0, 0, -1.0])
+    return ((lambda: model.tip_position(model.linearise(s0, inp).state)),
+            (lambda: el.tip_position(el.solve(el.rest_state(), ein, tol=1e-6, max_rotation_step=1.0).state)))
+
+
+def interleaved(fa, fb, reps):
+    ta, tb = [], []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        ra = fa()
+        ta.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        rb = fb()
+        tb.append(time.perf_counter() - t0)
+    if np.abs(np.asarray(ra) - np.asarray(rb)).max() > 1e-9:
+        raise AssertionError(f"the versions disagree: {ra} vs {rb}")
+    return np.array(ta), np.array(tb)
+
+
+def fe_loop_ramp(new, base, rate, speed, stop=0.13):
+    loops = {}
+    for name, m in (("new", new), ("base", base)):
+        model = m["model"].FEModel.from_files(*FILES)
+        loop = m["fe_loop"].FEControlLoop(model, model.environment.centreline, effort_weight=1e-10)
+        s = model.rest_state(0.0)
+        loops[name] = [loop, s, loop.initial_memory(s)]
+    t = {"new": [], "base": []}
+    n_c, tips = [], []
+    ins = 0.0
+    while ins < stop:
+        ins += speed / rate
+        for name in ("new", "base"):
+            loop, s, mem = loops[name]
+            t0 = time.perf_counter()
+            r = loop.step(s, ins, mem)
+            t[name].append(time.perf_counter() - t0)
+            loops[name][1], loops[name][2] = r.state, r.memory
+            if name == "new":
+                n_c.append(len(r.lam_c))
+            tips.append(r.tip)
+    tips = np.array(tips)
+    return np.array(n_c), np.array(t["new"]), np.array(t["base"]), float(np.abs(tips[0::2] - tips[1::2]).max())
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--base", required=True, help="git revision to compare against")
+    ap.add_argument("--rate", type=float, default=500.0)
+    ap.add_argument("--speed", type=float, default=0.01)
+    ap.add_argument("--reps", type=int, default=300)
+    a = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as d:
+        load_base(a.base, Path(d))
+        new, base = modules("catheter_drake"), modules("catheter_drake_base")
+        print(f"A/B: working tree vs {a.base} (medians of interleaved calls)")
+        for (fn, fb), name in zip(zip(fe_cases(new), fe_cases(base)),
+                                  ("linearise, N = 100, 20 contacts", "elastica k = 1, 50 elements")):
+            tn, tb = interleaved(fn, fb, a.reps)
+            print(f"  {name:34s} new {np.median(tn) * 1e3:7.3f} ms   base {np.median(tb) * 1e3:7.3f} ms"
+                  f"   new/base {np.median(tn) / np.median(tb):.2f}")
+        n_c, tn, tb, dtip = fe_loop_ramp(new, base, a.rate, a.speed)
+        for lo, hi, label in ((0, 0, "no contacts"), (1, 10 ** 6, "with contacts")):
+            m = (n_c >= lo) & (n_c <= hi)
+            if m.any():
+                print(f"  FEControlLoop.step, {label:13s} ({m.sum():5d} steps) new {np.median(tn[m]) * 1e3:7.3f} ms"
+                      f"   base {np.median(tb[m]) * 1e3:7.3f} ms   new/base {np.median(tn[m]) / np.median(tb[m]):.2f}"
+                      f"   (p90 {np.percentile(tn[m], 90) * 1e3:.3f} / {np.percentile(tb[m], 90) * 1e3:.3f} ms)")
+        print(f"  FE tips of the two versions agree to {dtip:.1e} m over the ramp")
+
+
+if __name__ == "__main__":
+    main()
