@@ -361,8 +361,8 @@ _BOX_CACHE: dict = {}
 
 def _box_rows(amax_s):
     """Box rows [G | h] of the mode constraints, lam_a >= 0 and -lam_a >= -amax (finite
-    amax): unit rows, so the normalisation of :func:`_mode_constraints` leaves them
-    unchanged. A pure function of amax_s, memoised on its value (read-only result)."""
+    amax): unit rows, so the normalisation of the mode rows in :func:`_solve_mode` leaves
+    them unchanged. A pure function of amax_s, memoised on its value (read-only result)."""
     key = amax_s.tobytes()
     box = _BOX_CACHE.get(key)
     if box is None:
@@ -475,42 +475,11 @@ def _mode_qp(S: _Scaled, act, x0_a, x0_A, effort, capped):
     return dict(lam_a=x[:na], lam_c=lam_c, f=f, cand=cand, its=its), st
 
 
-def _mode_constraints(S: _Scaled, maps, capped):
-    """G x >= h over lam_a (scaled) for one mode, rows normalised; ``flip`` (rows,) is the
-    contact a row's activity would flip (-1 for box and cap rows)."""
-    na = S.na
-    rows, rhs, flip = [np.eye(na)], [np.zeros(na)], [np.full(na, -1)]
-    fin = np.isfinite(S.amax) & (S.amax < _BIG)
-    if fin.any():
-        rows.append(-np.eye(na)[fin])
-        rhs.append(-S.amax[fin])
-        flip.append(np.full(int(fin.sum()), -1))
-    if maps.A.size:
-        rows.append(maps.MA)
-        rhs.append(-maps.mA)
-        flip.append(maps.A)
-        if capped:
-            cfin = np.isfinite(S.cmax[maps.A]) & (S.cmax[maps.A] < _BIG)
-            if cfin.any():
-                rows.append(-maps.MA[cfin])
-                rhs.append(maps.mA[cfin] - S.cmax[maps.A][cfin])
-                flip.append(np.full(int(cfin.sum()), -1))
-    if maps.I.size:
-        rows.append(maps.MI)
-        rhs.append(-maps.mI)
-        flip.append(maps.I)
-    G = np.vstack(rows)
-    h = np.concatenate(rhs)
-    nrm = np.linalg.norm(G, axis=1)
-    nrm[nrm == 0] = 1.0
-    return G / nrm[:, None], h / nrm, np.concatenate(flip)
-
-
 def _solve_mode(S: _Scaled, act, x0, effort, capped):
     """The reduced mode QP (:mod:`.mode_qp`) of mode ``act`` from the feasible ``x0``.
 
-    Same maps as :func:`.mode_qp.mode_maps` and rows as :func:`_mode_constraints`, built
-    in one pass in augmented form [G | h] (rows: box, A, caps, I): with
+    The maps of the :mod:`.mode_qp` module doc, built in one pass in augmented form
+    [G | h] (rows: box lam_a >= 0 and <= lam_a,max, A, caps, I; normalised): with
     Y = -W_AA^-1 [W_Aa | -dc_A] = [M_A | -m_A] the A rows are Y itself, the I rows
     [M_I | -m_I] = [W_Ia | -dc_I] + W_IA Y and [J | -b] = [W_ea | -r] + W_eA Y."""
     na = S.na

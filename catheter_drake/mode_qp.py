@@ -1,5 +1,6 @@
 """Contact-mode QPs of the inverse problem reduced to the cable forces, and a small
-primal active-set solver for them (numpy; no QP library).
+primal active-set solver for them (numpy; no QP library). The maps below are built by
+:func:`catheter_drake.fem_controller._solve_mode`; this module holds the solver.
 
 In contact mode A (contacts in A touching, delta_A = 0; the others I open, lam_I = 0)
 the contact forces are an affine function of the cable forces, from
@@ -37,42 +38,7 @@ from scipy.linalg.lapack import dgelsd as _dgelsd, dgelsd_lwork as _dgelsd_lwork
 from scipy.linalg.lapack import dgesdd as _dgesdd, dgesdd_lwork as _dgesdd_lwork
 from scipy.linalg.lapack import dgesv as _dgesv
 
-__all__ = ["ModeMaps", "mode_maps", "active_set_qp", "ActiveSetResult"]
-
-
-@dataclass
-class ModeMaps:
-    """Affine maps of one contact mode (see module doc); A, I index arrays of contacts."""
-
-    A: np.ndarray
-    I: np.ndarray
-    MA: np.ndarray   # (|A|, n_a)
-    mA: np.ndarray   # (|A|,)
-    MI: np.ndarray   # (|I|, n_a)
-    mI: np.ndarray   # (|I|,)
-    J: np.ndarray    # (n_e, n_a)
-    b: np.ndarray    # (n_e,)
-
-
-def mode_maps(We: np.ndarray, r: np.ndarray, Wc: np.ndarray, dc: np.ndarray, n_a: int,
-              act: np.ndarray) -> ModeMaps:
-    """Maps of mode ``act`` (bool (n_c,)). We (n_e, n_a + n_c), r = delta_e,free - delta_d,
-    Wc (n_c, n_a + n_c) = [W_ca | W_cc], dc = delta_c,free. Raises LinAlgError when W_AA
-    is singular (dependent contact rows)."""
-    A = np.flatnonzero(act)
-    I = np.flatnonzero(~act)
-    Wca = Wc[:, :n_a]
-    Wcc = Wc[:, n_a:]
-    if A.size:
-        WcA = Wcc[:, A]
-        X = np.linalg.solve(WcA[A], np.column_stack([Wca[A], dc[A]]))
-        MA, mA = -X[:, :n_a], -X[:, n_a]
-        WeA = We[:, n_a + A]
-        WIA = WcA[I]
-        return ModeMaps(A, I, MA, mA, Wca[I] + WIA @ MA, dc[I] + WIA @ mA,
-                        We[:, :n_a] + WeA @ MA, r + WeA @ mA)
-    return ModeMaps(A, I, np.zeros((0, n_a)), np.zeros(0), Wca[I].copy(), dc[I].copy(),
-                    We[:, :n_a].copy(), r.copy())
+__all__ = ["active_set_qp", "ActiveSetResult"]
 
 
 @dataclass
