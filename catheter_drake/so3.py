@@ -58,11 +58,11 @@ def _poly(phi, c0, c1, c2):
 def exp(phi: np.ndarray) -> np.ndarray:
     """Rotation matrices exp([phi]x) for rotation vectors phi (..., 3)."""
     phi = np.asarray(phi, float)
-    if phi.ndim != 2:
-        _, _, _, _, a, b = _coefficients(phi)
-        return _poly(phi, np.ones_like(a), a, b)
-    # (n, 3): the same formulas with fewer temporaries (this is on the FE update's path)
-    t2 = np.einsum("ij,ij->i", phi, phi)
+    shape = phi.shape[:-1]
+    p = phi.reshape(-1, 3)
+    # the Rodrigues coefficients a = sin t / t, b = (1 - cos t) / t^2 with fewer temporaries
+    # than _coefficients (this is on the FE update's path)
+    t2 = np.einsum("ij,ij->i", p, p)
     t = np.sqrt(t2)
     small = t < _SMALL
     if small.any():
@@ -72,9 +72,9 @@ def exp(phi: np.ndarray) -> np.ndarray:
     else:
         a = np.sin(t) / t
         b = (1.0 - np.cos(t)) / t2
-    out = a[:, None, None] * hat(phi) + b[:, None, None] * (phi[:, :, None] * phi[:, None, :])
+    out = a[:, None, None] * hat(p) + b[:, None, None] * (p[:, :, None] * p[:, None, :])
     out[:, _D3, _D3] += (1.0 - b * t2)[:, None]
-    return out
+    return out.reshape(shape + (3, 3))
 
 
 def log(R: np.ndarray) -> np.ndarray:

@@ -243,12 +243,15 @@ class StepperDrives(LeafSystem):
         cmd = np.asarray(cmd, float)
         if not np.all(np.isfinite(cmd)):
             return x.copy()  # hold position on a non-finite command
-        step, dmax = self.step, self._dmax
-        if self._all_steps:  # = _quantise with every axis stepped
-            target = np.round(cmd / step) * step
-            return np.round((x + np.minimum(np.maximum(target - x, -dmax), dmax)) / step) * step
-        target = self._quantise(cmd, step)
-        return self._quantise(x + np.minimum(np.maximum(target - x, -dmax), dmax), step)
+        dmax = self._dmax
+        target = self._q(cmd)
+        return self._q(x + np.minimum(np.maximum(target - x, -dmax), dmax))
+
+    def _q(self, x):
+        """_quantise(x, self.step), without the masks when every axis is stepped."""
+        if self._all_steps:
+            return np.round(x / self.step) * self.step
+        return self._quantise(x, self.step)
 
     def _update(self, context, discrete_state):
         cmd = np.concatenate([self._u.Eval(context), self._ins.Eval(context)])
