@@ -81,12 +81,15 @@ class Cables:
             ln = np.where(self._span_on, ln, 1.0)
         return w, g, s, ln
 
+    def _total(self, ln: np.ndarray) -> np.ndarray:
+        """Path length of every cable (a,) from the span lengths (ne, a) of :meth:`_spans`."""
+        return ln.sum(axis=0) if self._full else np.where(self._span_on, ln, 0.0).sum(axis=0)
+
     def lengths(self, p: np.ndarray, R: np.ndarray) -> np.ndarray:
         """Path lengths L(x) (a,), m."""
         if not self.count:
             return np.zeros(0)
-        ln = self._spans(p, R)[3]
-        return ln.sum(axis=0) if self._full else np.where(self._span_on, ln, 0.0).sum(axis=0)
+        return self._total(self._spans(p, R)[3])
 
     def guide_points(self, p: np.ndarray, R: np.ndarray) -> list[np.ndarray]:
         """World positions of every cable's guides, one (k_i, 3) array per cable."""
@@ -131,7 +134,7 @@ class Cables:
         H = np.empty((a, N, 6))
         H[:, :, :3] = -np.swapaxes(f, 0, 1)
         H[:, :, 3:] = np.swapaxes(cross(f.reshape(-1, 3), w.reshape(-1, 3)).reshape(N, a, 3), 0, 1)
-        delta = self.L0 - (ln.sum(axis=0) if self._full else np.where(self._span_on, ln, 0.0).sum(axis=0))
+        delta = self.L0 - self._total(ln)
         K = None
         T = None if tensions is None else np.asarray(tensions, float)
         sel = None if T is None else np.flatnonzero(T > 0)   # slack cables add nothing

@@ -360,6 +360,21 @@ class _PieceCurve:
                 best = (dd, sq, p)
         return min(max(best[1], 0.0), self.length), best[2]
 
+    def frame1(self, s: float) -> np.ndarray:
+        """The frame (3, 3) at one arc length in [0, length]: the arithmetic of :meth:`_eval`
+        for the tangent and normal in plain floats, the piece located once (by bisect, as
+        :meth:`_locate`)."""
+        j = min(max(bisect.bisect_right(self._s0_list, s) - 1, 0), len(self._s0_list) - 1)
+        arc, E1, E2, N0, v, R, s0 = self._frame_pieces[j]
+        psi = (s - s0) / R  # (lines: R = 1)
+        c, sn = math.cos(psi), math.sin(psi)
+        g1, g2 = (-sn, c) if arc else (1.0, 0.0)
+        t = [g1 * E1[i] + g2 * E2[i] for i in range(3)]
+        nz = [N0[i] + (v * c) * E1[i] + (v * sn) * E2[i] for i in range(3)]
+        return np.array([[t[0], nz[1] * t[2] - nz[2] * t[1], nz[0]],      # ny = nz x t
+                         [t[1], nz[2] * t[0] - nz[0] * t[2], nz[1]],
+                         [t[2], nz[0] * t[1] - nz[1] * t[0], nz[2]]])
+
     # -- evaluation on a known piece
     def _locate(self, s):
         j = np.searchsorted(self.s0, s, side="right") - 1
@@ -654,22 +669,10 @@ class Centreline:
         return np.stack([t, ny, nz], axis=-1).reshape(shape + (3, 3))
 
     def _frame1(self, s: float) -> np.ndarray:
-        """``frames(s)`` for one finite arc length (3, 3): the same arithmetic as
-        ``_PieceCurve._eval`` in plain floats, the piece located once."""
-        b = self._b
-        if not isinstance(b, _PieceCurve):
-            return np.asarray(self.frames(s), float)
-        ss = min(max(float(s), 0.0), b.length)  # = _as_s
-        j = min(max(bisect.bisect_right(b._s0_list, ss) - 1, 0), len(b._s0_list) - 1)  # = _locate
-        arc, E1, E2, N0, v, R, s0 = b._frame_pieces[j]
-        psi = (ss - s0) / R  # (lines: R = 1)
-        c, sn = math.cos(psi), math.sin(psi)
-        g1, g2 = (-sn, c) if arc else (1.0, 0.0)
-        t = [g1 * E1[i] + g2 * E2[i] for i in range(3)]
-        nz = [N0[i] + (v * c) * E1[i] + (v * sn) * E2[i] for i in range(3)]
-        return np.array([[t[0], nz[1] * t[2] - nz[2] * t[1], nz[0]],      # ny = nz x t
-                         [t[1], nz[2] * t[0] - nz[0] * t[2], nz[1]],
-                         [t[2], nz[0] * t[1] - nz[1] * t[0], nz[2]]])
+        """``frames(s)`` for one finite arc length (3, 3)."""
+        if isinstance(self._b, _PieceCurve):
+            return self._b.frame1(min(max(float(s), 0.0), self._b.length))  # (= _as_s)
+        return np.asarray(self.frames(s), float)
 
     def _closest1(self, x: np.ndarray, s_hint: float | None, window: float | None):
         """``closest(x, s_hint, window)`` for one validated finite point (3,) and a finite

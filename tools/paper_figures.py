@@ -25,6 +25,7 @@ import numpy as np
 from catheter_drake.projection import Projection
 from catheter_drake.scenario import load_scenario
 from catheter_drake.systems.logger import read_log
+from tools.run_scenario import parse_sets
 
 SPEEDS = (("0p6", "0.6 mm/s", 2.0), ("1p2", "1.2 mm/s", 3.2), ("2p4", "2.4 mm/s", 4.8))
 
@@ -166,13 +167,7 @@ def main(argv=None):
     out = Path(a.out or a.runs)
     out.mkdir(parents=True, exist_ok=True)
     if a.table1:
-        ov = {}
-        for item in a.set:
-            k, sep, v = item.partition("=")
-            if not sep:
-                ap.error(f"--set {item!r}: expected FIELD=VALUE")
-            ov[k] = v
-        print(table1(out, overrides=ov, tag=a.tag))
+        print(table1(out, overrides=parse_sets(a.set), tag=a.tag))
     if not a.no_figures:
         figures(runs, out)
     print(summary_table(runs, out))
