@@ -272,7 +272,7 @@ class FEModel:
         return element_terms(state.p, state.R, self.L0, self.C_gamma, self.C_kappa, tangent=False).strain
 
     def cable_displacements(self, state: BeamState) -> np.ndarray:
-        return self.cables.displacement_and_jacobian(state.p, state.R)[0] if self.n_cables else np.zeros(0)
+        return self.cables.L0 - self.cables.lengths(state.p, state.R)  # delta_a = L0 - L(x), as in evaluate
 
     def detect_contacts(self, state: BeamState) -> Contacts:
         return self.sampler.detect(state.p, self.environment)
