@@ -293,10 +293,11 @@ class _Scaled:
     effector rows WeC, and the box rows of the mode constraints (normalised).
 
     ``W``, ``d``, ``wmax`` may be passed from :func:`_check_cs`; ``checked`` says amax
-    is finite and > 0 and ``cfin`` = np.isfinite(cmax) (from :func:`solve_inverse`)."""
+    is finite and > 0 and ``cfin`` = np.isfinite(cmax) (from :func:`solve_inverse`);
+    ``Wcc_sym``: the symmetric part of W_cc (unscaled) when already formed."""
 
     def __init__(self, cs, delta_d, amax, cmax, W=None, d=None, wmax=None, checked=False,
-                 cfin=None):
+                 cfin=None, Wcc_sym=None):
         W = np.asarray(cs.W, float) if W is None else W
         d = np.asarray(cs.delta_free, float) if d is None else d
         ne, na, nc = cs.n_e, cs.n_a, cs.n_c
@@ -319,9 +320,12 @@ class _Scaled:
         Ws = W * (F0 / L0)
         self.We = Ws[:ne]
         self.Wca = Ws[c0:, :na]
-        Wcc = Ws[c0:, na:]
-        self.Wcc = Wcc + Wcc.T
-        self.Wcc *= 0.5  # = 0.5 * (Wcc + Wcc.T)
+        if Wcc_sym is None:
+            Wcc = Ws[c0:, na:]
+            self.Wcc = Wcc + Wcc.T
+            self.Wcc *= 0.5  # = 0.5 * (Wcc + Wcc.T)
+        else:  # (the symmetric part in N / m, from _Contacts)
+            self.Wcc = Wcc_sym * (F0 / L0)
         ds = d / L0
         self.r = ds[:ne] - delta_d / L0
         self.dc = ds[c0:]
@@ -475,8 +479,13 @@ def _mode_qp(S: _Scaled, act, x0_a, x0_A, effort, capped):
     return dict(lam_a=x[:na], lam_c=lam_c, f=f, cand=cand, its=its), st
 
 
-def _solve_mode(S: _Scaled, act, x0, effort, capped):
+_START_TOL = 1e-9  # (scaled) a start farther outside its mode's region is not in the mode
+
+
+def _solve_mode(S: _Scaled, act, x0, effort, capped, check_start=False):
     """The reduced mode QP (:mod:`.mode_qp`) of mode ``act`` from the feasible ``x0``.
+    ``check_start``: x0 is not known to lie in the mode's region; return None when it
+    does not (a row violated by more than ``_START_TOL`` in the normalised rows).
 
     The maps of the :mod:`.mode_qp` module doc, built in one pass in augmented form
     [G | h] (rows: box lam_a >= 0 and <= lam_a,max, A, caps, I; normalised): with
@@ -521,6 +530,11 @@ def _solve_mode(S: _Scaled, act, x0, effort, capped):
             nrm[nrm == 0] = 1.0
         Gh[nb:] /= nrm[:, None]
     G, h = Gh[:, :na], Gh[:, na]
+    if check_start:
+        r = G @ x0
+        r -= h
+        if r.min() < -_START_TOL:
+            return None
     J = JB[:, :na]
     b = -JB[:, na]
     if effort:
@@ -548,24 +562,34 @@ def _solve_mode(S: _Scaled, act, x0, effort, capped):
             if m > tol:
                 cand.append((float(m), c))
         cand.sort(reverse=True)
+    et = e[:S.ne]  # the tracking rows (the effort rows follow)
     return dict(lam_a=x, lam_c=lam_c, f=0.5 * float(e @ e), cand=cand, its=res.iterations,
-                converged=res.converged)
+                converged=res.converged, trk=math.sqrt(float(et @ et)))
 
 
-def _mode_search(S: _Scaled, act0, lam_a0, lam_c0, effort, capped, max_modes=200):
+_OUTSIDE = "start outside its mode"
+
+
+def _mode_search(S: _Scaled, act0, lam_a0, lam_c0, effort, capped, max_modes=200, check_start=False):
     """Descent over contact modes with the reduced active-set mode QPs (see module doc).
     From the contact LCP's mode at lam_a0 (a feasible point of that mode); a flip is tried
     for every boundary whose multiplier pushes out of the mode, best first, and kept when
-    it strictly decreases the objective. ``lam_c0`` is unused (kept for the signature)."""
+    it strictly decreases the objective. ``lam_c0``: the start's contact forces (used by
+    the proxsuite fallback). ``check_start``: ``act0`` is only a guess (the warm start's
+    contact set); when lam_a0 is not in its region, returns (None, _OUTSIDE, 0)."""
     act = act0.copy()
     # np.clip(lam_a0, 0, amax) is lam_a0 itself here: every caller passes a point of the
     # box (the clipped warm start or a restart point, divided by F0 > 0, which keeps
     # 0 <= x <= amax / F0 exactly since division is monotonic)
     x0 = lam_a0
     try:
-        sol = _solve_mode(S, act, x0, effort, capped)
+        sol = _solve_mode(S, act, x0, effort, capped, check_start)
     except np.linalg.LinAlgError:
+        if check_start:
+            return None, _OUTSIDE, 0
         return _mode_search_proxsuite(S, act0, lam_a0, lam_c0, effort, capped, max_modes)
+    if sol is None:
+        return None, _OUTSIDE, 0
     visited = {act.tobytes()}
     n_qp = 1
     while n_qp < max_modes:
@@ -740,8 +764,8 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
 
     if method == "enumerate" and nc > 12:
         raise ValueError(f"method 'enumerate' supports n_c <= 12, got n_c = {nc}")
-    S = _Scaled(cs, delta_d, amax, cmax, W, dfree, wmax, True, cfin)
     C = _Contacts(cs, W, dfree)  # the contact LCP's constants, shared by every evaluation
+    S = _Scaled(cs, delta_d, amax, cmax, W, dfree, wmax, True, cfin, C.Wcc)
     status, its, m_lam_c, lam_a, act_out = "", 0, None, None, np.zeros(nc, bool)
     try:
         if method == "converted":
@@ -755,14 +779,25 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
             else:
                 status = f"failed: proxsuite {st}"
         else:
-            mag0 = C.forces(ws_a, ws_c, full=False)
-            act0 = mag0 > 0
             sol = None
-            capped_ok = not any_cap or not (mag0 > cmax).any()  # (lam_c > inf: never)
+            started = False
+            if method == "modes" and ws_c is not None and nc:
+                # The warm start's contact set is the contact LCP's mode at ws_a exactly
+                # when ws_a lies in that mode's region (its forces >= 0, its gaps >= 0:
+                # complementary, so the LCP solution, unique for W_cc > 0): checked on the
+                # mode's own constraint rows instead of verifying ws_c against the LCP.
+                act0, la0, lc0 = ws_c > 0, ws_a / S.F0, ws_c / S.F0
+                sol, st, its = _mode_search(S, act0, la0, lc0, effort_weight, True, check_start=True)
+                started = st != _OUTSIDE
+            if not started:
+                mag0 = C.forces(ws_a, ws_c, full=False)
+                act0 = mag0 > 0
+                capped_ok = not any_cap or not (mag0 > cmax).any()  # (lam_c > inf: never)
             if method == "modes":
-                la0, lc0 = ws_a / S.F0, mag0 / S.F0
-                if capped_ok:
-                    sol, st, its = _mode_search(S, act0, la0, lc0, effort_weight, True)
+                if not started:
+                    la0, lc0 = ws_a / S.F0, mag0 / S.F0
+                    if capped_ok:
+                        sol, st, its = _mode_search(S, act0, la0, lc0, effort_weight, True)
                 if sol is None:
                     sol, st, its2 = _mode_search(S, act0, la0, lc0, effort_weight, False)
                     its += its2

@@ -165,6 +165,28 @@ def test_corollary_unique_solution_equals_planted_and_enumeration():
             assert np.allclose(r.lam_c, lc, atol=1e-7), (method, r.lam_c, lc)
 
 
+def test_warm_start_contact_guesses_do_not_change_the_solution():
+    """A warm start [lam_a, lam_c] whose contact part is not the contact LCP's solution at
+    lam_a (its support flipped, random magnitudes, all zero) must give the solution a cold
+    solve and the planted reference give: the guessed contact set is used only when lam_a
+    lies in that mode's region, else the LCP at lam_a decides the starting mode."""
+    rng = np.random.default_rng(23)
+    n_checked = 0
+    for _ in range(6):
+        cs, dd, la, lc = planted_instance(rng, n_e=3, n_a=2, n_c=4)
+        for guess_a in (la, 0.5 * np.ones(2), np.zeros(2)):
+            exact = estimate_contact_forces(cs, guess_a).magnitudes
+            flipped = np.where(exact > 0, 0.0, 0.5)
+            for guess_c in (exact, flipped, rng.random(4), np.zeros(4)):
+                r = solve_inverse(cs, dd, 1.0, warm_start=np.concatenate([guess_a, guess_c]))
+                assert r.ok, r.status
+                assert np.allclose(r.lam_a, la, atol=1e-7), (guess_a, guess_c, r.lam_a, la)
+                assert np.allclose(r.lam_c, lc, atol=1e-7), (guess_a, guess_c, r.lam_c, lc)
+                assert_physical(cs, r.lam_a, r.lam_c, 1.0)
+                n_checked += 1
+    assert n_checked == 72
+
+
 def test_si_scaled_instance_mm_and_newtons():
     """Catheter-like scales: stiffness ~1e3 N/m, forces ~1 N, displacements ~mm."""
     rng = np.random.default_rng(11)

@@ -10,7 +10,10 @@ loop's behaviour (not only its speed) the largest tip difference printed at the 
 shows it.
 
 Cases: one real-time linearisation (paper catheter re-meshed to 100 nodes, 20 contacts,
-as ``tools.bench_fe``), the k = 1 elastica to equilibrium (50 elements), and
+as ``tools.bench_fe``), the k = 1 elastica to equilibrium (50 elements), one warm-started
+inverse solve (``solve_inverse``, 4 cables, 0 / 20 contacts, the instances of
+``tools.bench_controller``; each version warm-started from its own previous solution on
+the same sequence of targets, cable forces checked to agree to 1e-9 N), and
 ``FEControlLoop.step`` of the paper catheter through the rigid S-tube on an insertion
 ramp (``--rate`` Hz, ``--speed`` m/s; effort weight 1e-10 as in the scenarios), reported
 without and with contact candidates. The FE cases' results are checked to agree (tips to
@@ -50,7 +53,8 @@ def load_base(rev: str, where: Path):
 
 def modules(pkg: str):
     return {name: importlib.import_module(f"{pkg}.{name}")
-            for name in ("model", "catheter", "environment", "yamlio", "fe_loop")}
+            for name in ("model", "catheter", "environment", "yamlio", "fe_loop", "fem_controller",
+                         "constraint_space")}
 
 
 def fe_cases(m):
@@ -72,6 +76,23 @@ def fe_cases(m):
     ein = M.Inputs(tip_force=[0, 0, -1.0])
     return ((lambda: model.tip_position(model.linearise(s0, inp).state)),
             (lambda: el.tip_position(el.solve(el.rest_state(), ein, tol=1e-6, max_rotation_step=1.0).state)))
+
+
+def inverse_case(m, cs, targets):
+    """A closure solving the next target of ``targets``, warm-started from its own last
+    solution, with version ``m``'s solve_inverse; returns the cable forces."""
+    F = m["fem_controller"]
+    cs = m["constraint_space"].ConstraintSpace(cs.W, cs.delta_free, cs.n_e, cs.n_a, cs.n_c,
+                                               cs.contact_points, cs.contact_normals)
+    r0 = F.solve_inverse(cs, targets[0], 1.0)
+    st = {"ws": np.concatenate([r0.lam_a, r0.lam_c]), "k": 0}
+
+    def f():
+        r = F.solve_inverse(cs, targets[st["k"] % len(targets)], 1.0, warm_start=st["ws"])
+        st["k"] += 1
+        st["ws"] = np.concatenate([r.lam_a, r.lam_c])
+        return r.lam_a
+    return f
 
 
 def interleaved(fa, fb, reps):
@@ -129,6 +150,14 @@ def main(argv=None):
             tn, tb = interleaved(fn, fb, a.reps)
             print(f"  {name:34s} new {np.median(tn) * 1e3:7.3f} ms   base {np.median(tb) * 1e3:7.3f} ms"
                   f"   new/base {np.median(tn) / np.median(tb):.2f}")
+        from tools.bench_controller import banded_instance
+        rng = np.random.default_rng(0)
+        for n_c in (0, 20):
+            cs, _, dd = banded_instance(rng, n_c=n_c)
+            targets = [dd + 1e-6 * rng.standard_normal(2) * np.abs(dd).max() for _ in range(50)]
+            tn, tb = interleaved(inverse_case(new, cs, targets), inverse_case(base, cs, targets), 4 * a.reps)
+            print(f"  {f'inverse (modes), n_c = {n_c}, warm':34s} new {np.median(tn) * 1e6:7.1f} us   "
+                  f"base {np.median(tb) * 1e6:7.1f} us   new/base {np.median(tn) / np.median(tb):.2f}")
         n_c, tn, tb, dtip = fe_loop_ramp(new, base, a.rate, a.speed)
         for lo, hi, label in ((0, 0, "no contacts"), (1, 10 ** 6, "with contacts")):
             m = (n_c >= lo) & (n_c <= hi)
