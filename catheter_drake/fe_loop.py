@@ -36,7 +36,7 @@ from .centreline import Centreline
 from .fem_controller import METHODS, estimate_contact_forces, solve_inverse
 from .model import BeamState, FEModel, Inputs
 from .projection import Projection, ProjectionFrame
-from .robot_controller import actuator_jacobian
+from .robot_controller import jacobian_from_compliance
 
 __all__ = ["LoopMemory", "FELoopResult", "FEControlLoop"]
 
@@ -61,13 +61,20 @@ class FELoopResult:
     contact_points: np.ndarray      # (c,3) points on the catheter axis where they act (m)
     contact_normals: np.ndarray     # (c,3) unit force directions on the catheter
     projection: ProjectionFrame     # of the FE tip after the step
-    J_a: np.ndarray                 # (3, a) W_ea W_aa^-1, world frame (m tip / m cable)
+    W_ea: np.ndarray                # (3, a) effector-cable compliance of the step's linearisation (m/N)
+    W_aa: np.ndarray                # (a, a) cable-cable compliance (m/N)
     cable_displacement: np.ndarray  # (a,) delta_a of the FE model after the step (m)
     tip: np.ndarray                 # (3,) FE tip after the step (m)
     status: str                     # inverse-solve status ("solved", "failed: ...; kept last safe actuation", ...)
     complementarity: float          # relative LCP residual of the applied contact forces
     solve_time_s: float             # wall time of the whole step (s)
     timing: dict | None = None      # breakdown (s): linearise, predict, inverse, apply, outputs
+
+    @property
+    def J_a(self) -> np.ndarray:
+        """(3, a) W_ea W_aa^-1 (eq. 20), world frame (m tip / m cable), computed when asked:
+        the robot loop reads it at the tracker's rate, a fraction of the FE loop's."""
+        return jacobian_from_compliance(self.W_ea, self.W_aa)
 
     @property
     def ok(self) -> bool:
@@ -182,7 +189,6 @@ class FEControlLoop:
         # 5. outputs
         tip = self.model.tip_position(new)
         pf = self.projection.project(tip, pf0.s)
-        J_a = actuator_jacobian(cs)
         d_a = cs.W_aa @ r.lam_a + cs.W_ac @ r.lam_c + cs.delta_a_free  # = delta_a after eq. 8 (first order)
         t5 = time.perf_counter()
         reached = r.tracking_error <= reached_tol
@@ -190,7 +196,7 @@ class FEControlLoop:
         return FELoopResult(
             state=new, memory=mem, lam_a=r.lam_a, lam_c=r.lam_c,
             contact_points=np.asarray(cs.contact_points, float), contact_normals=np.asarray(cs.contact_normals, float),
-            projection=pf, J_a=J_a, cable_displacement=d_a, tip=tip, status=r.status,
+            projection=pf, W_ea=cs.W_ea, W_aa=cs.W_aa, cable_displacement=d_a, tip=tip, status=r.status,
             complementarity=float(r.complementarity.rel), solve_time_s=t5 - t0,
             timing=dict(linearise=t1 - t0, predict_project=t2 - t1, inverse=t3 - t2, apply=t4 - t3,
                         outputs=t5 - t4))

@@ -535,11 +535,16 @@ def _solve_mode(S: _Scaled, act, x0, effort, capped, check_start=False):
         r -= h
         if r.min() < -_START_TOL:
             return None
-    J = JB[:, :na]
-    b = -JB[:, na]
-    if effort:
-        J = np.vstack([J, np.sqrt(effort) * np.eye(na)])
-        b = np.concatenate([b, np.zeros(na)])
+    if effort:  # [J; sqrt(effort) I] x + [b; 0]
+        ne = S.ne
+        J = np.zeros((ne + na, na))
+        J[:ne] = JB[:, :na]
+        J.reshape(-1)[ne * na::na + 1] = math.sqrt(effort)  # (the diagonal of the lower block)
+        b = np.zeros(ne + na)
+        np.negative(JB[:, na], out=b[:ne])
+    else:
+        J = JB[:, :na]
+        b = -JB[:, na]
     res, e = _active_set(J, b, G, h, x0)
     x = res.x
     if e is None:

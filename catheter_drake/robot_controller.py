@@ -33,7 +33,7 @@ import numpy as np
 
 from .constraint_space import ConstraintSpace
 
-__all__ = ["RobotController", "actuator_jacobian", "damped_pinv"]
+__all__ = ["RobotController", "actuator_jacobian", "jacobian_from_compliance", "damped_pinv"]
 
 
 def actuator_jacobian(cs: ConstraintSpace, rcond: float = 1e-9) -> np.ndarray:
@@ -45,7 +45,11 @@ def actuator_jacobian(cs: ConstraintSpace, rcond: float = 1e-9) -> np.ndarray:
     taken with the pseudo-inverse, singular values below ``rcond`` times the largest
     dropped (the minimum-norm tension change for a cable displacement change; on
     well-conditioned W_aa this equals the inverse)."""
-    Wea, Waa = cs.W_ea, cs.W_aa
+    return jacobian_from_compliance(cs.W_ea, cs.W_aa, rcond)
+
+
+def jacobian_from_compliance(Wea: np.ndarray, Waa: np.ndarray, rcond: float = 1e-9) -> np.ndarray:
+    """:func:`actuator_jacobian` from the blocks W_ea (n_e, n_a) and W_aa (n_a, n_a) (m/N)."""
     Ws = 0.5 * (Waa + Waa.T)
     w, V = np.linalg.eigh(Ws)
     keep = w > rcond * max(float(np.abs(w).max(initial=0.0)), 1e-300)

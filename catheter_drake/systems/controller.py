@@ -37,7 +37,7 @@ from ..centreline import Centreline
 from ..fe_loop import FEControlLoop, LoopMemory
 from ..model import FEModel
 from ..projection import Projection, ProjectionFrame
-from ..robot_controller import RobotController
+from ..robot_controller import RobotController, jacobian_from_compliance
 from ..scenario import Scenario
 from .codec import BeamCodec
 from .ports import CONTROLLER_INPUTS, ContactSet, Shape
@@ -68,10 +68,12 @@ class FELoopSystem(LeafSystem):
         self.codec = BeamCodec(m, max_contacts)
         self.period = float(period)
         c = self.codec.size
-        # extra layout after the codec: memory s (1), memory unreached (1), J_a (3a), d_a (a),
-        # failures (1), solve time (1)
+        # extra layout after the codec: memory s (1), memory unreached (1), W_ea (3a), W_aa
+        # (a * a), d_a (a), failures (1), solve time (1). J_a = W_ea W_aa^-1 is computed when
+        # the output is evaluated (the robot loop's rate), not at every FE step.
         self.o_s, self.o_u, self.o_J = c, c + 1, c + 2
-        self.o_d = self.o_J + 3 * self.a
+        self.o_Waa = self.o_J + 3 * self.a
+        self.o_d = self.o_Waa + self.a * self.a
         self.o_f = self.o_d + self.a
         self.o_t = self.o_f + 1
         v0 = np.zeros(self.o_t + 1)
@@ -79,11 +81,11 @@ class FELoopSystem(LeafSystem):
         self.codec.pack_state(v0, s0)
         mem = loop.initial_memory(s0)
         v0[self.o_s] = np.nan if mem.s is None else mem.s
-        # J_a at the initial state, so the robot loop has a Jacobian before the first FE step
-        from ..robot_controller import actuator_jacobian
+        # the compliances at the initial state: the robot loop has a Jacobian before the first FE step
         from ..model import Inputs
         cs0 = m.constraint_space(s0, Inputs(insertion=initial_insertion))
-        v0[self.o_J:self.o_d] = actuator_jacobian(cs0).ravel()
+        v0[self.o_J:self.o_Waa] = cs0.W_ea.ravel()
+        v0[self.o_Waa:self.o_d] = cs0.W_aa.ravel()
         v0[self.o_d:self.o_f] = m.cable_displacements(s0)
         self._ins = self.DeclareVectorInputPort("insertion", 1)
         self._xi = self.DeclareDiscreteState(v0)
@@ -91,7 +93,7 @@ class FELoopSystem(LeafSystem):
         xd = {self.xd_ticket()}
         self.DeclareAbstractOutputPort("fe_shape", lambda: Value(Shape()), self._calc_shape, xd)
         self.DeclareAbstractOutputPort("contact_forces", lambda: Value(ContactSet()), self._calc_contacts, xd)
-        self.DeclareVectorOutputPort("J_a", 3 * self.a, lambda c_, o: o.SetFromVector(self._v(c_)[self.o_J:self.o_d]), xd)
+        self.DeclareVectorOutputPort("J_a", 3 * self.a, self._calc_J, xd)
         self.DeclareVectorOutputPort("fe_cable_displacement", self.a,
                                      lambda c_, o: o.SetFromVector(self._v(c_)[self.o_d:self.o_f]), xd)
         self.DeclareVectorOutputPort("fe_tip_position", 3, self._calc_tip, xd)
@@ -123,10 +125,17 @@ class FELoopSystem(LeafSystem):
         self.codec.pack_contacts(out, r.contact_points, r.contact_normals, r.lam_c)
         out[self.o_s] = np.nan if r.memory.s is None else r.memory.s
         out[self.o_u] = r.memory.unreached
-        out[self.o_J:self.o_d] = np.asarray(r.J_a, float).ravel()
+        out[self.o_J:self.o_Waa] = r.W_ea.ravel()
+        out[self.o_Waa:self.o_d] = r.W_aa.ravel()
         out[self.o_d:self.o_f] = r.cable_displacement
         out[self.o_t] = r.solve_time_s
         return EventStatus.Succeeded()
+
+    def _calc_J(self, context, output):
+        v = self._v(context)
+        a = self.a
+        output.SetFromVector(jacobian_from_compliance(v[self.o_J:self.o_Waa].reshape(3, a),
+                                                      v[self.o_Waa:self.o_d].reshape(a, a)).ravel())
 
     def _calc_shape(self, context, output):
         s = self.codec.state(self._v(context))
