@@ -1,10 +1,11 @@
 """Speed of the Drake loops (figures for BENCHMARKS_drake.md).
 
-    python -m tools.bench_systems [--rate 500] [--speed 0.01] [--stop 0.13]
+    python -m tools.bench_systems [--rate 500] [--speed 0.01] [--stop 0.13] [--scenario tracking_rigid_1p2]
 
 1. The controller block alone (what runs beside real hardware): its FE loop at ``--rate``
-   Hz while the insertion ramps through the rigid S-tube at ``--speed`` m/s (contacts
-   build up along the way); the robot loop idles (tip_valid = 0). Per 0.25 s chunk of
+   Hz while the insertion ramps through the scenario's tube at ``--speed`` m/s (contacts
+   build up along the way: up to 17 candidates in the rigid S-tube, 21 in the soft one,
+   ``--scenario tracking_soft_1p2 --stop 0.18``); the robot loop idles (tip_valid = 0). Per 0.25 s chunk of
    simulated time: achieved FE steps per wall second, and the contact count; overall
    real-time factor = simulated / wall time. Real time at ``rate`` means factor >= 1.
 2. The per-step FE loop time breakdown (linearise / predict / inverse / apply) from
@@ -30,8 +31,9 @@ def main(argv=None):
     ap.add_argument("--rate", type=float, default=500.0)
     ap.add_argument("--speed", type=float, default=0.01)
     ap.add_argument("--stop", type=float, default=0.13)
+    ap.add_argument("--scenario", default="tracking_rigid_1p2")
     a = ap.parse_args(argv)
-    sc = load_scenario("tracking_rigid_1p2", {"fe_loop.rate": a.rate, "insertion.speed": a.speed,
+    sc = load_scenario(a.scenario, {"fe_loop.rate": a.rate, "insertion.speed": a.speed,
                                               "insertion.stop": a.stop})
     b = DiagramBuilder()
     ctrl = b.AddSystem(make_controller(sc))
@@ -57,7 +59,7 @@ def main(argv=None):
         n_c = ctrl.GetOutputPort("contact_forces").Eval(cctx).count
         rows.append((sim.get_context().get_time(), n_c, 0.25 * a.rate / dt))
     wall = time.perf_counter() - t0
-    print(f"controller block, FE loop at {a.rate:.0f} Hz, 100 nodes: {T:.2f} s simulated in {wall:.2f} s "
+    print(f"controller block ({a.scenario}), FE loop at {a.rate:.0f} Hz, 100 nodes: {T:.2f} s simulated in {wall:.2f} s "
           f"(real-time factor {T / wall:.2f}; {T * a.rate / wall:.0f} FE steps/s sustained)")
     rows = np.array(rows)
     for lo, hi in ((0, 1), (1, 5), (5, 10), (10, 15), (15, 20), (20, 1000)):
