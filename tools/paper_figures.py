@@ -9,6 +9,9 @@ Reads the logs written by ``tools.run_scenario`` into ``--runs`` and writes:
 * ``fig6_tracking_error.png``: bending-plane error over time (paper Fig. 6), pure PD and
   with feed-forward;
 * ``fig7_positioning.png``: positioning convergence at 60 and 166 mm (paper Fig. 7);
+* ``fig1_coupling.png``: decoupled vs coupled control in the 1.2 mm/s tracking experiment
+  (``tracking_rigid_1p2`` and ``coupled_tracking_rigid_1p2``): error and cable commands
+  over time (the coupling problem of the paper's Section III.A);
 * ``summary.md``: max / mean / final errors of every run found (printed too);
 * with ``--table1``: runs the nine contact-force cases of ``contact_force_rod`` and writes
   ``table1_contact_force.md`` / ``.json`` (estimated = controller FE model, reference =
@@ -100,6 +103,21 @@ def figures(runs: Path, out: Path):
     ax.set_xlabel("time since the controller started (s)"); ax.set_ylabel("error (mm)")
     ax.set_yscale("log"); ax.legend(); ax.set_title("Positioning at a fixed point")
     fig.tight_layout(); fig.savefig(out / "fig7_positioning.png", dpi=120); plt.close(fig)
+    # decoupled vs coupled (Section III.A, Fig. 1)
+    runs_c = [(name, label, load_run(runs, name)) for name, label in
+              (("tracking_rigid_1p2", "decoupled"), ("coupled_tracking_rigid_1p2", "coupled"))]
+    if all(r[2] is not None for r in runs_c):
+        fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        for (name, label, smp), ls in zip(runs_c, ("-", "--")):
+            t, e, _ = true_error(name, smp)
+            ax[0].plot(t, 1e3 * e, ls, lw=1, label=label)
+            cmd = 1e3 * np.array([r["cable_displacement"] for r in smp])
+            for i in range(cmd.shape[1]):
+                ax[1].plot(t, cmd[:, i], ls, lw=1, color=f"C{i}", label=f"{label}, cable {i + 1}")
+        ax[0].set_ylabel("bending-plane error (mm)"); ax[0].legend(fontsize=8)
+        ax[0].set_title("Decoupled vs coupled control, rigid S-tube at 1.2 mm/s")
+        ax[1].set_ylabel("cable command (mm)"); ax[1].set_xlabel("time (s)"); ax[1].legend(fontsize=7, ncol=2)
+        fig.tight_layout(); fig.savefig(out / "fig1_coupling.png", dpi=120); plt.close(fig)
 
 
 def summary_table(runs: Path, out: Path) -> str:
