@@ -321,6 +321,10 @@ class Scenario:
             raise where.fail(value, f"file not found ({path})")
         return loader(path)
 
+    def catheter_path(self) -> Path:
+        """The controller's catheter file (``catheter``, resolved against the scenario's folder)."""
+        return self._path(self.catheter)
+
     def catheter_spec(self) -> CatheterSpec:
         """The controller's catheter (file ``catheter``)."""
         return self._load_file("catheter", load_catheter)

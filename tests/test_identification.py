@@ -1,0 +1,114 @@
+"""Stiffness identification: the deflection model against the closed form of a two-segment
+cantilever, recovery of planted moduli (noise-free and with tracker noise), bad inputs."""
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from catheter_drake.catheter import load_catheter
+from catheter_drake.environment import load_environment
+from catheter_drake.identification import LoadCase, identify_stiffness, scaled_catheter, tip_deflections
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+@pytest.fixture(scope="module")
+def spec():
+    # 41 nodes (5 mm elements): the fit is the same problem as with 101, five times cheaper
+    return dataclasses.replace(load_catheter(MODELS / "catheters" / "paper_catheter.yaml"), nodes=41)
+
+
+@pytest.fixture(scope="module")
+def sheath():
+    return load_environment(MODELS / "environments" / "calibration_sheath.yaml")
+
+
+def cases_for(protrusions_mm, force=0.01):
+    # paper_catheter: base at x = -0.195 m, length 0.2 m, so the tip is at x = 0.005 + insertion
+    return [LoadCase(p * 1e-3 - 0.005, (0.0, 0.0, -force)) for p in protrusions_mm]
+
+
+def test_free_cantilever_deflection_matches_the_two_segment_closed_form(spec):
+    """No sheath: the whole catheter is a cantilever from its base; a small lateral tip
+    force F gives w = F [(L^3 - L_b^3) / (3 EI_s) + L_b^3 / (3 EI_b)] + shear terms."""
+    F = 1e-4
+    d = tip_deflections(spec, None, [LoadCase(0.0, (0.0, 0.0, -F))])[0]
+    shaft, bend = spec.segments
+    Ls, Lb = shaft.length, bend.length
+    L = Ls + Lb
+    sec_s, sec_b = shaft.section(), bend.section()
+    EIs, EIb = shaft.youngs_modulus * sec_s["I"], bend.youngs_modulus * sec_b["I"]
+
+    def kGA(seg, sec):
+        return sec["k"] * seg.youngs_modulus / (2 * (1 + seg.poisson_ratio)) * sec["A"]
+
+    w = F * ((L ** 3 - Lb ** 3) / (3 * EIs) + Lb ** 3 / (3 * EIb)) + F * (Ls / kGA(shaft, sec_s) + Lb / kGA(bend, sec_b))
+    assert -d[2] == pytest.approx(w, rel=1e-4)  # (measured: 1e-6)
+    assert abs(d[1]) < 1e-9
+
+
+def test_identification_recovers_planted_moduli_without_noise(spec, sheath):
+    cases = cases_for((20, 40, 70, 100))
+    truth = {"shaft": 0.8, "bending_section": 1.2}
+    meas = tip_deflections(scaled_catheter(spec, truth), sheath, cases)
+    fit = identify_stiffness(spec, sheath, cases, meas)
+    for k, v in truth.items():
+        assert fit.scales[k] == pytest.approx(v, rel=1e-5), fit
+    assert fit.rms < 1e-9
+
+
+def test_identification_with_tracker_noise_is_within_its_reported_uncertainty(spec, sheath):
+    """Aurora-like noise (0.3 mm 3D RMS), 200 frames averaged per load state: the planted
+    factors lie within 4 reported standard deviations, which are below 3 %."""
+    cases = cases_for((20, 40, 70, 100))
+    truth = {"shaft": 1.25, "bending_section": 0.85}
+    true = tip_deflections(scaled_catheter(spec, truth), sheath, cases)
+    rng = np.random.default_rng(5)
+    sigma, frames = 3e-4 / math.sqrt(3), 200
+    meas = true + (rng.normal(0, sigma, (len(cases), frames, 3)).mean(1)
+                   - rng.normal(0, sigma, (len(cases), frames, 3)).mean(1))
+    fit = identify_stiffness(spec, sheath, cases, meas)
+    for k, v in truth.items():
+        assert fit.std[k] < 0.03 * v
+        assert abs(fit.scales[k] - v) <= 4 * fit.std[k], (k, fit.scales[k], v, fit.std[k])
+
+
+def test_a_single_protrusion_fixes_only_the_segment_it_bends(spec, sheath):
+    """Identifying the bending section alone from a 20 mm protrusion (only it leaves the
+    sheath) recovers it whatever the shaft is (the shaft is held by the sheath)."""
+    cases = cases_for((20,))
+    for shaft in (0.7, 1.4):
+        meas = tip_deflections(scaled_catheter(spec, {"shaft": shaft, "bending_section": 1.3}), sheath, cases)
+        fit = identify_stiffness(spec, sheath, cases, meas, segments=["bending_section"])
+        assert fit.scales["bending_section"] == pytest.approx(1.3, rel=0.03), (shaft, fit.scales)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(cases=[]), "at least one LoadCase"),
+    (dict(cases=[LoadCase(0.0, (0.0, 0.0, 0.0))]), r"cases\[0\]\.force"),
+    (dict(measured=np.zeros((2, 3))), "measured must be finite with shape"),
+    (dict(segments=["tip"]), "'tip' is not a segment"),
+    (dict(bounds=(1.0, 2.0)), "bounds"),
+])
+def test_bad_inputs_are_named(spec, sheath, kw, match):
+    args = dict(cases=cases_for((20,)), measured=np.zeros((1, 3)))
+    args.update(kw)
+    with pytest.raises(ValueError, match=match):
+        identify_stiffness(spec, sheath, args.pop("cases"), args.pop("measured"), **args)
+
+
+def test_identified_catheter_file_loads_with_the_scaled_moduli(tmp_path):
+    from tools.identify_stiffness import write_catheter
+    nominal = MODELS / "catheters" / "paper_catheter.yaml"
+    out = write_catheter(nominal, {"bending_section": 1.25}, tmp_path / "c.yaml", "test")
+    a, b = load_catheter(nominal), load_catheter(out)
+    assert b.name == "paper_catheter_identified"
+    assert b.segments[0].youngs_modulus == a.segments[0].youngs_modulus
+    assert b.segments[1].youngs_modulus == pytest.approx(1.25 * a.segments[1].youngs_modulus, rel=1e-15)
+    assert [dataclasses.replace(s, youngs_modulus=0) for s in a.segments] == \
+        [dataclasses.replace(s, youngs_modulus=0) for s in b.segments]
+    assert a.cables == b.cables and a.nodes == b.nodes
