@@ -26,8 +26,10 @@ from scipy.optimize import least_squares
 from .catheter import CatheterSpec
 from .model import FEModel, Inputs
 from .scenario import MismatchSpec
+from .yamlio import Where, check, load_dataclass
 
-__all__ = ["LoadCase", "StiffnessFit", "scaled_catheter", "tip_deflections", "identify_stiffness"]
+__all__ = ["LoadCase", "StiffnessFit", "MeasuredDeflection", "CalibrationData", "load_calibration_data",
+           "scaled_catheter", "tip_deflections", "identify_stiffness"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +58,47 @@ class StiffnessFit:
     deflections: np.ndarray
     evaluations: int
     status: str
+
+
+@dataclass
+class MeasuredDeflection:
+    """One measured pose of a calibration data file: insertion (m), tip force (3, N,
+    world) and the tracker's deflection = mean loaded tip - mean unloaded tip (3, m, world)."""
+
+    insertion: float
+    force: tuple[float, float, float]
+    deflection: tuple[float, float, float]
+
+    def validate(self, where: Where) -> None:
+        check(abs(self.insertion) <= 1.0, where.child("insertion"), self.insertion, "must be within 1 m")
+        check(any(self.force), where.child("force"), list(self.force), "must be a non-zero force (N)")
+        check(max(abs(v) for v in self.force) <= 10.0, where.child("force"), list(self.force),
+              "must be at most 10 N per component")
+        check(max(abs(v) for v in self.deflection) <= 0.2, where.child("deflection"), list(self.deflection),
+              "must be within 0.2 m per component (metres, not mm)")
+
+
+@dataclass
+class CalibrationData:
+    """A calibration data file (YAML): the measured poses (``cases``) and free text on how
+    they were taken (``description``). SI units, world frame."""
+
+    cases: list[MeasuredDeflection]
+    description: str = ""
+
+    def validate(self, where: Where) -> None:
+        check(len(self.cases) >= 1, where.child("cases"), self.cases, "must list at least one measured pose")
+
+    def load_cases(self) -> list[LoadCase]:
+        return [LoadCase(c.insertion, tuple(c.force)) for c in self.cases]
+
+    def deflections(self) -> np.ndarray:
+        return np.array([c.deflection for c in self.cases], float)
+
+
+def load_calibration_data(path) -> CalibrationData:
+    """Load a calibration data file (raises ConfigError naming file, field and value)."""
+    return load_dataclass(CalibrationData, path)
 
 
 def scaled_catheter(spec: CatheterSpec, scales: dict[str, float]) -> CatheterSpec:

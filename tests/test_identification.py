@@ -112,3 +112,42 @@ def test_identified_catheter_file_loads_with_the_scaled_moduli(tmp_path):
     assert [dataclasses.replace(s, youngs_modulus=0) for s in a.segments] == \
         [dataclasses.replace(s, youngs_modulus=0) for s in b.segments]
     assert a.cables == b.cables and a.nodes == b.nodes
+
+
+@pytest.mark.parametrize("text, field, rule", [
+    ("cases:\n  - {insertion: 0.015, force: [0, 0, -0.01], deflection: [0, 0, -1.26]}\n",
+     "cases[0].deflection", "metres, not mm"),
+    ("cases:\n  - {insertion: 0.015, force: [0, 0, 0], deflection: [0, 0, -0.001]}\n",
+     "cases[0].force", "non-zero"),
+    ("cases:\n  - {insertion: 0.015, force: [0, -0.01], deflection: [0, 0, -0.001]}\n",
+     "cases[0].force", "3 items"),
+    ("cases:\n  - {insertion: 0.015, load: [0, 0, -0.01], deflection: [0, 0, -0.001]}\n",
+     "cases[0].load", "unknown key"),
+    ("cases: []\n", "cases", "at least one"),
+])
+def test_bad_calibration_data_files_name_file_field_and_value(tmp_path, text, field, rule):
+    from catheter_drake.identification import load_calibration_data
+    from catheter_drake.yamlio import ConfigError
+    p = tmp_path / "cal.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_calibration_data(p)
+    msg = str(e.value)
+    assert str(p) in msg and f": {field} = " in msg and rule in msg, msg
+
+
+def test_calibration_data_file_round_trip(tmp_path, spec, sheath):
+    """The format the tool writes for its virtual experiment loads back into the same
+    cases and deflections, and fits to the same scales."""
+    import yaml
+    from catheter_drake.identification import load_calibration_data
+    cases = cases_for((20, 70))
+    meas = tip_deflections(scaled_catheter(spec, {"bending_section": 1.1}), sheath, cases)
+    p = tmp_path / "cal.yaml"
+    p.write_text(yaml.safe_dump(dict(cases=[dict(insertion=c.insertion, force=list(c.force), deflection=d.tolist())
+                                            for c, d in zip(cases, meas)])))
+    data = load_calibration_data(p)
+    assert data.load_cases() == cases
+    assert np.array_equal(data.deflections(), meas)
+    fit = identify_stiffness(spec, sheath, data.load_cases(), data.deflections(), segments=["bending_section"])
+    assert fit.scales["bending_section"] == pytest.approx(1.1, rel=1e-5)

@@ -2,6 +2,7 @@
 
     python -m tools.identify_stiffness contact_force_rod [--out out/paper] [--frames 200]
         [--force 0.01] [--protrusions 20,40,70,100] [--seed 0]
+    python -m tools.identify_stiffness contact_force_rod --measured my_robot_calibration.yaml
 
 The virtual version of the laboratory procedure of :mod:`catheter_drake.identification`,
 run on the scenario's simulated robot (its mismatched catheter, ``plant.mismatch``): the
@@ -9,8 +10,12 @@ robot protrudes by each length (mm) from the introducer sheath
 (``models/environments/calibration_sheath.yaml``), cables slack; the tracker (the
 scenario's noise, ``plant.tracker.noise_rms`` 3D RMS) records ``--frames`` frames without
 and with a tip load of ``--force`` N along -z; the deflection is the difference of the two
-averages. Only these noisy measurements reach the fit, never the robot's true moduli. The
-fit scales the controller catheter's segment moduli; the result is written as a catheter
+averages. Only these noisy measurements reach the fit, never the robot's true moduli; they
+are written as ``<out>/<catheter>_calibration_data.yaml``, the format a real robot's
+measurements are given in with ``--measured`` (:class:`~catheter_drake.identification.CalibrationData`:
+``cases: [{insertion: m, force: [N, N, N], deflection: [m, m, m]}, ...]``, the insertions
+as the scenario's catheter counts them, with the introducer sheath's exit at the world
+origin). The fit scales the controller catheter's segment moduli; the result is written as a catheter
 file (``<out>/<catheter>_identified.yaml``, the nominal file with the identified moduli)
 and a report (``<out>/<catheter>_identified.json``). Use it for the controller only, e.g.
 Table I with an identified model:
@@ -30,7 +35,8 @@ import numpy as np
 import yaml
 
 from catheter_drake.environment import load_environment
-from catheter_drake.identification import LoadCase, identify_stiffness, tip_deflections
+from catheter_drake.identification import (LoadCase, identify_stiffness, load_calibration_data,
+                                           tip_deflections)
 from catheter_drake.model import FEModel
 from catheter_drake.scenario import load_scenario
 
@@ -78,6 +84,8 @@ def main(argv=None):
     ap.add_argument("--force", type=float, default=0.01, help="tip load (N) along -z")
     ap.add_argument("--protrusions", default="20,40,70,100", help="mm beyond the sheath, comma-separated")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--measured", default=None,
+                    help="calibration data file (YAML) of a real robot instead of the virtual experiment")
     a = ap.parse_args(argv)
     if a.frames < 1:
         ap.error(f"--frames must be >= 1, got {a.frames}")
@@ -90,30 +98,40 @@ def main(argv=None):
     if not prot or any(not (0 < p < 0.2) for p in prot):
         ap.error(f"--protrusions must be in (0, 200) mm, got {a.protrusions!r}")
     sc = load_scenario(a.scenario)
-    nominal, robot = sc.catheter_spec(), sc.plant_catheter_spec()
+    nominal = sc.catheter_spec()
     env = load_environment(SHEATH)
-    cases = [LoadCase(insertion_for(nominal, p), (0.0, 0.0, -a.force)) for p in prot]
-    rng = np.random.default_rng(a.seed)
-    noise = sc.plant.tracker.noise_rms
-    meas = measure(robot, env, cases, a.frames, noise, rng)
-    fit = identify_stiffness(nominal, env, cases, meas)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
+    noise = sc.plant.tracker.noise_rms
+    if a.measured:
+        data = load_calibration_data(a.measured)
+        cases, meas = data.load_cases(), data.deflections()
+        source = str(Path(a.measured).resolve())
+    else:
+        cases = [LoadCase(insertion_for(nominal, p), (0.0, 0.0, -a.force)) for p in prot]
+        meas = measure(sc.plant_catheter_spec(), env, cases, a.frames, noise, np.random.default_rng(a.seed))
+        source = (f"virtual experiment on the simulated robot of {sc.name} ({a.frames} frames per load "
+                  f"state, tracker noise {noise:g} m RMS, seed {a.seed})")
+        data_path = out / f"{nominal.name}_calibration_data.yaml"
+        data_path.write_text(yaml.safe_dump(dict(
+            description=source,
+            cases=[dict(insertion=c.insertion, force=list(c.force), deflection=d.tolist())
+                   for c, d in zip(cases, meas)]), sort_keys=False))
+    fit = identify_stiffness(nominal, env, cases, meas)
     std = fit.std or {}
     note = ", ".join(f"{k} x{v:.4f}" + (f" +- {std[k]:.4f}" if k in std else "") for k, v in fit.scales.items())
     nominal_path = sc.catheter_path()
     path = write_catheter(nominal_path, fit.scales, out / f"{nominal.name}_identified.yaml", note)
-    report = dict(scenario=sc.name, catheter=str(nominal_path), environment=str(SHEATH), frames=a.frames,
-                  force_N=a.force, protrusions_m=prot, noise_rms_m=noise, seed=a.seed,
+    report = dict(scenario=sc.name, catheter=str(nominal_path), environment=str(SHEATH), measurements=source,
+                  cases=[dict(insertion=c.insertion, force=list(c.force)) for c in cases],
                   measured_deflections_m=meas.tolist(), model_deflections_m=fit.deflections.tolist(),
                   scales=fit.scales, std=fit.std, rms_residual_m=fit.rms, evaluations=fit.evaluations,
                   status=fit.status, catheter_file=str(path))
     (out / f"{nominal.name}_identified.json").write_text(json.dumps(report, indent=2))
-    print(f"identified on {len(cases)} poses ({a.frames} frames each, tracker noise {noise * 1e3:.2f} mm RMS, "
-          f"tip load {a.force * 1e3:.0f} mN): {note}")
+    print(f"identified on {len(cases)} poses ({source}): {note}")
     print(f"  fit residual RMS {fit.rms * 1e6:.1f} um, {fit.evaluations} FE evaluations; wrote {path}")
     truth = sc.plant.mismatch.stiffness_scale
-    if truth:  # the simulator's ground truth, for the reader's check only (never used by the fit)
+    if truth and not a.measured:  # the simulator's ground truth, for the reader's check only (never used by the fit)
         print("  simulated robot's true factors (plant.mismatch.stiffness_scale): "
               + ", ".join(f"{k} x{v:g}" for k, v in truth.items()))
     return 0
