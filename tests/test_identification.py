@@ -151,3 +151,13 @@ def test_calibration_data_file_round_trip(tmp_path, spec, sheath):
     assert np.array_equal(data.deflections(), meas)
     fit = identify_stiffness(spec, sheath, data.load_cases(), data.deflections(), segments=["bending_section"])
     assert fit.scales["bending_section"] == pytest.approx(1.1, rel=1e-5)
+
+
+def test_tool_reports_a_bad_data_file_and_exits_2(tmp_path, capsys):
+    from tools.identify_stiffness import main
+    p = tmp_path / "cal.yaml"
+    p.write_text("cases:\n  - {insertion: 0.015, force: [0, 0, -0.01], deflection: [0, 0, -1.2]}\n")
+    assert main(["contact_force_rod", "--out", str(tmp_path), "--measured", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert f"error: {p}: cases[0].deflection = [0.0, 0.0, -1.2]" in err
+    assert not list(tmp_path.glob("*_identified.*"))  # nothing written from bad data

@@ -2,7 +2,8 @@
 
     python -m tools.identify_stiffness contact_force_rod [--out out/paper] [--frames 200]
         [--force 0.01] [--protrusions 20,40,70,100] [--seed 0]
-    python -m tools.identify_stiffness contact_force_rod --measured my_robot_calibration.yaml
+    python -m tools.identify_stiffness contact_force_rod --measured my_robot_calibration.yaml \
+        [--environment my_sheath.yaml]
 
 The virtual version of the laboratory procedure of :mod:`catheter_drake.identification`,
 run on the scenario's simulated robot (its mismatched catheter, ``plant.mismatch``): the
@@ -29,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +41,7 @@ from catheter_drake.identification import (LoadCase, identify_stiffness, load_ca
                                            tip_deflections)
 from catheter_drake.model import FEModel
 from catheter_drake.scenario import load_scenario
+from catheter_drake.yamlio import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 SHEATH = ROOT / "models" / "environments" / "calibration_sheath.yaml"
@@ -84,6 +87,8 @@ def main(argv=None):
     ap.add_argument("--force", type=float, default=0.01, help="tip load (N) along -z")
     ap.add_argument("--protrusions", default="20,40,70,100", help="mm beyond the sheath, comma-separated")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--environment", default=str(SHEATH),
+                    help="the calibration set-up (environment YAML; default the shipped introducer sheath)")
     ap.add_argument("--measured", default=None,
                     help="calibration data file (YAML) of a real robot instead of the virtual experiment")
     a = ap.parse_args(argv)
@@ -97,14 +102,22 @@ def main(argv=None):
         ap.error(f"--protrusions must be comma-separated numbers (mm), got {a.protrusions!r}")
     if not prot or any(not (0 < p < 0.2) for p in prot):
         ap.error(f"--protrusions must be in (0, 200) mm, got {a.protrusions!r}")
+    try:
+        return _run(a, prot)
+    except (ConfigError, ValueError, RuntimeError) as e:  # bad files / inputs, or no equilibrium
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+def _run(a, prot) -> int:
     sc = load_scenario(a.scenario)
     nominal = sc.catheter_spec()
-    env = load_environment(SHEATH)
+    env = load_environment(a.environment)
+    data = load_calibration_data(a.measured) if a.measured else None
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     noise = sc.plant.tracker.noise_rms
-    if a.measured:
-        data = load_calibration_data(a.measured)
+    if data is not None:
         cases, meas = data.load_cases(), data.deflections()
         source = str(Path(a.measured).resolve())
     else:
@@ -122,7 +135,8 @@ def main(argv=None):
     note = ", ".join(f"{k} x{v:.4f}" + (f" +- {std[k]:.4f}" if k in std else "") for k, v in fit.scales.items())
     nominal_path = sc.catheter_path()
     path = write_catheter(nominal_path, fit.scales, out / f"{nominal.name}_identified.yaml", note)
-    report = dict(scenario=sc.name, catheter=str(nominal_path), environment=str(SHEATH), measurements=source,
+    report = dict(scenario=sc.name, catheter=str(nominal_path), environment=str(Path(a.environment).resolve()),
+                  measurements=source,
                   cases=[dict(insertion=c.insertion, force=list(c.force)) for c in cases],
                   measured_deflections_m=meas.tolist(), model_deflections_m=fit.deflections.tolist(),
                   scales=fit.scales, std=fit.std, rms_residual_m=fit.rms, evaluations=fit.evaluations,
