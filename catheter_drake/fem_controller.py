@@ -292,27 +292,19 @@ class _Scaled:
     blocks Wc_aug = [W_ca | -dc], We_aug = [W_ea | -r], the contact columns of the
     effector rows WeC, and the box rows of the mode constraints (normalised).
 
-    ``W``, ``d``, ``wmax`` may be passed from :func:`_check_cs`; ``checked`` says amax
-    is finite and > 0 and ``cfin`` = np.isfinite(cmax) (from :func:`solve_inverse`);
-    ``Wcc_sym``: the symmetric part of W_cc (unscaled) when already formed."""
+    Built by :func:`solve_inverse` from what it has validated: ``W``, ``d``, ``wmax`` of
+    :func:`_check_cs`, amax finite and > 0, ``cfin`` = np.isfinite(cmax) and ``Wcc_sym``
+    the symmetric part of W_cc (unscaled, from :class:`_Contacts`)."""
 
-    def __init__(self, cs, delta_d, amax, cmax, W=None, d=None, wmax=None, checked=False,
-                 cfin=None, Wcc_sym=None):
-        W = np.asarray(cs.W, float) if W is None else W
-        d = np.asarray(cs.delta_free, float) if d is None else d
+    def __init__(self, cs, delta_d, amax, cmax, W, d, wmax, cfin, Wcc_sym):
         ne, na, nc = cs.n_e, cs.n_a, cs.n_c
-        cfin = np.isfinite(cmax) if cfin is None else cfin
         any_cap = bool(cfin.any())
-        if na and (checked or (np.isfinite(amax).all() and (amax > 0).all())):
-            # = the largest finite bound (amax is finite and > 0 here)
-            F0 = float(amax.max())
-            if any_cap:
-                F0 = max(F0, float(cmax[cfin].max()))
-        else:
-            finite = np.concatenate([amax[np.isfinite(amax)], cmax[cfin]])
-            F0 = float(finite.max()) if finite.size and finite.max() > 0 else 1.0
-        if wmax is None:
-            wmax = float(np.abs(W).max()) if W.size else 0.0
+        # F0 = the largest finite bound (1 when there is none)
+        F0 = float(amax.max()) if na else 0.0
+        if any_cap:
+            F0 = max(F0, float(cmax[cfin].max()))
+        if F0 <= 0.0:
+            F0 = 1.0
         L0 = wmax * F0 if wmax > 0 else max(float(np.abs(d).max()), 1.0)
         self.F0, self.L0 = F0, L0
         self.ne, self.na, self.nc = ne, na, nc
@@ -320,12 +312,7 @@ class _Scaled:
         Ws = W * (F0 / L0)
         self.We = Ws[:ne]
         self.Wca = Ws[c0:, :na]
-        if Wcc_sym is None:
-            Wcc = Ws[c0:, na:]
-            self.Wcc = Wcc + Wcc.T
-            self.Wcc *= 0.5  # = 0.5 * (Wcc + Wcc.T)
-        else:  # (the symmetric part in N / m, from _Contacts)
-            self.Wcc = Wcc_sym * (F0 / L0)
+        self.Wcc = Wcc_sym * (F0 / L0)
         ds = d / L0
         self.r = ds[:ne] - delta_d / L0
         self.dc = ds[c0:]
@@ -770,7 +757,7 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
     if method == "enumerate" and nc > 12:
         raise ValueError(f"method 'enumerate' supports n_c <= 12, got n_c = {nc}")
     C = _Contacts(cs, W, dfree)  # the contact LCP's constants, shared by every evaluation
-    S = _Scaled(cs, delta_d, amax, cmax, W, dfree, wmax, True, cfin, C.Wcc)
+    S = _Scaled(cs, delta_d, amax, cmax, W, dfree, wmax, cfin, C.Wcc)
     status, its, m_lam_c, lam_a, act_out = "", 0, None, None, np.zeros(nc, bool)
     try:
         if method == "converted":
