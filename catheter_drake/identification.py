@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from .catheter import CatheterSpec
-from .model import FEModel, Inputs
+from .fem.catheter import CatheterSpec
+from .fem.model import FEModel, Inputs
 from .scenario import MismatchSpec
 from .yamlio import Where, check, load_dataclass
 

@@ -18,9 +18,9 @@ from typing import Literal
 
 import numpy as np
 
-from .catheter import CatheterSpec, load_catheter
-from .centreline import Centreline, PieceSpec
-from .environment import Environment, load_environment
+from .fem.catheter import CatheterSpec, load_catheter
+from .geometry.centreline import Centreline, PieceSpec
+from .geometry.environment import Environment, load_environment
 from .systems.hardware_spec import HardwareSpec
 from .yamlio import ConfigError, Where, check, from_dict, load_dataclass, load_yaml
 

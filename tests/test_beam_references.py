@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from catheter_drake import so3
-from catheter_drake.beam import effective_shear, element_terms
-from catheter_drake.cables import Cables
-from catheter_drake.catheter import Sections
-from catheter_drake.model import FEModel, Inputs
+from catheter_drake.fem import so3
+from catheter_drake.fem.beam import effective_shear, element_terms
+from catheter_drake.fem.cables import Cables
+from catheter_drake.fem.catheter import Sections
+from catheter_drake.fem.model import FEModel, Inputs
 
 EI = 1.0
 L = 1.0
@@ -174,7 +174,7 @@ def test_relative_rotation_terms_match_closed_forms(angle):
     scipy's log/exp and the Rodrigues forms of the right Jacobian and its inverse."""
     from scipy.spatial.transform import Rotation
 
-    from catheter_drake.beam import rotation_terms
+    from catheter_drake.fem.beam import rotation_terms
     rng = np.random.default_rng(int(angle * 1e6) + 1)
     axes = rng.standard_normal((7, 3))
     axes /= np.linalg.norm(axes, axis=1)[:, None]

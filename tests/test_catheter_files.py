@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import yaml
 
-from catheter_drake.catheter import Sections, load_catheter
-from catheter_drake.model import FEModel, Inputs
+from catheter_drake.fem.catheter import Sections, load_catheter
+from catheter_drake.fem.model import FEModel, Inputs
 from catheter_drake.yamlio import ConfigError
 
 MODELS = Path(__file__).resolve().parents[1] / "models"

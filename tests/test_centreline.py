@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from catheter_drake.centreline import Centreline, CentrelineSpec, PieceSpec, load_centreline
-from catheter_drake.environment import EnvironmentSpec
+from catheter_drake.geometry.centreline import Centreline, CentrelineSpec, PieceSpec, load_centreline
+from catheter_drake.geometry.environment import EnvironmentSpec
 from catheter_drake.yamlio import load_dataclass
 
 MODELS = Path(__file__).resolve().parents[1] / "models" / "environments"

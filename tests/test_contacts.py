@@ -4,9 +4,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from catheter_drake.catheter import Sections
-from catheter_drake.environment import Environment, EnvironmentSpec
-from catheter_drake.model import FEModel, Inputs
+from catheter_drake.fem.catheter import Sections
+from catheter_drake.geometry.environment import Environment, EnvironmentSpec
+from catheter_drake.fem.model import FEModel, Inputs
 from catheter_drake.yamlio import from_dict
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -65,7 +65,7 @@ def test_signorini_and_no_penetration_in_the_rigid_tube():
     assert gaps.min() > -1e-6
     assert r.lam_c.min() >= 0
     # Nothing penetrates anywhere along the chord either (dense resampling).
-    from catheter_drake.contacts import ContactSampler
+    from catheter_drake.fem.contacts import ContactSampler
     dense = ContactSampler(m.n_nodes, m.sections.radius, m.L0, samples_per_element=20, margin=1e-3)
     assert dense.detect(r.state.p, m.environment).gap.min() > -1e-6
     # W is symmetric positive semi-definite over actuators and contacts.

@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from catheter_drake.centreline import CentrelineSpec, PieceSpec
-from catheter_drake.environment import (Environment, EnvironmentSpec, ObstacleSpec, TubeSpec,
+from catheter_drake.geometry.centreline import CentrelineSpec, PieceSpec
+from catheter_drake.geometry.environment import (Environment, EnvironmentSpec, ObstacleSpec, TubeSpec,
                                         load_environment)
 from catheter_drake.yamlio import ConfigError
 

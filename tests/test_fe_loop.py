@@ -1,4 +1,4 @@
-"""The FE model loop (catheter_drake.fe_loop) closed on the real FE model.
+"""The FE model loop (catheter_drake.control.fe_loop) closed on the real FE model.
 
 Insertion through the paper's rigid S-tube at 2.4 mm/s with the loop at 100 Hz (24 um of
 insertion per step: the one-Newton-step linearisation error per step is O(step^2) and the
@@ -15,8 +15,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from catheter_drake.fe_loop import FEControlLoop, FELoopResult, LoopMemory
-from catheter_drake.model import FEModel, Inputs
+from catheter_drake.control.fe_loop import FEControlLoop, FELoopResult, LoopMemory
+from catheter_drake.fem.model import FEModel, Inputs
 
 CATH = "models/catheters/paper_catheter.yaml"
 TUBE = "models/environments/paper_rigid_tube.yaml"
@@ -133,7 +133,7 @@ def test_actuator_jacobian_predicts_the_forward_model():
     response: a
     small tension change on one cable moves the tip by dtip and changes the four exact
     cable displacements by d_delta; eq. 20 says dtip = J_a d_delta."""
-    from catheter_drake.robot_controller import actuator_jacobian
+    from catheter_drake.control.robot_controller import actuator_jacobian
     model = FEModel.from_files(CATH)
     T = np.array([0.0, 0.3, 0.0, 0.0])
     base = model.solve(model.rest_state(0.0), Inputs(insertion=0.0, cable_tensions=T))
@@ -203,7 +203,7 @@ def test_appendix_corollary_on_fe_instances(instance):
     enumeration with SLSQP (independent of the code) finds the same optimum 0."""
     from test_fem_controller import assert_physical, brute_force_modes, objective_17
 
-    from catheter_drake.fem_controller import estimate_contact_forces, solve_inverse
+    from catheter_drake.control.fem_controller import estimate_contact_forces, solve_inverse
 
     cs, lam0 = instance
     assert cs.n_c >= 1
@@ -246,7 +246,7 @@ def test_unreachable_target_on_fe_instances_exact_vs_converted(model, insertion_
     complementarity at round-off, (17) with a small eps trades it for tracking."""
     from test_fem_controller import assert_physical
 
-    from catheter_drake.fem_controller import solve_inverse
+    from catheter_drake.control.fem_controller import solve_inverse
 
     rows = []
     for key in ("few", "last"):
@@ -272,7 +272,7 @@ ROD = "models/environments/soft_rod.yaml"   # capsule post: axis along y at x = 
 
 
 def _rod_run(effort_weight, insertion, target_z, steps=250):
-    from catheter_drake.centreline import Centreline
+    from catheter_drake.geometry.centreline import Centreline
     m = FEModel.from_files(CATH, ROD)
     traj = Centreline.straight(np.array([0.0, 0.0, target_z]), np.array([1.0, 0.0, 0.0]), 0.2)
     loop = FEControlLoop(m, traj, window=0.02, effort_weight=effort_weight)
@@ -312,7 +312,7 @@ def test_effort_weight_removes_antagonist_co_contraction():
     the pair still pulling, the soft bending section compressed (tip x 5 mm short) and
     the post pressed harder. With the small Tikhonov weight the same start ends with at
     most one cable of each pair in tension, the target reached to a nanometre."""
-    from catheter_drake.centreline import Centreline
+    from catheter_drake.geometry.centreline import Centreline
     m = FEModel.from_files(CATH, ROD)
     traj = Centreline.straight(np.array([0.0, 0.0, -0.016]), np.array([1.0, 0.0, 0.0]), 0.2)
     out = {}

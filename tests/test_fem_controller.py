@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from catheter_drake.constraint_space import ConstraintSpace
-from catheter_drake.fem_controller import FemController, estimate_contact_forces, solve_inverse
+from catheter_drake.fem.constraint_space import ConstraintSpace
+from catheter_drake.control.fem_controller import FemController, estimate_contact_forces, solve_inverse
 
 
 # ------------------------------------------------------------------ instances
@@ -249,7 +249,7 @@ def test_restarts_never_raise_the_minimised_objective_on_a_recorded_s_tube_insta
     the warm start. Comparing the tracking error alone took all four cables to 2.3-3 N
     here for a 1e-10 smaller error, and the co-contraction threw the FE tip 30 mm."""
     import pathlib
-    from catheter_drake.constraint_space import ConstraintSpace
+    from catheter_drake.fem.constraint_space import ConstraintSpace
 
     d = np.load(pathlib.Path(__file__).parent / "data" / "inverse_restart_s_tube.npz")
     cs = ConstraintSpace(d["W"], d["delta_free"], int(d["n_e"]), int(d["n_a"]), int(d["n_c"]),
@@ -275,7 +275,7 @@ def test_reach_abs_skips_restarts_that_cannot_matter():
     bias). With reach_abs below that the restarts run (dozens of mode QPs) and find
     nothing better; with reach_abs = 0.1 um they are skipped and the solution is the same."""
     import pathlib
-    from catheter_drake.constraint_space import ConstraintSpace
+    from catheter_drake.fem.constraint_space import ConstraintSpace
 
     d = np.load(pathlib.Path(__file__).parent / "data" / "inverse_restart_s_tube.npz")
     cs = ConstraintSpace(d["W"], d["delta_free"], int(d["n_e"]), int(d["n_a"]), int(d["n_c"]),
@@ -387,7 +387,7 @@ def test_invalid_arguments(kw, name):
 def test_active_set_qp_matches_slsqp_on_random_inequality_qps():
     """min 1/2 ||J x + b||^2 s.t. G x >= h (rank-2 J in 4 variables, like the reduced mode
     QP), from a feasible start: same optimal value as SLSQP, KKT multipliers >= 0."""
-    from catheter_drake.mode_qp import active_set_qp
+    from catheter_drake.control.mode_qp import active_set_qp
 
     rng = np.random.default_rng(12)
     for _ in range(20):

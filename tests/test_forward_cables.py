@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from catheter_drake.cables import Cables
-from catheter_drake.catheter import Sections
-from catheter_drake.model import FEModel, Inputs
+from catheter_drake.fem.cables import Cables
+from catheter_drake.fem.catheter import Sections
+from catheter_drake.fem.model import FEModel, Inputs
 
 LB, EI, R_OFF, EA = 0.05, 8e-5, 0.0025, 1e5
 
@@ -72,7 +72,7 @@ def test_antagonistic_pair_pulled_equally_only_compresses():
 
 def test_cable_load_tangent_is_the_derivative_of_the_cable_forces():
     """T d^2 L/dq^2 (used in the tangent) is -d/dq of the cable forces H_a(x)^T T (central differences)."""
-    from catheter_drake import so3
+    from catheter_drake.fem import so3
     m = FEModel.from_files(__import__("pathlib").Path(__file__).resolve().parents[1]
                            / "models" / "catheters" / "paper_catheter.yaml")
     s = m.solve(m.rest_state(), Inputs(cable_tensions=[0.2, 0, 0.1, 0.5])).state
@@ -100,7 +100,7 @@ def test_cable_rows_and_load_tangent_match_finite_differences_of_the_path_length
     """H_a = -dL/dq and the load tangent K = sum_k T_k d^2 L_k / dq^2 (the symmetric
     Hessian, rotations varied as R <- exp([dtheta]) R) against central differences of the
     path lengths themselves, on a bent chain with partial routings and one slack cable."""
-    from catheter_drake import so3
+    from catheter_drake.fem import so3
     rng = np.random.default_rng(7)
     N = 6
     offs = np.array([[0.0, 0.003, 0.0], [0.0, 0.0, -0.002], [0.0, -0.0025, 0.001]])

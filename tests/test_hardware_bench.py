@@ -19,11 +19,11 @@ from pydrake.systems.framework import LeafSystem
 
 from catheter_drake.scenario import load_scenario
 from catheter_drake.systems.bench import VirtualBench
-from catheter_drake.systems.hardware import FAULT_CODES, hardware_session, run_hardware
+from catheter_drake.systems.hardware import FAULT_CODES, hardware_session
 from catheter_drake.systems.logger import read_log
-from catheter_drake.systems.plant import make_plant
 from catheter_drake.systems.ports import PLANT_INPUTS, PLANT_OUTPUTS, check_ports
-from catheter_drake.systems.run import run_scenario
+from catheter_drake.systems.run import run_hardware, run_scenario
+from catheter_drake.systems.station import make_plant
 
 START = 0.025
 

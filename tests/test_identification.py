@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from catheter_drake.catheter import load_catheter
-from catheter_drake.environment import load_environment
+from catheter_drake.fem.catheter import load_catheter
+from catheter_drake.geometry.environment import load_environment
 from catheter_drake.identification import LoadCase, identify_stiffness, scaled_catheter, tip_deflections
 
 MODELS = Path(__file__).resolve().parents[1] / "models"

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from catheter_drake.lcp import lcp_residual, solve_lcp
+from catheter_drake.control.lcp import lcp_residual, solve_lcp
 
 
 # ---------------------------------------------------------------- instances

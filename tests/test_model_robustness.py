@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from catheter_drake.cables import Cables
-from catheter_drake.catheter import Sections
-from catheter_drake.model import BeamState, CatheterSim, FEModel, Inputs, ModelError
+from catheter_drake.fem.cables import Cables
+from catheter_drake.fem.catheter import Sections
+from catheter_drake.fem.model import BeamState, CatheterSim, FEModel, Inputs, ModelError
 
 
 def model():

@@ -1,4 +1,4 @@
-"""Algorithm 1 (catheter_drake.projection) against independent references: brute-force
+"""Algorithm 1 (catheter_drake.control.projection) against independent references: brute-force
 nearest points on a dense sampling of the curve, finite-difference tangents, hand-made
 curves whose branches come close (hairpin), and the definition of the projected rows."""
 from __future__ import annotations
@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from catheter_drake.centreline import Centreline, PieceSpec
-from catheter_drake.constraint_space import ConstraintSpace
-from catheter_drake.environment import load_environment
-from catheter_drake.projection import Projection, ProjectionFrame
+from catheter_drake.geometry.centreline import Centreline, PieceSpec
+from catheter_drake.fem.constraint_space import ConstraintSpace
+from catheter_drake.geometry.environment import load_environment
+from catheter_drake.control.projection import Projection, ProjectionFrame
 
 TUBE = "models/environments/paper_rigid_tube.yaml"
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from catheter_drake.constraint_space import ConstraintSpace
-from catheter_drake.robot_controller import RobotController, actuator_jacobian, damped_pinv
+from catheter_drake.fem.constraint_space import ConstraintSpace
+from catheter_drake.control.robot_controller import RobotController, actuator_jacobian, damped_pinv
 
 
 def random_frame(rng):
@@ -163,8 +163,8 @@ def test_invalid_arguments():
 def wall_contact():
     """The paper catheter 20 mm into the rigid S-tube, cable 2 at 0.6 N: its bent tip
     presses on the tube wall (one active contact)."""
-    from catheter_drake.model import FEModel, Inputs
-    from catheter_drake.projection import Projection
+    from catheter_drake.fem.model import FEModel, Inputs
+    from catheter_drake.control.projection import Projection
 
     m = FEModel.from_files("models/catheters/paper_catheter.yaml", "models/environments/paper_rigid_tube.yaml")
     ins = 0.02
@@ -182,7 +182,7 @@ def test_fe_contact_inverts_the_coupled_mapping_not_the_decoupled_one(wall_conta
     controller's J_a = W_ea W_aa^-1 (contacts ignored). The coupled loop gain J_true J_a^+
     (3D) has an eigenvalue < 0 (the contact inverts the mapping: positive feedback);
     the decoupled gain (projected on the bending plane) has none."""
-    from catheter_drake.model import Inputs
+    from catheter_drake.fem.model import Inputs
 
     m, ins, st, d0, proj = wall_contact
     tip0 = m.tip_position(st)
@@ -208,7 +208,7 @@ def test_fe_coupled_control_stalls_where_decoupled_reaches_the_goal(wall_contact
     its LCP), J_a from its linearisation each step, goal = the centreline point nearest
     the initial tip (off the wall): decoupled control brings the tip onto the centreline,
     coupled control (3D error, unprojected J_a) stays stuck against the wall."""
-    from catheter_drake.model import Inputs
+    from catheter_drake.fem.model import Inputs
 
     m, ins, st0, d0, proj = wall_contact
     pf0 = proj.project(m.tip_position(st0), None)

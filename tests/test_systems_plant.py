@@ -9,9 +9,11 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, Sine
 
 from catheter_drake.scenario import load_scenario
-from catheter_drake.systems import plant as plant_mod
+from catheter_drake.systems import station as station_mod
 from catheter_drake.systems.controller import make_controller
-from catheter_drake.systems.plant import StepperDrives, TrackerModel, make_plant
+from catheter_drake.systems.plant import StepperDrives, TrackerModel
+from catheter_drake.systems.ports import export_plant_ports
+from catheter_drake.systems.station import make_plant
 from catheter_drake.systems.ports import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS, PLANT_OUTPUTS,
                                           check_ports, port_names)
 
@@ -31,17 +33,17 @@ def test_hardware_variant_uses_the_same_declaration(scenario):
     # both variants go through add_plant + export_plant_ports, which accept nothing but the
     # shared declaration (test below); building the hardware variant needs the devices or
     # their emulators (issue 6's tests), so here only the shared path is checked
-    src = inspect.getsource(plant_mod.make_plant)
+    src = inspect.getsource(station_mod.make_plant)
     assert "export_plant_ports" in src and "add_plant(builder, scenario, hardware)" in src
-    assert "hardware" in inspect.getsource(plant_mod.add_plant)
+    assert "hardware" in inspect.getsource(station_mod.add_plant)
 
 
 def test_export_rejects_other_port_lists(scenario):
     b = DiagramBuilder()
-    ports = plant_mod.add_plant(b, scenario)
+    ports = station_mod.add_plant(b, scenario)
     ports.outputs["extra"] = ports.extras["sim_tip_position"]
     with pytest.raises(ValueError, match="shared declaration"):
-        plant_mod.export_plant_ports(b, ports)
+        export_plant_ports(b, ports)
 
 
 def test_controller_block_ports(scenario):
@@ -120,7 +122,7 @@ def _plant_run(parallel, T, perturb_at=None):
     """Simulated plant under a sinusoidal cable command; returns (tip samples, FE plant system)."""
     sc = load_scenario("tracking_rigid_1p2", {"plant.parallel": parallel})
     b = DiagramBuilder()
-    ports = plant_mod.add_plant(b, sc)
+    ports = station_mod.add_plant(b, sc)
     cmd = b.AddSystem(Sine(np.array([0.0, 2e-3, 0.0, 0.0]), np.full(4, 2.0), np.zeros(4)))
     ins = b.AddSystem(ConstantVectorSource(np.array([0.03])))
     b.Connect(cmd.get_output_port(0), ports.inputs["cable_displacement"])

@@ -45,7 +45,7 @@ def test_paper_parameters():
     # the positioning lengths: tip arc length beyond the entrance = 5 mm + insertion stop
     for name, L in (("positioning_60mm", 0.060), ("positioning_166mm", 0.166)):
         sc = load_scenario(name)
-        m = __import__("catheter_drake.model", fromlist=["FEModel"]).FEModel.from_spec(sc.catheter_spec())
+        m = __import__("catheter_drake.fem.model", fromlist=["FEModel"]).FEModel.from_spec(sc.catheter_spec())
         tip_x = m.tip_position(m.rest_state(sc.insertion.stop))[0]
         assert tip_x == pytest.approx(L, abs=1e-9)
 

@@ -24,10 +24,10 @@ import time
 import numpy as np
 from scipy.linalg import cho_solve_banded, cholesky_banded
 
-from catheter_drake.constraint_space import ConstraintSpace
-from catheter_drake.fem_controller import solve_inverse
-from catheter_drake.lcp import solve_lcp
-from catheter_drake.robot_controller import RobotController, actuator_jacobian
+from catheter_drake.fem.constraint_space import ConstraintSpace
+from catheter_drake.control.fem_controller import solve_inverse
+from catheter_drake.control.lcp import solve_lcp
+from catheter_drake.control.robot_controller import RobotController, actuator_jacobian
 
 
 def banded_instance(rng, n=600, bw=12, n_a=4, n_c=20, k=1e3):
@@ -136,8 +136,8 @@ def main(argv=None):
 
 
 def bench_fe_loop(n_steps):
-    from catheter_drake.fe_loop import FEControlLoop
-    from catheter_drake.model import FEModel
+    from catheter_drake.control.fe_loop import FEControlLoop
+    from catheter_drake.fem.model import FEModel
 
     model = FEModel.from_files("models/catheters/paper_catheter.yaml",
                                "models/environments/paper_rigid_tube.yaml")

@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 from scipy.linalg import lapack
 
-from catheter_drake.catheter import Sections, load_catheter
-from catheter_drake.environment import Environment, EnvironmentSpec
-from catheter_drake.model import FEModel, Inputs
+from catheter_drake.fem.catheter import Sections, load_catheter
+from catheter_drake.geometry.environment import Environment, EnvironmentSpec
+from catheter_drake.fem.model import FEModel, Inputs
 from catheter_drake.yamlio import from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,7 +72,7 @@ def bench_step(n_nodes: int, n_contacts: int, reps: int) -> dict:
     t_step = median_time(lambda: model.step(s0, inp), reps)
     # Bare factorisation + solves for the same matrix, same number of right-hand sides.
     ab = np.asfortranarray(model._assembler.assemble(
-        __import__("catheter_drake.beam", fromlist=["element_terms"]).element_terms(
+        __import__("catheter_drake.fem.beam", fromlist=["element_terms"]).element_terms(
             s0.p, s0.R, model.L0, model.C_gamma, model.C_kappa).K)[:, 6:])
     rng = np.random.default_rng(0)
     rhs = np.asfortranarray(rng.standard_normal((ab.shape[1], 3 + 4 + got)))

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from catheter_drake.centreline import Centreline
-from catheter_drake.environment import Environment, EnvironmentSpec, ObstacleSpec, load_environment
+from catheter_drake.geometry.centreline import Centreline
+from catheter_drake.geometry.environment import Environment, EnvironmentSpec, ObstacleSpec, load_environment
 
 MODELS = Path(__file__).resolve().parents[1] / "models" / "environments"
 

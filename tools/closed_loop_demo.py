@@ -25,7 +25,7 @@ def plot_run(scenario, samples, png: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from catheter_drake.projection import Projection
+    from catheter_drake.control.projection import Projection
     traj = scenario.build_trajectory(scenario.load_environment())
     proj = Projection(traj, scenario.trajectory.window)
     t = np.array([r["t"] for r in samples])

@@ -36,10 +36,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from catheter_drake.environment import load_environment
+from catheter_drake.geometry.environment import load_environment
 from catheter_drake.identification import (LoadCase, identify_stiffness, load_calibration_data,
                                            tip_deflections)
-from catheter_drake.model import FEModel
+from catheter_drake.fem.model import FEModel
 from catheter_drake.scenario import load_scenario
 from catheter_drake.yamlio import ConfigError
 

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from catheter_drake.projection import Projection
+from catheter_drake.control.projection import Projection
 from catheter_drake.scenario import load_scenario
 from catheter_drake.systems.logger import read_log
 from tools.run_scenario import parse_sets

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from catheter_drake.model import FEModel, Inputs
+from catheter_drake.fem.model import FEModel, Inputs
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"

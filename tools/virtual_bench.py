@@ -24,7 +24,7 @@ import numpy as np
 
 from catheter_drake.scenario import load_scenario
 from catheter_drake.systems.bench import VirtualBench
-from catheter_drake.systems.hardware import run_hardware
+from catheter_drake.systems.run import run_hardware
 from tools.run_scenario import parse_sets
 
 

@@ -49,7 +49,7 @@ from pydrake.systems.framework import LeafSystem
 from devices.aurora.emulator import AuroraEmulator, PtyServer
 from devices.canopen_drives.emulator import DriveEmulator
 
-from ..model import Inputs, ModelError
+from ..fem.model import Inputs, ModelError
 from .hardware_spec import HardwareSpec, load_devices
 from .plant import plant_model
 from .ports import ContactSet

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model import BeamState
+from ..fem.model import BeamState
 from .ports import ContactSet
 
 __all__ = ["BeamCodec"]

@@ -1,13 +1,13 @@
 """The controller block (one Diagram, used unchanged by every plant variant).
 
-* :class:`FELoopSystem` wraps :class:`catheter_drake.fe_loop.FEControlLoop`: the
+* :class:`FELoopSystem` wraps :class:`catheter_drake.control.fe_loop.FEControlLoop`: the
   controller-side FE model driven along the trajectory by the FEM controller, one step
   per period (``fe_loop.rate``). Discrete state: the FE beam state with its tangent hints,
   the loop memory (last tensions, last arc length of P), and the last step's outputs
   (J_a, cable displacements, contacts) so that every output is a pure function of the
   Context. Constant data (the model, the trajectory) live on the System.
-* :class:`RobotControllerSystem` wraps :class:`catheter_drake.robot_controller.RobotController`
-  and its own :class:`~catheter_drake.projection.Projection` of the measured tip, at the
+* :class:`RobotControllerSystem` wraps :class:`catheter_drake.control.robot_controller.RobotController`
+  and its own :class:`~catheter_drake.control.projection.Projection` of the measured tip, at the
   tracker's rate (``plant.tracker.rate``). Its memory (command, e_{k-1}, arc length of P,
   feed-forward correction) is discrete state; the RobotController object on the System is
   only a calculator reloaded from the Context each update.
@@ -19,7 +19,7 @@
 
 :func:`make_controller` builds the Diagram with ports :data:`~.ports.CONTROLLER_INPUTS` ->
 :data:`~.ports.CONTROLLER_OUTPUTS` plus ``projection`` (abstract
-:class:`~catheter_drake.projection.ProjectionFrame` of the measured tip),
+:class:`~catheter_drake.control.projection.ProjectionFrame` of the measured tip),
 ``fe_tip_position`` (3) and ``fe_status`` (1: failed FE steps so far).
 
 Units: SI, world frame; ``tracking_error`` = measured tip - P (3, m, world): P is the
@@ -33,11 +33,11 @@ from pydrake.common.value import Value
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import PassThrough
 
-from ..centreline import Centreline
-from ..fe_loop import FEControlLoop, LoopMemory
-from ..model import FEModel
-from ..projection import Projection, ProjectionFrame
-from ..robot_controller import RobotController, jacobian_from_compliance
+from ..geometry.centreline import Centreline
+from ..control.fe_loop import FEControlLoop, LoopMemory
+from ..fem.model import FEModel
+from ..control.projection import Projection, ProjectionFrame
+from ..control.robot_controller import RobotController, jacobian_from_compliance
 from ..scenario import Scenario
 from .codec import BeamCodec
 from .ports import CONTROLLER_INPUTS, ContactSet, Shape
@@ -82,7 +82,7 @@ class FELoopSystem(LeafSystem):
         mem = loop.initial_memory(s0)
         v0[self.o_s] = np.nan if mem.s is None else mem.s
         # the compliances at the initial state: the robot loop has a Jacobian before the first FE step
-        from ..model import Inputs
+        from ..fem.model import Inputs
         cs0 = m.constraint_space(s0, Inputs(insertion=initial_insertion))
         v0[self.o_J:self.o_Waa] = cs0.W_ea.ravel()
         v0[self.o_Waa:self.o_d] = cs0.W_aa.ravel()

@@ -17,10 +17,9 @@ tracker model, exposing the plant ports of DESIGN.md section 5.
   sample). The random numbers are a pure function of (seed, frame index), so the
   Context alone determines the output.
 
-:func:`add_plant` wires either variant into a builder and returns its ports by the
-shared names (:data:`~.ports.PLANT_INPUTS` / :data:`~.ports.PLANT_OUTPUTS`), so the
-station never depends on which variant it got; :func:`make_plant` wraps it in a
-Diagram exporting exactly those ports. The hardware variant is issue 6.
+:func:`add_simulated_plant` wires it into a builder and returns its ports by the shared
+names (:class:`~.ports.PlantPorts`); the station (:func:`~.station.add_plant`) chooses
+between it and the hardware plant (:mod:`.hardware`).
 
 Units: SI, world frame.
 """
@@ -29,21 +28,19 @@ from __future__ import annotations
 import functools
 import math
 import weakref
-from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import Value
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import PassThrough
 
-from ..model import FEModel, Inputs, ModelError
+from ..fem.model import FEModel, Inputs, ModelError
 from ..scenario import Scenario
 from .codec import BeamCodec
-from .ports import N_CABLES, PLANT_INPUTS, PLANT_OUTPUTS, ContactSet, Shape
+from .ports import N_CABLES, ContactSet, PlantPorts, Shape
 from .worker import start_worker, stop_worker
 
-__all__ = ["FEPlantSystem", "StepperDrives", "TrackerModel", "PlantPorts", "add_plant", "make_plant",
-           "plant_model"]
+__all__ = ["FEPlantSystem", "StepperDrives", "TrackerModel", "add_simulated_plant", "plant_model"]
 
 
 def plant_model(scenario: Scenario) -> FEModel:
@@ -309,24 +306,10 @@ class TrackerModel(LeafSystem):
         return EventStatus.Succeeded()
 
 
-@dataclass
-class PlantPorts:
-    """The ports of a plant variant wired into a builder, by the shared names, plus
-    variant-only extras (simulation truth: ``sim_tip_position``, ``sim_shape``,
-    ``sim_contact_forces``, ``sim_step_failures``)."""
-
-    inputs: dict
-    outputs: dict
-    extras: dict = field(default_factory=dict)
-
-
-def add_plant(builder: DiagramBuilder, scenario: Scenario, hardware: bool = False,
-              initial_insertion: float | None = None) -> PlantPorts:
-    """Add the simulated (or hardware) plant to ``builder``; ports keyed by the shared names."""
+def add_simulated_plant(builder: DiagramBuilder, scenario: Scenario,
+                        initial_insertion: float | None = None) -> PlantPorts:
+    """Add the simulated robot to ``builder``; ports keyed by the shared names."""
     ins0 = scenario.insertion.value(0.0) if initial_insertion is None else initial_insertion
-    if hardware:  # Aurora tracker + CANopen drives (issue 6)
-        from .hardware import add_hardware_plant
-        return add_hardware_plant(builder, scenario, ins0)
     ps = scenario.plant
     model = plant_model(scenario)
     h = 1.0 / ps.rate
@@ -362,24 +345,3 @@ def add_plant(builder: DiagramBuilder, scenario: Scenario, hardware: bool = Fals
                 "sim_shape": fe.GetOutputPort("shape"),
                 "sim_contact_forces": fe.GetOutputPort("contact_forces"),
                 "sim_step_failures": fe.GetOutputPort("step_failures")})
-
-
-def export_plant_ports(builder: DiagramBuilder, ports: PlantPorts) -> None:
-    """Export a plant's shared ports (and only those), in the shared order."""
-    if list(ports.inputs) != list(PLANT_INPUTS) or list(ports.outputs) != list(PLANT_OUTPUTS):
-        raise ValueError(f"plant ports {list(ports.inputs)} -> {list(ports.outputs)} differ from the shared "
-                         f"declaration {list(PLANT_INPUTS)} -> {list(PLANT_OUTPUTS)}")
-    for name, port in ports.inputs.items():
-        builder.ExportInput(port, name)
-    for name, port in ports.outputs.items():
-        builder.ExportOutput(port, name)
-
-
-def make_plant(scenario: Scenario, hardware: bool = False):
-    """A plant Diagram with exactly the shared plant ports (simulated, or hardware: issue 6)."""
-    builder = DiagramBuilder()
-    ports = add_plant(builder, scenario, hardware)
-    export_plant_ports(builder, ports)
-    d = builder.Build()
-    d.set_name("hardware_plant" if hardware else "simulated_plant")
-    return d

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["PLANT_INPUTS", "PLANT_OUTPUTS", "CONTROLLER_INPUTS", "CONTROLLER_OUTPUTS", "N_CABLES",
-           "ContactSet", "Shape", "port_names", "check_ports"]
+           "ContactSet", "Shape", "PlantPorts", "export_plant_ports", "port_names", "check_ports"]
 
 N_CABLES = 4
 
@@ -70,3 +70,25 @@ def check_ports(system, inputs: dict, outputs: dict, what: str) -> None:
             port = get(name)
             if size is not None and port.size() != size:
                 raise ValueError(f"{what}: port {name!r} has size {port.size()}, expected {size}")
+
+
+@dataclass
+class PlantPorts:
+    """The ports of a plant variant wired into a builder, by the shared names, plus
+    variant-only extras (simulation truth: ``sim_tip_position``, ``sim_shape``,
+    ``sim_contact_forces``, ``sim_step_failures``)."""
+
+    inputs: dict
+    outputs: dict
+    extras: dict = field(default_factory=dict)
+
+
+def export_plant_ports(builder, ports: PlantPorts) -> None:
+    """Export a plant's shared ports (and only those), in the shared order."""
+    if list(ports.inputs) != list(PLANT_INPUTS) or list(ports.outputs) != list(PLANT_OUTPUTS):
+        raise ValueError(f"plant ports {list(ports.inputs)} -> {list(ports.outputs)} differ from the shared "
+                         f"declaration {list(PLANT_INPUTS)} -> {list(PLANT_OUTPUTS)}")
+    for name, port in ports.inputs.items():
+        builder.ExportInput(port, name)
+    for name, port in ports.outputs.items():
+        builder.ExportOutput(port, name)

@@ -17,6 +17,7 @@ the first second, before which the loops start); ``final`` = mean over the last 
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -26,13 +27,15 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from ..projection import Projection
+from ..control.projection import Projection
 from ..scenario import Scenario
+from .hardware import SafetySupervisor, hardware_session
 from .insertion import InsertionSource
 from .logger import RunLogger, read_log
 from .station import make_station
 
-__all__ = ["RunOutput", "build_run", "run_scenario", "summarise", "LOGGED_VECTORS", "LOGGED_CONTACTS"]
+__all__ = ["RunOutput", "build_run", "run_scenario", "summarise", "LOGGED_VECTORS", "LOGGED_CONTACTS",
+           "HARDWARE_LOGGED", "build_hardware_run", "run_hardware"]
 
 LOGGED_VECTORS = {"insertion_request": 1, "tip_position": 3, "tip_valid": 1, "measured_cable_displacement": 4,
                   "measured_insertion": 1, "cable_displacement": 4, "tracking_error": 3, "fe_tip_position": 3,
@@ -165,3 +168,98 @@ def summarise(scenario: Scenario, samples: list[dict]) -> dict:
     out["fe_solve_time_mean_s"] = float(np.mean([r["fe_solve_time"][0] for r in samples])) if samples else 0.0
     out["dropped_frames"] = int(np.sum(~valid))
     return out
+
+
+# ---------------------------------------------------------------------- hardware runs
+HARDWARE_LOGGED = {"insertion_request": 1, "tip_position": 3, "tip_valid": 1, "measured_cable_displacement": 4,
+                   "measured_insertion": 1, "cable_displacement": 4, "tracking_error": 3, "fe_tip_position": 3,
+                   "fe_status": 1, "fe_solve_time": 1, "safety_fault": 2}
+
+
+def build_hardware_run(scenario, log_path, truth=None, insertion_source=None, meshcat=None):
+    """(diagram, station, logger, session): the hardware station fed by the scenario's
+    insertion source (or ``insertion_source``, a System with one output), the
+    SafetySupervisor on the controller's ``fe_status``, and a RunLogger of
+    :data:`HARDWARE_LOGGED` (+ ``truth``'s outputs when given, e.g. the virtual bench's
+    ``sim_tip_position``, ``sim_step_failures``, ``sim_contact_forces``)."""
+    log_path = Path(log_path)
+    b = DiagramBuilder()
+    station = b.AddNamedSystem("station", make_station(scenario, hardware=True, meshcat=meshcat))
+    session = hardware_session(station)
+    session.fault_log = log_path.with_suffix("").with_suffix(".faults.jsonl")
+    try:
+        src = b.AddNamedSystem("insertion_source", insertion_source or InsertionSource(scenario.insertion))
+        hw = session.spec
+        sup = b.AddNamedSystem("safety_supervisor", SafetySupervisor(session, session.devices.supervisor_period,
+                                                                     hw.max_solver_failures))
+        b.Connect(station.GetOutputPort("fe_status"), sup.GetInputPort("fe_status"))
+        b.Connect(src.get_output_port(), station.GetInputPort("insertion_request"))
+        vectors = dict(HARDWARE_LOGGED)
+        contacts = ["contact_forces"]
+        if truth is not None:
+            b.AddNamedSystem("bench_truth", truth)
+            vectors.update(sim_tip_position=3, sim_step_failures=1)
+            contacts.append("sim_contact_forces")
+        logger = b.AddNamedSystem("logger", RunLogger(log_path, vectors, tuple(contacts), scenario.log_rate,
+                                                      header={"scenario": scenario.name, "source": scenario.source,
+                                                              "plant": "hardware"}))
+        b.Connect(src.get_output_port(), logger.GetInputPort("insertion_request"))
+        b.Connect(sup.GetOutputPort("safety_fault"), logger.GetInputPort("safety_fault"))
+        for name in vectors:
+            if name in ("insertion_request", "safety_fault"):
+                continue
+            if name.startswith("sim_"):
+                b.Connect(truth.GetOutputPort(name), logger.GetInputPort(name))
+            else:
+                b.Connect(station.GetOutputPort(name), logger.GetInputPort(name))
+        b.Connect(station.GetOutputPort("contact_forces"), logger.GetInputPort("contact_forces"))
+        if truth is not None:
+            b.Connect(truth.GetOutputPort("sim_contact_forces"), logger.GetInputPort("sim_contact_forces"))
+        diagram = b.Build()
+    except BaseException:
+        session.close()
+        raise
+    return diagram, station, logger, session
+
+
+def run_hardware(scenario, out_dir, duration: float | None = None, truth=None, insertion_source=None,
+                 realtime_rate: float = 1.0, on_step=None, step: float = 0.1) -> dict:
+    """Run ``scenario`` on the hardware plant paced to real time (it cannot run faster;
+    when the controller is slower, the devices simply see a slower run). Writes
+    ``<out_dir>/<name>.log.jsonl``, ``.faults.jsonl`` and ``.summary.json``; closes the
+    devices. ``on_step(sim, session)`` is called every ``step`` s of simulated time.
+    Returns the summary (``run.summarise`` error figures when ``truth`` is given,
+    real-time factor, faults)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log_path = out_dir / f"{scenario.name}.log.jsonl"
+    for p in (log_path, log_path.with_suffix("").with_suffix(".faults.jsonl")):
+        if p.exists():
+            p.unlink()
+    diagram, station, logger, session = build_hardware_run(scenario, log_path, truth, insertion_source)
+    T = scenario.duration if duration is None else float(duration)
+    try:
+        sim = Simulator(diagram)
+        sim.set_target_realtime_rate(realtime_rate)
+        sim.Initialize()
+        t0 = time.perf_counter()
+        n = max(1, int(math.ceil(T / step)))
+        for k in range(1, n + 1):
+            sim.AdvanceTo(min(T, k * step))
+            if on_step is not None:
+                on_step(sim, session)
+        wall = time.perf_counter() - t0
+        summary = {"scenario": scenario.name, "sim_time_s": T, "wall_time_s": wall, "realtime_factor": T / wall,
+                   "faults": [f.to_dict() for f in session.faults]}
+        _, samples, _ = read_log(log_path)
+        if truth is not None and samples:
+            summary.update(summarise(scenario, samples))
+        logger.close(**{k: v for k, v in summary.items() if not isinstance(v, (list, dict))},
+                     faults=summary["faults"])
+        (out_dir / f"{scenario.name}.summary.json").write_text(json.dumps(summary, indent=2))
+        summary["log_path"] = str(log_path)
+        summary["drives_send_log"] = list(station.GetSubsystemByName("hardware_drives").send_log)
+        summary["tracker_latch_log"] = list(station.GetSubsystemByName("hardware_tracker").latch_log)
+        return summary
+    finally:
+        session.close()

@@ -21,15 +21,36 @@ from pydrake.systems.framework import DiagramBuilder
 
 from ..scenario import Scenario
 from .controller import make_controller
-from .plant import add_plant
-from .ports import PLANT_OUTPUTS
+from .hardware import add_hardware_plant
+from .plant import add_simulated_plant
+from .ports import PLANT_OUTPUTS, PlantPorts, export_plant_ports
 
-__all__ = ["make_station", "STATION_OUTPUTS", "SIM_OUTPUTS"]
+__all__ = ["make_station", "add_plant", "make_plant", "STATION_OUTPUTS", "SIM_OUTPUTS"]
 
 STATION_OUTPUTS = list(PLANT_OUTPUTS) + ["cable_displacement", "insertion", "fe_shape", "contact_forces",
                                          "tracking_error", "projection", "fe_tip_position", "fe_status",
                                          "fe_solve_time"]
 SIM_OUTPUTS = ["sim_tip_position", "sim_shape", "sim_contact_forces", "sim_step_failures"]
+
+
+def add_plant(builder: DiagramBuilder, scenario: Scenario, hardware: bool = False,
+              initial_insertion: float | None = None) -> PlantPorts:
+    """Add the simulated robot, or with ``hardware`` the hardware plant (Aurora tracker +
+    CANopen drives), to ``builder``; ports keyed by the shared names."""
+    ins0 = scenario.insertion.value(0.0) if initial_insertion is None else initial_insertion
+    if hardware:
+        return add_hardware_plant(builder, scenario, ins0)
+    return add_simulated_plant(builder, scenario, ins0)
+
+
+def make_plant(scenario: Scenario, hardware: bool = False):
+    """A plant Diagram with exactly the shared plant ports (simulated, or hardware: issue 6)."""
+    builder = DiagramBuilder()
+    ports = add_plant(builder, scenario, hardware)
+    export_plant_ports(builder, ports)
+    d = builder.Build()
+    d.set_name("hardware_plant" if hardware else "simulated_plant")
+    return d
 
 
 def make_station(scenario: Scenario, hardware: bool = False, meshcat=None, visualizer_rate: float = 20.0):

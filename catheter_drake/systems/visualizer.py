@@ -26,7 +26,7 @@ from pydrake.geometry import Capsule, Cylinder, MeshcatCone, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from ..projection import ProjectionFrame
+from ..control.projection import ProjectionFrame
 from .ports import ContactSet, Shape
 
 __all__ = ["CatheterVisualizer", "CATHETER_RGBA", "FE_RGBA", "arrow_rgba"]

@@ -39,7 +39,7 @@ from .cables import Cables
 from .catheter import CatheterSpec, Sections, load_catheter
 from .constraint_space import ConstraintSpace
 from .contacts import ContactSampler, Contacts
-from .lcp import solve_lcp
+from ..control.lcp import solve_lcp
 
 __all__ = ["BeamState", "Inputs", "StepResult", "FEModel", "CatheterSim", "Linearisation", "ModelError"]
 
@@ -215,7 +215,7 @@ class FEModel:
         """Load a catheter YAML file and, optionally, an environment YAML file."""
         env = None
         if environment is not None:
-            from .environment import load_environment
+            from ..geometry.environment import load_environment
             env = load_environment(environment)
         return cls.from_spec(load_catheter(catheter), env, **kw)
 

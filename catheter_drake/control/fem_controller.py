@@ -48,7 +48,7 @@ Methods (``solve_inverse(..., method=...)``):
   a reference and a fallback for very few contacts.
 
 Every method ends by re-solving the contact LCP exactly for the chosen lam_a
-(:func:`catheter_drake.lcp.solve_lcp`): the returned lam_c, delta_e_pred and
+(:func:`catheter_drake.control.lcp.solve_lcp`): the returned lam_c, delta_e_pred and
 tracking_error are those physical forces, never the method's internal lam_c (which, for
 "converted", may violate complementarity; it is kept as ``method_lam_c`` with its
 residual ``method_complementarity``).
@@ -81,7 +81,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .constraint_space import ConstraintSpace
+from ..fem.constraint_space import ConstraintSpace
 from .lcp import LcpResidual, _lcp_residual_free, solve_lcp
 from .mode_qp import _active_set
 from .mode_qp import _solve as _lin_solve

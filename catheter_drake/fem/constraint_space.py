@@ -10,7 +10,7 @@ effector carries no force) and ``delta_free = delta(x) + H dx_free``. Units: eff
 in m (world frame), actuator rows in m (cable displacement, pulling positive), contact
 rows in m (gap, positive = separated); forces lam in N. W in m/N.
 
-This module holds the data only; :mod:`catheter_drake.model` fills it.
+This module holds the data only; :mod:`catheter_drake.fem.model` fills it.
 """
 from __future__ import annotations
 

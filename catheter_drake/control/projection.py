@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .centreline import Centreline
-from .constraint_space import ConstraintSpace
+from ..geometry.centreline import Centreline
+from ..fem.constraint_space import ConstraintSpace
 
 __all__ = ["ProjectionFrame", "Projection"]
 

@@ -29,7 +29,7 @@ import numpy as np
 from scipy.interpolate import CubicHermiteSpline, CubicSpline
 from scipy.spatial import cKDTree
 
-from .yamlio import Where, check, load_dataclass
+from ..yamlio import Where, check, load_dataclass
 
 __all__ = ["PieceSpec", "CentrelineSpec", "Centreline", "Closest", "load_centreline"]
 

@@ -32,9 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .centreline import Centreline
+from ..geometry.centreline import Centreline
 from .fem_controller import METHODS, estimate_contact_forces, solve_inverse
-from .model import BeamState, FEModel, Inputs
+from ..fem.model import BeamState, FEModel, Inputs
 from .projection import Projection, ProjectionFrame
 from .robot_controller import jacobian_from_compliance
 

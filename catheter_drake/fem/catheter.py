@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .yamlio import Where, check, from_dict, load_dataclass
+from ..yamlio import Where, check, from_dict, load_dataclass
 
 __all__ = ["SegmentSpec", "CableSpec", "CatheterSpec", "Sections", "load_catheter", "catheter_from_dict"]
 

@@ -1,6 +1,6 @@
 """Contact-mode QPs of the inverse problem reduced to the cable forces, and a small
 primal active-set solver for them (numpy; no QP library). The maps below are built by
-:func:`catheter_drake.fem_controller._solve_mode`; this module holds the solver.
+:func:`catheter_drake.control.fem_controller._solve_mode`; this module holds the solver.
 
 In contact mode A (contacts in A touching, delta_A = 0; the others I open, lam_I = 0)
 the contact forces are an affine function of the cable forces, from

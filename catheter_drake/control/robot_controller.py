@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .constraint_space import ConstraintSpace
+from ..fem.constraint_space import ConstraintSpace
 
 __all__ = ["RobotController", "actuator_jacobian", "jacobian_from_compliance", "damped_pinv"]
 

@@ -33,7 +33,7 @@ from typing import Literal
 import numpy as np
 
 from .centreline import Centreline, CentrelineSpec, _check_direction, _check_vec3
-from .yamlio import Where, check, load_dataclass
+from ..yamlio import Where, check, load_dataclass
 
 __all__ = ["TubeSpec", "ObstacleSpec", "EnvironmentSpec", "Environment", "Tube", "ContactQuery",
            "load_environment", "SOURCE_TUBE"]
