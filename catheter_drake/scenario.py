@@ -21,13 +21,14 @@ import numpy as np
 from .fem.catheter import CatheterSpec, load_catheter
 from .geometry.centreline import Centreline, PieceSpec
 from .geometry.environment import Environment, load_environment
+from .resources import model_path
 from .systems.hardware_spec import HardwareSpec
 from .yamlio import ConfigError, Where, check, from_dict, load_dataclass, load_yaml
 
 __all__ = ["MismatchSpec", "DrivesSpec", "TrackerSpec", "PlantSpec", "TrajectorySpec", "InsertionSpec",
            "FELoopSpec", "RobotLoopSpec", "ContactCase", "Scenario", "load_scenario", "find_scenario", "SCENARIO_DIR"]
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "models" / "scenarios"
+SCENARIO_DIR = model_path("scenarios")
 
 
 def _vec3(v, where: Where, unit: bool = False) -> None:

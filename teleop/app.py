@@ -12,7 +12,7 @@ plus the run logger (:class:`catheter_drake.systems.logger.RunLogger`: the stati
 logged outputs, ``device_request`` = the device's request before the gate,
 ``insertion_request`` = after it, ``gate_status``, ``input_status``, the contact
 forces) and, with Meshcat, the station's visualiser (catheter, contact-force arrows)
-and the :class:`teleop.display.OperatorDisplay` (warning colours and text, tracking
+and the :class:`catheter_drake.teleop.display.OperatorDisplay` (warning colours and text, tracking
 error, insertion).
 
 Plants (``plant``): ``sim`` (the simulated robot), ``bench`` (the hardware plant on the

@@ -7,13 +7,13 @@ simulator's thread once per input period (so a Meshcat back-end calls Meshcat fr
 thread that created it, DESIGN.md section 7), must not block, and returns a
 :class:`Reading`: what the operator is asking for *now*. Turning readings into an
 insertion request (modes, deadband, scaling, speed limit, silence) is the job of
-:class:`teleop.input_system.InsertionInput`, the Drake system with the
+:class:`catheter_drake.teleop.input_system.InsertionInput`, the Drake system with the
 ``insertion_request`` output; back-ends only translate their hardware.
 
-Back-ends: ``meshcat`` (:mod:`teleop.meshcat_controls`), ``keyboard``
-(:mod:`teleop.keyboard`), ``gamepad`` (:mod:`teleop.gamepad`, Linux evdev), ``serial``
-(:mod:`teleop.serial_handle`), ``constant``/``steps``/``replay``
-(:mod:`teleop.scripted`).
+Back-ends: ``meshcat`` (:mod:`catheter_drake.teleop.meshcat_controls`), ``keyboard``
+(:mod:`catheter_drake.teleop.keyboard`), ``gamepad`` (:mod:`catheter_drake.teleop.gamepad`, Linux evdev), ``serial``
+(:mod:`catheter_drake.teleop.serial_handle`), ``constant``/``steps``/``replay``
+(:mod:`catheter_drake.teleop.scripted`).
 """
 from __future__ import annotations
 
@@ -101,13 +101,13 @@ class InsertionDevice(ABC):
 
 #: back-end name -> "module:Class" (imported lazily, so evdev is only needed for ``gamepad``)
 BACKENDS = {
-    "meshcat": "teleop.meshcat_controls:MeshcatControls",
-    "keyboard": "teleop.keyboard:KeyboardDevice",
-    "gamepad": "teleop.gamepad:GamepadDevice",
-    "serial": "teleop.serial_handle:SerialHandle",
-    "constant": "teleop.scripted:ConstantSpeed",
-    "steps": "teleop.scripted:StepProfile",
-    "replay": "teleop.scripted:LogReplay",
+    "meshcat": "catheter_drake.teleop.meshcat_controls:MeshcatControls",
+    "keyboard": "catheter_drake.teleop.keyboard:KeyboardDevice",
+    "gamepad": "catheter_drake.teleop.gamepad:GamepadDevice",
+    "serial": "catheter_drake.teleop.serial_handle:SerialHandle",
+    "constant": "catheter_drake.teleop.scripted:ConstantSpeed",
+    "steps": "catheter_drake.teleop.scripted:StepProfile",
+    "replay": "catheter_drake.teleop.scripted:LogReplay",
 }
 
 

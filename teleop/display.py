@@ -4,8 +4,8 @@ insertion, input state.
 :class:`OperatorDisplay` (LeafSystem, publishes at ``rate`` Hz and at initialisation,
 from the simulator's thread: DESIGN.md section 7):
 
-* inputs ``gate_status`` (4, :class:`teleop.gate.InsertionGate`), ``input_status`` (4,
-  :class:`teleop.input_system.InsertionInput`), ``tracking_error`` (3, m),
+* inputs ``gate_status`` (4, :class:`catheter_drake.teleop.gate.InsertionGate`), ``input_status`` (4,
+  :class:`catheter_drake.teleop.input_system.InsertionInput`), ``tracking_error`` (3, m),
   ``measured_insertion`` (1, m), ``insertion_request`` (1, m);
 * colour: the scene background and a status lamp (a sphere at ``lamp_position``) turn
   orange at the warning threshold and red while insertion is blocked (green lamp and

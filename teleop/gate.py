@@ -10,7 +10,7 @@ until the operator retracts.
   ``min(request, hold)``, where ``hold`` starts at the gate output when the block began
   and follows the request down (so re-advancing during a block is stopped again);
 * output ``insertion_limit`` (1, m): ``hold`` while blocked, +inf while open (state only;
-  fed back to :class:`teleop.input_system.InsertionInput` against wind-up);
+  fed back to :class:`catheter_drake.teleop.input_system.InsertionInput` against wind-up);
 * output ``gate_status`` (4): state (0 ok, 1 warning, 2 blocked), the force measure (N),
   the blocking point (m, NaN while never blocked), the number of blocks so far.
 

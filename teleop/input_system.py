@@ -1,8 +1,8 @@
 """The Drake system of an insertion input device: output ``insertion_request`` (1, m).
 
-:class:`InsertionInput` polls an :class:`~teleop.device.InsertionDevice` every
+:class:`InsertionInput` polls an :class:`~catheter_drake.teleop.device.InsertionDevice` every
 ``1 / TeleopSpec.rate`` s (from the simulator's thread) and turns its readings into the
-insertion request (the modes, deadband, scaling and limits of :mod:`teleop.spec`):
+insertion request (the modes, deadband, scaling and limits of :mod:`catheter_drake.teleop.spec`):
 
 * rate mode: ``speed = shaped(rate) * rate_scale``, clipped to ``max_speed``; the target
   advances by ``speed * h`` per period ``h``;
@@ -14,7 +14,7 @@ insertion request (the modes, deadband, scaling and limits of :mod:`teleop.spec`
   (position mode);
 * the request moves toward the target at most ``max_speed * h`` per period and stays in
   [``min_insertion``, min(``max_insertion``, input ``insertion_limit``)]; the limit input
-  (optional, from :class:`teleop.gate.InsertionGate`) keeps a blocked rate input from
+  (optional, from :class:`catheter_drake.teleop.gate.InsertionGate`) keeps a blocked rate input from
   winding up;
 * **no motion** (target := request, clutch released, pending steps dropped) whenever
   the device is disconnected, has given no sign of life for ``timeout`` s (its clock),

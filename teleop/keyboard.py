@@ -14,7 +14,7 @@ Ctrl-C                     SIGINT as usual (the terminal keeps ISIG)
 
 A terminal reports no key release, only the key's characters and, while it is held,
 auto-repeated copies of them (after a delay of typically 0.25-0.6 s, then every
-0.03-0.05 s). Hold-to-move is therefore timed (:class:`teleop.spec.KeyboardSpec`): a
+0.03-0.05 s). Hold-to-move is therefore timed (:class:`catheter_drake.teleop.spec.KeyboardSpec`): a
 press moves for ``first_hold`` s; once a repeat arrives within that window each
 repeat extends the motion by ``repeat_hold`` s, so releasing a held key stops motion
 within ``repeat_hold`` s and a single tap moves for at most ``first_hold`` s.

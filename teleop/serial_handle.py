@@ -8,7 +8,7 @@ Line protocol (device -> host; ASCII, one record per line ending in ``\\n``, an 
 * ``seq``: decimal 0-65535, +1 per record, wrapping (gaps are counted as lost records);
 * ``count``: signed decimal encoder counts. Position mode: the handle's position since
   power-up (insertion = counts x ``SerialSpec.metres_per_count``, through the clutch of
-  :mod:`teleop.input_system`); rate mode: a spring-centred handle's deflection
+  :mod:`catheter_drake.teleop.input_system`); rate mode: a spring-centred handle's deflection
   (``SerialSpec.full_scale`` counts = full speed);
 * ``buttons``: hexadecimal bit mask: bit 0 enable (dead-man / clutch held), bit 1 stop,
   bit 2 step forward, bit 3 step back (a step is the button's press: a 0 -> 1 edge

@@ -35,12 +35,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from catheter_drake.resources import model_path
 from catheter_drake.yamlio import Where, check, load_dataclass
 
 __all__ = ["KeyboardSpec", "GamepadSpec", "SerialSpec", "MeshcatInputSpec", "ForceLimitSpec", "TeleopSpec",
            "load_teleop", "TELEOP_DIR", "find_teleop"]
 
-TELEOP_DIR = Path(__file__).resolve().parent.parent / "models" / "teleop"
+TELEOP_DIR = model_path("teleop")
 
 
 @dataclass
@@ -91,7 +92,7 @@ class GamepadSpec:
 
 @dataclass
 class SerialSpec:
-    """A serial handle or encoder speaking the line protocol of :mod:`teleop.serial_handle`.
+    """A serial handle or encoder speaking the line protocol of :mod:`catheter_drake.teleop.serial_handle`.
     ``metres_per_count``: insertion per encoder count (position mode);
     ``full_scale``: counts at full deflection (rate mode, a spring-centred handle)."""
 

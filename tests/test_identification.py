@@ -102,7 +102,7 @@ def test_bad_inputs_are_named(spec, sheath, kw, match):
 
 
 def test_identified_catheter_file_loads_with_the_scaled_moduli(tmp_path):
-    from tools.identify_stiffness import write_catheter
+    from catheter_drake.cli.identify_stiffness import write_catheter
     nominal = MODELS / "catheters" / "paper_catheter.yaml"
     out = write_catheter(nominal, {"bending_section": 1.25}, tmp_path / "c.yaml", "test")
     a, b = load_catheter(nominal), load_catheter(out)
@@ -154,7 +154,7 @@ def test_calibration_data_file_round_trip(tmp_path, spec, sheath):
 
 
 def test_tool_reports_a_bad_data_file_and_exits_2(tmp_path, capsys):
-    from tools.identify_stiffness import main
+    from catheter_drake.cli.identify_stiffness import main
     p = tmp_path / "cal.yaml"
     p.write_text("cases:\n  - {insertion: 0.015, force: [0, 0, -0.01], deflection: [0, 0, -1.2]}\n")
     assert main(["contact_force_rod", "--out", str(tmp_path), "--measured", str(p)]) == 2

@@ -38,7 +38,7 @@ def _alive(pid: int) -> bool:
 
 def test_log_survives_sigkill(tmp_path):
     log = tmp_path / "killed.log.jsonl"
-    cmd = [sys.executable, "-m", "tools.run_scenario", "contact_force_rod", "--out", str(tmp_path),
+    cmd = [sys.executable, "-m", "catheter_drake.cli.run_scenario", "contact_force_rod", "--out", str(tmp_path),
            "--name", "killed", "--duration", "60", "--quiet"]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:

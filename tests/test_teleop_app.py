@@ -1,4 +1,4 @@
-"""The teleop application (teleop/app.py, tools/teleop.py): the insertion-force gate in a
+"""The teleop application (teleop/app.py, catheter_drake/cli/teleop.py): the insertion-force gate in a
 simulated closed-loop run, and clean starts and stops with each plant variant
 available here (simulated; virtual bench) and each way of stopping (duration, the
 Meshcat STOP button, the browser closed, Ctrl-C to the console command).
@@ -25,13 +25,13 @@ from pydrake.geometry import Meshcat, MeshcatParams
 
 from catheter_drake.scenario import load_scenario
 from catheter_drake.systems.logger import read_log
-from teleop.app import TeleopApp
-from teleop.display import STATUS_PREFIX
-from teleop.gate import GATE_BLOCKED, GATE_WARNING
-from teleop.meshcat_controls import STOP_BUTTON, MeshcatControls
-from teleop.scripted import ConstantSpeed, LogReplay
-from teleop.spec import ForceLimitSpec, TeleopSpec
-from teleop.wsclient import MeshcatPeer, wait_until
+from catheter_drake.teleop.app import TeleopApp
+from catheter_drake.teleop.display import STATUS_PREFIX
+from catheter_drake.teleop.gate import GATE_BLOCKED, GATE_WARNING
+from catheter_drake.teleop.meshcat_controls import STOP_BUTTON, MeshcatControls
+from catheter_drake.teleop.scripted import ConstantSpeed, LogReplay
+from catheter_drake.teleop.spec import ForceLimitSpec, TeleopSpec
+from catheter_drake.teleop.wsclient import MeshcatPeer, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 CATHETER = ROOT / "models" / "catheters" / "paper_catheter.yaml"
@@ -164,7 +164,7 @@ def test_virtual_bench_starts_and_stops_cleanly(tmp_path):
 
 
 def test_console_command_stops_on_ctrl_c(tmp_path):
-    cmd = [sys.executable, "-m", "tools.teleop", "contact_force_rod", "--input", "constant", "--fraction", "0.5",
+    cmd = [sys.executable, "-m", "catheter_drake.cli.teleop", "contact_force_rod", "--input", "constant", "--fraction", "0.5",
            "--no-meshcat", "--out", str(tmp_path), "--name", "cli"]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -193,7 +193,7 @@ def test_console_command_stops_on_ctrl_c(tmp_path):
 def test_bad_teleop_file_is_named(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("mode: rate\nforces: {warning: 0.3, limit: 0.2}\n")
-    p = subprocess.run([sys.executable, "-m", "tools.teleop", "contact_force_rod", "--teleop", str(bad),
+    p = subprocess.run([sys.executable, "-m", "catheter_drake.cli.teleop", "contact_force_rod", "--teleop", str(bad),
                         "--no-meshcat", "--input", "constant"], cwd=ROOT, capture_output=True, text=True,
                        timeout=120)
     assert p.returncode == 2
@@ -221,7 +221,7 @@ def test_hardware_plant_with_ports_given_runs_on_the_bench_devices(tmp_path):
 
 
 def test_unknown_hardware_override_is_named(post_scenario):
-    from teleop.app import with_hardware
+    from catheter_drake.teleop.app import with_hardware
     with pytest.raises(ValueError, match="'port'"):
         with_hardware(post_scenario, port="/dev/ttyUSB0")
 

@@ -16,8 +16,8 @@ import pytest
 evdev = pytest.importorskip("evdev")
 from evdev import AbsInfo, InputEvent, ecodes as e  # noqa: E402
 
-from teleop.gamepad import GamepadDevice, GamepadState  # noqa: E402
-from teleop.spec import GamepadSpec  # noqa: E402
+from catheter_drake.teleop.gamepad import GamepadDevice, GamepadState  # noqa: E402
+from catheter_drake.teleop.spec import GamepadSpec  # noqa: E402
 
 AXIS = AbsInfo(value=128, min=0, max=255, fuzz=0, flat=15, resolution=0)
 
@@ -74,15 +74,15 @@ def test_syn_dropped_discards_frame_and_asks_for_resync():
 
 
 def test_unknown_code_is_named():
-    from teleop.device import DeviceError
+    from catheter_drake.teleop.device import DeviceError
     with pytest.raises(DeviceError, match="BTN_NOPE"):
         GamepadState(GamepadSpec(deadman="BTN_NOPE"), AXIS)
 
 
 def test_teleop_imports_without_evdev():
     code = ("import sys; sys.modules['evdev'] = None\n"
-            "import teleop.app, teleop.device, teleop.gamepad\n"
-            "from teleop.device import open_device, DeviceError\n"
+            "import catheter_drake.teleop.app, teleop.device, teleop.gamepad\n"
+            "from catheter_drake.teleop.device import open_device, DeviceError\n"
             "try:\n    open_device('gamepad', '/dev/input/event0')\n"
             "except DeviceError as e:\n    print('ERR', e)\n")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,

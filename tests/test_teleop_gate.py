@@ -7,8 +7,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 
 from catheter_drake.systems.ports import ContactSet
-from teleop.gate import GATE_BLOCKED, GATE_OK, GATE_WARNING, InsertionGate, force_measure
-from teleop.spec import ForceLimitSpec
+from catheter_drake.teleop.gate import GATE_BLOCKED, GATE_OK, GATE_WARNING, InsertionGate, force_measure
+from catheter_drake.teleop.spec import ForceLimitSpec
 
 SPEC = ForceLimitSpec(warning=0.1, limit=0.2, retract_release=1e-3)
 

@@ -18,9 +18,9 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from teleop.input_system import InsertionInput, shape_rate
-from teleop.scripted import ConstantSpeed, LogReplay, StepProfile, read_insertion_record
-from teleop.spec import TeleopSpec
+from catheter_drake.teleop.input_system import InsertionInput, shape_rate
+from catheter_drake.teleop.scripted import ConstantSpeed, LogReplay, StepProfile, read_insertion_record
+from catheter_drake.teleop.spec import TeleopSpec
 
 SPEC = TeleopSpec(rate=50.0, deadband=0.1, rate_scale=2e-3, max_speed=3e-3, step_size=5e-4, timeout=0.1,
                   min_insertion=0.0, max_insertion=0.2)

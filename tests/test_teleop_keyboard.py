@@ -13,10 +13,10 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from teleop.device import DeviceError
-from teleop.input_system import InsertionInput
-from teleop.keyboard import KeyboardDevice, decode_keys
-from teleop.spec import KeyboardSpec, TeleopSpec
+from catheter_drake.teleop.device import DeviceError
+from catheter_drake.teleop.input_system import InsertionInput
+from catheter_drake.teleop.keyboard import KeyboardDevice, decode_keys
+from catheter_drake.teleop.spec import KeyboardSpec, TeleopSpec
 
 KS = KeyboardSpec(first_hold=0.3, repeat_hold=0.08)
 

@@ -11,11 +11,11 @@ from pydrake.geometry import Meshcat, MeshcatParams
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from teleop.input_system import InsertionInput
-from teleop.meshcat_controls import (POSITION_SLIDER, RATE_SLIDER, STEP_BACK_BUTTON, STEP_FORWARD_BUTTON,
+from catheter_drake.teleop.input_system import InsertionInput
+from catheter_drake.teleop.meshcat_controls import (POSITION_SLIDER, RATE_SLIDER, STEP_BACK_BUTTON, STEP_FORWARD_BUTTON,
                                      STOP_BUTTON, MeshcatControls)
-from teleop.spec import TeleopSpec
-from teleop.wsclient import MeshcatPeer, msgpack_map, wait_until
+from catheter_drake.teleop.spec import TeleopSpec
+from catheter_drake.teleop.wsclient import MeshcatPeer, msgpack_map, wait_until
 
 SPEC = TeleopSpec(rate=50.0, deadband=0.0, rate_scale=2e-3, max_speed=3e-3, step_size=5e-4, timeout=0.1)
 

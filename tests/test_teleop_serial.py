@@ -12,10 +12,10 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from teleop.device import DeviceError, open_device
-from teleop.input_system import InsertionInput
-from teleop.serial_handle import HandleEmulator, SerialHandle, checksum, parse_record
-from teleop.spec import SerialSpec, TeleopSpec
+from catheter_drake.teleop.device import DeviceError, open_device
+from catheter_drake.teleop.input_system import InsertionInput
+from catheter_drake.teleop.serial_handle import HandleEmulator, SerialHandle, checksum, parse_record
+from catheter_drake.teleop.spec import SerialSpec, TeleopSpec
 
 
 def line(seq, count, buttons):

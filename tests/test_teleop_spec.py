@@ -7,8 +7,8 @@ import pytest
 
 from catheter_drake.scenario import load_scenario
 from catheter_drake.yamlio import ConfigError
-from teleop.app import effective_spec
-from teleop.spec import TELEOP_DIR, load_teleop
+from catheter_drake.teleop.app import effective_spec
+from catheter_drake.teleop.spec import TELEOP_DIR, load_teleop
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in TELEOP_DIR.glob("*.yaml")))

@@ -10,7 +10,7 @@ loop's behaviour (not only its speed) the largest tip difference printed at the 
 shows it.
 
 Cases: one real-time linearisation (paper catheter re-meshed to 100 nodes, 20 contacts,
-as ``tools.bench_fe``), the k = 1 elastica to equilibrium (50 elements), one warm-started
+as ``catheter_drake.cli.bench_fe``), the k = 1 elastica to equilibrium (50 elements), one warm-started
 inverse solve (``solve_inverse``, 4 cables, 0 / 20 contacts, the instances of
 ``tools.bench_controller``; each version warm-started from its own previous solution on
 the same sequence of targets, cable forces checked to agree to 1e-9 N), and
@@ -64,7 +64,7 @@ def fe_cases(m):
     probe = M.FEModel.from_spec(spec)
     s0 = probe.rest_state(0.0)
     ne = probe.n_nodes - 1
-    obstacles = []   # as tools.bench_fe.contact_environment: 20 small spheres touching 20 nodes
+    obstacles = []   # as catheter_drake.cli.bench_fe.contact_environment: 20 small spheres touching 20 nodes
     for e in np.unique(np.linspace(ne * 0.2, ne - 2, 20).astype(int)):
         r, rs = probe.sections.radius[e], 0.2 * probe.L0[e]
         obstacles.append({"kind": "sphere", "center": (s0.p[e] + [0.0, 0.0, -(r + rs - 5e-8)]).tolist(),

@@ -2,7 +2,7 @@
 
     python -m tools.bench_aurora [--seconds 5] [--out BENCHMARKS_aurora.md]
 
-1. CPU: the emulator runs in a separate process (tools.aurora_emulator on a pty);
+1. CPU: the emulator runs in a separate process (catheter_drake.cli.aurora_emulator on a pty);
    this process runs only the driver; CPU time (user+sys, time.process_time) is
    divided by the number of new frames (and of polls) received.
 2. Latency: the emulator runs in this process on a pty (one monotonic clock); for
@@ -19,12 +19,12 @@ import time
 
 import numpy as np
 
-from devices.aurora.driver import AuroraDriver
-from devices.aurora.emulator import AuroraEmulator, PtyServer
+from catheter_drake.devices.aurora.driver import AuroraDriver
+from catheter_drake.devices.aurora.emulator import AuroraEmulator, PtyServer
 
 
 def cpu_run(seconds: float, binary: bool):
-    proc = subprocess.Popen([sys.executable, "-m", "tools.aurora_emulator", "--tools", "1", "--rate", "40"],
+    proc = subprocess.Popen([sys.executable, "-m", "catheter_drake.cli.aurora_emulator", "--tools", "1", "--rate", "40"],
                             stdout=subprocess.PIPE, text=True, cwd=os.path.dirname(os.path.dirname(__file__)))
     try:
         port = proc.stdout.readline().strip()
@@ -43,7 +43,7 @@ def latency_run(seconds: float, latch_period_s: float, binary: bool):
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
 
-    from devices.aurora.system import AuroraTracker
+    from catheter_drake.devices.aurora.system import AuroraTracker
 
     emu = AuroraEmulator(1, rate_hz=40.0)
     with PtyServer(emu) as srv:

@@ -21,9 +21,9 @@ import statistics
 import threading
 import time
 
-from devices.canopen_drives.axes import load_axes
-from devices.canopen_drives.drive import AxisGroup, FaultActive
-from devices.canopen_drives.emulator import DriveEmulator
+from catheter_drake.devices.canopen_drives.axes import load_axes
+from catheter_drake.devices.canopen_drives.drive import AxisGroup, FaultActive
+from catheter_drake.devices.canopen_drives.emulator import DriveEmulator
 
 
 def stream(group: AxisGroup, seconds: float) -> dict:

@@ -2,7 +2,7 @@
 
 :class:`VirtualBench` runs, in real (wall-clock) time,
 
-* the five emulated CiA 402 drives (:class:`devices.canopen_drives.emulator.DriveEmulator`)
+* the five emulated CiA 402 drives (:class:`catheter_drake.devices.canopen_drives.emulator.DriveEmulator`)
   on the device file's CAN channel (python-can ``virtual`` bus, in this process);
 * a simulated robot: the scenario's plant FE model (:func:`~.plant.plant_model`, the same
   mismatched catheter the simulated plant uses) stepped at ``robot_rate`` with
@@ -12,7 +12,7 @@
   in a forked child process (a bench thread sends it the positions and waits for the
   tip): a numpy/LAPACK step holds this process's GIL for milliseconds at a time, which
   would starve the emulated drives that must answer every SYNC;
-* the emulated NDI Aurora (:class:`devices.aurora.emulator.AuroraEmulator`, 40 Hz,
+* the emulated NDI Aurora (:class:`catheter_drake.devices.aurora.emulator.AuroraEmulator`, 40 Hz,
   served on a pty like a USB serial port): its pose source is the simulated robot's tip,
   taken into the tracker frame with the inverse of the device file's calibration (the
   field generator is "mounted" where the calibration says), with the scenario tracker's
@@ -46,8 +46,8 @@ import numpy as np
 from pydrake.common.value import Value
 from pydrake.systems.framework import LeafSystem
 
-from devices.aurora.emulator import AuroraEmulator, PtyServer
-from devices.canopen_drives.emulator import DriveEmulator
+from catheter_drake.devices.aurora.emulator import AuroraEmulator, PtyServer
+from catheter_drake.devices.canopen_drives.emulator import DriveEmulator
 
 from ..fem.model import Inputs, ModelError
 from .hardware_spec import HardwareSpec, load_devices
@@ -100,7 +100,7 @@ class VirtualBench:
         self.scenario = scenario
         self.devices = load_devices(spec.devices_path(scenario.source))
         self.axes = self.devices.load_axes()
-        from devices.aurora.calibration import RigidCalibration
+        from catheter_drake.devices.aurora.calibration import RigidCalibration
         self.calibration = (RigidCalibration.load(self.devices.path(self.devices.calibration))
                             if self.devices.calibration else RigidCalibration.identity())
         self.robot_rate = float(robot_rate)

@@ -6,8 +6,8 @@ with exactly the shared plant ports (:data:`~.ports.PLANT_INPUTS` ->
 which plant they drive.
 
 * :class:`HardwareSession` owns the devices (handles live here and on the Systems, never
-  in a Context): the :class:`~devices.canopen_drives.drive.AxisGroup`, the
-  :class:`~devices.aurora.driver.AuroraDriver`, a host-thread tracker watchdog, and the
+  in a Context): the :class:`~catheter_drake.devices.canopen_drives.drive.AxisGroup`, the
+  :class:`~catheter_drake.devices.aurora.driver.AuroraDriver`, a host-thread tracker watchdog, and the
   fault report.
 * :class:`HardwareDrives` (LeafSystem): every ``drives_period`` a discrete update limits
   the command (range, then rate: at most ``max_speed * period`` per update) and latches
@@ -61,11 +61,11 @@ from typing import Optional
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
-from devices.aurora.calibration import RigidCalibration
-from devices.aurora.driver import AuroraDriver
-from devices.aurora.system import AuroraTracker
-from devices.canopen_drives import drive as _drive
-from devices.canopen_drives.drive import AxisGroup, FaultRecord
+from catheter_drake.devices.aurora.calibration import RigidCalibration
+from catheter_drake.devices.aurora.driver import AuroraDriver
+from catheter_drake.devices.aurora.system import AuroraTracker
+from catheter_drake.devices.canopen_drives import drive as _drive
+from catheter_drake.devices.canopen_drives.drive import AxisGroup, FaultRecord
 
 from .hardware_spec import CommandLimits, DevicesSpec, HardwareSpec, load_devices
 from .ports import N_CABLES, PlantPorts

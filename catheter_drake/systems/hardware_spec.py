@@ -19,11 +19,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..resources import model_path
 from ..yamlio import Where, check, load_dataclass
 
 __all__ = ["HardwareSpec", "DevicesSpec", "CommandLimits", "load_devices", "HARDWARE_DIR"]
 
-HARDWARE_DIR = Path(__file__).resolve().parents[2] / "models" / "hardware"
+HARDWARE_DIR = model_path("hardware")
 
 
 @dataclass
@@ -109,10 +110,10 @@ class DevicesSpec:
         check(self.tool_index >= 0, where.child("tool_index"), self.tool_index, "must be >= 0")
 
     def load_axes(self):
-        """The axes file (``devices.canopen_drives.axes``) with ``bus`` overrides applied
+        """The axes file (:mod:`catheter_drake.devices.canopen_drives.axes`) with ``bus`` overrides applied
         and checked by the axes file's own rules."""
         import dataclasses
-        from devices.canopen_drives.axes import BusConfig, load_axes
+        from catheter_drake.devices.canopen_drives.axes import BusConfig, load_axes
         axes = load_axes(self.path(self.axes))
         where = Where(self.source, "bus")
         for k in self.bus:

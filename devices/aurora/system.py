@@ -1,6 +1,6 @@
 """Drake LeafSystem for the Aurora: latches the driver's newest sample into discrete state.
 
-The device handle (an :class:`~devices.aurora.driver.AuroraDriver`) lives on the
+The device handle (an :class:`~catheter_drake.devices.aurora.driver.AuroraDriver`) lives on the
 System, not in the Context. The driver's reader thread fills its buffer; a
 periodic discrete update (every ``period_s``) copies the newest sample of the
 chosen tool into the discrete state

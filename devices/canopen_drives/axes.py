@@ -24,11 +24,12 @@ from typing import Literal, Optional
 
 import numpy as np
 
+from catheter_drake.resources import model_path
 from catheter_drake.yamlio import Where, check, load_dataclass
 
 __all__ = ["AxisConfig", "BusConfig", "AxesConfig", "load_axes", "DEFAULT_AXES_FILE"]
 
-DEFAULT_AXES_FILE = Path(__file__).resolve().parents[2] / "models" / "axes" / "catheter_robot_axes.yaml"
+DEFAULT_AXES_FILE = model_path("axes", "catheter_robot_axes.yaml")
 
 CABLE_NAMES = ("cable_1", "cable_2", "cable_3", "cable_4")
 INSERTION_NAME = "insertion"

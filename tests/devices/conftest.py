@@ -1,7 +1,7 @@
 """Fixtures for the Aurora tests: an emulator served on a real pseudo-terminal."""
 import pytest
 
-from devices.aurora.emulator import AuroraEmulator, PtyServer
+from catheter_drake.devices.aurora.emulator import AuroraEmulator, PtyServer
 
 
 @pytest.fixture

@@ -4,7 +4,7 @@ import warnings
 import numpy as np
 import pytest
 
-from devices.aurora.calibration import CalibrationWarning, RigidCalibration, fit_rigid
+from catheter_drake.devices.aurora.calibration import CalibrationWarning, RigidCalibration, fit_rigid
 
 
 def rot(axis, angle):

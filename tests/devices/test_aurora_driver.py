@@ -4,8 +4,8 @@ import time
 import numpy as np
 import pytest
 
-from devices.aurora import protocol as P
-from devices.aurora.driver import AuroraBringUpError, AuroraDriver
+from catheter_drake.devices.aurora import protocol as P
+from catheter_drake.devices.aurora.driver import AuroraBringUpError, AuroraDriver
 
 FAST = dict(reply_timeout_s=0.15, break_timeout_s=0.1, max_consecutive_failures=3)
 

@@ -1,8 +1,8 @@
 """The emulator's bring-up state machine, spoken to byte by byte (in-process transport)."""
 import pytest
 
-from devices.aurora import protocol as P
-from devices.aurora.emulator import AuroraEmulator, EmulatorSerial
+from catheter_drake.devices.aurora import protocol as P
+from catheter_drake.devices.aurora.emulator import AuroraEmulator, EmulatorSerial
 
 
 class Clock:

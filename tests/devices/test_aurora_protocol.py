@@ -11,7 +11,7 @@ import struct
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from devices.aurora import protocol as P
+from catheter_drake.devices.aurora import protocol as P
 
 
 @pytest.mark.parametrize("text,crc", [(b"OKAY", 0xA896), (b"RESET", 0xBE6F), (b"INIT:", 0xE3A5),

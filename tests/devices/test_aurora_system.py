@@ -5,9 +5,9 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import VectorLogSink
 
-from devices.aurora.calibration import RigidCalibration
-from devices.aurora.driver import AuroraDriver
-from devices.aurora.system import AuroraTracker
+from catheter_drake.devices.aurora.calibration import RigidCalibration
+from catheter_drake.devices.aurora.driver import AuroraDriver
+from catheter_drake.devices.aurora.system import AuroraTracker
 
 R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # 90 deg about z
 T = np.array([0.1, 0.0, 0.05])

@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 
 from catheter_drake.yamlio import ConfigError, Where, from_dict
-from devices.canopen_drives import drive as dr
-from devices.canopen_drives.axes import AxesConfig, load_axes
-from devices.canopen_drives.cia402 import State
-from devices.canopen_drives.drive import AxisGroup, FaultActive, LimitError
-from devices.canopen_drives.emulator import DriveEmulator
+from catheter_drake.devices.canopen_drives import drive as dr
+from catheter_drake.devices.canopen_drives.axes import AxesConfig, load_axes
+from catheter_drake.devices.canopen_drives.cia402 import State
+from catheter_drake.devices.canopen_drives.drive import AxisGroup, FaultActive, LimitError
+from catheter_drake.devices.canopen_drives.emulator import DriveEmulator
 
 _chan = itertools.count()
 CFG = load_axes()

@@ -1,6 +1,6 @@
 """Connect to an NDI Aurora (real or emulated) and print live poses.
 
-    python -m tools.aurora_stream /dev/ttyUSB0 [--baud 115200] [--binary] [--seconds 10]
+    python -m catheter_drake.cli.aurora_stream /dev/ttyUSB0 [--baud 115200] [--binary] [--seconds 10]
 
 Each line: port handle, frame number, status, position (mm), quaternion, RMS error (mm),
 port status flags. Any pyserial URL works as the port.
@@ -9,7 +9,7 @@ import argparse
 import sys
 import time
 
-from devices.aurora.driver import AuroraDriver
+from catheter_drake.devices.aurora.driver import AuroraDriver
 
 
 def main(argv=None):

@@ -31,7 +31,7 @@ from catheter_drake.yamlio import ConfigError
 
 
 def _device(a, spec, meshcat):
-    from teleop.device import open_device
+    from catheter_drake.teleop.device import open_device
     kind = a.input
     if kind == "meshcat":
         return open_device("meshcat", meshcat, spec)
@@ -40,7 +40,7 @@ def _device(a, spec, meshcat):
     if kind == "gamepad":
         path = a.device
         if path is None:
-            from teleop.gamepad import find_gamepads
+            from catheter_drake.teleop.gamepad import find_gamepads
             pads = find_gamepads()
             if not pads:
                 raise SystemExit("error: no gamepad found under /dev/input (give --device)")
@@ -60,7 +60,7 @@ def _device(a, spec, meshcat):
 
 
 def main(argv=None):
-    from tools.run_scenario import parse_sets
+    from catheter_drake.cli.run_scenario import parse_sets
     ap = argparse.ArgumentParser(prog="catheter-teleop", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("scenario", help="scenario file or name in models/scenarios/")
@@ -81,8 +81,8 @@ def main(argv=None):
     ap.add_argument("--no-meshcat", action="store_true", help="no Meshcat (not with --input meshcat)")
     a = ap.parse_args(argv)
     from catheter_drake.scenario import load_scenario
-    from teleop.device import DeviceError
-    from teleop.spec import load_teleop
+    from catheter_drake.teleop.device import DeviceError
+    from catheter_drake.teleop.spec import load_teleop
     try:
         sc = load_scenario(a.scenario, parse_sets(a.set))
         spec = load_teleop(a.teleop)
@@ -111,7 +111,7 @@ def main(argv=None):
         from pydrake.geometry import Meshcat, MeshcatParams
         meshcat = Meshcat(MeshcatParams(host="localhost"))
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
-    from teleop.app import TeleopApp
+    from catheter_drake.teleop.app import TeleopApp
     try:
         dev = _device(a, spec, meshcat)
         app = TeleopApp(sc, spec, dev, plant=a.plant, meshcat=meshcat, out_dir=a.out, name=a.name,

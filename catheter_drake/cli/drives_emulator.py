@@ -1,8 +1,8 @@
 """Run emulated CiA 402 stepper drives (the robot's five axes) on a python-can bus.
 
-    python -m tools.drives_emulator --interface socketcan --channel can0
-    python -m tools.drives_emulator --demo            # virtual bus + host in this process
-    python -m tools.drives_emulator --demo --inject 3:heartbeat_loss@1.0
+    python -m catheter_drake.cli.drives_emulator --interface socketcan --channel can0
+    python -m catheter_drake.cli.drives_emulator --demo            # virtual bus + host in this process
+    python -m catheter_drake.cli.drives_emulator --demo --inject 3:heartbeat_loss@1.0
 
 python-can's ``virtual`` interface only links buses inside one process, so with it the
 tool is useful with ``--demo`` (the host AxisGroup runs alongside, moves the axes, and
@@ -16,8 +16,8 @@ import logging
 import sys
 import time
 
-from devices.canopen_drives.axes import DEFAULT_AXES_FILE, load_axes
-from devices.canopen_drives.emulator import FAULT_KINDS, DriveEmulator
+from catheter_drake.devices.canopen_drives.axes import DEFAULT_AXES_FILE, load_axes
+from catheter_drake.devices.canopen_drives.emulator import FAULT_KINDS, DriveEmulator
 
 
 def _parse_inject(text: str):
@@ -56,7 +56,7 @@ def main(argv=None) -> int:
     pending = sorted(args.inject, key=lambda x: x[2])
     try:
         if args.demo:
-            from devices.canopen_drives.drive import AxisGroup
+            from catheter_drake.devices.canopen_drives.drive import AxisGroup
             group = AxisGroup(cfg, args.channel, args.interface, **kw).start()
             group.enable()
             group.move_to([0.003, -0.003, 0.003, -0.003], 0.02, wait=False)

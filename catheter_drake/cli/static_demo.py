@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from catheter_drake.fem.model import FEModel, Inputs
+from catheter_drake.resources import models_dir
 
-ROOT = Path(__file__).resolve().parents[1]
-MODELS = ROOT / "models"
+MODELS = models_dir()
 
 
 def run(insertion: float, tension: float, cable: int, out: Path | None) -> dict:

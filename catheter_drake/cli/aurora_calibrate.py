@@ -1,6 +1,6 @@
 """Fit the tracker-to-world calibration from point pairs and save it.
 
-    python -m tools.aurora_calibrate pairs.csv calibration.yaml [--units mm]
+    python -m catheter_drake.cli.aurora_calibrate pairs.csv calibration.yaml [--units mm]
 
 ``pairs.csv``: one pair per row, ``tracker_x,tracker_y,tracker_z,world_x,world_y,world_z``
 (a header row is allowed), in ``--units`` (m or mm). At least 3 non-collinear pairs
@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 
-from devices.aurora.calibration import fit_rigid
+from catheter_drake.devices.aurora.calibration import fit_rigid
 
 
 def main(argv=None):

@@ -63,7 +63,7 @@ def main(argv=None) -> int:
     from catheter_drake.systems.logger import read_log
     from catheter_drake.systems.run import run_scenario
     from catheter_drake.yamlio import ConfigError
-    from tools.run_scenario import format_summary
+    from catheter_drake.cli.run_scenario import format_summary
     try:
         sc = load_scenario(a.scenario)
     except ConfigError as e:

@@ -1,6 +1,6 @@
 """Run one scenario in closed loop (simulated robot) with a progress bar.
 
-    python -m tools.run_scenario tracking_rigid_1p2 [--set robot_loop.feedforward=true]
+    python -m catheter_drake.cli.run_scenario tracking_rigid_1p2 [--set robot_loop.feedforward=true]
         [--out out] [--name NAME] [--duration S] [--meshcat] [--realtime R]
 
 Writes ``<out>/<name>.log.jsonl`` (crash-safe JSON-lines log), ``<name>.summary.json``

@@ -1,8 +1,8 @@
 """Start an NDI Aurora emulator on a pseudo-terminal and print its path.
 
-    python -m tools.aurora_emulator --tools 2 --rate 40 --noise-mm 0.1 [--crc-error-rate 0.01]
+    python -m catheter_drake.cli.aurora_emulator --tools 2 --rate 40 --noise-mm 0.1 [--crc-error-rate 0.01]
 
-Connect any NDI client (or ``python -m tools.aurora_stream <path>``) to the printed
+Connect any NDI client (or ``python -m catheter_drake.cli.aurora_stream <path>``) to the printed
 path. The tools move on small circles (radius 10 mm, 0.5 Hz) around fixed points.
 Ctrl-C stops it.
 """
@@ -12,7 +12,7 @@ import signal
 import sys
 import threading
 
-from devices.aurora.emulator import AuroraEmulator, Faults, PtyServer
+from catheter_drake.devices.aurora.emulator import AuroraEmulator, Faults, PtyServer
 
 
 def circle_source(n_tools: int):

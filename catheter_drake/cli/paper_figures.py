@@ -1,8 +1,8 @@
 """The paper's experiments in simulation: figures and tables from the run logs.
 
-    python -m tools.paper_figures --runs out/paper [--table1] [--out out/paper]
+    python -m catheter_drake.cli.paper_figures --runs out/paper [--table1] [--out out/paper]
 
-Reads the logs written by ``tools.run_scenario`` into ``--runs`` and writes:
+Reads the logs written by ``catheter_drake.cli.run_scenario`` into ``--runs`` and writes:
 
 * ``fig5_tracking_xz_xy.png``: true tip trajectories in the XZ and XY planes at 0.6, 1.2 and
   2.4 mm/s beside the desired trajectory (paper Fig. 5);
@@ -28,7 +28,7 @@ import numpy as np
 from catheter_drake.control.projection import Projection
 from catheter_drake.scenario import load_scenario
 from catheter_drake.systems.logger import read_log
-from tools.run_scenario import parse_sets
+from catheter_drake.cli.run_scenario import parse_sets
 
 SPEEDS = (("0p6", "0.6 mm/s", 2.0), ("1p2", "1.2 mm/s", 3.2), ("2p4", "2.4 mm/s", 4.8))
 

@@ -10,7 +10,7 @@ run, the bare banded factorisation plus the constraint solves for the same matri
 tracemalloc over one step. Then the time to equilibrium of the k = 1 elastica with 50
 elements. Medians of repeated runs; the machine is shared, so compare ratios.
 
-    python -m tools.bench_fe [--quick] [--out BENCHMARKS_fe.md]
+    python -m catheter_drake.cli.bench_fe [--quick] [--out BENCHMARKS_fe.md]
 """
 from __future__ import annotations
 
@@ -28,9 +28,8 @@ from scipy.linalg import lapack
 from catheter_drake.fem.catheter import Sections, load_catheter
 from catheter_drake.geometry.environment import Environment, EnvironmentSpec
 from catheter_drake.fem.model import FEModel, Inputs
+from catheter_drake.resources import model_path
 from catheter_drake.yamlio import from_dict
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def contact_environment(model: FEModel, state, k: int) -> Environment | None:
@@ -60,7 +59,7 @@ def median_time(fn, reps: int) -> float:
 
 
 def bench_step(n_nodes: int, n_contacts: int, reps: int) -> dict:
-    spec = dataclasses.replace(load_catheter(ROOT / "models/catheters/paper_catheter.yaml"), nodes=n_nodes)
+    spec = dataclasses.replace(load_catheter(model_path("catheters", "paper_catheter.yaml")), nodes=n_nodes)
     probe = FEModel.from_spec(spec)
     s0 = probe.rest_state(0.0)
     env = contact_environment(probe, s0, n_contacts)
@@ -139,7 +138,7 @@ def main(argv=None) -> None:
     print(f"equilibrium k=1 elastica, 50 elements: {eq['ms']:.2f} ms, {eq['iterations']} iterations, "
           f"tip error {eq['tip_error_over_L']:.2e} L, converged={eq['converged']}")
     if a.out:
-        lines = [f"Machine: {machine()}", "", "Command: `python -m tools.bench_fe" + (" --quick" if a.quick else "") + "`",
+        lines = [f"Machine: {machine()}", "", "Command: `python -m catheter_drake.cli.bench_fe" + (" --quick" if a.quick else "") + "`",
                  "", "| N | contacts | linearise (ms) | step with LCP (ms) | bare LAPACK part (ms) | linearise / bare | peak (MiB) |",
                  "|---:|---:|---:|---:|---:|---:|---:|"]
         for r in rows:

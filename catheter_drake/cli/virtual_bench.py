@@ -1,7 +1,7 @@
 """Run the hardware station against the virtual bench (emulated drives + Aurora + simulated
 robot, real time) and report its end-to-end figures.
 
-    python -m tools.virtual_bench tracking_rigid_1p2 --duration 10 [--set insertion.start=0.025]
+    python -m catheter_drake.cli.virtual_bench tracking_rigid_1p2 --duration 10 [--set insertion.start=0.025]
         [--out out/bench] [--inject emcy|heartbeat_loss|bus_silent|tracker_invalid --at 3.0]
 
 Prints the error figures (run.summarise on the bench robot's truth), the real-time factor
@@ -25,7 +25,7 @@ import numpy as np
 from catheter_drake.scenario import load_scenario
 from catheter_drake.systems.bench import VirtualBench
 from catheter_drake.systems.run import run_hardware
-from tools.run_scenario import parse_sets
+from catheter_drake.cli.run_scenario import parse_sets
 
 
 def tracker_to_command_latency(send_log, latch_log, write_times, tracker_rate: float, latch_period: float):
