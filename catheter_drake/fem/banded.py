@@ -2,13 +2,15 @@
 
 Global DOFs are node-major, 6 per node ([p, theta]); an element couples 12 consecutive
 DOFs, so the stiffness has half-bandwidth 11. It is stored in LAPACK's lower band form
-``ab[i - j, j] = K[i, j]`` (12 x n) and factored with ``dpbtrf``; solves use ``dpbtrs``.
-No dense matrix, no inverse is ever formed.
+``ab[i - j, j] = K[i, j]`` (12 x n), Fortran-ordered, i.e. each column's band is
+contiguous. The factorisation, the solves and the projected compliance W = H K^-1 H^T
+are compiled kernels; no dense matrix, no inverse is ever formed.
 """
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import lapack
+
+from ._jit import njit
 
 __all__ = ["BandAssembler", "BandedCholesky", "NotPositiveDefinite"]
 
@@ -19,31 +21,130 @@ class NotPositiveDefinite(np.linalg.LinAlgError):
     """The tangent stiffness is not positive definite (e.g. an unconstrained mode)."""
 
 
+@njit
+def _assemble_band(Ke, out):
+    """out[6e + c, r - c] += Ke[e, r, c] for r >= c: the lower band, transposed (n, 12)."""
+    for e in range(Ke.shape[0]):
+        o = 6 * e
+        for c in range(12):
+            for r in range(c, 12):
+                out[o + c, r - c] += Ke[e, r, c]
+
+
+@njit
+def _assemble_vector(ge, out):
+    """out (N, 6): the global vector of per-element vectors ``ge`` (ne, 12)."""
+    for e in range(ge.shape[0]):
+        for k in range(6):
+            out[e, k] += ge[e, k]
+            out[e + 1, k] += ge[e, 6 + k]
+
+
+@njit
+def _cholesky(c):
+    """In-place lower band Cholesky of ``c`` (n, 12) = ab^T; returns 0, or j + 1 at the
+    first non-positive pivot j."""
+    n = c.shape[0]
+    for j in range(n):
+        ajj = c[j, 0]
+        if not ajj > 0.0:
+            return j + 1
+        ajj = np.sqrt(ajj)
+        c[j, 0] = ajj
+        kn = min(BW - 1, n - 1 - j)
+        inv = 1.0 / ajj
+        for i in range(1, kn + 1):
+            c[j, i] *= inv
+        for k in range(1, kn + 1):       # trailing update of columns j+1 .. j+kn
+            ljk = c[j, k]
+            col = j + k
+            for i in range(k, kn + 1):
+                c[col, i - k] -= c[j, i] * ljk
+    return 0
+
+
+@njit
+def _forward_row(c, Z, j, k):
+    """Row j of forward substitution L Z = B for the first k columns of Z (n, m), in place."""
+    inv = 1.0 / c[j, 0]
+    for a in range(k):
+        Z[j, a] *= inv
+    for i in range(1, min(BW, c.shape[0] - j)):
+        l = c[j, i]
+        for a in range(k):
+            Z[j + i, a] -= l * Z[j, a]
+
+
+@njit
+def _solve(c, b):
+    """x = K^-1 b for the factor ``c`` (n, 12), b (n,) or (n, k) as (n, k) C-ordered, in place."""
+    n = c.shape[0]
+    k = b.shape[1]
+    for j in range(n):                    # L y = b
+        _forward_row(c, b, j, k)
+    for j in range(n - 1, -1, -1):        # L^T x = y
+        for i in range(1, min(BW, n - j)):
+            l = c[j, i]
+            for a in range(k):
+                b[j, a] -= l * b[j + i, a]
+        inv = 1.0 / c[j, 0]
+        for a in range(k):
+            b[j, a] *= inv
+
+
+@njit
+def _projected_compliance(c, H, first, W):
+    """W = H K^-1 H^T = Z^T Z with Z = L^-1 H^T, for rows H (m, n) whose entries before
+    ``first[i]`` are zero.
+
+    Columns of Z are kept in order of ``first``: forward substitution leaves a column zero
+    above its first non-zero, so at band row j only the columns already started take part,
+    a prefix of that order (a tip effector row costs almost nothing, a cable row along the
+    whole catheter a full solve), and the product Z^T Z is accumulated row by row."""
+    n = c.shape[0]
+    m = H.shape[0]
+    order = np.argsort(first, kind="mergesort")
+    Z = np.zeros((n, m))
+    for a in range(m):
+        row = order[a]
+        for j in range(max(first[row], 0), n):
+            Z[j, a] = H[row, j]
+    Ws = np.zeros((m, m))
+    k = 0
+    for j in range(n):
+        while k < m and first[order[k]] <= j:
+            k += 1
+        if k == 0:
+            continue
+        _forward_row(c, Z, j, k)
+        for a in range(k):
+            za = Z[j, a]
+            for b in range(a + 1):
+                Ws[a, b] += za * Z[j, b]
+    for a in range(m):
+        for b in range(a + 1):
+            W[order[a], order[b]] = Ws[a, b]
+            W[order[b], order[a]] = Ws[a, b]
+
+
 class BandAssembler:
     """Scatters per-element 12x12 matrices of a chain with ``n_nodes`` nodes into band form."""
 
     def __init__(self, n_nodes: int):
         self.n_nodes = n_nodes
         self.n = 6 * n_nodes
-        r, c = np.tril_indices(12)
-        ne = n_nodes - 1
-        # Entry (r, c) of element e goes to band slot ab[r - c, 6e + c]; the lower triangle of
-        # every element is gathered once and summed into the band by one bincount (shared
-        # nodes add up there), column-major so that the band is Fortran-ordered for LAPACK.
-        self._src = (np.arange(ne)[:, None] * 144 + (r * 12 + c)[None, :]).ravel()
-        self._dst = ((6 * np.arange(ne)[:, None] + c[None, :]) * BW + (r - c)[None, :]).ravel()
 
     def assemble(self, Ke: np.ndarray) -> np.ndarray:
         """Band (12, 6N) of the sum of element matrices ``Ke`` (ne, 12, 12), Fortran-ordered
         (its column slices stay contiguous)."""
-        vals = np.ascontiguousarray(Ke).reshape(-1)[self._src]
-        return np.bincount(self._dst, vals, minlength=BW * self.n).reshape(self.n, BW).T
+        out = np.zeros((self.n, BW))
+        _assemble_band(np.ascontiguousarray(Ke, dtype=float), out)
+        return out.T
 
     def assemble_vector(self, ge: np.ndarray) -> np.ndarray:
         """Global vector (6N,) from per-element vectors ``ge`` (ne, 12)."""
         g = np.zeros((self.n_nodes, 6))
-        g[:-1] += ge[:, :6]
-        g[1:] += ge[:, 6:]
+        _assemble_vector(np.ascontiguousarray(ge, dtype=float), g)
         return g.reshape(-1)
 
 
@@ -53,49 +154,28 @@ class BandedCholesky:
     def __init__(self, ab: np.ndarray, overwrite: bool = False):
         """Factor the band ``ab`` (12, n); ``overwrite``: ``ab`` may be destroyed (saves a
         copy when it is Fortran-ordered)."""
-        ab = np.asfortranarray(ab)
-        c, info = lapack.dpbtrf(ab, lower=1, overwrite_ab=int(overwrite))
+        if ab.shape[0] != BW:
+            raise ValueError(f"band of {ab.shape[0]} rows, expected {BW}")
+        c = ab.T
+        if not (overwrite and c.flags.c_contiguous and c.dtype == np.float64):
+            c = np.array(c, dtype=float, order="C")
+        info = _cholesky(c)
         if info != 0:
-            raise NotPositiveDefinite(
-                f"stiffness matrix is not positive definite (LAPACK dpbtrf info={info}, "
-                f"at DOF {info - 1})" if info > 0 else f"dpbtrf argument error {info}")
+            raise NotPositiveDefinite(f"stiffness matrix is not positive definite (pivot at DOF {info - 1})")
         self._c = c
-        self.n = ab.shape[1]
-
-    def forward(self, b: np.ndarray, first: np.ndarray | None = None, groups: int = 3) -> np.ndarray:
-        """L^-1 b (K = L L^T) for b of shape (n, k): half a solve, e.g. for W = Z^T Z.
-
-        ``first[j]`` is the first row where column j of b may be non-zero. Forward
-        substitution keeps rows above it at zero, so columns are solved in ``groups``
-        batches, each only on the trailing block L[k:, k:] (itself banded: the band
-        columns k..n). A tip effector row, whose support is the last node, then costs
-        almost nothing; a cable row along the whole catheter costs a full solve.
-        """
-        b = np.asarray(b, float)
-        if b.ndim == 1:
-            b = b[:, None]
-        if first is None or b.shape[1] <= 1:
-            x, info = lapack.dtbtrs(self._c, b, uplo="L")
-            if info != 0:  # pragma: no cover - only on argument errors
-                raise ValueError(f"dtbtrs argument error {info}")
-            return x
-        m = b.shape[1]
-        groups = 1 if m <= 4 else min(groups, m)
-        order = np.argsort(first, kind="stable")
-        out = np.zeros(b.shape, order="F")
-        for chunk in (np.array_split(order, groups) if groups > 1 else (order,)):
-            if not len(chunk):
-                continue
-            k = int(first[chunk].min())
-            x, info = lapack.dtbtrs(self._c[:, k:], np.asfortranarray(b[k:, chunk]), uplo="L")
-            if info != 0:  # pragma: no cover
-                raise ValueError(f"dtbtrs argument error {info}")
-            out[k:, chunk] = x
-        return out
+        self.n = c.shape[0]
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         """K^-1 b for b of shape (n,) or (n, k)."""
-        x, info = lapack.dpbtrs(self._c, b, lower=1)
-        if info != 0:  # pragma: no cover - only on argument errors
-            raise ValueError(f"dpbtrs argument error {info}")
-        return x
+        b = np.asarray(b, dtype=float)
+        x = np.array(b.reshape(self.n, -1), order="C")
+        _solve(self._c, x)
+        return x.reshape(b.shape)
+
+    def projected(self, H: np.ndarray, first: np.ndarray) -> np.ndarray:
+        """H K^-1 H^T (m, m) for rows ``H`` (m, n); ``first[i]``: the first column where row i
+        may be non-zero (entries before it are ignored)."""
+        H = np.ascontiguousarray(H, dtype=float)
+        W = np.empty((H.shape[0], H.shape[0]))
+        _projected_compliance(self._c, H, np.ascontiguousarray(first, dtype=np.int64), W)
+        return W

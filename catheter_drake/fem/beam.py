@@ -26,15 +26,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import so3
+from ._jit import njit
 
 __all__ = ["effective_shear", "element_terms", "ElementTerms", "mid_frames", "rotation_terms"]
 
-_EX = np.array([1.0, 0.0, 0.0])
-_I1 = np.array([2, 0, 1])
-_I2 = np.array([1, 2, 0])
-# C maps element DOFs [p_a, th_a, p_b, th_b] to [p_b - p_a, th_a + th_b, th_b - th_a]: the geometric
-# stiffness is C^T G C with G = [[0, -S], [S, T]] (see element_terms).
 
 
 def effective_shear(C_gamma: np.ndarray, C_kappa: np.ndarray, L0: np.ndarray) -> np.ndarray:
@@ -119,95 +114,212 @@ def _series_coefficients(degree: int) -> np.ndarray:
     return np.array([[float(c[k]) for c in cols] for k in range(n)])
 
 
-# Below _SERIES_MAX rad the ten functions come from one product with their Taylor series in
-# t^2 (degree 18: truncation < 1e-17 relative there, the nearest singularity being at t = pi);
-# elements bent more than that between two nodes use the closed forms.
+# Below _SERIES_MAX rad the ten functions come from their Taylor series in t^2 (degree 18:
+# truncation < 1e-17 relative there, the nearest singularity being at t = pi); elements bent
+# more than that between two nodes use the closed forms.
 _SERIES_MAX = 1.0
 _SERIES = _series_coefficients(18)
 
+@njit
+def _rotation_kernel(R, series, series_max, phi, Eh, JM):
+    """phi = log(R_a^T R_b), exp(phi/2) and [J_r(phi)^-1; M] of every element (see
+    :func:`rotation_terms`), written into ``phi`` (ne,3), ``Eh`` (ne,3,3), ``JM`` (ne,6,3).
 
-def _closed_form_coefficients(t: np.ndarray) -> np.ndarray:
-    """The columns of :func:`_series_coefficients`, from closed forms (for t >= _SERIES_MAX)."""
-    q = t * t
-    s, c = np.sin(t), np.cos(t)
-    sh, ch = np.sin(0.5 * t), np.cos(0.5 * t)
-    f = t / s
-    e1 = sh / t
-    e2 = (1.0 - ch) / q
-    a1 = -2.0 * e2
-    a2 = 2.0 * (0.5 * t - sh) / (q * t)
-    b1 = 0.5
-    b2 = 1.0 / q - (1.0 + c) / (2.0 * t * s)
-    m1 = 0.5 * (a1 + b1 - q * (a1 * b2 + a2 * b1))
-    m2 = 0.5 * (a2 + b2 + a1 * b1 - q * a2 * b2)
-    ff = f * f
-    return np.stack([f, 1.0 - e2 * q, e1 * f, e2 * ff, 1.0 - b2 * q, b1 * f, b2 * ff,
-                     0.5 - m2 * q, m1 * f, m2 * ff], axis=1)
+    Each of the three is c0 I + c1 [v] + c2 v v^T on the axial vector v of (Dr - Dr^T)/2
+    (phi = f v), with scalar coefficients of the angle t (series in t^2 or closed forms)."""
+    ne = R.shape[0] - 1
+    nk = series.shape[0]
+    coef = np.empty(10)
+    Dr = np.empty((3, 3))
+    for e in range(ne):
+        for i in range(3):
+            for j in range(3):
+                Dr[i, j] = R[e, 0, i] * R[e + 1, 0, j] + R[e, 1, i] * R[e + 1, 1, j] + R[e, 2, i] * R[e + 1, 2, j]
+        v0 = 0.5 * (Dr[2, 1] - Dr[1, 2])
+        v1 = 0.5 * (Dr[0, 2] - Dr[2, 0])
+        v2 = 0.5 * (Dr[1, 0] - Dr[0, 1])
+        c = 0.5 * (Dr[0, 0] + Dr[1, 1] + Dr[2, 2] - 1.0)
+        t = np.arctan2(np.sqrt(v0 * v0 + v1 * v1 + v2 * v2), c)
+        q = t * t
+        if t < series_max:
+            for j in range(10):
+                acc = series[nk - 1, j]
+                for k in range(nk - 2, -1, -1):
+                    acc = acc * q + series[k, j]
+                coef[j] = acc
+        else:
+            s, cs = np.sin(t), np.cos(t)
+            sh, ch = np.sin(0.5 * t), np.cos(0.5 * t)
+            f = t / s
+            e1 = sh / t
+            e2 = (1.0 - ch) / q
+            a1 = -2.0 * e2
+            a2 = 2.0 * (0.5 * t - sh) / (q * t)
+            b1 = 0.5
+            b2 = 1.0 / q - (1.0 + cs) / (2.0 * t * s)
+            m1 = 0.5 * (a1 + b1 - q * (a1 * b2 + a2 * b1))
+            m2 = 0.5 * (a2 + b2 + a1 * b1 - q * a2 * b2)
+            ff = f * f
+            coef[0] = f
+            coef[1] = 1.0 - e2 * q
+            coef[2] = e1 * f
+            coef[3] = e2 * ff
+            coef[4] = 1.0 - b2 * q
+            coef[5] = b1 * f
+            coef[6] = b2 * ff
+            coef[7] = 0.5 - m2 * q
+            coef[8] = m1 * f
+            coef[9] = m2 * ff
+        phi[e, 0] = coef[0] * v0
+        phi[e, 1] = coef[0] * v1
+        phi[e, 2] = coef[0] * v2
+        _poly3(Eh[e], coef[1], coef[2], coef[3], v0, v1, v2)
+        _poly3(JM[e, 0:3], coef[4], coef[5], coef[6], v0, v1, v2)
+        _poly3(JM[e, 3:6], coef[7], coef[8], coef[9], v0, v1, v2)
 
 
-_I9 = np.eye(3).reshape(9)
+@njit
+def _poly3(out, c0, c1, c2, v0, v1, v2):
+    """out = c0 I + c1 [v]x + c2 v v^T (3 x 3)."""
+    out[0, 0] = c0 + c2 * v0 * v0
+    out[1, 1] = c0 + c2 * v1 * v1
+    out[2, 2] = c0 + c2 * v2 * v2
+    out[0, 1] = -c1 * v2 + c2 * v0 * v1
+    out[1, 0] = c1 * v2 + c2 * v0 * v1
+    out[0, 2] = c1 * v1 + c2 * v0 * v2
+    out[2, 0] = -c1 * v1 + c2 * v0 * v2
+    out[1, 2] = -c1 * v0 + c2 * v1 * v2
+    out[2, 1] = c1 * v0 + c2 * v1 * v2
 
 
-def _geometric_map() -> np.ndarray:
-    """(15, 144) map from (N_w, mu_w, vec(N_w d^T)) to the element's geometric stiffness over
-    the blocks [p_a, th_a, p_b, th_b] (see element_terms)."""
-    out = np.zeros((15, 4, 3, 4, 3))
-    E = np.eye(3)
-    for i in range(3):
-        S = 0.5 * so3.hat(E[i])        # -[N_w]x / 2 between dp and th_a + th_b
-        Mh = 0.5 * so3.hat(E[i])       # [mu_w]x / 4 between th_a + th_b and th_b - th_a
-        for a, b in ((0, 1), (0, 3), (1, 2), (3, 2)):
-            out[i, a, :, b] = S
-        for a, b in ((2, 1), (2, 3), (1, 0), (3, 0)):
-            out[i, a, :, b] = -S
-        out[3 + i, 1, :, 3] = Mh
-        out[3 + i, 3, :, 1] = -Mh
-    for i in range(3):
+@njit
+def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
+                    grad, K, Kmat, Rm, gam, kap, n, m):
+    """Strains, resultants, gradient and tangent of every element (see :func:`element_terms`).
+
+    Per element, with RmT = R_m^T and [J_r^-1; M] R_b^T, the strain map B (6 x 12) over
+    [p_a, th_a, p_b, th_b] is::
+
+        [ -RmT   [h](RmT - M R_b^T)   RmT   [h] M R_b^T ]
+        [  0     -J_r^-1 R_b^T         0     J_r^-1 R_b^T ]
+
+    grad = B^T [n; m]; K_material = B^T diag(C/L0) B. The geometric stiffness of the
+    rotating resultants (leading order, symmetrised) over [dp = p_b - p_a, S = th_a + th_b,
+    D = th_b - th_a]: force N_w = R_m n gives -[N_w]x / 2 between dp and S and
+    sym(N_w d^T) / 8 - (N_w . d) I / 4 within S; moment mu_w = R_m m gives [mu_w]x / 4
+    between S and D (the frame's rotation of mu_w plus the variation of J_r^-T; it couples
+    torsion with bending and governs lateral-torsional modes of a bent rod)."""
+    ne = L0.shape[0]
+    B = np.zeros((6, 12))
+    XY = np.empty((3, 6))
+    MR = np.empty((6, 3))
+    h = np.empty(3)
+    d = np.empty(3)
+    nm = np.empty(6)
+    Dm = np.empty(6)
+    Nw = np.empty(3)
+    Mw = np.empty(3)
+    G = np.zeros((12, 12))
+    for e in range(ne):
+        L = L0[e]
+        # R_m = R_a exp(phi/2); h = R_m^T d
+        for i in range(3):
+            for j in range(3):
+                Rm[e, i, j] = R[e, i, 0] * Eh[e, 0, j] + R[e, i, 1] * Eh[e, 1, j] + R[e, i, 2] * Eh[e, 2, j]
+        for i in range(3):
+            d[i] = p[e + 1, i] - p[e, i]
         for j in range(3):
-            T = np.zeros((3, 3))       # sym(N_w d^T) / 8 - (N_w . d) I / 4 within th_a + th_b
-            T[i, j] += 0.125
-            T[j, i] += 0.125
-            if i == j:
-                T -= 0.25 * np.eye(3)
-            for a, b in ((1, 1), (3, 3), (1, 3), (3, 1)):
-                out[6 + 3 * i + j, a, :, b] = T
-    return out.reshape(15, 144)
-
-
-_KG_MAP = _geometric_map()
-
-
-def _relative_rotation_terms(Dr: np.ndarray):
-    """For relative rotations Dr (ne,3,3): phi = log Dr (ne,3), exp(phi/2) (ne,3,3) and
-    [J_r(phi)^-1; M] (ne,6,3) with M = J_r(phi/2) J_r(phi)^-1 / 2. Each is c0 I + c1 [phi] + c2 [phi]^2 with scalar
-    functions of the angle t; written on the basis (I, [v], v v^T) of the axial vector v of
-    (Dr - Dr^T)/2 (phi = f v), all three come from one product of the coefficients with
-    the basis, and the coefficients from one product with their series in t^2."""
-    ne = len(Dr)
-    v = 0.5 * (Dr[:, _I1, _I2] - Dr[:, _I2, _I1])
-    c = 0.5 * (Dr[:, 0, 0] + Dr[:, 1, 1] + Dr[:, 2, 2] - 1.0)
-    t = np.arctan2(np.sqrt(np.einsum("ei,ei->e", v, v)), c)
-    V = np.empty((_SERIES.shape[0], ne))  # powers of t^2, one row each
-    V[0] = 1.0
-    V[1:] = t * t
-    np.cumprod(V, axis=0, out=V)
-    coef = V.T @ _SERIES
-    if t.max(initial=0.0) >= _SERIES_MAX:
-        big = t >= _SERIES_MAX
-        coef[big] = _closed_form_coefficients(t[big])
-    basis = np.empty((ne, 3, 9))
-    basis[:, 0] = _I9
-    basis[:, 1] = v @ so3._HAT
-    basis[:, 2] = (v[:, :, None] * v[:, None, :]).reshape(ne, 9)
-    out = coef[:, 1:].reshape(ne, 3, 3) @ basis
-    return coef[:, :1] * v, out[:, 0].reshape(ne, 3, 3), out[:, 1:].reshape(ne, 6, 3)
+            h[j] = Rm[e, 0, j] * d[0] + Rm[e, 1, j] * d[1] + Rm[e, 2, j] * d[2]
+        for i in range(3):
+            gam[e, i] = h[i] / L - (1.0 if i == 0 else 0.0)
+            kap[e, i] = phi[e, i] / L - kappa0[e, i]
+            n[e, i] = Cg[e, i] * gam[e, i]
+            m[e, i] = Ck[e, i] * kap[e, i]
+            nm[i] = n[e, i]
+            nm[3 + i] = m[e, i]
+            Dm[i] = Cg[e, i] / L
+            Dm[3 + i] = Ck[e, i] / L
+        # [J_r^-1; M] R_b^T
+        for i in range(6):
+            for j in range(3):
+                MR[i, j] = JM[e, i, 0] * R[e + 1, j, 0] + JM[e, i, 1] * R[e + 1, j, 1] + JM[e, i, 2] * R[e + 1, j, 2]
+        for i in range(3):
+            for j in range(3):
+                XY[i, j] = Rm[e, j, i] - MR[3 + i, j]
+                XY[i, 3 + j] = MR[3 + i, j]
+        for i in range(3):
+            for j in range(3):
+                B[i, j] = -Rm[e, j, i]
+                B[i, 6 + j] = Rm[e, j, i]
+                B[3 + i, 3 + j] = -MR[i, j]
+                B[3 + i, 9 + j] = MR[i, j]
+        # [h]x XY
+        for j in range(6):
+            x0, x1, x2 = XY[0, j], XY[1, j], XY[2, j]
+            c = 3 + j if j < 3 else 6 + j
+            B[0, c] = -h[2] * x1 + h[1] * x2
+            B[1, c] = h[2] * x0 - h[0] * x2
+            B[2, c] = -h[1] * x0 + h[0] * x1
+        for c in range(12):
+            acc = 0.0
+            for r in range(6):
+                acc += nm[r] * B[r, c]
+            grad[e, c] = acc
+        if not tangent:
+            continue
+        for a in range(12):
+            for b in range(a + 1):
+                acc = 0.0
+                for r in range(6):
+                    acc += B[r, a] * Dm[r] * B[r, b]
+                Kmat[e, a, b] = acc
+                Kmat[e, b, a] = acc
+        if not geometric:
+            continue
+        for i in range(3):
+            Nw[i] = Rm[e, i, 0] * nm[0] + Rm[e, i, 1] * nm[1] + Rm[e, i, 2] * nm[2]
+            Mw[i] = Rm[e, i, 0] * nm[3] + Rm[e, i, 1] * nm[4] + Rm[e, i, 2] * nm[5]
+        Nd = Nw[0] * d[0] + Nw[1] * d[1] + Nw[2] * d[2]
+        # S = [N_w]x / 2 and Mh = [mu_w]x / 2, in the blocks of the constant map
+        for i in range(3):
+            for j in range(3):
+                if i == j:
+                    s = 0.0
+                    mh = 0.0
+                else:
+                    k = 3 - i - j
+                    sign = 1.0 if (j - i) % 3 == 1 else -1.0   # [v]x[i, j] = -sign * v[k]
+                    s = -0.5 * sign * Nw[k]
+                    mh = -0.5 * sign * Mw[k]
+                tt = 0.125 * (Nw[i] * d[j] + Nw[j] * d[i]) - (0.25 * Nd if i == j else 0.0)
+                # blocks a, b in {0: p_a, 1: th_a, 2: p_b, 3: th_b} of 3 x 3
+                G[0 + i, 3 + j] = s
+                G[0 + i, 9 + j] = s
+                G[3 + i, 6 + j] = s
+                G[9 + i, 6 + j] = s
+                G[6 + i, 3 + j] = -s
+                G[6 + i, 9 + j] = -s
+                G[3 + i, 0 + j] = -s
+                G[9 + i, 0 + j] = -s
+                G[3 + i, 3 + j] = tt
+                G[9 + i, 9 + j] = tt
+                G[3 + i, 9 + j] = tt + mh
+                G[9 + i, 3 + j] = tt - mh
+        for a in range(12):
+            for b in range(12):
+                K[e, a, b] = Kmat[e, a, b] + G[a, b]
 
 
 def rotation_terms(R: np.ndarray):
-    """(phi, exp(phi/2), [J_r(phi)^-1; M]) of every element of a chain with frames R (N, 3, 3);
-    what :func:`element_terms` needs from the frames alone (pass it as ``rot`` to reuse)."""
-    Ra = R[:-1]
-    return _relative_rotation_terms(np.swapaxes(Ra, 1, 2) @ R[1:])
+    """(phi, exp(phi/2), [J_r(phi)^-1; M]) of every element of a chain with frames R (N, 3, 3):
+    phi = log(R_a^T R_b) (ne, 3), exp(phi/2) (ne, 3, 3) and [J_r(phi)^-1; M] (ne, 6, 3) with
+    M = J_r(phi/2) J_r(phi)^-1 / 2; what :func:`element_terms` needs from the frames alone
+    (pass it as ``rot`` to reuse)."""
+    R = np.ascontiguousarray(R, dtype=float)
+    ne = R.shape[0] - 1
+    phi, Eh, JM = np.empty((ne, 3)), np.empty((ne, 3, 3)), np.empty((ne, 6, 3))
+    _rotation_kernel(R, _SERIES, _SERIES_MAX, phi, Eh, JM)
+    return phi, Eh, JM
 
 
 def mid_frames(R: np.ndarray, rot=None) -> np.ndarray:
@@ -223,57 +335,23 @@ def element_terms(p: np.ndarray, R: np.ndarray, L0: np.ndarray, C_gamma: np.ndar
     ``C_gamma`` must already hold the effective shear stiffnesses (:func:`effective_shear`).
     ``rot``: :func:`rotation_terms` of these frames, when already computed.
     """
-    Ra, Rb = R[:-1], R[1:]
+    p = np.ascontiguousarray(p, dtype=float)
+    R = np.ascontiguousarray(R, dtype=float)
     phi, Eh, JM = rotation_terms(R) if rot is None else rot
-    Rm = Ra @ Eh
-    d = p[1:] - p[:-1]
-    h = (d[:, None, :] @ Rm)[:, 0]  # R_m^T d
-    L = L0[:, None]
-    gam = h / L - _EX
-    kap = phi / L if kappa0 is None else phi / L - kappa0
-    n = C_gamma * gam
-    m = C_kappa * kap
-
-    RbT = np.swapaxes(Rb, 1, 2)
-    RmT = np.swapaxes(Rm, 1, 2)
     ne = len(L0)
-    JMRbT = JM @ RbT  # [J_r^-1 R_b^T; M R_b^T]
-    JRbT, MRbT = JMRbT[:, :3], JMRbT[:, 3:]
-    XY = np.empty((ne, 3, 6))
-    XY[:, :, :3] = RmT - MRbT
-    XY[:, :, 3:] = MRbT
-    HXY = so3.hat(h) @ XY
-
-    B = np.zeros((ne, 6, 12))
-    B[:, :3, 0:3] = -RmT
-    B[:, :3, 3:6] = HXY[:, :, :3]
-    B[:, :3, 6:9] = RmT
-    B[:, :3, 9:12] = HXY[:, :, 3:]
-    B[:, 3:, 3:6] = -JRbT
-    B[:, 3:, 9:12] = JRbT
-
     out = ElementTerms()
-    out.gam, out.kap, out.n, out.m, out.L0, out.Rm = gam, kap, n, m, L0, Rm
-    nm = np.concatenate([n, m], axis=1)
-    out.grad = (nm[:, None, :] @ B)[:, 0]
-    out.K = None
-    out.K_material = None
-    if tangent:
-        Dm = np.concatenate([C_gamma, C_kappa], axis=1) / L
-        K = np.swapaxes(B * Dm[:, :, None], 1, 2) @ B  # symmetric by construction
-        if geometric:
-            # K_g = C^T G C over [dp = p_b - p_a, S = th_a + th_b, D = th_b - th_a]: the
-            # leading-order (symmetrised) geometric stiffness of the rotating resultants.
-            # Force N_w = R_m n: -[N_w]x / 2 between dp and S, and sym(N_w d^T) / 8 -
-            # (N_w . d) I / 4 within S. Moment mu_w = R_m m: [mu_w]x / 4 between S and D
-            # (the frame's rotation of mu_w plus the variation of J_r^-T; it couples
-            # torsion with bending and governs lateral-torsional modes of a bent rod).
-            # K_g is linear in (N_w, mu_w, N_w d^T): one product with a constant map.
-            g = np.empty((ne, 15))
-            w = nm.reshape(ne, 2, 3) @ RmT  # rows N_w^T, mu_w^T
-            g[:, :6] = w.reshape(ne, 6)
-            g[:, 6:] = (w[:, 0, :, None] * d[:, None, :]).reshape(ne, 9)
-            out.K_material = K
-            K = K + (g @ _KG_MAP).reshape(ne, 12, 12)
-        out.K = K
+    out.L0 = L0
+    out.grad = np.empty((ne, 12))
+    out.Rm, out.gam, out.kap = np.empty((ne, 3, 3)), np.empty((ne, 3)), np.empty((ne, 3))
+    out.n, out.m = np.empty((ne, 3)), np.empty((ne, 3))
+    Kmat = np.empty((ne, 12, 12)) if tangent else _NO_K
+    K = np.empty((ne, 12, 12)) if tangent and geometric else Kmat
+    k0 = np.zeros((ne, 3)) if kappa0 is None else np.ascontiguousarray(kappa0, dtype=float)
+    _element_kernel(p, R, L0, C_gamma, C_kappa, k0, phi, Eh, JM, tangent, geometric,
+                    out.grad, K, Kmat, out.Rm, out.gam, out.kap, out.n, out.m)
+    out.K = K if tangent else None
+    out.K_material = Kmat if tangent and geometric else None
     return out
+
+
+_NO_K = np.empty((0, 12, 12))

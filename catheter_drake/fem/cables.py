@@ -15,12 +15,100 @@ circular arc of curvature T r / EI.
 from __future__ import annotations
 
 import numpy as np
+
+from ._jit import njit
 from .catheter import CatheterSpec
-from .so3 import cross, hat
 
 __all__ = ["Cables"]
 
-_D3 = np.arange(3)
+
+@njit
+def _cable_kernel(p, R, off, on, L0, T, want_K, delta, H, K):
+    """Path lengths, rows and load tangent of every cable (see :meth:`Cables.evaluate`).
+
+    Writes delta (a,) = L0 - L(x), H (a, N, 6) and, where ``want_K`` and T[k] > 0, adds the
+    tangent of the cable loads into K (ne, 12, 12). Returns -1, or e * a + k for the first
+    zero-length span (e, k)."""
+    N = p.shape[0]
+    a = off.shape[0]
+    w = np.empty((N, a, 3))
+    tt = np.zeros((N - 1, a, 3))
+    ln = np.ones((N - 1, a))
+    for i in range(N):
+        for k in range(a):
+            for r in range(3):
+                w[i, k, r] = R[i, r, 0] * off[k, 0] + R[i, r, 1] * off[k, 1] + R[i, r, 2] * off[k, 2]
+    for k in range(a):
+        total = 0.0
+        for e in range(N - 1):
+            if not (on[e, k] and on[e + 1, k]):
+                continue
+            s0 = p[e + 1, 0] + w[e + 1, k, 0] - p[e, 0] - w[e, k, 0]
+            s1 = p[e + 1, 1] + w[e + 1, k, 1] - p[e, 1] - w[e, k, 1]
+            s2 = p[e + 1, 2] + w[e + 1, k, 2] - p[e, 2] - w[e, k, 2]
+            l = np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+            if not l > 0.0:
+                return e * a + k
+            ln[e, k] = l
+            tt[e, k, 0] = s0 / l
+            tt[e, k, 1] = s1 / l
+            tt[e, k, 2] = s2 / l
+            total += l
+        delta[k] = L0[k] - total
+    f = np.empty(3)
+    for k in range(a):
+        for i in range(N):
+            for r in range(3):   # dL/dg_i = t_(i-1) - t_i
+                f[r] = (tt[i - 1, k, r] if i > 0 else 0.0) - (tt[i, k, r] if i < N - 1 else 0.0)
+            H[k, i, 0] = -f[0]
+            H[k, i, 1] = -f[1]
+            H[k, i, 2] = -f[2]
+            H[k, i, 3] = f[1] * w[i, k, 2] - f[2] * w[i, k, 1]
+            H[k, i, 4] = f[2] * w[i, k, 0] - f[0] * w[i, k, 2]
+            H[k, i, 5] = f[0] * w[i, k, 1] - f[1] * w[i, k, 0]
+            if want_K and T[k] > 0.0:
+                # guide term T (sym(f w^T) - (f . w) I) on node i's rotation
+                fw = f[0] * w[i, k, 0] + f[1] * w[i, k, 1] + f[2] * w[i, k, 2]
+                e, o = (i, 3) if i < N - 1 else (N - 2, 9)
+                for r in range(3):
+                    for c in range(3):
+                        v = 0.5 * T[k] * (f[r] * w[i, k, c] + f[c] * w[i, k, r])
+                        if r == c:
+                            v -= T[k] * fw
+                        K[e, o + r, o + c] += v
+    if not want_K:
+        return -1
+    P = np.empty((3, 3))
+    E = np.zeros((3, 12))
+    PE = np.empty((3, 12))
+    for k in range(a):
+        if not T[k] > 0.0:
+            continue
+        for e in range(N - 1):
+            if not (on[e, k] and on[e + 1, k]):
+                continue
+            # span block E^T P E, P = (T / l)(I - t t^T), E = [I, -[w_a]x, -I, [w_b]x]
+            sc = T[k] / ln[e, k]
+            for r in range(3):
+                for c in range(3):
+                    P[r, c] = sc * ((1.0 if r == c else 0.0) - tt[e, k, r] * tt[e, k, c])
+            for r in range(3):
+                E[r, r] = 1.0
+                E[r, 6 + r] = -1.0
+            wa0, wa1, wa2 = w[e, k, 0], w[e, k, 1], w[e, k, 2]
+            wb0, wb1, wb2 = w[e + 1, k, 0], w[e + 1, k, 1], w[e + 1, k, 2]
+            E[0, 4], E[0, 5], E[1, 3], E[1, 5], E[2, 3], E[2, 4] = wa2, -wa1, -wa2, wa0, wa1, -wa0
+            E[0, 10], E[0, 11], E[1, 9], E[1, 11], E[2, 9], E[2, 10] = -wb2, wb1, wb2, -wb0, -wb1, wb0
+            for r in range(3):
+                for c in range(12):
+                    PE[r, c] = P[r, 0] * E[0, c] + P[r, 1] * E[1, c] + P[r, 2] * E[2, c]
+            for r in range(12):
+                for c in range(r + 1):
+                    v = E[0, r] * PE[0, c] + E[1, r] * PE[1, c] + E[2, r] * PE[2, c]
+                    K[e, r, c] += v
+                    if c != r:
+                        K[e, c, r] += v
+    return -1
 
 
 class Cables:
@@ -55,46 +143,30 @@ class Cables:
         """Take the current path lengths as L0 (call with the straight rest configuration)."""
         self.L0 = self.lengths(p, R)
 
-    def _prepare(self):
-        """Guides on a (node, cable) grid, so every cable is evaluated at once: guide (i, k)
-        exists where node i is on cable k's routing, span (i, k) joins guides (i, k) and
-        (i + 1, k)."""
-        N, a = self.n_nodes, self.count
-        on = np.zeros((N, a), bool)
-        for k, r in enumerate(self.routes):
-            on[r, k] = True
-        self._on = on
-        self._span_on = on[:-1] & on[1:]
-        self._full = bool(on.all())
-        self._offT = np.ascontiguousarray(self.offsets.T)   # (3, a)
-
-    def _spans(self, p, R):
-        """Guide offsets w and points g (N, a, 3), spans s (ne, a, 3) and their lengths (ne, a)
-        (spans off a routing: length 1, direction masked by the caller)."""
-        if not hasattr(self, "_on"):
-            self._prepare()
-        w = np.swapaxes(R @ self._offT, 1, 2)               # w_ik = R_i r_k
-        g = p[:, None, :] + w
-        s = g[1:] - g[:-1]
-        ln = np.sqrt(np.einsum("eki,eki->ek", s, s))
-        if not self._full:
-            ln = np.where(self._span_on, ln, 1.0)
-        return w, g, s, ln
-
-    def _total(self, ln: np.ndarray) -> np.ndarray:
-        """Path length of every cable (a,) from the span lengths (ne, a) of :meth:`_spans`."""
-        return ln.sum(axis=0) if self._full else np.where(self._span_on, ln, 0.0).sum(axis=0)
+    def _routing(self) -> np.ndarray:
+        """(N, a) bool: guide (i, k) exists where node i is on cable k's routing."""
+        on = getattr(self, "_on", None)
+        if on is None:
+            on = np.zeros((self.n_nodes, self.count), dtype=np.bool_)
+            for k, r in enumerate(self.routes):
+                on[r, k] = True
+            self._on = on
+        return on
 
     def lengths(self, p: np.ndarray, R: np.ndarray) -> np.ndarray:
         """Path lengths L(x) (a,), m."""
         if not self.count:
             return np.zeros(0)
-        return self._total(self._spans(p, R)[3])
+        a = self.count
+        delta = np.empty(a)
+        _cable_kernel(np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(R, dtype=float), self.offsets,
+                      self._routing(), np.zeros(a), np.zeros(a), False, delta, np.empty((a, self.n_nodes, 6)),
+                      _NO_K)
+        return -delta
 
     def guide_points(self, p: np.ndarray, R: np.ndarray) -> list[np.ndarray]:
         """World positions of every cable's guides, one (k_i, 3) array per cable."""
-        g = self._spans(p, R)[1]
-        return [g[r, k] for k, r in enumerate(self.routes)]
+        return [p[r] + R[r] @ self.offsets[k] for k, r in enumerate(self.routes)]
 
     def displacement_and_jacobian(self, p: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """delta_a = L0 - L(x) (a,) and H_a = d delta_a / dq (a, 6N), q node-major [p, theta]."""
@@ -120,49 +192,17 @@ class Cables:
         N = self.n_nodes
         if not a:
             return np.zeros(0), np.zeros((0, 6 * N)), None
-        w, g, s, ln = self._spans(p, R)
-        if np.any(ln <= 0):
-            e, k = np.argwhere(ln <= 0)[0]
+        want_K = tensions is not None
+        T = np.asarray(tensions, dtype=float) if want_K else np.zeros(a)
+        K = np.zeros((N - 1, 12, 12)) if want_K and np.any(T > 0) else _NO_K
+        delta, H = np.empty(a), np.empty((a, N, 6))
+        bad = _cable_kernel(np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(R, dtype=float),
+                            self.offsets, self._routing(), self.L0, T, K.shape[0] > 0, delta, H, K)
+        if bad >= 0:
+            e, k = divmod(bad, a)
             raise FloatingPointError(f"cable {self.names[k]}: two guides coincide (zero-length span at "
                                      f"nodes {e}-{e + 1})")
-        t = s / ln[:, :, None]
-        if not self._full:
-            t *= self._span_on[:, :, None]
-        f = np.zeros((N, a, 3))  # dL/dg_i = t_{i-1} - t_i
-        f[1:] = t
-        f[:-1] -= t
-        H = np.empty((a, N, 6))
-        H[:, :, :3] = -np.swapaxes(f, 0, 1)
-        H[:, :, 3:] = np.swapaxes(cross(f.reshape(-1, 3), w.reshape(-1, 3)).reshape(N, a, 3), 0, 1)
-        delta = self.L0 - self._total(ln)
-        K = None
-        T = None if tensions is None else np.asarray(tensions, float)
-        sel = None if T is None else np.flatnonzero(T > 0)   # slack cables add nothing
-        if sel is not None and len(sel):
-            # Span block E^T P E, P = (T / l)(I - t t^T), E = [I, -Wa, -I, Wb] (W = [w]x):
-            # with the projector Q = sqrt(T / l)(I - t t^T) (Q^T Q = P) it is A^T A for
-            # A = Q E = [Q, -Q Wa, -Q, Q Wb]; the spans of one element (one per cable) are
-            # stacked so that a single product per element sums them.
-            ne, na = N - 1, len(sel)
-            ts = t[:, sel]
-            sq = np.sqrt(T[sel] / ln[:, sel])                   # (ne, na)
-            Q = -ts[:, :, :, None] * ts[:, :, None, :]
-            Q[:, :, _D3, _D3] += 1.0
-            Q *= sq[:, :, None, None]
-            if not self._full:
-                Q *= self._span_on[:, sel, None, None]
-            A = np.empty((ne, na, 3, 12))
-            A[..., 0:3] = Q
-            A[..., 6:9] = -Q
-            A[..., 3:6] = -(Q @ hat(w[:-1, sel]))
-            A[..., 9:12] = Q @ hat(w[1:, sel])
-            A = A.reshape(ne, 3 * na, 12)
-            K = np.swapaxes(A, 1, 2) @ A
-            # Each guide adds T (sym(f w^T) - (f . w) I) on its node's rotation.
-            X = np.swapaxes(f[:, sel] * T[sel][None, :, None], 1, 2) @ w[:, sel]   # (N, 3, 3)
-            Mg = 0.5 * (X + np.swapaxes(X, 1, 2))
-            Mg[:, _D3, _D3] -= np.trace(X, axis1=1, axis2=2)[:, None]
-            K4 = K.reshape(ne, 4, 3, 4, 3)
-            K4[:, 1, :, 1, :] += Mg[:ne]
-            K4[ne - 1, 3, :, 3, :] += Mg[ne]
-        return delta, H.reshape(a, -1), K
+        return delta, H.reshape(a, -1), (K if K.shape[0] else None)
+
+
+_NO_K = np.empty((0, 12, 12))

@@ -141,8 +141,7 @@ class _Linearisation:
         iteration without constraint rows never needs it)."""
         # W = Z^T Z with Z = L^-1 H^T (K = L L^T): one triangular band solve instead of two;
         # the update then solves K dx = f + H^T lambda for the chosen lambda (one column).
-        Z = self.K.forward(self.H.T, self.first)
-        W = Z.T @ Z
+        W = self.K.projected(self.H, self.first)
         if self.n_c:
             i = self.n_e + self.n_a + np.arange(self.n_c)
             W[i, i] += self.contacts.compliance
@@ -272,7 +271,7 @@ class FEModel:
         return element_terms(state.p, state.R, self.L0, self.C_gamma, self.C_kappa, tangent=False).strain
 
     def cable_displacements(self, state: BeamState) -> np.ndarray:
-        return self.cables.L0 - self.cables.lengths(state.p, state.R)  # delta_a = L0 - L(x), as in evaluate
+        return self.cables.evaluate(state.p, state.R)[0]  # delta_a = L0 - L(x)
 
     def detect_contacts(self, state: BeamState) -> Contacts:
         return self.sampler.detect(state.p, self.environment)
