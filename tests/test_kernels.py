@@ -123,3 +123,15 @@ def test_element_tangent_matches_the_derivative_to_leading_order(deform):
     assert err < 5 * deform ** 2 + 1e-7
     assert err < 0.5 * err_material
     np.testing.assert_allclose(t.K, np.swapaxes(t.K, 1, 2), rtol=0, atol=1e-13 * scale)
+
+
+@pytest.mark.parametrize("scale", [0.0, 1e-9, 1e-5, 1e-3, 0.5, 3.0])
+def test_exp_and_rotate_match_scipy(scale):
+    from scipy.spatial.transform import Rotation
+    rng = np.random.default_rng(int(scale * 1e9) % 1000 + 1)
+    phi = scale * rng.standard_normal((30, 3))
+    ref = Rotation.from_rotvec(phi).as_matrix()
+    assert np.abs(so3.exp(phi) - ref).max() < 2e-15
+    R = Rotation.random(30, random_state=3).as_matrix()
+    assert np.abs(so3.rotate(phi, R) - ref @ R).max() < 1e-15
+    assert so3.exp(phi[0]).shape == (3, 3) and so3.exp(phi.reshape(5, 6, 3)).shape == (5, 6, 3, 3)

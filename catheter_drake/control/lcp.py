@@ -51,7 +51,8 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dposv as _dposv
+
+from ..fem._jit import njit
 
 __all__ = ["LcpResidual", "LcpResult", "lcp_residual", "solve_lcp"]
 
@@ -167,94 +168,148 @@ def _check_args(W, q, upper):
     return W, q, u
 
 
-def _subsolve(W, rhs_full, idx, allow_lstsq):
-    """lam_F solving W_FF lam_F = rhs_full[F] (F = idx); returns (lam_F, ok).
-
-    Cholesky (LAPACK dposv) first; when W_FF is not numerically positive definite the
-    caller either gives up (fast stage) or a min-norm least-squares solve is used and
-    its consistency checked (polish stage). Every final candidate is verified anyway.
-    """
-    if idx.size == 0:
-        return np.zeros(0), True
-    A = W.take(idx, 0).take(idx, 1)
-    b = rhs_full.take(idx)
-    _, x, info = _dposv(A, b)
-    if info == 0:
-        return x, True
-    if not allow_lstsq:
-        return None, False
-    x = np.linalg.lstsq(A, b, rcond=1e-13)[0]
-    r = A @ x - b
-    scale = float(np.abs(A).max())
-    ok = float(np.abs(r).max()) <= 1e-10 * (scale * float(np.abs(x).max()) + float(np.abs(b).max()) + 1e-300)
-    return x, ok
-
-
-def _choose_flip(bad, ninf, best_ninf, p, p_max):
-    """Judice-Pires block pivoting: flip every infeasible index while their number falls
-    (``p`` tries of grace when it does not), else only the last one (Murty's rule, which
-    terminates). Returns (flip mask, best count so far, grace left)."""
-    if ninf < best_ninf:
-        return bad, ninf, p_max
-    if p > 0:
-        return bad, best_ninf, p - 1
-    flip = np.zeros(bad.shape[0], bool)
-    flip[int(np.flatnonzero(bad)[-1])] = True
-    return flip, best_ninf, p
+@njit
+def _cholesky_solve(A, b):
+    """x with A x = b by Cholesky (as LAPACK dposv), or None-flag False when A is not
+    numerically positive definite (a pivot <= 0 or NaN)."""
+    n = A.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return b, False
+        d = np.sqrt(s)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / d
+    x = b.copy()
+    for i in range(n):
+        for k in range(i):
+            x[i] -= L[i, k] * x[k]
+        x[i] /= L[i, i]
+    for i in range(n - 1, -1, -1):
+        for k in range(i + 1, n):
+            x[i] -= L[k, i] * x[k]
+        x[i] /= L[i, i]
+    return x, True
 
 
-def _pivot(W, q, u, labels, max_iter, allow_lstsq, p_max=3):
-    """Block principal pivoting from ``labels``; returns (lam, w, iterations, ok, reason)."""
+_OK, _SINGULAR, _INCONSISTENT, _LIMIT = 0, 1, 2, 3
+_REASONS = ("", "singular free-set system", "inconsistent free-set system", "pivoting iteration limit")
+
+
+@njit
+def _pivot(W, q, u, labels, max_iter, allow_lstsq, p_max):
+    """Block principal pivoting from ``labels`` (Judice-Pires: flip every infeasible index
+    while their number falls, ``p_max`` tries of grace when it does not, else only the last
+    one, Murty's rule, which terminates). Each pivot solves the free set's equality system
+    W_FF lam_F = -(q_F + W_FU u_U) by Cholesky; when W_FF is not positive definite the fast
+    stage gives up and the polish stage (``allow_lstsq``) takes the min-norm least-squares
+    solution and checks its consistency. Returns (lam, w, iterations, code), code one of
+    _OK, _SINGULAR, _INCONSISTENT, _LIMIT."""
     n = q.shape[0]
+    labels = labels.copy()
     fin = np.isfinite(u)
-    boxed = bool(fin.any())
-    uu = np.where(fin, u, 0.0)
+    boxed = False
+    uu = np.zeros(n)
+    umax = 0.0
+    for i in range(n):
+        if fin[i]:
+            boxed = True
+            uu[i] = u[i]
+            umax = max(umax, u[i])
     best_ninf = n + 1
     p = p_max
-    s_q = float(np.abs(q).max())
+    s_q = np.abs(q).max()
     lam = np.zeros(n)
+    bad = np.zeros(n, dtype=np.bool_)
     for it in range(1, max_iter + 1):
-        F = labels == _F
-        idx = np.flatnonzero(F)
+        lam = np.zeros(n)
         if boxed:
-            Ub = labels == _U
-            lam = np.where(Ub, uu, 0.0)
+            for i in range(n):
+                if labels[i] == _U:
+                    lam[i] = uu[i]
             rhs = -(q + W @ lam)
         else:
-            lam = np.zeros(n)
             rhs = -q
-        lamF, ok = _subsolve(W, rhs, idx, allow_lstsq)
-        if lamF is None:
-            return lam, W @ lam + q, it, False, "singular free-set system"
-        lam[idx] = lamF
+        nF = 0
+        for i in range(n):
+            if labels[i] == _F:
+                nF += 1
+        idx = np.empty(nF, dtype=np.int64)
+        k = 0
+        for i in range(n):
+            if labels[i] == _F:
+                idx[k] = i
+                k += 1
+        ok = True
+        s_lam = 0.0
+        if nF:
+            A = np.empty((nF, nF))
+            bF = np.empty(nF)
+            for r in range(nF):
+                bF[r] = rhs[idx[r]]
+                for c in range(nF):
+                    A[r, c] = W[idx[r], idx[c]]
+            lamF, pd = _cholesky_solve(A, bF)
+            if not pd:
+                if not allow_lstsq:
+                    return lam, W @ lam + q, it, _SINGULAR
+                lamF = np.linalg.lstsq(A, bF, rcond=1e-13)[0]
+                r_ = A @ lamF - bF
+                ok = np.abs(r_).max() <= 1e-10 * (np.abs(A).max() * np.abs(lamF).max() + np.abs(bF).max()
+                                                  + 1e-300)
+            for r in range(nF):
+                lam[idx[r]] = lamF[r]
+            s_lam = np.abs(lamF).max()
         w = W @ lam + q
-        s_lam = float(np.abs(lamF).max()) if idx.size else 0.0
         if boxed:
-            s_lam = max(s_lam, float(uu.max()))
+            s_lam = max(s_lam, umax)
         tl = 1e-14 * s_lam
-        tw = 1e-14 * max(s_q, float(np.abs(w).max()))
-        bad_L = (labels == _L) & (w < -tw)
-        bad_Fl = F & (lam < -tl)
-        if boxed:
-            bad_U = Ub & (w > tw)
-            bad_Fu = F & fin & (lam > uu + tl)
-            bad = bad_L | bad_U | bad_Fl | bad_Fu
-        else:
-            bad = bad_L | bad_Fl
-        ninf = int(np.count_nonzero(bad))
+        tw = 1e-14 * max(s_q, np.abs(w).max())
+        ninf = 0
+        for i in range(n):
+            lab = labels[i]
+            if lab == _L:
+                bi = w[i] < -tw
+            elif lab == _F:
+                bi = lam[i] < -tl or (boxed and fin[i] and lam[i] > uu[i] + tl)
+            else:
+                bi = boxed and w[i] > tw
+            bad[i] = bi
+            if bi:
+                ninf += 1
         if ninf == 0:
             if not ok:
-                return lam, w, it, False, "inconsistent free-set system"
-            return lam, w, it, True, ""
-        flip, best_ninf, p = _choose_flip(bad, ninf, best_ninf, p, p_max)
-        labels = labels.copy()
-        if boxed:
-            labels[flip & (bad_L | bad_U)] = _F
-            labels[flip & bad_Fu] = _U
+                return lam, w, it, _INCONSISTENT
+            return lam, w, it, _OK
+        if ninf < best_ninf:
+            best_ninf = ninf
+            p = p_max
+            last = -1
+        elif p > 0:
+            p -= 1
+            last = -1
         else:
-            labels[flip & bad_L] = _F
-        labels[flip & bad_Fl] = _L
-    return lam, W @ lam + q, max_iter, False, "pivoting iteration limit"
+            last = n - 1
+            while not bad[last]:
+                last -= 1
+        for i in range(n):
+            if not bad[i] or (last >= 0 and i != last):
+                continue
+            lab = labels[i]
+            if lab == _L or lab == _U:
+                labels[i] = _F
+            elif lam[i] < -tl:
+                labels[i] = _L
+            else:
+                labels[i] = _U
+    return lam, W @ lam + q, max_iter, _LIMIT
 
 
 def _lemke(M, q, max_pivots):
@@ -377,8 +432,9 @@ def solve_lcp(W: np.ndarray, q: np.ndarray, upper: np.ndarray | None = None,
         labels = np.where(lam0 > 0, _F, _L)
         fin = np.isfinite(u)
         labels[fin & (lam0 >= np.where(fin, u, 0.0))] = _U
-    lam, w, its, ok, reason = _pivot(W, q, u, labels, max_iter, allow_lstsq=False)
-    if ok:
+    lam, w, its, code = _pivot(W, q, u, labels, max_iter, False, 3)
+    reason = _REASONS[code]
+    if code == _OK:
         res = lcp_residual(W, q, lam, upper if upper is None else u, w)
         if res.rel <= tol:
             return LcpResult(lam, w, res, "solved", its, time.perf_counter() - t0)
@@ -400,7 +456,7 @@ def solve_lcp(W: np.ndarray, q: np.ndarray, upper: np.ndarray | None = None,
         s_lam = max(float(np.abs(z).max()), 1e-300)
         s_w = max(float(np.abs(q).max()), float(np.abs(wz).max()), 1e-300)
         labels = _labels_from(z, wz, u, s_lam, s_w)
-        lam2, w2, its2, ok2, reason2 = _pivot(W, q, u, labels, max_iter, allow_lstsq=True)
+        lam2, w2, its2, _ = _pivot(W, q, u, labels, max_iter, True, 3)
         its += its2
         res2 = lcp_residual(W, q, lam2, u, w2)
         cands.append((res2.rel, lam2, w2, res2))

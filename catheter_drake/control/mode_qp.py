@@ -1,5 +1,5 @@
 """Contact-mode QPs of the inverse problem reduced to the cable forces, and a small
-primal active-set solver for them (numpy; no QP library). The maps below are built by
+primal active-set solver for them (a compiled kernel; no QP library). The maps below are built by
 :func:`catheter_drake.control.fem_controller._solve_mode`; this module holds the solver.
 
 In contact mode A (contacts in A touching, delta_A = 0; the others I open, lam_I = 0)
@@ -34,9 +34,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dgelsd as _dgelsd, dgelsd_lwork as _dgelsd_lwork
-from scipy.linalg.lapack import dgesdd as _dgesdd, dgesdd_lwork as _dgesdd_lwork
 from scipy.linalg.lapack import dgesv as _dgesv
+
+from ..fem._jit import njit
 
 __all__ = ["active_set_qp", "ActiveSetResult"]
 
@@ -50,66 +50,119 @@ class ActiveSetResult:
     iterations: int
 
 
-# LAPACK drivers called directly: the very routines (and workspace sizes) numpy.linalg
-# uses for solve (dgesv), lstsq (dgelsd, optimal workspace) and svd (dgesdd, jobz = 'A',
-# optimal workspace; results returned in numpy's C layout), without numpy's per-call wrapper overhead (several us on these
-# 2x4 .. 25x25 problems). Same failures: LinAlgError on a singular matrix or a
-# non-converged SVD.
-_LSTSQ_WORK: dict = {}
-_SVD_WORK: dict = {}
-
-
 def _solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """np.linalg.solve(A, B) (LU with partial pivoting, dgesv)."""
+    """np.linalg.solve(A, B) (LU with partial pivoting, LAPACK dgesv called directly)."""
     _, _, x, info = _dgesv(A, B)
     if info > 0:
         raise np.linalg.LinAlgError("Singular matrix")
     if info < 0:
         raise ValueError(f"dgesv: illegal argument {-info}")
-    return np.ascontiguousarray(x)  # numpy's layout (it decides the BLAS calls downstream)
+    return np.ascontiguousarray(x)
 
 
-def _lstsq(A: np.ndarray, b: np.ndarray, rcond: float) -> np.ndarray:
-    """np.linalg.lstsq(A, b, rcond)[0] for a 1-D b (dgelsd, minimum-norm solution)."""
-    m, n = A.shape
-    lw = _LSTSQ_WORK.get((m, n))
-    if lw is None:
-        work, iwork, info = _dgelsd_lwork(m, n, 1, rcond)
-        if info != 0:
-            raise ValueError(f"dgelsd workspace query failed (info {info})")
-        lw = _LSTSQ_WORK[(m, n)] = (int(work), max(int(iwork), 1))
-    if m < n:
-        bb = np.zeros(n)
-        bb[:m] = b
-    else:
-        bb = b
-    x, _, _, info = _dgelsd(A, bb, lw[0], lw[1], rcond)
-    if info != 0:
-        raise np.linalg.LinAlgError("SVD did not converge in Linear Least Squares")
-    return x[:n] if m > n else x
-
-
-def _svd_vt(A: np.ndarray):
-    """(s, Vt) of np.linalg.svd(A) (full matrices, dgesdd)."""
-    m, n = A.shape
-    lw = _SVD_WORK.get((m, n))
-    if lw is None:
-        work, info = _dgesdd_lwork(m, n, compute_uv=1, full_matrices=1)
-        if info != 0:
-            raise ValueError(f"dgesdd workspace query failed (info {info})")
-        lw = _SVD_WORK[(m, n)] = int(work)
-    _, s, vt, info = _dgesdd(A, compute_uv=1, full_matrices=1, lwork=lw)
-    if info != 0:
-        raise np.linalg.LinAlgError("SVD did not converge")
-    return s, np.ascontiguousarray(vt)  # numpy's layout (it decides the BLAS calls downstream)
-
-
-def _null_space(Gw: np.ndarray, n: int) -> np.ndarray:
+@njit
+def _null_space(Gw, n):
+    """Orthonormal basis (n, n - rank) of the null space of the rows Gw (SVD, rank at
+    1e-11 of the largest singular value)."""
     if Gw.shape[0] == 0:
         return np.eye(n)
-    s, Vt = _svd_vt(Gw)
-    rank = int(np.count_nonzero(s > 1e-11 * s[0])) if s.size else 0
-    return Vt[rank:].T
+    _, s, Vt = np.linalg.svd(Gw, full_matrices=True)
+    rank = 0
+    for v in s:
+        if v > 1e-11 * s[0]:
+            rank += 1
+    return np.ascontiguousarray(Vt[rank:].T)
+
+
+@njit
+def _lstsq(A, b):
+    """Minimum-norm least-squares solution of A x = b (LAPACK gelsd, rcond 1e-12)."""
+    return np.linalg.lstsq(A, b, rcond=1e-12)[0]
+
+
+@njit
+def _active_set_kernel(J, b, G, h, x0, max_iter, work, nw):
+    """The primal active-set iteration of :func:`active_set_qp`.
+
+    ``work`` (len(G),) holds the working set's row indices in order, its first ``nw``
+    entries given. Returns (x, nw, mu, converged, iterations, g, have_g): the working set
+    is work[:nw], mu its multipliers, g = J x + b at the returned x when have_g."""
+    n = x0.size
+    x = x0.copy()
+    sub_opt = False
+    g = J @ x + b
+    for it in range(1, max_iter + 1):
+        g = J @ x + b
+        has_p = False
+        p = np.zeros(n)
+        if not sub_opt:
+            if nw:
+                Gw = np.empty((nw, n))
+                for r in range(nw):
+                    Gw[r] = G[work[r]]
+                Z = _null_space(Gw, n)
+                if Z.shape[1]:
+                    p = Z @ _lstsq(J @ Z, -g)
+                    has_p = True
+            else:
+                p = _lstsq(J, -g)
+                has_p = True
+        if not has_p:
+            pn = 0.0
+            stationary = not np.isnan(x.max())
+        else:
+            pn = np.abs(p).max()
+            stationary = pn <= 1e-15 * (1.0 + np.abs(x).max())
+        if stationary:
+            if nw == 0:
+                return x, nw, np.zeros(0), True, it, g, True
+            grad = J.T @ g
+            GwT = np.empty((n, nw))
+            for r in range(nw):
+                GwT[:, r] = G[work[r]]
+            mu = _lstsq(GwT, grad)
+            tol_mu = 1e-12 * max(np.abs(grad).max(), 1e-300) + 1e-18
+            j = int(np.argmin(mu))
+            if mu[j] >= -tol_mu:
+                return x, nw, mu, True, it, g, True
+            for r in range(j, nw - 1):     # drop row j, keeping the order
+                work[r] = work[r + 1]
+            nw -= 1
+            sub_opt = False
+            continue
+        if not has_p:   # zero step with a non-finite x: x unchanged
+            sub_opt = True
+            continue
+        Gp = G @ p
+        block = -1
+        rbest = np.inf
+        slack_done = False
+        slack = np.empty(0)
+        for i in range(G.shape[0]):
+            if not Gp[i] < -1e-14 * pn:
+                continue
+            inw = False
+            for r in range(nw):
+                if work[r] == i:
+                    inw = True
+                    break
+            if inw:
+                continue
+            if not slack_done:
+                slack = G @ x - h
+                slack_done = True
+            ratio = max(slack[i], 0.0) / (-Gp[i])
+            if ratio < rbest:
+                rbest = ratio
+                block = i
+        if block >= 0 and rbest < 1.0:
+            x = x + rbest * p
+            work[nw] = block
+            nw += 1
+        else:
+            x = x + p
+            sub_opt = True
+    return x, nw, np.zeros(nw), False, max_iter, g, False
 
 
 def active_set_qp(J: np.ndarray, b: np.ndarray, G: np.ndarray, h: np.ndarray, x0: np.ndarray,
@@ -122,67 +175,13 @@ def active_set_qp(J: np.ndarray, b: np.ndarray, G: np.ndarray, h: np.ndarray, x0
 def _active_set(J, b, G, h, x0, max_iter=60, working0=()):
     """:func:`active_set_qp`, also returning the residual J x + b at the returned x
     (None when the iteration limit was hit)."""
-    n = x0.size
-    x = x0.astype(float, copy=True)
-    if n == 0:  # nothing to move: stationary, with zero multipliers on any working rows
-        return ActiveSetResult(x, list(working0), np.zeros(len(working0)), True, 1), J @ x + b
-    work = list(working0)
-    sub_opt = False  # x is the optimum of the current working set's subproblem
-    for it in range(1, max_iter + 1):
-        g = J @ x + b
-        p = None  # None: the zero step
-        if not sub_opt:
-            if work:
-                Z = _null_space(G.take(work, 0), n)
-                if Z.shape[1]:
-                    p = Z @ _lstsq(J @ Z, -g, 1e-12)
-            else:
-                # empty working set: Z = I, so J Z = J and Z y = y (exactly, up to the
-                # sign of zeros)
-                p = _lstsq(J, -g, 1e-12)
-        if p is None:
-            # pn = 0 <= 1e-15 (1 + max|x|) unless max|x| is NaN, i.e. unless x has a NaN
-            pn = 0.0
-            stationary = not math.isnan(float(x.max()))
-        else:
-            pn = float(np.abs(p).max())
-            stationary = pn <= 1e-15 * (1.0 + float(np.abs(x).max()))
-        if stationary:
-            if not work:
-                return ActiveSetResult(x, work, np.zeros(0), True, it), g
-            grad = J.T @ g
-            mu = _lstsq(G.take(work, 0).T, grad, 1e-12)
-            tol_mu = 1e-12 * max(float(np.abs(grad).max()), 1e-300) + 1e-18
-            j = int(mu.argmin())
-            if mu[j] >= -tol_mu:
-                return ActiveSetResult(x, work, mu, True, it), g
-            work.pop(j)
-            sub_opt = False
-            continue
-        if p is None:  # zero step with a non-finite x (the threshold test failed): x unchanged
-            sub_opt = True
-            continue
-        Gp = G @ p
-        cand = Gp < -1e-14 * pn
-        if work:
-            cand[work] = False
-        idx = cand.nonzero()[0]
-        block = None
-        if idx.size:  # ratio test (the slacks are only needed here)
-            slack = G @ x - h
-            sl = slack.take(idx)
-            np.maximum(sl, 0.0, out=sl)  # = np.maximum(G x - h, 0)[idx]
-            gp = Gp.take(idx)
-            np.negative(gp, out=gp)
-            ratios = sl / gp
-            k = int(ratios.argmin())
-            rk = float(ratios[k])
-            if rk < 1.0:
-                block = int(idx[k])
-                x = x + rk * p
-        if block is not None:
-            work.append(block)
-        else:
-            x = x + p  # the full step (alpha = 1: 1.0 * p is p)
-            sub_opt = True  # full least-squares step: next iteration checks the multipliers
-    return ActiveSetResult(x, work, np.zeros(len(work)), False, max_iter), None
+    x0 = np.asarray(x0, dtype=float)
+    if x0.size == 0:  # nothing to move: stationary, with zero multipliers on any working rows
+        return ActiveSetResult(x0.copy(), list(working0), np.zeros(len(working0)), True, 1), J @ x0 + b
+    G = np.ascontiguousarray(G, dtype=float)
+    work = np.zeros(max(G.shape[0], 1), dtype=np.int64)
+    work[:len(working0)] = working0
+    x, nw, mu, conv, its, g, have_g = _active_set_kernel(
+        np.ascontiguousarray(J, dtype=float), np.ascontiguousarray(b, dtype=float), G,
+        np.ascontiguousarray(h, dtype=float), x0, max_iter, work, len(working0))
+    return ActiveSetResult(x, work[:nw].tolist(), mu, bool(conv), int(its)), (g if have_g else None)

@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._jit import njit
+from .so3 import poly3
 
 __all__ = ["effective_shear", "element_terms", "ElementTerms", "mid_frames", "rotation_terms"]
 
@@ -173,23 +174,9 @@ def _rotation_kernel(R, series, series_max, phi, Eh, JM):
         phi[e, 0] = coef[0] * v0
         phi[e, 1] = coef[0] * v1
         phi[e, 2] = coef[0] * v2
-        _poly3(Eh[e], coef[1], coef[2], coef[3], v0, v1, v2)
-        _poly3(JM[e, 0:3], coef[4], coef[5], coef[6], v0, v1, v2)
-        _poly3(JM[e, 3:6], coef[7], coef[8], coef[9], v0, v1, v2)
-
-
-@njit
-def _poly3(out, c0, c1, c2, v0, v1, v2):
-    """out = c0 I + c1 [v]x + c2 v v^T (3 x 3)."""
-    out[0, 0] = c0 + c2 * v0 * v0
-    out[1, 1] = c0 + c2 * v1 * v1
-    out[2, 2] = c0 + c2 * v2 * v2
-    out[0, 1] = -c1 * v2 + c2 * v0 * v1
-    out[1, 0] = c1 * v2 + c2 * v0 * v1
-    out[0, 2] = c1 * v1 + c2 * v0 * v2
-    out[2, 0] = -c1 * v1 + c2 * v0 * v2
-    out[1, 2] = -c1 * v0 + c2 * v1 * v2
-    out[2, 1] = c1 * v0 + c2 * v1 * v2
+        poly3(Eh[e], coef[1], coef[2], coef[3], v0, v1, v2)
+        poly3(JM[e, 0:3], coef[4], coef[5], coef[6], v0, v1, v2)
+        poly3(JM[e, 3:6], coef[7], coef[8], coef[9], v0, v1, v2)
 
 
 @njit

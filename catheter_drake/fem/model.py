@@ -514,7 +514,7 @@ class FEModel:
             dq = dx.reshape(-1, 6)
         new = state.copy()
         new.p[1:] += dq[:, :3]
-        new.R[1:] = so3.exp(dq[:, 3:]) @ state.R[1:]
+        new.R[1:] = so3.rotate(dq[:, 3:], state.R[1:])
         rot_new = None
         if consistent and rot > 0.0 and lin.n_c == 0 and lin.n_b == 0:
             new.p, rot_new = self._chord_consistent_positions(state, new, dq, lin.Rm)

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["hat", "cross", "exp", "log", "right_jacobian", "right_jacobian_inv"]
+from ._jit import njit
+
+__all__ = ["hat", "cross", "exp", "rotate", "log", "right_jacobian", "right_jacobian_inv"]
 
 _SMALL = 1e-4  # below this angle the series expansions are used (error ~ theta^4)
 
@@ -55,26 +57,66 @@ def _poly(phi, c0, c1, c2):
     return out
 
 
+@njit
+def poly3(out, c0, c1, c2, v0, v1, v2):
+    """out (3, 3) = c0 I + c1 [v]x + c2 v v^T: the form of exp, J_r, J_r^-1 on one axis."""
+    out[0, 0] = c0 + c2 * v0 * v0
+    out[1, 1] = c0 + c2 * v1 * v1
+    out[2, 2] = c0 + c2 * v2 * v2
+    out[0, 1] = -c1 * v2 + c2 * v0 * v1
+    out[1, 0] = c1 * v2 + c2 * v0 * v1
+    out[0, 2] = c1 * v1 + c2 * v0 * v2
+    out[2, 0] = -c1 * v1 + c2 * v0 * v2
+    out[1, 2] = -c1 * v0 + c2 * v1 * v2
+    out[2, 1] = c1 * v0 + c2 * v1 * v2
+
+
+@njit
+def _exp_kernel(phi, R, out):
+    """out[i] = exp([phi_i]x) (n, 3, 3), or exp([phi_i]x) @ R[i] when R has n rows."""
+    n = phi.shape[0]
+    E = np.empty((3, 3))
+    for i in range(n):
+        x, y, z = phi[i, 0], phi[i, 1], phi[i, 2]
+        t2 = x * x + y * y + z * z
+        if t2 < _SMALL * _SMALL:
+            a = 1.0 - t2 / 6.0
+            b = 0.5 - t2 / 24.0
+        else:
+            t = np.sqrt(t2)
+            a = np.sin(t) / t
+            b = (1.0 - np.cos(t)) / t2
+        poly3(E, 1.0 - b * t2, a, b, x, y, z)
+        if R.shape[0] == n:
+            for r in range(3):
+                for k in range(3):
+                    out[i, r, k] = E[r, 0] * R[i, 0, k] + E[r, 1] * R[i, 1, k] + E[r, 2] * R[i, 2, k]
+        else:
+            out[i] = E
+
+
+_NO_R = np.empty((0, 3, 3))
+
+
 def exp(phi: np.ndarray) -> np.ndarray:
     """Rotation matrices exp([phi]x) for rotation vectors phi (..., 3)."""
     phi = np.asarray(phi, float)
-    shape = phi.shape[:-1]
-    p = phi.reshape(-1, 3)
-    # the Rodrigues coefficients a = sin t / t, b = (1 - cos t) / t^2 with fewer temporaries
-    # than _coefficients (this is on the FE update's path)
-    t2 = np.einsum("ij,ij->i", p, p)
-    t = np.sqrt(t2)
-    small = t < _SMALL
-    if small.any():
-        ts = np.where(small, 1.0, t)
-        a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
-        b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / (ts * ts))
-    else:
-        a = np.sin(t) / t
-        b = (1.0 - np.cos(t)) / t2
-    out = a[:, None, None] * hat(p) + b[:, None, None] * (p[:, :, None] * p[:, None, :])
-    out[:, _D3, _D3] += (1.0 - b * t2)[:, None]
-    return out.reshape(shape + (3, 3))
+    p = np.ascontiguousarray(phi.reshape(-1, 3))
+    out = np.empty((len(p), 3, 3))
+    _exp_kernel(p, _NO_R, out)
+    return out.reshape(phi.shape[:-1] + (3, 3))
+
+
+def rotate(phi: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """exp([phi_i]x) R_i for rotation vectors phi (n, 3) and frames R (n, 3, 3): the
+    multiplicative update of frames by world-frame spins."""
+    p = np.ascontiguousarray(phi, dtype=float)
+    R = np.ascontiguousarray(R, dtype=float)
+    if p.ndim != 2 or R.shape != (len(p), 3, 3):
+        raise ValueError(f"rotate: phi (n, 3) and R (n, 3, 3) expected, got {p.shape} and {R.shape}")
+    out = np.empty_like(R)
+    _exp_kernel(p, R, out)
+    return out
 
 
 def log(R: np.ndarray) -> np.ndarray:
