@@ -44,6 +44,7 @@ from ..control.lcp import solve_lcp
 __all__ = ["BeamState", "Inputs", "StepResult", "FEModel", "CatheterSim", "Linearisation", "ModelError"]
 
 _D3 = np.arange(3)
+_ROUND_OFF_MARGIN = 2.0  # FEModel._round_off_floor: the floor is twice the bound derived there
 
 
 class ModelError(ValueError):
@@ -199,8 +200,11 @@ class FEModel:
             self.f_gravity[1:, :3] += 0.5 * sections.mass[:, None] * g
         rest = self.rest_state(0.0)
         self.cables.set_reference(rest.p, rest.R)
-        # Forces cannot be resolved below round-off of the stiffest section's axial force.
-        self._force_floor = 100 * np.finfo(float).eps * float(np.max(self.C_gamma))
+        # The residual's round-off bound (see _round_off_floor), per unit of coordinate size.
+        eps = np.finfo(float).eps
+        self._floor_force = 2 * eps * float(np.max(self.C_gamma / self.L0[:, None]))
+        self._floor_moment = eps * float(np.max(self.C_gamma))
+        self._floor_bending = 4 * eps * float(np.max(self.C_kappa / self.L0[:, None]))
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -553,6 +557,23 @@ class FEModel:
         d_new = np.einsum("eij,ej->ei", mid_frames(new.R, rot_new), h + dh)
         return np.concatenate([new.p[:1], new.p[:1] + np.cumsum(d_new, axis=0)]), rot_new
 
+    def _round_off_floor(self, state: BeamState) -> float:
+        """Smallest out-of-balance nodal force or moment (N, N m) resolvable at ``state``.
+
+        Node coordinates are stored to within half a unit in the last place, eps X / 2 with
+        X the largest coordinate magnitude. An element's chord (two nodes) and so its strain
+        then carry an error up to eps X / L0_e, its force an error C_gamma eps X / L0_e: the
+        floor grows with the number of elements and with the distance from the origin. A
+        node's residual is the difference of its two elements' forces: |df| <= 2 eps X
+        max(C_gamma / L0). Moments: the element's half chord times that force error, summed
+        over the two elements, eps X max(C_gamma), plus the frames' rounding (eps in each of
+        two frames per element, two elements) in the bending moments, 4 eps max(C_kappa / L0).
+        The floor is that bound times ``_ROUND_OFF_MARGIN`` (the force evaluation's own
+        arithmetic adds a few eps of the resultants).
+        """
+        X = float(np.max(np.abs(state.p)))
+        return _ROUND_OFF_MARGIN * max(self._floor_force * X, self._floor_moment * X + self._floor_bending)
+
     def _residual(self, state: BeamState, inputs: Inputs, lin: _Linearisation, lam: np.ndarray,
                   rot=None) -> float:
         """Out-of-balance force at ``state`` with forces lam along the rows of ``lin`` re-evaluated there."""
@@ -600,8 +621,9 @@ class FEModel:
 
         Converged when the largest out-of-balance nodal force/moment is below ``tol``
         times the load scale (N, N m; the scale is the largest of the external and
-        constraint forces and 1, and never below the round-off floor of the stiffest
-        section, 100 eps max(EA)). The residual is evaluated once a Newton correction has
+        constraint forces and 1, and never below the residual's round-off floor, about
+        4 eps X max(EA/L0) with X the largest node coordinate magnitude: it grows with the
+        number of elements). The residual is evaluated once a Newton correction has
         fallen below sqrt(``tol``) * length: Newton converges quadratically, so the next
         correction would be of the order of ``tol`` * length.
         A Newton correction rotating any node by more than ``max_rotation_step`` (rad) is
@@ -633,7 +655,7 @@ class FEModel:
                     residual = self._residual(s, inp, lin, lam, rot)
                     scale = max(1.0, float(np.max(np.abs(lam))) if lam.size else 0.0,
                                 float(np.max(np.abs(self._external(s, inp)))))
-                    if residual <= max(tol * scale, self._force_floor):
+                    if residual <= max(tol * scale, self._round_off_floor(s)):
                         res = self._result(s, lin, lam, comp, comp_rel, status, it_total, residual, corr, True, t0)
                         break
             else:
