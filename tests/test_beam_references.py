@@ -55,15 +55,28 @@ def test_timoshenko_shear_deflection_is_exact_per_element():
     assert w == pytest.approx(P * L ** 3 / (3 * EI) + P * L / GA, rel=1e-4)
 
 
-def test_tip_compliance_W_ee_is_L3_over_3EI():
-    m = cantilever(10)
-    cs = m.constraint_space(m.rest_state())
-    # No actuators or contacts: W has no columns. The tip's compliance comes from H K^-1 H^T,
-    # recomputed through a prescribed-tip reaction: a unit push needs P = 3EI/L^3.
+@pytest.mark.parametrize("GA", [STIFF, 10.0], ids=["shear-rigid", "shear-soft"])
+def test_tip_compliance_W_ee_is_L3_over_3EI(GA):
+    """W_ee = H_e K^-1 H_e^T at the straight rest state: the cantilever's tip compliance.
+
+    Lateral entries L^3/3EI + L/GA (Timoshenko: the shear term is exact per element with
+    the residual-bending-flexibility correction; with GA = 1e8 it is 3e-8 of the bending
+    term, with GA = 10 it is 30 %), axial L/EA, no coupling between the three.
+    """
+    m = cantilever(10, GA=GA)
+    lin = m.linearise(m.rest_state())
+    assert lin.constraint_space.W.shape == (3, 0)  # no actuator or contact columns
+    W_ee = lin._lin.Wfull[:3, :3]  # the effector rows' own block (ConstraintSpace keeps only a, c columns)
+    lateral = L ** 3 / (3 * EI) + L / GA
+    assert W_ee[1, 1] == pytest.approx(lateral, rel=1e-6)
+    assert W_ee[2, 2] == pytest.approx(lateral, rel=1e-6)
+    assert W_ee[0, 0] == pytest.approx(L / STIFF, rel=1e-6)
+    off = W_ee - np.diag(np.diag(W_ee))
+    assert np.abs(off).max() <= 1e-9 * lateral
+    # The same compliance seen through a prescribed tip displacement: its reaction is
+    # the push divided by W_zz.
     r = m.solve(m.rest_state(), Inputs(prescribed_tip=([[0, 0, 1.0]], [-1e-4])), tol=1e-12)
-    # The reaction acts along +z with lambda < 0: a downward push.
-    assert r.lam_tip[0] == pytest.approx(-1e-4 * 3 * EI / L ** 3, rel=1e-3)
-    assert cs.W.shape == (3, 0)
+    assert r.lam_tip[0] == pytest.approx(-1e-4 / lateral, rel=1e-3)
 
 
 # ---------------------------------------------------------------- large deflections
