@@ -18,6 +18,7 @@ from typing import Literal
 
 import numpy as np
 
+from .control.fem_controller import LEAST_TENSION_WEIGHT
 from .fem.catheter import CatheterSpec, load_catheter
 from .geometry.centreline import Centreline, PieceSpec
 from .geometry.environment import Environment, load_environment
@@ -229,7 +230,7 @@ class FELoopSpec:
     # Tikhonov weight on the cable forces (scaled units; FEControlLoop doc): picks the
     # least-tension solution among those the paper's objective cannot tell apart
     # (antagonist co-contraction); 0 = the paper's objective alone.
-    effort_weight: float = 1e-10
+    effort_weight: float = LEAST_TENSION_WEIGHT
     max_tip_step: float | None = None  # m per FE step; default the contact margin (FEControlLoop doc)
 
     def validate(self, where: Where) -> None:

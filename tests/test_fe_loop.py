@@ -223,13 +223,13 @@ def test_appendix_corollary_on_fe_instances(instance):
             ref_err, _, _ = brute_force_modes(cs, dd, amax)
             assert ref_err <= 1e-5 * L
         for method in ("modes", "enumerate") if cs.n_c <= 8 else ("modes",):
-            r = solve_inverse(cs, dd, amax, method=method)
+            r = solve_inverse(cs, dd, amax, method=method, effort_weight=0.0)  # the paper's objective
             assert r.ok, r.status
             # "enumerate" solves its mode QPs with proxsuite (eps_abs 1e-12 scaled)
             assert r.tracking_error <= (1e-9 if method == "modes" else 1e-8) * L, (method, r.tracking_error)
             assert r.complementarity.rel <= 1e-9
             assert_physical(cs, r.lam_a, r.lam_c, amax)
-        cv = solve_inverse(cs, dd, amax, method="converted", eps=1.0)
+        cv = solve_inverse(cs, dd, amax, method="converted", eps=1.0, effort_weight=0.0)
         assert cv.ok, cv.status
         lam17 = np.concatenate([cv.lam_a, cv.method_lam_c])
         assert objective_17(cs, lam17, dd, 1.0) == pytest.approx(F_min, abs=1e-6 * L * L)

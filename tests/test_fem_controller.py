@@ -130,13 +130,15 @@ def test_appendix_corollary_reachable_target_is_reached_by_17_and_exact(n_c):
         assert objective_17(cs, lam_star, dd, 1.0) == pytest.approx(F_min, rel=1e-12, abs=1e-14)
         ref_err, _, _ = brute_force_modes(cs, dd, 1.0)
         assert ref_err <= 1e-5 * L  # the enumeration (SLSQP accuracy) finds the optimum 0
-        ex = solve_inverse(cs, dd, 1.0, method="modes")
+        # The corollary is about the paper's objective alone (no least-tension tie-break,
+        # whose weight stops a few nm short of the target).
+        ex = solve_inverse(cs, dd, 1.0, method="modes", effort_weight=0.0)
         assert ex.ok, ex.status
         assert ex.tracking_error <= 1e-9 * L
         assert ex.complementarity.rel <= 1e-9 and ex.method_complementarity.rel <= 1e-9
         assert_physical(cs, ex.lam_a, ex.lam_c, 1.0)
         assert ex.tracking_error == pytest.approx(tracking(cs, ex.lam_a, ex.lam_c, dd), abs=1e-15)
-        cv = solve_inverse(cs, dd, 1.0, method="converted", eps=1.0)
+        cv = solve_inverse(cs, dd, 1.0, method="converted", eps=1.0, effort_weight=0.0)
         if cv.ok:  # proxsuite's non-convex mode may stop at its iteration limit
             n_conv_ok += 1
             lam17 = np.concatenate([cv.lam_a, cv.method_lam_c])
@@ -352,7 +354,7 @@ def test_failed_solve_keeps_last_safe_actuation(method):
 def test_controller_warm_start_tracks_a_moving_target():
     rng = np.random.default_rng(9)
     cs, dd, la, lc = planted_instance(rng, n_e=2, n_c=3)
-    ctl = FemController(lam_a_max=1.0)
+    ctl = FemController(lam_a_max=1.0, effort_weight=0.0)  # the paper's objective: reached to 1e-9
     for k in range(5):
         # targets along the line to a planted, reachable point
         cs_k, dd_k, _, _ = cs, dd, None, None

@@ -84,11 +84,14 @@ def inverse_case(m, cs, targets):
     F = m["fem_controller"]
     cs = m["constraint_space"].ConstraintSpace(cs.W, cs.delta_free, cs.n_e, cs.n_a, cs.n_c,
                                                cs.contact_points, cs.contact_normals)
-    r0 = F.solve_inverse(cs, targets[0], 1.0)
+    # effort_weight explicit: the default changed (0 -> 1e-10, issue 12), the two versions
+    # must solve the same problem; 0 keeps the figures comparable with the earlier runs.
+    r0 = F.solve_inverse(cs, targets[0], 1.0, effort_weight=0.0)
     st = {"ws": np.concatenate([r0.lam_a, r0.lam_c]), "k": 0}
 
     def f():
-        r = F.solve_inverse(cs, targets[st["k"] % len(targets)], 1.0, warm_start=st["ws"])
+        r = F.solve_inverse(cs, targets[st["k"] % len(targets)], 1.0, warm_start=st["ws"],
+                            effort_weight=0.0)
         st["k"] += 1
         st["ws"] = np.concatenate([r.lam_a, r.lam_c])
         return r.lam_a

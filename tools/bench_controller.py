@@ -88,14 +88,16 @@ def main(argv=None):
     for n_c in (0, 10, 20):
         cs, cs3, dd = banded_instance(rng, n_c=n_c)
         for method in ("modes", "converted"):
-            ref = solve_inverse(cs, dd, 1.0, method=method)
+            # effort_weight 0 (the default is 1e-10 since issue 12): the figures BENCHMARKS.md
+            # tracks for the bare inverse were measured on the paper's objective
+            ref = solve_inverse(cs, dd, 1.0, method=method, effort_weight=0.0)
             steps = [dd + 1e-6 * rng.standard_normal(2) * np.abs(dd).max() for _ in range(args.reps)]
             state = {"ws": np.concatenate([ref.lam_a, ref.lam_c]), "k": 0, "err": [], "comp": [],
                      "fail": 0}
 
             def warm():
                 r = solve_inverse(cs, steps[state["k"] % len(steps)], 1.0, method=method,
-                                  warm_start=state["ws"])
+                                  warm_start=state["ws"], effort_weight=0.0)
                 state["k"] += 1
                 if r.ok:
                     state["ws"] = np.concatenate([r.lam_a, r.lam_c])
@@ -106,7 +108,8 @@ def main(argv=None):
                 state["comp"].append(mc.rel if mc is not None else np.nan)
 
             tw = median_us(warm, args.reps)
-            tc = median_us(lambda: solve_inverse(cs, dd, 1.0, method=method), max(5, args.reps // 4))
+            tc = median_us(lambda: solve_inverse(cs, dd, 1.0, method=method, effort_weight=0.0),
+                           max(5, args.reps // 4))
             print(f"inverse {method:9s} n_c={n_c:2d} warm-started          {tw:10.0f}  "
                   f"max err {np.nanmax(state['err']):.1e} m, max method comp rel "
                   f"{np.nanmax(state['comp']) if n_c else 0:.1e}, failed {state['fail']}")

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.centreline import Centreline
-from .fem_controller import METHODS, estimate_contact_forces, solve_inverse
+from .fem_controller import LEAST_TENSION_WEIGHT, METHODS, estimate_contact_forces, solve_inverse
 from ..fem.model import BeamState, FEModel, Inputs
 from .projection import Projection, ProjectionFrame
 from .robot_controller import jacobian_from_compliance
@@ -98,8 +98,9 @@ class FEControlLoop:
             (antagonist co-contraction) that it does not care about; the solver then
             keeps whatever tensions it reached, and co-contraction compresses the soft
             bending section axially (10 mm at 1.7 N on two antagonists, measured in
-            the rod-contact case). A small weight picks the least-tension solution; its
-            bias on the tip is ~weight x max|W| x force (1e-10 -> below 1e-9 m).
+            the rod-contact case). The default small weight (1e-10) picks the
+            least-tension solution; its bias on the tip is ~weight x max|W| x force
+            (below 1e-9 m); 0 = the paper's objective alone.
         max_tip_step: largest tip motion asked of one step (m; default the model's contact
             margin). Contact candidates are found at the start of a step, within the
             margin: a step that moves the catheter further can carry it through an
@@ -117,7 +118,7 @@ class FEControlLoop:
 
     def __init__(self, model: FEModel, trajectory: Centreline, method: str = "modes",
                  eps: float = 1.0, lam_a_max=None, lam_c_max=None, window: float = 0.01,
-                 effort_weight: float = 0.0, max_tip_step: float | None = None):
+                 effort_weight: float = LEAST_TENSION_WEIGHT, max_tip_step: float | None = None):
         if method not in METHODS:
             raise ValueError(f"FEControlLoop: method must be one of {METHODS}, got {method!r}")
         if model.n_cables == 0:

@@ -87,9 +87,15 @@ from .mode_qp import _active_set
 from .mode_qp import _solve as _lin_solve
 
 __all__ = ["FemControlResult", "FemController", "solve_inverse", "estimate_contact_forces",
-           "ContactForces", "METHODS"]
+           "ContactForces", "METHODS", "LEAST_TENSION_WEIGHT"]
 
 METHODS = ("modes", "converted", "enumerate")
+# Default effort weight (scaled units): the least-tension tie-break. With 4 cables and a 2D
+# error the paper's objective alone leaves antagonist co-contraction free, and a solve may
+# return all cables pulling near their limits (the target met to first order, the soft
+# section compressed, the nonlinear tip millimetres off); the tip bias of the weight is
+# ~weight x max|W| x force (below 1e-9 m).
+LEAST_TENSION_WEIGHT = 1e-10
 _BIG = 1e20
 
 
@@ -691,7 +697,7 @@ def _restart_points(amax):
 # ------------------------------------------------------------------ public core
 def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
                   method: str = "modes", eps: float = 1.0, warm_start=None,
-                  last_safe=None, effort_weight: float = 0.0,
+                  last_safe=None, effort_weight: float = LEAST_TENSION_WEIGHT,
                   complementarity_tol: float = 1e-9, restarts: bool = True,
                   reach_tol: float = 1e-9, reach_abs: float = 0.0) -> FemControlResult:
     """Solve the inverse problem (10)-(12) for one step (see module doc).
@@ -706,7 +712,9 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
             forces / F0, lengths / (max|W| F0)).
         warm_start: previous lam_a (n_a,) or full [lam_a, lam_c] (n_a + n_c,) (N).
         last_safe: actuation kept if this solve fails (default: warm start, else 0).
-        effort_weight: optional Tikhonov weight on lam_a (scaled units), 0 = paper.
+        effort_weight: Tikhonov weight on lam_a (scaled units); the default
+            ``LEAST_TENSION_WEIGHT`` picks the least-tension actuation among those the
+            paper's objective cannot tell apart; 0 = the paper's objective alone.
         complementarity_tol: relative residual above which the method's own contact
             forces are declared complementarity-violating in ``status``.
         restarts: ("modes") when the search from the warm start ends without reaching
@@ -876,7 +884,7 @@ class FemController:
     """
 
     def __init__(self, lam_a_max, lam_c_max=np.inf, method: str = "modes", eps: float = 1.0,
-                 effort_weight: float = 0.0):
+                 effort_weight: float = LEAST_TENSION_WEIGHT):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         self.lam_a_max = np.asarray(lam_a_max, float)
