@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.centreline import Centreline
-from .fem_controller import LEAST_TENSION_WEIGHT, METHODS, estimate_contact_forces, solve_inverse
+from .fem_controller import LEAST_TENSION_WEIGHT, METHODS, _check_cs, _check_projected, _Contacts, _solve_inverse
 from ..fem.model import BeamState, FEModel, Inputs
 from .projection import Projection, ProjectionFrame
 from .robot_controller import jacobian_from_compliance
@@ -163,8 +163,12 @@ class FEControlLoop:
         hint = getattr(state, "lam_c_sample", None)
         if hint is not None and cs.n_c and lin.contacts.sample is not None:
             guess = np.asarray(hint, float)[lin.contacts.sample]
-        cf0 = estimate_contact_forces(cs, lam_last, lam_c0=guess)
-        lam_c0 = cf0.magnitudes
+        # cs validated once and its contact rows' constants (W_ca, symmetrised W_cc) shared by
+        # this estimate and the inverse solve on the projected copy (same contact rows):
+        # = estimate_contact_forces(cs, lam_last, lam_c0=guess), then solve_inverse(cs2, ...)
+        W, dfree, _ = _check_cs(cs)
+        contacts = _Contacts(cs, W, dfree)
+        lam_c0 = contacts.solve(lam_last, guess).magnitudes
         tip_pred = cs.delta_e_free + cs.W_ea @ lam_last + cs.W_ec @ lam_c0
         pf0 = self.projection.project(tip_pred, memory.s)
         cs2 = self.projection.project_constraint_space(cs, pf0)
@@ -180,9 +184,12 @@ class FEControlLoop:
         # would find the same optimum each time: then they run every RESTART_EVERY steps.
         restarts = memory.unreached % self.RESTART_EVERY == 0
         reached_tol = max(self.REACHED, 1e-6 * self.max_tip_step)
-        r = solve_inverse(cs2, delta_d, self.lam_a_max, self.lam_c_max, method=self.method,
-                          effort_weight=self.effort_weight, restarts=restarts, reach_abs=reached_tol,
-                          eps=self.eps, warm_start=np.concatenate([lam_last, lam_c0]), last_safe=lam_last)
+        t_inv = time.perf_counter()
+        W2, d2, wmax2 = _check_projected(cs2, cs)
+        r = _solve_inverse(cs2, W2, d2, wmax2, contacts, delta_d, self.lam_a_max, self.lam_c_max,
+                           method=self.method, eps=self.eps, warm_start=np.concatenate([lam_last, lam_c0]),
+                           last_safe=lam_last, effort_weight=self.effort_weight, restarts=restarts,
+                           reach_abs=reached_tol, t0=t_inv)
         t3 = time.perf_counter()
         # 4. apply (a failed solve already returns lam_a = last safe, lam_c = exact LCP for it)
         new = self.model.apply(lin, r.lam_a, r.lam_c)

@@ -96,6 +96,8 @@ METHODS = ("modes", "converted", "enumerate")
 # section compressed, the nonlinear tip millimetres off); the tip bias of the weight is
 # ~weight x max|W| x force (below 1e-9 m).
 LEAST_TENSION_WEIGHT = 1e-10
+_COMPLEMENTARITY_TOL = 1e-9  # solve_inverse's complementarity_tol and reach_tol defaults
+_REACH_TOL = 1e-9
 _BIG = 1e20
 
 
@@ -195,6 +197,22 @@ def _check_cs(cs: ConstraintSpace):
         raise ValueError("cs.W contains non-finite entries")
     if not np.isfinite(d).all():
         raise ValueError("cs.delta_free contains non-finite entries")
+    return W, d, wmax
+
+
+def _check_projected(cs2: ConstraintSpace, cs: ConstraintSpace):
+    """:func:`_check_cs` for ``cs2`` = ``cs.project_effector(...)`` with ``cs`` validated:
+    its actuator and contact rows are those of ``cs``, so only the new effector rows'
+    values are checked. Same return values."""
+    k, na, nc = cs2.n_e, cs.n_a, cs.n_c
+    W = np.asarray(cs2.W, float)
+    d = np.asarray(cs2.delta_free, float)
+    if (cs2.n_a, cs2.n_c) != (na, nc) or W.shape != (k + na + nc, na + nc) or d.shape != (k + na + nc,):
+        raise ValueError(f"projected constraint space: W {W.shape}, delta_free {d.shape} do not extend "
+                         f"the {na} actuator and {nc} contact rows of the validated one")
+    wmax = float(np.abs(W).max()) if W.size else 0.0  # as in _check_cs (finite iff every entry is)
+    if not math.isfinite(wmax) or not np.isfinite(d[:k]).all():
+        raise ValueError("projected effector rows contain non-finite entries")
     return W, d, wmax
 
 
@@ -698,8 +716,8 @@ def _restart_points(amax):
 def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
                   method: str = "modes", eps: float = 1.0, warm_start=None,
                   last_safe=None, effort_weight: float = LEAST_TENSION_WEIGHT,
-                  complementarity_tol: float = 1e-9, restarts: bool = True,
-                  reach_tol: float = 1e-9, reach_abs: float = 0.0) -> FemControlResult:
+                  complementarity_tol: float = _COMPLEMENTARITY_TOL, restarts: bool = True,
+                  reach_tol: float = _REACH_TOL, reach_abs: float = 0.0) -> FemControlResult:
     """Solve the inverse problem (10)-(12) for one step (see module doc).
 
     Args:
@@ -730,6 +748,19 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
     """
     t0 = time.perf_counter()
     W, dfree, wmax = _check_cs(cs)
+    return _solve_inverse(cs, W, dfree, wmax, None, delta_d, lam_a_max, lam_c_max, method=method,
+                          eps=eps, warm_start=warm_start, last_safe=last_safe,
+                          effort_weight=effort_weight, complementarity_tol=complementarity_tol,
+                          restarts=restarts, reach_tol=reach_tol, reach_abs=reach_abs, t0=t0)
+
+
+def _solve_inverse(cs, W, dfree, wmax, C, delta_d, lam_a_max, lam_c_max, *, method, eps,
+                   warm_start, last_safe, effort_weight, restarts, reach_abs, t0,
+                   complementarity_tol=_COMPLEMENTARITY_TOL, reach_tol=_REACH_TOL):
+    """:func:`solve_inverse` on a validated ``cs`` (``W``, ``dfree``, ``wmax`` from
+    :func:`_check_cs` or :func:`_check_projected`) and, when not None, ``C`` = the
+    :class:`_Contacts` of its contact rows (shared with an earlier contact-force estimate
+    on the same rows, e.g. the FE loop's predict step). ``t0``: start of the solve's clock."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     ne, na, nc = cs.n_e, cs.n_a, cs.n_c
@@ -764,7 +795,8 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
 
     if method == "enumerate" and nc > 12:
         raise ValueError(f"method 'enumerate' supports n_c <= 12, got n_c = {nc}")
-    C = _Contacts(cs, W, dfree)  # the contact LCP's constants, shared by every evaluation
+    if C is None:
+        C = _Contacts(cs, W, dfree)  # the contact LCP's constants, shared by every evaluation
     S = _Scaled(cs, delta_d, amax, cmax, W, dfree, wmax, cfin, C.Wcc)
     status, its, m_lam_c, lam_a, act_out = "", 0, None, None, np.zeros(nc, bool)
     try:
