@@ -29,6 +29,7 @@ import numpy as np
 from scipy.interpolate import CubicHermiteSpline, CubicSpline
 from scipy.spatial import cKDTree
 
+from ..fem._jit import njit
 from ..yamlio import Where, check, load_dataclass
 
 __all__ = ["PieceSpec", "CentrelineSpec", "Centreline", "Closest", "load_centreline"]
@@ -254,111 +255,42 @@ class _PieceCurve:
         self._prepare_projection()
 
     def _prepare_projection(self):
-        """Tables for the batched projection. Columns: lines first, then arcs. Each column
-        has a local coordinate z (lines: q = s - s0; arcs: ψ measured from the arc's middle)
-        and point | tangent | s = [1, cos z, sin z, z] @ B[col] (B: (4, 7))."""
+        """Per-piece tables of the nearest-point kernel, lines first, then arcs (the order
+        in which ties are resolved). Local coordinates: lines q from O along E1; arcs psi
+        from the arc's middle in the basis (e1m, e2m), psi in [-h, h], h half the angle."""
         line = np.flatnonzero(~self.is_arc)
         arc = np.flatnonzero(self.is_arc)
-        self._col_piece = np.concatenate([line, arc])
-        self._mL = len(line)
-        m = len(self._col_piece)
-        half = np.zeros(m)
-        dirs1 = np.zeros((m, 3))  # lines: E1; arcs: mid-angle e1m
-        dirs2 = np.zeros((m, 3))  # arcs: mid-angle e2m
-        B = np.zeros((m, 4, 7))
-        for c, j in enumerate(self._col_piece):
-            O, E1, E2 = self.O[j], self.E1[j], self.E2[j]
-            B[c, 0, :3] = O
+        col = np.concatenate([line, arc])
+        m = len(col)
+        self._kO = np.ascontiguousarray(self.O[col])
+        self._kD1 = np.zeros((m, 3))   # lines: E1; arcs: e1m
+        self._kD2 = np.zeros((m, 3))   # arcs: e2m
+        self._kR = np.where(self.is_arc, self.R, 1.0)[col].astype(float)
+        self._kH = np.zeros(m)
+        self._kS0 = self.s0[col].astype(float)
+        self._kL = (self.s1 - self.s0)[col].astype(float)
+        self._kArc = self.is_arc[col].copy()
+        for c, j in enumerate(col):
+            E1, E2 = self.E1[j], self.E2[j]
             if not self.is_arc[j]:
-                dirs1[c] = E1
-                B[c, 3, :3] = E1          # point = O + q E1
-                B[c, 0, 3:6] = E1         # tangent = E1
-                B[c, 0, 6] = self.s0[j]   # s = s0 + q
-                B[c, 3, 6] = 1.0
+                self._kD1[c] = E1
             else:
-                R = self.R[j]
-                h = 0.5 * (self.s1[j] - self.s0[j]) / R
-                half[c] = h
-                e1m = math.cos(h) * E1 + math.sin(h) * E2
-                e2m = -math.sin(h) * E1 + math.cos(h) * E2
-                dirs1[c], dirs2[c] = e1m, e2m
-                B[c, 1, :3], B[c, 2, :3] = R * e1m, R * e2m     # point = O + R(c e1m + s e2m)
-                B[c, 1, 3:6], B[c, 2, 3:6] = e2m, -e1m          # tangent = c e2m - s e1m
-                B[c, 0, 6] = self.s0[j] + R * h                 # s = s0 + R (z + h)
-                B[c, 3, 6] = R
-        Oc = self.O[self._col_piece]
-        self._Mx = np.concatenate([dirs1, dirs2[self._mL:], -2.0 * Oc]).T.copy()   # x @ _Mx
-        mA = m - self._mL
-        Rc = self.R[self._col_piece][self._mL:]
-        self._bias = np.concatenate([-np.einsum("ij,ij->i", Oc, dirs1),
-                                     -np.einsum("ij,ij->i", Oc[self._mL:], dirs2[self._mL:]),
-                                     np.einsum("ij,ij->i", Oc, Oc) + np.append(np.zeros(self._mL), Rc * Rc)])
-        self._Lc = (self.s1 - self.s0)[self._col_piece][:self._mL]
-        self._halfA = half[self._mL:]
-        self._Rc = Rc
-        self._s0c = self.s0[self._col_piece]
-        self._scale = np.where(self.is_arc, self.R, 1.0)[self._col_piece]
-        self._m, self._mA = m, mA
-        # arcs: rows of a and b are scaled by 2R, so that hypot(a, b) = 2 R r directly
-        scale = np.concatenate([np.ones(self._mL), 2.0 * Rc, 2.0 * Rc, np.ones(m)])[:, None]
-        self._MxT = self._Mx.T * scale
-        self._biasT = self._bias[:, None] * scale
-        self._LcT = self._Lc[:, None].copy()
-        self._halfT = self._halfA[:, None].copy()
-        self._RcT = self._Rc[:, None].copy()
-        self._lenc = (self.s1 - self.s0)[self._col_piece]
-        self._Bflat = B.transpose(1, 0, 2).reshape(4 * m, 7).copy()
-        # One point at a time (the projection's hot path): plain floats per piece, in the
-        # same local coordinates as above (lines: q from O along E1; arcs: psi from the
-        # arc's middle in the basis (e1m, e2m)).
+                h = 0.5 * (self.s1[j] - self.s0[j]) / self.R[j]
+                self._kH[c] = h
+                self._kD1[c] = math.cos(h) * E1 + math.sin(h) * E2
+                self._kD2[c] = -math.sin(h) * E1 + math.cos(h) * E2
+        # frame1: plain floats per piece (the projection's one-point path)
         self._s0_list = [float(v) for v in self.s0]
         self._frame_pieces = [(bool(self.is_arc[j]), tuple(map(float, self.E1[j])), tuple(map(float, self.E2[j])),
                                tuple(map(float, self.N0[j])), float(self.V1[j]), float(self.R[j]), float(self.s0[j]))
                               for j in range(len(self.s0))]
-        self._scalar_pieces = []
-        for c, j in enumerate(self._col_piece):
-            O = tuple(float(v) for v in self.O[j])
-            if not self.is_arc[j]:
-                self._scalar_pieces.append((False, O, tuple(float(v) for v in dirs1[c]), None, 1.0, 0.0,
-                                            float(self.s0[j]), float(self.s1[j] - self.s0[j])))
-            else:
-                self._scalar_pieces.append((True, O, tuple(float(v) for v in dirs1[c]),
-                                            tuple(float(v) for v in dirs2[c]), float(self.R[j]), float(half[c]),
-                                            float(self.s0[j]), float(self.s1[j] - self.s0[j])))
 
     def closest1(self, x, lo: float, hi: float):
-        """:meth:`closest` for one point (3 floats) within the arc-length window [lo, hi]
-        (the whole curve: [0, length]): (s, point) as (float, tuple), in plain floats (a
-        batched call costs ~30 array operations for one point)."""
-        x0, x1, x2 = x
-        best = (math.inf, 0.0, None)
-        for arc, O, d1, d2, R, h, s0, L in self._scalar_pieces:
-            qlo, qhi = max(lo - s0, 0.0), min(hi - s0, L)
-            if qhi < qlo:
-                continue  # the window misses this piece
-            w0, w1, w2 = x0 - O[0], x1 - O[1], x2 - O[2]
-            a = w0 * d1[0] + w1 * d1[1] + w2 * d1[2]
-            if not arc:
-                q = min(max(a, qlo), qhi)
-                p = (O[0] + q * d1[0], O[1] + q * d1[1], O[2] + q * d1[2])
-                sq = s0 + q
-            else:
-                b = w0 * d2[0] + w1 * d2[1] + w2 * d2[2]
-                phi = math.atan2(b, a)
-                plo, phi_hi = qlo / R - h, qhi / R - h
-                if plo <= phi <= phi_hi:
-                    psi = phi
-                else:  # the window end nearer on the circle
-                    psi = plo if math.cos(plo - phi) >= math.cos(phi_hi - phi) else phi_hi
-                c, sn = R * math.cos(psi), R * math.sin(psi)
-                p = (O[0] + c * d1[0] + sn * d2[0], O[1] + c * d1[1] + sn * d2[1],
-                     O[2] + c * d1[2] + sn * d2[2])
-                sq = s0 + R * (psi + h)
-            e0, e1, e2 = x0 - p[0], x1 - p[1], x2 - p[2]
-            dd = e0 * e0 + e1 * e1 + e2 * e2
-            if dd < best[0]:
-                best = (dd, sq, p)
-        return min(max(best[1], 0.0), self.length), best[2]
+        """:meth:`closest` for one point (3,) within the arc-length window [lo, hi] (the
+        whole curve: [0, length]): (s, point) as (float, (3,) array)."""
+        s, point, _, _ = self.closest(np.asarray(x, dtype=float).reshape(1, 3),
+                                      (np.array([float(lo)]), np.array([float(hi)])))
+        return float(s[0]), point[0]
 
     def frame1(self, s: float) -> np.ndarray:
         """The frame (3, 3) at one arc length in [0, length]: the arithmetic of :meth:`_eval`
@@ -413,66 +345,81 @@ class _PieceCurve:
 
     # -- projection
     def closest(self, x, bounds):
-        """Exact nearest point over all pieces at once (n × m arrays, m pieces).
+        """Exact nearest point over all pieces (see :func:`_closest_pieces`); ``bounds``:
+        None or the arc-length window (lo, hi) of every point."""
+        n = len(x)
+        s, point, tangent, dist = np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty(n)
+        if bounds is None:
+            lo = hi = _NO_BOUNDS
+        else:
+            lo = np.ascontiguousarray(bounds[0], dtype=float)
+            hi = np.ascontiguousarray(bounds[1], dtype=float)
+        _closest_pieces(np.ascontiguousarray(x, dtype=float), lo, hi, self._kO, self._kD1, self._kD2, self._kR,
+                        self._kH, self._kS0, self._kL, self._kArc, self.length, s, point, tangent, dist)
+        return s, point, tangent, dist
 
-        Lines: q = clip((x - O)·E1, 0, L). Arcs, in the plane basis (e1m, e2m) centred on the
-        arc's middle: φ = atan2(b, a), ψ = clip(φ, -θ/2, θ/2) (exact since the squared
-        distance |x - O|² + R² - 2R·r·cos(φ - ψ) is unimodal in ψ on the circle). Squared
-        distances are compared without the common |x|² term."""
-        n, m, mL, mA = len(x), self._m, self._mL, self._mA
-        P = self._MxT @ x.T                   # (2m + mA, n), rows contiguous
-        P += self._biasT
-        a = P[:m]                             # (x - O)·dir1 (arcs: times 2R)
-        b = P[m:m + mA]                       # arcs: 2R (x - O)·e2m
-        dd = P[m + mA:]                       # |O|² - 2 x·O (+ R² for arcs)
-        D = np.empty((m, n))
-        Z = np.empty((m, n))
-        if bounds is not None:
-            blo = bounds[0][None, :] - self._s0c[:, None]   # window in each column's q
-            bhi = bounds[1][None, :] - self._s0c[:, None]
-        if mL:
-            aL = a[:mL]
-            if bounds is None:
-                u = np.minimum(np.maximum(aL, 0.0, out=Z[:mL]), self._LcT, out=Z[:mL])
+
+_NO_BOUNDS = np.empty(0)
+
+
+@njit
+def _closest_pieces(x, lo, hi, O, D1, D2, R, H, S0, L, arc, length, s_out, p_out, t_out, d_out):
+    """Nearest points on a curve of lines and circular arcs to the points ``x`` (n, 3).
+
+    Lines: q = clip((x - O).E1, 0, L). Arcs, in the plane basis (e1m, e2m) centred on the
+    arc's middle: phi = atan2(b, a), psi = clip(phi, -h, h) (exact: the squared distance
+    |x - O|^2 + R^2 - 2 R r cos(phi - psi) is unimodal in psi on the circle); with a
+    window [lo, hi] (``lo`` of length n, else none), the window's ends within the piece
+    bound q or psi, an arc's nearer end on the circle taken when phi is outside. The first
+    piece at the smallest distance wins; s is clamped to [0, length]."""
+    n = x.shape[0]
+    m = O.shape[0]
+    bounded = lo.shape[0] == n
+    for i in range(n):
+        x0, x1, x2 = x[i, 0], x[i, 1], x[i, 2]
+        best = np.inf
+        bs = 0.0
+        bp0 = bp1 = bp2 = bt0 = bt1 = bt2 = 0.0
+        for c in range(m):
+            qlo, qhi = 0.0, L[c]
+            if bounded:
+                qlo = max(lo[i] - S0[c], 0.0)
+                qhi = min(hi[i] - S0[c], L[c])
+                if qhi < qlo:
+                    continue        # the window misses this piece
+            w0, w1, w2 = x0 - O[c, 0], x1 - O[c, 1], x2 - O[c, 2]
+            a = w0 * D1[c, 0] + w1 * D1[c, 1] + w2 * D1[c, 2]
+            if not arc[c]:
+                q = min(max(a, qlo), qhi)
+                p0, p1, p2 = O[c, 0] + q * D1[c, 0], O[c, 1] + q * D1[c, 1], O[c, 2] + q * D1[c, 2]
+                t0, t1, t2 = D1[c, 0], D1[c, 1], D1[c, 2]
+                sq = S0[c] + q
             else:
-                lo = np.maximum(blo[:mL], 0.0)
-                hi = np.minimum(bhi[:mL], self._LcT)
-                u = np.minimum(np.maximum(aL, lo), hi, out=Z[:mL])
-            np.subtract(dd[:mL], u * (2.0 * aL - u), out=D[:mL])
-        if mA:
-            aA = a[mL:]
-            phi = np.arctan2(b, aA)
-            h = self._halfT
-            if bounds is None:
-                psi = np.minimum(np.maximum(phi, -h), h, out=Z[mL:])
-            else:
-                lo = np.maximum(blo[mL:] / self._RcT - h, -h)
-                hi = np.minimum(bhi[mL:] / self._RcT - h, h)
-                inside = (phi >= lo) & (phi <= hi)
-                near_lo = np.cos(lo - phi) >= np.cos(hi - phi)
-                Z[mL:] = np.where(inside, phi, np.where(near_lo, lo, hi))
-                psi = Z[mL:]
-            phi -= psi
-            np.cos(phi, out=phi)
-            phi *= np.hypot(aA, b)            # = 2 R r cos(φ - ψ)
-            np.subtract(dd[mL:], phi, out=D[mL:])
-        if bounds is not None:
-            D[(bhi < 0.0) | (blo > self._lenc[:, None])] = np.inf
-        rows = np.arange(n)
-        c = np.argmin(D, axis=0)
-        z = Z[c, rows]
-        K4 = np.empty((4, n))
-        K4[0] = 1.0
-        np.cos(z, out=K4[1])
-        np.sin(z, out=K4[2])
-        K4[3] = z
-        Kx = np.zeros((4, m, n))
-        Kx[:, c, rows] = K4
-        out = Kx.reshape(4 * m, n).T @ self._Bflat       # (n, 7): point | tangent | s
-        point, tangent = out[:, :3], out[:, 3:6]
-        s = np.minimum(np.maximum(out[:, 6], 0.0), self.length)
-        w = x - point
-        return s, point, tangent, np.sqrt(np.einsum("ij,ij->i", w, w))
+                b = w0 * D2[c, 0] + w1 * D2[c, 1] + w2 * D2[c, 2]
+                phi = np.arctan2(b, a)
+                Rc, h = R[c], H[c]
+                plo, phi_hi = qlo / Rc - h, qhi / Rc - h
+                if plo <= phi <= phi_hi:
+                    psi = phi
+                elif np.cos(plo - phi) >= np.cos(phi_hi - phi):
+                    psi = plo
+                else:
+                    psi = phi_hi
+                cs, sn = np.cos(psi), np.sin(psi)
+                p0 = O[c, 0] + Rc * (cs * D1[c, 0] + sn * D2[c, 0])
+                p1 = O[c, 1] + Rc * (cs * D1[c, 1] + sn * D2[c, 1])
+                p2 = O[c, 2] + Rc * (cs * D1[c, 2] + sn * D2[c, 2])
+                t0, t1, t2 = cs * D2[c, 0] - sn * D1[c, 0], cs * D2[c, 1] - sn * D1[c, 1], cs * D2[c, 2] - sn * D1[c, 2]
+                sq = S0[c] + Rc * (psi + h)
+            e0, e1, e2 = x0 - p0, x1 - p1, x2 - p2
+            dd = e0 * e0 + e1 * e1 + e2 * e2
+            if dd < best:
+                best, bs = dd, sq
+                bp0, bp1, bp2, bt0, bt1, bt2 = p0, p1, p2, t0, t1, t2
+        s_out[i] = min(max(bs, 0.0), length)
+        p_out[i, 0], p_out[i, 1], p_out[i, 2] = bp0, bp1, bp2
+        t_out[i, 0], t_out[i, 1], t_out[i, 2] = bt0, bt1, bt2
+        d_out[i] = np.sqrt(best)
 
 
 # ----------------------------------------------------------------------------- spline
@@ -684,8 +631,7 @@ class Centreline:
             hint = min(max(s_hint, 0.0), L)  # = np.clip (s_hint finite)
             lo, hi = max(hint - window, 0.0), min(hint + window, L)
         if isinstance(self._b, _PieceCurve):
-            s, p = self._b.closest1(x.tolist(), lo, hi)
-            return s, np.array(p)
+            return self._b.closest1(x, lo, hi)
         bounds = None if s_hint is None else (np.array([lo]), np.array([hi]))
         s, p, _, _ = self._b.closest(x[None, :], bounds)
         return float(s[0]), p[0].copy()
