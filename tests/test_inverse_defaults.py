@@ -92,3 +92,38 @@ def test_fe_loop_default_is_least_tension(case):
     la = r.lam_a
     assert min(la[0], la[2]) < 1e-3 * la.max() and min(la[1], la[3]) < 1e-3 * la.max(), la
     assert np.abs(la - PLANTED).max() < 0.01, la
+
+
+
+def test_default_does_not_restart_for_the_least_tension_shortfall():
+    # the least-tension optimum stops short of a reachable target (here 0.3 nm); the
+    # default reached tolerance (REACH_ABS) must take that as reached, or every call runs
+    # the restarts (7 more mode searches) for nothing: the same solution, eight times the work
+    from catheter_drake.control.fem_controller import REACH_ABS
+    from catheter_drake.fem.constraint_space import ConstraintSpace
+    rng = np.random.default_rng(0)
+    n, n_a, n_c = 120, 4, 8
+    A = rng.standard_normal((n, n))
+    K = 1e3 * (A @ A.T / n + np.eye(n))
+    H = np.zeros((2 + n_a + n_c, n))
+    H[:2, -2:] = np.eye(2)
+    H[2:2 + n_a] = rng.standard_normal((n_a, n)) * np.linspace(0.1, 1, n) / np.sqrt(n)
+    for j in range(n_c):
+        k = rng.integers(0, n - 6)
+        H[2 + n_a + j, k:k + 6] = rng.standard_normal(6)
+    W = H @ np.linalg.solve(K, H[2:].T)
+    lam_a = 0.1 + 0.6 * rng.random(n_a)
+    act = rng.random(n_c) < 0.5
+    lam_c = np.where(act, 0.2 + rng.random(n_c), 0.0)
+    d = rng.standard_normal(2 + n_a + n_c) * 1e-3
+    d[2 + n_a:] = np.where(act, 0.0, 1e-4) - W[2 + n_a:] @ np.concatenate([lam_a, lam_c])
+    cs = ConstraintSpace(W, d, 2, n_a, n_c)
+    target = W[:2] @ np.concatenate([lam_a, lam_c]) + d[:2]       # reachable: planted
+    strict = solve_inverse(cs, target, 1.0, reach_abs=0.0)
+    assert 0 < strict.tracking_error <= REACH_ABS                # short of it by the tie-break
+    ws = np.concatenate([strict.lam_a, strict.lam_c])
+    warm_strict = solve_inverse(cs, target, 1.0, reach_abs=0.0, warm_start=ws)
+    warm = solve_inverse(cs, target, 1.0, warm_start=ws)
+    assert warm_strict.iterations > 2                            # the strict tolerance restarts
+    assert warm.iterations <= 2
+    np.testing.assert_allclose(warm.lam_a, warm_strict.lam_a, atol=1e-9)

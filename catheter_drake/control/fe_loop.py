@@ -33,7 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.centreline import Centreline
-from .fem_controller import LEAST_TENSION_WEIGHT, METHODS, _check_cs, _check_projected, _Contacts, _solve_inverse
+from .fem_controller import (LEAST_TENSION_WEIGHT, METHODS, REACH_ABS, _check_cs, _check_projected, _Contacts,
+                             _solve_inverse)
 from ..fem.model import BeamState, FEModel, Inputs
 from .projection import Projection, ProjectionFrame
 from .robot_controller import jacobian_from_compliance
@@ -114,7 +115,7 @@ class FEControlLoop:
     # could still gain is then below 0.1 um, nothing against the tracker's 0.3 mm noise or
     # a 10 um cable step; the least-tension solution's bias (effort_weight 1e-10) is 1-13 nm
     # in the S-tube, and restarts (up to ~50 mode QPs) cannot remove it.
-    REACHED = 1e-7
+    REACHED = REACH_ABS
 
     def __init__(self, model: FEModel, trajectory: Centreline, method: str = "modes",
                  eps: float = 1.0, lam_a_max=None, lam_c_max=None, window: float = 0.01,

@@ -87,7 +87,7 @@ from .mode_qp import _active_set
 from .mode_qp import _solve as _lin_solve
 
 __all__ = ["FemControlResult", "FemController", "solve_inverse", "estimate_contact_forces",
-           "ContactForces", "METHODS", "LEAST_TENSION_WEIGHT"]
+           "ContactForces", "METHODS", "LEAST_TENSION_WEIGHT", "REACH_ABS"]
 
 METHODS = ("modes", "converted", "enumerate")
 # Default effort weight (scaled units): the least-tension tie-break. With 4 cables and a 2D
@@ -96,6 +96,10 @@ METHODS = ("modes", "converted", "enumerate")
 # section compressed, the nonlinear tip millimetres off); the tip bias of the weight is
 # ~weight x max|W| x force (below 1e-9 m).
 LEAST_TENSION_WEIGHT = 1e-10
+# Default reached-target tolerance (m) with an effort weight: the least-tension solution
+# stops 1-13 nm short of a reachable target, so with a zero tolerance every call would run
+# the restarts (7 more mode searches) for nothing.
+REACH_ABS = 1e-7
 _COMPLEMENTARITY_TOL = 1e-9  # solve_inverse's complementarity_tol and reach_tol defaults
 _REACH_TOL = 1e-9
 _BIG = 1e20
@@ -717,7 +721,7 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
                   method: str = "modes", eps: float = 1.0, warm_start=None,
                   last_safe=None, effort_weight: float = LEAST_TENSION_WEIGHT,
                   complementarity_tol: float = _COMPLEMENTARITY_TOL, restarts: bool = True,
-                  reach_tol: float = _REACH_TOL, reach_abs: float = 0.0) -> FemControlResult:
+                  reach_tol: float = _REACH_TOL, reach_abs: float | None = None) -> FemControlResult:
     """Solve the inverse problem (10)-(12) for one step (see module doc).
 
     Args:
@@ -741,13 +745,16 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
         reach_tol: scaled tracking error (|error| / (max|W| F0)) counted as "reached".
         reach_abs: tracking error (m) counted as "reached" too (the larger of the two
             applies): with an effort weight the least-tension solution stops a few nm
-            short of the target, and restarts cannot do better.
+            short of the target, and restarts cannot do better. Default (None):
+            ``REACH_ABS`` (0.1 um) with an effort weight, 0 without.
 
     Raises:
         ValueError: invalid arguments (shapes, non-finite values, unknown method).
     """
     t0 = time.perf_counter()
     W, dfree, wmax = _check_cs(cs)
+    if reach_abs is None:
+        reach_abs = REACH_ABS if effort_weight > 0 else 0.0
     return _solve_inverse(cs, W, dfree, wmax, None, delta_d, lam_a_max, lam_c_max, method=method,
                           eps=eps, warm_start=warm_start, last_safe=last_safe,
                           effort_weight=effort_weight, complementarity_tol=complementarity_tol,
