@@ -19,6 +19,8 @@ import sys
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+from tqdm import tqdm
+
 from catheter_drake.resources import model_path
 from catheter_drake.yamlio import ConfigError
 
@@ -81,7 +83,9 @@ def main(argv=None) -> int:
     try:
         spec = load_study(find_study(a.study))
         cases = expand_cases(spec)
-        check_cases(spec, cases)
+        with tqdm(total=len(cases), desc="checking cases", unit="case", disable=a.quiet or len(cases) < 100,
+                  leave=False) as bar:
+            check_cases(spec, cases, bar)
     except ConfigError as e:
         ap.error(str(e))
 

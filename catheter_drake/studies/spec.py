@@ -34,7 +34,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, get_args, get_origin, get_type_hints
+from typing import Any, Optional, get_args, get_origin, get_type_hints
 
 from ..scenario import Scenario, find_scenario
 from ..yamlio import Where, _is_optional, check, load_dataclass
@@ -57,7 +57,7 @@ class ParameterSpec:
     """One swept or drawn parameter: exactly one of the kinds."""
 
     grid: list[Any] | None = None
-    values: list[Any] | None = None
+    values: list[Optional[Any]] | None = None
     uniform: list[float] | None = None
     normal: list[float] | None = None
     loguniform: list[float] | None = None
@@ -106,7 +106,7 @@ class StudySpec:
     duration: float | None = None       # s
     seed: int = 0
     samples: int = 1
-    set: dict[str, Any] = field(default_factory=dict)
+    set: dict[str, Optional[Any]] = field(default_factory=dict)
     keep_logs: bool = False
     source: str = field(default="<study>", init=False)
     scenario_path: str = field(default="", init=False)
