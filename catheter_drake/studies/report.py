@@ -103,8 +103,9 @@ def _heatmap(kx: str, ky: str, xs: list, ys: list, name: str, y: list, path: Pat
     ax.set_yticks(range(len(ly)), [_fmt(v) for v in ly], fontsize=8)
     for i in range(len(ly)):
         for j in range(len(lx)):
-            if np.isfinite(z[i, j]):
-                ax.text(j, i, f"{z[i, j]:.3g}", ha="center", va="center", fontsize=7, color="w")
+            if np.isfinite(z[i, j]):  # dark text on the bright end of viridis
+                ax.text(j, i, f"{z[i, j]:.3g}", ha="center", va="center", fontsize=7,
+                        color="k" if im.norm(z[i, j]) > 0.6 else "w")
     ax.set_xlabel(kx)
     ax.set_ylabel(ky)
     ax.set_title(f"median {name}", fontsize=9)

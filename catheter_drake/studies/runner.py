@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -35,6 +36,8 @@ class StudyRun:
     ran: int
     failed: int        # among all cases of the table
     out: Path
+    loop_s: float = 0.0     # s from the first submission to the last part written (0: nothing ran)
+    finish_s: float = 0.0   # s to consolidate the table and write the report
 
 
 def default_workers() -> int:
@@ -102,9 +105,11 @@ def run_study(spec: StudySpec, out: Path, connect_client: Callable = connect, re
     failed = sum(r["status"] != "done" for r in done.values())
     bar = tqdm(total=len(cases), initial=len(done), desc=spec.study_name, unit="case", disable=not progress,
                dynamic_ncols=True)
+    loop_s = 0.0
     try:
         if todo:
             with connect_client() as client:
+                t0 = time.perf_counter()
                 by_key = {f"{c.name}-{c.key}": c for c in todo}
                 futures = [client.submit(run_case, payload(spec, c, out), key=k, pure=False) for k, c in by_key.items()]
                 for fut in as_completed(futures):
@@ -118,8 +123,10 @@ def run_study(spec: StudySpec, out: Path, connect_client: Callable = connect, re
                     failed += result["status"] != "done"
                     bar.update(1)
                     bar.set_postfix(failed=failed)
+                loop_s = time.perf_counter() - t0
     finally:
         bar.close()
+        t1 = time.perf_counter()
         consolidate(out, cases, list(spec.parameters))
         write_report(spec, out)
-    return StudyRun(len(cases), len(done), len(todo), failed, out)
+    return StudyRun(len(cases), len(done), len(todo), failed, out, loop_s, time.perf_counter() - t1)
