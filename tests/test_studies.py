@@ -225,3 +225,20 @@ def test_shipped_studies_load_and_check(tmp_path):
         cases = expand_cases(spec)
         check_cases(spec, cases[:10])
         assert len(cases) >= 4
+
+
+@pytest.mark.parametrize("args, rule", [
+    (["--workers", "0"], "--workers must be >= 1"),
+    (["--scheduler", "tcp://127.0.0.1:1", "--workers", "2"], "does not apply with --scheduler"),
+    (["--jobqueue", "slurm", "--memory", "4GB"], "--jobqueue needs --cores"),
+    (["--cores", "4"], "apply with --jobqueue only"),
+    (["--jobqueue", "lsf"], "invalid choice"),
+])
+def test_bad_command_line_is_one_error_line_exit_2(args, rule, tmp_path, capsys):
+    study = _write(tmp_path, STUDY)
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as e:
+        main([str(study), "--out", str(out), *args])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.startswith("error: ") and err.count("\n") == 1 and rule in err, err
+    assert not out.exists()

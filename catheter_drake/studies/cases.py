@@ -33,8 +33,10 @@ SEED_KEY = "plant.tracker.seed"
 @dataclass(frozen=True)
 class Case:
     """One run of a study. ``params``: {key: value} of the study's parameters (file order);
-    ``key``: a digest of everything the run depends on (resume skips a case only when its
-    stored digest matches)."""
+    ``key``: a digest of the scenario file's text, the study's fixed overrides, duration,
+    outputs, the case's parameters and seed (resume skips a case only when its stored
+    digest matches; files the scenario refers to are not in it: after editing a catheter
+    file, start a new --out folder)."""
 
     index: int
     replicate: int

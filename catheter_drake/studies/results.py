@@ -20,7 +20,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-__all__ = ["PART_DIR", "TABLE", "write_part", "read_parts", "finished", "consolidate", "read_table",
+__all__ = ["PART_DIR", "TABLE", "write_part", "read_parts", "finished", "consolidate", "read_table", "TAIL_COLUMNS",
            "write_atomic", "META_COLUMNS"]
 
 PART_DIR = "cases"

@@ -26,6 +26,10 @@ times per grid point (:mod:`.cases`). A parameter key must name a field of the s
 relative paths (``catheter``, ``environment``, ``plant.catheter``) are taken relative to
 the study file. Outputs are dotted paths into the run's summary dict (a group such as
 ``true`` keeps all its fields), or a derived output of :mod:`.outputs`.
+Every case is checked before any runs (:func:`.cases.check_cases`, the scenario loader's
+rules): a value a case would give a field outside its range (a ``normal`` draw below 0
+for a noise level, say) is an error of the study file; narrow the distribution.
+Note that YAML reads a bare ``true`` as a boolean: quote the output group, ``"true"``.
 Units: those of the scenario fields (SI).
 """
 from __future__ import annotations
@@ -38,6 +42,7 @@ from typing import Any, Optional, get_args, get_origin, get_type_hints
 
 from ..scenario import Scenario, find_scenario
 from ..yamlio import Where, _is_optional, check, load_dataclass
+from .results import META_COLUMNS, TAIL_COLUMNS
 
 __all__ = ["ParameterSpec", "StudySpec", "load_study", "scenario_key_type", "STUDY_KEYS", "FILE_KEYS",
            "CONTROLLER_MODELS"]
@@ -125,6 +130,10 @@ class StudySpec:
         for section in ("parameters", "set"):
             for key, value in getattr(self, section).items():
                 _check_key(key, value, where.child(section).child(key), section)
+        taken = set(self.parameters) | set(META_COLUMNS) | set(TAIL_COLUMNS)
+        for i, o in enumerate(self.outputs):
+            check(o not in taken, where.child("outputs").child(i), o,
+                  "is already a column of the table (a parameter or a case field)")
         both = sorted(set(self.parameters) & set(self.set))
         check(not both, where.child("set").child(both[0]) if both else where, self.set.get(both[0]) if both else None,
               "is also a parameter (give it in one place)")
