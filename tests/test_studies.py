@@ -242,3 +242,14 @@ def test_bad_command_line_is_one_error_line_exit_2(args, rule, tmp_path, capsys)
     err = capsys.readouterr().err
     assert e.value.code == 2 and err.startswith("error: ") and err.count("\n") == 1 and rule in err, err
     assert not out.exists()
+
+
+def test_unreachable_scheduler_is_one_error_line_exit_2_nothing_written(tmp_path, capsys):
+    import dask
+    study = _write(tmp_path, STUDY)
+    out = tmp_path / "out"
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}), pytest.raises(SystemExit) as e:
+        main([str(study), "--out", str(out), "--scheduler", "tcp://127.0.0.1:1", "--quiet"])  # nothing listens
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.startswith("error: cannot reach the Dask scheduler") and err.count("\n") == 1
+    assert not out.exists()

@@ -89,7 +89,7 @@ def main(argv=None) -> int:
     except ConfigError as e:
         ap.error(str(e))
 
-    from catheter_drake.studies.runner import connect, run_study
+    from catheter_drake.studies.runner import ConnectError, connect, run_study
 
     def client():
         return connect(scheduler=a.scheduler, jobqueue=a.jobqueue, cores=a.cores, memory=a.memory,
@@ -97,6 +97,8 @@ def main(argv=None) -> int:
 
     try:
         r = run_study(spec, out, client, retry_failed=a.retry_failed, progress=not a.quiet, cases=cases)
+    except ConnectError as e:
+        ap.error(str(e).replace("\n", " "))
     except KeyboardInterrupt:
         print(f"\ninterrupted: the finished cases are kept in {out}; run the same command to resume",
               file=sys.stderr)

@@ -21,12 +21,17 @@ from typing import Callable
 
 from tqdm import tqdm
 
+from ..scenario import SCENARIO_DIR
 from .cases import Case, expand_cases, scenario_overrides
 from .results import consolidate, finished, write_atomic, write_part
 from .spec import StudySpec
 from .task import run_case
 
-__all__ = ["StudyRun", "run_study", "payload", "local_cluster", "connect", "default_workers"]
+__all__ = ["ConnectError", "StudyRun", "run_study", "payload", "local_cluster", "connect", "default_workers"]
+
+
+class ConnectError(RuntimeError):
+    """No Dask client could be had (a wrong scheduler address, a cluster that did not start)."""
 
 
 @dataclass
@@ -45,10 +50,17 @@ def default_workers() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
+def _scenario_for_workers(path: str) -> str:
+    """A shipped scenario by name (workers on other machines find it in their own install),
+    any other by its absolute path (a file system shared with the workers)."""
+    p = Path(path)
+    return p.stem if p.parent == SCENARIO_DIR.resolve() else path
+
+
 def payload(spec: StudySpec, case: Case, out: Path) -> dict:
     """What a worker needs to run ``case`` (plain data: it crosses the network)."""
     return {"index": case.index, "key": case.key, "name": case.name, "seed": case.seed,
-            "scenario": spec.scenario_path, "overrides": scenario_overrides(case, spec),
+            "scenario": _scenario_for_workers(spec.scenario_path), "overrides": scenario_overrides(case, spec),
             "options": case.study_options(spec), "outputs": list(spec.outputs),
             "log_dir": str((out / "logs").resolve()) if spec.keep_logs else None}
 
@@ -98,17 +110,22 @@ def run_study(spec: StudySpec, out: Path, connect_client: Callable = connect, re
     from .report import write_report
 
     cases = expand_cases(spec) if cases is None else cases
-    out.mkdir(parents=True, exist_ok=True)
-    write_atomic(out / "study.yaml", Path(spec.source).read_text())
-    done = finished(out, cases, retry_failed)
+    done = finished(out, cases, retry_failed) if out.is_dir() else {}
     todo = [c for c in cases if c.index not in done]
     failed = sum(r["status"] != "done" for r in done.values())
-    bar = tqdm(total=len(cases), initial=len(done), desc=spec.study_name, unit="case", disable=not progress,
-               dynamic_ncols=True)
     loop_s = 0.0
-    try:
-        if todo:
-            with connect_client() as client:
+    with contextlib.ExitStack() as stack:
+        if todo:  # connect before anything is written: a wrong address leaves no trace
+            try:
+                client = stack.enter_context(connect_client())
+            except (OSError, TimeoutError) as e:
+                raise ConnectError(f"cannot reach the Dask scheduler or cluster: {e}") from e
+        out.mkdir(parents=True, exist_ok=True)
+        write_atomic(out / "study.yaml", Path(spec.source).read_text())
+        bar = stack.enter_context(tqdm(total=len(cases), initial=len(done), desc=spec.study_name, unit="case",
+                                       disable=not progress, dynamic_ncols=True))
+        try:
+            if todo:
                 t0 = time.perf_counter()
                 by_key = {f"{c.name}-{c.key}": c for c in todo}
                 futures = [client.submit(run_case, payload(spec, c, out), key=k, pure=False) for k, c in by_key.items()]
@@ -124,9 +141,9 @@ def run_study(spec: StudySpec, out: Path, connect_client: Callable = connect, re
                     bar.update(1)
                     bar.set_postfix(failed=failed)
                 loop_s = time.perf_counter() - t0
-    finally:
-        bar.close()
-        t1 = time.perf_counter()
-        consolidate(out, cases, list(spec.parameters))
-        write_report(spec, out)
+        finally:  # also on Ctrl-C: the table and the report of what finished
+            bar.close()
+            t1 = time.perf_counter()
+            consolidate(out, cases, list(spec.parameters))
+            write_report(spec, out)
     return StudyRun(len(cases), len(done), len(todo), failed, out, loop_s, time.perf_counter() - t1)

@@ -129,7 +129,7 @@ class StudySpec:
               "must not repeat a name")
         for section in ("parameters", "set"):
             for key, value in getattr(self, section).items():
-                _check_key(key, value, where.child(section).child(key), section)
+                _check_key(key, value, where.child(section).child(key))
         taken = set(self.parameters) | set(META_COLUMNS) | set(TAIL_COLUMNS)
         for i, o in enumerate(self.outputs):
             check(o not in taken, where.child("outputs").child(i), o,
@@ -184,7 +184,7 @@ def scenario_key_type(key: str, where: Where):
     return tp
 
 
-def _check_key(key: str, value, where: Where, section: str) -> None:
+def _check_key(key: str, value, where: Where) -> None:
     check(bool(key) and all(key.split(".")), where, key, "must be a dotted scenario key")
     if key in STUDY_KEYS:
         return
