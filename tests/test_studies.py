@@ -8,6 +8,7 @@ chosen to exist before and after the summary keys' renaming: ``samples`` and the
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -107,6 +108,25 @@ def test_rerun_skips_done_cases_without_a_cluster(two_workers, capsys):
     r = run_study(spec, out, no_cluster, progress=False)
     assert (r.cases, r.skipped, r.ran) == (4, 4, 0)
     assert {p: p.stat().st_mtime_ns for p in parts} == before
+
+
+def test_new_outputs_remake_the_table_without_running_and_missing_ones_warn(two_workers, tmp_path):
+    study, out2 = two_workers
+    out = tmp_path / "out"
+    shutil.copytree(out2, out)
+    text = study.read_text().replace('outputs: ["true", samples, realtime_factor]',
+                                     'outputs: [samples, "measured", no_such.output]')
+    spec = load_study(_write(tmp_path, text))
+
+    def no_cluster():
+        raise AssertionError("a cluster was started although every case is done")
+
+    r = run_study(spec, out, no_cluster, progress=False)
+    assert r.ran == 0 and list(r.missing_outputs) == ["no_such.output"]
+    t = _table(out)
+    assert t["samples"] == _table(out2)["samples"]
+    assert any(c.startswith("measured.") for c in t) and not any(c.startswith("true.") for c in t)
+    assert "no_such.output" in (out / "summary.md").read_text()
 
 
 def test_one_worker_gives_the_same_table_bit_for_bit(two_workers, tmp_path):

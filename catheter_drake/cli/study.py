@@ -103,6 +103,8 @@ def main(argv=None) -> int:
         print(f"\ninterrupted: the finished cases are kept in {out}; run the same command to resume",
               file=sys.stderr)
         return 130
+    for why in r.missing_outputs.values():
+        print(f"warning: {why}; fix outputs: in {a.study} and run again (no case re-runs)", file=sys.stderr)
     print(f"{spec.study_name}: {r.cases} cases ({r.skipped} already done, {r.ran} run, {r.failed} failed); "
           f"table {out / 'results.parquet'}, report {out / 'summary.md'}")
     return 0

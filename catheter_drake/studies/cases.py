@@ -34,7 +34,7 @@ SEED_KEY = "plant.tracker.seed"
 class Case:
     """One run of a study. ``params``: {key: value} of the study's parameters (file order);
     ``key``: a digest of the scenario file's text, the study's fixed overrides, duration,
-    outputs, the case's parameters and seed (resume skips a case only when its stored
+    the case's parameters and seed (resume skips a case only when its stored
     digest matches; files the scenario refers to are not in it: after editing a catheter
     file, start a new --out folder)."""
 
@@ -81,7 +81,7 @@ def _draw(rng: np.random.Generator, p) -> float:
 
 def _digest(spec: StudySpec, scenario_text: str, params: dict, seed: int) -> str:
     blob = json.dumps({"scenario": scenario_text, "set": spec.set, "duration": spec.duration,
-                       "params": params, "seed": seed, "outputs": spec.outputs}, sort_keys=True, default=str)
+                       "params": params, "seed": seed}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 

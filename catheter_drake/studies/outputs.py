@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import re
 
-__all__ = ["extract", "is_timing", "DERIVED", "MissingOutput"]
+__all__ = ["extract", "extract_each", "is_timing", "DERIVED", "MissingOutput"]
 
 _TIMING = re.compile(r"(^|\.)(wall_time_s|realtime_factor|[a-z_]*solve_time[a-z_]*)$")
 
@@ -69,3 +69,14 @@ def extract(summary: dict, paths: list[str]) -> dict:
             node = node[part]
         _flatten(path, node, out)
     return out
+
+
+def extract_each(summary: dict, paths: list[str]) -> tuple[dict, dict[str, str]]:
+    """({column: value} of the paths found in ``summary``, {path: why} of those missing)."""
+    out, missing = {}, {}
+    for path in paths:
+        try:
+            out.update(extract(summary, [path]))
+        except MissingOutput as e:
+            missing[path] = str(e)
+    return out, missing

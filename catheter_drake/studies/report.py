@@ -113,8 +113,9 @@ def _heatmap(kx: str, ky: str, xs: list, ys: list, name: str, y: list, path: Pat
     _save(fig, path)
 
 
-def write_report(spec: StudySpec, out: Path) -> Path:
-    """Write ``<out>/summary.md`` and the plots from ``<out>/results.parquet``."""
+def write_report(spec: StudySpec, out: Path, missing: dict[str, str] | None = None) -> Path:
+    """Write ``<out>/summary.md`` and the plots from ``<out>/results.parquet``; ``missing``:
+    {output: why} of outputs not found in the runs' summaries (listed first)."""
     table = read_table(out).to_pydict()
     params = list(spec.parameters)
     outputs = [c for c in table if c not in params and c not in META_COLUMNS and c not in TAIL_COLUMNS]
@@ -122,11 +123,13 @@ def write_report(spec: StudySpec, out: Path) -> Path:
     ok = [i for i, s in enumerate(status) if s == "done"]
     failed = [i for i, s in enumerate(status) if s != "done"]
     plotted = [c for c in outputs if not is_timing(c) and _numeric([table[c][i] for i in ok])]
-    lines = [f"# Study {spec.study_name}", "", spec.description or "", "",
+    lines = [f"# Study {spec.study_name}", ""] + ([spec.description, ""] if spec.description else []) + [
              f"- study file: `{spec.source}`", f"- scenario: `{spec.scenario}` ({spec.scenario_path})",
              f"- duration: {spec.duration if spec.duration is not None else 'the scenario’s'} s; seed {spec.seed}; "
              f"samples {spec.samples}",
              f"- cases in the table: {len(status)} ({len(ok)} done, {len(failed)} failed)", ""]
+    for why in (missing or {}).values():
+        lines += [f"**Warning**: {why}; fix `outputs:` and run the study again (no case re-runs).", ""]
     lines += ["## Parameters", "", "| key | kind | values |", "|---|---|---|"]
     for k, p in spec.parameters.items():
         lines.append(f"| `{k}` | {p.kind} | {getattr(p, p.kind)} |")

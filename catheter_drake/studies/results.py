@@ -1,10 +1,12 @@
 """A study's results on disk.
 
 Each finished case is written, as it arrives, as one small JSON part file
-``<out>/cases/case-NNNNNN.json`` (written to a temporary name, then renamed: a killed
+``<out>/cases/case-NNNNNN.json`` (its parameters, seed, status, error and the run's whole
+summary) (written to a temporary name, then renamed: a killed
 study loses at most the cases in flight, never a half-written part). The parts are what
 resume reads; :func:`consolidate` gathers those of the current study into one Parquet
-table ``<out>/results.parquet`` (pyarrow), a row per case:
+table ``<out>/results.parquet`` (pyarrow), the study's outputs picked from each summary
+(so changing ``outputs:`` re-makes the table without running a case), a row per case:
 
 ``case``, ``replicate``, ``seed``, the parameters (columns named by their dotted keys),
 the outputs (dotted summary paths), ``status`` (``done`` / ``failed``), ``error``,
@@ -19,6 +21,8 @@ from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from .outputs import extract_each
 
 __all__ = ["PART_DIR", "TABLE", "write_part", "read_parts", "finished", "consolidate", "read_table", "TAIL_COLUMNS",
            "write_atomic", "META_COLUMNS"]
@@ -39,7 +43,7 @@ def write_atomic(path: Path, data: bytes | str) -> None:
 def write_part(out: Path, case, result: dict) -> dict:
     """The row of a finished case (``result`` from :func:`.task.run_case`), written as its part file."""
     row = {"case": case.index, "replicate": case.replicate, "seed": case.seed, "params": case.params,
-           "outputs": result.get("outputs") or {}, "status": result["status"], "error": result.get("error"),
+           "summary": result.get("summary") or {}, "status": result["status"], "error": result.get("error"),
            "case_wall_time_s": result.get("case_wall_time_s"), "worker": result.get("worker"), "key": case.key}
     d = out / PART_DIR
     d.mkdir(parents=True, exist_ok=True)
@@ -81,21 +85,29 @@ def _column(values: list):
         return pa.array([None if v is None else json.dumps(v) for v in values], pa.string())
 
 
-def consolidate(out: Path, cases, param_keys: list[str]) -> pa.Table:
-    """Write ``<out>/results.parquet`` from the part files of ``cases`` (rows by case index)."""
+def consolidate(out: Path, cases, param_keys: list[str], outputs: list[str]) -> dict[str, str]:
+    """Write ``<out>/results.parquet`` from the part files of ``cases`` (rows by case index),
+    the ``outputs`` picked from each done case's summary. Returns {output: why} of the
+    outputs missing from some done case's summary (their cells are null there)."""
     rows = [r for i, r in sorted(finished(out, cases).items())]
-    out_cols: list[str] = []
+    values, missing = [], {}
     for r in rows:
-        out_cols += [k for k in r["outputs"] if k not in out_cols]
+        v, miss = extract_each(r.get("summary") or {}, outputs) if r["status"] == "done" else ({}, {})
+        values.append(v)
+        for k, why in miss.items():
+            missing.setdefault(k, why)
+    out_cols: list[str] = []
+    for v in values:
+        out_cols += [k for k in v if k not in out_cols]
     data = {k: [r[k] for r in rows] for k in META_COLUMNS}
     data.update({k: [r["params"].get(k) for r in rows] for k in param_keys})
-    data.update({k: [r["outputs"].get(k) for r in rows] for k in out_cols})
+    data.update({k: [v.get(k) for v in values] for k in out_cols})
     data.update({k: [r.get(k) for r in rows] for k in TAIL_COLUMNS})
     table = pa.table({k: _column(v) for k, v in data.items()})
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
     write_atomic(out / TABLE, sink.getvalue().to_pybytes())
-    return table
+    return missing
 
 
 def read_table(out: Path) -> pa.Table:

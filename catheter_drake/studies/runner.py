@@ -15,7 +15,7 @@ import contextlib
 import logging
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -43,6 +43,7 @@ class StudyRun:
     out: Path
     loop_s: float = 0.0     # s from the first submission to the last part written (0: nothing ran)
     finish_s: float = 0.0   # s to consolidate the table and write the report
+    missing_outputs: dict = field(default_factory=dict)   # output -> why it is not in the summaries
 
 
 def default_workers() -> int:
@@ -61,7 +62,7 @@ def payload(spec: StudySpec, case: Case, out: Path) -> dict:
     """What a worker needs to run ``case`` (plain data: it crosses the network)."""
     return {"index": case.index, "key": case.key, "name": case.name, "seed": case.seed,
             "scenario": _scenario_for_workers(spec.scenario_path), "overrides": scenario_overrides(case, spec),
-            "options": case.study_options(spec), "outputs": list(spec.outputs),
+            "options": case.study_options(spec),
             "log_dir": str((out / "logs").resolve()) if spec.keep_logs else None}
 
 
@@ -144,6 +145,6 @@ def run_study(spec: StudySpec, out: Path, connect_client: Callable = connect, re
         finally:  # also on Ctrl-C: the table and the report of what finished
             bar.close()
             t1 = time.perf_counter()
-            consolidate(out, cases, list(spec.parameters))
-            write_report(spec, out)
-    return StudyRun(len(cases), len(done), len(todo), failed, out, loop_s, time.perf_counter() - t1)
+            missing = consolidate(out, cases, list(spec.parameters), spec.outputs)
+            write_report(spec, out, missing)
+    return StudyRun(len(cases), len(done), len(todo), failed, out, loop_s, time.perf_counter() - t1, missing)

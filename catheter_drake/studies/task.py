@@ -1,5 +1,7 @@
 """One case, run inside a worker process: load the scenario with the case's overrides,
-run it (:func:`catheter_drake.systems.run.run_scenario`), keep the named outputs.
+run it (:func:`catheter_drake.systems.run.run_scenario`) and send back its summary (the
+study's outputs are picked from it by the driver, :mod:`.results`, so naming another
+output later needs no new run).
 
 The simulated plant runs in-process (``plant.parallel: false``, set by
 :meth:`.cases.Case.overrides`): a Dask worker already has a core to itself, the forked FE
@@ -58,7 +60,6 @@ def _identified_catheter(sc, overrides: dict, seed: int, work: Path) -> tuple[di
 def _run(payload: dict, work: Path) -> dict:
     from ..scenario import load_scenario
     from ..systems.run import run_scenario
-    from .outputs import extract
 
     overrides = dict(payload["overrides"])
     sc = load_scenario(payload["scenario"], overrides)
@@ -69,8 +70,7 @@ def _run(payload: dict, work: Path) -> dict:
         scales.update(fitted)
     sc.name = payload["name"]
     r = run_scenario(sc, work, progress=False, html=False)
-    summary = dict(r.summary, controller_scales=scales)
-    return extract(summary, payload["outputs"])
+    return dict(r.summary, controller_scales=scales)
 
 
 def _where(e: BaseException) -> str:
@@ -81,19 +81,19 @@ def _where(e: BaseException) -> str:
 def run_case(payload: dict) -> dict:
     """Run one case (``payload`` from :func:`.runner.payload`); never raises: a failure
     comes back as ``status: failed`` with its error. Keys: index, key, status, error,
-    outputs, case_wall_time_s (s, the whole task in the worker), worker (host:pid)."""
+    summary (the run's, :func:`catheter_drake.systems.run.summarise`), case_wall_time_s (s, the whole task in the worker), worker (host:pid)."""
     t0 = time.perf_counter()
     out = {"index": payload["index"], "key": payload["key"], "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
         if payload["log_dir"]:
             work = Path(payload["log_dir"]) / payload["name"]
             work.mkdir(parents=True, exist_ok=True)
-            outputs = _run(payload, work)
+            summary = _run(payload, work)
         else:
             with tempfile.TemporaryDirectory(prefix=f"catheter-study-{payload['name']}-") as d:
-                outputs = _run(payload, Path(d))
-        out.update(status="done", error=None, outputs=outputs)
+                summary = _run(payload, Path(d))
+        out.update(status="done", error=None, summary=summary)
     except Exception as e:  # recorded, never fatal to the study
-        out.update(status="failed", error=f"{type(e).__name__}: {e}{_where(e)}".replace("\n", " "), outputs={})
+        out.update(status="failed", error=f"{type(e).__name__}: {e}{_where(e)}".replace("\n", " "), summary={})
     out["case_wall_time_s"] = time.perf_counter() - t0
     return out
