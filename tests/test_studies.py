@@ -273,3 +273,28 @@ def test_unreachable_scheduler_is_one_error_line_exit_2_nothing_written(tmp_path
     err = capsys.readouterr().err
     assert e.value.code == 2 and err.startswith("error: cannot reach the Dask scheduler") and err.count("\n") == 1
     assert not out.exists()
+
+
+def test_report_of_a_two_parameter_grid_has_medians_and_heat_maps(tmp_path):
+    """The report alone, on part files of known outputs: error = 10 K_P + K_D + replicate
+    (three replicates: the median is the replicate-1 value)."""
+    from catheter_drake.studies.report import write_report
+    from catheter_drake.studies.results import consolidate, write_part
+    study = _write(tmp_path, STUDY.replace("samples: 2", "samples: 3").replace(
+        "plant.tracker.noise_rms: {uniform: [0.0, 1.0e-3]}", "robot_loop.K_D: {grid: [0.0, 0.01]}").replace(
+        'outputs: ["true", samples, realtime_factor]', "outputs: [err]"))
+    spec = load_study(study)
+    out = tmp_path / "out"
+    cases = expand_cases(spec)
+    assert len(cases) == 2 * 2 * 3
+    for c in cases:
+        err = 10 * c.params["robot_loop.K_P"] + c.params["robot_loop.K_D"] + c.replicate
+        write_part(out, c, {"status": "done", "summary": {"err": err}, "case_wall_time_s": 1.0, "worker": "h:1"})
+    assert consolidate(out, cases, list(spec.parameters), spec.outputs) == {}
+    write_report(spec, out)
+    text = (out / "summary.md").read_text()
+    for kp in (0.1, 0.3):
+        for kd in (0.0, 0.01):
+            assert f"| {kp} | {kd} | 3 | {10 * kp + kd + 1:.4g} |" in text, text
+    assert (out / "heatmap_err.png").read_bytes()[:4] == b"\x89PNG"
+    assert {p.name for p in out.glob("plot_*.png")} == {"plot_robot_loop_K_P.png", "plot_robot_loop_K_D.png"}
