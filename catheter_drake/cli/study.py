@@ -10,7 +10,10 @@ finished case (cases/), the table results.parquet (a row per case: parameters, o
 status, error, wall time, worker), summary.md and the plots. Re-running the same command
 skips the cases already done (and, unless --retry-failed, those that failed); a killed
 study loses at most the cases that were running. Every case is checked before anything
-runs: a bad study file is one error line, exit 2, nothing written.
+runs: a bad study file is one error line, exit 2, nothing written. With --jobqueue, each
+batch job runs --cores single-threaded workers; the queue, account and wall time of the
+jobs come from dask-jobqueue's configuration (~/.config/dask/jobqueue.yaml; its default
+wall time is 30 min per job).
 """
 from __future__ import annotations
 
