@@ -29,7 +29,8 @@ import numpy as np
 from ._jit import njit
 from .so3 import poly3
 
-__all__ = ["effective_shear", "element_terms", "ElementTerms", "mid_frames", "rotation_terms"]
+__all__ = ["effective_shear", "element_terms", "ElementTerms", "mid_frames", "rotation_terms",
+           "chord_consistent_positions"]
 
 
 
@@ -295,6 +296,53 @@ def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
         for a in range(12):
             for b in range(12):
                 K[e, a, b] = Kmat[e, a, b] + G[a, b]
+
+
+@njit
+def _chord_kernel(p_old, dq, Rm_old, R_new, Eh_new, out):
+    """out (N, 3): positions from the base ``p_old[0]`` along the new mid frames' chords,
+    each element's material-frame chord h = R_m^T d advanced by its linearised change
+    dh = R_m^T (dd + d x omega_m), omega_m the mean spin of its nodes (dq (N-1, 6): the
+    increments of nodes 1..N-1; the base does not move)."""
+    N = p_old.shape[0]
+    d = np.empty(3)
+    v = np.empty(3)
+    c = np.zeros(3)
+    zero = np.zeros(6)
+    for k in range(3):
+        out[0, k] = p_old[0, k]
+    for e in range(N - 1):
+        for k in range(3):
+            d[k] = p_old[e + 1, k] - p_old[e, k]
+        a0 = dq[e - 1] if e > 0 else zero
+        b0 = dq[e]
+        om0 = 0.5 * (a0[3] + b0[3])
+        om1 = 0.5 * (a0[4] + b0[4])
+        om2 = 0.5 * (a0[5] + b0[5])
+        w0 = b0[0] - a0[0] + d[1] * om2 - d[2] * om1
+        w1 = b0[1] - a0[1] + d[2] * om0 - d[0] * om2
+        w2 = b0[2] - a0[2] + d[0] * om1 - d[1] * om0
+        for k in range(3):   # h + dh = R_m^T (d + dd + d x omega)
+            v[k] = Rm_old[e, 0, k] * (d[0] + w0) + Rm_old[e, 1, k] * (d[1] + w1) + Rm_old[e, 2, k] * (d[2] + w2)
+        for i in range(3):
+            r = 0.0
+            for j in range(3):
+                m = R_new[e, i, 0] * Eh_new[e, 0, j] + R_new[e, i, 1] * Eh_new[e, 1, j] + R_new[e, i, 2] * Eh_new[e, 2, j]
+                r += m * v[j]
+            c[i] += r
+            out[e + 1, i] = out[0, i] + c[i]
+
+
+def chord_consistent_positions(p_old: np.ndarray, dq: np.ndarray, Rm_old: np.ndarray, R_new: np.ndarray,
+                               rot_new) -> np.ndarray:
+    """Node positions (N, 3) rebuilt from the new frames ``R_new`` (their
+    :func:`rotation_terms` ``rot_new``) and each element's linearised chord (see
+    :meth:`~catheter_drake.fem.model.FEModel._chord_consistent_positions`)."""
+    out = np.empty_like(p_old)
+    _chord_kernel(np.ascontiguousarray(p_old, dtype=float), np.ascontiguousarray(dq, dtype=float),
+                  np.ascontiguousarray(Rm_old, dtype=float), np.ascontiguousarray(R_new, dtype=float),
+                  rot_new[1], out)
+    return out
 
 
 def rotation_terms(R: np.ndarray):

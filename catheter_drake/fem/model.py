@@ -34,7 +34,7 @@ import numpy as np
 
 from . import so3
 from .banded import BandAssembler, BandedCholesky, NotPositiveDefinite
-from .beam import effective_shear, element_terms, mid_frames, rotation_terms
+from .beam import chord_consistent_positions, effective_shear, element_terms, mid_frames, rotation_terms
 from .cables import Cables
 from .catheter import CatheterSpec, Sections, load_catheter
 from .constraint_space import ConstraintSpace
@@ -328,7 +328,8 @@ class FEModel:
         if inputs.tip_force is not None:
             F = np.asarray(inputs.tip_force, float)
             f[-1, :3] += F
-            f[-1, 3:] += so3.cross((state.R[-1][:, 0] * self.tip_offset)[None], F[None])[0]
+            if self.tip_offset:  # the moment of the force about the last node
+                f[-1, 3:] += np.cross(state.R[-1][:, 0] * self.tip_offset, F)
         if inputs.tip_moment is not None:
             f[-1, 3:] += np.asarray(inputs.tip_moment, float)
         return f.reshape(-1)
@@ -546,15 +547,8 @@ class FEModel:
         """
         if Rm_old is None:
             Rm_old = mid_frames(old.R)
-        d = np.diff(old.p, axis=0)
-        dd = np.diff(np.concatenate([np.zeros((1, 3)), dq[:, :3]]), axis=0)
-        th = np.concatenate([np.zeros((1, 3)), dq[:, 3:]])
-        om = 0.5 * (th[:-1] + th[1:])  # world spin of the mid frame, first order
-        h = np.einsum("eji,ej->ei", Rm_old, d)
-        dh = np.einsum("eji,ej->ei", Rm_old, dd + so3.cross(d, om))
         rot_new = rotation_terms(new.R)
-        d_new = np.einsum("eij,ej->ei", mid_frames(new.R, rot_new), h + dh)
-        return np.concatenate([new.p[:1], new.p[:1] + np.cumsum(d_new, axis=0)]), rot_new
+        return chord_consistent_positions(old.p, dq, Rm_old, new.R, rot_new), rot_new
 
     def _round_off_floor(self, state: BeamState) -> float:
         """Smallest out-of-balance nodal force or moment (N, N m) resolvable at ``state``.
