@@ -83,8 +83,7 @@ import numpy as np
 
 from ..fem.constraint_space import ConstraintSpace
 from .lcp import LcpResidual, _lcp_residual_free, solve_lcp
-from .mode_qp import _active_set
-from .mode_qp import _solve as _lin_solve
+from .mode_qp import solve_mode
 
 __all__ = ["FemControlResult", "FemController", "solve_inverse", "estimate_contact_forces",
            "ContactForces", "METHODS", "LEAST_TENSION_WEIGHT", "REACH_ABS"]
@@ -498,93 +497,17 @@ _START_TOL = 1e-9  # (scaled) a start farther outside its mode's region is not i
 
 
 def _solve_mode(S: _Scaled, act, x0, effort, capped, check_start=False):
-    """The reduced mode QP (:mod:`.mode_qp`) of mode ``act`` from the feasible ``x0``.
-    ``check_start``: x0 is not known to lie in the mode's region; return None when it
-    does not (a row violated by more than ``_START_TOL`` in the normalised rows).
-
-    The maps of the :mod:`.mode_qp` module doc, built in one pass in augmented form
-    [G | h] (rows: box lam_a >= 0 and <= lam_a,max, A, caps, I; normalised): with
-    Y = -W_AA^-1 [W_Aa | -dc_A] = [M_A | -m_A] the A rows are Y itself, the I rows
-    [M_I | -m_I] = [W_Ia | -dc_I] + W_IA Y and [J | -b] = [W_ea | -r] + W_eA Y."""
-    na = S.na
+    """The reduced mode QP (:mod:`.mode_qp`) of mode ``act`` from the feasible ``x0``
+    (:func:`.mode_qp.solve_mode`, one compiled call). ``check_start``: x0 is not known to
+    lie in the mode's region; return None when it does not (a row violated by more than
+    ``_START_TOL`` in the normalised rows). Raises LinAlgError when W_AA is singular."""
     Wc_aug, We_aug, WeC, box = S.mode_constants()
-    A = act.nonzero()[0]
-    I = (~act).nonzero()[0]
-    k, nI, nb = A.size, I.size, box.shape[0]
-    ncap = 0
-    if k:
-        WcA = S.Wcc.take(A, 1)
-        Y = _lin_solve(WcA.take(A, 0), Wc_aug.take(A, 0))
-        np.negative(Y, out=Y)
-        JB = We_aug + WeC.take(A, 1) @ Y
-        if capped and S.any_cap:
-            cA = S.cmax.take(A)
-            cfin = np.isfinite(cA) & (cA < _BIG)
-            ncap = int(np.count_nonzero(cfin))
-    else:
-        JB = We_aug
-    i0 = nb + k + ncap
-    Gh = np.empty((i0 + nI, na + 1))
-    Gh[:nb] = box
-    if k:
-        Gh[nb:nb + k] = Y
-        if ncap:
-            Yc = Y[cfin]
-            np.negative(Yc[:, :na], out=Gh[nb + k:i0, :na])
-            np.subtract(-Yc[:, na], cA[cfin], out=Gh[nb + k:i0, na])  # m_A - cmax
-    if nI:
-        if k:
-            np.matmul(WcA.take(I, 0), Y, out=Gh[i0:])
-            Gh[i0:] += Wc_aug.take(I, 0)
-        else:
-            Gh[i0:] = Wc_aug if nI == S.nc else Wc_aug.take(I, 0)
-    if i0 + nI > nb:  # normalise the mode rows (the box rows have unit norm)
-        Gm = Gh[nb:, :na]
-        nrm = np.sqrt(np.add.reduce(Gm * Gm, axis=1))  # = np.linalg.norm(Gm, axis=1)
-        if not nrm.all():
-            nrm[nrm == 0] = 1.0
-        Gh[nb:] /= nrm[:, None]
-    G, h = Gh[:, :na], Gh[:, na]
-    if check_start:
-        r = G @ x0
-        r -= h
-        if r.min() < -_START_TOL:
-            return None
-    if effort:  # [J; sqrt(effort) I] x + [b; 0]
-        ne = S.ne
-        J = np.zeros((ne + na, na))
-        J[:ne] = JB[:, :na]
-        J.reshape(-1)[ne * na::na + 1] = math.sqrt(effort)  # (the diagonal of the lower block)
-        b = np.zeros(ne + na)
-        np.negative(JB[:, na], out=b[:ne])
-    else:
-        J = JB[:, :na]
-        b = -JB[:, na]
-    res, e = _active_set(J, b, G, h, x0)
-    x = res.x
-    if e is None:
-        e = J @ x + b  # (else: the solver's last residual, at this very x)
-    lam_c = np.zeros(S.nc)
-    if k:
-        lA = Y[:, :na] @ x - Y[:, na]  # = M_A x + m_A
-        lam_c.put(A, np.maximum(lA, 0.0, out=lA))
-    cand = []
-    if res.working:
-        tol = 1e-9 * max(float(np.abs(res.multipliers).max()), 1e-300)
-        for w, m in zip(res.working, res.multipliers):
-            # the contact a row's activity would flip (box and cap rows: none)
-            if nb <= w < nb + k:
-                c = int(A[w - nb])
-            elif w >= i0:
-                c = int(I[w - i0])
-            else:
-                continue
-            if m > tol:
-                cand.append((float(m), c))
-        cand.sort(reverse=True)
-    et = e[:S.ne]  # the tracking rows (the effort rows follow)
-    return dict(lam_a=x, lam_c=lam_c, f=0.5 * float(e @ e), cand=cand, its=res.iterations,
-                converged=res.converged, trk=math.sqrt(float(et @ et)))
+    out = solve_mode(S.Wcc, Wc_aug, We_aug, WeC, box, S.cmax, bool(capped and S.any_cap), act, x0,
+                     float(effort), bool(check_start), _START_TOL, _BIG)
+    if out is None:
+        return None
+    x, lam_c, f, cand, its, converged, trk = out
+    return dict(lam_a=x, lam_c=lam_c, f=f, cand=cand, its=its, converged=converged, trk=trk)
 
 
 _OUTSIDE = "start outside its mode"

@@ -57,7 +57,6 @@ from ..fem._jit import njit
 __all__ = ["LcpResidual", "LcpResult", "lcp_residual", "solve_lcp"]
 
 _L, _F, _U = 0, 1, 2  # labels: at lower bound, free, at upper bound
-_MAX = np.maximum.reduce
 
 
 @dataclass(frozen=True)
@@ -129,21 +128,44 @@ def lcp_residual(W: np.ndarray, q: np.ndarray, lam: np.ndarray,
 
 def _lcp_residual_free(lam, w, q, Wl) -> LcpResidual:
     """:func:`lcp_residual` without upper bounds, from lam (n > 0), w = Wl + q, q and
-    Wl = W lam (the same operations, each reduction done once)."""
-    lam_min = float(lam.min())
-    w_min = float(w.min())
+    Wl = W lam (one compiled pass)."""
+    return LcpResidual(*_residual_free_kernel(lam, w, q, Wl))
+
+
+@njit
+def _residual_free_kernel(lam, w, q, Wl):
+    """(comp_abs, comp_rel, lam_violation, w_violation, min lam, min w, rel) of the LCP
+    without upper bounds (module doc); a NaN anywhere propagates into the figures."""
+    n = lam.shape[0]
+    lam_min = lam[0]
+    lam_max = lam[0]
+    w_min = w[0]
+    comp = q_max = wl_max = 0.0
+    nan = False
+    for i in range(n):
+        li, wi = lam[i], w[i]
+        if np.isnan(li) or np.isnan(wi) or np.isnan(q[i]) or np.isnan(Wl[i]):
+            nan = True
+        lam_min = min(lam_min, li)
+        lam_max = max(lam_max, li)
+        w_min = min(w_min, wi)
+        comp = max(comp, abs(li * wi))
+        q_max = max(q_max, abs(q[i]))
+        wl_max = max(wl_max, abs(Wl[i]))
+    if nan:
+        v = np.nan
+        return v, v, v, v, v, v, v
     lam_v = max(0.0, -lam_min)
     w_v = max(0.0, -w_min)
-    n = lam.shape[0]
-    # max|lam w|, max|q|, max|W lam| in one reduction over the stacked rows
-    a = np.concatenate((lam * w, q, Wl))
-    np.abs(a, out=a)
-    comp_abs, q_max, wl_max = _MAX(a.reshape(3, n), axis=1).tolist()
-    s_lam = max(float(lam.max()), -lam_min) or 1.0  # = max|lam| (NaN propagates alike)
-    s_w = max(q_max, wl_max) or 1.0
-    comp_rel = comp_abs / (s_lam * s_w)
+    s_lam = max(lam_max, -lam_min)
+    if s_lam == 0.0:
+        s_lam = 1.0
+    s_w = max(q_max, wl_max)
+    if s_w == 0.0:
+        s_w = 1.0
+    comp_rel = comp / (s_lam * s_w)
     rel = max(comp_rel, lam_v / s_lam, w_v / s_w)
-    return LcpResidual(comp_abs, comp_rel, lam_v, w_v, lam_min, w_min, rel)
+    return comp, comp_rel, lam_v, w_v, lam_min, w_min, rel
 
 
 def _check_args(W, q, upper):

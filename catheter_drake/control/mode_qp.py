@@ -38,7 +38,7 @@ from scipy.linalg.lapack import dgesv as _dgesv
 
 from ..fem._jit import njit
 
-__all__ = ["active_set_qp", "ActiveSetResult"]
+__all__ = ["active_set_qp", "ActiveSetResult", "solve_mode"]
 
 
 @dataclass
@@ -185,3 +185,140 @@ def _active_set(J, b, G, h, x0, max_iter=60, working0=()):
         np.ascontiguousarray(J, dtype=float), np.ascontiguousarray(b, dtype=float), G,
         np.ascontiguousarray(h, dtype=float), x0, max_iter, work, len(working0))
     return ActiveSetResult(x, work[:nw].tolist(), mu, bool(conv), int(its)), (g if have_g else None)
+
+
+@njit
+def _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, check_start, start_tol, big,
+                 work):
+    """The maps of the module doc for mode ``act``, built in augmented form [G | h] (rows:
+    box lam_a >= 0 and <= lam_a,max, A, caps, I; normalised): with
+    Y = -W_AA^-1 [W_Aa | -dc_A] = [M_A | -m_A] the A rows are Y itself, the I rows
+    [M_I | -m_I] = [W_Ia | -dc_I] + W_IA Y and [J | -b] = [W_ea | -r] + W_eA Y; then the
+    active-set QP. Returns (inside, x, lam_c, e, nw, mu, its, converged); inside False when
+    ``check_start`` and x0 lies outside the mode's region (the rest is then meaningless)."""
+    ne, na1 = We_aug.shape
+    na = na1 - 1
+    nc = Wcc.shape[0]
+    k = 0
+    for i in range(nc):
+        if act[i]:
+            k += 1
+    nI = nc - k
+    A = np.empty(k, dtype=np.int64)
+    I = np.empty(nI, dtype=np.int64)
+    ia = ii = 0
+    for i in range(nc):
+        if act[i]:
+            A[ia] = i
+            ia += 1
+        else:
+            I[ii] = i
+            ii += 1
+    nb = box.shape[0]
+    Y = np.empty((k, na1))
+    JB = We_aug.copy()
+    ncap = 0
+    capped_rows = np.zeros(k, dtype=np.bool_)
+    if k:
+        WAA = np.empty((k, k))
+        rhs = np.empty((k, na1))
+        for r in range(k):
+            for c in range(k):
+                WAA[r, c] = Wcc[A[r], A[c]]
+            rhs[r] = Wc_aug[A[r]]
+        Y = -np.linalg.solve(WAA, rhs)
+        for r in range(ne):
+            for c in range(k):
+                w = WeC[r, A[c]]
+                for j in range(na1):
+                    JB[r, j] += w * Y[c, j]
+        if capped:
+            for r in range(k):
+                cA = cmax[A[r]]
+                if np.isfinite(cA) and cA < big:
+                    capped_rows[r] = True
+                    ncap += 1
+    i0 = nb + k + ncap
+    Gh = np.empty((i0 + nI, na1))
+    Gh[:nb] = box
+    if k:
+        Gh[nb:nb + k] = Y
+        q = nb + k
+        for r in range(k):
+            if capped_rows[r]:
+                for j in range(na):
+                    Gh[q, j] = -Y[r, j]
+                Gh[q, na] = -Y[r, na] - cmax[A[r]]
+                q += 1
+    for r in range(nI):
+        Gh[i0 + r] = Wc_aug[I[r]]
+        for c in range(k):
+            w = Wcc[I[r], A[c]]
+            for j in range(na1):
+                Gh[i0 + r, j] += w * Y[c, j]
+    for r in range(nb, i0 + nI):   # normalise the mode rows (the box rows have unit norm)
+        s = 0.0
+        for j in range(na):
+            s += Gh[r, j] * Gh[r, j]
+        s = np.sqrt(s)
+        if s == 0.0:
+            s = 1.0
+        for j in range(na1):
+            Gh[r, j] /= s
+    G = np.ascontiguousarray(Gh[:, :na])
+    h = np.ascontiguousarray(Gh[:, na])
+    if check_start:
+        r_ = G @ x0 - h
+        if r_.size and r_.min() < -start_tol:
+            return False, x0, np.zeros(nc), np.zeros(ne), 0, np.zeros(0), 0, False
+    if effort:   # [J; sqrt(effort) I] x + [b; 0]
+        J = np.zeros((ne + na, na))
+        b = np.zeros(ne + na)
+        for r in range(ne):
+            for j in range(na):
+                J[r, j] = JB[r, j]
+            b[r] = -JB[r, na]
+        se = np.sqrt(effort)
+        for j in range(na):
+            J[ne + j, j] = se
+    else:
+        J = np.ascontiguousarray(JB[:, :na])
+        b = -JB[:, na]
+    x, nw, mu, conv, its, g, have_g = _active_set_kernel(J, b, G, h, x0, 60, work, 0)
+    e = g if have_g else J @ x + b
+    lam_c = np.zeros(nc)
+    for r in range(k):
+        v = -Y[r, na]
+        for j in range(na):
+            v += Y[r, j] * x[j]
+        lam_c[A[r]] = max(v, 0.0)
+    # the contact a working row's activity would flip (box and cap rows: none)
+    for r in range(nw):
+        w = work[r]
+        if nb <= w < nb + k:
+            work[r] = A[w - nb]
+        elif w >= i0:
+            work[r] = I[w - i0]
+        else:
+            work[r] = -1
+    return True, x, lam_c, e, nw, mu, its, conv
+
+
+def solve_mode(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, check_start, start_tol, big):
+    """One contact-mode QP of the inverse problem (scaled units, see the module doc):
+    (x = lam_a, lam_c, f = 1/2 |residual|^2, flip candidates [(multiplier, contact)] best
+    first, iterations, converged, tracking error of the effector rows), or None when
+    ``check_start`` and ``x0`` lies outside the mode's region."""
+    work = np.zeros(box.shape[0] + 2 * len(act) + 1, dtype=np.int64)  # >= the rows of G
+    inside, x, lam_c, e, nw, mu, its, conv = _mode_kernel(
+        Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, np.ascontiguousarray(act, dtype=np.bool_),
+        np.ascontiguousarray(x0, dtype=float), effort, check_start, start_tol, big, work)
+    if not inside:
+        return None
+    cand = []
+    if nw:
+        tol = 1e-9 * max(float(np.abs(mu).max()), 1e-300)
+        cand = sorted(((float(m), int(c)) for c, m in zip(work[:nw], mu) if c >= 0 and m > tol), reverse=True)
+    ne = We_aug.shape[0]
+    et = e[:ne]
+    return x, lam_c, 0.5 * float(e @ e), cand, int(its), bool(conv), math.sqrt(float(et @ et))
