@@ -4,7 +4,8 @@ The step validates its constraint space once and shares the contact rows' consta
 between its predict step and its inverse solve. Its outputs must be bitwise those of the
 documented sequence of public calls: FEModel.linearise, estimate_contact_forces for the
 last actuation, Projection.project of the predicted tip, project_constraint_space,
-solve_inverse, FEModel.apply.
+solve_inverse, FEModel.apply (and, for a step moving a node by more than twice
+max_tip_step, the cut step: estimate_contact_forces and apply for the scaled actuation).
 """
 import numpy as np
 import pytest
@@ -41,7 +42,15 @@ def public_step(loop, state, insertion, memory):
                       warm_start=np.concatenate([lam_last, lam_c0]), last_safe=lam_last,
                       effort_weight=loop.effort_weight, restarts=memory.unreached % loop.RESTART_EVERY == 0,
                       reach_abs=reached)
-    return r, m.apply(lin, r.lam_a, r.lam_c), cs
+    new = m.apply(lin, r.lam_a, r.lam_c)
+    lam_a, lam_c = r.lam_a, r.lam_c
+    move = new.p[1:] - state.p[1:] - (insertion - state.insertion) * m.axis
+    d_max = float(np.sqrt(np.max(np.einsum("ij,ij->i", move, move))))
+    if d_max > 2.0 * loop.max_tip_step:
+        lam_a = lam_last + (2.0 * loop.max_tip_step / d_max) * (lam_a - lam_last)
+        lam_c = estimate_contact_forces(cs, lam_a, lam_c0=lam_c).magnitudes
+        new = m.apply(lin, lam_a, lam_c)
+    return r, lam_a, lam_c, new, cs
 
 
 @pytest.mark.parametrize("insertion, tensions, unreached", [
@@ -60,14 +69,14 @@ def test_step_equals_the_public_composition(model, insertion, tensions, unreache
     mem = LoopMemory(T, mem0.s, unreached)
     ins = insertion + 2.4e-5   # one step at 2.4 mm/s, 100 Hz
     got = loop.step(s.state, ins, mem)
-    r, new, cs = public_step(loop, s.state, ins, mem)
+    r, lam_a, lam_c, new, cs = public_step(loop, s.state, ins, mem)
     if insertion > 0.05:
-        assert cs.n_c > 0 and np.any(r.lam_c > 0)
+        assert cs.n_c > 0 and np.any(lam_c > 0)
     else:
         assert cs.n_c == 0
-    for name in ("lam_a", "lam_c"):
-        assert np.array_equal(getattr(got, name), getattr(r, name)), name
-    assert got.status == r.status
-    assert got.complementarity == float(r.complementarity.rel)
+    assert np.array_equal(got.lam_a, lam_a) and np.array_equal(got.lam_c, lam_c)
+    assert got.status.startswith(r.status)
+    if lam_a is r.lam_a:
+        assert got.complementarity == float(r.complementarity.rel)
     assert np.array_equal(got.state.p, new.p) and np.array_equal(got.state.R, new.R)
     assert np.array_equal(got.tip, model.tip_position(new))

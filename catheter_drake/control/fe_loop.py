@@ -18,7 +18,10 @@ One :meth:`FEControlLoop.step` (plain numpy; the Drake controller block wraps it
    inverse problem (10)-(12) with delta_d = 0: the FE tip driven onto the trajectory;
 4. apply lam = (lam_a, lam_c) (eq. 8). A failed solve keeps the last safe actuation: the
    last lam_a is applied with the contact forces of the exact contact LCP for it (the
-   physical response of the model), and the status says so;
+   physical response of the model), and the status says so. A step that would move a
+   node by more than 2 max_tip_step (beyond the insertion's rigid advance) is cut to that
+   length: lam_a that fraction of the way from the last actuation, with the exact
+   contact forces for it ("step limited" in the status);
 5. return the new state, the forces, the contacts, the projection of the new tip, the
    actuator Jacobian J_a = W_ea W_aa^-1 (world frame, for the robot loop) and the cable
    displacements delta_a of the FE model after the step.
@@ -192,19 +195,36 @@ class FEControlLoop:
                            reach_abs=reached_tol, t0=t_inv)
         t3 = time.perf_counter()
         # 4. apply (a failed solve already returns lam_a = last safe, lam_c = exact LCP for it)
-        new = self.model.apply(lin, r.lam_a, r.lam_c)
+        lam_a, lam_c, status, comp = r.lam_a, r.lam_c, r.status, float(r.complementarity.rel)
+        new = self.model.apply(lin, lam_a, lam_c)
+        # Nor may any node move further than 2 max_tip_step (beyond the insertion's rigid
+        # advance; the tip's plane step plus as much again along the trajectory and
+        # elsewhere): the linearisation holds for small steps, and the contact candidates
+        # were found within the margin. A longer step (seen: the least-tension optimum at a
+        # frictionless post 0.8 N of cable force away, one step throwing the catheter 6 mm
+        # into the post) goes the allowed fraction of the way in cable forces, with the
+        # exact contact forces for them.
+        move = new.p[1:] - state.p[1:] - (float(insertion) - state.insertion) * self.model.axis
+        d_max = float(np.sqrt(np.max(np.einsum("ij,ij->i", move, move))))
+        limited = d_max > 2.0 * self.max_tip_step
+        if limited:
+            lam_a = lam_last + (2.0 * self.max_tip_step / d_max) * (lam_a - lam_last)
+            cf = contacts.solve(lam_a, lam_c)
+            lam_c, comp = cf.magnitudes, float(cf.residual.rel)
+            status += "; step limited"
+            new = self.model.apply(lin, lam_a, lam_c)
         t4 = time.perf_counter()
         # 5. outputs
         tip = self.model.tip_position(new)
         pf = self.projection.project(tip, pf0.s)
-        d_a = cs.W_aa @ r.lam_a + cs.W_ac @ r.lam_c + cs.delta_a_free  # = delta_a after eq. 8 (first order)
+        d_a = cs.W_aa @ lam_a + cs.W_ac @ lam_c + cs.delta_a_free  # = delta_a after eq. 8 (first order)
         t5 = time.perf_counter()
-        reached = r.tracking_error <= reached_tol
-        mem = LoopMemory(r.lam_a.copy() if r.ok else lam_last.copy(), pf.s, 0 if reached else memory.unreached + 1)
+        reached = r.tracking_error <= reached_tol and not limited
+        mem = LoopMemory(lam_a.copy() if r.ok else lam_last.copy(), pf.s, 0 if reached else memory.unreached + 1)
         return FELoopResult(
-            state=new, memory=mem, lam_a=r.lam_a, lam_c=r.lam_c,
+            state=new, memory=mem, lam_a=lam_a, lam_c=lam_c,
             contact_points=np.asarray(cs.contact_points, float), contact_normals=np.asarray(cs.contact_normals, float),
-            projection=pf, W_ea=cs.W_ea, W_aa=cs.W_aa, cable_displacement=d_a, tip=tip, status=r.status,
-            complementarity=float(r.complementarity.rel), solve_time_s=t5 - t0,
+            projection=pf, W_ea=cs.W_ea, W_aa=cs.W_aa, cable_displacement=d_a, tip=tip, status=status,
+            complementarity=comp, solve_time_s=t5 - t0,
             timing=dict(linearise=t1 - t0, predict_project=t2 - t1, inverse=t3 - t2, apply=t4 - t3,
                         outputs=t5 - t4))

@@ -1,26 +1,47 @@
 """Collision detection between the catheter surface and its environment.
 
-The catheter surface is swept by spheres of the element's outer radius centred at
-``m`` sample points along every element chord (xi = 0, 1/m, ..., (m-1)/m, plus the tip
-node), so contacts are found between nodes, not only at them. Each sample is queried
-against the environment (``Environment.query``: tube, spheres, capsules, planes); every
-sample within ``margin`` of a part becomes a contact candidate, a constraint row with
-gap delta_c (m, positive = separated) and normal n (unit gradient of the gap, the
-direction of the contact force on the catheter). Samples are fixed material points, so
-the active set changes only as points come into or out of contact: choosing instead the
-closest sample per element makes the contact point jump along the chord between
-iterations and Newton cycle between two active sets (seen in the S-tube). Its Jacobian row is
-H_c = n^T d(point)/dq = n^T [(1 - xi) I at node a, xi I at node b].
+The catheter surface is swept by spheres of the element's outer radius centred on its
+axis. Every candidate within ``margin`` of a part of the environment becomes a constraint
+row with gap delta_c (m, positive = separated) and normal n (unit gradient of the gap, the
+direction of the contact force on the catheter), acting at a point xi along an element.
+
+* The tube and planes are queried at ``m`` sample points along every chord (xi = 0, 1/m,
+  ..., (m-1)/m, plus the tip node), so contacts are found between nodes, not only at
+  them. Samples are fixed material points, so the active set changes only as points come
+  into or out of contact: choosing instead the closest sample per element makes the
+  contact point jump along the chord between iterations and Newton cycle between two
+  active sets (seen in the S-tube).
+  Their Jacobian row is H_c = n^T d(point)/dq = n^T [(1 - xi) I at node a, xi I at b].
+* Point obstacles (spheres, capsules) are queried against each element's centreline
+  (``Environment.query_segments``): the cubic Hermite curve x(xi) through its nodes with
+  the node axes as end tangents (times L0), so the contact point is the centreline's
+  closest point to the obstacle, continuous along the element, and the force acts along
+  the common normal (normal to the centreline). A fixed sample would put the force on the
+  line from the obstacle to the sample, tilted off the rod's normal when the true contact
+  point lies elsewhere (up to ~17 deg at large deflection: a friction-like tangential
+  force on a frictionless support); the chord's closest point would still tilt it by up
+  to half the element's bend angle. One row per closest point: a closest point at the
+  far end of an element (xi = 1) is the next element's xi = 0 and is kept there (the tip:
+  on the last element), and an element's start (xi = 0) only when the previous element's
+  closest point is its end (two rows at one point would make W_cc singular).
+  The row is the gap's derivative with xi held (envelope theorem): with x = h00 p_a +
+  h10 L0 t_a + h01 p_b + h11 L0 t_b and dt = dtheta x t, H_c = [h00 n, h10 L0 (t_a x n)]
+  at node a and [h01 n, h11 L0 (t_b x n)] at node b. Each such contact is attributed,
+  for the warm-start and tangent hints, to the sample nearest its xi.
 
 A soft environment (finite Winkler modulus k_w, N/m^2) adds the compliance
 1 / (k_w * tributary length) to the contact's diagonal of W_cc, the tributary length
-being the chord length a sample stands for (L0 / m).
+being the chord length a sample stands for (L0 / m; a point obstacle's contact on an
+element counts as one sample).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
+
+from . import so3
+from ..geometry.environment import hermite_weights
 
 __all__ = ["ContactSampler", "Contacts"]
 
@@ -31,15 +52,18 @@ class Contacts:
 
     gap: np.ndarray            # (c,) m
     normal: np.ndarray         # (c, 3) unit, force direction on the catheter
-    point: np.ndarray          # (c, 3) sample point on the catheter axis, m
+    point: np.ndarray          # (c, 3) contact point on the catheter axis, m
     surface_point: np.ndarray  # (c, 3) m
     element: np.ndarray        # (c,) int
-    xi: np.ndarray             # (c,) position along the element chord, 0..1
+    xi: np.ndarray             # (c,) position along the element (chord or centreline curve), 0..1
     compliance: np.ndarray     # (c,) m/N added to W_cc (0 for rigid)
     source: np.ndarray         # (c,) 0 = tube, 1+i = obstacle i
     radius: np.ndarray         # (c,) catheter radius at the point, m
     s: np.ndarray = None       # (c,) tube arc length of tube contacts (nan otherwise)
-    sample: np.ndarray = None  # (c,) index of the sample point (fixed material point)
+    sample: np.ndarray = None  # (c,) index of the sample point (fixed material point; for a
+    #                            point obstacle's contact the sample nearest its xi)
+    weight: np.ndarray = None  # (c,) d(point)/d(p_b), the weight of node b (1 - it: node a); None = xi
+    rot: np.ndarray = None     # (c, 2, 3) gap gradient w.r.t. the rotations of nodes a, b; None = 0
 
     @property
     def count(self) -> int:
@@ -58,15 +82,19 @@ class Contacts:
         n_nodes = H.shape[1] // 6
         H3 = H.reshape(self.count, n_nodes, 6)
         rows = np.arange(self.count)
-        H3[rows, self.element, :3] = (1.0 - self.xi)[:, None] * self.normal
+        wb = self.xi if self.weight is None else self.weight
+        H3[rows, self.element, :3] = (1.0 - wb)[:, None] * self.normal
         nb = np.minimum(self.element + 1, n_nodes - 1)
-        H3[rows, nb, :3] += self.xi[:, None] * self.normal
+        H3[rows, nb, :3] += wb[:, None] * self.normal
+        if self.rot is not None:
+            H3[rows, self.element, 3:] = self.rot[:, 0]
+            H3[rows, nb, 3:] += self.rot[:, 1]
 
     @classmethod
     def empty(cls) -> "Contacts":
         z = np.zeros(0)
         return cls(z, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int), z, z,
-                   np.zeros(0, int), z, z, np.zeros(0, int))
+                   np.zeros(0, int), z, z, np.zeros(0, int), z, np.zeros((0, 2, 3)))
 
     def curvature_blocks(self, environment, lam_per_sample: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Tangent of the contact forces from the wall's curvature: element indices (k,) and
@@ -113,7 +141,9 @@ class ContactSampler:
         xi = np.arange(m) / m
         self.element = np.concatenate([np.repeat(np.arange(ne), m), [ne - 1]])
         self.xi = np.concatenate([np.tile(xi, ne), [1.0]])
-        self.radius = np.asarray(radius_per_element, float)[self.element]
+        self.radius_element = np.asarray(radius_per_element, float)
+        self.L0 = np.asarray(L0, float)
+        self.radius = self.radius_element[self.element]
         # Length of catheter each sample stands for (a soft wall's Winkler modulus times it
         # is the sample's contact stiffness).
         self.tributary = np.asarray(L0, float)[self.element] / m
@@ -126,19 +156,74 @@ class ContactSampler:
         b = p[np.minimum(self.element + 1, self.n_nodes - 1)]
         return a + self.xi[:, None] * (b - a)
 
-    def detect(self, p: np.ndarray, environment) -> Contacts:
+    def detect(self, p: np.ndarray, environment, R: np.ndarray | None = None) -> Contacts:
+        """Contact candidates at node positions ``p`` (N, 3) m; ``R`` (N, 3, 3) node frames
+        (axis first): point obstacles are then met on the centreline curve through the
+        nodes and their axes (else on the element chords)."""
         if environment is None:
             return Contacts.empty()
         pts = self.points(p)
-        q = environment.query(pts, self.radius, self.margin)
-        if len(q.index) == 0:
-            return Contacts.empty()
+        by_element = environment.has_point_obstacles
+        q = environment.query(pts, self.radius, self.margin, point_obstacles=not by_element)
         idx = np.asarray(q.index)
-        gap = np.asarray(q.gap)
-        stiff = np.asarray(q.stiffness, float)
-        trib = self.tributary[idx]
+        c = Contacts(np.asarray(q.gap), np.asarray(q.normal), pts[idx], np.asarray(q.surface_point),
+                     self.element[idx], self.xi[idx], self._compliance(q.stiffness, self.tributary[idx]),
+                     np.asarray(q.source), self.radius[idx], np.asarray(q.s, float), idx)
+        if by_element:
+            c = _concatenate(c, self._detect_elements(p, R, environment))
+        return c if c.count else Contacts.empty()
+
+    def _detect_elements(self, p: np.ndarray, R: np.ndarray | None, environment) -> Contacts:
+        """Candidates of the point obstacles: the closest point of each element's centreline,
+        the cubic Hermite curve through its nodes with the node axes as tangents (scaled by
+        L0), or its chord without frames."""
+        ne = self.n_nodes - 1
+        if R is None:
+            q = environment.query_segments(p[:-1], p[1:], self.radius_element, self.margin)
+        else:
+            t = R[:, :, 0]
+            q = environment.query_segments(p[:-1], p[1:], self.radius_element, self.margin,
+                                           (t[:-1], t[1:]), self.L0)
+        # One row per closest point: an element's closest point clamped at its end (xi = 1)
+        # is the next one's start and counted there (the tip: on the last element); one
+        # clamped at its start (xi = 0) is the centreline's closest point only when the
+        # previous element's is clamped at its end too (else that one is closer).
+        keep = (q.xi < 1.0) | (q.index == ne - 1)
+        start = np.flatnonzero((q.xi <= 0.0) & (q.index > 0))
+        if len(start):
+            open_end = np.zeros((ne, 1 + int(q.source.max())), bool)  # (element, source): xi < 1
+            open_end[q.index[q.xi < 1.0], q.source[q.xi < 1.0]] = True
+            keep[start[open_end[q.index[start] - 1, q.source[start]]]] = False
+        el = q.index[keep]
+        xi = q.xi[keep]
+        n = q.normal[keep]
+        sample = np.minimum(el * self.m + np.rint(xi * self.m).astype(int), self.n_samples - 1)
+        rot = np.zeros((len(el), 2, 3))
+        if R is None:
+            wb = xi
+        else:  # d gap = n . d x(xi), xi held; d(ell t) = ell dtheta x t: n . (dtheta x t) = dtheta . (t x n)
+            _, h10, wb, h11 = hermite_weights(xi)
+            ell = self.L0[el]
+            rot[:, 0] = (h10 * ell)[:, None] * so3.cross(t[el], n)
+            rot[:, 1] = (h11 * ell)[:, None] * so3.cross(t[el + 1], n)
+        return Contacts(q.gap[keep], n, q.point[keep], q.surface_point[keep], el, xi,
+                        self._compliance(q.stiffness[keep], self.tributary[sample]), q.source[keep],
+                        self.radius_element[el], q.s[keep], sample, wb, rot)
+
+    @staticmethod
+    def _compliance(stiffness, tributary) -> np.ndarray:
+        stiff = np.asarray(stiffness, float)
         with np.errstate(divide="ignore"):
-            compliance = np.where(np.isfinite(stiff), 1.0 / (stiff * trib), 0.0)
-        return Contacts(gap, np.asarray(q.normal), pts[idx], np.asarray(q.surface_point), self.element[idx],
-                        self.xi[idx], compliance, np.asarray(q.source), self.radius[idx], np.asarray(q.s, float),
-                        idx)
+            return np.where(np.isfinite(stiff), 1.0 / (stiff * tributary), 0.0)
+
+
+def _concatenate(a: Contacts, b: Contacts) -> Contacts:
+    """Sample contacts ``a`` (weight, rot None) followed by point-obstacle contacts ``b``."""
+    if not b.count:
+        return a
+    if not a.count:
+        return b
+    cols = {f.name: (getattr(a, f.name), getattr(b, f.name)) for f in fields(Contacts)}
+    cols["weight"] = (a.xi, b.weight)
+    cols["rot"] = (np.zeros((a.count, 2, 3)), b.rot)
+    return Contacts(**{k: np.concatenate(v) for k, v in cols.items()})

@@ -279,7 +279,7 @@ class FEModel:
         return self.cables.L0 - self.cables.lengths(state.p, state.R)  # delta_a = L0 - L(x), as in evaluate
 
     def detect_contacts(self, state: BeamState) -> Contacts:
-        return self.sampler.detect(state.p, self.environment)
+        return self.sampler.detect(state.p, self.environment, state.R)
 
     # ------------------------------------------------------------------ core
     def _check_inputs(self, state: BeamState, inputs: Inputs) -> None:
@@ -340,7 +340,7 @@ class FEModel:
         t = element_terms(p, R, self.L0, self.C_gamma, self.C_kappa, tangent=True,
                           geometric=self.geometric_stiffness, rot=rot)
         Ke = t.K
-        contacts = self.sampler.detect(p, self.environment) if with_contacts else Contacts.empty()
+        contacts = self.sampler.detect(p, self.environment, R) if with_contacts else Contacts.empty()
         cable_rows = None
         if self.n_cables:
             T = inputs.cable_tensions if inputs.cable_tensions is not None else state.lam_a

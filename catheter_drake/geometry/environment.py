@@ -20,6 +20,14 @@ A point on the centreline (ρ ≤ 1e-12 m, where the radial direction is roundin
 the frame normal P_z(s) as its normal, deterministically; likewise a point at a sphere's
 centre gets +z and one on a capsule's axis a fixed perpendicular of the axis.
 
+Point obstacles (spheres, capsules) touch a bent catheter at a point that slides along it,
+so :meth:`Environment.query_segments` also queries them against pieces of the catheter's
+centreline, straight segments or cubic Hermite curves through two nodes with their axes as
+end tangents (:func:`hermite`): the closest point of each piece, at a continuous parameter
+xi, with the gap and the normal of that closest pair (the common normal where both closest
+points are interior). By the envelope theorem the gap's derivative with respect to the
+piece's data is that of n · x(xi) with xi held.
+
 A soft wall or obstacle is a Winkler foundation of modulus k (N/m²): contact force per unit
 catheter length per unit penetration; rigid ones report ``stiffness = inf``.
 """
@@ -36,7 +44,7 @@ from .centreline import Centreline, CentrelineSpec, _check_direction, _check_vec
 from ..yamlio import Where, check, load_dataclass
 
 __all__ = ["TubeSpec", "ObstacleSpec", "EnvironmentSpec", "Environment", "Tube", "ContactQuery",
-           "load_environment", "SOURCE_TUBE"]
+           "SegmentQuery", "load_environment", "SOURCE_TUBE"]
 
 SOURCE_TUBE = 0
 """``ContactQuery.source`` of tube contacts; obstacle i has source 1 + i."""
@@ -174,6 +182,16 @@ class ContactQuery:
     @property
     def count(self) -> int:
         return len(self.index)
+
+
+@dataclasses.dataclass
+class SegmentQuery(ContactQuery):
+    """Contact candidates of segments (:meth:`Environment.query_segments`): ``index`` (k,) is
+    the segment, ``xi`` (k,) in [0, 1] the position of its closest point along it (a + xi
+    (b - a)); ``point`` (k, 3) m that closest point; the other fields as in ContactQuery."""
+
+    xi: np.ndarray = None
+    point: np.ndarray = None
 
 
 def _perpendicular(v: np.ndarray) -> np.ndarray:
@@ -355,6 +373,105 @@ class _Obstacle:
         n = _unit_rows(w, d, fb)
         return idx, g[idx], n, x[idx] - w + self.radius * n
 
+    def query_segments(self, a, b, rad, margin, curve=None):
+        """(index, xi, gap, normal, point, surface_point) of the segments a_k b_k (k, 3)
+        whose closest point to this capsule has gap < margin; with ``curve`` = (ta, tb,
+        ell), of the cubic Hermite curves :func:`hermite` instead."""
+        # Closest points of two segments (Ericson, Real-Time Collision Detection, 5.1.9):
+        # x = a + xi d1 on the chord, q = A + u d2 on the axis; both lengths are > 0.
+        d1 = b - a
+        aa = np.einsum("ij,ij->i", d1, d1)
+        d2, ee = self.ab, self.ab2
+        r = a - self.a
+        f = r @ d2
+        c = np.einsum("ij,ij->i", d1, r)
+        bb = d1 @ d2
+        den = aa * ee - bb * bb
+        par = den <= 1e-12 * aa * ee   # parallel: any xi will do, take 0
+        xi = np.where(par, 0.0, np.minimum(np.maximum((bb * f - c * ee) / np.where(par, 1.0, den), 0.0), 1.0))
+        u = (bb * xi + f) / ee
+        lo, hi = u < 0.0, u > 1.0
+        xi = np.where(lo, np.minimum(np.maximum(-c / aa, 0.0), 1.0), xi)
+        xi = np.where(hi, np.minimum(np.maximum((bb - c) / aa, 0.0), 1.0), xi)
+        x = a + xi[:, None] * d1
+        if curve is not None:  # from the chord's closest point to the curve's
+            xi, x = _closest_on_curves(a, b, *curve, xi, axis=(self.a, self.ab, self.ab2))
+        u = np.minimum(np.maximum(((x - self.a) @ self.ab) / self.ab2, 0.0), 1.0)
+        return _closest_pairs(x, self.a + u[:, None] * self.ab, xi, self.radius, rad, margin, self.fallback)
+
+
+def _closest_pairs(x, q, xi, radius, rad, margin, fallback):
+    """(index, xi, gap, normal, point, surface_point) of the pairs (x on the catheter axis,
+    q on the obstacle's axis or centre, obstacle radius ``radius``) with gap < margin."""
+    w = x - q
+    dist = np.sqrt(np.einsum("ij,ij->i", w, w))
+    g = dist - radius - rad
+    idx = np.flatnonzero(g < margin)
+    n = _unit_rows(w[idx], dist[idx], fallback)
+    rq = radius[idx, None] if np.ndim(radius) else radius
+    return idx, xi[idx], g[idx], n, x[idx], q[idx] + rq * n
+
+
+def _closest_to_points(a, b, centre, curve=None):
+    """xi and point of the closest point of each segment a_k b_k, or with ``curve`` = (ta,
+    tb, ell) of each Hermite curve, to the point centre_k (all (k, 3))."""
+    d1 = b - a
+    xi = np.minimum(np.maximum(np.einsum("ij,ij->i", centre - a, d1) / np.einsum("ij,ij->i", d1, d1), 0.0), 1.0)
+    if curve is None:
+        return xi, a + xi[:, None] * d1
+    return _closest_on_curves(a, b, *curve, xi, centre=centre)
+
+
+def _closest_on_curves(a, b, ta, tb, ell, xi, centre=None, axis=None, iterations: int = 30):
+    """Newton from ``xi`` on f(xi) = (x - q) . P x' = 0, the stationarity of
+    1/2 |P (x(xi) - q)|^2 for the Hermite curves x(xi), xi kept in [0, 1]: q = ``centre``
+    (k, 3) with P = I, or for ``axis`` = (A, d, |d|^2), a segment, the point of the axis
+    nearest x, with P the projector normal to the axis while that point is inside the
+    segment (else the end point and P = I). f' = x' . P x' + (x - q) . P x'' > 0 while the
+    curve's radius of curvature exceeds the distance (no wrapping). Returns xi, x(xi)."""
+    for _ in range(iterations):
+        x, x1, x2 = hermite(a, b, ta, tb, ell, xi)
+        if axis is None:
+            w, px1, px2 = x - centre, x1, x2
+        else:
+            A, d, dd = axis
+            u = ((x - A) @ d) / dd
+            line = ((u > 0.0) & (u < 1.0))[:, None]
+            w = x - A - np.minimum(np.maximum(u, 0.0), 1.0)[:, None] * d
+            px1 = x1 - line * ((x1 @ d)[:, None] * (d / dd))
+            px2 = x2 - line * ((x2 @ d)[:, None] * (d / dd))
+        f = np.einsum("ij,ij->i", w, px1)
+        df = np.einsum("ij,ij->i", x1, px1) + np.einsum("ij,ij->i", w, px2)
+        df = np.maximum(df, 1e-3 * np.einsum("ij,ij->i", x1, x1))
+        new = np.minimum(np.maximum(xi - f / df, 0.0), 1.0)
+        done = np.abs(new - xi).max(initial=0.0) <= 1e-12
+        xi = new
+        if done:
+            break
+    return xi, hermite(a, b, ta, tb, ell, xi)[0]
+
+
+def hermite_weights(xi):
+    """Cubic Hermite basis at xi (k,): (h00, h10, h01, h11), each (k,)."""
+    x2 = xi * xi
+    x3 = x2 * xi
+    return 2 * x3 - 3 * x2 + 1, x3 - 2 * x2 + xi, 3 * x2 - 2 * x3, x3 - x2
+
+
+def hermite(a, b, ta, tb, ell, xi):
+    """Points x, and dx/dxi, d2x/dxi2, of the cubic Hermite curves from a to b (k, 3) with
+    end tangents ell ta, ell tb (ta, tb (k, 3) unit, ell (k,) m) at xi (k,) in [0, 1]."""
+    A, B = ell[:, None] * ta, ell[:, None] * tb
+    h00, h10, h01, h11 = (h[:, None] for h in hermite_weights(xi))
+    x2 = (xi * xi)[:, None]
+    xc = xi[:, None]
+    d00, d10, d11 = 6 * x2 - 6 * xc, 3 * x2 - 4 * xc + 1, 3 * x2 - 2 * xc
+    s00, s10, s11 = 12 * xc - 6, 6 * xc - 4, 6 * xc - 2
+    x = h00 * a + h10 * A + h01 * b + h11 * B
+    x1 = d00 * (a - b) + d10 * A + d11 * B
+    x_2 = s00 * (a - b) + s10 * A + s11 * B
+    return x, x1, x_2
+
 
 # ----------------------------------------------------------------------------- environment
 class Environment:
@@ -371,6 +488,7 @@ class Environment:
         self._sphere_c2 = np.einsum("ij,ij->i", self._sphere_c, self._sphere_c)
         self._sphere_r = np.array([self._obstacles[i].radius for i in sph])
         self._others = [(i, o) for i, o in enumerate(self._obstacles) if o.kind != "sphere"]
+        self._capsules = [(i, o) for i, o in enumerate(self._obstacles) if o.kind == "capsule"]
         self._sphere_k = np.array([self._obstacles[i].stiffness for i in sph])
         self.obstacle_specs = list(obstacles)
         self.name = name
@@ -387,14 +505,21 @@ class Environment:
         """The tube's centreline (the default desired trajectory), or None without a tube."""
         return None if self.tube is None else self.tube.centreline
 
-    def query(self, points, radii, margin: float, tube_s_hint=None, tube_window=None) -> ContactQuery:
+    @property
+    def has_point_obstacles(self) -> bool:
+        """Whether there are spheres or capsules (see :meth:`query_segments`)."""
+        return bool(len(self._sphere_ids) or self._capsules)
+
+    def query(self, points, radii, margin: float, tube_s_hint=None, tube_window=None,
+              point_obstacles: bool = True) -> ContactQuery:
         """Contact candidates of catheter spheres (``points`` (n, 3) m, ``radii`` scalar or
         (n,) m) whose gap to the environment is below ``margin`` (m).
 
         ``tube_s_hint`` / ``tube_window`` (m) restrict the tube's nearest-centreline search to
         an arc-length window (see :meth:`Centreline.closest`); by default the whole
         centreline is searched (unambiguous inside the tube, whose radius is below the
-        centreline's radius of curvature).
+        centreline's radius of curvature). ``point_obstacles=False`` leaves spheres and
+        capsules out (for a caller that queries them by segment, :meth:`query_segments`).
         """
         x = np.asarray(points, dtype=float)
         if x.ndim != 2 or x.shape[1] != 3:
@@ -409,7 +534,7 @@ class Environment:
             idx, gap, nrm, sp, s = self.tube.query(x, rad, margin, tube_s_hint, tube_window)
             parts.append((idx, gap, nrm, sp, np.full(len(idx), self.tube.stiffness),
                           np.full(len(idx), SOURCE_TUBE), s))
-        if len(self._sphere_ids) and n:
+        if len(self._sphere_ids) and n and point_obstacles:
             # Screen all point-sphere pairs with |x - c|^2 = |x|^2 + |c|^2 - 2 x.c (one matrix
             # product; its rounding, ~eps |x|^2, is far below the 1 nm slack), then evaluate
             # the candidates exactly.
@@ -428,6 +553,8 @@ class Environment:
                 parts.append((ip, gv, nrm, x[ip] - wv + self._sphere_r[js, None] * nrm,
                               self._sphere_k[js], 1 + self._sphere_ids[js], np.full(len(ip), np.nan)))
         for i, ob in self._others:
+            if ob.kind == "capsule" and not point_obstacles:
+                continue
             idx, gap, nrm, sp = ob.query(x, rad, margin)
             if len(idx):
                 k = len(idx)
@@ -442,6 +569,67 @@ class Environment:
             return ContactQuery(p[0], p[1], np.ascontiguousarray(p[2]), p[3], p[4], p[5], p[6])
         cols = [np.concatenate([p[j] for p in parts]) for j in range(7)]
         return ContactQuery(*cols)
+
+    def query_segments(self, a, b, radii, margin: float, tangents=None, lengths=None) -> SegmentQuery:
+        """Contact candidates of catheter segments against the spheres and capsules.
+
+        Segment k runs from ``a[k]`` to ``b[k]`` ((k, 3) m, distinct end points), swept by a
+        sphere of radius ``radii`` (scalar or (k,) m): per segment and obstacle, the closest
+        point of the segment to the obstacle, kept when its gap is below ``margin`` (m).
+        With ``tangents`` = (ta, tb) ((k, 3) unit) and ``lengths`` (k,) m, the segment is the
+        cubic Hermite curve from a to b with end tangents lengths * ta, lengths * tb
+        (:func:`hermite`; the catheter's centreline through its nodes and node frames)
+        and the closest point is that of the curve. The normal (unit, the force direction
+        on the catheter) is that of the closest pair, normal to the segment or curve where
+        the point is inside it, and equals the gap's gradient with respect to the closest
+        point; ``xi`` locates it. The tube and planes are not queried here (see :meth:`query`).
+        """
+        a = np.asarray(a, dtype=float)
+        b = np.asarray(b, dtype=float)
+        if a.ndim != 2 or a.shape[1] != 3 or b.shape != a.shape:
+            raise ValueError(f"segment end points must have shapes (k, 3), got {a.shape} and {b.shape}")
+        if not (np.isfinite(a).all() and np.isfinite(b).all()):
+            raise ValueError("segment end points must be finite")
+        rad = radius_arr(radii, len(a))
+        margin = float(margin)
+        curve = None
+        parts = []
+        if len(a):
+            mid, half = 0.5 * (a + b), 0.5 * np.sqrt(np.einsum("ij,ij->i", b - a, b - a))
+            if tangents is not None:
+                ta, tb = (np.asarray(t, dtype=float) for t in tangents)
+                ell = radius_arr(lengths, len(a))
+                curve = (ta, tb, ell)
+                # the curve minus the chord is h10 (ell ta - d) + h11 (ell tb - d), |h| <= 4/27
+                d = b - a
+                half = half + (4.0 / 27.0) * (np.linalg.norm(ell[:, None] * ta - d, axis=1)
+                                              + np.linalg.norm(ell[:, None] * tb - d, axis=1))
+            if len(self._sphere_ids):
+                # all segment-sphere pairs screened at once with the segments' bounding spheres
+                # (|m - c|^2 = |m|^2 + |c|^2 - 2 m.c, as in query)
+                d2 = np.einsum("ij,ij->i", mid, mid)[:, None] + self._sphere_c2[None] - 2.0 * (mid @ self._sphere_c.T)
+                reach = self._sphere_r[None] + (rad + half + (margin + 1e-9))[:, None]
+                ip, js = np.nonzero(d2 < reach * reach)
+                if len(ip):
+                    cv = None if curve is None else tuple(c[ip] for c in curve)
+                    xi, x = _closest_to_points(a[ip], b[ip], self._sphere_c[js], cv)
+                    idx, xi, gap, nrm, pt, sp = _closest_pairs(x, self._sphere_c[js], xi, self._sphere_r[js],
+                                                               rad[ip], margin, np.array([0.0, 0.0, 1.0]))
+                    if len(idx):
+                        js = js[idx]
+                        parts.append((ip[idx], gap, nrm, sp, self._sphere_k[js], 1 + self._sphere_ids[js],
+                                      np.full(len(idx), np.nan), xi, pt))
+            for i, ob in self._capsules:
+                idx, xi, gap, nrm, pt, sp = ob.query_segments(a, b, rad, margin, curve)
+                if len(idx):
+                    k = len(idx)
+                    parts.append((idx, gap, nrm, sp, np.full(k, ob.stiffness), np.full(k, 1 + i),
+                                  np.full(k, np.nan), xi, pt))
+        if not parts:
+            z = np.zeros(0)
+            return SegmentQuery(np.zeros(0, int), z, np.zeros((0, 3)), np.zeros((0, 3)), z,
+                                np.zeros(0, int), z, z, np.zeros((0, 3)))
+        return SegmentQuery(*[np.concatenate([p[j] for p in parts]) for j in range(9)])
 
 
 def load_environment(path: str | Path) -> Environment:
