@@ -52,9 +52,9 @@ def load_base(rev: str, where: Path):
 
 
 def modules(pkg: str):
-    return {name: importlib.import_module(f"{pkg}.{name}")
-            for name in ("model", "catheter", "environment", "yamlio", "fe_loop", "fem_controller",
-                         "constraint_space")}
+    return {name.rsplit(".", 1)[-1]: importlib.import_module(f"{pkg}.{name}")
+            for name in ("fem.model", "fem.catheter", "geometry.environment", "yamlio", "control.fe_loop",
+                         "control.fem_controller", "fem.constraint_space")}
 
 
 def fe_cases(m):
