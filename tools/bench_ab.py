@@ -52,9 +52,10 @@ def load_base(rev: str, where: Path):
 
 
 def modules(pkg: str):
-    return {name.rsplit(".", 1)[-1]: importlib.import_module(f"{pkg}.{name}")
-            for name in ("fem.model", "fem.catheter", "geometry.environment", "yamlio", "control.fe_loop",
-                         "control.fem_controller", "fem.constraint_space")}
+    where = {"model": "fem.model", "catheter": "fem.catheter", "environment": "geometry.environment",
+             "yamlio": "yamlio", "fe_loop": "control.fe_loop", "fem_controller": "control.fem_controller",
+             "constraint_space": "fem.constraint_space"}
+    return {name: importlib.import_module(f"{pkg}.{path}") for name, path in where.items()}
 
 
 def fe_cases(m):
