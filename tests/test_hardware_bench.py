@@ -82,9 +82,9 @@ def test_same_controller_same_scenario_on_both_plants(tmp_path):
     # the robot starts straight, 0.83 mm off the arc (closed form in the module doc)
     assert abs(np.linalg.norm(tip0[[0, 2]] - [0.020, -0.060]) - 0.060) == pytest.approx(0.00083, abs=1e-4)
     for s in (sim, hw):
-        assert s["true"]["mean"] < 0.25e-3 and s["true"]["max"] < 0.5e-3, s["true"]
+        assert s["true"]["mean_error_mm"] < 0.25 and s["true"]["max_error_mm"] < 0.5, s["true"]
         assert s["fe_failures"] == 0
-    assert abs(sim["true"]["mean"] - hw["true"]["mean"]) < 0.1e-3, (sim["true"], hw["true"])
+    assert abs(sim["true"]["mean_error_mm"] - hw["true"]["mean_error_mm"]) < 0.1, (sim["true"], hw["true"])
     assert hw["faults"] == [] and end is not None
     assert all(r["safety_fault"] == [0.0, 0.0] for r in samples)
 

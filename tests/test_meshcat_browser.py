@@ -72,7 +72,7 @@ def run(tmp_path_factory):
     assert mc.web_url().startswith("http://localhost:")
     sc = load_scenario("contact_force_rod", {"plant.tracker.noise_rms": 0.0})
     r = run_scenario(sc, out, meshcat=mc, duration=2.0, progress=False)
-    assert r.summary["contact_force_estimated_final"] > 0      # the FE model is in contact at the end
+    assert r.summary["contact_force_estimated_final_N"] > 0      # the FE model is in contact at the end
     return mc, r, out
 
 

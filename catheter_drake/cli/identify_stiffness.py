@@ -21,7 +21,8 @@ file (``<out>/<catheter>_identified.yaml``, the nominal file with the identified
 and a report (``<out>/<catheter>_identified.json``). Use it for the controller only, e.g.
 Table I with an identified model:
 
-    python -m catheter_drake.cli.paper_figures --runs out/paper --table1 --no-figures --tag _identified \\
+    catheter-paper --out out/paper --only table1_identified     # this identification, then the nine cases
+    catheter-paper-figures --runs out/paper --table1 --no-figures --tag _mine \\
         --set catheter=$PWD/out/paper/paper_catheter_identified.yaml \\
         --set plant.catheter=$PWD/models/catheters/paper_catheter.yaml
 """

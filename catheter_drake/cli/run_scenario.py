@@ -27,16 +27,16 @@ def parse_sets(items):
 
 
 def format_summary(s: dict) -> str:
-    mm = lambda d: " ".join(f"{k} {1e3 * v:.3f}" for k, v in d.items())
+    mm = lambda d: " ".join(f"{k.removesuffix('_error_mm')} {v:.3f}" for k, v in d.items())
     lines = [f"{s['scenario']}: {s['sim_time_s']:.1f} s simulated in {s['wall_time_s']:.1f} s "
              f"({s['realtime_factor']:.2f}x real time)",
              f"  true error (mm):     {mm(s['true'])}",
              f"  measured error (mm): {mm(s['measured'])}"]
     if "target" in s:
         lines.append(f"  distance to target (mm): {mm(s['target'])}")
-    lines.append(f"  contact force final: estimated {1e3 * s['contact_force_estimated_final']:.1f} mN, "
-                 f"simulated robot {1e3 * s['contact_force_reference_final']:.1f} mN; "
-                 f"FE failures {s['fe_failures']:.0f}, plant failures {s['plant_failures']:.0f}, "
+    lines.append(f"  contact force final: estimated {1e3 * s['contact_force_estimated_final_N']:.1f} mN, "
+                 f"simulated robot {1e3 * s['contact_force_reference_final_N']:.1f} mN; "
+                 f"FE failures {s['fe_failures']}, plant failures {s['plant_failures']}, "
                  f"dropped frames {s['dropped_frames']}")
     return "\n".join(lines)
 

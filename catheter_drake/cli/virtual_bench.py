@@ -83,8 +83,10 @@ def main(argv=None):
         print(f"{s['scenario']} on the virtual bench: {s['sim_time_s']:.1f} s simulated in {s['wall_time_s']:.1f} s "
               f"wall (real-time factor {s['realtime_factor']:.2f}); process CPU {100 * cpu:.0f} % of one core")
         if "true" in s:
-            print("  true error (mm):     " + " ".join(f"{k} {1e3 * v:.3f}" for k, v in s["true"].items()))
-            print("  measured error (mm): " + " ".join(f"{k} {1e3 * v:.3f}" for k, v in s["measured"].items()))
+            print("  true error (mm):     " + " ".join(f"{k.removesuffix('_error_mm')} {v:.3f}"
+                                                       for k, v in s["true"].items()))
+            print("  measured error (mm): " + " ".join(f"{k.removesuffix('_error_mm')} {v:.3f}"
+                                                       for k, v in s["measured"].items()))
         if lat:
             q = np.percentile(np.array(lat) * 1e3, [50, 95, 100])
             print(f"  tracker -> command latency (ms): median {q[0]:.1f}, p95 {q[1]:.1f}, max {q[2]:.1f} "

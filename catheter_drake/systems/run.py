@@ -5,14 +5,25 @@ the scenario's duration (optionally paced to real time), with a text progress ba
 crash-safe JSON-lines log (:mod:`.logger`) and an optional Meshcat recording saved as a
 self-contained HTML replay; :func:`summarise` computes the error figures from the log.
 
-Error definitions (m): ``measured`` = |tip_position - P| from the tracker (what the
+Error definitions: ``measured`` = |tip_position - P| from the tracker (what the
 controller sees: includes the tracker noise); ``true`` = bending-plane distance of the
 simulated robot's true tip to its nearest trajectory point (Algorithm 1, windowed, as
 the paper's "distance between the catheter tip and its desired position ... on the
-bending plane"); ``target`` (coupled / Jacobian-rotation scenarios) = 3D distance of the
-true tip to ``robot_loop.target``. Statistics over t >= robot_loop.start_time (and after
-the first second, before which the loops start); ``final`` = mean over the last second;
-``straight_mean`` = mean where P is on a straight part of the trajectory.
+bending plane"), and the 3D distance to the trajectory's end point where the tip has
+passed an end (there P is clamped and the bending-plane part alone would hide the
+overshoot, see :func:`true_tip_errors`); ``target`` (coupled / Jacobian-rotation
+scenarios) = 3D distance of the true tip to ``robot_loop.target``. Statistics over
+t >= robot_loop.start_time (and after the first second, before which the loops start).
+
+Summary keys (:func:`summarise`; units in the names): the groups ``true``, ``measured``
+and (with a target) ``target`` each hold ``max_error_mm``, ``mean_error_mm``,
+``final_error_mm`` (mean over the last second) and ``straight_mean_error_mm`` (mean where
+P is on a straight part of the trajectory); ``samples``, ``dropped_frames``,
+``fe_failures``, ``plant_failures`` are integer counts; ``start_time_s``,
+``fe_solve_time_mean_s``, ``contact_force_estimated_final_N`` (controller FE model) and
+``contact_force_reference_final_N`` (simulated robot), both the total normal force of the
+last sample. :func:`run_scenario` adds ``wall_time_s``, ``sim_time_s`` and
+``realtime_factor`` (simulated seconds per wall-clock second).
 """
 from __future__ import annotations
 
@@ -34,8 +45,8 @@ from .insertion import InsertionSource
 from .logger import RunLogger, read_log
 from .station import make_station
 
-__all__ = ["RunOutput", "build_run", "run_scenario", "summarise", "LOGGED_VECTORS", "LOGGED_CONTACTS",
-           "HARDWARE_LOGGED", "build_hardware_run", "run_hardware"]
+__all__ = ["RunOutput", "build_run", "run_scenario", "summarise", "true_tip_errors", "ERROR_KEYS", "LOGGED_VECTORS",
+           "LOGGED_CONTACTS", "HARDWARE_LOGGED", "build_hardware_run", "run_hardware"]
 
 LOGGED_VECTORS = {"insertion_request": 1, "tip_position": 3, "tip_valid": 1, "measured_cable_displacement": 4,
                   "measured_insertion": 1, "cable_displacement": 4, "tracking_error": 3, "fe_tip_position": 3,
@@ -124,47 +135,67 @@ def run_scenario(scenario: Scenario, out_dir, meshcat=None, realtime_rate: float
     return RunOutput(scenario.name, log_path, wall, T, summary, html_path)
 
 
-def _stats(t, e, t_end):
+ERROR_KEYS = ("max_error_mm", "mean_error_mm", "final_error_mm", "straight_mean_error_mm")
+
+
+def _stats(t, e, t_end, straight):
+    """The four ERROR_KEYS (mm) of errors ``e`` (m) at times ``t``; ``straight`` marks
+    the samples whose P is on a straight part."""
     if e.size == 0:
-        return {"max": float("nan"), "mean": float("nan"), "final": float("nan")}
+        return dict.fromkeys(ERROR_KEYS, float("nan"))
     last = t >= t_end - 1.0
-    return {"max": float(np.max(e)), "mean": float(np.mean(e)),
-            "final": float(np.mean(e[last])) if np.any(last) else float(e[-1])}
+    mm = lambda v: 1e3 * float(v)
+    return {"max_error_mm": mm(np.max(e)), "mean_error_mm": mm(np.mean(e)),
+            "final_error_mm": mm(np.mean(e[last])) if np.any(last) else mm(e[-1]),
+            "straight_mean_error_mm": mm(np.mean(e[straight])) if np.any(straight) else float("nan")}
+
+
+def true_tip_errors(scenario: Scenario, samples: list[dict], trajectory=None):
+    """(s, error) of the simulated robot's true tip in every sample, both (n,) in m.
+
+    ``s`` is the arc length of P (Algorithm 1, windowed as the controller does); ``error``
+    is the bending-plane distance |[P_y, P_z]^T (tip - P)| where P is inside the
+    trajectory, and the 3D distance |tip - P| where P is one of its end points (the tip
+    has passed the end: there the along-track part is a real error, not the operator's
+    insertion, since no trajectory is left to insert along)."""
+    traj = scenario.build_trajectory(scenario.load_environment()) if trajectory is None else trajectory
+    proj = Projection(traj, scenario.trajectory.window)
+    L, eps = traj.length, 1e-9
+    s_hint, err, s_arr = None, [], []
+    for r in samples:
+        pf = proj.project(np.asarray(r["sim_tip_position"], float), s_hint)
+        s_hint = pf.s
+        at_end = pf.s <= eps or pf.s >= L - eps
+        err.append(float(np.linalg.norm(pf.error_3d if at_end else pf.error_2d)))
+        s_arr.append(pf.s)
+    return np.array(s_arr), np.array(err)
 
 
 def summarise(scenario: Scenario, samples: list[dict]) -> dict:
-    """Error statistics (m) of a run from its log samples (see module doc)."""
-    env = scenario.load_environment()
-    traj = scenario.build_trajectory(env)
-    proj = Projection(traj, scenario.trajectory.window)
+    """Error statistics of a run from its log samples (keys and units: see module doc)."""
+    traj = scenario.build_trajectory(scenario.load_environment())
     t = np.array([r["t"] for r in samples])
     start = max(scenario.robot_loop.start_time, 1.0)
     keep = t >= start - 1e-9
-    tip = np.array([r["sim_tip_position"] for r in samples])
-    s_hint, true2d, s_arr = None, [], []
-    for x in tip:
-        pf = proj.project(x, s_hint)
-        s_hint = pf.s
-        true2d.append(np.linalg.norm(pf.error_2d))
-        s_arr.append(pf.s)
-    true2d, s_arr = np.array(true2d), np.array(s_arr)
-    valid = np.array([r["tip_valid"][0] > 0.5 for r in samples])
-    meas = np.linalg.norm(np.array([r["tracking_error"] for r in samples]), axis=1)
+    tip = np.array([r["sim_tip_position"] for r in samples]).reshape(-1, 3)
+    s_arr, true_e = true_tip_errors(scenario, samples, traj)
+    valid = np.array([r["tip_valid"][0] > 0.5 for r in samples], dtype=bool)
+    meas = np.linalg.norm(np.array([r["tracking_error"] for r in samples]).reshape(-1, 3), axis=1)
+    measured = valid & (meas > 0)   # the controller's error is exactly 0 until its first update
     t_end = float(t[-1]) if t.size else 0.0
-    out = {"scenario": scenario.name, "samples": int(t.size), "start_time": start,
-           "true": _stats(t[keep], true2d[keep], t_end),
-           "measured": _stats(t[keep & valid], meas[keep & valid], t_end)}
-    straight = keep & (np.asarray(traj.curvature(np.clip(s_arr, 0, traj.length))) < 1e-9)
-    out["true"]["straight_mean"] = float(np.mean(true2d[straight])) if np.any(straight) else float("nan")
+    straight = np.asarray(traj.curvature(np.clip(s_arr, 0, traj.length)) < 1e-9, dtype=bool).reshape(-1)
+    out = {"scenario": scenario.name, "samples": int(t.size), "start_time_s": float(start),
+           "true": _stats(t[keep], true_e[keep], t_end, straight[keep]),
+           "measured": _stats(t[keep & measured], meas[keep & measured], t_end, straight[keep & measured])}
     if scenario.robot_loop.target is not None:
         d = np.linalg.norm(tip - np.asarray(scenario.robot_loop.target), axis=1)
-        out["target"] = _stats(t[keep], d[keep], t_end)
+        out["target"] = _stats(t[keep], d[keep], t_end, straight[keep])
     est = [r["contact_forces"]["magnitudes"] for r in samples]
     ref = [r["sim_contact_forces"]["magnitudes"] for r in samples]
-    out["contact_force_estimated_final"] = float(np.sum(est[-1])) if est else 0.0
-    out["contact_force_reference_final"] = float(np.sum(ref[-1])) if ref else 0.0
-    out["fe_failures"] = float(samples[-1]["fe_status"][0]) if samples else 0.0
-    out["plant_failures"] = float(samples[-1]["sim_step_failures"][0]) if samples else 0.0
+    out["contact_force_estimated_final_N"] = float(np.sum(est[-1])) if est else 0.0
+    out["contact_force_reference_final_N"] = float(np.sum(ref[-1])) if ref else 0.0
+    out["fe_failures"] = int(round(samples[-1]["fe_status"][0])) if samples else 0
+    out["plant_failures"] = int(round(samples[-1]["sim_step_failures"][0])) if samples else 0
     out["fe_solve_time_mean_s"] = float(np.mean([r["fe_solve_time"][0] for r in samples])) if samples else 0.0
     out["dropped_frames"] = int(np.sum(~valid))
     return out

@@ -5,14 +5,15 @@
 # pseudo-inverse also asks the cables for zero tip motion along the trajectory tangent, a
 # task only co-contraction can address; P being the nearest point, the error has no
 # along-track part to feed that back, so the co-contraction integrates. Compare with
-# tracking_rigid_1p2 (BENCHMARKS.md, "Coupled control in the tracking experiment").
+# tracking_rigid_1p2 (BENCHMARKS.md, "Coupled control in the tracking experiment"); the same
+# insertion (stop 0.1275 m, the tip 4.5 mm before the end of the centreline: see there).
 name: coupled_tracking_rigid_1p2
 description: Tracking through the rigid S-tube at 1.2 mm/s with coupled control (paper Fig. 1).
 catheter: ../catheters/paper_catheter.yaml
 environment: ../environments/paper_rigid_tube.yaml
 duration: 112.5
 trajectory: {source: tube, window: 0.01}
-insertion: {kind: constant_speed, speed: 1.2e-3, start: 0.0, stop: 0.132}
+insertion: {kind: constant_speed, speed: 1.2e-3, start: 0.0, stop: 0.1275}
 fe_loop: {rate: 200.0, method: modes, max_contacts: 32}
 robot_loop: {K_P: 0.2, K_D: 0.002, mode: coupled, feedforward: false, max_step: 0.001}
 plant:

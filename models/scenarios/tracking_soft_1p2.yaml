@@ -4,15 +4,18 @@
 # K_D = 0.002, tracker at 20 Hz. The simulated robot is deliberately mismatched (stiffer
 # bending section, softer shaft, cables 5 % closer to the axis and rotated by 0.03 rad),
 # so the controller's FE model is not the robot it controls.
-# Insertion: the tip starts 5 mm inside the tube (insertion 0) and stops at 0.132 m, tip
-# 5 mm before the end of the 142.3 mm centreline.
+# Insertion: the tip starts 5 mm inside the tube (insertion 0) and stops at 0.1275 m. The
+# catheter runs on the inner side of the two bends, so at the end of the S-curve its tip is
+# 5.3 mm further along the centreline than insertion + 5 mm: the stop leaves the tip 4.5 mm
+# before the end of the 142.3 mm centreline (arc length of P 137.8 mm, simulated robot at
+# 2.4 mm/s), so P never reaches the trajectory's end and every error is a bending-plane one.
 name: tracking_soft_1p2
 description: Tracking through the soft S-tube at 1.2 mm/s (paper Fig. 11).
 catheter: ../catheters/paper_catheter.yaml
 environment: ../environments/paper_soft_tube.yaml
 duration: 112.5
 trajectory: {source: tube, window: 0.01}
-insertion: {kind: constant_speed, speed: 1.2e-3, start: 0.0, stop: 0.132}
+insertion: {kind: constant_speed, speed: 1.2e-3, start: 0.0, stop: 0.1275}
 fe_loop: {rate: 200.0, method: modes, max_contacts: 32}
 robot_loop: {K_P: 0.2, K_D: 0.002, mode: decoupled, feedforward: false, max_step: 0.001}
 plant:
