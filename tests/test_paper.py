@@ -250,7 +250,10 @@ def _procs_with(word: str) -> list[int]:
     return found
 
 
-def test_ctrl_c_stops_cleanly_and_keeps_what_ran(tmp_path):
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_ctrl_c_stops_cleanly_and_keeps_what_ran(tmp_path, how):
+    """Ctrl-C in a shell signals the whole foreground process group; a kill (SIGTERM)
+    reaches only catheter-paper, which must still end the experiment it runs."""
     out = tmp_path / "paper"
     cmd = [sys.executable, "-m", "catheter_drake.cli.paper", "--out", str(out), "--only",
            "tracking_rigid_2p4,tracking_rigid_1p2", "--duration", "3"]
@@ -263,7 +266,10 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_ran(tmp_path):
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline
             time.sleep(0.2)
-        os.killpg(proc.pid, signal.SIGINT)
+        if how == "ctrl-c":
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGTERM)
         stdout, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:

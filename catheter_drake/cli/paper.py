@@ -227,6 +227,9 @@ def run_experiments(exps: list[Experiment], out: Path, duration: float | None = 
                mininterval=1.0 if tty else 30.0, file=fp,
                bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s simulated [{elapsed}<{remaining}]{postfix}")
     proc, current = None, None
+    # SIGTERM / SIGHUP (a kill, a closed terminal) stop the set like Ctrl-C: the experiment's
+    # process runs in its own session and would otherwise outlive this one
+    previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}
     try:
         for i, e in enumerate(todo):
             current = e.name
@@ -269,9 +272,15 @@ def run_experiments(exps: list[Experiment], out: Path, duration: float | None = 
     finally:
         if proc is not None:
             _stop(proc)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         bar.close()
         shutil.rmtree(staging, ignore_errors=True)
     return report
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
 def _version() -> str:
