@@ -284,6 +284,8 @@ def table1_rows(runs: Path, tag: str = ""):
         ref = float(np.mean([sum(x["sim_contact_forces"]["magnitudes"]) for x, k in zip(smp, last) if k]))
         agree = 1.0 - abs(est - ref) / ref if ref > 0 else float("nan")
         sj = json.loads(summ.read_text())
+        if "final_error_mm" not in sj.get("true", {}):
+            return None                      # an older run: re-run it
         rows.append(dict(case=case.name, insertion_mm=1e3 * case.insertion, target_z_mm=1e3 * case.target_z,
                          reference_N=ref, estimated_N=est, agreement=agree,
                          final_error_mm=sj["true"]["final_error_mm"], sim_time_s=sj.get("sim_time_s", base.duration)))
@@ -391,9 +393,18 @@ def _mm(v) -> str:
     return "-" if v is None or not math.isfinite(v) else f"{v:.2f}"
 
 
+def _current(s: dict) -> bool:
+    """A summary in the current format (units in the keys; older runs had ``max`` in m)."""
+    return "max_error_mm" in s.get("true", {}) and "sim_time_s" in s
+
+
 def _summ(runs: Path, name: str, sub: str = ""):
+    """A run's summary, or None when absent or in an older format (re-run it)."""
     p = Path(runs) / sub / f"{name}.summary.json"
-    return json.loads(p.read_text()) if p.exists() else None
+    if not p.exists():
+        return None
+    s = json.loads(p.read_text())
+    return s if _current(s) else None
 
 
 def _short(s, scenario: str) -> str:
@@ -454,6 +465,9 @@ def summary_markdown(runs: Path, written: list[Path], missing: list[str]) -> str
           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for p in sorted(Path(runs).glob("*.summary.json")):
         s = json.loads(p.read_text())
+        if not _current(s):
+            L.append(f"| {p.name.removesuffix('.summary.json')} | older summary format: re-run it |")
+            continue
         tr, me = s["true"], s["measured"]
         L.append(f"| {s['scenario']} | {_mm(tr['max_error_mm'])} | {_mm(tr['mean_error_mm'])} | "
                  f"{_mm(tr['straight_mean_error_mm'])} | {tr['final_error_mm']:.3f} | {_mm(me['max_error_mm'])} | "
