@@ -29,7 +29,7 @@ class MissingOutput(KeyError):
 
 
 def _agreement(s: dict) -> float:
-    est, ref = float(s["contact_force_estimated_final"]), float(s["contact_force_reference_final"])
+    est, ref = float(s["contact_force_estimated_final_N"]), float(s["contact_force_reference_final_N"])
     return 1.0 - abs(est - ref) / ref if ref > 0 else math.nan
 
 

@@ -20,5 +20,5 @@ parameters:
   trajectory.start: {values: [[0.0, 0.0, -0.014], [0.0, 0.0, -0.016], [0.0, 0.0, -0.018]]}
   insertion.start: {uniform: [0.080, 0.090]}
 set: {insertion.stop: null}
-outputs: [contact_force_agreement, contact_force_estimated_final, contact_force_reference_final,
+outputs: [contact_force_agreement, contact_force_estimated_final_N, contact_force_reference_final_N,
           true.final_error_mm, controller_scales.bending_section, controller_scales.shaft]
