@@ -146,7 +146,7 @@ def tip_deflections(spec: CatheterSpec, environment, cases) -> np.ndarray:
 
 
 def identify_stiffness(spec: CatheterSpec, environment, cases, measured, segments=None,
-                       x0=None, bounds=(0.2, 5.0)) -> StiffnessFit:
+                       x0=None, bounds=(0.2, 5.0), on_evaluation=None) -> StiffnessFit:
     """Scale factors of the named segments' Young's moduli that make the FE model's tip
     deflections match ``measured`` ((n, 3) m, one row per case) in the least-squares sense.
 
@@ -159,6 +159,7 @@ def identify_stiffness(spec: CatheterSpec, environment, cases, measured, segment
             their nominal modulus.
         x0: initial scales (default 1 for every segment).
         bounds: (low, high) admissible range of every scale.
+        on_evaluation: called with the number of FE evaluations so far after each (progress).
     """
     cases = _check_cases(cases)
     meas = np.asarray(measured, float)
@@ -185,6 +186,8 @@ def identify_stiffness(spec: CatheterSpec, environment, cases, measured, segment
         if key not in cache:
             n_eval[0] += 1
             cache[key] = tip_deflections(scaled_catheter(spec, dict(zip(segs, np.exp(z)))), environment, cases)
+            if on_evaluation is not None:
+                on_evaluation(n_eval[0])
         return cache[key]
 
     def residual(z):

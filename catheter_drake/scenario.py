@@ -26,7 +26,8 @@ from .systems.hardware_spec import HardwareSpec
 from .yamlio import ConfigError, Where, check, from_dict, load_dataclass, load_yaml
 
 __all__ = ["MismatchSpec", "DrivesSpec", "TrackerSpec", "PlantSpec", "TrajectorySpec", "InsertionSpec",
-           "FELoopSpec", "RobotLoopSpec", "ContactCase", "Scenario", "load_scenario", "find_scenario", "SCENARIO_DIR"]
+           "FELoopSpec", "RobotLoopSpec", "ContactCase", "Scenario", "load_scenario", "find_scenario",
+           "shipped_scenarios", "SCENARIO_DIR"]
 
 SCENARIO_DIR = model_path("scenarios")
 
@@ -349,11 +350,29 @@ class Scenario:
         self.build_trajectory(env)
 
 
+def shipped_scenarios() -> dict[str, str]:
+    """{name: description} of the scenarios shipped in models/scenarios/, sorted by name."""
+    out = {}
+    for p in sorted(SCENARIO_DIR.glob("*.yaml")):
+        try:
+            data = load_yaml(p.read_text())
+            out[p.stem] = " ".join(str(data.get("description", "")).split()) if isinstance(data, dict) else ""
+        except Exception:  # noqa: BLE001 - a listing must not fail on one file
+            out[p.stem] = ""
+    return out
+
+
 def find_scenario(name: str | Path) -> Path:
-    """A scenario path, or the name of a file in models/scenarios/ (without .yaml)."""
+    """A scenario path, or the name of a file in models/scenarios/ (without .yaml).
+    Raises ConfigError listing the shipped scenarios for a name that is neither."""
     path = Path(name)
-    if not path.exists() and not path.suffix and (SCENARIO_DIR / f"{path}.yaml").exists():
-        path = SCENARIO_DIR / f"{path}.yaml"
+    if path.exists():
+        return path
+    if not path.suffix and (SCENARIO_DIR / f"{path}.yaml").exists():
+        return SCENARIO_DIR / f"{path}.yaml"
+    if not path.suffix and len(path.parts) == 1:
+        raise ConfigError(str(name), "", None, "is neither a scenario file nor a shipped scenario (shipped: "
+                                               + ", ".join(shipped_scenarios()) + ")")
     return path
 
 
@@ -376,7 +395,13 @@ def load_scenario(path: str | Path, overrides: dict[str, object] | None = None) 
             raise ConfigError(str(path), "", data, "must be a mapping")
         for key, value in overrides.items():
             if isinstance(value, str):
-                value = load_yaml(value)
+                text = value
+                try:
+                    value = load_yaml(text)
+                except Exception as e:  # noqa: BLE001 - yaml's errors, reported on one line
+                    problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+                    raise ConfigError(str(path) + " (with overrides)", key, text,
+                                      f"the override is not valid YAML ({problem})") from e
             node, parts = data, key.split(".")
             for p in parts[:-1]:
                 node = node.setdefault(p, {})

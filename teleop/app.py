@@ -29,12 +29,16 @@ every axis), the browser closed (a Meshcat connection had existed and
 none is left for ``browser_grace`` s), ``duration``, or an error. Safe stop: the input
 is halted (the request holds where it is) and the loop runs ``settle`` s more so the
 drives come to rest on the held insertion; the hardware plant's session is closed
-(drives held, then disabled by the session). The log's end record gets the reason.
+(drives held, then disabled by the session). The log's end record gets the reason. The
+log and fault log are written under temporary names (``.partial``) and renamed, with the
+summary written, when the run ends: a run that cannot start leaves the previous run's
+files as they were.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import signal
 import sys
 import threading
@@ -45,6 +49,7 @@ from pathlib import Path
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+from catheter_drake.files import partial_path, write_text_atomic
 from catheter_drake.scenario import Scenario
 from catheter_drake.systems.logger import RunLogger
 from catheter_drake.systems.run import LOGGED_CONTACTS, LOGGED_VECTORS
@@ -202,17 +207,24 @@ class TeleopApp:
         out.mkdir(parents=True, exist_ok=True)
         self.log_path = out / f"{self.name}.log.jsonl"
         self.summary_path = out / f"{self.name}.summary.json"
-        for p in (self.log_path, self.log_path.with_suffix("").with_suffix(".faults.jsonl")):
+        self.faults_path = out / f"{self.name}.faults.jsonl"
+        # written under temporary names, renamed when the run ends: a run that cannot start
+        # leaves the previous run's files as they were
+        self._tmp = {p: partial_path(p) for p in (self.log_path, self.faults_path)}
+        for p in self._tmp.values():
             if p.exists():
                 p.unlink()
         self.browser_grace = float(browser_grace)
         self.print_status = print_status
         self._stop_reason: str | None = None
         try:
-            self.built = build_teleop(scenario, spec, device, self.log_path, plant, meshcat, hardware_overrides)
+            self.built = build_teleop(scenario, spec, device, self._tmp[self.log_path], plant, meshcat,
+                                      hardware_overrides)
         except BaseException:
             device.shutdown()
             raise
+        if self.built.session is not None:
+            self.built.session.fault_log = self._tmp[self.faults_path]
         self.spec = self.built.input.spec
         self.simulator = None
 
@@ -286,11 +298,21 @@ class TeleopApp:
             wall = time.perf_counter() - t0
             summary = self._summary(reason, ctx, wall)
             b.logger.close(**summary)
-            self.summary_path.write_text(json.dumps(summary, indent=2))
+            self._commit(summary)
             self.close()
         if error is not None:
             raise error
         return TeleopOutcome(reason, self.log_path, summary["sim_time_s"], wall, summary)
+
+    def _commit(self, summary: dict) -> None:
+        """Rename the finished log (and fault log) into place and write the summary."""
+        os.replace(self._tmp[self.log_path], self.log_path)
+        tmp_faults = self._tmp[self.faults_path]
+        if tmp_faults.exists():
+            os.replace(tmp_faults, self.faults_path)
+        elif self.faults_path.exists():
+            self.faults_path.unlink()  # the previous run's: this run had none
+        write_text_atomic(self.summary_path, json.dumps(summary, indent=2))
 
     def _summary(self, reason, ctx, wall) -> dict:
         b = self.built

@@ -1,6 +1,7 @@
 """The run log survives SIGKILL mid-run: a real run in a subprocess, killed with kill -9
-while it simulates, leaves a log whose every complete line parses, with the header and
-samples up to (about) the moment of the kill."""
+while it simulates, leaves a log (under its temporary name, ``<log>.partial``) whose every
+complete line parses, with the header and samples up to (about) the moment of the kill;
+the previous run's log under the final name is left as it was."""
 import json
 import os
 import signal
@@ -37,7 +38,9 @@ def _alive(pid: int) -> bool:
 
 
 def test_log_survives_sigkill(tmp_path):
-    log = tmp_path / "killed.log.jsonl"
+    previous = tmp_path / "killed.log.jsonl"
+    previous.write_text('{"kind": "header", "scenario": "previous run"}\n')
+    log = tmp_path / "killed.log.jsonl.partial"
     cmd = [sys.executable, "-m", "catheter_drake.cli.run_scenario", "contact_force_rod", "--out", str(tmp_path),
            "--name", "killed", "--duration", "60", "--quiet"]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -65,6 +68,7 @@ def test_log_survives_sigkill(tmp_path):
     while time.monotonic() < deadline and any(_alive(w) for w in workers):
         time.sleep(0.1)
     assert not any(_alive(w) for w in workers), f"orphaned workers {workers}"
+    assert previous.read_text() == '{"kind": "header", "scenario": "previous run"}\n'
     header, samples, end = read_log(log)
     assert header["kind"] == "header" and header["scenario"] == "killed"
     assert end is None                                  # killed: no end record

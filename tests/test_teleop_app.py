@@ -13,6 +13,7 @@ thresholds (1.5 and 3 mN, summed estimated contact force) are set inside the ran
 run reaches.
 """
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -176,7 +177,7 @@ def test_console_command_stops_on_ctrl_c(tmp_path):
             if "Ctrl-C to stop" in ln or not ln:
                 break
         assert any("Ctrl-C to stop" in ln for ln in lines), "".join(lines)
-        log = tmp_path / "cli.log.jsonl"
+        log = tmp_path / "cli.log.jsonl.partial"  # the log's name until the run ends
         assert wait_until(lambda: log.exists() and len(read_log(log)[1]) >= 3, timeout=60)
         p.send_signal(signal.SIGINT)
         rest, _ = p.communicate(timeout=60)
@@ -184,7 +185,11 @@ def test_console_command_stops_on_ctrl_c(tmp_path):
         if p.poll() is None:
             p.kill()
     assert p.returncode == 0, "".join(lines) + rest
-    assert "stopped: Ctrl-C (SIGINT)" in rest
+    # a short table (the JSON is in the summary file)
+    assert re.search(r"^  stopped\s+Ctrl-C \(SIGINT\)$", rest, re.M), rest
+    assert re.search(r"^  time\s+[0-9.]+ s simulated in [0-9.]+ s wall", rest, re.M), rest
+    assert "{" not in rest, rest
+    assert not (tmp_path / "cli.log.jsonl.partial").exists()
     header, s, end = read_log(tmp_path / "cli.log.jsonl")
     assert end["reason"] == "Ctrl-C (SIGINT)"
     assert json.loads((tmp_path / "cli.summary.json").read_text())["reason"] == "Ctrl-C (SIGINT)"

@@ -6,12 +6,12 @@ Connect any NDI client (or ``python -m catheter_drake.cli.aurora_stream <path>``
 path. The tools move on small circles (radius 10 mm, 0.5 Hz) around fixed points.
 Ctrl-C stops it.
 """
-import argparse
 import math
 import signal
 import sys
 import threading
 
+from catheter_drake.cli.common import Parser, guard, number
 from catheter_drake.devices.aurora.emulator import AuroraEmulator, Faults, PtyServer
 
 
@@ -23,15 +23,16 @@ def circle_source(n_tools: int):
     return source
 
 
+@guard
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--tools", type=int, default=1)
-    ap.add_argument("--rate", type=float, default=40.0, help="measurement rate, Hz")
-    ap.add_argument("--noise-mm", type=float, default=0.0)
-    ap.add_argument("--crc-error-rate", type=float, default=0.0)
-    ap.add_argument("--drop-byte-rate", type=float, default=0.0)
-    ap.add_argument("--garbage-rate", type=float, default=0.0)
-    ap.add_argument("--reply-delay-s", type=float, default=0.0)
+    ap = Parser(prog="catheter-aurora-emulator", description=__doc__)
+    ap.add_argument("--tools", type=number(1, 12, integer=True), default=1)
+    ap.add_argument("--rate", type=number(1, 1000, unit="Hz"), default=40.0, help="measurement rate, Hz")
+    ap.add_argument("--noise-mm", type=number(0, 10, unit="mm"), default=0.0)
+    ap.add_argument("--crc-error-rate", type=number(0, 1), default=0.0)
+    ap.add_argument("--drop-byte-rate", type=number(0, 1), default=0.0)
+    ap.add_argument("--garbage-rate", type=number(0, 1), default=0.0)
+    ap.add_argument("--reply-delay-s", type=number(0, 10, unit="s"), default=0.0)
     a = ap.parse_args(argv)
     faults = Faults(crc_error_rate=a.crc_error_rate, drop_byte_rate=a.drop_byte_rate, garbage_rate=a.garbage_rate,
                     reply_delay_s=a.reply_delay_s)

@@ -3,22 +3,37 @@
     python -m catheter_drake.cli.aurora_stream /dev/ttyUSB0 [--baud 115200] [--binary] [--seconds 10]
 
 Each line: port handle, frame number, status, position (mm), quaternion, RMS error (mm),
-port status flags. Any pyserial URL works as the port.
+port status flags. Any pyserial URL works as the port. A port that cannot be opened:
+one ``error:`` line, exit status 2; a device that does not come up: ``error:``, status 1.
 """
-import argparse
 import sys
 import time
 
-from catheter_drake.devices.aurora.driver import AuroraDriver
+import serial
+
+from catheter_drake.cli.common import Parser, error, guard, number
+from catheter_drake.devices.aurora import protocol as P
+from catheter_drake.devices.aurora.driver import AuroraBringUpError, AuroraDriver, AuroraTimeout
 
 
+@guard
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(prog="catheter-aurora-stream", description=__doc__)
     ap.add_argument("port")
-    ap.add_argument("--baud", type=int, default=115200)
+    ap.add_argument("--baud", type=int, default=115200, choices=sorted(P.BAUD_TO_CODE))
     ap.add_argument("--binary", action="store_true", help="poll with BX instead of TX")
-    ap.add_argument("--seconds", type=float, default=0.0, help="stop after this long (0: until Ctrl-C)")
+    ap.add_argument("--seconds", type=number(0, unit="s"), default=0.0, help="stop after this long (0: until Ctrl-C)")
     a = ap.parse_args(argv)
+    drv = AuroraDriver(a.port, baudrate=a.baud, binary=a.binary)
+    try:
+        drv.open()
+    except (serial.SerialException, OSError) as e:
+        drv.close()
+        return error(f"port {a.port!r}: {e}")
+    except (AuroraBringUpError, AuroraTimeout, P.AuroraDeviceError) as e:
+        drv.close()
+        error(f"{a.port}: the tracker did not come up: {e}")
+        return 1
 
     def show(p):
         pos = "      ---       " if p.position_m is None else " ".join("%8.2f" % (v * 1e3) for v in p.position_m)
@@ -27,7 +42,7 @@ def main(argv=None):
         flags = ("OOV " if p.out_of_volume else "") + ("POOV" if p.partially_out_of_volume else "")
         print(f"{p.handle:02X} {p.frame_number} {p.status:9s} {pos} | {q} | {err} {flags}", flush=True)
 
-    with AuroraDriver(a.port, baudrate=a.baud, binary=a.binary) as drv:
+    with drv:
         t_end = time.monotonic() + a.seconds if a.seconds > 0 else float("inf")
         print(f"tools {[f'{h:02X}' for h in drv.handles]}; {drv.version.splitlines()[:1]}", flush=True)
         drv.add_listener(show)

@@ -14,7 +14,6 @@ elements. Medians of repeated runs; the machine is shared, so compare ratios.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import platform
 import subprocess
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 from scipy.linalg import lapack
 
+from catheter_drake.cli.common import Parser
 from catheter_drake.fem.catheter import Sections, load_catheter
 from catheter_drake.geometry.environment import Environment, EnvironmentSpec
 from catheter_drake.fem.model import FEModel, Inputs
@@ -120,7 +120,7 @@ def machine() -> str:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(prog="catheter-bench-fe", description=__doc__)
     ap.add_argument("--quick", action="store_true", help="fewer sizes and repetitions")
     ap.add_argument("--out", type=Path, default=None, help="write a markdown table here")
     a = ap.parse_args(argv)

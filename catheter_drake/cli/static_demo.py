@@ -3,24 +3,51 @@
 Prints the equilibrium (tip, cable displacements, contact forces) and writes a
 matplotlib figure of the XZ plane. Usage::
 
-    catheter-static-demo [--insertion 0.06] [--tension 2.0] [--out out/static_demo.png]
+    catheter-static-demo [--insertion 0.06] [--tension 2.0] [--cable 3] [--out out/static_demo.png]
+
+Arguments are checked against the model before anything runs (insertion within the
+catheter's length, in metres; tension within the cable's limit; an existing cable): a bad
+one ends with one ``error:`` line, exit status 2, nothing written.
 """
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 
+from catheter_drake.cli.common import Parser, UsageError, guard, number
+from catheter_drake.files import atomic_path
 from catheter_drake.fem.model import FEModel, Inputs
 from catheter_drake.resources import models_dir
 
 MODELS = models_dir()
 
 
-def run(insertion: float, tension: float, cable: int, out: Path | None) -> dict:
-    model = FEModel.from_files(MODELS / "catheters" / "paper_catheter.yaml",
-                               MODELS / "environments" / "paper_rigid_tube.yaml")
+def load_model() -> FEModel:
+    return FEModel.from_files(MODELS / "catheters" / "paper_catheter.yaml",
+                              MODELS / "environments" / "paper_rigid_tube.yaml")
+
+
+def check_arguments(model: FEModel, insertion: float, tension: float, cable: int) -> None:
+    """UsageError unless the cable exists, 0 <= tension <= its max_tension (N) and
+    0 <= insertion <= the catheter's length (m)."""
+    n = model.n_cables
+    if not 0 <= cable < n:
+        raise UsageError(f"--cable {cable}: the catheter has cables 0..{n - 1} ({', '.join(model.cables.names)})")
+    t_max = model.spec.cables[cable].max_tension
+    if not (np.isfinite(tension) and 0 <= tension <= t_max):
+        raise UsageError(f"--tension {tension:g}: must be in [0, {t_max:g}] N (max_tension of "
+                         f"{model.cables.names[cable]})")
+    L = model.length
+    if not (np.isfinite(insertion) and 0 <= insertion <= L):
+        hint = f"; if {insertion:g} is in mm, write {insertion * 1e-3:g}" if 0 <= insertion * 1e-3 <= L else ""
+        raise UsageError(f"--insertion {insertion:g}: must be in [0, {L:g}] m, the catheter's length "
+                         f"(lengths are in metres{hint})")
+
+
+def run(insertion: float, tension: float, cable: int, out: Path | None, model: FEModel | None = None) -> dict:
+    model = load_model() if model is None else model
+    check_arguments(model, insertion, tension, cable)
     T = np.zeros(model.n_cables)
     T[cable] = tension
     # Insert first, then pull the cable (continuation keeps each solve well inside Newton's basin).
@@ -31,7 +58,7 @@ def run(insertion: float, tension: float, cable: int, out: Path | None) -> dict:
         state = r.state
     r = model.solve(state, Inputs(insertion=insertion, cable_tensions=T), tol=1e-8, load_steps=4)
     if not r.converged:
-        raise SystemExit(f"equilibrium not reached: {r.status} (residual {r.residual:.3g} N)")
+        raise SystemExit(f"error: equilibrium not reached: {r.status} (residual {r.residual:.3g} N)")
     tip = model.tip_position(r.state)
     active = r.lam_c > 1e-6
     print(f"catheter: {model.spec.name}, {model.n_nodes} nodes, length {model.length * 1e3:.1f} mm")
@@ -87,19 +114,27 @@ def _plot(model, r, out: Path) -> None:
     ax.legend(loc="lower left", fontsize=8)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(out, dpi=120)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=120, format=out.suffix.lstrip(".") or "png")
     plt.close(fig)
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--insertion", type=float, default=0.06, help="insertion in m (default 0.06)")
-    ap.add_argument("--tension", type=float, default=1.0, help="cable tension in N (default 1.0)")
-    ap.add_argument("--cable", type=int, default=3, help="cable index 0..3 (default 3: bends towards -z)")
+@guard
+def main(argv=None) -> int:
+    ap = Parser(prog="catheter-static-demo", description=__doc__)
+    ap.add_argument("--insertion", type=number(unit="m"), default=0.06, help="insertion in m (default 0.06)")
+    ap.add_argument("--tension", type=number(0, unit="N"), default=1.0, help="cable tension in N (default 1.0)")
+    ap.add_argument("--cable", type=number(integer=True), default=3,
+                    help="cable index 0..3 (default 3: bends towards -z)")
     ap.add_argument("--out", type=Path, default=Path("out/static_demo.png"))
     a = ap.parse_args(argv)
-    run(a.insertion, a.tension, a.cable, a.out)
+    if a.out.suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise UsageError(f"--out {a.out}: the figure must be a .png, .pdf or .svg file")
+    model = load_model()
+    check_arguments(model, a.insertion, a.tension, a.cable)
+    run(a.insertion, a.tension, a.cable, a.out, model)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

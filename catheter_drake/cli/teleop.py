@@ -22,11 +22,10 @@ closing the browser: the insertion holds, the drives come to rest and the run lo
 """
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 from pathlib import Path
 
+from catheter_drake.cli.common import Parser, guard, number, quiet_meshcat, run_name, set_item
 from catheter_drake.yamlio import ConfigError
 
 
@@ -59,25 +58,47 @@ def _device(a, spec, meshcat):
     raise SystemExit(f"error: unknown input {kind!r}")
 
 
+def format_outcome(summary: dict) -> str:
+    """The teleop summary as a short table (the full JSON is in the summary file)."""
+    rows = [("stopped", summary.get("reason", "?")), ("plant", summary.get("plant", "?")),
+            ("input", summary.get("input", "?")),
+            ("time", f"{summary.get('sim_time_s', 0.0):.2f} s simulated in {summary.get('wall_time_s', 0.0):.2f} s "
+                     f"wall ({summary.get('realtime_factor', 0.0):.2f}x real time)")]
+    if "final_measured_insertion" in summary:
+        rows.append(("insertion", f"{1e3 * summary['final_measured_insertion']:.2f} mm measured, "
+                                  f"{1e3 * summary['final_insertion_request']:.2f} mm requested"))
+    if "final_contact_force" in summary:
+        rows.append(("contact force", f"{1e3 * summary['final_contact_force']:.1f} mN at the end; force gate "
+                                      f"blocked {summary.get('gate_blocks', 0)} time(s)"))
+    faults = summary.get("faults") or []
+    if faults:
+        rows.append(("faults", "; ".join(f"{f.get('source', '?')}/{f.get('kind', '?')}" for f in faults)))
+    if "summary_error" in summary:
+        rows.append(("summary error", summary["summary_error"]))
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
+
+
+@guard
 def main(argv=None):
     from catheter_drake.cli.run_scenario import parse_sets
-    ap = argparse.ArgumentParser(prog="catheter-teleop", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(prog="catheter-teleop", description=__doc__)
     ap.add_argument("scenario", help="scenario file or name in models/scenarios/")
     ap.add_argument("--teleop", default="default", help="teleop file or name in models/teleop/")
     ap.add_argument("--input", default="meshcat", choices=["meshcat", "keyboard", "gamepad", "serial", "constant",
                                                            "replay"])
     ap.add_argument("--device", help="device path / serial port / replay log")
-    ap.add_argument("--fraction", type=float, default=0.5, help="constant input: fraction of full scale")
+    ap.add_argument("--fraction", type=number(0, 1), default=0.5, help="constant input: fraction of full scale")
     ap.add_argument("--mode", choices=["rate", "position"], help="override the teleop file's mode")
     ap.add_argument("--plant", default="sim", choices=["sim", "bench", "hardware"])
     ap.add_argument("--devices", help="hardware: device file (scenario hardware.devices)")
     ap.add_argument("--aurora-port", help="hardware: Aurora serial port (scenario hardware.aurora_port)")
-    ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario field")
-    ap.add_argument("--duration", type=float, help="stop after this many simulated seconds")
-    ap.add_argument("--realtime", type=float, default=1.0, help="target real-time rate (default 1)")
+    ap.add_argument("--set", action="append", type=set_item, metavar="KEY=VALUE", help="override a scenario field")
+    ap.add_argument("--duration", type=number(0, lo_open=True, unit="s"),
+                    help="stop after this many simulated seconds")
+    ap.add_argument("--realtime", type=number(0, lo_open=True), default=1.0, help="target real-time rate (default 1)")
     ap.add_argument("--out", default="out")
-    ap.add_argument("--name")
+    ap.add_argument("--name", type=run_name)
     ap.add_argument("--no-meshcat", action="store_true", help="no Meshcat (not with --input meshcat)")
     a = ap.parse_args(argv)
     from catheter_drake.scenario import load_scenario
@@ -108,9 +129,8 @@ def main(argv=None):
         return 2
     meshcat = None
     if not a.no_meshcat:
-        from pydrake.geometry import Meshcat, MeshcatParams
-        meshcat = Meshcat(MeshcatParams(host="localhost"))
-        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+        meshcat = quiet_meshcat()
+        print(f"Meshcat for teleop of {sc.name}: {meshcat.web_url()}", flush=True)
     from catheter_drake.teleop.app import TeleopApp
     try:
         dev = _device(a, spec, meshcat)
@@ -125,9 +145,8 @@ def main(argv=None):
     except Exception as e:  # noqa: BLE001 - the app has already stopped and logged
         print(f"error: {type(e).__name__}: {e}\nlog: {app.log_path}", file=sys.stderr)
         return 1
-    print(f"stopped: {out.reason}")
-    print(json.dumps({k: v for k, v in out.summary.items() if k != "faults"}, indent=None))
-    print(f"log: {out.log_path}")
+    print(format_outcome(out.summary))
+    print(f"log: {out.log_path}\nsummary: {app.summary_path}")
     return 0
 
 

@@ -14,7 +14,6 @@ new command to the bus. Writes ``<out>/<name>.log.jsonl``, ``.faults.jsonl``,
 """
 from __future__ import annotations
 
-import argparse
 import bisect
 import logging
 import os
@@ -25,6 +24,7 @@ import numpy as np
 from catheter_drake.scenario import load_scenario
 from catheter_drake.systems.bench import VirtualBench
 from catheter_drake.systems.run import run_hardware
+from catheter_drake.cli.common import Parser, guard, number, set_item
 from catheter_drake.cli.run_scenario import parse_sets
 
 
@@ -55,14 +55,15 @@ def tracker_to_command_latency(send_log, latch_log, write_times, tracker_rate: f
     return out
 
 
+@guard
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(prog="catheter-virtual-bench", description=__doc__)
     ap.add_argument("scenario")
-    ap.add_argument("--set", action="append", metavar="KEY=VALUE")
-    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--set", action="append", type=set_item, metavar="KEY=VALUE")
+    ap.add_argument("--duration", type=number(0, lo_open=True, unit="s"), default=10.0)
     ap.add_argument("--out", default="out/bench")
     ap.add_argument("--inject", choices=["emcy", "heartbeat_loss", "bus_silent", "tracker_invalid"])
-    ap.add_argument("--at", type=float, default=3.0, help="simulated time of the injection (s)")
+    ap.add_argument("--at", type=number(0, unit="s"), default=3.0, help="simulated time of the injection (s)")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR, format="%(levelname)s %(name)s: %(message)s")
     sc = load_scenario(a.scenario, parse_sets(a.set))

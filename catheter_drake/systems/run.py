@@ -1,7 +1,7 @@
 """Running a scenario: station + insertion source + run logger (+ Meshcat), progress, summary.
 
 :func:`build_run` assembles the top-level Diagram; :func:`run_scenario` simulates it to
-the scenario's duration (optionally paced to real time), with a text progress bar, a
+the scenario's duration (optionally paced to real time), with progress through tqdm, a
 crash-safe JSON-lines log (:mod:`.logger`) and an optional Meshcat recording saved as a
 self-contained HTML replay; :func:`summarise` computes the error figures from the log.
 
@@ -16,25 +16,31 @@ the first second, before which the loops start); ``final`` = mean over the last 
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
-import sys
+import os
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.analysis import Simulator, SimulatorStatus
+from pydrake.systems.framework import DiagramBuilder, EventStatus
 
 from ..control.projection import Projection
+from ..files import partial_path, write_text_atomic
+from ..progress import Progress
 from ..scenario import Scenario
 from .hardware import SafetySupervisor, hardware_session
 from .insertion import InsertionSource
 from .logger import RunLogger, read_log
 from .station import make_station
 
-__all__ = ["RunOutput", "build_run", "run_scenario", "summarise", "LOGGED_VECTORS", "LOGGED_CONTACTS",
+__all__ = ["RunOutput", "RunInterrupted", "build_run", "run_scenario", "check_run_arguments", "partial_path",
+           "summarise", "LOGGED_VECTORS", "LOGGED_CONTACTS",
            "HARDWARE_LOGGED", "build_hardware_run", "run_hardware"]
 
 LOGGED_VECTORS = {"insertion_request": 1, "tip_position": 3, "tip_valid": 1, "measured_cable_displacement": 4,
@@ -76,25 +82,73 @@ def build_run(scenario: Scenario, log_path, meshcat=None):
     return b.Build(), station, logger
 
 
-def _progress(frac: float, t: float, wall: float, width: int = 30) -> None:
-    n = int(frac * width)
-    rate = t / wall if wall > 0 else 0.0
-    sys.stderr.write(f"\r[{'#' * n}{'.' * (width - n)}] {100 * frac:5.1f}%  t = {t:7.2f} s  "
-                     f"wall {wall:7.1f} s  ({rate:.2f}x real time)")
-    sys.stderr.flush()
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) stopped :func:`run_scenario` between two simulator steps; the log
+    was finished and the summary of what ran written. ``output``: that run's RunOutput."""
+
+    def __init__(self, output: "RunOutput"):
+        super().__init__(f"{output.scenario}: interrupted at t = {output.sim_time_s:.2f} s")
+        self.output = output
+
+
+class _Interrupts:
+    """SIGINT while a run is active (main thread only): the first sets ``requested`` (the
+    run stops at the next simulator step); a further one during the run raises
+    KeyboardInterrupt (stops the step in progress); once ``finishing`` is set (the log and
+    summary being written) further ones are ignored, so the files are completed."""
+
+    def __init__(self):
+        self.requested = False
+        self.finishing = False
+
+    def _handle(self, signum, frame):
+        if self.requested and not self.finishing:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    @contextlib.contextmanager
+    def active(self):
+        if threading.current_thread() is not threading.main_thread():
+            yield self
+            return
+        previous = signal.signal(signal.SIGINT, self._handle)
+        try:
+            yield self
+        finally:
+            signal.signal(signal.SIGINT, previous if previous is not None else signal.default_int_handler)
+
+
+def check_run_arguments(name: str, duration: float, realtime_rate: float) -> None:
+    """Raise ValueError for a run name that is not a plain file name, a duration that is not
+    a finite number > 0 s, or a real-time rate that is not finite and >= 0."""
+    if not name or name in (".", "..") or "/" in name or "\\" in name or "\0" in name:
+        raise ValueError(f"run name {name!r} must be a plain file name (no path separators)")
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration {duration!r} must be a finite number of seconds > 0")
+    if not (math.isfinite(realtime_rate) and realtime_rate >= 0):
+        raise ValueError(f"real-time rate {realtime_rate!r} must be a finite number >= 0 (0 = as fast as possible)")
 
 
 def run_scenario(scenario: Scenario, out_dir, meshcat=None, realtime_rate: float = 0.0, progress: bool = True,
                  duration: float | None = None, html: bool = True) -> RunOutput:
     """Simulate ``scenario``; writes ``<out_dir>/<name>.log.jsonl``, ``<name>.summary.json``
-    and, with ``meshcat``, ``<name>.html`` (replay). Meshcat is only called from this thread."""
+    and, with ``meshcat``, ``<name>.html`` (replay). Meshcat is only called from this thread.
+
+    Every argument is checked before anything is written (ValueError). Each file is
+    written under a temporary name (``<file>.partial``) and renamed when complete, so a run
+    that fails leaves the previous run's files as they were (and its own partial log, for
+    a post-mortem). Ctrl-C stops the run at the next simulator step: the log is finished,
+    the summary of what ran written (``"interrupted": true``), then :class:`RunInterrupted`
+    is raised. Progress (``progress``): see :mod:`catheter_drake.progress`."""
+    T = scenario.duration if duration is None else float(duration)
+    check_run_arguments(scenario.name, T, float(realtime_rate))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     log_path = out_dir / f"{scenario.name}.log.jsonl"
-    if log_path.exists():
-        log_path.unlink()
-    diagram, station, logger = build_run(scenario, log_path, meshcat)
-    T = scenario.duration if duration is None else float(duration)
+    tmp_log = partial_path(log_path)
+    if tmp_log.exists():
+        tmp_log.unlink()
+    diagram, station, logger = build_run(scenario, tmp_log, meshcat)
     sim = Simulator(diagram)
     sim.set_target_realtime_rate(realtime_rate)
     if meshcat is not None:
@@ -102,26 +156,46 @@ def run_scenario(scenario: Scenario, out_dir, meshcat=None, realtime_rate: float
     sim.Initialize()
     t0 = time.perf_counter()
     n = max(1, int(np.ceil(T / 0.5)))
-    for k in range(1, n + 1):
-        sim.AdvanceTo(min(T, k * T / n))
-        if progress:
-            _progress(k / n, sim.get_context().get_time(), time.perf_counter() - t0)
-    wall = time.perf_counter() - t0
-    if progress:
-        sys.stderr.write("\n")
-    html_path = None
-    if meshcat is not None:
-        meshcat.StopRecording()
-        meshcat.PublishRecording()
-        if html:
-            html_path = out_dir / f"{scenario.name}.html"
-            html_path.write_text(meshcat.StaticHtml())
-    _, samples, _ = read_log(log_path)
-    summary = summarise(scenario, samples)
-    summary.update(wall_time_s=wall, sim_time_s=T, realtime_factor=T / wall)
-    logger.close(**{k: v for k, v in summary.items() if not isinstance(v, list)})
-    (out_dir / f"{scenario.name}.summary.json").write_text(json.dumps(summary, indent=2))
-    return RunOutput(scenario.name, log_path, wall, T, summary, html_path)
+    interrupted = False
+    bar = Progress(T, scenario.name, "s", enabled=progress)
+    with _Interrupts().active() as sigint:
+        sim.set_monitor(lambda ctx: EventStatus.ReachedTermination(diagram, "interrupted (SIGINT)")
+                        if sigint.requested else EventStatus.Succeeded())
+        try:
+            for k in range(1, n + 1):
+                status = sim.AdvanceTo(min(T, k * T / n))
+                t, wall = sim.get_context().get_time(), time.perf_counter() - t0
+                bar.update_to(t, f"{t / wall if wall > 0 else 0.0:.2f}x real time")
+                if status.reason() == SimulatorStatus.ReturnReason.kReachedTerminationCondition:
+                    interrupted = True
+                    break
+        except KeyboardInterrupt:  # a second Ctrl-C, raised inside a step
+            interrupted = True
+        finally:
+            sigint.finishing = True
+            bar.close()
+            sim.clear_monitor()
+        wall = time.perf_counter() - t0
+        t_end = float(sim.get_context().get_time()) if interrupted else T
+        html_path = None
+        if meshcat is not None:
+            meshcat.StopRecording()
+            meshcat.PublishRecording()
+            if html:
+                html_path = out_dir / f"{scenario.name}.html"
+                write_text_atomic(html_path, meshcat.StaticHtml())
+        _, samples, _ = read_log(tmp_log)
+        summary = summarise(scenario, samples) if samples else {"scenario": scenario.name, "samples": 0}
+        summary.update(wall_time_s=wall, sim_time_s=t_end, realtime_factor=t_end / wall if wall > 0 else 0.0)
+        if interrupted:
+            summary["interrupted"] = True
+        logger.close(**{k: v for k, v in summary.items() if not isinstance(v, list)})
+        os.replace(tmp_log, log_path)
+        write_text_atomic(out_dir / f"{scenario.name}.summary.json", json.dumps(summary, indent=2))
+    out = RunOutput(scenario.name, log_path, wall, t_end, summary, html_path)
+    if interrupted:
+        raise RunInterrupted(out)
+    return out
 
 
 def _stats(t, e, t_end):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 from typing import Any, Callable
 
 __all__ = ["start_worker", "stop_worker"]
@@ -21,7 +22,9 @@ def _serve(conn, handle: Callable[[Any], Any], parent_end=None, parent_pid: int 
     this process itself would keep the pipe open and never see the parent go. A pipe end
     inherited by another child of the parent can still hide that, so while idle the
     worker also checks that its parent is the one that forked it (a SIGKILLed parent
-    leaves it to init)."""
+    leaves it to init). Ctrl-C in the terminal signals the whole process group: the worker
+    ignores SIGINT, the parent decides how to stop and then stops it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if parent_end is not None:
         parent_end.close()
     while True:

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from catheter_drake.files import write_text_atomic
+
 
 class CalibrationWarning(UserWarning):
     """A point pair does not fit the rigid transform as well as the others."""
@@ -62,11 +64,12 @@ class RigidCalibration:
         d = self.to_dict()
         if path.suffix in (".yaml", ".yml"):
             import yaml
-            path.write_text(yaml.safe_dump(d, sort_keys=False))
+            text = yaml.safe_dump(d, sort_keys=False)
         elif path.suffix == ".json":
-            path.write_text(json.dumps(d, indent=2))
+            text = json.dumps(d, indent=2)
         else:
             raise ValueError(f"{path}: calibration files must end in .json, .yaml or .yml")
+        write_text_atomic(path, text)
 
     @classmethod
     def load(cls, path) -> "RigidCalibration":
