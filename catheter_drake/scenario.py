@@ -6,7 +6,9 @@ are rejected and every rule failure raises :class:`catheter_drake.yamlio.ConfigE
 naming the file, the dotted field and the value. Relative file paths (``catheter``,
 ``environment``, ``plant.catheter``) are resolved against the scenario file's directory.
 
-Units: SI everywhere (m, m/s, s, Hz, N, Pa, rad). World frame.
+Units: SI everywhere (m, m/s, s, Hz, N, Pa, rad). World frame. Lengths have plausibility
+bounds (:data:`LENGTH_BOUNDS`; the insertion also at most the catheter's length) so that
+millimetres written for metres are caught with a message that says so.
 """
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ from .geometry.centreline import Centreline, PieceSpec
 from .geometry.environment import Environment, load_environment
 from .resources import model_path
 from .systems.hardware_spec import HardwareSpec
-from .yamlio import ConfigError, Where, check, from_dict, load_dataclass, load_yaml
+from .yamlio import ConfigError, Where, check, check_metres, from_dict, load_dataclass, load_yaml
 
 __all__ = ["MismatchSpec", "DrivesSpec", "TrackerSpec", "PlantSpec", "TrajectorySpec", "InsertionSpec",
            "FELoopSpec", "RobotLoopSpec", "ContactCase", "Scenario", "load_scenario", "find_scenario",
@@ -31,11 +33,24 @@ __all__ = ["MismatchSpec", "DrivesSpec", "TrackerSpec", "PlantSpec", "Trajectory
 
 SCENARIO_DIR = model_path("scenarios")
 
+LENGTH_BOUNDS = {                 # m: plausible range of each length of a scenario file
+    "insertion": (-0.5, 3.0),          # insertion start / stop / profile values, contact-case insertions
+    "trajectory_length": (0.0, 3.0),   # a line trajectory (> 0)
+    "extension": (0.0, 1.0),
+    "window": (0.0, 0.1),              # > 0
+    "robot_step": (0.0, 0.01),         # robot_loop.max_step (> 0)
+    "cable_travel": (-0.1, 0.1),       # robot_loop.d_min / d_max
+    "position": (-5.0, 5.0),           # each coordinate of a point
+}
+
 
 def _vec3(v, where: Where, unit: bool = False) -> None:
     check(v is not None and len(v) == 3, where, v, "must be a list of 3 numbers")
     if unit:
         check(float(np.linalg.norm(v)) > 0, where, v, "must be a non-zero direction")
+    else:
+        for i, x in enumerate(v):
+            check_metres(x, where.child(i), *LENGTH_BOUNDS["position"])
 
 
 @dataclass
@@ -150,13 +165,15 @@ class TrajectorySpec:
     window: float = 0.01                 # m, projection search half-width
 
     def validate(self, where: Where) -> None:
-        check(0 <= self.extension <= 1, where.child("extension"), self.extension, "must be in [0, 1] m")
+        check_metres(self.extension, where.child("extension"), *LENGTH_BOUNDS["extension"])
         check(self.window > 0, where.child("window"), self.window, "must be > 0 m")
+        check_metres(self.window, where.child("window"), *LENGTH_BOUNDS["window"], lo_open=True)
         if self.source == "line":
             _vec3(self.start, where.child("start"))
             _vec3(self.direction, where.child("direction"), unit=True)
             check(self.length is not None and self.length > 0, where.child("length"), self.length,
                   "must be > 0 m for a line trajectory")
+            check_metres(self.length, where.child("length"), *LENGTH_BOUNDS["trajectory_length"], lo_open=True)
 
     def build(self, environment: Environment | None, where: Where) -> Centreline:
         if self.source == "line":
@@ -195,7 +212,9 @@ class InsertionSpec:
         if self.kind == "constant_speed":
             check(0 <= self.speed <= 0.05, where.child("speed"), self.speed, "must be in [0, 50 mm/s] (m/s)")
             check(self.delay >= 0, where.child("delay"), self.delay, "must be >= 0 s")
+            check_metres(self.start, where.child("start"), *LENGTH_BOUNDS["insertion"])
             if self.stop is not None:
+                check_metres(self.stop, where.child("stop"), *LENGTH_BOUNDS["insertion"])
                 check(self.stop >= self.start, where.child("stop"), self.stop,
                       f"must be >= start ({self.start} m)")
         else:
@@ -203,6 +222,12 @@ class InsertionSpec:
                   f"must be a non-empty list as long as values ({len(self.values)})")
             check(all(b > a for a, b in zip(self.times, self.times[1:])), where.child("times"), self.times,
                   "must be strictly increasing")
+            for i, v in enumerate(self.values):
+                check_metres(v, where.child("values").child(i), *LENGTH_BOUNDS["insertion"])
+
+    def reach(self, duration: float) -> float:
+        """The largest insertion (m) requested over [0, ``duration``] s."""
+        return max(self.values) if self.kind == "profile" else self.value(duration)
 
     def value(self, t: float) -> float:
         """Insertion request (m) at time t (s)."""
@@ -268,6 +293,9 @@ class RobotLoopSpec:
         check(0 <= self.K_D <= 2, where.child("K_D"), self.K_D, "must be in [0, 2]")
         check(self.start_time >= 0, where.child("start_time"), self.start_time, "must be >= 0 s")
         check(self.max_step > 0, where.child("max_step"), self.max_step, "must be > 0 m")
+        check_metres(self.max_step, where.child("max_step"), *LENGTH_BOUNDS["robot_step"], lo_open=True)
+        for name in ("d_min", "d_max"):
+            check_metres(getattr(self, name), where.child(name), *LENGTH_BOUNDS["cable_travel"])
         check(self.d_min < self.d_max, where.child("d_max"), self.d_max, f"must be > d_min ({self.d_min})")
         if self.target is not None:
             _vec3(self.target, where.child("target"))
@@ -282,7 +310,8 @@ class ContactCase:
     target_z: float       # m: the tip target line z (along +x), i.e. the bending target
 
     def validate(self, where: Where) -> None:
-        check(0 <= self.insertion <= 0.5, where.child("insertion"), self.insertion, "must be in [0, 0.5] m")
+        check_metres(self.insertion, where.child("insertion"), 0.0, 0.5)
+        check_metres(self.target_z, where.child("target_z"), *LENGTH_BOUNDS["position"])
 
 
 @dataclass
@@ -343,11 +372,24 @@ class Scenario:
         return self.trajectory.build(environment, Where(self.source, "trajectory"))
 
     def resolve(self) -> None:
-        """Load every referenced file now, so a bad reference fails with its field name."""
+        """Load every referenced file now, so a bad reference fails with its field name; the
+        insertion must stay within the catheter's length."""
         env = self.load_environment()
-        self.catheter_spec()
+        spec = self.catheter_spec()
         self.plant_catheter_spec()
         self.build_trajectory(env)
+        length = sum(seg.length for seg in spec.segments)
+        ins = self.insertion
+        field_name = "values" if ins.kind == "profile" else ("stop" if ins.stop is not None else "start")
+        reach = ins.reach(self.duration)
+        if reach > length:
+            where = Where(self.source, f"insertion.{field_name}")
+            raise where.fail(getattr(ins, field_name),
+                             f"the insertion reaches {reach:g} m, more than the catheter's length ({length:g} m; "
+                             f"lengths are in metres)")
+        for i, case in enumerate(self.contact_cases):
+            check(case.insertion <= length, Where(self.source, f"contact_cases[{i}].insertion"), case.insertion,
+                  f"must not exceed the catheter's length ({length:g} m; lengths are in metres)")
 
 
 def shipped_scenarios() -> dict[str, str]:

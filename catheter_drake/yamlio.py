@@ -22,7 +22,7 @@ from typing import Any, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
-__all__ = ["ConfigError", "Where", "load_dataclass", "load_yaml", "from_dict", "check"]
+__all__ = ["ConfigError", "Where", "load_dataclass", "load_yaml", "from_dict", "check", "check_metres"]
 
 
 class _Loader(yaml.SafeLoader):
@@ -79,6 +79,27 @@ def check(cond: bool, where: Where, value: Any, rule: str) -> None:
     """Raise ``ConfigError`` at ``where`` unless ``cond``."""
     if not cond:
         raise where.fail(value, rule)
+
+
+def _interval(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
+    return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+
+
+def check_metres(value: float, where: Where, lo: float, hi: float, *, lo_open: bool = False,
+                 hi_open: bool = False, what: str = "") -> None:
+    """Plausibility bounds of a length (m): raise ``ConfigError`` at ``where`` unless ``value``
+    is in [lo, hi] (open ends with ``lo_open`` / ``hi_open``). The rule says that lengths
+    are in metres and, when the value read as millimetres would fit, what it would be in
+    metres (the usual mistake: ``150`` for 150 mm)."""
+    v = float(value)
+    ok = (lo < v if lo_open else lo <= v) and (v < hi if hi_open else v <= hi)
+    if ok:
+        return
+    mm = v * 1e-3
+    fits = (lo < mm if lo_open else lo <= mm) and (mm < hi if hi_open else mm <= hi)
+    hint = f"; if {v:g} is in mm, write {mm:g}" if fits else ""
+    raise where.fail(value, f"{what + ' ' if what else ''}must be in {_interval(lo, hi, lo_open, hi_open)} m "
+                            f"(lengths are in metres{hint})")
 
 
 def _is_optional(tp) -> tuple[bool, Any]:

@@ -8,7 +8,9 @@ boundary is a node. Cables run in the wall at a fixed offset in the cross-sectio
 (local y, z axes; local x is the catheter axis) from ``first_node`` to ``last_node``, where
 they are anchored (their termination).
 
-All lengths in m, moduli in Pa, density in kg/m^3, angles in rad, tensions in N.
+All lengths in m, moduli in Pa, density in kg/m^3, angles in rad, tensions in N. Lengths
+have plausibility bounds (:data:`LENGTH_BOUNDS`) so that millimetres written where metres
+are expected are caught with a message that says so.
 """
 from __future__ import annotations
 
@@ -18,9 +20,21 @@ from pathlib import Path
 
 import numpy as np
 
-from ..yamlio import Where, check, from_dict, load_dataclass
+from ..yamlio import Where, check, check_metres, from_dict, load_dataclass
 
-__all__ = ["SegmentSpec", "CableSpec", "CatheterSpec", "Sections", "load_catheter", "catheter_from_dict"]
+__all__ = ["SegmentSpec", "CableSpec", "CatheterSpec", "Sections", "load_catheter", "catheter_from_dict",
+           "LENGTH_BOUNDS"]
+
+LENGTH_BOUNDS = {             # m: plausible range of each length of a catheter file
+    "catheter": (0.005, 3.0),        # whole length, sum of the segments
+    "segment": (0.0, 3.0),           # one segment (> 0)
+    "diameter": (1e-4, 0.05),        # outer diameter: 0.1 mm to 50 mm
+    "cable_offset": (0.0, 0.025),    # > 0, at most the largest outer radius
+    "cable_travel": (-0.1, 0.1),     # cable displacement limits
+    "tip_offset": (-0.05, 0.05),
+    "contact_margin": (0.0, 0.01),   # > 0
+    "position": (-5.0, 5.0),         # each coordinate of base_position
+}
 
 
 @dataclass
@@ -39,7 +53,9 @@ class SegmentSpec:
 
     def validate(self, where: Where) -> None:
         check(self.length > 0, where.child("length"), self.length, "must be > 0 (a zero-length element is not allowed)")
+        check_metres(self.length, where.child("length"), *LENGTH_BOUNDS["segment"], lo_open=True)
         check(self.outer_diameter > 0, where.child("outer_diameter"), self.outer_diameter, "must be > 0")
+        check_metres(self.outer_diameter, where.child("outer_diameter"), *LENGTH_BOUNDS["diameter"])
         check(0 <= self.inner_diameter < self.outer_diameter, where.child("inner_diameter"),
               self.inner_diameter, f"must be >= 0 and < outer_diameter ({self.outer_diameter})")
         check(self.youngs_modulus > 0, where.child("youngs_modulus"), self.youngs_modulus, "must be > 0")
@@ -95,7 +111,10 @@ class CableSpec:
 
     def validate(self, where: Where) -> None:
         check(self.offset_radius > 0, where.child("offset_radius"), self.offset_radius, "must be > 0")
+        check_metres(self.offset_radius, where.child("offset_radius"), *LENGTH_BOUNDS["cable_offset"], lo_open=True)
         check(self.max_tension > 0, where.child("max_tension"), self.max_tension, "must be > 0")
+        for name in ("min_displacement", "max_displacement"):
+            check_metres(getattr(self, name), where.child(name), *LENGTH_BOUNDS["cable_travel"])
         check(self.min_displacement < self.max_displacement, where.child("max_displacement"),
               self.max_displacement, f"must be > min_displacement ({self.min_displacement})")
 
@@ -121,7 +140,13 @@ class CatheterSpec:
         check(self.nodes >= len(self.segments) + 1, where.child("nodes"), self.nodes,
               f"must be >= number of segments + 1 ({len(self.segments) + 1}) so each segment has an element")
         check(self.nodes <= 20000, where.child("nodes"), self.nodes, "must be <= 20000")
+        total = sum(s.length for s in self.segments)
+        check_metres(total, where.child("segments"), *LENGTH_BOUNDS["catheter"],
+                     what=f"the catheter's length (sum of the segment lengths, {total:g})")
         check(self.contact_margin > 0, where.child("contact_margin"), self.contact_margin, "must be > 0 (m)")
+        check_metres(self.contact_margin, where.child("contact_margin"), *LENGTH_BOUNDS["contact_margin"],
+                     lo_open=True)
+        check_metres(self.tip_offset, where.child("tip_offset"), *LENGTH_BOUNDS["tip_offset"])
         check(self.contact_samples_per_element >= 1, where.child("contact_samples_per_element"),
               self.contact_samples_per_element, "must be >= 1")
         for name in ("insertion_axis", "base_position") + (("gravity",) if self.gravity is not None else ()):
@@ -129,6 +154,8 @@ class CatheterSpec:
             check(len(v) == 3, where.child(name), v, "must be a list of 3 numbers")
         check(np.linalg.norm(self.insertion_axis) > 0, where.child("insertion_axis"), self.insertion_axis,
               "must not be zero")
+        for i, x in enumerate(self.base_position):
+            check_metres(x, where.child("base_position").child(i), *LENGTH_BOUNDS["position"])
         names = [c.name for c in self.cables]
         for i, cable in enumerate(self.cables):
             w = where.child("cables").child(i)
@@ -146,7 +173,8 @@ class CatheterSpec:
                 check(seg.inner_diameter / 2 < cable.offset_radius < seg.outer_diameter / 2,
                       w.child("offset_radius"), cable.offset_radius,
                       f"must lie inside the wall of segment '{seg.name}' "
-                      f"({seg.inner_diameter / 2:g} < r < {seg.outer_diameter / 2:g} m)")
+                      f"({seg.inner_diameter / 2:g} m < r < {seg.outer_diameter / 2:g} m, i.e. "
+                      f"{seg.inner_diameter * 500:g} to {seg.outer_diameter * 500:g} mm)")
 
     def _node(self, i: int) -> int:
         return i + self.nodes if i < 0 else i

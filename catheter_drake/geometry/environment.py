@@ -33,7 +33,7 @@ from typing import Literal
 import numpy as np
 
 from .centreline import Centreline, CentrelineSpec, _check_direction, _check_vec3
-from ..yamlio import Where, check, load_dataclass
+from ..yamlio import Where, check, check_metres, load_dataclass
 
 __all__ = ["TubeSpec", "ObstacleSpec", "EnvironmentSpec", "Environment", "Tube", "ContactQuery",
            "load_environment", "SOURCE_TUBE"]
@@ -43,6 +43,31 @@ SOURCE_TUBE = 0
 
 
 # ----------------------------------------------------------------------------- specs
+LENGTH_BOUNDS = {              # m: plausible range of each length of an environment file
+    "tube_radius": (1e-4, 0.5),        # inner radius, and r of a radius profile
+    "centreline": (0.0, 10.0),         # a straight piece's length, an arc's radius (> 0), s of a profile
+    "obstacle_radius": (0.0, 0.5),     # sphere and capsule radius (> 0)
+    "position": (-5.0, 5.0),           # each coordinate of a point
+}
+
+
+def _check_point(value, where: Where) -> None:
+    for i, x in enumerate(value):
+        check_metres(x, where.child(i), *LENGTH_BOUNDS["position"])
+
+
+def _check_centreline_lengths(spec: CentrelineSpec, where: Where) -> None:
+    """Plausibility bounds (m) of a tube centreline's lengths and points."""
+    lo, hi = LENGTH_BOUNDS["centreline"]
+    if spec.start is not None:
+        _check_point(spec.start, where.child("start"))
+    for i, piece in enumerate(spec.pieces or ()):
+        name = "length" if piece.kind == "straight" else "radius"
+        check_metres(getattr(piece, name), where.child("pieces").child(i).child(name), lo, hi, lo_open=True)
+    for i, p in enumerate(spec.points or ()):
+        _check_point(p, where.child("points").child(i))
+
+
 def _check_stiffness(value, where: Where) -> None:
     if value is not None:
         check(value > 0, where, value, "must be > 0 (N/m², Winkler modulus) or null for rigid")
@@ -66,6 +91,7 @@ class TubeSpec:
               self.inner_radius, "give exactly one of 'inner_radius' and 'radius_profile'")
         if self.inner_radius is not None:
             check(self.inner_radius > 0, where.child("inner_radius"), self.inner_radius, "must be > 0 (m)")
+            check_metres(self.inner_radius, where.child("inner_radius"), *LENGTH_BOUNDS["tube_radius"])
             r_max = self.inner_radius
         else:
             prof = self.radius_profile
@@ -75,6 +101,8 @@ class TubeSpec:
                 check(len(row) == 2, wp.child(i), row, "each entry must be [s (m), r (m)]")
                 check(row[0] >= 0, wp.child(i).child(0), row[0], "s must be >= 0 (m)")
                 check(row[1] > 0, wp.child(i).child(1), row[1], "r must be > 0 (m)")
+                check_metres(row[0], wp.child(i).child(0), *LENGTH_BOUNDS["centreline"], what="s")
+                check_metres(row[1], wp.child(i).child(1), *LENGTH_BOUNDS["tube_radius"], what="r")
                 if i:
                     check(row[0] > prof[i - 1][0], wp.child(i).child(0), row[0],
                           "s must be strictly increasing")
@@ -86,6 +114,7 @@ class TubeSpec:
         else:
             check(self.wall_stiffness is None, where.child("wall_stiffness"), self.wall_stiffness,
                   "only a soft wall has a stiffness (set wall: soft)")
+        _check_centreline_lengths(self.centreline, where.child("centreline"))
         try:
             cl = Centreline.from_spec(self.centreline)
         except ValueError as e:
@@ -129,8 +158,10 @@ class ObstacleSpec:
         for f in ("center", "a", "b", "point"):
             if getattr(self, f) is not None:
                 _check_vec3(getattr(self, f), where.child(f), f)
+                _check_point(getattr(self, f), where.child(f))
         if self.radius is not None:
             check(self.radius > 0, where.child("radius"), self.radius, "must be > 0 (m)")
+            check_metres(self.radius, where.child("radius"), *LENGTH_BOUNDS["obstacle_radius"], lo_open=True)
         if self.normal is not None:
             _check_direction(self.normal, where.child("normal"), "normal")
         if self.kind == "capsule":
