@@ -37,6 +37,11 @@ def test_wheel_holds_one_namespace_and_the_models(wheel):
         assert must in names, must
     shipped = {p.relative_to(ROOT).as_posix() for p in (ROOT / "models").rglob("*.yaml")}
     assert {f"catheter_drake/{s}" for s in shipped} <= set(names)
+    (lic,) = [n for n in names if n.endswith(".dist-info/licenses/LICENSE")]
+    assert zipfile.ZipFile(wheel).read(lic).decode() == (ROOT / "LICENSE").read_text()
+    (meta,) = [n for n in names if n.endswith(".dist-info/METADATA")]
+    text = zipfile.ZipFile(wheel).read(meta).decode()
+    assert "License-Expression: BSD-3-Clause" in text and "Requires-Dist: qpsolvers" not in text
 
 
 def test_wheel_in_a_fresh_venv_runs_from_another_directory(wheel, tmp_path):
@@ -49,6 +54,9 @@ def test_wheel_in_a_fresh_venv_runs_from_another_directory(wheel, tmp_path):
     work.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     bin_ = venv / "bin"
+    r = subprocess.run([str(bin_ / "catheter-run-scenario"), "--version"], cwd=work, env=env, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip().startswith("catheter-run-scenario 0."), r.stdout + r.stderr
     r = subprocess.run([str(bin_ / "catheter-run-scenario"), "contact_force_rod", "--duration", "1",
                         "--out", "runs"], cwd=work, env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
