@@ -7,12 +7,20 @@ carriage returns. ``enabled=False``: nothing at all.
 """
 from __future__ import annotations
 
+import os
 import sys
 import time
 
 from tqdm import tqdm
 
 __all__ = ["Progress"]
+
+
+def _columns(f) -> int:
+    try:
+        return os.get_terminal_size(f.fileno()).columns
+    except (OSError, ValueError, AttributeError):
+        return 0
 
 
 class Progress:
@@ -39,8 +47,11 @@ class Progress:
         self._format = ("{desc}: {n:.0f} " + unit + " [{elapsed}{postfix}]" if self.counter else
                         "{l_bar}{bar}| {n:.1f}/{total:.1f} " + unit + " [{elapsed}<{remaining}{postfix}]")
         tty = enabled and hasattr(self.file, "isatty") and self.file.isatty()
+        # a terminal that reports no size (0 x 0) would get no bar from tqdm: 100 x 24
+        sized = tty and _columns(self.file) > 0
         self._bar = tqdm(total=None if self.counter else self.total, desc=desc, unit=unit, file=self.file,
-                         dynamic_ncols=True, leave=True, bar_format=self._format) if tty else None
+                         dynamic_ncols=sized, ncols=None if sized else 100, nrows=None if sized else 24,
+                         leave=True, bar_format=self._format) if tty else None
 
     def update_to(self, n: float, postfix: str = "") -> None:
         if not self.enabled:

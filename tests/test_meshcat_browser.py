@@ -9,6 +9,7 @@ so the count measures the arrows and not something else.
 
 Needs the Debian package ``chromium`` (DESIGN.md section 7); skipped without it.
 """
+import re
 import shutil
 import subprocess
 import tempfile
@@ -25,26 +26,37 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (apt-get install -y chromium)")
 
 
-def screenshot(url: str, png: Path, attempts: int = 3, timeout: float = 75.0) -> np.ndarray:
-    """Headless Chromium screenshot (DESIGN.md section 7 flags). Measured here: a render takes
-    10-30 s, but on a loaded machine headless Chromium sometimes never returns (same page,
-    same flags, next try fine), so a hung attempt is killed after ``timeout`` and retried."""
+def chromium(url: str, output: list[str], ok, attempts: int = 3, timeout: float = 75.0):
+    """Run headless Chromium (DESIGN.md section 7 flags) with ``output`` flags on ``url``
+    until ``ok(process)`` holds. Measured here: a render takes 10-30 s, but on a loaded
+    machine headless Chromium sometimes never returns (same page, same flags, next try
+    fine), so a hung attempt is killed after ``timeout`` and retried."""
     err = ""
     for _ in range(attempts):
         with tempfile.TemporaryDirectory() as profile:
             cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
                    f"--user-data-dir={profile}", "--enable-unsafe-swiftshader", "--virtual-time-budget=10000",
-                   "--window-size=800,600", f"--screenshot={png}", url]
+                   "--window-size=800,600", *output, url]
             try:
                 p = subprocess.run(cmd, capture_output=True, timeout=timeout)
             except subprocess.TimeoutExpired:
                 err = f"timed out after {timeout} s"
                 continue
-        if p.returncode == 0 and png.exists():
-            return np.asarray(Image.open(png).convert("RGB"), float) / 255.0
+        if p.returncode == 0 and ok(p):
+            return p
         err = p.stderr.decode()[-1500:]
-    raise AssertionError(f"chromium screenshot of {url} failed {attempts} times: {err}")
+    raise AssertionError(f"chromium {output} of {url} failed {attempts} times: {err}")
+
+
+def screenshot(url: str, png: Path) -> np.ndarray:
+    chromium(url, [f"--screenshot={png}"], lambda p: png.exists())
+    return np.asarray(Image.open(png).convert("RGB"), float) / 255.0
+
+
+def dom(url: str) -> str:
+    """The page's DOM after the virtual-time budget (``--dump-dom``)."""
+    return chromium(url, ["--dump-dom"], lambda p: b"<body" in p.stdout).stdout.decode()
 
 
 def hsv(img):
@@ -73,6 +85,7 @@ def run(tmp_path_factory):
     sc = load_scenario("contact_force_rod", {"plant.tracker.noise_rms": 0.0})
     r = run_scenario(sc, out, meshcat=mc, duration=2.0, progress=False)
     assert r.summary["contact_force_estimated_final"] > 0      # the FE model is in contact at the end
+    (out / "drake_static.html").write_text(mc.StaticHtml())   # Drake's page as is: the negative control
     return mc, r, out
 
 
@@ -94,3 +107,35 @@ def test_html_replay_shows_catheter_and_contact_arrow(run):
     cat, arrow = counts(screenshot(r.html_path.as_uri(), out / "replay.png"))
     assert cat > 800, cat
     assert arrow > 40, arrow
+
+
+def test_html_replay_plays_on_load_with_the_controls_open(run):
+    """The viewer's own state (dat.gui closed flag, animator.playing, its tracks), as the
+    replay page mirrors it on <body data-*>, read from the DOM of a real browser."""
+    mc, r, out = run
+    body = re.search(r"<body[^>]*>", dom(r.html_path.as_uri())).group(0)
+    assert 'data-controls="open"' in body, body
+    assert 'data-animation="playing"' in body, body
+    assert int(re.search(r'data-tracks="(\d+)"', body).group(1)) > 0, body
+
+
+def dark(img):
+    return img.max(axis=-1) < 0.2
+
+
+def test_html_replay_draws_the_legend_and_the_open_controls(run):
+    """Pixels: the open controls panel (dat.gui's dark background, top right) and the
+    legend's text and swatches (bottom left) against Drake's own StaticHtml of the same
+    recording, which has neither."""
+    mc, r, out = run
+    ours = screenshot(r.html_path.as_uri(), out / "replay_legend.png")
+    drake = screenshot((out / "drake_static.html").as_uri(), out / "drake_static.png")
+    h, w = ours.shape[:2]
+    panel = (slice(0, h // 2), slice(w - 260, w))
+    legend = (slice(h - 130, h), slice(0, 320))
+    assert dark(ours[panel]).sum() > dark(drake[panel]).sum() + 5000, (dark(ours[panel]).sum(), dark(drake[panel]).sum())
+    assert dark(ours[legend]).sum() > dark(drake[legend]).sum() + 300, (dark(ours[legend]).sum(),
+                                                                        dark(drake[legend]).sum())
+    cat_ours, _ = counts(ours[legend])
+    cat_drake, _ = counts(drake[legend])
+    assert cat_ours >= cat_drake + 100        # the catheter's green swatch (22 x 10 px)

@@ -38,6 +38,7 @@ from .hardware import SafetySupervisor, hardware_session
 from .insertion import InsertionSource
 from .logger import RunLogger, read_log
 from .station import make_station
+from .visualizer import replay_html
 
 __all__ = ["RunOutput", "RunInterrupted", "build_run", "run_scenario", "check_run_arguments", "partial_path",
            "summarise", "LOGGED_VECTORS", "LOGGED_CONTACTS",
@@ -155,7 +156,7 @@ def run_scenario(scenario: Scenario, out_dir, meshcat=None, realtime_rate: float
         meshcat.StartRecording(frames_per_second=20.0, set_visualizations_while_recording=True)
     sim.Initialize()
     t0 = time.perf_counter()
-    n = max(1, int(np.ceil(T / 0.5)))
+    n = max(20, int(np.ceil(T / 0.5)))  # progress chunks: 0.5 s of simulated time, 20 at least
     interrupted = False
     bar = Progress(T, scenario.name, "s", enabled=progress)
     with _Interrupts().active() as sigint:
@@ -183,7 +184,7 @@ def run_scenario(scenario: Scenario, out_dir, meshcat=None, realtime_rate: float
             meshcat.PublishRecording()
             if html:
                 html_path = out_dir / f"{scenario.name}.html"
-                write_text_atomic(html_path, meshcat.StaticHtml())
+                write_text_atomic(html_path, replay_html(meshcat))
         _, samples, _ = read_log(tmp_log)
         summary = summarise(scenario, samples) if samples else {"scenario": scenario.name, "samples": 0}
         summary.update(wall_time_s=wall, sim_time_s=t_end, realtime_factor=t_end / wall if wall > 0 else 0.0)

@@ -15,6 +15,11 @@ not hide them), coloured from magenta (0 N) to red (``force_ref`` N and above).
 Colours are chosen to be told apart from pixels (tests count them): catheter green
 (hue 120), arrows magenta-red (hue 300-360), FE model blue (hue ~215), trace yellow.
 
+:func:`replay_html` is Meshcat's ``StaticHtml`` with three additions: the recording is
+(re)started once every command is loaded, the controls panel is open, and a small legend
+(catheter, FE model, tube, desired path, tip and trace, contact forces) is drawn in the
+page's corner with the colours used here.
+
 Call Meshcat only from the thread that created it: Drake publishes from the
 simulator's thread, the one that builds and advances the Diagram.
 """
@@ -29,12 +34,69 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 from ..control.projection import ProjectionFrame
 from .ports import ContactSet, Shape
 
-__all__ = ["CatheterVisualizer", "CATHETER_RGBA", "FE_RGBA", "arrow_rgba"]
+__all__ = ["CatheterVisualizer", "CATHETER_RGBA", "FE_RGBA", "arrow_rgba", "replay_html", "LEGEND"]
 
 CATHETER_RGBA = Rgba(0.1, 0.75, 0.1, 1.0)
 FE_RGBA = Rgba(0.2, 0.45, 0.95, 0.35)
 TIP_RGBA = Rgba(1.0, 0.9, 0.0, 1.0)
 TUBE_RGBA = Rgba(0.6, 0.6, 0.65, 0.18)
+PATH_RGBA = Rgba(0.05, 0.05, 0.05, 1.0)
+OBSTACLE_RGBA = Rgba(0.55, 0.55, 0.6, 0.6)
+
+
+def _css(rgba: Rgba, alpha: float | None = None) -> str:
+    a = rgba.a() if alpha is None else alpha
+    return f"rgba({round(255 * rgba.r())}, {round(255 * rgba.g())}, {round(255 * rgba.b())}, {a:g})"
+
+
+LEGEND = (  # (label, CSS background of its swatch)
+    ("catheter (simulated robot)", _css(CATHETER_RGBA)),
+    ("catheter (controller's FE model)", _css(FE_RGBA, 0.6)),
+    ("tube / obstacles", _css(TUBE_RGBA, 0.7)),
+    ("desired path", _css(PATH_RGBA)),
+    ("measured tip and its trace", _css(TIP_RGBA)),
+    ("contact forces (0 N magenta, 0.1 N and above red)", "linear-gradient(90deg, rgb(255, 0, 255), rgb(255, 0, 0))"),
+)
+
+_REPLAY_ADDITIONS = """
+<div id="catheter-drake-legend" style="position: fixed; left: 8px; bottom: 8px; z-index: 10;
+     background: rgba(255, 255, 255, 0.85); padding: 6px 8px; border-radius: 4px;
+     font: 12px sans-serif; color: #111; line-height: 18px;">
+%s
+</div>
+<script>
+  // Meshcat's viewer starts with its controls closed; open them, and play the recording
+  // from its start once every command of this page has been handled.
+  // The viewer's state is mirrored on <body data-*> for tools that read the page's DOM.
+  function report() {
+    document.body.dataset.controls = viewer.gui.closed ? "closed" : "open";
+    document.body.dataset.animation = viewer.animator.playing ? "playing" : "stopped";
+    document.body.dataset.tracks = String(viewer.animator.actions.length);
+  }
+  viewer.gui.open();
+  (function start(tries) {
+    if (viewer.animator.actions.length > 0) {
+      viewer.animator.reset();
+      viewer.animator.play();
+    } else if (tries > 0) {
+      setTimeout(function () { start(tries - 1); }, 100);
+    }
+    report();
+  })(600);
+</script>
+"""
+
+
+def replay_html(meshcat) -> str:
+    """``meshcat.StaticHtml()`` of a published recording, playing on load, controls open,
+    with the legend (module doc)."""
+    html = meshcat.StaticHtml()
+    rows = "\n".join(f'<div><span style="display: inline-block; width: 22px; height: 10px; margin-right: 6px; '
+                     f'background: {css}; border: 1px solid #555;"></span>{label}</div>' for label, css in LEGEND)
+    i = html.rfind("</body>")
+    if i < 0:
+        raise ValueError("Meshcat's StaticHtml has no </body>: cannot add the legend")
+    return html[:i] + _REPLAY_ADDITIONS % rows + html[i:]
 
 
 def arrow_rgba(force: float, force_ref: float) -> list[float]:
@@ -105,7 +167,7 @@ class CatheterVisualizer(LeafSystem):
                 self._draw_obstacle(i, ob)
         if traj is not None:
             s = np.linspace(0.0, traj.length, 200)
-            mc.SetLine(f"{P}/trajectory", np.asarray(traj.point(s), float).T, 2.0, Rgba(0.05, 0.05, 0.05, 1.0))
+            mc.SetLine(f"{P}/trajectory", np.asarray(traj.point(s), float).T, 2.0, PATH_RGBA)
         for name, rgba in (("plant", CATHETER_RGBA), ("fe_model", FE_RGBA)):
             if name == "plant" and not self.with_plant:
                 continue
@@ -164,7 +226,7 @@ class CatheterVisualizer(LeafSystem):
 
     def _draw_obstacle(self, i, ob):
         path = f"{self.prefix}/environment/obstacle{i}"
-        rgba = Rgba(0.55, 0.55, 0.6, 0.6)
+        rgba = OBSTACLE_RGBA
         kind = getattr(ob, "kind", None)
         if kind == "sphere":
             self.mc.SetObject(path, Sphere(ob.radius), rgba)

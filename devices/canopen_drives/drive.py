@@ -323,7 +323,8 @@ class AxisGroup:
                 self._fault = rec
                 self._send_quick_stop_all()
         if first:
-            (log.warning if kind == OPERATOR else log.error)("all axes quick-stopped: %s", rec)
+            # an operator's stop (the host closing included) is a normal end, not a warning
+            (log.info if kind == OPERATOR else log.error)("all axes quick-stopped: %s", rec)
             for cb in self._on_fault:
                 try:
                     cb(rec)
