@@ -9,6 +9,15 @@ field path, the offending value and the rule, e.g.::
     models/catheters/bad.yaml: segments[1].youngs_modulus = -3.0: must be > 0
 
 The loader is plain Python (no Drake), so the numerical core can use it.
+
+Why this module rather than a library: ``pydrake.common.yaml.yaml_load_typed`` (the
+design's first choice) also rejects unknown keys, but its errors name neither the file nor
+the field path of nested lists (``segments[1]``) nor the rule a value broke, and it needs
+Drake in the core; pydantic or dacite would add a dependency whose messages are generic
+("value is not a valid float") and would still need every domain rule (a cable inside the
+wall, lengths in metres) written by hand. Here each failure says file, field, value and
+rule in one line, which is what a user needs to fix a model file, and the rules live beside
+the fields in each dataclass's ``validate``.
 """
 from __future__ import annotations
 

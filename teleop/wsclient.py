@@ -1,50 +1,31 @@
-"""A minimal WebSocket client (RFC 6455) that talks to a Meshcat server the way its
-browser page does: it connects (counted by ``Meshcat.GetNumActiveConnections``), sends
-the page's user-interface events and disconnects, so Meshcat controls can be operated
-without a browser (tests, scripted demos). Loopback only; standard library only.
+"""A WebSocket peer that talks to a Meshcat server the way its browser page does: it
+connects (counted by ``Meshcat.GetNumActiveConnections``), sends the page's
+user-interface events and disconnects, so Meshcat controls can be operated without a
+browser (tests, scripted demos). Loopback only.
 
 The page's events, as the callbacks Drake installs on its controls send them
 (msgpack maps): ``{"type": "button", "name": <name>}`` for a click and
 ``{"type": "slider", "name": <name>, "value": <float>}`` for a slider move. Frames from
-the server (scene commands) are read and discarded by a background thread, which also
-answers pings.
+the server (scene commands) are read and discarded by a background thread (pings are
+answered by the library). The WebSocket protocol is ``websocket-client``'s, the encoding
+``msgpack``'s.
 """
 from __future__ import annotations
 
-import base64
-import hashlib
-import os
 import socket
-import struct
 import threading
 import time
 from urllib.parse import urlparse
 
+import msgpack
+import websocket
+
 __all__ = ["MeshcatPeer", "msgpack_map", "wait_until"]
-
-_GUID = "258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
-
-
-def _pack(v) -> bytes:
-    if isinstance(v, str):
-        b = v.encode("utf-8")
-        if len(b) < 32:
-            return bytes([0xA0 | len(b)]) + b
-        if len(b) < 256:
-            return b"\xd9" + bytes([len(b)]) + b
-        return b"\xda" + struct.pack(">H", len(b)) + b
-    if isinstance(v, bool):
-        return b"\xc3" if v else b"\xc2"
-    if isinstance(v, (int, float)):
-        return b"\xcb" + struct.pack(">d", float(v))
-    raise TypeError(f"cannot pack {type(v).__name__}")
 
 
 def msgpack_map(d: dict) -> bytes:
-    """msgpack encoding of a small map of str -> str | float | bool (fixmap)."""
-    if len(d) > 15:
-        raise ValueError("fixmap holds at most 15 entries")
-    return bytes([0x80 | len(d)]) + b"".join(_pack(k) + _pack(v) for k, v in d.items())
+    """msgpack encoding of a map (floats as float 64, as the page's JavaScript sends them)."""
+    return msgpack.packb(d, use_single_float=False)
 
 
 class MeshcatPeer:
@@ -54,99 +35,51 @@ class MeshcatPeer:
         u = urlparse(ws_url)
         if u.hostname not in ("localhost", "127.0.0.1", "::1"):
             raise ValueError(f"MeshcatPeer: {ws_url!r} is not a loopback address")
-        self.sock = socket.create_connection((u.hostname, u.port), timeout=timeout)
-        key = base64.b64encode(os.urandom(16)).decode()
-        path = u.path or "/"
-        self.sock.sendall((f"GET {path} HTTP/1.1\r\nHost: {u.hostname}:{u.port}\r\nUpgrade: websocket\r\n"
-                           f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n")
-                          .encode())
-        head = b""
-        while b"\r\n\r\n" not in head:
-            chunk = self.sock.recv(4096)
-            if not chunk:
-                raise ConnectionError("MeshcatPeer: server closed during the handshake")
-            head += chunk
-        head, self._rest = head.split(b"\r\n\r\n", 1)
-        lines = head.decode("latin-1").split("\r\n")
-        if " 101 " not in lines[0] + " ":
-            raise ConnectionError(f"MeshcatPeer: handshake refused: {lines[0]}")
-        accept = base64.b64encode(hashlib.sha1((key + _GUID).encode()).digest()).decode()
-        hdr = {k.strip().lower(): v.strip() for k, v in (ln.split(":", 1) for ln in lines[1:] if ":" in ln)}
-        if hdr.get("sec-websocket-accept") != accept:
-            raise ConnectionError("MeshcatPeer: bad Sec-WebSocket-Accept")
-        self._lock = threading.Lock()
+        try:
+            self.ws = websocket.create_connection(ws_url, timeout=timeout)
+        except websocket.WebSocketException as e:
+            raise ConnectionError(f"MeshcatPeer: handshake with {ws_url} failed: {e}") from e
+        self.ws.settimeout(None)
         self.frames_received = 0
         self.closed = False
-        self.sock.settimeout(None)
         self._reader = threading.Thread(target=self._drain, daemon=True)
         self._reader.start()
-
-    # ------------------------------------------------------------------ framing
-    def _send_frame(self, opcode: int, payload: bytes) -> None:
-        n = len(payload)
-        head = bytes([0x80 | opcode])
-        if n < 126:
-            head += bytes([0x80 | n])
-        elif n < 65536:
-            head += bytes([0x80 | 126]) + struct.pack(">H", n)
-        else:
-            head += bytes([0x80 | 127]) + struct.pack(">Q", n)
-        mask = os.urandom(4)
-        body = bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
-        with self._lock:
-            self.sock.sendall(head + mask + body)
-
-    def _recv_exact(self, n: int) -> bytes:
-        while len(self._rest) < n:
-            chunk = self.sock.recv(65536)
-            if not chunk:
-                raise ConnectionError("closed")
-            self._rest += chunk
-        out, self._rest = self._rest[:n], self._rest[n:]
-        return out
 
     def _drain(self) -> None:
         try:
             while True:
-                b0, b1 = self._recv_exact(2)
-                n = b1 & 0x7F
-                if n == 126:
-                    n = struct.unpack(">H", self._recv_exact(2))[0]
-                elif n == 127:
-                    n = struct.unpack(">Q", self._recv_exact(8))[0]
-                if b1 & 0x80:
-                    self._recv_exact(4)
-                payload = self._recv_exact(n)
-                op = b0 & 0x0F
-                if op == 0x9:
-                    self._send_frame(0xA, payload)
-                elif op == 0x8:
+                opcode, _ = self.ws.recv_data()   # answers pings itself
+                if opcode == websocket.ABNF.OPCODE_CLOSE:
                     break
                 self.frames_received += 1
-        except (ConnectionError, OSError):
+        except (websocket.WebSocketException, OSError):
             pass
 
     # ------------------------------------------------------------------ page events
+    def _send(self, event: dict) -> None:
+        self.ws.send_bytes(msgpack_map(event))
+
     def click(self, name: str) -> None:
         """What the page sends when button ``name`` is clicked."""
-        self._send_frame(0x2, msgpack_map({"type": "button", "name": name}))
+        self._send({"type": "button", "name": name})
 
     def slide(self, name: str, value: float) -> None:
         """What the page sends when slider ``name`` is moved to ``value``."""
-        self._send_frame(0x2, msgpack_map({"type": "slider", "name": name, "value": float(value)}))
+        self._send({"type": "slider", "name": name, "value": float(value)})
 
     def close(self, clean: bool = True) -> None:
-        """Close like a browser tab (``clean``: a close frame first) or like a crash."""
+        """Close like a browser tab (``clean``: a close frame first, status 1001 'going
+        away') or like a crash (the connection just drops)."""
         if self.closed:
             return
         self.closed = True
         try:
             if clean:
-                self._send_frame(0x8, struct.pack(">H", 1001))
-            self.sock.shutdown(socket.SHUT_RDWR)
-        except OSError:
+                self.ws.send_close(websocket.STATUS_GOING_AWAY)
+            self.ws.sock.shutdown(socket.SHUT_RDWR)
+        except (websocket.WebSocketException, OSError, AttributeError):
             pass
-        self.sock.close()
+        self.ws.shutdown()
 
     def __enter__(self):
         return self

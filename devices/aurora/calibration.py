@@ -1,10 +1,12 @@
 """Rigid registration of tracker coordinates to world (robot/model) coordinates.
 
 ``fit_rigid(tracker_points_m, world_points_m)`` finds the rotation R (det +1)
-and translation t minimising sum |R p_tracker + t - p_world|^2 by the SVD
-method (Arun, Huang & Blostein 1987; Umeyama 1991 without scale), as the paper
-does with seven keypoint pairs. It reports the RMS residual and warns
-(``CalibrationWarning``) about pairs whose residual is an outlier.
+and translation t minimising sum |R p_tracker + t - p_world|^2, as the paper
+does with seven keypoint pairs: the centroids give t once R is known, and R is
+the Kabsch/Wahba solution on the centred points, computed by
+``scipy.spatial.transform.Rotation.align_vectors`` (the SVD method of Arun, Huang
+& Blostein 1987 / Umeyama 1991 without scale). It reports the RMS residual and
+warns (``CalibrationWarning``) about pairs whose residual is an outlier.
 
 Units: metres. Frames: ``p_world = R @ p_tracker + t``.
 Files: JSON (``.json``) or YAML (``.yaml``/``.yml``) with keys ``rotation``
@@ -18,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from catheter_drake.files import write_text_atomic
 
@@ -116,10 +119,8 @@ def fit_rigid(tracker_points_m, world_points_m, outlier_factor: float = 3.0,
     sv = np.linalg.svd(A0, compute_uv=False)
     if sv[1] < 1e-9 * max(sv[0], 1e-12) or sv[0] < 1e-12:
         raise ValueError("tracker points are collinear or coincident: rotation is undetermined")
-    H = A0.T @ B0
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    rot, _ = Rotation.align_vectors(B0, A0)      # argmin_R sum |B0_i - R A0_i|^2, det R = +1
+    R = rot.as_matrix()
     t = cb - R @ ca
     res = np.linalg.norm(A @ R.T + t - B, axis=1)
     rms = float(np.sqrt(np.mean(res ** 2)))
