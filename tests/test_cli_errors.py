@@ -155,3 +155,15 @@ def test_drives_emulator_unknown_node():
 def test_drives_emulator_bad_injection_syntax_with_usage():
     p = run("catheter-drives-emulator", "--demo", "--inject", "3:meltdown@1.0")
     assert_user_error(p, "--inject", "meltdown", "emcy", usage=True)
+
+
+def test_teleop_input_without_its_device(tmp_path):
+    p = run("catheter-teleop", "contact_force_rod", "--input", "serial", "--no-meshcat", "--out", str(tmp_path / "t"))
+    assert_user_error(p, "--input serial needs --device PORT")
+    assert not (tmp_path / "t").exists()
+
+
+def test_teleop_rejects_a_name_with_a_path(tmp_path):
+    p = run("catheter-teleop", "contact_force_rod", "--input", "constant", "--no-meshcat", "--name", "../x",
+            "--out", str(tmp_path / "t"))
+    assert_user_error(p, "--name", "path separators", usage=True)

@@ -25,7 +25,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from catheter_drake.cli.common import Parser, guard, number, quiet_meshcat, run_name, set_item
+from catheter_drake.cli.common import Parser, UsageError, guard, number, quiet_meshcat, run_name, set_item
 from catheter_drake.yamlio import ConfigError
 
 
@@ -42,20 +42,20 @@ def _device(a, spec, meshcat):
             from catheter_drake.teleop.gamepad import find_gamepads
             pads = find_gamepads()
             if not pads:
-                raise SystemExit("error: no gamepad found under /dev/input (give --device)")
+                raise UsageError("no gamepad found under /dev/input (give --device)")
             path = pads[0]
         return open_device("gamepad", path, spec.gamepad, mode=spec.mode)
     if kind == "serial":
         if a.device is None:
-            raise SystemExit("error: --input serial needs --device PORT")
+            raise UsageError("--input serial needs --device PORT")
         return open_device("serial", a.device, spec.serial, mode=spec.mode)
     if kind == "constant":
         return open_device("constant", a.fraction)
     if kind == "replay":
         if a.device is None:
-            raise SystemExit("error: --input replay needs --device LOG")
+            raise UsageError("--input replay needs --device LOG")
         return open_device("replay", a.device)
-    raise SystemExit(f"error: unknown input {kind!r}")
+    raise UsageError(f"unknown input {kind!r}")
 
 
 def format_outcome(summary: dict) -> str:
