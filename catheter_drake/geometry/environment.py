@@ -40,6 +40,7 @@ from typing import Literal
 
 import numpy as np
 
+from ..fem._jit import njit
 from .centreline import Centreline, CentrelineSpec, _check_direction, _check_vec3
 from ..yamlio import Where, check, check_metres, load_dataclass
 
@@ -455,31 +456,94 @@ def _closest_to_points(a, b, centre, curve=None):
 
 def _closest_on_curves(a, b, ta, tb, ell, xi, centre=None, axis=None, iterations: int = 30):
     """Newton from ``xi`` on f(xi) = (x - q) . P x' = 0, the stationarity of
-    1/2 |P (x(xi) - q)|^2 for the Hermite curves x(xi), xi kept in [0, 1]: q = ``centre``
-    (k, 3) with P = I, or for ``axis`` = (A, d, |d|^2), a segment, the point of the axis
-    nearest x, with P the projector normal to the axis while that point is inside the
-    segment (else the end point and P = I). f' = x' . P x' + (x - q) . P x'' > 0 while the
-    curve's radius of curvature exceeds the distance (no wrapping). Returns xi, x(xi)."""
-    for _ in range(iterations):
-        x, x1, x2 = hermite(a, b, ta, tb, ell, xi)
-        if axis is None:
-            w, px1, px2 = x - centre, x1, x2
-        else:
-            A, d, dd = axis
-            u = ((x - A) @ d) / dd
-            line = ((u > 0.0) & (u < 1.0))[:, None]
-            w = x - A - np.minimum(np.maximum(u, 0.0), 1.0)[:, None] * d
-            px1 = x1 - line * ((x1 @ d)[:, None] * (d / dd))
-            px2 = x2 - line * ((x2 @ d)[:, None] * (d / dd))
-        f = np.einsum("ij,ij->i", w, px1)
-        df = np.einsum("ij,ij->i", x1, px1) + np.einsum("ij,ij->i", w, px2)
-        df = np.maximum(df, 1e-3 * np.einsum("ij,ij->i", x1, x1))
-        new = np.minimum(np.maximum(xi - f / df, 0.0), 1.0)
-        done = np.abs(new - xi).max(initial=0.0) <= 1e-12
-        xi = new
-        if done:
-            break
-    return xi, hermite(a, b, ta, tb, ell, xi)[0]
+    1/2 |P (x(xi) - q)|^2 for the Hermite curves x(xi) (:func:`hermite_weights`), xi kept in
+    [0, 1]: q = ``centre`` (k, 3) with P = I, or for ``axis`` = (A, d, |d|^2), a segment,
+    the point of the axis nearest x, with P the projector normal to the axis while that
+    point is inside the segment (else the end point and P = I). f' = x' . P x' + (x - q) .
+    P x'' > 0 while the curve's radius of curvature exceeds the distance (no wrapping).
+    Each curve iterates until its step is below 1e-12 (at most ``iterations``). Returns
+    xi, x(xi)."""
+    k = len(xi)
+    xi = np.array(xi, dtype=float)
+    x = np.empty((k, 3))
+    if axis is None:
+        A, d, dd, c = _NO_AXIS, _NO_AXIS, 1.0, np.ascontiguousarray(centre, dtype=float)
+    else:
+        A, d, dd = (np.asarray(axis[0], dtype=float), np.asarray(axis[1], dtype=float), float(axis[2]))
+        c = np.zeros((0, 3))
+    _curve_newton(np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float),
+                  np.ascontiguousarray(ta, dtype=float), np.ascontiguousarray(tb, dtype=float),
+                  np.ascontiguousarray(ell, dtype=float), c, A, d, dd, iterations, xi, x)
+    return xi, x
+
+
+_NO_AXIS = np.zeros(3)
+
+
+@njit
+def _hermite_point(a, b, ta, tb, ell, xi, out, order):
+    """x (order 0), dx/dxi (1) or d2x/dxi2 (2) of the cubic Hermite curve from a to b with
+    end tangents ell ta, ell tb, at xi, into ``out`` (3,)."""
+    x2 = xi * xi
+    if order == 0:
+        x3 = x2 * xi
+        w0, w1, w2, w3 = 2 * x3 - 3 * x2 + 1, x3 - 2 * x2 + xi, 3 * x2 - 2 * x3, x3 - x2
+        for i in range(3):
+            out[i] = w0 * a[i] + w1 * ell * ta[i] + w2 * b[i] + w3 * ell * tb[i]
+        return
+    if order == 1:
+        d00, d10, d11 = 6 * x2 - 6 * xi, 3 * x2 - 4 * xi + 1, 3 * x2 - 2 * xi
+    else:
+        d00, d10, d11 = 12 * xi - 6, 6 * xi - 4, 6 * xi - 2
+    for i in range(3):
+        out[i] = d00 * (a[i] - b[i]) + d10 * ell * ta[i] + d11 * ell * tb[i]
+
+
+@njit
+def _curve_newton(a, b, ta, tb, ell, centre, A, d, dd, iterations, xi, x):
+    """:func:`_closest_on_curves` for every curve k (``centre`` (k, 3), or none and the axis
+    A + u d); xi updated in place, the points into x."""
+    k = xi.shape[0]
+    by_point = centre.shape[0] == k
+    p = np.empty(3)
+    p1 = np.empty(3)
+    p2 = np.empty(3)
+    w = np.empty(3)
+    for j in range(k):
+        z = xi[j]
+        for _ in range(iterations):
+            _hermite_point(a[j], b[j], ta[j], tb[j], ell[j], z, p, 0)
+            _hermite_point(a[j], b[j], ta[j], tb[j], ell[j], z, p1, 1)
+            _hermite_point(a[j], b[j], ta[j], tb[j], ell[j], z, p2, 2)
+            q1 = q2 = 0.0     # projections of x', x'' on the axis while it is the nearest feature
+            if by_point:
+                for i in range(3):
+                    w[i] = p[i] - centre[j, i]
+            else:
+                u = ((p[0] - A[0]) * d[0] + (p[1] - A[1]) * d[1] + (p[2] - A[2]) * d[2]) / dd
+                uc = min(max(u, 0.0), 1.0)
+                for i in range(3):
+                    w[i] = p[i] - A[i] - uc * d[i]
+                if 0.0 < u < 1.0:
+                    q1 = (p1[0] * d[0] + p1[1] * d[1] + p1[2] * d[2]) / dd
+                    q2 = (p2[0] * d[0] + p2[1] * d[1] + p2[2] * d[2]) / dd
+            f = df = n1 = 0.0
+            for i in range(3):
+                px1 = p1[i] - q1 * d[i]
+                px2 = p2[i] - q2 * d[i]
+                f += w[i] * px1
+                df += p1[i] * px1 + w[i] * px2
+                n1 += p1[i] * p1[i]
+            df = max(df, 1e-3 * n1)
+            new = min(max(z - f / df, 0.0), 1.0)
+            step = abs(new - z)
+            z = new
+            if step <= 1e-12:
+                break
+        xi[j] = z
+        _hermite_point(a[j], b[j], ta[j], tb[j], ell[j], z, p, 0)
+        for i in range(3):
+            x[j, i] = p[i]
 
 
 def hermite_weights(xi):
@@ -487,21 +551,6 @@ def hermite_weights(xi):
     x2 = xi * xi
     x3 = x2 * xi
     return 2 * x3 - 3 * x2 + 1, x3 - 2 * x2 + xi, 3 * x2 - 2 * x3, x3 - x2
-
-
-def hermite(a, b, ta, tb, ell, xi):
-    """Points x, and dx/dxi, d2x/dxi2, of the cubic Hermite curves from a to b (k, 3) with
-    end tangents ell ta, ell tb (ta, tb (k, 3) unit, ell (k,) m) at xi (k,) in [0, 1]."""
-    A, B = ell[:, None] * ta, ell[:, None] * tb
-    h00, h10, h01, h11 = (h[:, None] for h in hermite_weights(xi))
-    x2 = (xi * xi)[:, None]
-    xc = xi[:, None]
-    d00, d10, d11 = 6 * x2 - 6 * xc, 3 * x2 - 4 * xc + 1, 3 * x2 - 2 * xc
-    s00, s10, s11 = 12 * xc - 6, 6 * xc - 4, 6 * xc - 2
-    x = h00 * a + h10 * A + h01 * b + h11 * B
-    x1 = d00 * (a - b) + d10 * A + d11 * B
-    x_2 = s00 * (a - b) + s10 * A + s11 * B
-    return x, x1, x_2
 
 
 # ----------------------------------------------------------------------------- environment
