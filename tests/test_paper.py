@@ -133,10 +133,18 @@ def test_figures_without_runs_exit_2_and_write_nothing(tmp_path, capsys):
 @pytest.mark.parametrize("args, word", [(["--only", "tracking,nosuch"], "nosuch"), (["--duration", "nan"], "duration"),
                                         (["--duration", "-1"], "duration")])
 def test_paper_bad_arguments(tmp_path, capsys, args, word):
+    # one error line, exit 2, nothing written (an argument's type error follows the usage
+    # line, as argparse prints it: DESIGN.md section 12)
     out = tmp_path / "o"
-    assert paper.main(["--out", str(out), *args]) == 2
+    try:
+        code = paper.main(["--out", str(out), *args])
+    except SystemExit as e:
+        code = e.code
+    assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: ") and word in err[0], err
+    errors = [line for line in err if line.startswith("error: ")]
+    assert len(errors) == 1 and word in errors[0], err
+    assert all(line.startswith(("usage:", "error: ", " ")) for line in err), err
     assert not out.exists()
 
 

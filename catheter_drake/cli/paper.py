@@ -29,9 +29,7 @@ from the runs alone).
 """
 from __future__ import annotations
 
-import argparse
 import json
-import math
 import os
 import shutil
 import signal
@@ -41,6 +39,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from catheter_drake.cli.common import Parser, error, number
 from catheter_drake.resources import model_path
 
 __all__ = ["Experiment", "GROUPS", "plan", "select", "table1_plan", "run_experiments", "main"]
@@ -283,38 +282,26 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-    try:
-        return version("catheter_drake")
-    except PackageNotFoundError:
-        return "unknown"
-
-
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="catheter-paper", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(prog="catheter-paper", description=__doc__)
     ap.add_argument("--out", default="out/paper", help="where the runs, figures and summary.md go")
     ap.add_argument("--only", action="append", default=[], metavar="NAME[,NAME...]",
                     help=f"run only these groups ({', '.join(GROUPS)}) or runs (repeatable)")
-    ap.add_argument("--duration", type=float, default=None,
+    ap.add_argument("--duration", type=number(0, lo_open=True, unit="s"), default=None,
                     help="simulated seconds of every run (a short check; default: each scenario's own)")
     ap.add_argument("--resume", action="store_true", help="skip experiments whose files are already in --out")
     ap.add_argument("--list", action="store_true", help="print the experiment set and exit")
     ap.add_argument("--no-figures", action="store_true", help="run only; no figures or summary.md")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
-    ap.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     a = ap.parse_args(argv)
-    if a.duration is not None and not (math.isfinite(a.duration) and a.duration > 0):
-        return _error(f"--duration must be a finite number of seconds > 0, got {a.duration}")
     out = Path(a.out)
     if out.exists() and not out.is_dir():
-        return _error(f"--out {out} exists and is not a folder")
+        return error(f"--out {out} exists and is not a folder")
     only = [w.strip() for item in a.only for w in item.split(",") if w.strip()]
     try:
         exps = select(plan(out), only, out)
     except ValueError as e:
-        return _error(str(e))
+        return error(str(e))
     if a.list:
         for e in exps:
             print(f"{e.name:34s} {e.group:18s} {e.duration_s:6.1f} s" + ("  (done)" if e.done(out) else ""))
@@ -338,11 +325,6 @@ def main(argv=None) -> int:
             print(line, file=sys.stderr)
         print(f"wrote {len(res.written)} file(s) to {out}: {', '.join(p.name for p in res.written)}")
     return code
-
-
-def _error(msg: str) -> int:
-    print(f"error: {msg}", file=sys.stderr)
-    return 2
 
 
 if __name__ == "__main__":

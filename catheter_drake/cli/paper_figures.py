@@ -27,7 +27,6 @@ Every file is written to a temporary name and renamed.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -38,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from catheter_drake.cli.common import Parser, error
 from catheter_drake.scenario import load_scenario
 from catheter_drake.systems.logger import read_log
 from catheter_drake.systems.run import true_tip_errors
@@ -535,9 +535,7 @@ def write_outputs(runs: Path, out: Path) -> Outputs:
 
 
 def main(argv=None) -> int:
-    from catheter_drake.cli.paper import _version
-    ap = argparse.ArgumentParser(prog="catheter-paper-figures", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = Parser(prog="catheter-paper-figures", description=__doc__)
     ap.add_argument("--runs", default="out/paper", help="folder of the runs (catheter-paper --out)")
     ap.add_argument("--out", default=None, help="where the figures go (default: --runs)")
     ap.add_argument("--table1", action="store_true", help="run the nine Table I cases first (with --set, --tag)")
@@ -546,7 +544,6 @@ def main(argv=None) -> int:
                     help="override a scenario field of the Table I runs (repeatable), e.g. "
                          "plant.mismatch.stiffness_scale.shaft=1.0")
     ap.add_argument("--tag", default="", help="suffix of the Table I runs and files (e.g. _calibrated)")
-    ap.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     a = ap.parse_args(argv)
     runs = Path(a.runs)
     out = Path(a.out or a.runs)
@@ -554,11 +551,11 @@ def main(argv=None) -> int:
         from catheter_drake.cli.paper import run_experiments, table1_plan
         from catheter_drake.cli.run_scenario import parse_sets
         if a.tag and (os.sep in a.tag or a.tag in (".", "..")):
-            return _error(f"--tag must be a plain suffix, got {a.tag!r}")
+            return error(f"--tag must be a plain suffix, got {a.tag!r}")
         try:
             exps = table1_plan(runs, parse_sets(a.set), a.tag)
         except Exception as e:  # noqa: BLE001 - a bad --set is a user error (ConfigError and YAML errors)
-            return _error(f"--set: {e}")
+            return error(f"--set: {e}")
         runs.mkdir(parents=True, exist_ok=True)
         rep = run_experiments(exps, runs)
         if rep.interrupted:
@@ -578,7 +575,7 @@ def main(argv=None) -> int:
         if a.no_figures:
             return 0
     if not has_runs(runs):
-        return _error(f"no runs in {runs} (expected e.g. {runs / 'tracking_rigid_1p2.log.jsonl'}); make them with "
+        return error(f"no runs in {runs} (expected e.g. {runs / 'tracking_rigid_1p2.log.jsonl'}); make them with "
                       f"`catheter-paper --out {runs}` (all, ~15-20 min of CPU) or a part of them, e.g. "
                       f"`catheter-paper --out {runs} --only tracking`")
     res = write_outputs(runs, out)
@@ -586,11 +583,6 @@ def main(argv=None) -> int:
         print(line, file=sys.stderr)
     print(f"wrote {len(res.written)} file(s) to {out}: {', '.join(p.name for p in res.written)}")
     return 0
-
-
-def _error(msg: str) -> int:
-    print(f"error: {msg}", file=sys.stderr)
-    return 2
 
 
 if __name__ == "__main__":
