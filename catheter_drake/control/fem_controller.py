@@ -366,7 +366,7 @@ class _Scaled:
             We_aug = np.empty((ne, na + 1))
             We_aug[:, :na] = self.We[:, :na]
             np.negative(self.r, out=We_aug[:, na])
-            self._mode = (Wc_aug, We_aug, self.We[:, na:], _box_rows(self.amax))
+            self._mode = (Wc_aug, We_aug, np.ascontiguousarray(self.We[:, na:]), _box_rows(self.amax))
         return self._mode
 
     def objective(self, lam_s):

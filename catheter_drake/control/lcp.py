@@ -192,8 +192,8 @@ def _check_args(W, q, upper):
 
 @njit
 def _cholesky_solve(A, b):
-    """x with A x = b by Cholesky (as LAPACK dposv), or None-flag False when A is not
-    numerically positive definite (a pivot <= 0 or NaN)."""
+    """(x, True) with A x = b by Cholesky (as LAPACK dposv), b (n,) or (n, k); (b, False)
+    when A is not numerically positive definite (a pivot <= 0 or NaN)."""
     n = A.shape[0]
     L = np.zeros((n, n))
     for j in range(n):

@@ -37,6 +37,7 @@ import numpy as np
 from scipy.linalg.lapack import dgesv as _dgesv
 
 from ..fem._jit import njit
+from .lcp import _cholesky_solve
 
 __all__ = ["active_set_qp", "ActiveSetResult", "solve_mode"]
 
@@ -195,7 +196,8 @@ def _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, c
     Y = -W_AA^-1 [W_Aa | -dc_A] = [M_A | -m_A] the A rows are Y itself, the I rows
     [M_I | -m_I] = [W_Ia | -dc_I] + W_IA Y and [J | -b] = [W_ea | -r] + W_eA Y; then the
     active-set QP. Returns (inside, x, lam_c, e, nw, mu, its, converged); inside False when
-    ``check_start`` and x0 lies outside the mode's region (the rest is then meaningless)."""
+    ``check_start`` and x0 lies outside the mode's region (the rest is then meaningless).
+    W_AA is factored by Cholesky; LinAlgError when it is not positive definite."""
     ne, na1 = We_aug.shape
     na = na1 - 1
     nc = Wcc.shape[0]
@@ -226,7 +228,10 @@ def _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, c
             for c in range(k):
                 WAA[r, c] = Wcc[A[r], A[c]]
             rhs[r] = Wc_aug[A[r]]
-        Y = -np.linalg.solve(WAA, rhs)
+        Y, pd = _cholesky_solve(WAA, rhs)   # W_AA: a principal block of the symmetrised W_cc
+        if not pd:
+            raise np.linalg.LinAlgError("W_AA of the mode is not positive definite")
+        Y = -Y
         for r in range(ne):
             for c in range(k):
                 w = WeC[r, A[c]]
