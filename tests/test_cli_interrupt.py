@@ -17,11 +17,12 @@ from catheter_drake.systems.logger import read_log
 BIN = Path(sys.executable).parent
 
 
-@pytest.mark.parametrize("presses", [1, 2])
+@pytest.mark.parametrize("presses", ["once", "twice", "again while exiting"])
 def test_ctrl_c_stops_cleanly_and_keeps_what_ran(tmp_path, presses):
-    """``presses`` = 2: Ctrl-C twice in quick succession (the second reaches the parent
-    mid-step or while it writes its files, and the worker, which inherited the parent's
-    handler when it was forked)."""
+    """``twice``: Ctrl-C twice in quick succession (the second reaches the parent mid-step
+    or while it writes its files, and the worker, which inherited the parent's handler
+    when it was forked). ``again while exiting``: the second once the command has said it
+    was interrupted (it reached the exit, where the worker is stopped at interpreter exit)."""
     out = tmp_path / "runs"
     partial = out / "contact_force_rod.log.jsonl.partial"
     p = subprocess.Popen([str(BIN / "catheter-run-scenario"), "contact_force_rod", "--out", str(out),
@@ -34,10 +35,19 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_ran(tmp_path, presses):
             if partial.exists() and partial.read_text().count("\n") >= 21:  # header + 1 s of samples
                 break
         assert p.poll() is None, p.stderr.read()[-3000:]
-        for _ in range(presses):
-            os.killpg(p.pid, signal.SIGINT)
+        os.killpg(p.pid, signal.SIGINT)
+        head = ""
+        if presses == "twice":
             time.sleep(0.02)
+            os.killpg(p.pid, signal.SIGINT)
+        elif presses == "again while exiting":
+            while "interrupted at t = " not in head:
+                line = p.stderr.readline()
+                assert line, head
+                head += line
+            os.killpg(p.pid, signal.SIGINT)
         stdout, stderr = p.communicate(timeout=120)
+        stderr = head + stderr
     finally:
         if p.poll() is None:
             p.kill()

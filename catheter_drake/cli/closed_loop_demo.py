@@ -14,6 +14,7 @@ run until Enter. Ctrl-C stops the run cleanly and keeps what ran (exit status 13
 """
 from __future__ import annotations
 
+import signal
 import sys
 from pathlib import Path
 
@@ -80,6 +81,7 @@ def main(argv=None) -> int:
         r = run_scenario(sc, a.out, meshcat=meshcat, realtime_rate=a.realtime, duration=T)
     except RunInterrupted as stop:
         r, code = stop.output, EXIT_INTERRUPTED
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # asked to stop: a further Ctrl-C must not break the exit
         print(f"interrupted at t = {r.sim_time_s:.2f} s of {T:g} s; the log and the summary hold what ran",
               file=sys.stderr)
     _, samples, _ = read_log(r.log_path)

@@ -14,6 +14,7 @@ one ``error:`` line, exit status 2, nothing written.
 """
 from __future__ import annotations
 
+import signal
 import sys
 
 from catheter_drake.cli.common import (EXIT_INTERRUPTED, Parser, UsageError, guard, number, run_name,
@@ -104,6 +105,7 @@ def main(argv=None):
         code = 0
     except RunInterrupted as stop:
         r, code = stop.output, EXIT_INTERRUPTED
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # asked to stop: a further Ctrl-C must not break the exit
         print(f"interrupted at t = {r.sim_time_s:.2f} s of {T:g} s; the log and the summary hold what ran",
               file=sys.stderr)
     print(format_summary(r.summary))
