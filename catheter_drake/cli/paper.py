@@ -235,7 +235,7 @@ def run_experiments(exps: list[Experiment], out: Path, duration: float | None = 
             current = e.name
             if any(n in report.failed for n in e.needs):
                 report.failed[e.name] = f"needs {', '.join(e.needs)}, which failed"
-                bar.update(weight[e.name])
+                _advance(bar, weight[e.name])
                 continue
             bar.set_postfix_str(f"{i + 1}/{len(todo)} {e.name}", refresh=False)
             shutil.rmtree(staging, ignore_errors=True)
@@ -251,10 +251,10 @@ def run_experiments(exps: list[Experiment], out: Path, duration: float | None = 
                     if e.kind == "scenario":
                         now = min(_last_time(staging / f"{e.name}.log.jsonl"), weight[e.name])
                         if now > shown:
-                            bar.update(now - shown)
+                            _advance(bar, now - shown)
                             shown = now
             rc, proc = proc.returncode, None
-            bar.update(weight[e.name] - shown)
+            _advance(bar, weight[e.name] - shown)
             if rc != 0:
                 text = console.read_text(errors="replace").strip().splitlines()
                 report.failed[e.name] = (text[-1] if text else f"exit code {rc}")
@@ -277,6 +277,11 @@ def run_experiments(exps: list[Experiment], out: Path, duration: float | None = 
         bar.close()
         shutil.rmtree(staging, ignore_errors=True)
     return report
+
+
+def _advance(bar, amount: float) -> None:
+    """bar.update, never past the total (the float sum of the parts may exceed it by an ulp)."""
+    bar.update(max(0.0, min(amount, bar.total - bar.n)))
 
 
 def _interrupt(signum, frame):

@@ -260,7 +260,7 @@ def fig7(runs: Path):
     _caption(fig, "Catheter length = the tip's arc length beyond the tube entrance. The robot controller is "
                   "off while the catheter is inserted at 10 mm/s (the tip rests where the wall pushes it) and "
                   "starts when the insertion stops (t = 0 here). Solid: true error of the simulated robot's "
-                  "tip; faint: measured through the simulated tracker, which levels off at its noise (0.3 mm "
+                  "tip (its steps are the drives' 10 um cable steps, as in Fig. 6); faint: measured through the simulated tracker, which levels off at its noise (0.3 mm "
                   "RMS in 3D: per-axis sigma 0.17 mm, a mean of 0.22 mm in the bending plane), close to the "
                   f"paper's ~0.2 mm (dashed; the paper measures with its tracker). {MISMATCH}.")
     return fig
