@@ -260,7 +260,8 @@ def fig7(runs: Path):
     _caption(fig, "Catheter length = the tip's arc length beyond the tube entrance. The robot controller is "
                   "off while the catheter is inserted at 10 mm/s (the tip rests where the wall pushes it) and "
                   "starts when the insertion stops (t = 0 here). Solid: true error of the simulated robot's "
-                  "tip (its steps are the drives' 10 um cable steps, as in Fig. 6); faint: measured through the simulated tracker, which levels off at its noise (0.3 mm "
+                  "tip (its steps are the drives' 10 um cable steps, as in Fig. 6); faint: measured through "
+                  "the simulated tracker, which levels off at its noise (0.3 mm "
                   "RMS in 3D: per-axis sigma 0.17 mm, a mean of 0.22 mm in the bending plane), close to the "
                   f"paper's ~0.2 mm (dashed; the paper measures with its tracker). {MISMATCH}.")
     return fig
@@ -323,7 +324,8 @@ def table1_markdown(runs: Path, rows, tag: str) -> str:
     lines = ["| case | insertion (mm) | target z (mm) | reference (sim. robot) mN | estimated (FE) mN | agreement | "
              "final tip error (mm) |", "|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['case']} | {r['insertion_mm']:.0f} | {r['target_z_mm']:.0f} | {1e3 * r['reference_N']:.1f} | "
+        lines.append(f"| {r['case']} | {r['insertion_mm']:.0f} | {r['target_z_mm']:.0f} | "
+                     f"{1e3 * r['reference_N']:.1f} | "
                      f"{1e3 * r['estimated_N']:.1f} | {100 * r['agreement']:.1f} % | {r['final_error_mm']:.2f} |")
     return head + "\n".join(lines) + "\n"
 
@@ -345,7 +347,8 @@ def fig_table1(runs: Path):
     for i, ((tag, what, rows), colour) in enumerate(zip(sets, ("tab:red", "tab:blue"))):
         ax.bar(x - 0.4 + w * (i + 1.5), [1e3 * r["estimated_N"] for r in rows], w, color=colour,
                label=f"estimated by the {what} controller FE model: mean agreement {_mean_agreement(rows):.1f} %")
-    ax.plot([], [], " ", label=f"paper, Table I: {PAPER['table1_agreement_pct']:g} % agreement (FE estimate vs force sensor)")
+    ax.plot([], [], " ",
+            label=f"paper, Table I: {PAPER['table1_agreement_pct']:g} % agreement (FE estimate vs force sensor)")
     ax.set_xticks(x, cases)
     ax.set_xlabel("case (A: contact location on the bending section, B: tip target)")
     ax.set_ylabel("contact force (mN)")
@@ -422,7 +425,8 @@ def summary_markdown(runs: Path, written: list[Path], missing: list[str]) -> str
     for k, label, _ in SPEEDS:
         s, f = _summ(runs, f"tracking_rigid_{k}"), _summ(runs, f"tracking_rigid_{k}_ff")
         pd = ("not run" if s is None else " / ".join(_mm(s["true"][x]) for x in
-              ("max_error_mm", "mean_error_mm", "straight_mean_error_mm", "final_error_mm")) + _short(s, f"tracking_rigid_{k}"))
+              ("max_error_mm", "mean_error_mm", "straight_mean_error_mm", "final_error_mm"))
+              + _short(s, f"tracking_rigid_{k}"))
         ff = ("not run" if f is None else " / ".join(_mm(f["true"][x]) for x in
               ("max_error_mm", "mean_error_mm", "straight_mean_error_mm")) + _short(f, f"tracking_rigid_{k}"))
         L.append(f"| {label} | {PAPER['max_error_mm'][k]:g} mm | {pd} | "
@@ -535,7 +539,7 @@ def write_outputs(runs: Path, out: Path) -> Outputs:
 
 
 def main(argv=None) -> int:
-    from catheter_drake.cli.paper import _version
+    from catheter_drake.cli.paper_runs import version
     ap = argparse.ArgumentParser(prog="catheter-paper-figures", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", default="out/paper", help="folder of the runs (catheter-paper --out)")
@@ -546,12 +550,12 @@ def main(argv=None) -> int:
                     help="override a scenario field of the Table I runs (repeatable), e.g. "
                          "plant.mismatch.stiffness_scale.shaft=1.0")
     ap.add_argument("--tag", default="", help="suffix of the Table I runs and files (e.g. _calibrated)")
-    ap.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    ap.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     a = ap.parse_args(argv)
     runs = Path(a.runs)
     out = Path(a.out or a.runs)
     if a.table1:
-        from catheter_drake.cli.paper import run_experiments, table1_plan
+        from catheter_drake.cli.paper_runs import run_experiments, table1_plan
         from catheter_drake.cli.run_scenario import parse_sets
         if a.tag and (os.sep in a.tag or a.tag in (".", "..")):
             return _error(f"--tag must be a plain suffix, got {a.tag!r}")
