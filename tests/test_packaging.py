@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 # distribution name -> the module it installs
 IMPORT_NAME = {"drake": "pydrake", "PyYAML": "yaml", "pyserial": "serial", "python-can": "can",
-               "websocket-client": "websocket"}
+               "websocket-client": "websocket", "dask": "distributed"}  # dask[distributed]: its scheduler
 PACKAGE_DIRS = ("catheter_drake", "devices", "teleop")
 
 

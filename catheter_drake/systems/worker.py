@@ -23,8 +23,13 @@ def _serve(conn, handle: Callable[[Any], Any], parent_end=None, parent_pid: int 
     inherited by another child of the parent can still hide that, so while idle the
     worker also checks that its parent is the one that forked it (a SIGKILLed parent
     leaves it to init). Ctrl-C in the terminal signals the whole process group: the worker
-    ignores SIGINT, the parent decides how to stop and then stops it."""
+    ignores SIGINT, the parent decides how to stop and then stops it. SIGTERM and SIGHUP
+    get their default action back: a handler the parent had installed when it forked
+    (teleop's and catheter-paper's stop requests) would otherwise keep the worker alive
+    through the parent's terminate(), and multiprocessing's exit would wait for it forever."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
     if parent_end is not None:
         parent_end.close()
     while True:
