@@ -267,9 +267,8 @@ class HardwareSession:
                         self._last_good = max(self._last_good, pose.host_time_s)
                     if now - self._last_good > timeout and self.active_fault() is None:
                         self._armed = False
-                        why = f"driver {drv.state}" if drv.state == "failed" else (
-                            "no sample" if pose is None else f"last sample {pose.status}, port status "
-                                                             f"0x{pose.port_status:02X}")
+                        why = f"driver {drv.state}: {drv.last_error}" if drv.state == "failed" else (
+                            "no sample" if pose is None else f"last sample: {pose.invalid_reason or 'usable'}")
                         self.trip(TRACKER_INVALID, TRACKER_INVALID,
                                   f"no usable Aurora sample for {1e3 * (now - self._last_good):.0f} ms "
                                   f"(allowed {1e3 * timeout:.0f} ms; {why})", t=self._last_good + timeout)

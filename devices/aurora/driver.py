@@ -57,7 +57,9 @@ class Pose:
     ``status``: 'valid', 'missing', 'disabled' or 'unoccupied'. ``position_m``
     and ``quaternion`` (q0, qx, qy, qz) are None unless a transform was
     reported. ``host_time_s``: ``time.monotonic()`` when the reply had been
-    read. ``frame_number``: the device's measurement counter.
+    read. ``frame_number``: the device's measurement counter. ``system_status``:
+    the reply's system status bits (``protocol.SYS_*``), shared by all tools of
+    the frame.
     """
 
     handle: int
@@ -68,6 +70,7 @@ class Pose:
     quaternion: tuple | None
     rms_error_m: float | None
     port_status: int
+    system_status: int = 0
 
     @property
     def out_of_volume(self) -> bool:
@@ -78,15 +81,34 @@ class Pose:
         return bool(self.port_status & P.PORT_PARTIALLY_OUT_OF_VOLUME)
 
     @property
+    def invalid_reason(self) -> str | None:
+        """Why this pose must not be used, or None when it is usable."""
+        if self.status != P.VALID or self.position_m is None:
+            return f"tool {self.status} (port status {P.describe_bits(self.port_status, P.PORT_STATUS_TEXT)})"
+        if not (np.all(np.isfinite(self.position_m)) and self.quaternion is not None
+                and all(np.isfinite(self.quaternion))):
+            return "non-finite transform"
+        if self.system_status & P.SYSTEM_FAULT_BITS:
+            return ("system status 0x%04X: " % self.system_status
+                    + P.describe_bits(self.system_status & P.SYSTEM_FAULT_BITS, P.SYSTEM_STATUS_TEXT))
+        if not self.port_status & P.PORT_OCCUPIED:
+            return "port status 0x%02X: no tool in the port" % self.port_status
+        if self.out_of_volume:
+            return "out of the characterised volume"
+        return None
+
+    @property
     def usable(self) -> bool:
-        """A transform was reported and the sensor is inside the characterised volume."""
-        return self.status == P.VALID and self.position_m is not None and not self.out_of_volume
+        """A finite transform was reported, no system fault is flagged and the sensor is
+        inside the characterised volume."""
+        return self.invalid_reason is None
 
     @classmethod
-    def from_sample(cls, s: P.ToolSample, host_time_s: float) -> "Pose":
+    def from_sample(cls, s: P.ToolSample, host_time_s: float, system_status: int = 0) -> "Pose":
         pos = None if s.position_mm is None else np.asarray(s.position_mm, float) / 1000.0
         err = None if s.rms_error_mm is None else s.rms_error_mm / 1000.0
-        return cls(s.handle, host_time_s, s.frame_number, s.status, pos, s.quaternion, err, s.port_status)
+        return cls(s.handle, host_time_s, s.frame_number, s.status, pos, s.quaternion, err, s.port_status,
+                   system_status)
 
 
 class AuroraDriver:
@@ -129,6 +151,7 @@ class AuroraDriver:
         self._thread: threading.Thread | None = None
         self.handles: list[int] = []
         self.version = ""
+        self.system_status = 0          # newest TX/BX system status bits (protocol.SYS_*)
         self.state = "closed"
         self.last_error: str = ""
         self._latest: dict[int, Pose] = {}
@@ -372,7 +395,12 @@ class AuroraDriver:
             raise
         t = time.monotonic()
         self.stats["polls"] += 1
-        return [Pose.from_sample(s, t) for s in frame.samples]
+        if frame.system_status != self.system_status:
+            if frame.system_status & ~(P.SYS_PORT_OCCUPIED | P.SYS_PORT_UNOCCUPIED):
+                log.warning("aurora: system status 0x%04X (%s)", frame.system_status,
+                            P.describe_bits(frame.system_status, P.SYSTEM_STATUS_TEXT))
+            self.system_status = frame.system_status
+        return [Pose.from_sample(s, t, frame.system_status) for s in frame.samples]
 
     def _publish(self, poses: list[Pose]):
         fresh = []

@@ -80,7 +80,9 @@ class Faults:
     ``reply_delay_s`` delays every reply (slow device); ``mute`` makes the device
     answer nothing; ``tool_status`` overrides the pose source's status per tool
     index (e.g. ``{0: "missing"}``); ``reset_after_s`` makes the device reset
-    spontaneously that long after the next TSTART.
+    spontaneously that long after the next TSTART. ``system_status``: bits
+    (``protocol.SYS_*``, e.g. 0x0010 hardware failure) reported in every TX/BX
+    system status field.
     """
 
     crc_error_rate: float = 0.0
@@ -93,6 +95,7 @@ class Faults:
     mute: bool = False
     tool_status: dict = field(default_factory=dict)
     reset_after_s: float | None = None
+    system_status: int = 0
 
 
 def _static_pose(n_tools: int):
@@ -429,13 +432,13 @@ class AuroraEmulator:
         mode = self._parse_reply_option(params)
         if mode is not None:
             fn, samples = self._measure(mode)
-            self._reply(P.encode_tx(samples, 0, mode), frame_number=fn)
+            self._reply(P.encode_tx(samples, self.faults.system_status, mode), frame_number=fn)
 
     def _cmd_BX(self, params):
         mode = self._parse_reply_option(params)
         if mode is not None:
             fn, samples = self._measure(mode)
-            self._queue(P.encode_bx(samples, 0, mode), frame_number=fn)
+            self._queue(P.encode_bx(samples, self.faults.system_status, mode), frame_number=fn)
 
     # ---------------------------------------------------------- measurement
     def _poses_at(self, fn: int):
@@ -471,7 +474,7 @@ class AuroraEmulator:
             pos, q, status = poses[i]
             status = self.faults.tool_status.get(i, status)
             if status == "unplugged":
-                samples.append(P.ToolSample(t.handle, P.UNOCCUPIED))
+                samples.append(P.ToolSample(t.handle, P.UNOCCUPIED, port_status=0, frame_number=fn))
                 continue
             ps = P.PORT_OCCUPIED | P.PORT_INITIALIZED | P.PORT_ENABLED
             if status == "out_of_volume":

@@ -12,9 +12,11 @@ public ``ndicapi`` client library, PlusToolkit/ndicapi, and DESIGN.md section 6)
   digits over ``text``.  CRC-16/ARC: reflected polynomial 0xA001, init 0.
 * ``OKAY``, ``ERRORxx`` and ``WARNINGxx`` (xx = two hex digits).
 * ``TX`` replies (text): number of handles (2 hex), then per handle: handle
-  (2 hex) and either ``UNOCCUPIED``, or ``MISSING``/``DISABLED``/a 51-character
+  (2 hex) and ``UNOCCUPIED``, ``MISSING``, ``DISABLED`` or a 51-character
   transform, then port status (8 hex) and frame number (8 hex), then ``\\n``;
-  finally the system status (4 hex).  A transform is q0 qx qy qz (sign + 5
+  finally the system status (4 hex).  ``UNOCCUPIED`` is also accepted with
+  the port status alone or with nothing after it (older firmware and
+  emulators), so one unplugged sensor never makes a whole reply unreadable.  A transform is q0 qx qy qz (sign + 5
   digits, 4 implied decimals), tx ty tz in mm (sign + 6 digits, 2 implied
   decimals) and the RMS error in mm (sign + 5 digits, 4 implied decimals).
 * ``BX`` replies (binary, little-endian): start sequence 0xA5C4, reply length
@@ -175,6 +177,45 @@ PORT_ENABLED = 0x20
 PORT_OUT_OF_VOLUME = 0x40
 PORT_PARTIALLY_OUT_OF_VOLUME = 0x80
 
+# System status bits (TX/BX, 16 bits; names as in the public ndicapi client)
+SYS_COMM_SYNC_ERROR = 0x0001
+SYS_TOO_MUCH_EXTERNAL_INFRARED = 0x0002
+SYS_COMM_CRC_ERROR = 0x0004
+SYS_PROCESSING_EXCEPTION = 0x0008    # "recoverable system processing exception"
+SYS_HARDWARE_FAILURE = 0x0010        # e.g. a field generator fault
+SYS_HARDWARE_CHANGE = 0x0020
+SYS_PORT_OCCUPIED = 0x0040
+SYS_PORT_UNOCCUPIED = 0x0080
+
+SYSTEM_STATUS_TEXT = {
+    SYS_COMM_SYNC_ERROR: "communication synchronisation error",
+    SYS_TOO_MUCH_EXTERNAL_INFRARED: "too much external infrared",
+    SYS_COMM_CRC_ERROR: "system CRC error",
+    SYS_PROCESSING_EXCEPTION: "recoverable system processing exception",
+    SYS_HARDWARE_FAILURE: "hardware failure (field generator or system control unit)",
+    SYS_HARDWARE_CHANGE: "hardware configuration changed",
+    SYS_PORT_OCCUPIED: "a port became occupied",
+    SYS_PORT_UNOCCUPIED: "a port became unoccupied",
+}
+#: system status bits that make every measurement of the frame untrustworthy
+SYSTEM_FAULT_BITS = SYS_PROCESSING_EXCEPTION | SYS_HARDWARE_FAILURE
+
+PORT_STATUS_TEXT = {
+    PORT_OCCUPIED: "occupied", PORT_SWITCH1: "switch 1", PORT_SWITCH2: "switch 2", PORT_SWITCH3: "switch 3",
+    PORT_INITIALIZED: "initialised", PORT_ENABLED: "enabled", PORT_OUT_OF_VOLUME: "out of volume",
+    PORT_PARTIALLY_OUT_OF_VOLUME: "partially out of volume",
+}
+
+
+def describe_bits(bits: int, names: dict) -> str:
+    """Comma-separated names of the set ``bits`` (unknown bits as hex); ``"none"`` if none."""
+    out = [text for bit, text in names.items() if bits & bit]
+    rest = bits & ~sum(names)
+    if rest:
+        out.append(f"0x{rest:X}")
+    return ", ".join(out) or "none"
+
+
 # BX handle status
 HANDLE_VALID = 0x01
 HANDLE_MISSING = 0x02
@@ -218,6 +259,17 @@ def crc16(data: bytes, crc: int = 0) -> int:
 def crc_hex(data: bytes) -> bytes:
     """CRC16 of ``data`` as 4 upper-case ASCII hex digits."""
     return b"%04X" % crc16(data)
+
+
+_HEX_DIGITS = frozenset(b"0123456789ABCDEFabcdef")
+
+
+def parse_crc_field(field: bytes) -> int | None:
+    """The CRC of a 4-character field, or None unless it is exactly four hex digits
+    (``int(..., 16)`` alone would take " 0A5", "+0A5" or "0_A5")."""
+    if len(field) != 4 or not all(b in _HEX_DIGITS for b in field):
+        return None
+    return int(field, 16)
 
 
 # ---------------------------------------------------------------------------
@@ -276,10 +328,9 @@ def parse_command(line: bytes) -> Command:
         if len(rest) < 5:
             raise AuroraProtocolError("':' form without CRC", "04", line)
         body, crc_text = text[:-4], text[-4:]
-        try:
-            crc = int(crc_text, 16)
-        except ValueError:
-            raise AuroraProtocolError("CRC is not hex", "04", line) from None
+        crc = parse_crc_field(crc_text.encode("ascii"))
+        if crc is None:
+            raise AuroraProtocolError("CRC is not four hex digits", "04", line)
         if crc != crc16(body.encode("ascii")):
             raise AuroraProtocolError("CRC mismatch", "04", line)
         return Command(name, body[i + 1:], True)
@@ -308,10 +359,9 @@ def check_reply(frame: bytes) -> bytes:
     if len(frame) < 4:
         raise AuroraProtocolError("reply shorter than its CRC", "reply", frame)
     text, crc_text = frame[:-4], frame[-4:]
-    try:
-        crc = int(crc_text.decode("ascii"), 16)
-    except (UnicodeDecodeError, ValueError):
-        raise AuroraCrcError("CRC field is not hex", "reply", frame) from None
+    crc = parse_crc_field(crc_text)
+    if crc is None:
+        raise AuroraCrcError("CRC field is not four hex digits", "reply", frame)
     if crc != crc16(text):
         raise AuroraCrcError("CRC mismatch", "reply", frame)
     return text
@@ -429,9 +479,8 @@ def encode_tx(samples, system_status: int = 0, mode: int = 0x0001) -> bytes:
     for s in samples:
         out.append("%02X" % s.handle)
         if s.status == UNOCCUPIED:
-            out.append("UNOCCUPIED\n")
-            continue
-        if s.status == DISABLED:
+            out.append("UNOCCUPIED")
+        elif s.status == DISABLED:
             out.append("DISABLED")
         elif s.status == MISSING or s.quaternion is None:
             out.append("MISSING")
@@ -460,8 +509,13 @@ def decode_tx(text: bytes, mode: int = 0x0001) -> TrackingFrame:
         where = f"TX handle record {k}"
         handle = _parse_hex(line[0:2], 2, where + " handle")
         body = line[2:]
-        if body == "UNOCCUPIED":
-            samples.append(ToolSample(handle, UNOCCUPIED))
+        if body.startswith("UNOCCUPIED"):
+            tail = body[10:]
+            if len(tail) not in (0, 8, 16):
+                raise AuroraProtocolError("bad UNOCCUPIED record", where, line.encode())
+            ps = _parse_hex(tail[:8], 8, where + " port status") if tail else 0
+            fn = _parse_hex(tail[8:], 8, where + " frame") if len(tail) == 16 else None
+            samples.append(ToolSample(handle, UNOCCUPIED, port_status=ps, frame_number=fn))
             continue
         if body.startswith("DISABLED"):
             tail = body[8:]

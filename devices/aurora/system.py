@@ -13,11 +13,17 @@ and the outputs read that state:
 * ``tip_position`` (3): world frame, metres, after the tracker-to-world
   calibration; holds the last good value while invalid.
 * ``tip_valid`` (1): 1.0, or 0.0 when there is no sample, the tool is missing
-  or unoccupied, out of the characterised volume, or the sample is older than
-  ``stale_after_s`` (host wall-clock age, since this block faces hardware).
+  or unoccupied, out of the characterised volume, the transform is not finite,
+  the device flags a hardware fault (system status, see
+  ``Pose.invalid_reason``), or the sample is older than ``stale_after_s`` (host
+  wall-clock age, since this block faces hardware).
+
+Each change of validity is logged with its reason (``invalid_reason`` holds
+the present one, None while valid).
 """
 from __future__ import annotations
 
+import logging
 import time
 from collections import deque
 from pathlib import Path
@@ -26,6 +32,8 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from .calibration import RigidCalibration
+
+log = logging.getLogger(__name__)
 
 
 class AuroraTracker(LeafSystem):
@@ -60,6 +68,7 @@ class AuroraTracker(LeafSystem):
         self.tool_index = int(tool_index)
         self.latch_log: deque = deque(maxlen=100000)  # (frame number, monotonic time latched) on each new frame
         self._last_frame = None
+        self.invalid_reason: str | None = "no sample yet"
         x0 = np.zeros(self.STATE_SIZE)
         x0[5] = -1.0
         self._state_index = self.DeclareDiscreteState(x0)
@@ -83,17 +92,32 @@ class AuroraTracker(LeafSystem):
         pose = None if h is None else self.driver.latest(h)
         now = time.monotonic()
         valid = 0.0
-        if pose is not None:
-            if pose.position_m is not None:
-                x[0:3] = self.calibration.apply(pose.position_m)
-            fresh = (now - pose.host_time_s) <= self.stale_after_s
-            valid = 1.0 if (pose.usable and fresh) else 0.0
+        if pose is None:
+            reason = "no sample from the tracker"
+        else:
+            age = now - pose.host_time_s
+            reason = pose.invalid_reason or (
+                None if age <= self.stale_after_s else f"sample {1e3 * age:.0f} ms old "
+                                                       f"(stale after {1e3 * self.stale_after_s:.0f} ms)")
+            if reason is None:
+                p = self.calibration.apply(pose.position_m)
+                if np.all(np.isfinite(p)):
+                    x[0:3] = p          # only a good sample moves the output: otherwise it holds
+                    valid = 1.0
+                else:
+                    reason = "non-finite position after calibration"
             x[4] = pose.host_time_s
             x[5] = -1.0 if pose.frame_number is None else float(pose.frame_number)
             if pose.frame_number != self._last_frame:
                 self._last_frame = pose.frame_number
                 self.latch_log.append((pose.frame_number, now))
         x[3] = valid
+        if reason != self.invalid_reason:
+            if reason is None:
+                log.info("aurora tracker: tip valid again")
+            elif self.invalid_reason is None:
+                log.warning("aurora tracker: tip invalid: %s", reason)
+            self.invalid_reason = reason
         discrete_state.get_mutable_vector(self._state_index).SetFromVector(x)
 
     def _calc_position(self, context, output):

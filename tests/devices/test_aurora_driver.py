@@ -154,3 +154,17 @@ def test_device_left_at_high_baud_is_found(aurora_pty):
     with AuroraDriver(srv.port, **FAST) as d:
         assert d.wait_for_pose(1.0) is not None
     assert np.isclose(emu.baud, 9600)
+
+
+def test_one_unplugged_sensor_does_not_stop_the_others(aurora_pty):
+    # the emulator answers an unplugged port as a real tracker does: UNOCCUPIED + port status + frame
+    emu, srv = aurora_pty(tools=2)
+    with AuroraDriver(srv.port, **FAST) as d:
+        d.wait_for_pose(1.0)
+        emu.faults.tool_status = {0: "unplugged"}
+        assert wait_until(lambda: d.latest(0x0A).status == P.UNOCCUPIED)
+        f = d.latest(0x0B).frame_number
+        p = d.wait_for_pose(1.0, after_frame=f + 4, handle=0x0B)
+        assert p is not None and p.usable
+        assert d.stats["failed_polls"] == 0 and d.stats["protocol_errors"] == 0
+        assert d.latest(0x0A).invalid_reason.startswith("tool unoccupied")

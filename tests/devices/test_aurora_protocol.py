@@ -96,6 +96,61 @@ def test_decode_tx_unoccupied_and_disabled():
     assert f.samples[2].frame_number == 5
 
 
+def test_decode_tx_unoccupied_with_port_status_and_frame():
+    # the form sawNDITracker and the public clients parse from real trackers: UNOCCUPIED,
+    # then port status (8 hex) and frame number (8 hex), like MISSING; a valid tool after it
+    valid = ("+05000-05000+05000-05000+012345-006789-015000+00123" "00000031" "00001A2B")
+    for tail in ("0000000000001A2B", "00000000", ""):
+        f = P.decode_tx(f"020AUNOCCUPIED{tail}\n0B{valid}\n0080".encode())
+        a, b = f.samples
+        assert a.status == P.UNOCCUPIED and a.port_status == 0 and not a.port_status & P.PORT_OCCUPIED
+        assert a.frame_number == (0x1A2B if len(tail) == 16 else None)
+        assert b.status == P.VALID and b.position_mm == pytest.approx((123.45, -67.89, -150.0))
+        assert f.system_status == P.SYS_PORT_UNOCCUPIED
+    with pytest.raises(P.AuroraProtocolError, match="UNOCCUPIED"):
+        P.decode_tx(b"010AUNOCCUPIED0000\n0000")
+    # the encoder writes the device's form
+    assert P.encode_tx([P.ToolSample(0x0A, P.UNOCCUPIED, frame_number=7)]) == b"010AUNOCCUPIED0000000000000007\n0000"
+
+
+def _small_crc_text():
+    """A reply text whose CRC16 has a leading zero digit (so three digits carry it)."""
+    for k in range(100000):
+        text = b"DATA%d" % k
+        if P.crc16(text) < 0x1000:
+            return text, P.crc16(text)
+
+
+@pytest.mark.parametrize("form", [" %03X", "+%03X", "{0}_{1}{2}", "%04x", "%04X"])
+def test_crc_field_is_exactly_four_hex_digits(form):
+    text, crc = _small_crc_text()
+    h = "%03X" % crc
+    field = (form.format(*h) if "{" in form else form % crc).encode()
+    ok = form in ("%04x", "%04X")   # four hex digits, either case
+    if ok:
+        assert P.check_reply(text + field + b"\r") == text
+    else:
+        assert int(field, 16) == crc   # what int(..., 16) alone would have accepted
+        with pytest.raises(P.AuroraCrcError, match="four hex digits"):
+            P.check_reply(text + field + b"\r")
+    cmd = b"BX:0801"                  # CRC 0x00EC: the same short forms exist for a command
+    c = P.crc16(cmd)
+    line = cmd + (form.format(*("%03X" % c)) if "{" in form else form % c).encode() + b"\r"
+    if ok:
+        assert P.parse_command(line).params == "0801"
+    else:
+        with pytest.raises(P.AuroraProtocolError) as e:
+            P.parse_command(line)
+        assert e.value.where == "04"       # the device answers ERROR04 (bad CRC)
+    assert P.parse_crc_field(field) == (crc if ok else None)
+
+
+def test_status_bits_described():
+    assert P.describe_bits(0x0010, P.SYSTEM_STATUS_TEXT).startswith("hardware failure")
+    assert P.describe_bits(0x0000, P.SYSTEM_STATUS_TEXT) == "none"
+    assert P.describe_bits(0x41 | 0x100, P.PORT_STATUS_TEXT) == "occupied, out of volume, 0x100"
+
+
 def _bx_by_hand():
     body = bytes([2])
     body += bytes([0x0A, 0x01]) + struct.pack("<8f", 1.0, 0.0, 0.0, 0.0, 10.5, -20.25, -150.0, 0.03)
