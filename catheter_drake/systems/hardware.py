@@ -137,7 +137,8 @@ class HardwareSession:
         try:
             self.group = AxisGroup(self.axes, d.can_channel, d.can_interface, on_fault=self._on_drive_fault)
             self.group.start()
-            self.driver = AuroraDriver(self.aurora_port, baudrate=d.aurora_baudrate, binary=d.aurora_binary)
+            self.driver = AuroraDriver(self.aurora_port, baudrate=d.aurora_baudrate, binary=d.aurora_binary,
+                                       timeouts=d.aurora_timeouts)
             self.driver.open()
         except BaseException:
             self.close()

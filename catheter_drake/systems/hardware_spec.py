@@ -90,6 +90,7 @@ class DevicesSpec:
     aurora_port: str = "/dev/ttyUSB0"
     aurora_baudrate: int = 115200
     aurora_binary: bool = False
+    aurora_timeouts: dict[str, float] = field(default_factory=dict)   # s by command (driver.DEFAULT_TIMEOUTS)
     calibration: str | None = None          # tracker -> world (devices.aurora.calibration file)
     tool_index: int = 0
     tracker_period: float = 0.01            # AuroraTracker latch period
@@ -108,6 +109,12 @@ class DevicesSpec:
         check(self.tracker_stale_after > 0, where.child("tracker_stale_after"), self.tracker_stale_after,
               "must be > 0 s")
         check(self.tool_index >= 0, where.child("tool_index"), self.tool_index, "must be >= 0")
+        from catheter_drake.devices.aurora.driver import timeout_table
+        for k, v in self.aurora_timeouts.items():
+            try:
+                timeout_table({k: v})
+            except ValueError as e:
+                raise where.child("aurora_timeouts").child(k).fail(v, str(e).split(": ", 1)[-1]) from None
 
     def load_axes(self):
         """The axes file (:mod:`catheter_drake.devices.canopen_drives.axes`) with ``bus`` overrides applied

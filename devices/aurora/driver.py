@@ -41,6 +41,36 @@ log = logging.getLogger(__name__)
 
 RESET_BAUD_CANDIDATES = (9600, 115200, 921600, 230400, 57600, 38400, 19200)
 
+#: Reply time-outs (s) by command name; ``default`` for commands not listed. Special keys:
+#: ``break``: wait for the RESET after a serial break (ndicapi allows 5-7 s); ``probe``: the
+#: RESET command tried at each further likely baud rate when neither the break nor RESET at
+#: 9600 / the configured rate answered; ``comm_settle``: pause after COMM's OKAY before the
+#: host changes its own rate (the device switches 100-200 ms later, as ndicapi waits).
+#: INIT and PINIT take seconds on a real Aurora (its own PINIT time-out is 5 s).
+DEFAULT_TIMEOUTS: dict[str, float] = {
+    "default": 0.5, "break": 7.0, "probe": 0.5, "comm_settle": 0.2,
+    "RESET": 7.0, "INIT": 5.0, "PINIT": 5.0, "PENA": 2.0, "PHF": 2.0, "PHSR": 1.0, "VER": 1.0,
+    "TSTART": 2.0, "TSTOP": 2.0, "COMM": 1.0,
+}
+
+
+def timeout_table(overrides=None) -> dict[str, float]:
+    """DEFAULT_TIMEOUTS with ``overrides`` (name -> s) applied; unknown command names are
+    allowed (any command may be listed), values must be finite and > 0."""
+    table = dict(DEFAULT_TIMEOUTS)
+    for k, v in (overrides or {}).items():
+        if not isinstance(k, str) or not (k in DEFAULT_TIMEOUTS or k.isalnum() and k.isupper()):
+            raise ValueError(f"Aurora time-out key {k!r}: use a command name (upper case) or one of "
+                             f"{sorted(x for x in DEFAULT_TIMEOUTS if not x.isupper())}")
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"Aurora time-out {k}: {v!r} is not a number of seconds") from None
+        if not (v > 0 and v < float("inf")):
+            raise ValueError(f"Aurora time-out {k}: {v!r} must be a finite number of seconds > 0")
+        table[k] = v
+    return table
+
 
 class AuroraTimeout(TimeoutError):
     """No complete, valid reply within the time-out."""
@@ -118,12 +148,13 @@ class AuroraDriver:
     instead of TX. ``reply_option``: TX/BX reply option (0x0801 = transforms,
     and transforms of out-of-volume sensors flagged in the port status).
     ``poll_period_s``: interval between polls (the Aurora measures at ~40 Hz;
-    poll faster so a new frame is seen soon after it exists).
+    poll faster so a new frame is seen soon after it exists). ``timeouts``:
+    overrides of :data:`DEFAULT_TIMEOUTS` (s, by command name).
     """
 
     def __init__(self, port, *, baudrate: int = 115200, binary: bool = False, reply_option: int = 0x0801,
-                 poll_period_s: float = 0.005, reply_timeout_s: float = 0.5, break_timeout_s: float = 0.3,
-                 max_consecutive_failures: int = 5, max_recoveries: int = 3, comm_settle_s: float = 0.02,
+                 poll_period_s: float = 0.005, timeouts: dict | None = None,
+                 max_consecutive_failures: int = 5, max_recoveries: int = 3,
                  history: int = 256, bring_up_attempts: int = 3):
         if baudrate not in P.BAUD_TO_CODE:
             raise ValueError(f"baudrate {baudrate} has no NDI COMM code; use one of {sorted(P.BAUD_TO_CODE)}")
@@ -134,11 +165,9 @@ class AuroraDriver:
         self.binary = binary
         self.reply_option = reply_option
         self.poll_period_s = poll_period_s
-        self.reply_timeout_s = reply_timeout_s
-        self.break_timeout_s = break_timeout_s
+        self.timeouts = timeout_table(timeouts)
         self.max_consecutive_failures = max_consecutive_failures
         self.max_recoveries = max_recoveries
-        self.comm_settle_s = comm_settle_s
         self.bring_up_attempts = bring_up_attempts
         self.ser = None
         self._owns_port = False
@@ -201,16 +230,16 @@ class AuroraDriver:
         """Stop streaming, stop tracking, restore 9600 baud, close the port. Safe to call twice."""
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=max(2.0, 3 * self.reply_timeout_s))
+            self._thread.join(timeout=max(2.0, 3 * self.timeout_for("TX")))
         self._thread = None
         if self.ser is not None:
             with self._io:
                 if self.state in ("tracking", "setup", "recovering", "failed"):
                     for name, params in (("TSTOP", ""), ("COMM", "00000")):
                         try:
-                            self.command(name, params, timeout=min(self.reply_timeout_s, 0.3))
+                            self.command(name, params, timeout=min(self.timeout_for(name), 1.0))
                             if name == "COMM":
-                                time.sleep(self.comm_settle_s)
+                                time.sleep(self.timeouts["comm_settle"])
                                 self.ser.baudrate = 9600
                         except (P.AuroraDeviceError, P.AuroraProtocolError, AuroraTimeout, OSError) as e:
                             log.debug("close: %s failed: %s", name, e)
@@ -222,6 +251,10 @@ class AuroraDriver:
         self.state = "closed"
 
     # ------------------------------------------------------------ commands
+    def timeout_for(self, name: str) -> float:
+        """Reply time-out (s) of command ``name`` from the table."""
+        return self.timeouts.get(name, self.timeouts["default"])
+
     def _read_frame(self, timeout: float) -> P.Frame:
         """Next valid reply from the stream; corrupted spans are counted and skipped."""
         deadline = time.monotonic() + timeout
@@ -266,7 +299,7 @@ class AuroraDriver:
         A ``RESET`` reply to any other command means the device reset itself: it raises
         AuroraBringUpError after counting it.
         """
-        timeout = self.reply_timeout_s if timeout is None else timeout
+        timeout = self.timeout_for(name) if timeout is None else timeout
         with self._io:
             self._flush_input()
             self.ser.write(P.encode_command(name, params))
@@ -295,18 +328,23 @@ class AuroraDriver:
             self.ser.baudrate = 9600
             self._flush_input()
             try:
+                # drop unsent bytes first; on the emulator's pty (which carries no break)
+                # this flush stands for the break
+                self.ser.reset_output_buffer()
                 self.ser.send_break(0.25)
-                frame = self._read_frame(self.break_timeout_s)
+                frame = self._read_frame(self.timeouts["break"])
                 if not frame.binary and P.classify_reply(frame.payload).kind == "RESET":
                     return "break"
             except (AuroraTimeout, OSError, P.AuroraProtocolError):
                 pass
-            for baud in dict.fromkeys((9600, self.baudrate) + RESET_BAUD_CANDIDATES):
+            likely = (9600, self.baudrate)
+            for baud in dict.fromkeys(likely + RESET_BAUD_CANDIDATES):
                 self.ser.baudrate = baud
                 try:
                     self.ser.write(b"\r")  # terminate whatever half line the device holds
                     time.sleep(0.01)
-                    self.command("RESET", "0", timeout=self.break_timeout_s)
+                    self.command("RESET", "0", timeout=self.timeout_for("RESET") if baud in likely
+                                 else self.timeouts["probe"])
                     self.ser.baudrate = 9600
                     return f"RESET command at {baud}"
                 except (AuroraTimeout, P.AuroraDeviceError, P.AuroraProtocolError):
@@ -365,7 +403,7 @@ class AuroraDriver:
         for _ in range(4):
             try:
                 self.command("COMM", "%X0000" % P.BAUD_TO_CODE[baud])
-                time.sleep(self.comm_settle_s)
+                time.sleep(self.timeouts["comm_settle"])
                 self.ser.baudrate = baud
                 return
             except (AuroraTimeout, P.AuroraProtocolError, P.AuroraDeviceError) as e:

@@ -7,7 +7,10 @@ Two transports carry it:
   pty carries no signal, but both ends' termios speeds are visible to the
   server, so the emulator garbles bytes in either direction while the host's
   speed differs from the device's, as a real UART does. A serial break does not
-  cross a pty, so clients must use the RESET command there.
+  cross a pty; the server stands for it with what does: the pty runs in packet
+  mode (``TIOCPKT``) and a flush of the host's output queue
+  (``reset_output_buffer``, which the driver does right before its break) resets
+  the device as a break would. Clients may also use the RESET command.
 * :class:`EmulatorSerial`, an in-process object with the pyserial ``Serial``
   interface (``read``, ``write``, ``in_waiting``, ``baudrate``,
   ``send_break``...). A break resets the emulator, as on a real line.
@@ -20,11 +23,18 @@ Device behaviour (see ``protocol.py`` for the wire format):
 * Setup mode: PHSR, PHF, PINIT, PENA, PDIS, PHINF, TSTART. Tracking mode: TX, BX,
   BEEP, TSTOP; setup commands there answer ``ERROR0C`` (invalid in current
   mode), as do TX/BX outside tracking.
-* ``COMM`` answers OKAY at the old rate, then switches.
+* ``INIT`` (re)initialises the system and clears every port handle's
+  initialised/enabled state, as the device does.
+* ``COMM`` answers OKAY at the old rate, then switches (``comm_switch_delay_s``
+  later in the slow-device mode); the baud code may be upper or lower case.
 * ``RESET`` (command) answers ``RESET`` at the current rate, then returns to
   9600 baud; a break (in-process transport) answers ``RESET`` at 9600.
 * Measurements are made at ``rate_hz`` (Aurora: 40 Hz) and numbered; TX/BX
   report the newest one.
+
+Slow device (``AuroraEmulator(slow=True)``): replies take the time a real
+Aurora's do (:data:`SLOW_DEVICE_LATENCY_S`: seconds for the RESET after a
+break, INIT and PINIT), and the rate changes 0.1 s after COMM's OKAY.
 
 Pose source: ``pose_source(t_s)`` with ``t_s`` seconds on the emulator clock
 (since its creation) returns one entry per tool, each ``(position_m,
@@ -35,9 +45,11 @@ converts to mm on the wire), quaternion (q0, qx, qy, qz), and status one of
 """
 from __future__ import annotations
 
+import fcntl
 import os
 import random
 import select
+import struct
 import termios
 import threading
 import time
@@ -48,6 +60,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import protocol as P
+
+#: reply latencies (s) of a real Aurora by command ("break": the RESET after a serial break);
+#: INIT and PINIT take seconds (public clients allow ~5 s; the device's own PINIT time-out is 5 s)
+SLOW_DEVICE_LATENCY_S = {"break": 3.0, "RESET": 3.0, "INIT": 2.0, "PINIT": 1.5, "PENA": 0.1, "PHF": 0.1,
+                         "TSTART": 0.3, "TSTOP": 0.1, "VER": 0.05, "PHSR": 0.05}
+SLOW_DEVICE_COMM_SWITCH_S = 0.1
 
 TOOL_STATUSES = ("ok", "missing", "out_of_volume", "partially_out_of_volume", "unplugged")
 
@@ -82,7 +100,9 @@ class Faults:
     index (e.g. ``{0: "missing"}``); ``reset_after_s`` makes the device reset
     spontaneously that long after the next TSTART. ``system_status``: bits
     (``protocol.SYS_*``, e.g. 0x0010 hardware failure) reported in every TX/BX
-    system status field.
+    system status field. ``latency_s``: extra reply delay by command name
+    ("break" for the reply to a serial break); ``comm_switch_delay_s``: the
+    device changes its rate that long after COMM's OKAY has gone out.
     """
 
     crc_error_rate: float = 0.0
@@ -96,6 +116,8 @@ class Faults:
     tool_status: dict = field(default_factory=dict)
     reset_after_s: float | None = None
     system_status: int = 0
+    latency_s: dict = field(default_factory=dict)
+    comm_switch_delay_s: float = 0.0
 
 
 def _static_pose(n_tools: int):
@@ -110,13 +132,15 @@ class AuroraEmulator:
     ``tools``: number of wired sensors (handles 0x0A, 0x0B, ...) or a list of
     :class:`EmulatedTool`. ``noise_mm``: standard deviation of Gaussian noise
     added to each position coordinate (mm). ``rms_error_mm``: reported RMS
-    error. ``clock``: monotonic time source (s).
+    error. ``clock``: monotonic time source (s). ``slow``: reply latencies of
+    a real device (see the module doc).
     """
 
     FIRMWARE = "AURORA Rev 009"
 
     def __init__(self, tools=1, pose_source=None, rate_hz: float = 40.0, noise_mm: float = 0.0,
-                 rms_error_mm: float = 0.05, seed: int = 0, clock=time.monotonic, faults: Faults | None = None):
+                 rms_error_mm: float = 0.05, seed: int = 0, clock=time.monotonic, faults: Faults | None = None,
+                 slow: bool = False):
         if isinstance(tools, int):
             if not 1 <= tools <= 16:
                 raise ValueError(f"tools must be 1..16, got {tools}")
@@ -130,6 +154,9 @@ class AuroraEmulator:
         self.rms_error_mm = float(rms_error_mm)
         self.clock = clock
         self.faults = faults or Faults()
+        if slow:
+            self.faults.latency_s = {**SLOW_DEVICE_LATENCY_S, **self.faults.latency_s}
+            self.faults.comm_switch_delay_s = self.faults.comm_switch_delay_s or SLOW_DEVICE_COMM_SWITCH_S
         self._rng = random.Random(seed)
         self._np_rng = np.random.default_rng(seed)
         self._lock = threading.RLock()
@@ -139,6 +166,7 @@ class AuroraEmulator:
         self.log: deque = deque(maxlen=1000)  # (time, command line) received
         self.write_times: dict[int, float] = {}  # frame number -> time its first reply became readable
         self.resets = 0
+        self._latency = 0.0                # extra delay of the reply being composed (s)
         self._power_on()
 
     # ----------------------------------------------------------------- state
@@ -148,6 +176,7 @@ class AuroraEmulator:
         self.tracking = False
         self._frame_origin = self.t0
         self._reset_at = None
+        self._baud_switch = None           # (time, baud) of a pending COMM rate change
         self._frame_cache = (None, None)
         for t in self.tools:
             t.initialized = t.enabled = False
@@ -185,7 +214,11 @@ class AuroraEmulator:
     def line_break(self):
         """A serial break from the host: reset, reply RESET at 9600."""
         with self._lock:
-            self._reset(reply_before=False)
+            self._latency = self.faults.latency_s.get("break", 0.0)
+            try:
+                self._reset(reply_before=False)
+            finally:
+                self._latency = 0.0
 
     def tick(self):
         """Advance time-driven behaviour (spontaneous reset fault)."""
@@ -193,6 +226,9 @@ class AuroraEmulator:
             if self._reset_at is not None and self.clock() >= self._reset_at:
                 self._reset_at = None
                 self._reset(reply_before=False)
+            if self._baud_switch is not None and self.clock() >= self._baud_switch[0]:
+                self.baud = self._baud_switch[1]
+                self._baud_switch = None
 
     def pop_due(self, now: float | None = None) -> list[tuple[bytes, int, int | None]]:
         """Replies whose time has come: list of (bytes, baud they were sent at, frame number)."""
@@ -232,7 +268,7 @@ class AuroraEmulator:
         if f.garbage_next > 0 or self._rng.random() < f.garbage_rate:
             f.garbage_next = max(0, f.garbage_next - 1)
             data[0:0] = bytes(self._rng.choice(b"#@!?xyz\x00\xff\xc4\xa5") for _ in range(7))
-        due = self.clock() + f.reply_delay_s
+        due = self.clock() + f.reply_delay_s + self._latency
         if self._out:
             due = max(due, self._out[-1][0])
         self._out.append((due, bytes(data), self.baud if baud is None else baud, frame_number))
@@ -258,7 +294,11 @@ class AuroraEmulator:
         if not self.initialized and cmd.name not in ("INIT", "RESET", "COMM", "VER", "BEEP", "GETINFO"):
             self._error(P.ERR_NOT_INITIALIZED)
             return
-        handler(cmd.params)
+        self._latency = self.faults.latency_s.get(cmd.name, 0.0)
+        try:
+            handler(cmd.params)
+        finally:
+            self._latency = 0.0
 
     def _reset(self, reply_before: bool):
         self.resets += 1
@@ -280,18 +320,25 @@ class AuroraEmulator:
             self._error(P.ERR_BAD_MODE)
             return
         self.initialized = True
+        for t in self.tools:            # INIT clears the port handles' state, as the device does
+            t.initialized = t.enabled = False
+            t.priority = ""
         self._reply(b"OKAY")
 
     def _cmd_COMM(self, params):
         if len(params) != 5:
             self._error(P.ERR_PARAM_COUNT)
             return
-        code = int(params[0], 16) if params[0] in "0123456789ABCDEF" else -1
+        code = int(params[0], 16) if params[0] in "0123456789ABCDEFabcdef" else -1
         if code not in P.BAUD_CODES or params[1:] not in ("0000", "0001"):
             self._error(P.ERR_PARAM_RANGE)
             return
         self._reply(b"OKAY")
-        self.baud = P.BAUD_CODES[code]
+        if self.faults.comm_switch_delay_s > 0:
+            self._baud_switch = (self._out[-1][0] + self.faults.comm_switch_delay_s if self._out
+                                 else self.clock(), P.BAUD_CODES[code])
+        else:
+            self.baud = P.BAUD_CODES[code]
 
     def _cmd_VER(self, params):
         if params not in ("0", "1", "2", "3", "4", "5"):
@@ -519,6 +566,7 @@ class EmulatorSerial:
         if not self.is_open:
             raise OSError("port is closed")
         data = bytes(data)
+        self.emulator.tick()
         if self.baudrate == self.emulator.baud:
             self.emulator.receive(data)
         else:
@@ -578,6 +626,7 @@ class PtyServer:
     def __init__(self, emulator: AuroraEmulator):
         self.emulator = emulator
         self._master, self._slave = os.openpty()
+        fcntl.ioctl(self._master, termios.TIOCPKT, struct.pack("i", 1))   # see flushes (module doc)
         tty.setraw(self._slave)
         attrs = termios.tcgetattr(self._slave)
         attrs[4] = attrs[5] = termios.B9600
@@ -586,6 +635,7 @@ class PtyServer:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="aurora-emulator-pty", daemon=True)
         self.bytes_in = self.bytes_out = 0
+        self.breaks = 0                  # host output flushes taken as a serial break
 
     def host_baud(self) -> int | None:
         """The baud rate the host set on its end (None if unknown)."""
@@ -623,11 +673,16 @@ class PtyServer:
                 r, _, _ = select.select([self._master], [], [], timeout)
             except (OSError, ValueError):
                 return
+            emu.tick()
             if r:
                 try:
-                    data = os.read(self._master, 4096)
+                    packet = os.read(self._master, 4096)
                 except OSError:
-                    data = b""
+                    packet = b""
+                data = packet[1:] if packet[:1] == b"\x00" else b""
+                if packet[:1] not in (b"", b"\x00") and packet[0] & termios.TIOCPKT_FLUSHWRITE:
+                    self.breaks += 1
+                    emu.line_break()
                 if data:
                     self.bytes_in += len(data)
                     host = self.host_baud()

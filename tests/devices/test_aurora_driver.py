@@ -5,9 +5,11 @@ import numpy as np
 import pytest
 
 from catheter_drake.devices.aurora import protocol as P
-from catheter_drake.devices.aurora.driver import AuroraBringUpError, AuroraDriver
+from catheter_drake.devices.aurora.driver import DEFAULT_TIMEOUTS, AuroraBringUpError, AuroraDriver
 
-FAST = dict(reply_timeout_s=0.15, break_timeout_s=0.1, max_consecutive_failures=3)
+# the emulator answers at once: short time-outs keep the fault tests short
+FAST_TIMEOUTS = {**{k: 0.15 for k in DEFAULT_TIMEOUTS}, "break": 0.1, "comm_settle": 0.02}
+FAST = dict(timeouts=FAST_TIMEOUTS, max_consecutive_failures=3)
 
 
 def wait_until(cond, timeout=3.0):
@@ -43,8 +45,9 @@ def test_bring_up_stream_and_close(aurora_pty, binary):
         assert q == pytest.approx((0, 0, 0, 1))
         assert p1.host_time_s <= time.monotonic()
     seen = commands_seen(emu)
-    for cmd in (b"RESET", b"INIT", b"COMM", b"PHSR", b"PINIT", b"PENA", b"TSTART", b"TSTOP"):
+    for cmd in (b"INIT", b"COMM", b"PHSR", b"PINIT", b"PENA", b"TSTART", b"TSTOP"):
         assert cmd in seen
+    assert srv.breaks == 1 and emu.resets == 1 and b"RESET" not in seen   # reset by the (flush +) break
     assert (b"BX" if binary else b"TX") in seen
     assert emu.mode == "setup" and emu.baud == 9600  # tracking stopped, rate restored
 
@@ -168,3 +171,30 @@ def test_one_unplugged_sensor_does_not_stop_the_others(aurora_pty):
         assert p is not None and p.usable
         assert d.stats["failed_polls"] == 0 and d.stats["protocol_errors"] == 0
         assert d.latest(0x0A).invalid_reason.startswith("tool unoccupied")
+
+
+def test_slow_device_is_brought_up_without_resending():
+    """A device with a real Aurora's latencies (seconds for the RESET after a break, INIT,
+    PINIT; the rate switches 0.1 s after COMM's OKAY), over the in-process line, which
+    carries the break: the default time-out table brings it up with every setup command
+    sent once."""
+    from catheter_drake.devices.aurora.emulator import SLOW_DEVICE_LATENCY_S, AuroraEmulator, EmulatorSerial
+    emu = AuroraEmulator(tools=2, slow=True)
+    assert emu.faults.latency_s["INIT"] == SLOW_DEVICE_LATENCY_S["INIT"] >= 1.0
+    with AuroraDriver(EmulatorSerial(emu, timeout=0.01)) as d:
+        assert d.handles == [0x0A, 0x0B] and emu.baud == 115200
+        assert d.wait_for_pose(2.0) is not None
+    seen = commands_seen(emu)
+    assert b"RESET" not in seen and emu.resets == 1                       # the break, answered in 3 s
+    for cmd, n in ((b"INIT", 1), (b"VER", 1), (b"PINIT", 2), (b"PENA", 2), (b"TSTART", 1), (b"COMM", 2)):
+        assert seen.count(cmd) == n, (cmd, seen)                         # COMM: up, and back at close
+    assert d.stats["timeouts"] == 0
+
+
+def test_timeout_table():
+    from catheter_drake.devices.aurora.driver import timeout_table
+    t = timeout_table({"INIT": 9, "GETINFO": 1.5})
+    assert t["INIT"] == 9.0 and t["GETINFO"] == 1.5 and t["PINIT"] == DEFAULT_TIMEOUTS["PINIT"]
+    for bad in ({"init": 1.0}, {"INIT": 0}, {"INIT": float("nan")}, {"INIT": "soon"}, {"break": -1}):
+        with pytest.raises(ValueError, match="time-out"):
+            timeout_table(bad)

@@ -1,4 +1,6 @@
 """The emulator's bring-up state machine, spoken to byte by byte (in-process transport)."""
+import time
+
 import pytest
 
 from catheter_drake.devices.aurora import protocol as P
@@ -121,3 +123,46 @@ def test_break_and_reset_command_return_to_9600(dev):
     s.send_break()
     assert P.check_reply(s.read(10)) == b"RESET"
     assert emu.mode == "reset"
+
+
+def test_init_clears_port_handles_and_lower_case_baud_code(dev):
+    emu, s, clock = dev
+    c = lambda name, params="": talk(s, P.encode_command(name, params))
+    for name, params in [("INIT", ""), ("PINIT", "0A"), ("PENA", "0AD"), ("PINIT", "0B")]:
+        assert c(name, params) == b"OKAY"
+    assert [h for h, _ in P.decode_phsr(c("PHSR", "04"))] == [0x0A]
+    assert c("INIT") == b"OKAY"                       # re-initialising frees the port handles
+    assert P.decode_phsr(c("PHSR", "04")) == []
+    assert P.decode_phsr(c("PHSR", "02")) == [(0x0A, 0x001), (0x0B, 0x001)]
+    assert c("PENA", "0AD") == b"ERROR0E"
+    assert c("COMM", "a0000") == b"OKAY"              # lower-case hex code: 230400
+    assert emu.baud == 230400
+
+
+def test_second_session_on_the_pty_after_a_baud_change(aurora_pty):
+    """A first client leaves the device at 921600 (it ended without COMM back to 9600). A
+    second client that opens the port at 9600 and resets the device the way ndicapi does
+    (flush, serial break, read RESET at 9600) finds it: the pty cannot carry the break,
+    the flush before it stands for it."""
+    import serial
+    emu, srv = aurora_pty(tools=1)
+    first = serial.Serial(srv.port, 9600, timeout=0.5)
+    first.write(P.encode_command("INIT"))
+    assert P.check_reply(first.read_until(b"\r")) == b"OKAY"
+    first.write(P.encode_command("COMM", "60000"))
+    assert P.check_reply(first.read_until(b"\r")) == b"OKAY"
+    first.baudrate = 921600
+    time.sleep(0.05)
+    first.write(P.encode_command("VER", "4"))
+    assert b"Freeze Tag" in P.check_reply(first.read_until(b"\r"))
+    first.close()
+    assert emu.baud == 921600
+
+    second = serial.Serial(srv.port, 9600, timeout=1.0)
+    second.reset_output_buffer()
+    second.send_break(0.25)
+    assert P.check_reply(second.read_until(b"\r")) == b"RESET"
+    assert emu.baud == 9600 and emu.mode == "reset" and srv.breaks == 1
+    second.write(P.encode_command("INIT"))
+    assert P.check_reply(second.read_until(b"\r")) == b"OKAY"
+    second.close()

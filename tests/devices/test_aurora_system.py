@@ -6,8 +6,10 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import VectorLogSink
 
 from catheter_drake.devices.aurora.calibration import RigidCalibration
-from catheter_drake.devices.aurora.driver import AuroraDriver
+from catheter_drake.devices.aurora.driver import DEFAULT_TIMEOUTS, AuroraDriver
 from catheter_drake.devices.aurora.system import AuroraTracker
+
+FAST_TIMEOUTS = {**{k: 0.15 for k in DEFAULT_TIMEOUTS}, "break": 0.1, "comm_settle": 0.02}  # emulator answers at once
 
 R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # 90 deg about z
 T = np.array([0.1, 0.0, 0.05])
@@ -19,7 +21,7 @@ def build(aurora_pty, tmp_path, tool_index=0, stale_after_s=0.1):
                                                           (P1, (1, 0, 0, 0), "ok")])
     cal_file = tmp_path / "cal.yaml"
     RigidCalibration(R, T).save(cal_file)
-    tr, sim, lp, lv = _wire(AuroraTracker(lambda: AuroraDriver(srv.port, reply_timeout_s=0.15, break_timeout_s=0.1),
+    tr, sim, lp, lv = _wire(AuroraTracker(lambda: AuroraDriver(srv.port, timeouts=FAST_TIMEOUTS),
                                           str(cal_file), period_s=0.025, stale_after_s=stale_after_s,
                                           tool_index=tool_index))
     return emu, tr, sim, lp, lv
@@ -95,8 +97,7 @@ def test_holds_last_good_tip_and_rejects_non_finite_and_faulted_samples(aurora_p
     from catheter_drake.devices.aurora import protocol as P
     src = {"p": P1, "status": "ok"}
     emu, srv = aurora_pty(tools=1, pose_source=lambda t: [(src["p"], (1, 0, 0, 0), src["status"])])
-    tr, sim, lp, lv = _wire(AuroraTracker(AuroraDriver(srv.port, binary=True, reply_timeout_s=0.15,
-                                                       break_timeout_s=0.1), RigidCalibration(R, T),
+    tr, sim, lp, lv = _wire(AuroraTracker(AuroraDriver(srv.port, binary=True, timeouts=FAST_TIMEOUTS), RigidCalibration(R, T),
                                           period_s=0.025, stale_after_s=0.1))
     closing(tr)
     ctx = sim.get_context()
