@@ -17,7 +17,12 @@ stream resynchronised at the next reply boundary; a reply time-out is counted
 and the poll repeated; after ``max_consecutive_failures`` failed polls, or a
 ``RESET`` seen from the device, the driver re-runs the bring-up (up to
 ``max_recoveries`` times in a row), then gives up: ``state == "failed"``, no
-new poses, ``last_error`` says why. ``close`` (also from ``__exit__`` on an
+new poses, ``last_error`` says why. A serial I/O error (the USB adapter was
+unplugged) closes the port and reopens it by its path (``state ==
+"reconnecting"``, retried every 0.25 s for up to ``reconnect_timeout_s``),
+then re-runs the bring-up; a ``/dev/ttyUSBn`` path is reopened through its
+stable ``/dev/serial/by-id/`` alias when there is one, since the adapter may
+come back under another number. Ports are opened with ``exclusive=True``. ``close`` (also from ``__exit__`` on an
 exception) stops the thread, sends ``TSTOP`` and ``COMM:00000`` (back to 9600
 baud, so the next session can talk without a reset) and closes the port.
 
@@ -38,6 +43,13 @@ import numpy as np
 from . import protocol as P
 
 log = logging.getLogger(__name__)
+
+try:
+    import termios
+    #: what a vanished serial device raises: OSError, or termios.error from pyserial's tcflush/tcsetattr
+    SERIAL_IO_ERRORS: tuple = (OSError, termios.error)
+except ImportError:                      # not POSIX
+    SERIAL_IO_ERRORS = (OSError,)
 
 RESET_BAUD_CANDIDATES = (9600, 115200, 921600, 230400, 57600, 38400, 19200)
 
@@ -78,6 +90,54 @@ class AuroraTimeout(TimeoutError):
 
 class AuroraBringUpError(RuntimeError):
     """The device could not be reset, initialised or brought to tracking."""
+
+
+class AuroraPortError(AuroraBringUpError):
+    """The serial port could not be opened; the message says what to do."""
+
+
+BY_ID_DIR = "/dev/serial/by-id"
+
+
+def stable_port_path(path: str) -> str:
+    """The ``/dev/serial/by-id/`` alias of device ``path`` (it survives a replug that
+    renumbers ttyUSBn), or ``path`` itself when it has none or is already stable."""
+    import os
+    try:
+        real = os.path.realpath(path)
+        names = sorted(os.listdir(BY_ID_DIR))
+    except OSError:
+        return path
+    if os.path.dirname(os.path.abspath(path)) == os.path.abspath(BY_ID_DIR):
+        return path
+    for name in names:
+        link = os.path.join(BY_ID_DIR, name)
+        if os.path.realpath(link) == real:
+            return link
+    return path
+
+
+def open_serial_port(path: str, baudrate: int = 9600):
+    """Open ``path`` (device or pyserial URL) exclusively; failures become AuroraPortError
+    naming the port and the remedy."""
+    import errno
+    import serial
+    try:
+        return serial.serial_for_url(path, baudrate=baudrate, timeout=0.01, write_timeout=1.0, exclusive=True)
+    except (OSError, ValueError) as e:
+        code = getattr(e, "errno", None)
+        text = str(e)
+        if code == errno.ENOENT or "No such file" in text or "could not open port" in text and "[Errno 2]" in text:
+            hint = (f"no such port; is the Aurora's USB cable plugged in and its system control unit on? "
+                    f"List the ports with: ls -l {BY_ID_DIR}/")
+        elif code == errno.EACCES or "Permission denied" in text or "[Errno 13]" in text:
+            hint = ("permission denied; add yourself to the dialout group (sudo usermod -aG dialout $USER) "
+                    "and log in again")
+        elif code in (errno.EBUSY, errno.EAGAIN, errno.EWOULDBLOCK) or "exclusively lock" in text:
+            hint = "the port is in use by another program (close it: only one client may talk to the Aurora)"
+        else:
+            hint = text
+        raise AuroraPortError(f"cannot open the Aurora port {path}: {hint}") from e
 
 
 @dataclass(frozen=True)
@@ -155,7 +215,7 @@ class AuroraDriver:
     def __init__(self, port, *, baudrate: int = 115200, binary: bool = False, reply_option: int = 0x0801,
                  poll_period_s: float = 0.005, timeouts: dict | None = None,
                  max_consecutive_failures: int = 5, max_recoveries: int = 3,
-                 history: int = 256, bring_up_attempts: int = 3):
+                 history: int = 256, bring_up_attempts: int = 3, reconnect_timeout_s: float = 30.0):
         if baudrate not in P.BAUD_TO_CODE:
             raise ValueError(f"baudrate {baudrate} has no NDI COMM code; use one of {sorted(P.BAUD_TO_CODE)}")
         if not reply_option & P.REPLY_TRANSFORMS:
@@ -166,6 +226,8 @@ class AuroraDriver:
         self.reply_option = reply_option
         self.poll_period_s = poll_period_s
         self.timeouts = timeout_table(timeouts)
+        self.reconnect_timeout_s = float(reconnect_timeout_s)
+        self.reopen_path: str | None = None     # where a lost port is reopened (None: not ours to reopen)
         self.max_consecutive_failures = max_consecutive_failures
         self.max_recoveries = max_recoveries
         self.bring_up_attempts = bring_up_attempts
@@ -187,7 +249,7 @@ class AuroraDriver:
         self.history: deque = deque(maxlen=history)
         self._listeners = []
         self.stats = dict(polls=0, frames=0, crc_errors=0, protocol_errors=0, timeouts=0, device_errors=0,
-                          resets_seen=0, recoveries=0, failed_polls=0, discarded_bytes=0)
+                          resets_seen=0, recoveries=0, failed_polls=0, discarded_bytes=0, reconnects=0)
 
     # ------------------------------------------------------------ lifecycle
     def __enter__(self):
@@ -201,9 +263,9 @@ class AuroraDriver:
     def open(self) -> "AuroraDriver":
         """Open the port, bring the device up and start streaming."""
         if isinstance(self._port_spec, str):
-            import serial
-            self.ser = serial.serial_for_url(self._port_spec, baudrate=9600, timeout=0.01, write_timeout=1.0)
+            self.ser = open_serial_port(self._port_spec)
             self._owns_port = True
+            self.reopen_path = stable_port_path(self._port_spec)
         else:
             self.ser = self._port_spec
             self.ser.baudrate = 9600
@@ -234,19 +296,19 @@ class AuroraDriver:
         self._thread = None
         if self.ser is not None:
             with self._io:
-                if self.state in ("tracking", "setup", "recovering", "failed"):
+                if self.state in ("tracking", "setup", "recovering", "reconnecting", "failed"):
                     for name, params in (("TSTOP", ""), ("COMM", "00000")):
                         try:
                             self.command(name, params, timeout=min(self.timeout_for(name), 1.0))
                             if name == "COMM":
                                 time.sleep(self.timeouts["comm_settle"])
                                 self.ser.baudrate = 9600
-                        except (P.AuroraDeviceError, P.AuroraProtocolError, AuroraTimeout, OSError) as e:
+                        except (P.AuroraDeviceError, P.AuroraProtocolError, AuroraTimeout, *SERIAL_IO_ERRORS) as e:
                             log.debug("close: %s failed: %s", name, e)
                 if self._owns_port:
                     try:
                         self.ser.close()
-                    except OSError:
+                    except SERIAL_IO_ERRORS:
                         pass
         self.state = "closed"
 
@@ -276,6 +338,8 @@ class AuroraDriver:
                 if time.monotonic() + grace < deadline:
                     deadline = time.monotonic() + grace
                     corrupted = ev
+            if self._stop.is_set() and threading.current_thread() is self._thread:
+                raise AuroraTimeout("driver closing")      # close() waits for this thread: do not block it
             if time.monotonic() >= deadline:
                 if corrupted is not None:
                     raise corrupted
@@ -484,9 +548,34 @@ class AuroraDriver:
                     return None
                 self._new.wait(left)
 
+    def _reconnect(self):
+        """Close the lost port and reopen it by path until it is back or the time is up."""
+        self.state = "reconnecting"
+        log.warning("aurora: serial port lost (%s); reopening %s", self.last_error, self.reopen_path)
+        with self._io:
+            try:
+                self.ser.close()
+            except SERIAL_IO_ERRORS:
+                pass
+            deadline = time.monotonic() + self.reconnect_timeout_s
+            while not self._stop.is_set():
+                try:
+                    self.ser = open_serial_port(self.reopen_path)
+                    self._flush_input()
+                    self.stats["reconnects"] += 1
+                    log.warning("aurora: port %s reopened", self.reopen_path)
+                    return
+                except AuroraPortError as e:
+                    if time.monotonic() > deadline:
+                        raise AuroraBringUpError(f"port did not come back within {self.reconnect_timeout_s:.0f} s: "
+                                                 f"{e}") from None
+                self._stop.wait(0.25)
+            raise AuroraBringUpError("closed while reconnecting")
+
     def _run(self):
         failures = 0
         recoveries = 0
+        port_lost = False
         while not self._stop.is_set():
             t0 = time.monotonic()
             try:
@@ -504,9 +593,10 @@ class AuroraDriver:
                 self.stats["failed_polls"] += 1
                 self.last_error = str(e)
                 failures += 1
-            except OSError as e:
+            except SERIAL_IO_ERRORS as e:
                 self.last_error = f"serial I/O error: {e}"
                 failures = self.max_consecutive_failures
+                port_lost = True
             if failures >= self.max_consecutive_failures and not self._stop.is_set():
                 if recoveries >= self.max_recoveries:
                     self.state = "failed"
@@ -517,10 +607,17 @@ class AuroraDriver:
                 self.state = "recovering"
                 log.warning("aurora: recovering (%s)", self.last_error)
                 try:
+                    if port_lost and self.reopen_path is not None:
+                        self._reconnect()
+                    port_lost = False
                     self.bring_up()
                     failures = 0
-                except (AuroraBringUpError, AuroraTimeout, P.AuroraProtocolError, P.AuroraDeviceError,
-                        OSError) as e:
+                    log.warning("aurora: tracking again after %s", self.last_error)
+                except SERIAL_IO_ERRORS as e:
+                    self.last_error = f"recovery failed: serial I/O error: {e}"
+                    self.state = "recovering"
+                    port_lost = True
+                except (AuroraBringUpError, AuroraTimeout, P.AuroraProtocolError, P.AuroraDeviceError) as e:
                     self.last_error = f"recovery failed: {e}"
                     self.state = "recovering"
                 continue

@@ -1,4 +1,5 @@
 """The driver against the emulator over a real pseudo-terminal, including injected faults."""
+import os
 import time
 
 import numpy as np
@@ -198,3 +199,48 @@ def test_timeout_table():
     for bad in ({"init": 1.0}, {"INIT": 0}, {"INIT": float("nan")}, {"INIT": "soon"}, {"break": -1}):
         with pytest.raises(ValueError, match="time-out"):
             timeout_table(bad)
+
+
+def test_unplugged_adapter_is_reopened_by_its_stable_path(aurora_pty, tmp_path, monkeypatch):
+    """USB unplug under a running stream: the emulator's pty is closed (reads fail with
+    EIO, as on a vanished ttyUSB); the device comes back on a new pty, which its
+    /dev/serial/by-id/ style alias now points to. The driver, opened on the raw path,
+    reopens the alias, brings the device up and streams again."""
+    import os
+    from catheter_drake.devices.aurora import driver as D
+    by_id = tmp_path / "by-id"
+    by_id.mkdir()
+    monkeypatch.setattr(D, "BY_ID_DIR", str(by_id))
+    emu1, srv1 = aurora_pty(tools=1)
+    link = by_id / "usb-NDI_Aurora_SCU_P6-EMU01-if00-port0"
+    link.symlink_to(srv1.port)
+    with AuroraDriver(srv1.port, **FAST) as d:
+        assert d.reopen_path == str(link)
+        d.wait_for_pose(1.0)
+        srv1.stop()                                      # unplugged
+        assert wait_until(lambda: d.state == "reconnecting", 3.0)
+        emu2, srv2 = aurora_pty(tools=1)                 # plugged in again, another tty
+        tmp = by_id / "tmp-link"
+        tmp.symlink_to(srv2.port)
+        os.replace(tmp, link)
+        assert wait_until(lambda: d.state == "tracking" and d.stats["reconnects"] == 1, 10.0), d.last_error
+        f = d.latest().frame_number
+        assert d.wait_for_pose(2.0, after_frame=f) is not None
+        assert emu2.mode == "tracking" and b"TX" in commands_seen(emu2)
+
+
+def test_port_errors_say_what_to_do(aurora_pty, tmp_path):
+    from catheter_drake.devices.aurora.driver import AuroraPortError
+    with pytest.raises(AuroraPortError, match=r"/dev/ttyNOSUCH.*no such port.*ls -l /dev/serial/by-id/"):
+        AuroraDriver("/dev/ttyNOSUCH", **FAST).open()
+    emu, srv = aurora_pty(tools=1)
+    with AuroraDriver(srv.port, **FAST) as d:            # exclusive: a second client is refused
+        with pytest.raises(AuroraPortError, match="in use by another program"):
+            AuroraDriver(srv.port, **FAST).open()
+        assert d.wait_for_pose(1.0) is not None
+    locked = tmp_path / "tty"
+    locked.write_text("")
+    locked.chmod(0)
+    if os.geteuid() != 0:
+        with pytest.raises(AuroraPortError, match="dialout"):
+            AuroraDriver(str(locked), **FAST).open()
