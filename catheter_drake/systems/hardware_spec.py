@@ -85,8 +85,8 @@ class DevicesSpec:
     """A device file (see module doc). Periods in s."""
 
     axes: str = "../axes/catheter_robot_axes.yaml"
-    can_interface: str = "virtual"
-    can_channel: str = "catheter_bench"
+    can_interface: str | None = None        # python-can interface; None: python-can's configuration
+    can_channel: str | None = None          # (~/.canrc, CAN_INTERFACE / CAN_CHANNEL) supplies it
     aurora_port: str = "/dev/ttyUSB0"
     aurora_baudrate: int = 115200
     aurora_binary: bool = False

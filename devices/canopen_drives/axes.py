@@ -34,6 +34,7 @@ DEFAULT_AXES_FILE = model_path("axes", "catheter_robot_axes.yaml")
 CABLE_NAMES = ("cable_1", "cable_2", "cable_3", "cable_4")
 INSERTION_NAME = "insertion"
 _INT32 = 2**31 - 1
+CAN_BITRATES = (10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)   # CiA 301 table
 
 
 @dataclasses.dataclass
@@ -119,7 +120,9 @@ class AxisConfig:
 
 @dataclasses.dataclass
 class BusConfig:
-    """CAN bus timing. Periods in s."""
+    """CAN bus timing. Periods in s. ``bitrate`` (bit/s) is passed to the CAN interface;
+    None leaves it to python-can's configuration (``CAN_BITRATE``, ``~/.canrc``) or the
+    interface's own default (500 kbit/s for pcan and kvaser)."""
 
     sync_period: float = 0.01
     heartbeat_period: float = 0.02
@@ -128,7 +131,7 @@ class BusConfig:
     host_heartbeat_timeout: float = 0.06
     host_node_id: int = 0x7F
     missed_pdo_cycles: int = 3
-    bitrate: int = 1_000_000
+    bitrate: Optional[int] = None
 
     def validate(self, where: Where) -> None:
         check(0.001 <= self.sync_period <= 0.1, where.child("sync_period"), self.sync_period, "must be in [0.001, 0.1] s")
@@ -140,6 +143,8 @@ class BusConfig:
         check(self.host_heartbeat_timeout > self.host_heartbeat_period, where.child("host_heartbeat_timeout"),
               self.host_heartbeat_timeout, f"must exceed host_heartbeat_period ({self.host_heartbeat_period} s)")
         check(1 <= self.host_node_id <= 127, where.child("host_node_id"), self.host_node_id, "must be in 1..127")
+        check(self.bitrate is None or self.bitrate in CAN_BITRATES, where.child("bitrate"), self.bitrate,
+              f"must be one of the CiA 301 bit rates {CAN_BITRATES} (bit/s)")
         check(self.missed_pdo_cycles >= 1, where.child("missed_pdo_cycles"), self.missed_pdo_cycles, "must be >= 1")
         check(self.missed_pdo_cycles * self.sync_period <= 0.08, where.child("missed_pdo_cycles"),
               self.missed_pdo_cycles, "missed_pdo_cycles * sync_period must be <= 0.08 s (100 ms stop budget)")

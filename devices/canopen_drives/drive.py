@@ -130,16 +130,23 @@ class _Axis:
 
 
 class AxisGroup:
-    """The five drives as one group. ``AxisGroup(config, channel, interface='virtual').start().enable()``."""
+    """The five drives as one group. ``AxisGroup(config, channel, interface='virtual').start().enable()``.
 
-    def __init__(self, config: AxesConfig, channel: str, interface: str = "virtual",
+    The bus is opened with ``can.Bus(interface=..., channel=..., bitrate=config.bus.bitrate,
+    **bus_kwargs)``; a None ``interface``, ``channel`` or bit rate is left out, so that
+    python-can's own configuration (``~/.canrc``, ``CAN_INTERFACE``/``CAN_CHANNEL``/
+    ``CAN_BITRATE``) supplies it.
+    """
+
+    def __init__(self, config: AxesConfig, channel: Optional[str] = None, interface: Optional[str] = "virtual",
                  eds: Path = EDS_FILE, bus: Optional[can.BusABC] = None,
                  on_fault: Optional[Callable[[FaultRecord], None]] = None, **bus_kwargs):
         self.config = config
         self.bus_cfg = config.bus
         self.network = canopen.Network(bus)
         self.network.NOTIFIER_CYCLE = 0.05   # receive-thread poll: close() returns promptly
-        self._bus_args = dict(interface=interface, channel=channel, **bus_kwargs)
+        args = dict(interface=interface, channel=channel, bitrate=config.bus.bitrate, **bus_kwargs)
+        self._bus_args = {k: v for k, v in args.items() if v is not None}
         self._listener = _HostTap(self)
         self.network.listeners.append(self._listener)
         self.axes = [_Axis(a, canopen.RemoteNode(a.node_id, str(eds))) for a in config.axes]

@@ -32,20 +32,24 @@ from the drive's side of the bus.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
+import queue
 import threading
 import time
+import weakref
 from pathlib import Path
 from typing import Iterable, Optional
 
 import can
 import canopen
+from can.interfaces.virtual import VirtualBus
 
 from .cia402 import CW, SW, State, MODE_HOMING, MODE_PROFILE_POSITION, next_state, statusword_for
 from .profile import Profile, plan_move, plan_stop
 
-__all__ = ["EDS_FILE", "EmulatedDrive", "DriveEmulator", "Event", "FAULT_KINDS"]
+__all__ = ["EDS_FILE", "EmulatedDrive", "DriveEmulator", "Event", "FAULT_KINDS", "RatedVirtualBus"]
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +62,37 @@ EMCY_HEARTBEAT = 0x8130
 ERR_REG_GENERIC, ERR_REG_COMM, ERR_REG_DEVICE_PROFILE = 0x01, 0x10, 0x20
 
 _NMT_OPERATIONAL = 5
+
+
+_RATES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # receive queue -> bit rate
+
+
+class RatedVirtualBus(VirtualBus):
+    """python-can's in-process virtual bus with a bit rate, as CAN controllers have: a node
+    hears only frames sent at its own rate (at another rate a real controller sees no valid
+    frame). Without ``bitrate`` it runs at 500 kbit/s, the default of pcan and kvaser.
+    Registered as python-can interface ``virtual_rated`` (entry point ``can.interface``)."""
+
+    DEFAULT_BITRATE = 500_000
+
+    def __init__(self, channel="channel-0", bitrate: Optional[int] = None, **kwargs):
+        super().__init__(channel=channel, **kwargs)
+        self.bitrate = int(bitrate) if bitrate else self.DEFAULT_BITRATE
+        _RATES[self.queue] = self.bitrate
+        self.channel_info = f"{self.channel_info} at {self.bitrate} bit/s"
+
+    def send(self, msg: can.Message, timeout: Optional[float] = None) -> None:
+        self._check_if_open()
+        stamp = msg.timestamp if self.preserve_timestamps else time.time()
+        for q in list(self.channel):
+            if (q is self.queue and not self.receive_own_messages) or _RATES.get(q) != self.bitrate:
+                continue
+            m = copy.deepcopy(msg)
+            m.timestamp, m.channel, m.is_rx = stamp, self.channel_id, q is not self.queue
+            try:
+                q.put(m, block=True, timeout=timeout)
+            except queue.Full:
+                raise can.CanOperationError("Could not send message to one or more recipients") from None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -511,6 +546,8 @@ class DriveEmulator:
         """Drives for every axis of an ``AxesConfig``; motor limits = ``margin`` x the axis limits."""
         vmax = {a.node_id: a.speed_counts(margin * a.max_velocity) for a in config.axes}
         amax = {a.node_id: a.speed_counts(margin * a.qs_deceleration) for a in config.axes}
+        if config.bus.bitrate and "bitrate" not in kw:
+            kw["bitrate"] = config.bus.bitrate          # the drives are set up for the rig's bit rate
         return cls([a.node_id for a in config.axes], channel, interface,
                    max_velocity=vmax, max_acceleration=amax, **kw)
 

@@ -3,7 +3,7 @@
 # The bench passes the pty it serves as the scenario's hardware.aurora_port; the port
 # below is only used when no override is given. SI units (m, m/s, s).
 axes: ../axes/catheter_robot_axes.yaml
-can_interface: virtual
+can_interface: virtual_rated     # python-can virtual bus with bit rates (the emulator's plugin)
 can_channel: catheter_bench
 aurora_port: /dev/ttyUSB0
 aurora_baudrate: 115200

@@ -370,3 +370,41 @@ def test_fault_latencies_report(capsys):
             print("\nfault (EMCY sent, or injection) -> last quick-stop frame received, emulator clock: "
                   + ", ".join(f"{k} {v * 1000:.1f} ms" for k, v in LATENCIES.items()))
     assert all(v > 0 for v in LATENCIES.values())
+
+
+# ------------------------------------------------------------------ bus opening: bit rate, python-can configuration
+def _started(cfg, channel, interface, **emu_kw):
+    emu = DriveEmulator.from_axes(cfg, channel, "virtual_rated", **emu_kw).start()
+    g = AxisGroup(cfg, channel, interface)
+    try:
+        g.start(timeout=1.0)
+        return emu, g, g.network.bus.channel_info
+    finally:
+        g.close()
+        emu.close()
+
+
+def test_axes_file_bitrate_reaches_the_bus():
+    """Drives at the axes file's 1 Mbit/s on a bus with bit rates (python-can virtual bus
+    plugin; an interface without a rate runs at 500 kbit/s like pcan and kvaser)."""
+    assert RIG_CFG.bus.bitrate == 1_000_000
+    _, _, info = _started(RIG_CFG, f"rated-{next(_chan)}", "virtual_rated")
+    assert info.endswith("at 1000000 bit/s")
+    other = dataclasses.replace(RIG_CFG, bus=dataclasses.replace(RIG_CFG.bus, bitrate=500_000))
+    with pytest.raises(dr.DriveError, match="no boot-up"):
+        _started(other, f"rated-{next(_chan)}", "virtual_rated", bitrate=1_000_000)
+
+
+def test_python_can_configuration_applies_when_the_files_leave_the_bus_out(monkeypatch):
+    ch = f"rated-env-{next(_chan)}"
+    monkeypatch.setenv("CAN_INTERFACE", "virtual_rated")
+    monkeypatch.setenv("CAN_CHANNEL", ch)
+    monkeypatch.setenv("CAN_BITRATE", "250000")
+    cfg = dataclasses.replace(RIG_CFG, bus=dataclasses.replace(RIG_CFG.bus, bitrate=None))
+    _, _, info = _started(cfg, None, None, bitrate=250_000)
+    assert info == f"Virtual bus channel {ch} at 250000 bit/s"
+
+
+def test_bitrate_must_be_a_cia_rate():
+    with pytest.raises(ConfigError, match="bitrate = 1200000: must be one of the CiA 301 bit rates"):
+        from_dict(AxesConfig, {"axes": [dataclasses.asdict(a) for a in CFG.axes], "bus": {"bitrate": 1_200_000}})
