@@ -135,7 +135,8 @@ class HardwareSession:
         """Connect the drives (NMT start, configured, disabled) and bring the Aurora to tracking."""
         d = self.devices
         try:
-            self.group = AxisGroup(self.axes, d.can_channel, d.can_interface, on_fault=self._on_drive_fault)
+            eds = {"eds": d.path(d.drive_eds)} if d.drive_eds else {}
+            self.group = AxisGroup(self.axes, d.can_channel, d.can_interface, on_fault=self._on_drive_fault, **eds)
             self.group.start()
             self.driver = AuroraDriver(self.aurora_port, baudrate=d.aurora_baudrate, binary=d.aurora_binary,
                                        timeouts=d.aurora_timeouts)

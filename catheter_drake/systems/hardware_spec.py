@@ -87,6 +87,7 @@ class DevicesSpec:
     axes: str = "../axes/catheter_robot_axes.yaml"
     can_interface: str | None = None        # python-can interface; None: python-can's configuration
     can_channel: str | None = None          # (~/.canrc, CAN_INTERFACE / CAN_CHANNEL) supplies it
+    drive_eds: str | None = None            # the drives' EDS file (None: the shipped stepper.eds)
     aurora_port: str = "/dev/ttyUSB0"
     aurora_baudrate: int = 115200
     aurora_binary: bool = False

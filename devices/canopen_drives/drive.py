@@ -78,6 +78,24 @@ OPERATOR = "operator_quick_stop"
 INTERNAL = "internal_error"
 
 
+# objects the host cannot do without (index -> what for); all others are written where the EDS has them
+_REQUIRED = {0x1017: "producer heartbeat time", 0x6040: "controlword", 0x6041: "statusword",
+             0x6060: "modes of operation", 0x6064: "position actual value", 0x607A: "target position",
+             0x605A: "quick stop option code", 0x6085: "quick stop deceleration"}
+# optional objects whose absence weakens a safety function (warned at start-up)
+_SAFETY_OPTIONAL = {0x1016: "consumer heartbeat: the drive does not watch the host",
+                    0x6007: "abort connection option: the drive may not stop on its own when the host is lost",
+                    0x607D: "software position limits: only the host clips targets",
+                    0x6065: "following error window: no drive-side following-error monitoring"}
+ABORT_CONNECTION_QUICK_STOP = 3       # 0x6007 value (CiA 402): quick stop command
+ERROR_BEHAVIOUR_PRE_OPERATIONAL = 0   # 0x1029 sub 1 value (CiA 301): change to pre-operational
+
+
+def _abort_text(e) -> str:
+    text = str(e)
+    return text.split(", ", 1)[1] if ", " in text else text
+
+
 class DriveError(RuntimeError):
     """A drive operation failed (time-out, refused by a drive, bad state)."""
 
@@ -226,23 +244,37 @@ class AxisGroup:
                 raise DriveError(f"{ax.cfg.name} (node {ax.cfg.node_id}) sent no boot-up message within {timeout} s")
 
     def _configure(self, ax: _Axis):
-        """SDO configuration of one drive (user thread only)."""
-        a, b, sdo = ax.cfg, self.bus_cfg, ax.node.sdo
+        """SDO configuration of one drive (user thread only).
+
+        Objects are written only when the drive's EDS has them (``_REQUIRED`` must be
+        there); a refused write (SDO abort) or a drive that does not answer is a DriveError
+        naming the drive, the object and the abort code.
+        """
+        a, b = ax.cfg, self.bus_cfg
         lo, hi = a.count_limits
-        sdo[0x1017].raw = int(round(b.heartbeat_period * 1000))
-        sdo[0x1016][1].raw = (b.host_node_id << 16) | int(round(b.host_heartbeat_timeout * 1000))
-        sdo[0x1005].raw = 0x80
-        sdo[0x1006].raw = int(round(b.sync_period * 1e6))
-        sdo[0x605A].raw = QS_OPTION_RAMP_AND_STAY
-        sdo[0x6085].raw = a.speed_counts(a.qs_deceleration)
-        sdo[0x607D][1].raw = lo
-        sdo[0x607D][2].raw = hi
-        sdo[0x6065].raw = a.speed_counts(a.following_error_window)
-        sdo[0x6066].raw = int(round(a.following_error_timeout * 1000))
-        sdo[0x6081].raw = a.speed_counts(a.max_velocity)
-        sdo[0x6083].raw = a.speed_counts(a.max_acceleration)
-        sdo[0x6084].raw = a.speed_counts(a.max_acceleration)
-        sdo[0x6060].raw = MODE_PROFILE_POSITION
+        missing = [f"0x{i:04X} ({what})" for i, what in _REQUIRED.items() if i not in ax.node.object_dictionary]
+        if missing:
+            raise DriveError(f"{a.name} (node {a.node_id}): its EDS lacks {', '.join(missing)}, which the host "
+                             f"needs to run and stop the drive")
+        w = lambda index, sub, value: self._sdo_write(ax, index, sub, value)
+        w(0x1017, None, int(round(b.heartbeat_period * 1000)))
+        w(0x1016, 1, (b.host_node_id << 16) | int(round(b.host_heartbeat_timeout * 1000)))
+        w(0x1005, None, 0x80)
+        w(0x1006, None, int(round(b.sync_period * 1e6)))
+        # a drive that loses the host stops by itself: quick stop, and leave OPERATIONAL
+        # (no PDO set-point is taken until the host starts it again)
+        w(0x6007, None, ABORT_CONNECTION_QUICK_STOP)
+        w(0x1029, 1, ERROR_BEHAVIOUR_PRE_OPERATIONAL)
+        w(0x605A, None, QS_OPTION_RAMP_AND_STAY)
+        w(0x6085, None, a.speed_counts(a.qs_deceleration))
+        w(0x607D, 1, lo)
+        w(0x607D, 2, hi)
+        w(0x6065, None, a.speed_counts(a.following_error_window))
+        w(0x6066, None, int(round(a.following_error_timeout * 1000)))
+        w(0x6081, None, a.speed_counts(a.max_velocity))
+        w(0x6083, None, a.speed_counts(a.max_acceleration))
+        w(0x6084, None, a.speed_counts(a.max_acceleration))
+        w(0x6060, None, MODE_PROFILE_POSITION)
         node = ax.node
         node.rpdo.read()
         node.tpdo.read()
@@ -263,6 +295,28 @@ class AxisGroup:
         t.add_callback(lambda m, ax=ax: self._on_tpdo(ax, m.data))
         ax.mode = MODE_PROFILE_POSITION
         ax.booted.clear()
+
+    def _sdo_write(self, ax: _Axis, index: int, sub: Optional[int], value: int) -> bool:
+        """Write one object by SDO if the drive's EDS has it; False if it has not."""
+        od = ax.node.object_dictionary
+        if index not in od or (sub is not None and sub not in od[index]):
+            log.info("%s: EDS has no 0x%04X%s; not configured", ax.cfg.name, index,
+                     "" if sub is None else f" sub {sub}")
+            if index in _SAFETY_OPTIONAL:
+                log.warning("%s (node %d): no 0x%04X (%s) in its EDS", ax.cfg.name, ax.cfg.node_id, index,
+                            _SAFETY_OPTIONAL[index])
+            return False
+        name = od[index].name if sub is None else f"{od[index].name}/{od[index][sub].name}"
+        where = f"0x{index:04X}" + ("" if sub is None else f" sub {sub}")
+        try:
+            (ax.node.sdo[index] if sub is None else ax.node.sdo[index][sub]).raw = value
+        except canopen.SdoAbortedError as e:
+            raise DriveError(f"{ax.cfg.name} (node {ax.cfg.node_id}) refused {where} ({name}) = {value}: "
+                             f"SDO abort code 0x{e.code:08X} ({_abort_text(e)})") from None
+        except canopen.SdoCommunicationError as e:
+            raise DriveError(f"{ax.cfg.name} (node {ax.cfg.node_id}) did not answer the SDO write of {where} "
+                             f"({name}): {e}") from None
+        return True
 
     # ------------------------------------------------------------------ receive callbacks (no SDO here)
     def _on_heartbeat(self, ax: _Axis, state: int):
@@ -536,11 +590,16 @@ class AxisGroup:
         for ax in rebooted:
             self._configure(ax)
             ax.node.nmt.send_command(0x01)
-        if rebooted:
-            n0 = {ax.cfg.node_id: ax.rx_count for ax in rebooted}
-            self._wait(lambda: all(ax.hb_state == 5 and ax.rx_count > n0[ax.cfg.node_id] + 1 for ax in rebooted),
+        # a drive that left OPERATIONAL by itself (0x1029 after losing the host) is started again
+        left = [ax for ax in self.axes if ax not in rebooted and ax.hb_state in (0x04, 0x7F)]
+        for ax in left:
+            ax.node.nmt.send_command(0x01)
+        restarted = rebooted + left
+        if restarted:
+            n0 = {ax.cfg.node_id: ax.rx_count for ax in restarted}
+            self._wait(lambda: all(ax.hb_state == 5 and ax.rx_count > n0[ax.cfg.node_id] + 1 for ax in restarted),
                        timeout,
-                       "rebooted drives OPERATIONAL and answering SYNC")
+                       "restarted drives OPERATIONAL and answering SYNC")
         with self._tx_lock:
             self._fault = None
             self._active_conditions.clear()

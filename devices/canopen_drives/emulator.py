@@ -9,7 +9,8 @@ drives). What the library does not do for a LocalNode is done here, as a real dr
   to the object dictionary (``LocalNode`` itself ignores PDOs);
 * TPDOs are built from 0x1800/0x1A00 and sent on SYNC (transmission types 1..240);
 * boot-up message on power-on and after NMT reset; the 0x1016 consumer heartbeat of the
-  host is watched (EMCY 0x8130 and fault reaction when it expires);
+  host is watched: when it expires, EMCY 0x8130 and the reaction configured in 0x6007
+  (abort connection option code) and 0x1029 (error behaviour), see ``_on_host_lost``;
 * the CiA 402 state machine (``cia402.next_state``), profile position mode with the
   set-point handshake, homing methods 35/37 (current position), software position limits
   0x607D (targets clipped, bit 11), following-error monitoring 0x6065/0x6066 (EMCY 0x8611),
@@ -498,7 +499,26 @@ class EmulatedDrive:
             return
         if now - self.host_hb_last > ms / 1000.0:
             self.host_hb_expired = True
-            self._emcy(EMCY_HEARTBEAT, ERR_REG_COMM, fault=True, now=now)
+            self._on_host_lost(now)
+
+    def _on_host_lost(self, now: float):
+        """Heartbeat consumer event: EMCY 0x8130 (CiA 301), then what the drive is configured
+        to do: 0x6007 abort connection option code (CiA 402: 0 no action, 1 fault, 2 disable
+        voltage, 3 quick stop) and 0x1029 sub 1 communication error behaviour (CiA 301:
+        0 pre-operational, 1 no change, 2 stopped). Without 0x6007 in its EDS the drive faults."""
+        od = self.node.object_dictionary
+        action = self._od(0x6007) if 0x6007 in od else 1
+        self._emcy(EMCY_HEARTBEAT, ERR_REG_COMM, fault=action == 1, now=now)
+        if action == 2 and self.state in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE, State.SWITCHED_ON,
+                                          State.READY_TO_SWITCH_ON):
+            self._enter(State.SWITCH_ON_DISABLED, now)
+        elif action == 3 and self.state == State.OPERATION_ENABLED:
+            self._enter(State.QUICK_STOP_ACTIVE, now)
+        if 0x1029 in od and self.node.nmt._state == _NMT_OPERATIONAL:
+            behaviour = self._od(0x1029, 1)
+            if behaviour in (0, 2):
+                self.node.nmt.send_command(0x80 if behaviour == 0 else 0x02)
+                self._emit("nmt", "PRE-OPERATIONAL" if behaviour == 0 else "STOPPED", now)
 
     def host_heartbeat_id(self) -> int:
         return (self._od(0x1016, 1) >> 16) & 0x7F

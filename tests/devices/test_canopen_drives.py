@@ -408,3 +408,75 @@ def test_python_can_configuration_applies_when_the_files_leave_the_bus_out(monke
 def test_bitrate_must_be_a_cia_rate():
     with pytest.raises(ConfigError, match="bitrate = 1200000: must be one of the CiA 301 bit rates"):
         from_dict(AxesConfig, {"axes": [dataclasses.asdict(a) for a in CFG.axes], "bus": {"bitrate": 1_200_000}})
+
+
+# ------------------------------------------------------------------ optional objects, SDO aborts, host loss
+def _eds_without(tmp_path, *indices):
+    """The shipped EDS with objects removed (a drive that lacks them)."""
+    from catheter_drake.devices.canopen_drives.emulator import EDS_FILE
+    text, out = EDS_FILE.read_text(), []
+    drop = {f"{i:04X}" for i in indices}
+    skip = False
+    for line in text.splitlines():
+        if line.startswith("["):
+            name = line.strip("[]")
+            skip = name[:4].upper() in drop and (len(name) == 4 or name[4:].startswith("sub"))
+        if not skip and not any(line.strip().endswith(f"=0x{i}") for i in drop):
+            out.append(line)
+    p = tmp_path / "drive.eds"
+    p.write_text("\n".join(out) + "\n")
+    return p
+
+
+def test_objects_the_drive_lacks_are_not_written(tmp_path):
+    eds = _eds_without(tmp_path, 0x1006)
+    import canopen
+    assert 0x1006 not in canopen.import_od(str(eds), 1) and 0x1005 in canopen.import_od(str(eds), 1)
+    ch = f"eds-{next(_chan)}"
+    emu = DriveEmulator.from_axes(RIG_CFG, ch, eds=eds).start()
+    g = AxisGroup(RIG_CFG, ch, eds=eds)                       # the drive's own EDS
+    try:
+        g.start().enable()
+        g.move_to([0.001, 0.0, 0.0, 0.0], 0.0)
+    finally:
+        g.close()
+        emu.close()
+
+
+def test_sdo_abort_at_start_up_names_drive_object_and_abort_code(tmp_path):
+    ch = f"eds-{next(_chan)}"
+    emu = DriveEmulator.from_axes(RIG_CFG, ch, eds=_eds_without(tmp_path, 0x1006)).start()
+    g = AxisGroup(RIG_CFG, ch)                                # host believes the drive has 0x1006
+    try:
+        with pytest.raises(dr.DriveError, match=r"cable_1 \(node 1\) refused 0x1006 \(.*\) = 10000: "
+                                                r"SDO abort code 0x06020000"):
+            g.start()
+    finally:
+        g.close()
+        emu.close()
+
+
+def test_a_drive_that_loses_its_host_stops_by_itself(rig):
+    """The host dies mid-move (no frame from it any more, not even a quick stop). The drives
+    ship with 0x6007 = 0 (no action) and 0x1029/1 = 1 (no change); configured by the host,
+    each quick-stops by itself when the host heartbeat expires and leaves OPERATIONAL."""
+    emu, g, sniff = rig
+    g.start().enable()
+    assert {d._od(0x6007) for d in emu.drives.values()} == {dr.ABORT_CONNECTION_QUICK_STOP}
+    assert {d._od(0x1029, 1) for d in emu.drives.values()} == {dr.ERROR_BEHAVIOUR_PRE_OPERATIONAL}
+    g.move_to([0.008, 0.0, 0.0, 0.0], 0.0, wait=False)
+    d1 = emu.drives[1]
+    wait_for(lambda: d1.p_act > 500, 2.0, "cable_1 moving")
+    g._running = False                                         # the host process is gone
+    g._thread.join(1.0)
+    g.network.disconnect()
+    t = time.monotonic()
+    wait_for(lambda: d1.state == State.QUICK_STOP_ACTIVE and d1.profile is None, 2.0, "cable_1 stopped")
+    target = CFG.axes[0].to_counts(0.008)
+    assert d1.p_act < target - 500                             # stopped on the way, not at the target
+    for d in emu.drives.values():
+        assert d.state in (State.QUICK_STOP_ACTIVE, State.SWITCH_ON_DISABLED) and d.node.nmt._state == 127
+    assert {e.detail for e in emu.events_of("emcy")} == {0x8130}
+    held = d1.p_act
+    time.sleep(0.1)
+    assert d1.p_act == held and time.monotonic() - t < 2.0
