@@ -208,7 +208,8 @@ def test_hardware_plant_with_ports_given_runs_on_the_bench_devices(tmp_path):
     sc = load_scenario("tracking_rigid_1p2", {"insertion.start": 0.025})
     with bench_mod.VirtualBench(sc) as bench:
         app = TeleopApp(sc, TeleopSpec(), ConstantSpeed(0.0), plant="hardware", out_dir=tmp_path,
-                        hardware_overrides={"aurora_port": bench.aurora_port}, print_status=False)
+                        hardware_overrides={"aurora_port": bench.aurora_port, "devices": "virtual_bench"},
+                        print_status=False)
         out = app.run(duration=0.5)
     header, s, end = read_log(out.log_path)
     assert header["plant"] == "hardware" and end["reason"] == out.reason

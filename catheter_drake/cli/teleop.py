@@ -111,12 +111,13 @@ def main(argv=None):
         from pydrake.geometry import Meshcat, MeshcatParams
         meshcat = Meshcat(MeshcatParams(host="localhost"))
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    from catheter_drake.systems.hardware import HardwareOpenError
     from catheter_drake.teleop.app import TeleopApp
     try:
         dev = _device(a, spec, meshcat)
         app = TeleopApp(sc, spec, dev, plant=a.plant, meshcat=meshcat, out_dir=a.out, name=a.name,
                         hardware_overrides=overrides or None)
-    except (DeviceError, ValueError, ConfigError) as e:
+    except (DeviceError, ValueError, ConfigError, HardwareOpenError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"teleop: {a.plant} plant, input {dev.channel_info}, {spec.mode} mode; Ctrl-C to stop", flush=True)

@@ -59,6 +59,8 @@ __all__ = ["VirtualBench", "BenchTruth", "StopReport"]
 
 log = logging.getLogger(__name__)
 
+BENCH_DEVICES = "virtual_bench"     # device file of models/hardware/ unless the scenario names one
+
 STOP_STATES = ("QUICK STOP ACTIVE", "FAULT REACTION ACTIVE", "FAULT", "SWITCH ON DISABLED")
 
 
@@ -98,7 +100,8 @@ class VirtualBench:
                  aurora_rate: float = 40.0, noise: bool = True, seed: int = 0, switch_interval: float = 0.001):
         spec = getattr(scenario, "hardware", None) or HardwareSpec()
         self.scenario = scenario
-        self.devices = load_devices(spec.devices_path(scenario.source))
+        self.devices_file = spec.devices_path(scenario.source, default=BENCH_DEVICES)
+        self.devices = load_devices(self.devices_file)
         self.axes = self.devices.load_axes()
         from catheter_drake.devices.aurora.calibration import RigidCalibration
         self.calibration = (RigidCalibration.load(self.devices.path(self.devices.calibration))
@@ -187,7 +190,8 @@ class VirtualBench:
         """A copy of the scenario whose hardware field points at this bench's Aurora pty."""
         sc = scenario or self.scenario
         hw = getattr(sc, "hardware", None) or HardwareSpec()
-        return dataclasses.replace(sc, hardware=dataclasses.replace(hw, aurora_port=self.aurora_port))
+        return dataclasses.replace(sc, hardware=dataclasses.replace(hw, aurora_port=self.aurora_port,
+                                                                    devices=str(self.devices_file)))
 
     # ------------------------------------------------------------------ the simulated robot
     def counts(self) -> np.ndarray:

@@ -62,7 +62,7 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
 from catheter_drake.devices.aurora.calibration import RigidCalibration
-from catheter_drake.devices.aurora.driver import AuroraDriver
+from catheter_drake.devices.aurora.driver import AuroraBringUpError, AuroraDriver, AuroraPortError
 from catheter_drake.devices.aurora.system import AuroraTracker
 from catheter_drake.devices.canopen_drives import drive as _drive
 from catheter_drake.devices.canopen_drives.drive import AxisGroup, FaultRecord
@@ -70,7 +70,7 @@ from catheter_drake.devices.canopen_drives.drive import AxisGroup, FaultRecord
 from .hardware_spec import CommandLimits, DevicesSpec, HardwareSpec, load_devices
 from .ports import N_CABLES, PlantPorts
 
-__all__ = ["HardwareFault", "HardwareSession", "HardwareDrives", "SafetySupervisor", "add_hardware_plant",
+__all__ = ["HardwareOpenError", "HardwareFault", "HardwareSession", "HardwareDrives", "SafetySupervisor", "add_hardware_plant",
            "hardware_session", "FAULT_CODES"]
 
 log = logging.getLogger(__name__)
@@ -80,6 +80,11 @@ SOLVER_FAILURE = "solver_failure"
 BAD_COMMAND = "bad_command"
 OPERATOR = "operator_quick_stop"
 FAULT_CODES = {"none": 0, "drives": 1, TRACKER_INVALID: 2, SOLVER_FAILURE: 3, BAD_COMMAND: 4, OPERATOR: 5}
+
+
+class HardwareOpenError(RuntimeError):
+    """A device of the hardware plant could not be opened or brought up; the one-line
+    message names the device, what failed and what to do. Nothing was left moving."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,8 +120,15 @@ class HardwareSession:
         self.spec = spec or HardwareSpec()
         self.aurora_port = aurora_port or self.spec.aurora_port or devices.aurora_port
         self.axes = devices.load_axes()
-        self.calibration = (RigidCalibration.load(devices.path(devices.calibration)) if devices.calibration
-                            else RigidCalibration.identity())
+        self.calibration = RigidCalibration.identity()
+        if devices.calibration:
+            cal = devices.path(devices.calibration)
+            try:
+                self.calibration = RigidCalibration.load(cal)
+            except (OSError, ValueError) as e:
+                why = "not found" if isinstance(e, FileNotFoundError) else f"unreadable ({e})"
+                raise HardwareOpenError(f"tracker calibration {cal} ({devices.source}: calibration) {why}; make it "
+                                        f"with: catheter-aurora-calibrate pairs.csv {cal}") from e
         self.fault_log = Path(fault_log) if fault_log else None
         self.group: Optional[AxisGroup] = None
         self.driver: Optional[AuroraDriver] = None
@@ -134,13 +146,22 @@ class HardwareSession:
     def open(self) -> "HardwareSession":
         """Connect the drives (NMT start, configured, disabled) and bring the Aurora to tracking."""
         d = self.devices
+        what = f"drives ({d.source})"
         try:
             eds = {"eds": d.path(d.drive_eds)} if d.drive_eds else {}
             self.group = AxisGroup(self.axes, d.can_channel, d.can_interface, on_fault=self._on_drive_fault, **eds)
             self.group.start()
+            what = f"Aurora ({d.source})"
             self.driver = AuroraDriver(self.aurora_port, baudrate=d.aurora_baudrate, binary=d.aurora_binary,
                                        timeouts=d.aurora_timeouts)
             self.driver.open()
+        except (_drive.DriveError, AuroraBringUpError) as e:
+            self.close()
+            hint = ""
+            if isinstance(e, AuroraBringUpError) and not isinstance(e, AuroraPortError):
+                hint = (f"; is the Aurora's system control unit on, and is {self.aurora_port} its port "
+                        f"(ls -l /dev/serial/by-id/)?")
+            raise HardwareOpenError(f"{what}: {e}{hint}") from e
         except BaseException:
             self.close()
             raise

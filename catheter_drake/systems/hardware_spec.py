@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..resources import model_path
-from ..yamlio import Where, check, load_dataclass
+from ..yamlio import ConfigError, Where, check, load_dataclass
 
 __all__ = ["HardwareSpec", "DevicesSpec", "CommandLimits", "load_devices", "HARDWARE_DIR"]
 
@@ -32,14 +32,15 @@ class HardwareSpec:
     """The scenario's ``hardware:`` field.
 
     ``devices``: device file (relative to the scenario file, or a bare name in
-    models/hardware/ without ``.yaml``). ``aurora_port``: overrides the device file's
+    models/hardware/ without ``.yaml``); required for the real robot (no default: a run
+    on hardware must say which devices it drives; the virtual bench uses its own file). ``aurora_port``: overrides the device file's
     port (a serial device, a pyserial URL; the virtual bench passes its pty here).
     ``tracker_invalid_timeout`` (s, host clock): longest time the tip may be invalid
     (no fresh usable Aurora sample) before all axes are stopped.
     ``max_solver_failures``: failed FE-loop steps (controller ``fe_status``) tolerated.
     """
 
-    devices: str = "virtual_bench"
+    devices: str | None = None
     aurora_port: str | None = None
     tracker_invalid_timeout: float = 0.25
     max_solver_failures: int = 0
@@ -50,8 +51,16 @@ class HardwareSpec:
         check(self.max_solver_failures >= 0, where.child("max_solver_failures"), self.max_solver_failures,
               "must be >= 0")
 
-    def devices_path(self, scenario_source: str) -> Path:
-        p = Path(self.devices)
+    def devices_path(self, scenario_source: str, default: str | None = None) -> Path:
+        """The device file's path; without one (and no ``default``) a ConfigError that names
+        the templates."""
+        name = self.devices or default
+        if name is None:
+            raise ConfigError(scenario_source, "hardware.devices", None,
+                              "the real robot needs a device file: give --devices FILE (or set hardware.devices "
+                              "in the scenario); start from models/hardware/real_rig_socketcan.yaml or "
+                              "real_rig_pcan.yaml")
+        p = Path(name)
         if not p.suffix and not p.is_absolute() and (HARDWARE_DIR / f"{p}.yaml").exists():
             return HARDWARE_DIR / f"{p}.yaml"
         if not p.is_absolute():

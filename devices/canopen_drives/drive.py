@@ -91,6 +91,37 @@ ABORT_CONNECTION_QUICK_STOP = 3       # 0x6007 value (CiA 402): quick stop comma
 ERROR_BEHAVIOUR_PRE_OPERATIONAL = 0   # 0x1029 sub 1 value (CiA 301): change to pre-operational
 
 
+def can_error_hint(e: BaseException, bus_args: dict) -> str:
+    """What an exception from opening or using a python-can bus means, and what to do."""
+    import errno
+    iface, chan = bus_args.get("interface"), bus_args.get("channel")
+    rate = bus_args.get("bitrate", 1_000_000)
+    up = f"sudo ip link set {chan} up type can bitrate {rate}"
+    code = getattr(e, "errno", None)
+    text = str(e)
+    if isinstance(e, can.CanInterfaceNotImplementedError) and "Unknown interface" in text:
+        from can.interfaces import VALID_INTERFACES
+        if iface is None:
+            return ("no CAN interface given: set can_interface and can_channel in the device file, or "
+                    "python-can's CAN_INTERFACE / CAN_CHANNEL or ~/.canrc")
+        return f"unknown CAN interface {iface!r}; python-can offers {', '.join(sorted(VALID_INTERFACES))}"
+    if code == errno.EAFNOSUPPORT or "Address family not supported" in text:
+        return ("this kernel has no SocketCAN: load it (sudo modprobe can_raw, and the adapter's driver, "
+                "e.g. sudo modprobe peak_usb or gs_usb)")
+    if code == errno.ENODEV or "No such device" in text:
+        return f"no CAN network interface {chan!r}: plug in the adapter, then bring it up: {up}"
+    if code == errno.ENETDOWN or "Network is down" in text:
+        return f"{chan} is down: {up}"
+    if "pcanbasic" in text.lower() or "PCAN-Basic" in text:
+        return ("the PCAN-Basic library is not installed (Linux: PEAK-System's libpcanbasic; Windows: "
+                "PCANBasic.dll); or use interface socketcan with the peak_usb kernel driver")
+    if iface == "kvaser" or "canlib" in text.lower():
+        return "Kvaser CANlib is not installed (Kvaser's linuxcan driver and CANlib SDK)"
+    if code == errno.EACCES or "Permission denied" in text:
+        return "permission denied (add yourself to the group that owns the device, e.g. dialout, and log in again)"
+    return f"{type(e).__name__}: {text}"
+
+
 def _abort_text(e) -> str:
     text = str(e)
     return text.split(", ", 1)[1] if ", " in text else text
@@ -212,15 +243,26 @@ class AxisGroup:
 
     # ------------------------------------------------------------------ start-up
     def start(self, timeout: float = 3.0) -> "AxisGroup":
-        """NMT reset, wait for every boot-up, configure by SDO, NMT start, begin the cycle."""
-        self.network.connect(**self._bus_args)
+        """NMT reset, wait for every boot-up, configure by SDO, NMT start, begin the cycle.
+
+        A bus that cannot be opened, or a drive that does not boot, raises DriveError
+        whose message says what failed and what to do."""
+        try:
+            self.network.connect(**self._bus_args)
+        except Exception as e:      # python-can raises OSError, CanError, NameError... by interface
+            raise DriveError(f"cannot open the CAN bus ({self._bus_text()}): {can_error_hint(e, self._bus_args)}") \
+                from e
         for ax in self.axes:
             self.network.add_node(ax.node)
             ax.node.nmt.add_heartbeat_callback(lambda st, ax=ax: self._on_heartbeat(ax, st))
             ax.node.emcy.add_callback(lambda e, ax=ax: self._on_emcy(ax, e))
         for ax in self.axes:
             ax.booted.clear()
-        self.network.nmt.send_command(0x82)           # reset communication, all nodes
+        try:
+            self.network.nmt.send_command(0x82)       # reset communication, all nodes
+        except (can.CanError, OSError) as e:
+            raise DriveError(f"cannot send on the CAN bus ({self._bus_text()}): {can_error_hint(e, self._bus_args)}") \
+                from e
         self._wait_boot(self.axes, timeout)
         for ax in self.axes:
             self._configure(ax)
@@ -241,7 +283,15 @@ class AxisGroup:
         end = time.monotonic() + timeout
         for ax in axes:
             if not ax.booted.wait(max(0.0, end - time.monotonic())):
-                raise DriveError(f"{ax.cfg.name} (node {ax.cfg.node_id}) sent no boot-up message within {timeout} s")
+                rate = self._bus_args.get("bitrate", "the interface's default")
+                raise DriveError(f"{ax.cfg.name} (node {ax.cfg.node_id}) sent no boot-up message within {timeout} s "
+                                 f"({self._bus_text()}): check the drive's power, the CAN cable and its 120 ohm "
+                                 f"termination at both ends, the node id and the bit rate ({rate} bit/s)")
+
+    def _bus_text(self) -> str:
+        a = self._bus_args
+        return ", ".join(f"{k} {a[k]}" for k in ("interface", "channel", "bitrate") if k in a) or \
+            "python-can configuration"
 
     def _configure(self, ax: _Axis):
         """SDO configuration of one drive (user thread only).
