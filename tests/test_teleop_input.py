@@ -18,6 +18,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
+from catheter_drake.teleop.device import InsertionDevice
 from catheter_drake.teleop.input_system import InsertionInput, shape_rate
 from catheter_drake.teleop.scripted import ConstantSpeed, LogReplay, StepProfile, read_insertion_record
 from catheter_drake.teleop.spec import TeleopSpec
@@ -176,3 +177,68 @@ def test_replay_reads_run_logs_and_text(tmp_path):
     txt.write_text("0.1, 0.02\n0.1, 0.03\n")
     with pytest.raises(Exception, match="times must increase"):
         read_insertion_record(txt)
+
+
+class Scripted(InsertionDevice):
+    """An input whose reading at each poll is ``fn(t)`` (simulation clock), alive throughout."""
+
+    modes = ("rate", "position")
+    channel_info = "scripted readings"
+
+    def __init__(self, fn):
+        self.fn = fn
+
+    def clock(self, sim_time):
+        return sim_time
+
+    def poll(self, sim_time):
+        return self.fn(sim_time)
+
+
+def _reading(t, **kw):
+    from catheter_drake.teleop.device import Reading
+    return Reading(stamp=t, **kw)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_rate_is_rejected_held_and_counted(bad, caplog):
+    # full deflection for 0.2 s, a bad reading for 0.2 s, then half deflection again
+    a_ok = 0.55
+    fn = lambda t: _reading(t, rate=(1.0 if t < 0.195 else bad if t < 0.395 else a_ok))
+    with caplog.at_level("WARNING"):
+        inp, sim, c = run(Scripted(fn), T=1.0)
+    v1 = min(SPEC.rate_scale, SPEC.max_speed)                 # full deflection
+    v2 = (a_ok - 0.1) / 0.9 * SPEC.rate_scale
+    # updates at 0, h, ..., 0.18 (10) at v1; 0.20 ... 0.38 (10) held; 0.40 ... 0.98 (30) at v2
+    assert inp.request(c) == pytest.approx(0.05 + 10 * H * v1 + 30 * H * v2, abs=1e-12)
+    assert inp.rejected["non_finite"] == 10
+    assert sum("non-finite rate" in r.getMessage() for r in caplog.records) == 1   # one warning per run of them
+
+
+def test_non_finite_position_from_a_replay_file_is_rejected(tmp_path):
+    # the replay back-end's float() reads "inf" and "nan"
+    f = tmp_path / "rec.txt"
+    f.write_text("0 0.050\n0.3 0.050\n0.31 inf\n0.5 inf\n0.51 0.052\n1.5 0.052\n")
+    spec = dataclasses.replace(SPEC, mode="position")
+    inp, sim, c = run(LogReplay(f), spec, x0=0.05, T=1.0)
+    assert inp.rejected["non_finite"] > 0
+    assert math.isfinite(inp.request(c)) and inp.request(c) == pytest.approx(0.05, abs=1e-12)
+    # re-clutched on the first good reading after the bad ones: no move toward the limit
+
+
+def test_position_glitch_does_not_command_a_jump():
+    """An encoder spike of +120 mm for one sample, then a real step of the handle's zero
+    (a re-plugged encoder): neither moves the target; motion after them is followed."""
+    spec = dataclasses.replace(SPEC, mode="position")
+
+    def pos(t):
+        if abs(t - 0.30) < 1e-9:
+            return 0.120 + 0.001                              # one glitched sample
+        if t < 0.5:
+            return 0.001
+        if t < 0.7:
+            return 0.080                                      # the device's zero jumped
+        return 0.080 + 0.002                                  # then the operator moves 2 mm
+    inp, sim, c = run(Scripted(lambda t: _reading(t, position=pos(t))), spec, x0=0.05, T=1.8)   # 2 mm at 3 mm/s
+    assert inp.rejected["position_jump"] == 2
+    assert inp.request(c) == pytest.approx(0.05 + 0.002, abs=1e-9)
