@@ -19,7 +19,7 @@ from pydrake.systems.framework import LeafSystem
 
 from catheter_drake.scenario import load_scenario
 from catheter_drake.systems.bench import VirtualBench
-from catheter_drake.systems.hardware import FAULT_CODES, hardware_session
+from catheter_drake.systems.hardware import FAULT_CODES, FELL_BEHIND, hardware_session
 from catheter_drake.systems.logger import read_log
 from catheter_drake.systems.ports import PLANT_INPUTS, PLANT_OUTPUTS, check_ports
 from catheter_drake.systems.run import run_hardware, run_scenario
@@ -73,14 +73,31 @@ def test_same_controller_same_scenario_on_both_plants(tmp_path):
     """
     T = 3.0
     sc = _scenario()
-    sim = run_scenario(sc, tmp_path / "sim", duration=T, progress=False).summary
     with VirtualBench(sc) as bench:
         hw = run_hardware(bench.scenario_for(), tmp_path / "hw", duration=T, truth=bench.truth_system())
         assert bench.step_failures == 0
+        max_lag = bench.scenario_for().hardware.max_lag
     _, samples, end = read_log(hw["log_path"])
     tip0 = np.array(samples[0]["sim_tip_position"])
     # the robot starts straight, 0.83 mm off the arc (closed form in the module doc)
     assert abs(np.linalg.norm(tip0[[0, 2]] - [0.020, -0.060]) - 0.060) == pytest.approx(0.00083, abs=1e-4)
+    # the run measured itself: summary, end record and the log's last sample agree
+    assert end["deadline_overruns"] == hw["deadline_overruns"] == samples[-1]["deadline_status"][1] \
+        or samples[-1]["t"] < T - 0.1
+    assert set(hw["deadlines"]) == {"fe_loop", "robot_loop", "drives"}
+    if hw["worst_lateness_s"] > max_lag:
+        # The PC did not keep up (the bench runs in wall time; on a loaded machine the
+        # controller falls behind): that must be reported and stop the axes, not pass as
+        # tracking. Reported: overruns and the lateness in the summary and the log; stopped:
+        # the fell_behind fault, latched in safety_fault.
+        assert hw["deadlines"]["fe_loop"]["overruns"] > 0
+        falls = [f for f in hw["faults"] if f["kind"] == FELL_BEHIND]
+        assert falls and hw["faults"][0]["kind"] == FELL_BEHIND, hw["faults"]
+        assert samples[-1]["safety_fault"] == [1.0, float(FAULT_CODES[FELL_BEHIND])]
+        assert max(r["deadline_status"][2] for r in samples) > max_lag
+        return
+    # kept up with real time: the tracking figures are those of the simulated plant
+    sim = run_scenario(sc, tmp_path / "sim", duration=T, progress=False).summary
     for s in (sim, hw):
         assert s["true"]["mean"] < 0.25e-3 and s["true"]["max"] < 0.5e-3, s["true"]
         assert s["fe_failures"] == 0
@@ -135,6 +152,14 @@ def test_fault_stops_all_axes_and_holds(tmp_path, fault):
         hw = run_hardware(bench.scenario_for(), tmp_path, duration=1.5, truth=bench.truth_system(),
                           insertion_source=src, on_step=on_step, step=0.05)
         source, kind = FAULTS[fault]
+        if hw["faults"] and hw["faults"][0]["kind"] == FELL_BEHIND and (
+                "t" not in injected or injected["t"] is None or hw["faults"][0]["t"] < injected["t"]):
+            # the loaded PC fell behind real time before the injection: stopped for that
+            # (reported, every axis quick-stopped within 100 ms), which is what this run means
+            rep = bench.stop_report(hw["faults"][0]["t"])
+            assert set(rep.t_stop_cmd) == {a.name for a in bench.axes.axes} and rep.worst_stop < 0.100, rep
+            assert all(v == 0.0 for v in rep.moved_after_still.values()), rep
+            return
         faults = [f for f in hw["faults"] if f["source"] == source and f["kind"] == kind]
         assert faults, hw["faults"]
         if fault in ("tracker_invalid", "solver_failure"):
@@ -161,3 +186,39 @@ def test_fault_stops_all_axes_and_holds(tmp_path, fault):
     lines = [json.loads(x) for x in open(hw["log_path"].replace(".log.jsonl", ".faults.jsonl"))]
     assert any(r["source"] == source and r["kind"] == kind for r in lines)
     assert any(f["kind"] == kind for f in end["faults"])
+
+
+class BusyPC(LeafSystem):
+    """The scenario's insertion request, from a block that also takes ``busy_s`` of wall
+    time at every ``period`` from ``t_busy`` on (the PC is busy elsewhere)."""
+
+    def __init__(self, spec, t_busy, period=0.01, busy_s=0.03):
+        super().__init__()
+        import time as _time
+        self.DeclareVectorOutputPort("insertion_request", 1, lambda c, o: o.SetFromVector([spec.value(c.get_time())]))
+        self.DeclarePeriodicPublishEvent(period, 0.0, lambda c: _time.sleep(busy_s) if c.get_time() >= t_busy
+                                         else None)
+
+
+def test_falling_behind_real_time_is_measured_reported_and_stops_the_axes(tmp_path):
+    """From t = 0.5 s the loop needs 3x real time: its lateness grows by 20 ms per 10 ms
+    step, past max_lag (0.25 s) about 0.13 s of simulated time later. The monitor counts the
+    overruns of each loop, the summary and the log carry them, and the fell_behind fault
+    stops every axis within 100 ms (drives' clock) and holds."""
+    sc = _scenario()
+    with VirtualBench(sc) as bench:
+        hw = run_hardware(bench.scenario_for(), tmp_path, duration=1.0, truth=bench.truth_system(),
+                          insertion_source=BusyPC(sc.insertion, 0.5), step=0.05)
+        falls = [f for f in hw["faults"] if f["kind"] == FELL_BEHIND]
+        assert falls and "behind real time" in falls[0]["detail"], hw["faults"]
+        rep = bench.stop_report(min(f["t"] for f in hw["faults"]))   # (a loaded PC may trip on timing first)
+        assert set(rep.t_stop_cmd) == {a.name for a in bench.axes.axes} and rep.worst_stop < 0.100, rep
+        assert all(v == 0.0 for v in rep.moved_after_still.values()), rep
+    for name in ("fe_loop", "robot_loop", "drives"):
+        d = hw["deadlines"][name]
+        assert d["overruns"] > 0 and d["worst_lateness_s"] > 0.25, (name, d)
+    assert hw["worst_lateness_s"] > 0.25 and hw["deadline_overruns"] > 0
+    _, samples, end = read_log(hw["log_path"])
+    assert end["worst_lateness_s"] == pytest.approx(hw["worst_lateness_s"])
+    late = [r for r in samples if r["deadline_status"][0] > 0.25]
+    assert late and all(r["safety_fault"][0] == 1.0 for r in late[1:])      # stopped from then on

@@ -36,7 +36,16 @@ tracker invalid > timeout          the session's watchdog thread (wall clock, ev
 solver failure                     ``SafetySupervisor`` publish, the step after ``fe_status``
                                    exceeds ``hardware.max_solver_failures``
 non-finite command                 ``HardwareDrives`` update (the command is not forwarded)
+Diagram behind real time by more   ``DeadlineMonitor`` publish (wall clock against simulated time)
+than ``hardware.max_lag``
 =================================  ==============================================================
+
+Real time. :class:`DeadlineMonitor` measures, at the ticks of each loop (FE loop, robot
+loop, drives), how late in wall time the Diagram runs: the lateness of a tick at simulated
+time t is ``wall - (wall_0 + t)``; a tick later than its loop's period is an overrun. Per
+loop: ticks, overruns, worst lateness (``HardwareSession.deadlines``, in the run summary);
+the present lateness and the overrun count are the station output ``deadline_status``
+(logged). A warning is logged once a loop's overruns reach ``hardware.overrun_warning``.
 
 After a trip the drives hold (quick stop option 6: ramp, then stay in QUICK STOP ACTIVE;
 the host repeats the quick-stop controlword every cycle and sends no new set-point).
@@ -70,7 +79,7 @@ from catheter_drake.devices.canopen_drives.drive import AxisGroup, FaultRecord
 from .hardware_spec import CommandLimits, DevicesSpec, HardwareSpec, load_devices
 from .ports import N_CABLES, PlantPorts
 
-__all__ = ["HardwareOpenError", "HardwareFault", "HardwareSession", "HardwareDrives", "SafetySupervisor", "add_hardware_plant",
+__all__ = ["HardwareOpenError", "DeadlineMonitor", "FELL_BEHIND", "HardwareFault", "HardwareSession", "HardwareDrives", "SafetySupervisor", "add_hardware_plant",
            "hardware_session", "FAULT_CODES"]
 
 log = logging.getLogger(__name__)
@@ -79,7 +88,9 @@ TRACKER_INVALID = "tracker_invalid"
 SOLVER_FAILURE = "solver_failure"
 BAD_COMMAND = "bad_command"
 OPERATOR = "operator_quick_stop"
-FAULT_CODES = {"none": 0, "drives": 1, TRACKER_INVALID: 2, SOLVER_FAILURE: 3, BAD_COMMAND: 4, OPERATOR: 5}
+FELL_BEHIND = "fell_behind"
+FAULT_CODES = {"none": 0, "drives": 1, TRACKER_INVALID: 2, SOLVER_FAILURE: 3, BAD_COMMAND: 4, OPERATOR: 5,
+               FELL_BEHIND: 6}
 
 
 class HardwareOpenError(RuntimeError):
@@ -141,6 +152,7 @@ class HardwareSession:
         self._stop = threading.Event()
         self._watchdog: Optional[threading.Thread] = None
         self.watchdog_late_max = 0.0        # s, worst wake-up lateness of the watchdog thread
+        self.deadlines: dict[str, dict] = {}  # loop name -> ticks, overruns, worst_lateness_s (DeadlineMonitor)
 
     # ------------------------------------------------------------------ life cycle
     def open(self) -> "HardwareSession":
@@ -425,6 +437,61 @@ class SafetySupervisor(LeafSystem):
         return EventStatus.Succeeded()
 
 
+class DeadlineMonitor(LeafSystem):
+    """Real-time deadlines of the hardware Diagram (see module doc). ``loops``: name ->
+    period (s); one periodic publish per loop. Output ``deadline_status`` (3): [present
+    lateness (s), overruns of all loops so far, worst lateness so far (s)]. Lateness is
+    measured against real time (the hardware runs at real-time rate 1); the reference
+    ``wall_0`` is taken at the first tick, after the operator's start (initialisation)."""
+
+    def __init__(self, session: HardwareSession, loops: dict[str, float]):
+        super().__init__()
+        self.session = session
+        self.loops = {k: float(v) for k, v in loops.items()}
+        self._wall0: float | None = None
+        self._now = 0.0
+        self._warned: set[str] = set()
+        self._stopped = False
+        session.deadlines = {k: {"period_s": v, "ticks": 0, "overruns": 0, "worst_lateness_s": 0.0}
+                             for k, v in self.loops.items()}
+        for name, period in self.loops.items():
+            self.DeclarePeriodicPublishEvent(period, 0.0, lambda c, name=name: self._tick(c, name))
+        self.DeclareVectorOutputPort("deadline_status", 3, self._status, {self.time_ticket()})
+
+    def lateness(self, context) -> float:
+        now = time.monotonic()
+        t = context.get_time()
+        if self._wall0 is None:
+            self._wall0 = now - t
+        return now - (self._wall0 + t)
+
+    def _tick(self, context, name):
+        late = self.lateness(context)
+        self._now = late
+        d = self.session.deadlines[name]
+        d["ticks"] += 1
+        d["worst_lateness_s"] = max(d["worst_lateness_s"], late)
+        if late > d["period_s"]:
+            d["overruns"] += 1
+            if d["overruns"] >= self.session.spec.overrun_warning and name not in self._warned:
+                self._warned.add(name)
+                log.warning("%s: %d deadline overruns (worst %.0f ms late, period %.0f ms): the PC does not "
+                            "keep up with real time", name, d["overruns"], 1e3 * d["worst_lateness_s"],
+                            1e3 * d["period_s"])
+        max_lag = self.session.spec.max_lag
+        if late > max_lag and not self._stopped:        # recorded even if another fault stopped the axes first
+            self._stopped = True
+            self.session.trip(FELL_BEHIND, FELL_BEHIND,
+                              f"the hardware loop is {1e3 * late:.0f} ms behind real time at t = "
+                              f"{context.get_time():.3f} s ({name}; allowed {1e3 * max_lag:.0f} ms)")
+        return EventStatus.Succeeded()
+
+    def _status(self, context, output):
+        dl = self.session.deadlines.values()
+        output.SetFromVector([self._now, float(sum(d["overruns"] for d in dl)),
+                              max((d["worst_lateness_s"] for d in dl), default=0.0)])
+
+
 # ---------------------------------------------------------------------- builders
 def add_hardware_plant(builder: DiagramBuilder, scenario, initial_insertion: float,
                        fault_log: str | Path | None = None):
@@ -440,6 +507,9 @@ def add_hardware_plant(builder: DiagramBuilder, scenario, initial_insertion: flo
             devices.tool_index))
         drives = builder.AddNamedSystem("hardware_drives", HardwareDrives(
             session, devices.drives_period, devices.limits, None, initial_insertion))
+        monitor = builder.AddNamedSystem("deadline_monitor", DeadlineMonitor(session, {
+            "fe_loop": 1.0 / scenario.fe_loop.rate, "robot_loop": 1.0 / scenario.plant.tracker.rate,
+            "drives": devices.drives_period}))
     except BaseException:
         session.close()
         raise
@@ -450,7 +520,7 @@ def add_hardware_plant(builder: DiagramBuilder, scenario, initial_insertion: flo
                  "tip_valid": tracker.GetOutputPort("tip_valid"),
                  "measured_cable_displacement": drives.GetOutputPort("measured_cable_displacement"),
                  "measured_insertion": drives.GetOutputPort("measured_insertion")},
-        extras={})
+        extras={"deadline_status": monitor.GetOutputPort("deadline_status")})
 
 
 def hardware_session(station) -> HardwareSession:

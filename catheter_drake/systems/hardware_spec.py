@@ -38,14 +38,21 @@ class HardwareSpec:
     ``tracker_invalid_timeout`` (s, host clock): longest time the tip may be invalid
     (no fresh usable Aurora sample) before all axes are stopped.
     ``max_solver_failures``: failed FE-loop steps (controller ``fe_status``) tolerated.
+    ``max_lag`` (s, wall clock): how far the Diagram may fall behind real time before all
+    axes are stopped (the controller's commands would be that stale); ``overrun_warning``:
+    deadline overruns of a loop after which a warning is logged (see ``DeadlineMonitor``).
     """
 
     devices: str | None = None
     aurora_port: str | None = None
     tracker_invalid_timeout: float = 0.25
     max_solver_failures: int = 0
+    max_lag: float = 0.25
+    overrun_warning: int = 10
 
     def validate(self, where: Where) -> None:
+        check(0.02 <= self.max_lag <= 2.0, where.child("max_lag"), self.max_lag, "must be in [0.02, 2] s")
+        check(self.overrun_warning >= 1, where.child("overrun_warning"), self.overrun_warning, "must be >= 1")
         check(0.02 <= self.tracker_invalid_timeout <= 5.0, where.child("tracker_invalid_timeout"),
               self.tracker_invalid_timeout, "must be in [0.02, 5] s")
         check(self.max_solver_failures >= 0, where.child("max_solver_failures"), self.max_solver_failures,

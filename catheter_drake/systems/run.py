@@ -173,7 +173,7 @@ def summarise(scenario: Scenario, samples: list[dict]) -> dict:
 # ---------------------------------------------------------------------- hardware runs
 HARDWARE_LOGGED = {"insertion_request": 1, "tip_position": 3, "tip_valid": 1, "measured_cable_displacement": 4,
                    "measured_insertion": 1, "cable_displacement": 4, "tracking_error": 3, "fe_tip_position": 3,
-                   "fe_status": 1, "fe_solve_time": 1, "safety_fault": 2}
+                   "fe_status": 1, "fe_solve_time": 1, "safety_fault": 2, "deadline_status": 3}
 
 
 def build_hardware_run(scenario, log_path, truth=None, insertion_source=None, meshcat=None):
@@ -250,7 +250,9 @@ def run_hardware(scenario, out_dir, duration: float | None = None, truth=None, i
                 on_step(sim, session)
         wall = time.perf_counter() - t0
         summary = {"scenario": scenario.name, "sim_time_s": T, "wall_time_s": wall, "realtime_factor": T / wall,
-                   "faults": [f.to_dict() for f in session.faults]}
+                   "faults": [f.to_dict() for f in session.faults], "deadlines": session.deadlines,
+                   "deadline_overruns": sum(d["overruns"] for d in session.deadlines.values()),
+                   "worst_lateness_s": max((d["worst_lateness_s"] for d in session.deadlines.values()), default=0.0)}
         _, samples, _ = read_log(log_path)
         if truth is not None and samples:
             summary.update(summarise(scenario, samples))
