@@ -222,3 +222,21 @@ def test_falling_behind_real_time_is_measured_reported_and_stops_the_axes(tmp_pa
     assert end["worst_lateness_s"] == pytest.approx(hw["worst_lateness_s"])
     late = [r for r in samples if r["deadline_status"][0] > 0.25]
     assert late and all(r["safety_fault"][0] == 1.0 for r in late[1:])      # stopped from then on
+
+
+def test_start_resets_a_drive_left_in_fault_by_an_earlier_run(tmp_path):
+    """A drive still in FAULT (here: an EMCY before the run) is reset by the operator's
+    start; the run then tracks without faults."""
+    sc = _scenario()
+    with VirtualBench(sc) as bench:
+        bench.inject_drive("emcy", "cable_2", 0x5530)
+        d2 = bench.drives.drives[2]
+        import time as _time
+        t_end = _time.monotonic() + 1.0
+        while d2.state.value != "FAULT" and _time.monotonic() < t_end:
+            _time.sleep(0.01)
+        assert d2.state.value == "FAULT"
+        hw = run_hardware(bench.scenario_for(), tmp_path, duration=0.3, truth=bench.truth_system())
+        kinds = [f["kind"] for f in hw["faults"]]
+        assert kinds[:2] == ["drive_fault", "start_acknowledged"], hw["faults"]   # seen at open, reset at start
+        assert d2.state.value == "OPERATION ENABLED" or FELL_BEHIND in kinds, hw["faults"]

@@ -148,6 +148,7 @@ class HardwareSession:
         self._tripping = False
         self._closing = False
         self._armed = False
+        self._armed_once = False            # the operator's start has happened
         self._last_good = 0.0
         self._stop = threading.Event()
         self._watchdog: Optional[threading.Thread] = None
@@ -211,10 +212,22 @@ class HardwareSession:
 
     # ------------------------------------------------------------------ operator actions
     def prepare(self, cable_displacement, insertion: float, timeout: float = 20.0) -> None:
-        """Operator start: enable the drives, move (profile position) to the start pose, arm
-        the tracker watchdog. Raises (nothing moves) if a fault is active."""
-        if self.active_fault() is not None:
-            raise _drive.FaultActive(f"cannot start: fault {self.active_fault()} (call resume())")
+        """Operator start: reset drives left in FAULT by an earlier run, enable the drives,
+        move (profile position) to the start pose, arm the tracker watchdog. Raises (nothing
+        moves) if a fault of this session is active."""
+        f = self.active_fault()
+        if f is not None:
+            if self._armed_once or f.source != "drives":
+                raise _drive.FaultActive(f"cannot start: fault {f} (call resume())")
+            # drives found in FAULT while opening (left so by an earlier run): the operator's
+            # start acknowledges them (acknowledge_fault refuses while a drive is silent)
+            log.warning("drive fault found at start (%s): the operator's start resets it", f)
+            self.group.acknowledge_fault()
+            now = time.monotonic()
+            with self._lock:
+                self.faults.append(HardwareFault(now, now, "none", "start_acknowledged",
+                                                 "operator start reset the drive faults found when opening"))
+                self._write(self.faults[-1])
         self.group.enable()
         lim = self.devices.limits
         c = np.clip(np.asarray(cable_displacement, float), lim.cable_min, lim.cable_max)
@@ -226,6 +239,7 @@ class HardwareSession:
         with self._lock:
             self._last_good = time.monotonic()
             self._armed = True
+            self._armed_once = True
 
     def resume(self) -> None:
         """Explicit operator action after a fault: acknowledge (the cause must be gone),
