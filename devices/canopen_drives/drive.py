@@ -176,6 +176,7 @@ class _Axis:
     seq_sent: int = 0               # set-points issued (for move completion)
     seq_acked: int = 0
     fault_bit: bool = False
+    stale_ack: int = 0              # cycles with bit 12 set and no set-point of ours pending
 
 
 class AxisGroup:
@@ -575,7 +576,22 @@ class AxisGroup:
             else:
                 ax.cw = base | CW.NEW_SET_POINT | CW.CHANGE_SET_IMMEDIATELY
             return
-        if ax.statusword & SW.SET_POINT_ACK or ax.request is None or ax.request == ax.issued:
+        if ax.statusword & SW.SET_POINT_ACK:
+            # an acknowledge still set with no set-point of ours pending: left over from a
+            # stop (some drives clear bit 12 only on a falling edge of bit 4). Pulse bit 4
+            # with the target the drive already holds, so it sees the edge and clears it.
+            ax.stale_ack += 1
+            if ax.stale_ack >= 5:
+                ax.stale_ack = 0
+                ax.setpoint_busy = True
+                ax.seq_sent += 1
+                ax.cw = base | CW.NEW_SET_POINT | CW.CHANGE_SET_IMMEDIATELY
+                log.info("%s: stale set-point acknowledge; pulsing new-set-point at the held target", ax.cfg.name)
+                return
+            ax.cw = base | CW.CHANGE_SET_IMMEDIATELY
+            return
+        ax.stale_ack = 0
+        if ax.request is None or ax.request == ax.issued:
             ax.cw = base | CW.CHANGE_SET_IMMEDIATELY
             return
         target = ax.request
@@ -634,9 +650,19 @@ class AxisGroup:
         # a drive that sent a boot-up message lost its configuration (heartbeat producer
         # included): it is configured and started again here, by SDO, in this (user) thread
         rebooted = [ax for ax in self.axes if ax.booted.is_set()]
+        # the cause of every latched condition must be gone, not only the heartbeat: a drive
+        # that died a moment ago still has a recent heartbeat but no longer answers SYNC
         for ax in self.axes:
-            if ax not in rebooted and (ax.hb_time is None or now - ax.hb_time > b.heartbeat_timeout):
+            if ax in rebooted:
+                continue
+            if ax.hb_time is None or now - ax.hb_time > b.heartbeat_timeout:
                 raise FaultActive(f"cannot acknowledge: {ax.cfg.name} (node {ax.cfg.node_id}) has no heartbeat")
+            missed = self.sync_count - 1 - ax.rx_sync
+            if missed >= b.missed_pdo_cycles or (PDO_LOST, ax.cfg.node_id) in self._active_conditions and missed > 1:
+                raise FaultActive(f"cannot acknowledge: {ax.cfg.name} (node {ax.cfg.node_id}) has not answered the "
+                                  f"last {missed} SYNC cycles")
+        if now - self._last_any_rx > b.missed_pdo_cycles * b.sync_period:
+            raise FaultActive(f"cannot acknowledge: no frame from any drive for {1e3 * (now - self._last_any_rx):.0f} ms")
         for ax in rebooted:
             self._configure(ax)
             ax.node.nmt.send_command(0x01)
@@ -658,10 +684,13 @@ class AxisGroup:
             for ax in self.axes:
                 ax.cw = CW.DISABLE_VOLTAGE
         sync0 = self.sync_count
+
+        def reset_done():
+            if self._fault is not None:         # the watchdog saw the cause again: still tripped
+                raise FaultActive(f"fault again while acknowledging: {self._fault}")
+            return self.sync_count > sync0 + 2 and all(s == State.SWITCH_ON_DISABLED for s in self.states().values())
         try:
-            self._wait(lambda: self.sync_count > sync0 + 2 and all(
-                s == State.SWITCH_ON_DISABLED for s in self.states().values()), timeout,
-                "SWITCH ON DISABLED on every drive after fault reset")
+            self._wait(reset_done, timeout, "SWITCH ON DISABLED on every drive after fault reset")
         finally:
             with self._tx_lock:
                 if self._mode == "resetting":

@@ -130,6 +130,10 @@ class EmulatedDrive:
         self.node.nmt.stop_heartbeat = self._stop_heartbeat
         self.powered = False
         self.heartbeat_producing = True
+        # quirk of some drives: the set-point acknowledge (statusword bit 12) is cleared only
+        # by a falling edge of new-set-point (controlword bit 4) while operating, so it
+        # survives a stop that came while it was set
+        self.ack_clears_on_falling_edge = False
         self._reset_application()
 
     # -- power and NMT --------------------------------------------------------------------------
@@ -356,7 +360,9 @@ class EmulatedDrive:
             return
         rising = bool(cw & CW.NEW_SET_POINT) and not prev & CW.NEW_SET_POINT
         if self.mode == MODE_PROFILE_POSITION:
-            if not cw & CW.NEW_SET_POINT:
+            if not self.ack_clears_on_falling_edge and not cw & CW.NEW_SET_POINT:
+                self.sp_ack = False
+            elif self.ack_clears_on_falling_edge and prev & CW.NEW_SET_POINT and not cw & CW.NEW_SET_POINT:
                 self.sp_ack = False
             if rising and not self.sp_ack:
                 self._accept_set_point(cw, now)
@@ -377,7 +383,9 @@ class EmulatedDrive:
             # power stage off or not yet operating: no motion; demand follows the rotor
             self.profile, self.queued, self.v_dem = None, None, 0.0
             self.p_dem = self.p_act
-            self.sp_ack, self.fe_since, self.following_error = False, None, False
+            self.fe_since, self.following_error = None, False
+            if not self.ack_clears_on_falling_edge:
+                self.sp_ack = False
         elif new == State.OPERATION_ENABLED:
             self.p_dem = self.p_act
             self.target = int(round(self.p_act))

@@ -480,3 +480,50 @@ def test_a_drive_that_loses_its_host_stops_by_itself(rig):
     held = d1.p_act
     time.sleep(0.1)
     assert d1.p_act == held and time.monotonic() - t < 2.0
+
+
+def test_set_point_acknowledge_left_set_by_a_stop_is_recovered(rig):
+    """A drive that clears statusword bit 12 only on a falling edge of controlword bit 4
+    keeps it through a quick stop that came while it was set; after acknowledge + enable
+    the host must still get moves through (it pulses bit 4 at the held target)."""
+    emu, g, sniff = rig
+    d1 = emu.drives[1]
+    d1.ack_clears_on_falling_edge = True
+    g.start().enable()
+    cable, ins, _ = g.read_positions()
+    for k in range(200):                                       # stream until cable_1 acknowledges
+        g.send_targets(cable + [0.004 * (k + 1) / 200, 0, 0, 0], ins)
+        time.sleep(0.005)
+        if d1.sp_ack:
+            break
+    assert d1.sp_ack
+    g.quick_stop("test: stop during streaming")
+    wait_for(lambda: d1.state == State.QUICK_STOP_ACTIVE, 1.0, "quick stop")
+    g.acknowledge_fault()
+    g.enable()
+    assert d1.sp_ack and d1.state == State.OPERATION_ENABLED        # bit 12 survived the stop
+    cable, ins, _ = g.read_positions()
+    g.move_to(cable + [0.001, 0, 0, 0], ins, timeout=3.0)
+    assert g.read_positions()[0][0] == pytest.approx(cable[0] + 0.001, abs=2e-6)
+
+
+def test_acknowledge_right_after_a_pdo_loss_is_refused_not_timed_out():
+    """The race: a drive dies; the host trips on the missing TPDOs (3 SYNC cycles, 30 ms)
+    while the drive's last heartbeat is still younger than the heartbeat timeout (80 ms).
+    acknowledge_fault then must refuse at once (FaultActive naming the drive), not clear
+    the fault and time out on a dead drive."""
+    cfg = dataclasses.replace(RIG_CFG, bus=dataclasses.replace(RIG_CFG.bus, missed_pdo_cycles=3))
+    ch = f"canopen-race-{next(_chan)}"
+    emu = DriveEmulator.from_axes(cfg, ch).start()
+    g = AxisGroup(cfg, ch)
+    try:
+        g.start().enable()
+        emu.inject(2, "power_loss")
+        wait_for(lambda: g.fault is not None, 2.0, "host fault")
+        t = time.monotonic()
+        with pytest.raises(FaultActive, match=r"cable_2 \(node 2\)"):
+            g.acknowledge_fault()
+        assert time.monotonic() - t < 1.0 and g.fault is not None
+    finally:
+        g.close()
+        emu.close()
