@@ -193,14 +193,10 @@ class AxisGroup:
                  on_fault: Optional[Callable[[FaultRecord], None]] = None, **bus_kwargs):
         self.config = config
         self.bus_cfg = config.bus
-        self.network = canopen.Network(bus)
-        self.network.NOTIFIER_CYCLE = 0.05   # receive-thread poll: close() returns promptly
         args = dict(interface=interface, channel=channel, bitrate=config.bus.bitrate, **bus_kwargs)
         self._bus_args = {k: v for k, v in args.items() if v is not None}
-        self._listener = _HostTap(self)
-        self.network.listeners.append(self._listener)
-        self.axes = [_Axis(a, canopen.RemoteNode(a.node_id, str(eds))) for a in config.axes]
-        self._by_id = {ax.cfg.node_id: ax for ax in self.axes}
+        self._eds = eds
+        self._new_network(bus)
         self._tx_lock = threading.RLock()      # orders every RPDO frame against a trip
         self._fault: Optional[FaultRecord] = None
         self._fault_log: list[FaultRecord] = []
@@ -218,6 +214,42 @@ class AxisGroup:
         self.cycle_stats = _CycleStats()
         self.cycle_cpu = 0.0
         self.overruns = 0                     # cycles that woke > 2 periods late
+
+    def _new_network(self, bus=None):
+        """A fresh canopen Network with this host's listener and one RemoteNode per axis."""
+        self.network = canopen.Network(bus)
+        self.network.NOTIFIER_CYCLE = 0.05   # receive-thread poll: close() returns promptly
+        self._listener = _HostTap(self)
+        self.network.listeners.append(self._listener)
+        self.axes = [_Axis(a, canopen.RemoteNode(a.node_id, str(self._eds))) for a in self.config.axes]
+        self._by_id = {ax.cfg.node_id: ax for ax in self.axes}
+
+    def reconnect(self, timeout: float = 3.0) -> "AxisGroup":
+        """Reopen the bus after the CAN adapter dropped out (unplugged, bus-off, driver
+        reset): stop the cycle, close the old bus, open it again, re-run the whole start-up
+        (NMT reset, boot-up, SDO configuration, NMT start). The axes stay disabled: motion
+        needs the operator's enable() (and acknowledge_fault() if a drive reports a fault).
+        The fault log is kept; raises DriveError, as start() does, if the bus or a drive
+        is still missing (call again once it is back)."""
+        with self._tx_lock:
+            self._running = False
+            self._mode = "idle"
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(1.0)
+        self._thread = None
+        self._started = False
+        try:
+            self.network.disconnect()
+        except Exception as e:     # the old bus is gone already: nothing to close cleanly
+            log.info("closing the dropped bus: %s", e)
+        with self._tx_lock:
+            self._fault = None
+            self._active_conditions.clear()
+            self._error_frames.clear()
+            self._sync_times.clear()
+        self._new_network()
+        log.warning("CAN bus reopened (%s); drives brought up again, disabled", self._bus_text())
+        return self.start(timeout)
 
     # ------------------------------------------------------------------ properties
     @property

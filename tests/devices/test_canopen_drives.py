@@ -527,3 +527,26 @@ def test_acknowledge_right_after_a_pdo_loss_is_refused_not_timed_out():
     finally:
         g.close()
         emu.close()
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")   # python-can's notifier dies with the bus
+def test_reconnect_after_the_adapter_dropped_out(rig):
+    """The host's CAN adapter goes away (its bus is shut down under the running cycle):
+    the group trips, acknowledge_fault cannot help (no drive is heard); reconnect()
+    reopens the bus and brings the drives up again, disabled until enable()."""
+    emu, g, sniff = rig
+    g.start().enable()
+    g.network.bus.shutdown()                                   # adapter unplugged
+    wait_for(lambda: g.fault is not None, 2.0, "host fault")
+    wait_for(lambda: all(d.state in (State.QUICK_STOP_ACTIVE, State.SWITCH_ON_DISABLED, State.FAULT)
+                         for d in emu.drives.values()), 2.0, "drives stopped by themselves")
+    with pytest.raises(FaultActive):
+        g.acknowledge_fault()
+    g.reconnect()
+    assert g.fault is None and set(g.states().values()) == {State.SWITCH_ON_DISABLED}
+    assert g.send_targets([0.001] * 4, 0.001) is False           # nothing moves before enable()
+    g.enable()
+    cable, ins, _ = g.read_positions()
+    g.move_to(cable + [0.001, 0, 0, 0], ins)
+    assert g.read_positions()[0][0] == pytest.approx(cable[0] + 0.001, abs=2e-6)
+    assert any(r.kind in (dr.INTERNAL, dr.HEARTBEAT_LOST, dr.PDO_LOST, dr.BUS_SILENT) for r in g.fault_log)
