@@ -2,6 +2,13 @@
 
     python -m tools.bench_can                 # 10 s streaming + 5 trials per fault kind
     python -m tools.bench_can --seconds 30 --trials 10
+    python -m tools.bench_can --seconds 10 --trials 0 --load 2 --rt-priority 20   # jitter under load
+
+``--load N`` runs N processes that spin on the CPU (a ``stress``-like load; use the number
+of cores) during streaming; ``--rt-priority P`` gives the host's cycle thread SCHED_FIFO
+and receive threads priority P (bus.realtime_priority) where permitted;
+``--emulator-rt-priority`` does the same for the emulated drives' threads, which stand for
+drives that do not share the PC's scheduler.
 
 Host (AxisGroup) and emulated drives run in this one process on python-can's virtual bus;
 a third thread streams sinusoidal targets with send_targets() at 100 Hz as a Drake publish
@@ -15,8 +22,10 @@ event would. Reported:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
+import multiprocessing
 import statistics
 import threading
 import time
@@ -24,6 +33,13 @@ import time
 from catheter_drake.devices.canopen_drives.axes import load_axes
 from catheter_drake.devices.canopen_drives.drive import AxisGroup, FaultActive
 from catheter_drake.devices.canopen_drives.emulator import DriveEmulator
+
+
+def _spin(stop):
+    x = 0
+    while not stop.is_set():
+        for _ in range(10000):
+            x += 1
 
 
 def stream(group: AxisGroup, seconds: float) -> dict:
@@ -96,15 +112,37 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--trials", type=int, default=5)
+    ap.add_argument("--load", type=int, default=0, help="CPU-spinning processes during streaming")
+    ap.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority of the host's cycle and "
+                                                                "receive threads")
+    ap.add_argument("--emulator-rt-priority", type=int, default=0, help="SCHED_FIFO priority of the emulated "
+                                                                         "drives' threads (they stand for hardware)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.CRITICAL)   # the fault trials trip on purpose
     cfg = load_axes()
-    with DriveEmulator.from_axes(cfg, "bench-can"):
+    cfg = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, realtime_priority=args.rt_priority))
+    stop = multiprocessing.Event()
+    load = [multiprocessing.Process(target=_spin, args=(stop,), daemon=True) for _ in range(args.load)]
+    with DriveEmulator.from_axes(cfg, "bench-can", realtime_priority=args.emulator_rt_priority):
         g = AxisGroup(cfg, "bench-can").start()
         g.enable()
-        r = stream(g, args.seconds)
+        for p in load:
+            p.start()
+        try:
+            r = stream(g, args.seconds)
+        finally:
+            stop.set()
+            for p in load:
+                p.join()
+        late = sorted(g.cycle_stats.late)
         g.close()
     c = r["cycle"]
+    q = lambda p: late[min(len(late) - 1, int(p * len(late)))] * 1e3
+    print(f"load: {args.load} spinning processes; cycle thread SCHED_FIFO: {g.realtime} "
+          f"(priority {args.rt_priority})")
+    print(f"lateness quantiles (ms): p50 {q(0.5):.3f}  p90 {q(0.9):.3f}  p99 {q(0.99):.3f}  p99.9 {q(0.999):.3f}  "
+          f"max {late[-1] * 1e3:.3f}; cycles > 10 ms late: {sum(x > 0.01 for x in late)}, "
+          f"> 30 ms: {sum(x > 0.03 for x in late)} of {len(late)}")
     print(f"streaming {r['wall']:.1f} s: {r['syncs']} SYNCs ({r['rate']:.2f} Hz), 5 axes")
     print(f"lost TPDOs per axis: {r['lost']}   fault during run: {r['fault'] or 'none'}")
     print(f"cycle wake-up lateness: median {c['late_median'] * 1e3:.3f} ms, p95 {c['late_p95'] * 1e3:.3f} ms, "

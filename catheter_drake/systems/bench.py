@@ -59,7 +59,8 @@ __all__ = ["VirtualBench", "BenchTruth", "StopReport"]
 
 log = logging.getLogger(__name__)
 
-BENCH_DEVICES = "virtual_bench"     # device file of models/hardware/ unless the scenario names one
+BENCH_DEVICES = "virtual_bench"
+EMULATOR_RT_PRIORITY = 30          # SCHED_FIFO of the emulated drives' threads where permitted (they are hardware)     # device file of models/hardware/ unless the scenario names one
 
 STOP_STATES = ("QUICK STOP ACTIVE", "FAULT REACTION ACTIVE", "FAULT", "SWITCH ON DISABLED")
 
@@ -140,7 +141,8 @@ class VirtualBench:
             self.tip = self.model.tip_position(self.state)
             self._conn, self._proc = start_worker(_RobotStepper(self.model, self.state), "bench-robot-fe")
             self.drives = DriveEmulator.from_axes(self.axes, self.devices.can_channel,
-                                                  self.devices.can_interface).start()
+                                                  self.devices.can_interface,
+                                                  realtime_priority=EMULATOR_RT_PRIORITY).start()
             with self.drives.lock:
                 for a in self.axes.axes:
                     d = self.drives.drives[a.node_id]

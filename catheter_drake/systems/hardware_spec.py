@@ -51,7 +51,7 @@ class HardwareSpec:
     overrun_warning: int = 10
 
     def validate(self, where: Where) -> None:
-        check(0.02 <= self.max_lag <= 2.0, where.child("max_lag"), self.max_lag, "must be in [0.02, 2] s")
+        check(0.02 <= self.max_lag <= 3600.0, where.child("max_lag"), self.max_lag, "must be in [0.02, 3600] s")
         check(self.overrun_warning >= 1, where.child("overrun_warning"), self.overrun_warning, "must be >= 1")
         check(0.02 <= self.tracker_invalid_timeout <= 5.0, where.child("tracker_invalid_timeout"),
               self.tracker_invalid_timeout, "must be in [0.02, 5] s")

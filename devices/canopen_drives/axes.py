@@ -122,7 +122,9 @@ class AxisConfig:
 class BusConfig:
     """CAN bus timing. Periods in s. ``bitrate`` (bit/s) is passed to the CAN interface;
     None leaves it to python-can's configuration (``CAN_BITRATE``, ``~/.canrc``) or the
-    interface's own default (500 kbit/s for pcan and kvaser)."""
+    interface's own default (500 kbit/s for pcan and kvaser). ``realtime_priority``: the
+    host's SYNC/heartbeat/watchdog thread asks for SCHED_FIFO at this priority where the
+    OS permits it (CAP_SYS_NICE or an rtprio limit; otherwise it logs and runs normally)."""
 
     sync_period: float = 0.01
     heartbeat_period: float = 0.02
@@ -132,6 +134,7 @@ class BusConfig:
     host_node_id: int = 0x7F
     missed_pdo_cycles: int = 3
     bitrate: Optional[int] = None
+    realtime_priority: int = 0      # SCHED_FIFO priority of the host's cycle thread (1..99); 0: normal
 
     def validate(self, where: Where) -> None:
         check(0.001 <= self.sync_period <= 0.1, where.child("sync_period"), self.sync_period, "must be in [0.001, 0.1] s")
@@ -145,6 +148,8 @@ class BusConfig:
         check(1 <= self.host_node_id <= 127, where.child("host_node_id"), self.host_node_id, "must be in 1..127")
         check(self.bitrate is None or self.bitrate in CAN_BITRATES, where.child("bitrate"), self.bitrate,
               f"must be one of the CiA 301 bit rates {CAN_BITRATES} (bit/s)")
+        check(0 <= self.realtime_priority <= 99, where.child("realtime_priority"), self.realtime_priority,
+              "must be 0 (normal scheduling) or a SCHED_FIFO priority 1..99")
         check(self.missed_pdo_cycles >= 1, where.child("missed_pdo_cycles"), self.missed_pdo_cycles, "must be >= 1")
         check(self.missed_pdo_cycles * self.sync_period <= 0.08, where.child("missed_pdo_cycles"),
               self.missed_pdo_cycles, "missed_pdo_cycles * sync_period must be <= 0.08 s (100 ms stop budget)")

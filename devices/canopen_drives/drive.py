@@ -91,6 +91,20 @@ ABORT_CONNECTION_QUICK_STOP = 3       # 0x6007 value (CiA 402): quick stop comma
 ERROR_BEHAVIOUR_PRE_OPERATIONAL = 0   # 0x1029 sub 1 value (CiA 301): change to pre-operational
 
 
+def _request_realtime(priority: int) -> bool:
+    """SCHED_FIFO at ``priority`` for the calling thread (Linux: pid 0 = this thread)."""
+    if not priority:
+        return False
+    try:
+        import os
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (AttributeError, OSError) as e:
+        log.warning("CAN cycle thread: real-time priority %d not permitted (%s); running normally "
+                    "(grant it with: ulimit -r %d, or CAP_SYS_NICE)", priority, e, priority)
+        return False
+
+
 def can_error_hint(e: BaseException, bus_args: dict) -> str:
     """What an exception from opening or using a python-can bus means, and what to do."""
     import errno
@@ -214,6 +228,7 @@ class AxisGroup:
         self.cycle_stats = _CycleStats()
         self.cycle_cpu = 0.0
         self.overruns = 0                     # cycles that woke > 2 periods late
+        self.realtime = False                 # the cycle thread runs under SCHED_FIFO
 
     def _new_network(self, bus=None):
         """A fresh canopen Network with this host's listener and one RemoteNode per axis."""
@@ -495,6 +510,7 @@ class AxisGroup:
 
     # ------------------------------------------------------------------ the cycle
     def _cycle_loop(self):
+        self.realtime = _request_realtime(self.bus_cfg.realtime_priority)
         period = self.bus_cfg.sync_period
         hb_every = max(1, int(round(self.bus_cfg.host_heartbeat_period / period)))
         next_t = time.monotonic()
@@ -888,8 +904,12 @@ class _HostTap(can.Listener):
 
     def __init__(self, group: AxisGroup):
         self.group = group
+        self._asked = False
 
     def on_message_received(self, msg):
+        if not self._asked:       # runs in the receive (notifier) thread: it gets the cycle's priority
+            self._asked = True
+            _request_realtime(self.group.bus_cfg.realtime_priority)
         self.group._on_any_frame(msg)
 
     def stop(self):

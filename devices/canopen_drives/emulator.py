@@ -542,7 +542,9 @@ class DriveEmulator:
 
     def __init__(self, node_ids: Iterable[int], channel: str, interface: str = "virtual",
                  eds: Path = EDS_FILE, max_velocity=200_000, max_acceleration=1_000_000,
-                 tick: float = 0.001, bus: Optional[can.BusABC] = None, **bus_kwargs):
+                 tick: float = 0.001, bus: Optional[can.BusABC] = None, realtime_priority: int = 0,
+                 **bus_kwargs):
+        self.realtime_priority = int(realtime_priority)   # SCHED_FIFO for its threads (they stand for hardware)
         self.events: list[Event] = []
         self.lock = threading.RLock()
         self.tick = tick
@@ -609,6 +611,8 @@ class DriveEmulator:
         self.close()
 
     def _run(self):
+        from .drive import _request_realtime
+        _request_realtime(self.realtime_priority)
         next_t = time.monotonic()
         while self._running:
             next_t += self.tick
@@ -736,8 +740,13 @@ class _Tap(can.Listener):
 
     def __init__(self, emu: DriveEmulator):
         self.emu = emu
+        self._asked = False
 
     def on_message_received(self, msg):
+        if not self._asked:
+            self._asked = True
+            from .drive import _request_realtime
+            _request_realtime(self.emu.realtime_priority)
         try:
             self.emu.on_frame(msg)
         except Exception:

@@ -22,6 +22,8 @@ bus:
   host_heartbeat_timeout: 0.06 # drives: host silent this long -> they quick-stop themselves
   host_node_id: 127            # the PC's node id (must differ from every drive)
   missed_pdo_cycles: 3         # SYNCs a drive may leave unanswered
+  realtime_priority: 20        # SCHED_FIFO for the host's CAN threads where permitted
+                               # (ulimit -r 20 or CAP_SYS_NICE); 0 = normal scheduling
 axes:
   # node_id: the drive's CANopen node id (DIP switches / its configuration tool)
   - {name: cable_1, kind: cable, node_id: 1, steps_per_rev: 200, microsteps: 16, gear: 5.0,

@@ -32,7 +32,11 @@ limits:
 # within 100 ms, a second line of defence) is given 250 ms here: at 90 ms a GIL stall of
 # the shared process tripped it now and then in the test suite (EMCY 0x8130 before any
 # injected fault). The axes file keeps 60 ms for real drives.
+# The host's CAN cycle and receive threads run under SCHED_FIFO 20 where permitted (and the
+# emulated drives', standing for hardware, at 30): under a loaded CPU this cut the cycle's
+# p99 lateness from ~12 ms to 0.1-0.3 ms (BENCHMARKS.md, tools/bench_can.py --load 2).
 bus:
+  realtime_priority: 20
   heartbeat_timeout: 0.06
   missed_pdo_cycles: 6
   host_heartbeat_timeout: 0.25

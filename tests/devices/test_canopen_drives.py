@@ -550,3 +550,26 @@ def test_reconnect_after_the_adapter_dropped_out(rig):
     g.move_to(cable + [0.001, 0, 0, 0], ins)
     assert g.read_positions()[0][0] == pytest.approx(cable[0] + 0.001, abs=2e-6)
     assert any(r.kind in (dr.INTERNAL, dr.HEARTBEAT_LOST, dr.PDO_LOST, dr.BUS_SILENT) for r in g.fault_log)
+
+
+def test_cycle_and_receive_threads_ask_for_realtime_priority():
+    import os
+    cfg = dataclasses.replace(RIG_CFG, bus=dataclasses.replace(RIG_CFG.bus, realtime_priority=20))
+    ch = f"rt-{next(_chan)}"
+    emu = DriveEmulator.from_axes(cfg, ch).start()
+    g = AxisGroup(cfg, ch)
+    try:
+        g.start()
+        try:
+            permitted = os.sched_getscheduler(g._thread.native_id) == os.SCHED_FIFO
+        except OSError:
+            permitted = False
+        assert g.realtime == permitted
+        if not permitted:
+            pytest.skip("SCHED_FIFO not permitted here (the thread logged it and runs normally)")
+        assert os.sched_getparam(g._thread.native_id).sched_priority == 20
+        rx = [t for t in g.network.notifier._readers if isinstance(t, threading.Thread)]   # the host's receive thread
+        assert rx and all(os.sched_getscheduler(t.native_id) == os.SCHED_FIFO for t in rx)
+    finally:
+        g.close()
+        emu.close()
