@@ -4,6 +4,8 @@
     python -m tools.bench_can --seconds 30 --trials 10
     python -m tools.bench_can --seconds 10 --trials 0 --load 2 --rt-priority 20   # jitter under load
 
+    python -m tools.bench_can --lag                # streamed-ramp lag, profile position vs CSP
+
 ``--load N`` runs N processes that spin on the CPU (a ``stress``-like load; use the number
 of cores) during streaming; ``--rt-priority P`` gives the host's cycle thread SCHED_FIFO
 and receive threads priority P (bus.realtime_priority) where permitted;
@@ -74,6 +76,41 @@ def stream(group: AxisGroup, seconds: float) -> dict:
             "cycle": group.cycle_stats.summary(), "fault": group.fault, "overruns": group.overruns}
 
 
+def ramp_lag(cfg, channel: str, eds=None, speed: float = 0.005, seconds: float = 1.0) -> list[float]:
+    """Lag (s) of cable_1's position actual value behind a streamed ramp at ``speed`` m/s:
+    (commanded - actual) / speed, sampled at 100 Hz after the first 0.2 s."""
+    kw = {"eds": eds} if eds else {}
+    lags = []
+    with DriveEmulator.from_axes(cfg, channel, **kw) as emu:
+        g = AxisGroup(cfg, channel, **kw).start()
+        try:
+            g.enable()
+            cable, ins, _ = g.read_positions()
+            t0 = time.monotonic()
+            a = cfg.axes[0]
+            while (t := time.monotonic() - t0) < seconds:
+                cmd = cable[0] + speed * t
+                g.send_targets(cable + [speed * t, 0, 0, 0], ins)
+                if t > 0.2:
+                    lags.append((cmd - a.to_metres(int(round(emu.drives[1].p_act)))) / speed)
+                time.sleep(0.01)
+        finally:
+            g.close()
+    return lags
+
+
+def csp_eds(tmpdir) -> str:
+    """The shipped EDS with CSP added to 0x6502 (a drive that offers mode 8)."""
+    from catheter_drake.devices.canopen_drives.emulator import EDS_FILE
+    import pathlib
+    text = EDS_FILE.read_text()
+    i = text.index("[6502]")
+    j = text.index("DefaultValue=0x00000021", i)
+    p = pathlib.Path(tmpdir) / "csp.eds"
+    p.write_text(text[:j] + "DefaultValue=0x000000A1" + text[j + len("DefaultValue=0x00000021"):])
+    return str(p)
+
+
 def fault_trials(cfg, channel: str, trials: int) -> dict:
     out = {}
     kinds = [("emcy", 4), ("heartbeat_loss", 3), ("power_loss", 2), ("bus_silent", None)]
@@ -113,6 +150,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--trials", type=int, default=5)
     ap.add_argument("--load", type=int, default=0, help="CPU-spinning processes during streaming")
+    ap.add_argument("--lag", action="store_true", help="only: lag behind a streamed ramp, pp vs csp")
     ap.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority of the host's cycle and "
                                                                 "receive threads")
     ap.add_argument("--emulator-rt-priority", type=int, default=0, help="SCHED_FIFO priority of the emulated "
@@ -120,6 +158,15 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.CRITICAL)   # the fault trials trip on purpose
     cfg = load_axes()
+    if args.lag:
+        import tempfile
+        with tempfile.TemporaryDirectory() as d:
+            for name, eds in (("profile position (mode 1, handshake)", None), ("cyclic sync. position (mode 8)",
+                                                                                csp_eds(d))):
+                xs = ramp_lag(cfg, f"bench-lag-{len(name)}", eds)
+                print(f"{name:38s}: lag behind a 5 mm/s streamed ramp median {statistics.median(xs) * 1e3:.1f} ms, "
+                      f"p95 {sorted(xs)[int(0.95 * len(xs))] * 1e3:.1f} ms (n={len(xs)})")
+        return 0
     cfg = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, realtime_priority=args.rt_priority))
     stop = multiprocessing.Event()
     load = [multiprocessing.Process(target=_spin, args=(stop,), daemon=True) for _ in range(args.load)]

@@ -18,11 +18,13 @@ from __future__ import annotations
 import enum
 
 __all__ = ["State", "CW", "SW", "decode_state", "statusword_for", "next_state",
-           "command_towards", "MODE_PROFILE_POSITION", "MODE_HOMING",
+           "command_towards", "MODE_PROFILE_POSITION", "MODE_HOMING", "MODE_CSP", "SUPPORTS_CSP",
            "QS_OPTION_RAMP_THEN_DISABLE", "QS_OPTION_RAMP_AND_STAY"]
 
 MODE_PROFILE_POSITION = 1
 MODE_HOMING = 6
+MODE_CSP = 8                      # cyclic synchronous position
+SUPPORTS_CSP = 0x80               # 0x6502 supported drive modes: bit 7 = csp
 
 # 0x605A quick stop option codes used here
 QS_OPTION_RAMP_THEN_DISABLE = 2   # quick-stop ramp, then Switch on disabled

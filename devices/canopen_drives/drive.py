@@ -49,7 +49,8 @@ import canopen
 import numpy as np
 
 from .axes import AxesConfig, AxisConfig
-from .cia402 import (CW, SW, State, MODE_HOMING, MODE_PROFILE_POSITION, QS_OPTION_RAMP_AND_STAY,
+from .cia402 import (CW, SW, State, MODE_CSP, MODE_HOMING, MODE_PROFILE_POSITION, QS_OPTION_RAMP_AND_STAY,
+                     SUPPORTS_CSP,
                      command_towards, decode_state)
 from .emulator import EDS_FILE
 
@@ -191,6 +192,7 @@ class _Axis:
     seq_acked: int = 0
     fault_bit: bool = False
     stale_ack: int = 0              # cycles with bit 12 set and no set-point of ours pending
+    csp: bool = False               # the drive offers cyclic synchronous position (0x6502 bit 7)
 
 
 class AxisGroup:
@@ -373,6 +375,16 @@ class AxisGroup:
         w(0x6083, None, a.speed_counts(a.max_acceleration))
         w(0x6084, None, a.speed_counts(a.max_acceleration))
         w(0x6060, None, MODE_PROFILE_POSITION)
+        ax.csp = False
+        if 0x6502 in ax.node.object_dictionary:
+            try:
+                ax.csp = bool(ax.node.sdo[0x6502].raw & SUPPORTS_CSP)
+            except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as e:
+                log.info("%s: supported drive modes 0x6502 not readable (%s): profile position only", a.name, e)
+        if ax.csp:
+            # interpolation time period = the SYNC period (0x60C2: value, index of 10^index s)
+            w(0x60C2, 1, int(round(b.sync_period * 1000)))
+            w(0x60C2, 2, -3 & 0xFF)
         node = ax.node
         node.rpdo.read()
         node.tpdo.read()
@@ -447,7 +459,7 @@ class AxisGroup:
         if fault_bit and not ax.fault_bit:
             self._trip(DRIVE_FAULT, ax, f"statusword 0x{sw:04X} reports FAULT")
         ax.fault_bit = fault_bit
-        if ax.mode == MODE_PROFILE_POSITION and sw & SW.FOLLOWING_ERROR:
+        if ax.mode in (MODE_PROFILE_POSITION, MODE_CSP) and sw & SW.FOLLOWING_ERROR:
             self._trip(FOLLOWING_ERROR, ax, f"statusword 0x{sw:04X} following error bit")
         lo, hi = ax.cfg.count_limits
         margin = max(2, int(0.001 * (hi - lo)))
@@ -616,6 +628,22 @@ class AxisGroup:
         base = CW.ENABLE_OPERATION_CMD
         if ax.mode == MODE_HOMING:
             ax.cw = base | (CW.NEW_SET_POINT if ax.setpoint_busy else 0)
+            return
+        if ax.csp and ax.rate_limited and ax.request is not None and not ax.setpoint_busy:
+            # cyclic synchronous position: a rate-limited target every SYNC, no handshake
+            dt = min(max(now - ax.issued_t, 0.0), 3.0 * self.bus_cfg.sync_period)
+            step = ax.cfg.max_velocity * ax.cfg.counts_per_metre * dt
+            ax.mode = MODE_CSP
+            ax.issued = ax.issued + int(max(-step, min(step, ax.request - ax.issued)))
+            ax.issued_t = now
+            ax.cw = base
+            return
+        if ax.mode == MODE_CSP:
+            if ax.request is None or ax.rate_limited:
+                ax.cw = base                        # holding the last target
+                return
+            ax.mode = MODE_PROFILE_POSITION         # a point-to-point move: back to profile position
+            ax.cw = base | CW.CHANGE_SET_IMMEDIATELY
             return
         if ax.setpoint_busy:
             if ax.statusword & SW.SET_POINT_ACK:

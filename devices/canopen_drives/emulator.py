@@ -47,7 +47,7 @@ import can
 import canopen
 from can.interfaces.virtual import VirtualBus
 
-from .cia402 import CW, SW, State, MODE_HOMING, MODE_PROFILE_POSITION, next_state, statusword_for
+from .cia402 import CW, SW, State, MODE_CSP, MODE_HOMING, MODE_PROFILE_POSITION, next_state, statusword_for
 from .profile import Profile, plan_move, plan_stop
 
 __all__ = ["EDS_FILE", "EmulatedDrive", "DriveEmulator", "Event", "FAULT_KINDS", "RatedVirtualBus"]
@@ -166,6 +166,7 @@ class EmulatedDrive:
         self.host_hb_expired = False
         self._batch = False
         self._pending_cw = None
+        self._last_step = None
 
     def _start_heartbeat(self, heartbeat_time_ms: int):
         self.hb_period = heartbeat_time_ms / 1000.0
@@ -252,6 +253,9 @@ class EmulatedDrive:
             sw |= SW.INTERNAL_LIMIT
         if self.mode == MODE_HOMING:
             sw |= (SW.HOMING_ATTAINED if self.homing_attained else 0) | (SW.HOMING_ERROR if self.homing_error else 0)
+        elif self.mode == MODE_CSP:     # bit 12: the drive follows the command value
+            follows = self.state == State.OPERATION_ENABLED
+            sw |= (SW.SET_POINT_ACK if follows else 0) | (SW.FOLLOWING_ERROR if self.following_error else 0)
         else:
             sw |= (SW.SET_POINT_ACK if self.sp_ack else 0) | (SW.FOLLOWING_ERROR if self.following_error else 0)
         return sw
@@ -389,6 +393,7 @@ class EmulatedDrive:
         elif new == State.OPERATION_ENABLED:
             self.p_dem = self.p_act
             self.target = int(round(self.p_act))
+            self._set_od(0x607A, 0, self.target)     # hold until the host sends a target
             self.target_reached, self.internal_limit = True, False
         if old == State.FAULT and new == State.SWITCH_ON_DISABLED:
             self.error_code, self.error_register = 0, 0
@@ -456,6 +461,16 @@ class EmulatedDrive:
     def step(self, now: float):
         if not self.powered:
             return
+        dt, self._last_step = (0.0 if self._last_step is None else now - self._last_step), now
+        if self.mode == MODE_CSP and self.state == State.OPERATION_ENABLED and self.profile is None and dt > 0:
+            # cyclic synchronous position: follow the target at most at the motor's speed
+            lo, hi = self._limits()
+            target = self._od(0x607A)
+            self.internal_limit = not lo <= target <= hi
+            target = min(max(target, lo), hi)
+            dp = max(-self.motor_vmax * dt, min(self.motor_vmax * dt, target - self.p_dem))
+            self.p_dem, self.v_dem = self.p_dem + dp, dp / dt
+            self.target, self.target_reached = target, self.p_dem == target
         if self.profile is not None:
             p, v, done = self.profile.at(now)
             if done:

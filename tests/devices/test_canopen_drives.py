@@ -309,7 +309,7 @@ def test_no_resume_without_acknowledge_then_enable(rig):
     g.start().enable()
     emu.inject(2, "power_loss")
     wait_for(lambda: g.fault is not None, 2.0, "host fault")
-    with pytest.raises(FaultActive, match="cable_2 .*no heartbeat"):
+    with pytest.raises(FaultActive, match=r"cable_2 .*(no heartbeat|has not answered)"):
         g.acknowledge_fault()                                     # cause still present
     emu.clear(2)                                                  # power back: the drive reboots
     wait_for(lambda: any(r.kind == dr.NMT_STATE for r in g.fault_log), 1.0, "reboot seen")
@@ -573,3 +573,52 @@ def test_cycle_and_receive_threads_ask_for_realtime_priority():
     finally:
         g.close()
         emu.close()
+
+
+def _eds_with_csp(tmp_path):
+    from catheter_drake.devices.canopen_drives.emulator import EDS_FILE
+    text = EDS_FILE.read_text()
+    i = text.index("[6502]")
+    j = text.index("DefaultValue=0x00000021", i)
+    p = tmp_path / "csp_drive.eds"
+    p.write_text(text[:j] + "DefaultValue=0x000000A1" + text[j + len("DefaultValue=0x00000021"):])   # + bit 7: csp
+    return p
+
+
+@pytest.mark.parametrize("csp", [True, False])
+def test_streaming_uses_csp_where_the_drive_offers_it(tmp_path, csp):
+    """Streamed targets go out as cyclic synchronous position (mode 8, one target per SYNC,
+    controlword 0x000F, no set-point handshake) to drives whose 0x6502 lists CSP, as profile
+    position with the bit-4 handshake otherwise; a point-to-point move afterwards is
+    profile position either way, and the drive ends where it was sent."""
+    eds = _eds_with_csp(tmp_path) if csp else None
+    kw = {"eds": eds} if eds else {}
+    ch = f"csp-{next(_chan)}"
+    sniff = Sniffer(ch)
+    emu = DriveEmulator.from_axes(RIG_CFG, ch, **kw).start()
+    g = AxisGroup(RIG_CFG, ch, **kw)
+    try:
+        g.start().enable()
+        assert all(ax.csp == csp for ax in g.axes)
+        cable, ins, _ = g.read_positions()
+        t0 = time.monotonic()
+        for k in range(80):                                     # 3 mm/s ramp for 0.3 s, then hold
+            g.send_targets(cable + [min(0.0009, 0.003 * 0.005 * k), 0, 0, 0], ins)
+            time.sleep(0.005)
+        goal = CFG.axes[0].to_counts(cable[0] + 0.0009)
+        wait_for(lambda: abs(emu.drives[1].p_act - goal) < 1, 3.0, "cable_1 at the streamed target")
+        frames = [struct.unpack("<Hib", m.data) for m in sniff.of(0x201, after=t0)]
+        modes = {f[2] for f in frames}
+        handshakes = sum(1 for f in frames if f[0] & 0x10)
+        if csp:
+            assert modes == {8} and handshakes == 0, (modes, handshakes)
+            assert not emu.events_of("set_point", 1, after=t0)
+        else:
+            assert modes == {1} and handshakes > 0 and emu.events_of("set_point", 1, after=t0)
+        g.move_to(cable + [0.0002, 0, 0, 0], ins, timeout=3.0)   # back to profile position
+        assert emu.drives[1].mode == 1
+        assert g.read_positions()[0][0] == pytest.approx(cable[0] + 0.0002, abs=2e-6)
+    finally:
+        g.close()
+        emu.close()
+        sniff.close()
