@@ -622,3 +622,31 @@ def test_streaming_uses_csp_where_the_drive_offers_it(tmp_path, csp):
         g.close()
         emu.close()
         sniff.close()
+
+
+@pytest.mark.parametrize("interface,channel,says", [
+    ("nosuch", "x", "unknown CAN interface 'nosuch'; python-can offers"),
+    ("pcan", "PCAN_USBBUS1", "PCAN-Basic library"),
+    (None, None, "no CAN interface given"),
+])
+def test_bus_open_failures_say_what_to_do(interface, channel, says, monkeypatch):
+    """python-can's own errors for an unknown interface, a missing vendor library and no
+    configuration at all, turned into one line with the remedy."""
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("HOME", "/nonexistent")               # no ~/.canrc
+    if interface == "pcan":
+        try:
+            import can.interfaces.pcan.basic as pb
+            pb.PCANBasic()
+            pytest.skip("PCAN-Basic is installed here")
+        except Exception:
+            pass
+    g = AxisGroup(CFG, channel, interface)
+    try:
+        with pytest.raises(dr.DriveError) as e:
+            g.start(timeout=0.3)
+    finally:
+        g.close()
+    msg = str(e.value)
+    assert msg.startswith("cannot open the CAN bus") and says in msg and "\n" not in msg, msg
