@@ -236,7 +236,9 @@ def test_start_resets_a_drive_left_in_fault_by_an_earlier_run(tmp_path):
         while d2.state.value != "FAULT" and _time.monotonic() < t_end:
             _time.sleep(0.01)
         assert d2.state.value == "FAULT"
-        hw = run_hardware(bench.scenario_for(), tmp_path, duration=0.3, truth=bench.truth_system())
+        seen = set()
+        hw = run_hardware(bench.scenario_for(), tmp_path, duration=0.3, truth=bench.truth_system(),
+                          on_step=lambda sim, session: seen.add(d2.state.value), step=0.05)
         kinds = [f["kind"] for f in hw["faults"]]
         assert kinds[:2] == ["drive_fault", "start_acknowledged"], hw["faults"]   # seen at open, reset at start
-        assert d2.state.value == "OPERATION ENABLED" or FELL_BEHIND in kinds, hw["faults"]
+        assert "OPERATION ENABLED" in seen, (seen, hw["faults"])             # enabled after the reset
