@@ -193,11 +193,13 @@ def test_profile_position_move_matches_closed_form_trapezoid(rig):
             c, i, t = g.read_positions()
             samples.append((t, c[0]))
             time.sleep(0.01)
-    th = threading.Thread(target=sample)
+    th = threading.Thread(target=sample, daemon=True)
     th.start()
-    g.move_to([0.005, 0.001, 0.0, -0.002], 0.010, timeout=5.0)
-    stop.set()
-    th.join()
+    try:
+        g.move_to([0.005, 0.001, 0.0, -0.002], 0.010, timeout=5.0)
+    finally:              # a failed move left this thread running and pytest never exited
+        stop.set()
+        th.join()
     cable, ins, _ = g.read_positions()
     want = CFG.si_to_counts([0.005, 0.001, 0.0, -0.002], 0.010)
     assert list(CFG.si_to_counts(cable, ins)) == list(want)
