@@ -166,7 +166,8 @@ class HardwareSession:
             self.group.start()
             what = f"Aurora ({d.source})"
             self.driver = AuroraDriver(self.aurora_port, baudrate=d.aurora_baudrate, binary=d.aurora_binary,
-                                       timeouts=d.aurora_timeouts)
+                                       timeouts=d.aurora_timeouts,
+                                       tool_roms={k: d.path(v) for k, v in d.aurora_tool_roms.items()})
             self.driver.open()
         except (_drive.DriveError, AuroraBringUpError) as e:
             self.close()

@@ -108,6 +108,7 @@ class DevicesSpec:
     aurora_baudrate: int = 115200
     aurora_binary: bool = False
     aurora_timeouts: dict[str, float] = field(default_factory=dict)   # s by command (driver.DEFAULT_TIMEOUTS)
+    aurora_tool_roms: dict[str, str] = field(default_factory=dict)    # port ("01".."12") -> .rom file
     calibration: str | None = None          # tracker -> world (devices.aurora.calibration file)
     tool_index: int = 0
     tracker_period: float = 0.01            # AuroraTracker latch period

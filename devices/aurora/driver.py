@@ -209,13 +209,16 @@ class AuroraDriver:
     and transforms of out-of-volume sensors flagged in the port status).
     ``poll_period_s``: interval between polls (the Aurora measures at ~40 Hz;
     poll faster so a new frame is seen soon after it exists). ``timeouts``:
-    overrides of :data:`DEFAULT_TIMEOUTS` (s, by command name).
+    overrides of :data:`DEFAULT_TIMEOUTS` (s, by command name). ``tool_roms``: port
+    number ("01", "02", ...) -> tool definition (.rom) file, written with PVWR before
+    PINIT for a tool that carries no SROM of its own.
     """
 
     def __init__(self, port, *, baudrate: int = 115200, binary: bool = False, reply_option: int = 0x0801,
                  poll_period_s: float = 0.005, timeouts: dict | None = None,
                  max_consecutive_failures: int = 5, max_recoveries: int = 3,
-                 history: int = 256, bring_up_attempts: int = 3, reconnect_timeout_s: float = 30.0):
+                 history: int = 256, bring_up_attempts: int = 3, reconnect_timeout_s: float = 30.0,
+                 tool_roms: dict | None = None):
         if baudrate not in P.BAUD_TO_CODE:
             raise ValueError(f"baudrate {baudrate} has no NDI COMM code; use one of {sorted(P.BAUD_TO_CODE)}")
         if not reply_option & P.REPLY_TRANSFORMS:
@@ -226,6 +229,17 @@ class AuroraDriver:
         self.reply_option = reply_option
         self.poll_period_s = poll_period_s
         self.timeouts = timeout_table(timeouts)
+        self.tool_roms = {}
+        for port, path in (tool_roms or {}).items():
+            key = str(port).zfill(2)
+            try:
+                data = open(path, "rb").read()
+            except OSError as e:
+                raise ValueError(f"tool ROM for port {key}: cannot read {path}: {e.strerror}") from None
+            if not data or len(data) > 1024:
+                raise ValueError(f"tool ROM for port {key}: {path} has {len(data)} bytes (a tool definition has "
+                                 f"1..1024)")
+            self.tool_roms[key] = data
         self.reconnect_timeout_s = float(reconnect_timeout_s)
         self.reopen_path: str | None = None     # where a lost port is reopened (None: not ours to reopen)
         self.max_consecutive_failures = max_consecutive_failures
@@ -435,6 +449,7 @@ class AuroraDriver:
                 if not pending:
                     break
                 for h, _ in pending:
+                    self._write_rom(h)
                     c("PINIT", "%02X" % h)
             for h, _ in P.decode_phsr(c("PHSR", "03")):
                 c("PENA", "%02XD" % h)
@@ -443,6 +458,20 @@ class AuroraDriver:
                 raise AuroraBringUpError("no tool could be enabled (PHSR:04 lists none)")
             c("TSTART")
             self.state = "tracking"
+
+    def _write_rom(self, handle: int):
+        """PVWR the configured tool definition of this handle's port, in 64-byte blocks."""
+        if not self.tool_roms:
+            return
+        loc = self._retrying("PHINF", "%02X0020" % handle).decode("ascii", "replace")
+        port = loc[10:12]
+        data = self.tool_roms.get(port)
+        if data is None:
+            return
+        data = data + bytes(-len(data) % 64)
+        for addr in range(0, len(data), 64):
+            self._retrying("PVWR", "%02X%04X%s" % (handle, addr, data[addr:addr + 64].hex().upper()))
+        log.info("aurora: tool definition (%d bytes) written to port %s (handle 0x%02X)", len(data), port, handle)
 
     # device errors that mean "your command arrived damaged": safe to resend
     _GARBLED = (P.ERR_INVALID_COMMAND, P.ERR_TOO_LONG, P.ERR_TOO_SHORT, P.ERR_BAD_CRC)

@@ -85,6 +85,8 @@ class EmulatedTool:
     initialized: bool = False
     enabled: bool = False
     priority: str = ""
+    has_srom: bool = True          # False: a tool without SROM; PINIT fails until a ROM is written (PVWR)
+    rom: bytearray = field(default_factory=bytearray)   # virtual SROM written by PVWR
 
     def phsr_status(self) -> int:
         return ((P.PORT_OCCUPIED if self.occupied else 0) | (P.PORT_INITIALIZED if self.initialized else 0)
@@ -405,8 +407,34 @@ class AuroraEmulator:
             return
         t = self._tool(params)
         if t:
+            if not t.has_srom and not t.rom:
+                self._error(0x13)           # unable to initialise Tool-in-Port: no tool definition
+                return
             t.initialized = True
             self._reply(b"OKAY")
+
+    def _cmd_PVWR(self, params):
+        """PVWR:hhaaaa<128 hex>: 64 bytes of tool definition at address aaaa (ndicapi's ndiPVWR)."""
+        if not self._setup_only():
+            return
+        if len(params) != 2 + 4 + 128:
+            self._error(P.ERR_PARAM_COUNT)
+            return
+        t = self._tool(params[:2])
+        if not t:
+            return
+        try:
+            addr, data = int(params[2:6], 16), bytes.fromhex(params[6:])
+        except ValueError:
+            self._error(P.ERR_PARAM_RANGE)
+            return
+        if addr % 64 or addr >= 1024:
+            self._error(P.ERR_PARAM_RANGE)
+            return
+        if len(t.rom) < addr + 64:
+            t.rom.extend(bytes(addr + 64 - len(t.rom)))
+        t.rom[addr:addr + 64] = data
+        self._reply(b"OKAY")
 
     def _cmd_PENA(self, params):
         if not self._setup_only():
@@ -439,6 +467,9 @@ class AuroraEmulator:
             return
         t = self._tool(params)
         if t:
+            if params[2:] == "0020":      # port location: device number (8), 1 = Aurora, 0 = wired, port, channel
+                self._reply("00000000" + "1" + "0" + t.port[-2:].rjust(2, "0") + "00")
+                return
             self._reply("0A000000" + "NDI".ljust(12) + "001" + t.serial_number[:8].rjust(8, "0")
                         + "%02X" % t.phsr_status())
 

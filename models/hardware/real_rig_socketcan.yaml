@@ -17,8 +17,9 @@ aurora_port: /dev/serial/by-id/usb-NDI_NDI_Host_USB_Converter_XXXXXXXX-if00-port
 aurora_baudrate: 115200        # requested with COMM after reset (9600 ... 921600, 230400)
 aurora_binary: false           # true: poll with BX (binary) instead of TX
 # Tool ROM files: Aurora sensors carry their SROM in the tool connector and need none.
-# A tool without one (a .rom from NDI ToolBox) would have to be written with PVWR, which
-# this driver does not do: use sensors with an SROM.
+# For a tool without one, give its tool definition (.rom, e.g. from NDI ToolBox) by SCU
+# port number; it is written to the port with PVWR before PINIT at every bring-up.
+# aurora_tool_roms: {"02": catheter_tip.rom}
 tool_index: 0                  # which enabled tool is the catheter tip (sorted port handles)
 # Reply time-outs (s) by command; the defaults suit a real Aurora (INIT/PINIT 5 s, RESET
 # after a break 7 s, 0.2 s before the baud switch). Raise them only if bring-up times out.

@@ -244,3 +244,27 @@ def test_port_errors_say_what_to_do(aurora_pty, tmp_path):
     if os.geteuid() != 0:
         with pytest.raises(AuroraPortError, match="dialout"):
             AuroraDriver(str(locked), **FAST).open()
+
+
+def test_tool_without_srom_needs_its_rom_file(aurora_pty, tmp_path):
+    """A sensor without SROM on port 02: PINIT fails (ERROR13) until its tool definition is
+    written with PVWR (64-byte blocks, ndicapi's format); with tool_roms it tracks."""
+    from catheter_drake.devices.aurora.emulator import AuroraEmulator, EmulatedTool, PtyServer
+    rom = bytes(range(256)) * 2 + b"tail"                  # 516 bytes -> 9 blocks, zero-padded
+    f = tmp_path / "catheter_tip.rom"
+    f.write_bytes(rom)
+
+    def make():
+        tools = [EmulatedTool(0x0A, "01"), EmulatedTool(0x0B, "02", has_srom=False)]
+        return aurora_pty(tools=tools)
+    emu, srv = make()
+    with pytest.raises(AuroraBringUpError, match="ERROR13"):
+        AuroraDriver(srv.port, **FAST).open()
+    emu, srv = make()
+    with AuroraDriver(srv.port, tool_roms={"02": str(f)}, **FAST) as d:
+        assert d.handles == [0x0A, 0x0B]
+        assert d.wait_for_pose(1.0, handle=0x0B) is not None
+    assert bytes(emu.tools[1].rom) == rom + bytes(-len(rom) % 64) and not emu.tools[0].rom
+    assert commands_seen(emu).count(b"PVWR") == 9
+    with pytest.raises(ValueError, match="tool ROM for port 03: cannot read"):
+        AuroraDriver(srv.port, tool_roms={"3": str(tmp_path / "none.rom")})
