@@ -152,10 +152,13 @@ def test_fault_stops_all_axes_and_holds(tmp_path, fault):
         hw = run_hardware(bench.scenario_for(), tmp_path, duration=1.5, truth=bench.truth_system(),
                           insertion_source=src, on_step=on_step, step=0.05)
         source, kind = FAULTS[fault]
+        # how long after the injection its own detection may take (tracker: the allowance)
+        allowance = {"tracker_invalid": bench.scenario_for().hardware.tracker_invalid_timeout + 0.03}.get(fault, 0.1)
         if hw["faults"] and hw["faults"][0]["kind"] == FELL_BEHIND and (
-                "t" not in injected or injected["t"] is None or hw["faults"][0]["t"] < injected["t"]):
-            # the loaded PC fell behind real time before the injection: stopped for that
-            # (reported, every axis quick-stopped within 100 ms), which is what this run means
+                injected.get("t") is None or hw["faults"][0]["t"] < injected["t"] + allowance):
+            # the loaded PC fell behind real time before the injected fault was due to be seen:
+            # stopped for that (reported, every axis quick-stopped within 100 ms), which is
+            # what this run means
             rep = bench.stop_report(hw["faults"][0]["t"])
             assert set(rep.t_stop_cmd) == {a.name for a in bench.axes.axes} and rep.worst_stop < 0.100, rep
             assert all(v == 0.0 for v in rep.moved_after_still.values()), rep
