@@ -59,6 +59,9 @@ __all__ = ["VirtualBench", "BenchTruth", "StopReport"]
 
 log = logging.getLogger(__name__)
 
+BENCH_DEVICES = "virtual_bench"
+EMULATOR_RT_PRIORITY = 30          # SCHED_FIFO of the emulated drives' threads where permitted (they are hardware)     # device file of models/hardware/ unless the scenario names one
+
 STOP_STATES = ("QUICK STOP ACTIVE", "FAULT REACTION ACTIVE", "FAULT", "SWITCH ON DISABLED")
 
 
@@ -98,7 +101,8 @@ class VirtualBench:
                  aurora_rate: float = 40.0, noise: bool = True, seed: int = 0, switch_interval: float = 0.001):
         spec = getattr(scenario, "hardware", None) or HardwareSpec()
         self.scenario = scenario
-        self.devices = load_devices(spec.devices_path(scenario.source))
+        self.devices_file = spec.devices_path(scenario.source, default=BENCH_DEVICES)
+        self.devices = load_devices(self.devices_file)
         self.axes = self.devices.load_axes()
         from catheter_drake.devices.aurora.calibration import RigidCalibration
         self.calibration = (RigidCalibration.load(self.devices.path(self.devices.calibration))
@@ -137,7 +141,8 @@ class VirtualBench:
             self.tip = self.model.tip_position(self.state)
             self._conn, self._proc = start_worker(_RobotStepper(self.model, self.state), "bench-robot-fe")
             self.drives = DriveEmulator.from_axes(self.axes, self.devices.can_channel,
-                                                  self.devices.can_interface).start()
+                                                  self.devices.can_interface,
+                                                  realtime_priority=EMULATOR_RT_PRIORITY).start()
             with self.drives.lock:
                 for a in self.axes.axes:
                     d = self.drives.drives[a.node_id]
@@ -187,7 +192,8 @@ class VirtualBench:
         """A copy of the scenario whose hardware field points at this bench's Aurora pty."""
         sc = scenario or self.scenario
         hw = getattr(sc, "hardware", None) or HardwareSpec()
-        return dataclasses.replace(sc, hardware=dataclasses.replace(hw, aurora_port=self.aurora_port))
+        return dataclasses.replace(sc, hardware=dataclasses.replace(hw, aurora_port=self.aurora_port,
+                                                                    devices=str(self.devices_file)))
 
     # ------------------------------------------------------------------ the simulated robot
     def counts(self) -> np.ndarray:

@@ -36,7 +36,16 @@ tracker invalid > timeout          the session's watchdog thread (wall clock, ev
 solver failure                     ``SafetySupervisor`` publish, the step after ``fe_status``
                                    exceeds ``hardware.max_solver_failures``
 non-finite command                 ``HardwareDrives`` update (the command is not forwarded)
+Diagram behind real time by more   ``DeadlineMonitor`` publish (wall clock against simulated time)
+than ``hardware.max_lag``
 =================================  ==============================================================
+
+Real time. :class:`DeadlineMonitor` measures, at the ticks of each loop (FE loop, robot
+loop, drives), how late in wall time the Diagram runs: the lateness of a tick at simulated
+time t is ``wall - (wall_0 + t)``; a tick later than its loop's period is an overrun. Per
+loop: ticks, overruns, worst lateness (``HardwareSession.deadlines``, in the run summary);
+the present lateness and the overrun count are the station output ``deadline_status``
+(logged). A warning is logged once a loop's overruns reach ``hardware.overrun_warning``.
 
 After a trip the drives hold (quick stop option 6: ramp, then stay in QUICK STOP ACTIVE;
 the host repeats the quick-stop controlword every cycle and sends no new set-point).
@@ -62,7 +71,7 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
 from catheter_drake.devices.aurora.calibration import RigidCalibration
-from catheter_drake.devices.aurora.driver import AuroraDriver
+from catheter_drake.devices.aurora.driver import AuroraBringUpError, AuroraDriver, AuroraPortError
 from catheter_drake.devices.aurora.system import AuroraTracker
 from catheter_drake.devices.canopen_drives import drive as _drive
 from catheter_drake.devices.canopen_drives.drive import AxisGroup, FaultRecord
@@ -70,7 +79,7 @@ from catheter_drake.devices.canopen_drives.drive import AxisGroup, FaultRecord
 from .hardware_spec import CommandLimits, DevicesSpec, HardwareSpec, load_devices
 from .ports import N_CABLES, PlantPorts
 
-__all__ = ["HardwareFault", "HardwareSession", "HardwareDrives", "SafetySupervisor", "add_hardware_plant",
+__all__ = ["HardwareOpenError", "DeadlineMonitor", "FELL_BEHIND", "HardwareFault", "HardwareSession", "HardwareDrives", "SafetySupervisor", "add_hardware_plant",
            "hardware_session", "FAULT_CODES"]
 
 log = logging.getLogger(__name__)
@@ -79,7 +88,14 @@ TRACKER_INVALID = "tracker_invalid"
 SOLVER_FAILURE = "solver_failure"
 BAD_COMMAND = "bad_command"
 OPERATOR = "operator_quick_stop"
-FAULT_CODES = {"none": 0, "drives": 1, TRACKER_INVALID: 2, SOLVER_FAILURE: 3, BAD_COMMAND: 4, OPERATOR: 5}
+FELL_BEHIND = "fell_behind"
+FAULT_CODES = {"none": 0, "drives": 1, TRACKER_INVALID: 2, SOLVER_FAILURE: 3, BAD_COMMAND: 4, OPERATOR: 5,
+               FELL_BEHIND: 6}
+
+
+class HardwareOpenError(RuntimeError):
+    """A device of the hardware plant could not be opened or brought up; the one-line
+    message names the device, what failed and what to do. Nothing was left moving."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,8 +131,15 @@ class HardwareSession:
         self.spec = spec or HardwareSpec()
         self.aurora_port = aurora_port or self.spec.aurora_port or devices.aurora_port
         self.axes = devices.load_axes()
-        self.calibration = (RigidCalibration.load(devices.path(devices.calibration)) if devices.calibration
-                            else RigidCalibration.identity())
+        self.calibration = RigidCalibration.identity()
+        if devices.calibration:
+            cal = devices.path(devices.calibration)
+            try:
+                self.calibration = RigidCalibration.load(cal)
+            except (OSError, ValueError) as e:
+                why = "not found" if isinstance(e, FileNotFoundError) else f"unreadable ({e})"
+                raise HardwareOpenError(f"tracker calibration {cal} ({devices.source}: calibration) {why}; make it "
+                                        f"with: catheter-aurora-calibrate pairs.csv {cal}") from e
         self.fault_log = Path(fault_log) if fault_log else None
         self.group: Optional[AxisGroup] = None
         self.driver: Optional[AuroraDriver] = None
@@ -125,20 +148,34 @@ class HardwareSession:
         self._tripping = False
         self._closing = False
         self._armed = False
+        self._armed_once = False            # the operator's start has happened
         self._last_good = 0.0
         self._stop = threading.Event()
         self._watchdog: Optional[threading.Thread] = None
         self.watchdog_late_max = 0.0        # s, worst wake-up lateness of the watchdog thread
+        self.deadlines: dict[str, dict] = {}  # loop name -> ticks, overruns, worst_lateness_s (DeadlineMonitor)
 
     # ------------------------------------------------------------------ life cycle
     def open(self) -> "HardwareSession":
         """Connect the drives (NMT start, configured, disabled) and bring the Aurora to tracking."""
         d = self.devices
+        what = f"drives ({d.source})"
         try:
-            self.group = AxisGroup(self.axes, d.can_channel, d.can_interface, on_fault=self._on_drive_fault)
+            eds = {"eds": d.path(d.drive_eds)} if d.drive_eds else {}
+            self.group = AxisGroup(self.axes, d.can_channel, d.can_interface, on_fault=self._on_drive_fault, **eds)
             self.group.start()
-            self.driver = AuroraDriver(self.aurora_port, baudrate=d.aurora_baudrate, binary=d.aurora_binary)
+            what = f"Aurora ({d.source})"
+            self.driver = AuroraDriver(self.aurora_port, baudrate=d.aurora_baudrate, binary=d.aurora_binary,
+                                       timeouts=d.aurora_timeouts,
+                                       tool_roms={k: d.path(v) for k, v in d.aurora_tool_roms.items()})
             self.driver.open()
+        except (_drive.DriveError, AuroraBringUpError) as e:
+            self.close()
+            hint = ""
+            if isinstance(e, AuroraBringUpError) and not isinstance(e, AuroraPortError):
+                hint = (f"; is the Aurora's system control unit on, and is {self.aurora_port} its port "
+                        f"(ls -l /dev/serial/by-id/)?")
+            raise HardwareOpenError(f"{what}: {e}{hint}") from e
         except BaseException:
             self.close()
             raise
@@ -176,10 +213,22 @@ class HardwareSession:
 
     # ------------------------------------------------------------------ operator actions
     def prepare(self, cable_displacement, insertion: float, timeout: float = 20.0) -> None:
-        """Operator start: enable the drives, move (profile position) to the start pose, arm
-        the tracker watchdog. Raises (nothing moves) if a fault is active."""
-        if self.active_fault() is not None:
-            raise _drive.FaultActive(f"cannot start: fault {self.active_fault()} (call resume())")
+        """Operator start: reset drives left in FAULT by an earlier run, enable the drives,
+        move (profile position) to the start pose, arm the tracker watchdog. Raises (nothing
+        moves) if a fault of this session is active."""
+        f = self.active_fault()
+        if f is not None:
+            if self._armed_once or f.source != "drives":
+                raise _drive.FaultActive(f"cannot start: fault {f} (call resume())")
+            # drives found in FAULT while opening (left so by an earlier run): the operator's
+            # start acknowledges them (acknowledge_fault refuses while a drive is silent)
+            log.warning("drive fault found at start (%s): the operator's start resets it", f)
+            self.group.acknowledge_fault()
+            now = time.monotonic()
+            with self._lock:
+                self.faults.append(HardwareFault(now, now, "none", "start_acknowledged",
+                                                 "operator start reset the drive faults found when opening"))
+                self._write(self.faults[-1])
         self.group.enable()
         lim = self.devices.limits
         c = np.clip(np.asarray(cable_displacement, float), lim.cable_min, lim.cable_max)
@@ -191,6 +240,7 @@ class HardwareSession:
         with self._lock:
             self._last_good = time.monotonic()
             self._armed = True
+            self._armed_once = True
 
     def resume(self) -> None:
         """Explicit operator action after a fault: acknowledge (the cause must be gone),
@@ -267,9 +317,8 @@ class HardwareSession:
                         self._last_good = max(self._last_good, pose.host_time_s)
                     if now - self._last_good > timeout and self.active_fault() is None:
                         self._armed = False
-                        why = f"driver {drv.state}" if drv.state == "failed" else (
-                            "no sample" if pose is None else f"last sample {pose.status}, port status "
-                                                             f"0x{pose.port_status:02X}")
+                        why = f"driver {drv.state}: {drv.last_error}" if drv.state == "failed" else (
+                            "no sample" if pose is None else f"last sample: {pose.invalid_reason or 'usable'}")
                         self.trip(TRACKER_INVALID, TRACKER_INVALID,
                                   f"no usable Aurora sample for {1e3 * (now - self._last_good):.0f} ms "
                                   f"(allowed {1e3 * timeout:.0f} ms; {why})", t=self._last_good + timeout)
@@ -403,6 +452,61 @@ class SafetySupervisor(LeafSystem):
         return EventStatus.Succeeded()
 
 
+class DeadlineMonitor(LeafSystem):
+    """Real-time deadlines of the hardware Diagram (see module doc). ``loops``: name ->
+    period (s); one periodic publish per loop. Output ``deadline_status`` (3): [present
+    lateness (s), overruns of all loops so far, worst lateness so far (s)]. Lateness is
+    measured against real time (the hardware runs at real-time rate 1); the reference
+    ``wall_0`` is taken at the first tick, after the operator's start (initialisation)."""
+
+    def __init__(self, session: HardwareSession, loops: dict[str, float]):
+        super().__init__()
+        self.session = session
+        self.loops = {k: float(v) for k, v in loops.items()}
+        self._wall0: float | None = None
+        self._now = 0.0
+        self._warned: set[str] = set()
+        self._stopped = False
+        session.deadlines = {k: {"period_s": v, "ticks": 0, "overruns": 0, "worst_lateness_s": 0.0}
+                             for k, v in self.loops.items()}
+        for name, period in self.loops.items():
+            self.DeclarePeriodicPublishEvent(period, 0.0, lambda c, name=name: self._tick(c, name))
+        self.DeclareVectorOutputPort("deadline_status", 3, self._status, {self.time_ticket()})
+
+    def lateness(self, context) -> float:
+        now = time.monotonic()
+        t = context.get_time()
+        if self._wall0 is None:
+            self._wall0 = now - t
+        return now - (self._wall0 + t)
+
+    def _tick(self, context, name):
+        late = self.lateness(context)
+        self._now = late
+        d = self.session.deadlines[name]
+        d["ticks"] += 1
+        d["worst_lateness_s"] = max(d["worst_lateness_s"], late)
+        if late > d["period_s"]:
+            d["overruns"] += 1
+            if d["overruns"] >= self.session.spec.overrun_warning and name not in self._warned:
+                self._warned.add(name)
+                log.warning("%s: %d deadline overruns (worst %.0f ms late, period %.0f ms): the PC does not "
+                            "keep up with real time", name, d["overruns"], 1e3 * d["worst_lateness_s"],
+                            1e3 * d["period_s"])
+        max_lag = self.session.spec.max_lag
+        if late > max_lag and not self._stopped:        # recorded even if another fault stopped the axes first
+            self._stopped = True
+            self.session.trip(FELL_BEHIND, FELL_BEHIND,
+                              f"the hardware loop is {1e3 * late:.0f} ms behind real time at t = "
+                              f"{context.get_time():.3f} s ({name}; allowed {1e3 * max_lag:.0f} ms)")
+        return EventStatus.Succeeded()
+
+    def _status(self, context, output):
+        dl = self.session.deadlines.values()
+        output.SetFromVector([self._now, float(sum(d["overruns"] for d in dl)),
+                              max((d["worst_lateness_s"] for d in dl), default=0.0)])
+
+
 # ---------------------------------------------------------------------- builders
 def add_hardware_plant(builder: DiagramBuilder, scenario, initial_insertion: float,
                        fault_log: str | Path | None = None):
@@ -418,6 +522,9 @@ def add_hardware_plant(builder: DiagramBuilder, scenario, initial_insertion: flo
             devices.tool_index))
         drives = builder.AddNamedSystem("hardware_drives", HardwareDrives(
             session, devices.drives_period, devices.limits, None, initial_insertion))
+        monitor = builder.AddNamedSystem("deadline_monitor", DeadlineMonitor(session, {
+            "fe_loop": 1.0 / scenario.fe_loop.rate, "robot_loop": 1.0 / scenario.plant.tracker.rate,
+            "drives": devices.drives_period}))
     except BaseException:
         session.close()
         raise
@@ -428,7 +535,7 @@ def add_hardware_plant(builder: DiagramBuilder, scenario, initial_insertion: flo
                  "tip_valid": tracker.GetOutputPort("tip_valid"),
                  "measured_cable_displacement": drives.GetOutputPort("measured_cable_displacement"),
                  "measured_insertion": drives.GetOutputPort("measured_insertion")},
-        extras={})
+        extras={"deadline_status": monitor.GetOutputPort("deadline_status")})
 
 
 def hardware_session(station) -> HardwareSession:

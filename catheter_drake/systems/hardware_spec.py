@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..resources import model_path
-from ..yamlio import Where, check, load_dataclass
+from ..yamlio import ConfigError, Where, check, load_dataclass
 
 __all__ = ["HardwareSpec", "DevicesSpec", "CommandLimits", "load_devices", "HARDWARE_DIR"]
 
@@ -32,26 +32,42 @@ class HardwareSpec:
     """The scenario's ``hardware:`` field.
 
     ``devices``: device file (relative to the scenario file, or a bare name in
-    models/hardware/ without ``.yaml``). ``aurora_port``: overrides the device file's
+    models/hardware/ without ``.yaml``); required for the real robot (no default: a run
+    on hardware must say which devices it drives; the virtual bench uses its own file). ``aurora_port``: overrides the device file's
     port (a serial device, a pyserial URL; the virtual bench passes its pty here).
     ``tracker_invalid_timeout`` (s, host clock): longest time the tip may be invalid
     (no fresh usable Aurora sample) before all axes are stopped.
     ``max_solver_failures``: failed FE-loop steps (controller ``fe_status``) tolerated.
+    ``max_lag`` (s, wall clock): how far the Diagram may fall behind real time before all
+    axes are stopped (the controller's commands would be that stale); ``overrun_warning``:
+    deadline overruns of a loop after which a warning is logged (see ``DeadlineMonitor``).
     """
 
-    devices: str = "virtual_bench"
+    devices: str | None = None
     aurora_port: str | None = None
     tracker_invalid_timeout: float = 0.25
     max_solver_failures: int = 0
+    max_lag: float = 0.25
+    overrun_warning: int = 10
 
     def validate(self, where: Where) -> None:
+        check(0.02 <= self.max_lag <= 3600.0, where.child("max_lag"), self.max_lag, "must be in [0.02, 3600] s")
+        check(self.overrun_warning >= 1, where.child("overrun_warning"), self.overrun_warning, "must be >= 1")
         check(0.02 <= self.tracker_invalid_timeout <= 5.0, where.child("tracker_invalid_timeout"),
               self.tracker_invalid_timeout, "must be in [0.02, 5] s")
         check(self.max_solver_failures >= 0, where.child("max_solver_failures"), self.max_solver_failures,
               "must be >= 0")
 
-    def devices_path(self, scenario_source: str) -> Path:
-        p = Path(self.devices)
+    def devices_path(self, scenario_source: str, default: str | None = None) -> Path:
+        """The device file's path; without one (and no ``default``) a ConfigError that names
+        the templates."""
+        name = self.devices or default
+        if name is None:
+            raise ConfigError(scenario_source, "hardware.devices", None,
+                              "the real robot needs a device file: give --devices FILE (or set hardware.devices "
+                              "in the scenario); start from models/hardware/real_rig_socketcan.yaml or "
+                              "real_rig_pcan.yaml")
+        p = Path(name)
         if not p.suffix and not p.is_absolute() and (HARDWARE_DIR / f"{p}.yaml").exists():
             return HARDWARE_DIR / f"{p}.yaml"
         if not p.is_absolute():
@@ -85,11 +101,14 @@ class DevicesSpec:
     """A device file (see module doc). Periods in s."""
 
     axes: str = "../axes/catheter_robot_axes.yaml"
-    can_interface: str = "virtual"
-    can_channel: str = "catheter_bench"
+    can_interface: str | None = None        # python-can interface; None: python-can's configuration
+    can_channel: str | None = None          # (~/.canrc, CAN_INTERFACE / CAN_CHANNEL) supplies it
+    drive_eds: str | None = None            # the drives' EDS file (None: the shipped stepper.eds)
     aurora_port: str = "/dev/ttyUSB0"
     aurora_baudrate: int = 115200
     aurora_binary: bool = False
+    aurora_timeouts: dict[str, float] = field(default_factory=dict)   # s by command (driver.DEFAULT_TIMEOUTS)
+    aurora_tool_roms: dict[str, str] = field(default_factory=dict)    # port ("01".."12") -> .rom file
     calibration: str | None = None          # tracker -> world (devices.aurora.calibration file)
     tool_index: int = 0
     tracker_period: float = 0.01            # AuroraTracker latch period
@@ -108,6 +127,12 @@ class DevicesSpec:
         check(self.tracker_stale_after > 0, where.child("tracker_stale_after"), self.tracker_stale_after,
               "must be > 0 s")
         check(self.tool_index >= 0, where.child("tool_index"), self.tool_index, "must be >= 0")
+        from catheter_drake.devices.aurora.driver import timeout_table
+        for k, v in self.aurora_timeouts.items():
+            try:
+                timeout_table({k: v})
+            except ValueError as e:
+                raise where.child("aurora_timeouts").child(k).fail(v, str(e).split(": ", 1)[-1]) from None
 
     def load_axes(self):
         """The axes file (:mod:`catheter_drake.devices.canopen_drives.axes`) with ``bus`` overrides applied

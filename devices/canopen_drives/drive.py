@@ -49,7 +49,8 @@ import canopen
 import numpy as np
 
 from .axes import AxesConfig, AxisConfig
-from .cia402 import (CW, SW, State, MODE_HOMING, MODE_PROFILE_POSITION, QS_OPTION_RAMP_AND_STAY,
+from .cia402 import (CW, SW, State, MODE_CSP, MODE_HOMING, MODE_PROFILE_POSITION, QS_OPTION_RAMP_AND_STAY,
+                     SUPPORTS_CSP,
                      command_towards, decode_state)
 from .emulator import EDS_FILE
 
@@ -76,6 +77,69 @@ POSITION_LIMIT = "position_limit"
 NMT_STATE = "nmt_state"
 OPERATOR = "operator_quick_stop"
 INTERNAL = "internal_error"
+
+
+# objects the host cannot do without (index -> what for); all others are written where the EDS has them
+_REQUIRED = {0x1017: "producer heartbeat time", 0x6040: "controlword", 0x6041: "statusword",
+             0x6060: "modes of operation", 0x6064: "position actual value", 0x607A: "target position",
+             0x605A: "quick stop option code", 0x6085: "quick stop deceleration"}
+# optional objects whose absence weakens a safety function (warned at start-up)
+_SAFETY_OPTIONAL = {0x1016: "consumer heartbeat: the drive does not watch the host",
+                    0x6007: "abort connection option: the drive may not stop on its own when the host is lost",
+                    0x607D: "software position limits: only the host clips targets",
+                    0x6065: "following error window: no drive-side following-error monitoring"}
+ABORT_CONNECTION_QUICK_STOP = 3       # 0x6007 value (CiA 402): quick stop command
+ERROR_BEHAVIOUR_PRE_OPERATIONAL = 0   # 0x1029 sub 1 value (CiA 301): change to pre-operational
+
+
+def _request_realtime(priority: int) -> bool:
+    """SCHED_FIFO at ``priority`` for the calling thread (Linux: pid 0 = this thread)."""
+    if not priority:
+        return False
+    try:
+        import os
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (AttributeError, OSError) as e:
+        log.warning("CAN cycle thread: real-time priority %d not permitted (%s); running normally "
+                    "(grant it with: ulimit -r %d, or CAP_SYS_NICE)", priority, e, priority)
+        return False
+
+
+def can_error_hint(e: BaseException, bus_args: dict) -> str:
+    """What an exception from opening or using a python-can bus means, and what to do."""
+    import errno
+    iface, chan = bus_args.get("interface"), bus_args.get("channel")
+    rate = bus_args.get("bitrate", 1_000_000)
+    up = f"sudo ip link set {chan} up type can bitrate {rate}"
+    code = getattr(e, "errno", None)
+    text = str(e)
+    if isinstance(e, can.CanInterfaceNotImplementedError) and "Unknown interface" in text:
+        from can.interfaces import VALID_INTERFACES
+        if iface is None:
+            return ("no CAN interface given: set can_interface and can_channel in the device file, or "
+                    "python-can's CAN_INTERFACE / CAN_CHANNEL or ~/.canrc")
+        return f"unknown CAN interface {iface!r}; python-can offers {', '.join(sorted(VALID_INTERFACES))}"
+    if code == errno.EAFNOSUPPORT or "Address family not supported" in text:
+        return ("this kernel has no SocketCAN: load it (sudo modprobe can_raw, and the adapter's driver, "
+                "e.g. sudo modprobe peak_usb or gs_usb)")
+    if code == errno.ENODEV or "No such device" in text:
+        return f"no CAN network interface {chan!r}: plug in the adapter, then bring it up: {up}"
+    if code == errno.ENETDOWN or "Network is down" in text:
+        return f"{chan} is down: {up}"
+    if "pcanbasic" in text.lower() or "PCAN-Basic" in text:
+        return ("the PCAN-Basic library is not installed (Linux: PEAK-System's libpcanbasic; Windows: "
+                "PCANBasic.dll); or use interface socketcan with the peak_usb kernel driver")
+    if iface == "kvaser" or "canlib" in text.lower():
+        return "Kvaser CANlib is not installed (Kvaser's linuxcan driver and CANlib SDK)"
+    if code == errno.EACCES or "Permission denied" in text:
+        return "permission denied (add yourself to the group that owns the device, e.g. dialout, and log in again)"
+    return f"{type(e).__name__}: {text}"
+
+
+def _abort_text(e) -> str:
+    text = str(e)
+    return text.split(", ", 1)[1] if ", " in text else text
 
 
 class DriveError(RuntimeError):
@@ -127,23 +191,28 @@ class _Axis:
     seq_sent: int = 0               # set-points issued (for move completion)
     seq_acked: int = 0
     fault_bit: bool = False
+    stale_ack: int = 0              # cycles with bit 12 set and no set-point of ours pending
+    csp: bool = False               # the drive offers cyclic synchronous position (0x6502 bit 7)
 
 
 class AxisGroup:
-    """The five drives as one group. ``AxisGroup(config, channel, interface='virtual').start().enable()``."""
+    """The five drives as one group. ``AxisGroup(config, channel, interface='virtual').start().enable()``.
 
-    def __init__(self, config: AxesConfig, channel: str, interface: str = "virtual",
+    The bus is opened with ``can.Bus(interface=..., channel=..., bitrate=config.bus.bitrate,
+    **bus_kwargs)``; a None ``interface``, ``channel`` or bit rate is left out, so that
+    python-can's own configuration (``~/.canrc``, ``CAN_INTERFACE``/``CAN_CHANNEL``/
+    ``CAN_BITRATE``) supplies it.
+    """
+
+    def __init__(self, config: AxesConfig, channel: Optional[str] = None, interface: Optional[str] = "virtual",
                  eds: Path = EDS_FILE, bus: Optional[can.BusABC] = None,
                  on_fault: Optional[Callable[[FaultRecord], None]] = None, **bus_kwargs):
         self.config = config
         self.bus_cfg = config.bus
-        self.network = canopen.Network(bus)
-        self.network.NOTIFIER_CYCLE = 0.05   # receive-thread poll: close() returns promptly
-        self._bus_args = dict(interface=interface, channel=channel, **bus_kwargs)
-        self._listener = _HostTap(self)
-        self.network.listeners.append(self._listener)
-        self.axes = [_Axis(a, canopen.RemoteNode(a.node_id, str(eds))) for a in config.axes]
-        self._by_id = {ax.cfg.node_id: ax for ax in self.axes}
+        args = dict(interface=interface, channel=channel, bitrate=config.bus.bitrate, **bus_kwargs)
+        self._bus_args = {k: v for k, v in args.items() if v is not None}
+        self._eds = eds
+        self._new_network(bus)
         self._tx_lock = threading.RLock()      # orders every RPDO frame against a trip
         self._fault: Optional[FaultRecord] = None
         self._fault_log: list[FaultRecord] = []
@@ -161,6 +230,43 @@ class AxisGroup:
         self.cycle_stats = _CycleStats()
         self.cycle_cpu = 0.0
         self.overruns = 0                     # cycles that woke > 2 periods late
+        self.realtime = False                 # the cycle thread runs under SCHED_FIFO
+
+    def _new_network(self, bus=None):
+        """A fresh canopen Network with this host's listener and one RemoteNode per axis."""
+        self.network = canopen.Network(bus)
+        self.network.NOTIFIER_CYCLE = 0.05   # receive-thread poll: close() returns promptly
+        self._listener = _HostTap(self)
+        self.network.listeners.append(self._listener)
+        self.axes = [_Axis(a, canopen.RemoteNode(a.node_id, str(self._eds))) for a in self.config.axes]
+        self._by_id = {ax.cfg.node_id: ax for ax in self.axes}
+
+    def reconnect(self, timeout: float = 3.0) -> "AxisGroup":
+        """Reopen the bus after the CAN adapter dropped out (unplugged, bus-off, driver
+        reset): stop the cycle, close the old bus, open it again, re-run the whole start-up
+        (NMT reset, boot-up, SDO configuration, NMT start). The axes stay disabled: motion
+        needs the operator's enable() (and acknowledge_fault() if a drive reports a fault).
+        The fault log is kept; raises DriveError, as start() does, if the bus or a drive
+        is still missing (call again once it is back)."""
+        with self._tx_lock:
+            self._running = False
+            self._mode = "idle"
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(1.0)
+        self._thread = None
+        self._started = False
+        try:
+            self.network.disconnect()
+        except Exception as e:     # the old bus is gone already: nothing to close cleanly
+            log.info("closing the dropped bus: %s", e)
+        with self._tx_lock:
+            self._fault = None
+            self._active_conditions.clear()
+            self._error_frames.clear()
+            self._sync_times.clear()
+        self._new_network()
+        log.warning("CAN bus reopened (%s); drives brought up again, disabled", self._bus_text())
+        return self.start(timeout)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -187,15 +293,26 @@ class AxisGroup:
 
     # ------------------------------------------------------------------ start-up
     def start(self, timeout: float = 3.0) -> "AxisGroup":
-        """NMT reset, wait for every boot-up, configure by SDO, NMT start, begin the cycle."""
-        self.network.connect(**self._bus_args)
+        """NMT reset, wait for every boot-up, configure by SDO, NMT start, begin the cycle.
+
+        A bus that cannot be opened, or a drive that does not boot, raises DriveError
+        whose message says what failed and what to do."""
+        try:
+            self.network.connect(**self._bus_args)
+        except Exception as e:      # python-can raises OSError, CanError, NameError... by interface
+            raise DriveError(f"cannot open the CAN bus ({self._bus_text()}): {can_error_hint(e, self._bus_args)}") \
+                from e
         for ax in self.axes:
             self.network.add_node(ax.node)
             ax.node.nmt.add_heartbeat_callback(lambda st, ax=ax: self._on_heartbeat(ax, st))
             ax.node.emcy.add_callback(lambda e, ax=ax: self._on_emcy(ax, e))
         for ax in self.axes:
             ax.booted.clear()
-        self.network.nmt.send_command(0x82)           # reset communication, all nodes
+        try:
+            self.network.nmt.send_command(0x82)       # reset communication, all nodes
+        except (can.CanError, OSError) as e:
+            raise DriveError(f"cannot send on the CAN bus ({self._bus_text()}): {can_error_hint(e, self._bus_args)}") \
+                from e
         self._wait_boot(self.axes, timeout)
         for ax in self.axes:
             self._configure(ax)
@@ -216,26 +333,58 @@ class AxisGroup:
         end = time.monotonic() + timeout
         for ax in axes:
             if not ax.booted.wait(max(0.0, end - time.monotonic())):
-                raise DriveError(f"{ax.cfg.name} (node {ax.cfg.node_id}) sent no boot-up message within {timeout} s")
+                rate = self._bus_args.get("bitrate", "the interface's default")
+                raise DriveError(f"{ax.cfg.name} (node {ax.cfg.node_id}) sent no boot-up message within {timeout} s "
+                                 f"({self._bus_text()}): check the drive's power, the CAN cable and its 120 ohm "
+                                 f"termination at both ends, the node id and the bit rate ({rate} bit/s)")
+
+    def _bus_text(self) -> str:
+        a = self._bus_args
+        return ", ".join(f"{k} {a[k]}" for k in ("interface", "channel", "bitrate") if k in a) or \
+            "python-can configuration"
 
     def _configure(self, ax: _Axis):
-        """SDO configuration of one drive (user thread only)."""
-        a, b, sdo = ax.cfg, self.bus_cfg, ax.node.sdo
+        """SDO configuration of one drive (user thread only).
+
+        Objects are written only when the drive's EDS has them (``_REQUIRED`` must be
+        there); a refused write (SDO abort) or a drive that does not answer is a DriveError
+        naming the drive, the object and the abort code.
+        """
+        a, b = ax.cfg, self.bus_cfg
         lo, hi = a.count_limits
-        sdo[0x1017].raw = int(round(b.heartbeat_period * 1000))
-        sdo[0x1016][1].raw = (b.host_node_id << 16) | int(round(b.host_heartbeat_timeout * 1000))
-        sdo[0x1005].raw = 0x80
-        sdo[0x1006].raw = int(round(b.sync_period * 1e6))
-        sdo[0x605A].raw = QS_OPTION_RAMP_AND_STAY
-        sdo[0x6085].raw = a.speed_counts(a.qs_deceleration)
-        sdo[0x607D][1].raw = lo
-        sdo[0x607D][2].raw = hi
-        sdo[0x6065].raw = a.speed_counts(a.following_error_window)
-        sdo[0x6066].raw = int(round(a.following_error_timeout * 1000))
-        sdo[0x6081].raw = a.speed_counts(a.max_velocity)
-        sdo[0x6083].raw = a.speed_counts(a.max_acceleration)
-        sdo[0x6084].raw = a.speed_counts(a.max_acceleration)
-        sdo[0x6060].raw = MODE_PROFILE_POSITION
+        missing = [f"0x{i:04X} ({what})" for i, what in _REQUIRED.items() if i not in ax.node.object_dictionary]
+        if missing:
+            raise DriveError(f"{a.name} (node {a.node_id}): its EDS lacks {', '.join(missing)}, which the host "
+                             f"needs to run and stop the drive")
+        w = lambda index, sub, value: self._sdo_write(ax, index, sub, value)
+        w(0x1017, None, int(round(b.heartbeat_period * 1000)))
+        w(0x1016, 1, (b.host_node_id << 16) | int(round(b.host_heartbeat_timeout * 1000)))
+        w(0x1005, None, 0x80)
+        w(0x1006, None, int(round(b.sync_period * 1e6)))
+        # a drive that loses the host stops by itself: quick stop, and leave OPERATIONAL
+        # (no PDO set-point is taken until the host starts it again)
+        w(0x6007, None, ABORT_CONNECTION_QUICK_STOP)
+        w(0x1029, 1, ERROR_BEHAVIOUR_PRE_OPERATIONAL)
+        w(0x605A, None, QS_OPTION_RAMP_AND_STAY)
+        w(0x6085, None, a.speed_counts(a.qs_deceleration))
+        w(0x607D, 1, lo)
+        w(0x607D, 2, hi)
+        w(0x6065, None, a.speed_counts(a.following_error_window))
+        w(0x6066, None, int(round(a.following_error_timeout * 1000)))
+        w(0x6081, None, a.speed_counts(a.max_velocity))
+        w(0x6083, None, a.speed_counts(a.max_acceleration))
+        w(0x6084, None, a.speed_counts(a.max_acceleration))
+        w(0x6060, None, MODE_PROFILE_POSITION)
+        ax.csp = False
+        if 0x6502 in ax.node.object_dictionary:
+            try:
+                ax.csp = bool(ax.node.sdo[0x6502].raw & SUPPORTS_CSP)
+            except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as e:
+                log.info("%s: supported drive modes 0x6502 not readable (%s): profile position only", a.name, e)
+        if ax.csp:
+            # interpolation time period = the SYNC period (0x60C2: value, index of 10^index s)
+            w(0x60C2, 1, int(round(b.sync_period * 1000)))
+            w(0x60C2, 2, -3 & 0xFF)
         node = ax.node
         node.rpdo.read()
         node.tpdo.read()
@@ -256,6 +405,28 @@ class AxisGroup:
         t.add_callback(lambda m, ax=ax: self._on_tpdo(ax, m.data))
         ax.mode = MODE_PROFILE_POSITION
         ax.booted.clear()
+
+    def _sdo_write(self, ax: _Axis, index: int, sub: Optional[int], value: int) -> bool:
+        """Write one object by SDO if the drive's EDS has it; False if it has not."""
+        od = ax.node.object_dictionary
+        if index not in od or (sub is not None and sub not in od[index]):
+            log.info("%s: EDS has no 0x%04X%s; not configured", ax.cfg.name, index,
+                     "" if sub is None else f" sub {sub}")
+            if index in _SAFETY_OPTIONAL:
+                log.warning("%s (node %d): no 0x%04X (%s) in its EDS", ax.cfg.name, ax.cfg.node_id, index,
+                            _SAFETY_OPTIONAL[index])
+            return False
+        name = od[index].name if sub is None else f"{od[index].name}/{od[index][sub].name}"
+        where = f"0x{index:04X}" + ("" if sub is None else f" sub {sub}")
+        try:
+            (ax.node.sdo[index] if sub is None else ax.node.sdo[index][sub]).raw = value
+        except canopen.SdoAbortedError as e:
+            raise DriveError(f"{ax.cfg.name} (node {ax.cfg.node_id}) refused {where} ({name}) = {value}: "
+                             f"SDO abort code 0x{e.code:08X} ({_abort_text(e)})") from None
+        except canopen.SdoCommunicationError as e:
+            raise DriveError(f"{ax.cfg.name} (node {ax.cfg.node_id}) did not answer the SDO write of {where} "
+                             f"({name}): {e}") from None
+        return True
 
     # ------------------------------------------------------------------ receive callbacks (no SDO here)
     def _on_heartbeat(self, ax: _Axis, state: int):
@@ -288,7 +459,7 @@ class AxisGroup:
         if fault_bit and not ax.fault_bit:
             self._trip(DRIVE_FAULT, ax, f"statusword 0x{sw:04X} reports FAULT")
         ax.fault_bit = fault_bit
-        if ax.mode == MODE_PROFILE_POSITION and sw & SW.FOLLOWING_ERROR:
+        if ax.mode in (MODE_PROFILE_POSITION, MODE_CSP) and sw & SW.FOLLOWING_ERROR:
             self._trip(FOLLOWING_ERROR, ax, f"statusword 0x{sw:04X} following error bit")
         lo, hi = ax.cfg.count_limits
         margin = max(2, int(0.001 * (hi - lo)))
@@ -352,6 +523,7 @@ class AxisGroup:
 
     # ------------------------------------------------------------------ the cycle
     def _cycle_loop(self):
+        self.realtime = _request_realtime(self.bus_cfg.realtime_priority)
         period = self.bus_cfg.sync_period
         hb_every = max(1, int(round(self.bus_cfg.host_heartbeat_period / period)))
         next_t = time.monotonic()
@@ -458,6 +630,22 @@ class AxisGroup:
         if ax.mode == MODE_HOMING:
             ax.cw = base | (CW.NEW_SET_POINT if ax.setpoint_busy else 0)
             return
+        if ax.csp and ax.rate_limited and ax.request is not None and not ax.setpoint_busy:
+            # cyclic synchronous position: a rate-limited target every SYNC, no handshake
+            dt = min(max(now - ax.issued_t, 0.0), 3.0 * self.bus_cfg.sync_period)
+            step = ax.cfg.max_velocity * ax.cfg.counts_per_metre * dt
+            ax.mode = MODE_CSP
+            ax.issued = ax.issued + int(max(-step, min(step, ax.request - ax.issued)))
+            ax.issued_t = now
+            ax.cw = base
+            return
+        if ax.mode == MODE_CSP:
+            if ax.request is None or ax.rate_limited:
+                ax.cw = base                        # holding the last target
+                return
+            ax.mode = MODE_PROFILE_POSITION         # a point-to-point move: back to profile position
+            ax.cw = base | CW.CHANGE_SET_IMMEDIATELY
+            return
         if ax.setpoint_busy:
             if ax.statusword & SW.SET_POINT_ACK:
                 ax.setpoint_busy = False            # drive took it: release bit 4
@@ -465,7 +653,22 @@ class AxisGroup:
             else:
                 ax.cw = base | CW.NEW_SET_POINT | CW.CHANGE_SET_IMMEDIATELY
             return
-        if ax.statusword & SW.SET_POINT_ACK or ax.request is None or ax.request == ax.issued:
+        if ax.statusword & SW.SET_POINT_ACK:
+            # an acknowledge still set with no set-point of ours pending: left over from a
+            # stop (some drives clear bit 12 only on a falling edge of bit 4). Pulse bit 4
+            # with the target the drive already holds, so it sees the edge and clears it.
+            ax.stale_ack += 1
+            if ax.stale_ack >= 5:
+                ax.stale_ack = 0
+                ax.setpoint_busy = True
+                ax.seq_sent += 1
+                ax.cw = base | CW.NEW_SET_POINT | CW.CHANGE_SET_IMMEDIATELY
+                log.info("%s: stale set-point acknowledge; pulsing new-set-point at the held target", ax.cfg.name)
+                return
+            ax.cw = base | CW.CHANGE_SET_IMMEDIATELY
+            return
+        ax.stale_ack = 0
+        if ax.request is None or ax.request == ax.issued:
             ax.cw = base | CW.CHANGE_SET_IMMEDIATELY
             return
         target = ax.request
@@ -524,17 +727,32 @@ class AxisGroup:
         # a drive that sent a boot-up message lost its configuration (heartbeat producer
         # included): it is configured and started again here, by SDO, in this (user) thread
         rebooted = [ax for ax in self.axes if ax.booted.is_set()]
+        # the cause of every latched condition must be gone, not only the heartbeat: a drive
+        # that died a moment ago still has a recent heartbeat but no longer answers SYNC
         for ax in self.axes:
-            if ax not in rebooted and (ax.hb_time is None or now - ax.hb_time > b.heartbeat_timeout):
+            if ax in rebooted:
+                continue
+            if ax.hb_time is None or now - ax.hb_time > b.heartbeat_timeout:
                 raise FaultActive(f"cannot acknowledge: {ax.cfg.name} (node {ax.cfg.node_id}) has no heartbeat")
+            missed = self.sync_count - 1 - ax.rx_sync
+            if missed >= b.missed_pdo_cycles or (PDO_LOST, ax.cfg.node_id) in self._active_conditions and missed > 1:
+                raise FaultActive(f"cannot acknowledge: {ax.cfg.name} (node {ax.cfg.node_id}) has not answered the "
+                                  f"last {missed} SYNC cycles")
+        if now - self._last_any_rx > b.missed_pdo_cycles * b.sync_period:
+            raise FaultActive(f"cannot acknowledge: no frame from any drive for {1e3 * (now - self._last_any_rx):.0f} ms")
         for ax in rebooted:
             self._configure(ax)
             ax.node.nmt.send_command(0x01)
-        if rebooted:
-            n0 = {ax.cfg.node_id: ax.rx_count for ax in rebooted}
-            self._wait(lambda: all(ax.hb_state == 5 and ax.rx_count > n0[ax.cfg.node_id] + 1 for ax in rebooted),
+        # a drive that left OPERATIONAL by itself (0x1029 after losing the host) is started again
+        left = [ax for ax in self.axes if ax not in rebooted and ax.hb_state in (0x04, 0x7F)]
+        for ax in left:
+            ax.node.nmt.send_command(0x01)
+        restarted = rebooted + left
+        if restarted:
+            n0 = {ax.cfg.node_id: ax.rx_count for ax in restarted}
+            self._wait(lambda: all(ax.hb_state == 5 and ax.rx_count > n0[ax.cfg.node_id] + 1 for ax in restarted),
                        timeout,
-                       "rebooted drives OPERATIONAL and answering SYNC")
+                       "restarted drives OPERATIONAL and answering SYNC")
         with self._tx_lock:
             self._fault = None
             self._active_conditions.clear()
@@ -543,10 +761,13 @@ class AxisGroup:
             for ax in self.axes:
                 ax.cw = CW.DISABLE_VOLTAGE
         sync0 = self.sync_count
+
+        def reset_done():
+            if self._fault is not None:         # the watchdog saw the cause again: still tripped
+                raise FaultActive(f"fault again while acknowledging: {self._fault}")
+            return self.sync_count > sync0 + 2 and all(s == State.SWITCH_ON_DISABLED for s in self.states().values())
         try:
-            self._wait(lambda: self.sync_count > sync0 + 2 and all(
-                s == State.SWITCH_ON_DISABLED for s in self.states().values()), timeout,
-                "SWITCH ON DISABLED on every drive after fault reset")
+            self._wait(reset_done, timeout, "SWITCH ON DISABLED on every drive after fault reset")
         finally:
             with self._tx_lock:
                 if self._mode == "resetting":
@@ -712,8 +933,12 @@ class _HostTap(can.Listener):
 
     def __init__(self, group: AxisGroup):
         self.group = group
+        self._asked = False
 
     def on_message_received(self, msg):
+        if not self._asked:       # runs in the receive (notifier) thread: it gets the cycle's priority
+            self._asked = True
+            _request_realtime(self.group.bus_cfg.realtime_priority)
         self.group._on_any_frame(msg)
 
     def stop(self):

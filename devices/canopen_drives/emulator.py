@@ -9,7 +9,8 @@ drives). What the library does not do for a LocalNode is done here, as a real dr
   to the object dictionary (``LocalNode`` itself ignores PDOs);
 * TPDOs are built from 0x1800/0x1A00 and sent on SYNC (transmission types 1..240);
 * boot-up message on power-on and after NMT reset; the 0x1016 consumer heartbeat of the
-  host is watched (EMCY 0x8130 and fault reaction when it expires);
+  host is watched: when it expires, EMCY 0x8130 and the reaction configured in 0x6007
+  (abort connection option code) and 0x1029 (error behaviour), see ``_on_host_lost``;
 * the CiA 402 state machine (``cia402.next_state``), profile position mode with the
   set-point handshake, homing methods 35/37 (current position), software position limits
   0x607D (targets clipped, bit 11), following-error monitoring 0x6065/0x6066 (EMCY 0x8611),
@@ -32,20 +33,24 @@ from the drive's side of the bus.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
+import queue
 import threading
 import time
+import weakref
 from pathlib import Path
 from typing import Iterable, Optional
 
 import can
 import canopen
+from can.interfaces.virtual import VirtualBus
 
-from .cia402 import CW, SW, State, MODE_HOMING, MODE_PROFILE_POSITION, next_state, statusword_for
+from .cia402 import CW, SW, State, MODE_CSP, MODE_HOMING, MODE_PROFILE_POSITION, next_state, statusword_for
 from .profile import Profile, plan_move, plan_stop
 
-__all__ = ["EDS_FILE", "EmulatedDrive", "DriveEmulator", "Event", "FAULT_KINDS"]
+__all__ = ["EDS_FILE", "EmulatedDrive", "DriveEmulator", "Event", "FAULT_KINDS", "RatedVirtualBus"]
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +63,37 @@ EMCY_HEARTBEAT = 0x8130
 ERR_REG_GENERIC, ERR_REG_COMM, ERR_REG_DEVICE_PROFILE = 0x01, 0x10, 0x20
 
 _NMT_OPERATIONAL = 5
+
+
+_RATES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # receive queue -> bit rate
+
+
+class RatedVirtualBus(VirtualBus):
+    """python-can's in-process virtual bus with a bit rate, as CAN controllers have: a node
+    hears only frames sent at its own rate (at another rate a real controller sees no valid
+    frame). Without ``bitrate`` it runs at 500 kbit/s, the default of pcan and kvaser.
+    Registered as python-can interface ``virtual_rated`` (entry point ``can.interface``)."""
+
+    DEFAULT_BITRATE = 500_000
+
+    def __init__(self, channel="channel-0", bitrate: Optional[int] = None, **kwargs):
+        super().__init__(channel=channel, **kwargs)
+        self.bitrate = int(bitrate) if bitrate else self.DEFAULT_BITRATE
+        _RATES[self.queue] = self.bitrate
+        self.channel_info = f"{self.channel_info} at {self.bitrate} bit/s"
+
+    def send(self, msg: can.Message, timeout: Optional[float] = None) -> None:
+        self._check_if_open()
+        stamp = msg.timestamp if self.preserve_timestamps else time.time()
+        for q in list(self.channel):
+            if (q is self.queue and not self.receive_own_messages) or _RATES.get(q) != self.bitrate:
+                continue
+            m = copy.deepcopy(msg)
+            m.timestamp, m.channel, m.is_rx = stamp, self.channel_id, q is not self.queue
+            try:
+                q.put(m, block=True, timeout=timeout)
+            except queue.Full:
+                raise can.CanOperationError("Could not send message to one or more recipients") from None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,6 +130,10 @@ class EmulatedDrive:
         self.node.nmt.stop_heartbeat = self._stop_heartbeat
         self.powered = False
         self.heartbeat_producing = True
+        # quirk of some drives: the set-point acknowledge (statusword bit 12) is cleared only
+        # by a falling edge of new-set-point (controlword bit 4) while operating, so it
+        # survives a stop that came while it was set
+        self.ack_clears_on_falling_edge = False
         self._reset_application()
 
     # -- power and NMT --------------------------------------------------------------------------
@@ -126,6 +166,7 @@ class EmulatedDrive:
         self.host_hb_expired = False
         self._batch = False
         self._pending_cw = None
+        self._last_step = None
 
     def _start_heartbeat(self, heartbeat_time_ms: int):
         self.hb_period = heartbeat_time_ms / 1000.0
@@ -212,6 +253,9 @@ class EmulatedDrive:
             sw |= SW.INTERNAL_LIMIT
         if self.mode == MODE_HOMING:
             sw |= (SW.HOMING_ATTAINED if self.homing_attained else 0) | (SW.HOMING_ERROR if self.homing_error else 0)
+        elif self.mode == MODE_CSP:     # bit 12: the drive follows the command value
+            follows = self.state == State.OPERATION_ENABLED
+            sw |= (SW.SET_POINT_ACK if follows else 0) | (SW.FOLLOWING_ERROR if self.following_error else 0)
         else:
             sw |= (SW.SET_POINT_ACK if self.sp_ack else 0) | (SW.FOLLOWING_ERROR if self.following_error else 0)
         return sw
@@ -320,7 +364,9 @@ class EmulatedDrive:
             return
         rising = bool(cw & CW.NEW_SET_POINT) and not prev & CW.NEW_SET_POINT
         if self.mode == MODE_PROFILE_POSITION:
-            if not cw & CW.NEW_SET_POINT:
+            if not self.ack_clears_on_falling_edge and not cw & CW.NEW_SET_POINT:
+                self.sp_ack = False
+            elif self.ack_clears_on_falling_edge and prev & CW.NEW_SET_POINT and not cw & CW.NEW_SET_POINT:
                 self.sp_ack = False
             if rising and not self.sp_ack:
                 self._accept_set_point(cw, now)
@@ -341,10 +387,13 @@ class EmulatedDrive:
             # power stage off or not yet operating: no motion; demand follows the rotor
             self.profile, self.queued, self.v_dem = None, None, 0.0
             self.p_dem = self.p_act
-            self.sp_ack, self.fe_since, self.following_error = False, None, False
+            self.fe_since, self.following_error = None, False
+            if not self.ack_clears_on_falling_edge:
+                self.sp_ack = False
         elif new == State.OPERATION_ENABLED:
             self.p_dem = self.p_act
             self.target = int(round(self.p_act))
+            self._set_od(0x607A, 0, self.target)     # hold until the host sends a target
             self.target_reached, self.internal_limit = True, False
         if old == State.FAULT and new == State.SWITCH_ON_DISABLED:
             self.error_code, self.error_register = 0, 0
@@ -412,6 +461,16 @@ class EmulatedDrive:
     def step(self, now: float):
         if not self.powered:
             return
+        dt, self._last_step = (0.0 if self._last_step is None else now - self._last_step), now
+        if self.mode == MODE_CSP and self.state == State.OPERATION_ENABLED and self.profile is None and dt > 0:
+            # cyclic synchronous position: follow the target at most at the motor's speed
+            lo, hi = self._limits()
+            target = self._od(0x607A)
+            self.internal_limit = not lo <= target <= hi
+            target = min(max(target, lo), hi)
+            dp = max(-self.motor_vmax * dt, min(self.motor_vmax * dt, target - self.p_dem))
+            self.p_dem, self.v_dem = self.p_dem + dp, dp / dt
+            self.target, self.target_reached = target, self.p_dem == target
         if self.profile is not None:
             p, v, done = self.profile.at(now)
             if done:
@@ -463,7 +522,26 @@ class EmulatedDrive:
             return
         if now - self.host_hb_last > ms / 1000.0:
             self.host_hb_expired = True
-            self._emcy(EMCY_HEARTBEAT, ERR_REG_COMM, fault=True, now=now)
+            self._on_host_lost(now)
+
+    def _on_host_lost(self, now: float):
+        """Heartbeat consumer event: EMCY 0x8130 (CiA 301), then what the drive is configured
+        to do: 0x6007 abort connection option code (CiA 402: 0 no action, 1 fault, 2 disable
+        voltage, 3 quick stop) and 0x1029 sub 1 communication error behaviour (CiA 301:
+        0 pre-operational, 1 no change, 2 stopped). Without 0x6007 in its EDS the drive faults."""
+        od = self.node.object_dictionary
+        action = self._od(0x6007) if 0x6007 in od else 1
+        self._emcy(EMCY_HEARTBEAT, ERR_REG_COMM, fault=action == 1, now=now)
+        if action == 2 and self.state in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE, State.SWITCHED_ON,
+                                          State.READY_TO_SWITCH_ON):
+            self._enter(State.SWITCH_ON_DISABLED, now)
+        elif action == 3 and self.state == State.OPERATION_ENABLED:
+            self._enter(State.QUICK_STOP_ACTIVE, now)
+        if 0x1029 in od and self.node.nmt._state == _NMT_OPERATIONAL:
+            behaviour = self._od(0x1029, 1)
+            if behaviour in (0, 2):
+                self.node.nmt.send_command(0x80 if behaviour == 0 else 0x02)
+                self._emit("nmt", "PRE-OPERATIONAL" if behaviour == 0 else "STOPPED", now)
 
     def host_heartbeat_id(self) -> int:
         return (self._od(0x1016, 1) >> 16) & 0x7F
@@ -479,7 +557,9 @@ class DriveEmulator:
 
     def __init__(self, node_ids: Iterable[int], channel: str, interface: str = "virtual",
                  eds: Path = EDS_FILE, max_velocity=200_000, max_acceleration=1_000_000,
-                 tick: float = 0.001, bus: Optional[can.BusABC] = None, **bus_kwargs):
+                 tick: float = 0.001, bus: Optional[can.BusABC] = None, realtime_priority: int = 0,
+                 **bus_kwargs):
+        self.realtime_priority = int(realtime_priority)   # SCHED_FIFO for its threads (they stand for hardware)
         self.events: list[Event] = []
         self.lock = threading.RLock()
         self.tick = tick
@@ -511,6 +591,8 @@ class DriveEmulator:
         """Drives for every axis of an ``AxesConfig``; motor limits = ``margin`` x the axis limits."""
         vmax = {a.node_id: a.speed_counts(margin * a.max_velocity) for a in config.axes}
         amax = {a.node_id: a.speed_counts(margin * a.qs_deceleration) for a in config.axes}
+        if config.bus.bitrate and "bitrate" not in kw:
+            kw["bitrate"] = config.bus.bitrate          # the drives are set up for the rig's bit rate
         return cls([a.node_id for a in config.axes], channel, interface,
                    max_velocity=vmax, max_acceleration=amax, **kw)
 
@@ -544,6 +626,8 @@ class DriveEmulator:
         self.close()
 
     def _run(self):
+        from .drive import _request_realtime
+        _request_realtime(self.realtime_priority)
         next_t = time.monotonic()
         while self._running:
             next_t += self.tick
@@ -671,8 +755,13 @@ class _Tap(can.Listener):
 
     def __init__(self, emu: DriveEmulator):
         self.emu = emu
+        self._asked = False
 
     def on_message_received(self, msg):
+        if not self._asked:
+            self._asked = True
+            from .drive import _request_realtime
+            _request_realtime(self.emu.realtime_priority)
         try:
             self.emu.on_frame(msg)
         except Exception:

@@ -1,13 +1,16 @@
 """The driver against the emulator over a real pseudo-terminal, including injected faults."""
+import os
 import time
 
 import numpy as np
 import pytest
 
 from catheter_drake.devices.aurora import protocol as P
-from catheter_drake.devices.aurora.driver import AuroraBringUpError, AuroraDriver
+from catheter_drake.devices.aurora.driver import DEFAULT_TIMEOUTS, AuroraBringUpError, AuroraDriver
 
-FAST = dict(reply_timeout_s=0.15, break_timeout_s=0.1, max_consecutive_failures=3)
+# the emulator answers at once: short time-outs keep the fault tests short
+FAST_TIMEOUTS = {**{k: 0.15 for k in DEFAULT_TIMEOUTS}, "break": 0.1, "comm_settle": 0.02}
+FAST = dict(timeouts=FAST_TIMEOUTS, max_consecutive_failures=3)
 
 
 def wait_until(cond, timeout=3.0):
@@ -43,8 +46,9 @@ def test_bring_up_stream_and_close(aurora_pty, binary):
         assert q == pytest.approx((0, 0, 0, 1))
         assert p1.host_time_s <= time.monotonic()
     seen = commands_seen(emu)
-    for cmd in (b"RESET", b"INIT", b"COMM", b"PHSR", b"PINIT", b"PENA", b"TSTART", b"TSTOP"):
+    for cmd in (b"INIT", b"COMM", b"PHSR", b"PINIT", b"PENA", b"TSTART", b"TSTOP"):
         assert cmd in seen
+    assert srv.breaks == 1 and emu.resets == 1 and b"RESET" not in seen   # reset by the (flush +) break
     assert (b"BX" if binary else b"TX") in seen
     assert emu.mode == "setup" and emu.baud == 9600  # tracking stopped, rate restored
 
@@ -154,3 +158,113 @@ def test_device_left_at_high_baud_is_found(aurora_pty):
     with AuroraDriver(srv.port, **FAST) as d:
         assert d.wait_for_pose(1.0) is not None
     assert np.isclose(emu.baud, 9600)
+
+
+def test_one_unplugged_sensor_does_not_stop_the_others(aurora_pty):
+    # the emulator answers an unplugged port as a real tracker does: UNOCCUPIED + port status + frame
+    emu, srv = aurora_pty(tools=2)
+    with AuroraDriver(srv.port, **FAST) as d:
+        d.wait_for_pose(1.0)
+        emu.faults.tool_status = {0: "unplugged"}
+        assert wait_until(lambda: d.latest(0x0A).status == P.UNOCCUPIED)
+        f = d.latest(0x0B).frame_number
+        p = d.wait_for_pose(1.0, after_frame=f + 4, handle=0x0B)
+        assert p is not None and p.usable
+        assert d.stats["failed_polls"] == 0 and d.stats["protocol_errors"] == 0
+        assert d.latest(0x0A).invalid_reason.startswith("tool unoccupied")
+
+
+def test_slow_device_is_brought_up_without_resending():
+    """A device with a real Aurora's latencies (seconds for the RESET after a break, INIT,
+    PINIT; the rate switches 0.1 s after COMM's OKAY), over the in-process line, which
+    carries the break: the default time-out table brings it up with every setup command
+    sent once."""
+    from catheter_drake.devices.aurora.emulator import SLOW_DEVICE_LATENCY_S, AuroraEmulator, EmulatorSerial
+    emu = AuroraEmulator(tools=2, slow=True)
+    assert emu.faults.latency_s["INIT"] == SLOW_DEVICE_LATENCY_S["INIT"] >= 1.0
+    with AuroraDriver(EmulatorSerial(emu, timeout=0.01)) as d:
+        assert d.handles == [0x0A, 0x0B] and emu.baud == 115200
+        assert d.wait_for_pose(2.0) is not None
+    seen = commands_seen(emu)
+    assert b"RESET" not in seen and emu.resets == 1                       # the break, answered in 3 s
+    for cmd, n in ((b"INIT", 1), (b"VER", 1), (b"PINIT", 2), (b"PENA", 2), (b"TSTART", 1), (b"COMM", 2)):
+        assert seen.count(cmd) == n, (cmd, seen)                         # COMM: up, and back at close
+    assert d.stats["timeouts"] == 0
+
+
+def test_timeout_table():
+    from catheter_drake.devices.aurora.driver import timeout_table
+    t = timeout_table({"INIT": 9, "GETINFO": 1.5})
+    assert t["INIT"] == 9.0 and t["GETINFO"] == 1.5 and t["PINIT"] == DEFAULT_TIMEOUTS["PINIT"]
+    for bad in ({"init": 1.0}, {"INIT": 0}, {"INIT": float("nan")}, {"INIT": "soon"}, {"break": -1}):
+        with pytest.raises(ValueError, match="time-out"):
+            timeout_table(bad)
+
+
+def test_unplugged_adapter_is_reopened_by_its_stable_path(aurora_pty, tmp_path, monkeypatch):
+    """USB unplug under a running stream: the emulator's pty is closed (reads fail with
+    EIO, as on a vanished ttyUSB); the device comes back on a new pty, which its
+    /dev/serial/by-id/ style alias now points to. The driver, opened on the raw path,
+    reopens the alias, brings the device up and streams again."""
+    import os
+    from catheter_drake.devices.aurora import driver as D
+    by_id = tmp_path / "by-id"
+    by_id.mkdir()
+    monkeypatch.setattr(D, "BY_ID_DIR", str(by_id))
+    emu1, srv1 = aurora_pty(tools=1)
+    link = by_id / "usb-NDI_Aurora_SCU_P6-EMU01-if00-port0"
+    link.symlink_to(srv1.port)
+    with AuroraDriver(srv1.port, **FAST) as d:
+        assert d.reopen_path == str(link)
+        d.wait_for_pose(1.0)
+        srv1.stop()                                      # unplugged
+        assert wait_until(lambda: d.state == "reconnecting", 3.0)
+        emu2, srv2 = aurora_pty(tools=1)                 # plugged in again, another tty
+        tmp = by_id / "tmp-link"
+        tmp.symlink_to(srv2.port)
+        os.replace(tmp, link)
+        assert wait_until(lambda: d.state == "tracking" and d.stats["reconnects"] == 1, 10.0), d.last_error
+        f = d.latest().frame_number
+        assert d.wait_for_pose(2.0, after_frame=f) is not None
+        assert emu2.mode == "tracking" and b"TX" in commands_seen(emu2)
+
+
+def test_port_errors_say_what_to_do(aurora_pty, tmp_path):
+    from catheter_drake.devices.aurora.driver import AuroraPortError
+    with pytest.raises(AuroraPortError, match=r"/dev/ttyNOSUCH.*no such port.*ls -l /dev/serial/by-id/"):
+        AuroraDriver("/dev/ttyNOSUCH", **FAST).open()
+    emu, srv = aurora_pty(tools=1)
+    with AuroraDriver(srv.port, **FAST) as d:            # exclusive: a second client is refused
+        with pytest.raises(AuroraPortError, match="in use by another program"):
+            AuroraDriver(srv.port, **FAST).open()
+        assert d.wait_for_pose(1.0) is not None
+    locked = tmp_path / "tty"
+    locked.write_text("")
+    locked.chmod(0)
+    if os.geteuid() != 0:
+        with pytest.raises(AuroraPortError, match="dialout"):
+            AuroraDriver(str(locked), **FAST).open()
+
+
+def test_tool_without_srom_needs_its_rom_file(aurora_pty, tmp_path):
+    """A sensor without SROM on port 02: PINIT fails (ERROR13) until its tool definition is
+    written with PVWR (64-byte blocks, ndicapi's format); with tool_roms it tracks."""
+    from catheter_drake.devices.aurora.emulator import AuroraEmulator, EmulatedTool, PtyServer
+    rom = bytes(range(256)) * 2 + b"tail"                  # 516 bytes -> 9 blocks, zero-padded
+    f = tmp_path / "catheter_tip.rom"
+    f.write_bytes(rom)
+
+    def make():
+        tools = [EmulatedTool(0x0A, "01"), EmulatedTool(0x0B, "02", has_srom=False)]
+        return aurora_pty(tools=tools)
+    emu, srv = make()
+    with pytest.raises(AuroraBringUpError, match="ERROR13"):
+        AuroraDriver(srv.port, **FAST).open()
+    emu, srv = make()
+    with AuroraDriver(srv.port, tool_roms={"02": str(f)}, **FAST) as d:
+        assert d.handles == [0x0A, 0x0B]
+        assert d.wait_for_pose(1.0, handle=0x0B) is not None
+    assert bytes(emu.tools[1].rom) == rom + bytes(-len(rom) % 64) and not emu.tools[0].rom
+    assert commands_seen(emu).count(b"PVWR") == 9
+    with pytest.raises(ValueError, match="tool ROM for port 03: cannot read"):
+        AuroraDriver(srv.port, tool_roms={"3": str(tmp_path / "none.rom")})

@@ -193,11 +193,13 @@ def test_profile_position_move_matches_closed_form_trapezoid(rig):
             c, i, t = g.read_positions()
             samples.append((t, c[0]))
             time.sleep(0.01)
-    th = threading.Thread(target=sample)
+    th = threading.Thread(target=sample, daemon=True)
     th.start()
-    g.move_to([0.005, 0.001, 0.0, -0.002], 0.010, timeout=5.0)
-    stop.set()
-    th.join()
+    try:
+        g.move_to([0.005, 0.001, 0.0, -0.002], 0.010, timeout=5.0)
+    finally:              # a failed move left this thread running and pytest never exited
+        stop.set()
+        th.join()
     cable, ins, _ = g.read_positions()
     want = CFG.si_to_counts([0.005, 0.001, 0.0, -0.002], 0.010)
     assert list(CFG.si_to_counts(cable, ins)) == list(want)
@@ -309,7 +311,7 @@ def test_no_resume_without_acknowledge_then_enable(rig):
     g.start().enable()
     emu.inject(2, "power_loss")
     wait_for(lambda: g.fault is not None, 2.0, "host fault")
-    with pytest.raises(FaultActive, match="cable_2 .*no heartbeat"):
+    with pytest.raises(FaultActive, match=r"cable_2 .*(no heartbeat|has not answered)"):
         g.acknowledge_fault()                                     # cause still present
     emu.clear(2)                                                  # power back: the drive reboots
     wait_for(lambda: any(r.kind == dr.NMT_STATE for r in g.fault_log), 1.0, "reboot seen")
@@ -370,3 +372,283 @@ def test_fault_latencies_report(capsys):
             print("\nfault (EMCY sent, or injection) -> last quick-stop frame received, emulator clock: "
                   + ", ".join(f"{k} {v * 1000:.1f} ms" for k, v in LATENCIES.items()))
     assert all(v > 0 for v in LATENCIES.values())
+
+
+# ------------------------------------------------------------------ bus opening: bit rate, python-can configuration
+def _started(cfg, channel, interface, **emu_kw):
+    emu = DriveEmulator.from_axes(cfg, channel, "virtual_rated", **emu_kw).start()
+    g = AxisGroup(cfg, channel, interface)
+    try:
+        g.start(timeout=1.0)
+        return emu, g, g.network.bus.channel_info
+    finally:
+        g.close()
+        emu.close()
+
+
+def test_axes_file_bitrate_reaches_the_bus():
+    """Drives at the axes file's 1 Mbit/s on a bus with bit rates (python-can virtual bus
+    plugin; an interface without a rate runs at 500 kbit/s like pcan and kvaser)."""
+    assert RIG_CFG.bus.bitrate == 1_000_000
+    _, _, info = _started(RIG_CFG, f"rated-{next(_chan)}", "virtual_rated")
+    assert info.endswith("at 1000000 bit/s")
+    other = dataclasses.replace(RIG_CFG, bus=dataclasses.replace(RIG_CFG.bus, bitrate=500_000))
+    with pytest.raises(dr.DriveError, match="no boot-up"):
+        _started(other, f"rated-{next(_chan)}", "virtual_rated", bitrate=1_000_000)
+
+
+def test_python_can_configuration_applies_when_the_files_leave_the_bus_out(monkeypatch):
+    ch = f"rated-env-{next(_chan)}"
+    monkeypatch.setenv("CAN_INTERFACE", "virtual_rated")
+    monkeypatch.setenv("CAN_CHANNEL", ch)
+    monkeypatch.setenv("CAN_BITRATE", "250000")
+    cfg = dataclasses.replace(RIG_CFG, bus=dataclasses.replace(RIG_CFG.bus, bitrate=None))
+    _, _, info = _started(cfg, None, None, bitrate=250_000)
+    assert info == f"Virtual bus channel {ch} at 250000 bit/s"
+
+
+def test_bitrate_must_be_a_cia_rate():
+    with pytest.raises(ConfigError, match="bitrate = 1200000: must be one of the CiA 301 bit rates"):
+        from_dict(AxesConfig, {"axes": [dataclasses.asdict(a) for a in CFG.axes], "bus": {"bitrate": 1_200_000}})
+
+
+# ------------------------------------------------------------------ optional objects, SDO aborts, host loss
+def _eds_without(tmp_path, *indices):
+    """The shipped EDS with objects removed (a drive that lacks them)."""
+    from catheter_drake.devices.canopen_drives.emulator import EDS_FILE
+    text, out = EDS_FILE.read_text(), []
+    drop = {f"{i:04X}" for i in indices}
+    skip = False
+    for line in text.splitlines():
+        if line.startswith("["):
+            name = line.strip("[]")
+            skip = name[:4].upper() in drop and (len(name) == 4 or name[4:].startswith("sub"))
+        if not skip and not any(line.strip().endswith(f"=0x{i}") for i in drop):
+            out.append(line)
+    p = tmp_path / "drive.eds"
+    p.write_text("\n".join(out) + "\n")
+    return p
+
+
+def test_objects_the_drive_lacks_are_not_written(tmp_path):
+    eds = _eds_without(tmp_path, 0x1006)
+    import canopen
+    assert 0x1006 not in canopen.import_od(str(eds), 1) and 0x1005 in canopen.import_od(str(eds), 1)
+    ch = f"eds-{next(_chan)}"
+    emu = DriveEmulator.from_axes(RIG_CFG, ch, eds=eds).start()
+    g = AxisGroup(RIG_CFG, ch, eds=eds)                       # the drive's own EDS
+    try:
+        g.start().enable()
+        g.move_to([0.001, 0.0, 0.0, 0.0], 0.0)
+    finally:
+        g.close()
+        emu.close()
+
+
+def test_sdo_abort_at_start_up_names_drive_object_and_abort_code(tmp_path):
+    ch = f"eds-{next(_chan)}"
+    emu = DriveEmulator.from_axes(RIG_CFG, ch, eds=_eds_without(tmp_path, 0x1006)).start()
+    g = AxisGroup(RIG_CFG, ch)                                # host believes the drive has 0x1006
+    try:
+        with pytest.raises(dr.DriveError, match=r"cable_1 \(node 1\) refused 0x1006 \(.*\) = 10000: "
+                                                r"SDO abort code 0x06020000"):
+            g.start()
+    finally:
+        g.close()
+        emu.close()
+
+
+def test_a_drive_that_loses_its_host_stops_by_itself(rig):
+    """The host dies mid-move (no frame from it any more, not even a quick stop). The drives
+    ship with 0x6007 = 0 (no action) and 0x1029/1 = 1 (no change); configured by the host,
+    each quick-stops by itself when the host heartbeat expires and leaves OPERATIONAL."""
+    emu, g, sniff = rig
+    g.start().enable()
+    assert {d._od(0x6007) for d in emu.drives.values()} == {dr.ABORT_CONNECTION_QUICK_STOP}
+    assert {d._od(0x1029, 1) for d in emu.drives.values()} == {dr.ERROR_BEHAVIOUR_PRE_OPERATIONAL}
+    g.move_to([0.008, 0.0, 0.0, 0.0], 0.0, wait=False)
+    d1 = emu.drives[1]
+    wait_for(lambda: d1.p_act > 500, 2.0, "cable_1 moving")
+    g._running = False                                         # the host process is gone
+    g._thread.join(1.0)
+    g.network.disconnect()
+    t = time.monotonic()
+    wait_for(lambda: d1.state == State.QUICK_STOP_ACTIVE and d1.profile is None, 2.0, "cable_1 stopped")
+    target = CFG.axes[0].to_counts(0.008)
+    assert d1.p_act < target - 500                             # stopped on the way, not at the target
+    for d in emu.drives.values():
+        assert d.state in (State.QUICK_STOP_ACTIVE, State.SWITCH_ON_DISABLED) and d.node.nmt._state == 127
+    assert {e.detail for e in emu.events_of("emcy")} == {0x8130}
+    held = d1.p_act
+    time.sleep(0.1)
+    assert d1.p_act == held and time.monotonic() - t < 2.0
+
+
+def test_set_point_acknowledge_left_set_by_a_stop_is_recovered(rig):
+    """A drive that clears statusword bit 12 only on a falling edge of controlword bit 4
+    keeps it through a quick stop that came while it was set; after acknowledge + enable
+    the host must still get moves through (it pulses bit 4 at the held target)."""
+    emu, g, sniff = rig
+    d1 = emu.drives[1]
+    d1.ack_clears_on_falling_edge = True
+    g.start().enable()
+    cable, ins, _ = g.read_positions()
+    for k in range(200):                                       # stream until cable_1 acknowledges
+        g.send_targets(cable + [0.004 * (k + 1) / 200, 0, 0, 0], ins)
+        time.sleep(0.005)
+        if d1.sp_ack:
+            break
+    assert d1.sp_ack
+    g.quick_stop("test: stop during streaming")
+    wait_for(lambda: d1.state == State.QUICK_STOP_ACTIVE, 1.0, "quick stop")
+    g.acknowledge_fault()
+    g.enable()
+    assert d1.sp_ack and d1.state == State.OPERATION_ENABLED        # bit 12 survived the stop
+    cable, ins, _ = g.read_positions()
+    g.move_to(cable + [0.001, 0, 0, 0], ins, timeout=3.0)
+    assert g.read_positions()[0][0] == pytest.approx(cable[0] + 0.001, abs=2e-6)
+
+
+def test_acknowledge_right_after_a_pdo_loss_is_refused_not_timed_out():
+    """The race: a drive dies; the host trips on the missing TPDOs (3 SYNC cycles, 30 ms)
+    while the drive's last heartbeat is still younger than the heartbeat timeout (80 ms).
+    acknowledge_fault then must refuse at once (FaultActive naming the drive), not clear
+    the fault and time out on a dead drive."""
+    cfg = dataclasses.replace(RIG_CFG, bus=dataclasses.replace(RIG_CFG.bus, missed_pdo_cycles=3))
+    ch = f"canopen-race-{next(_chan)}"
+    emu = DriveEmulator.from_axes(cfg, ch).start()
+    g = AxisGroup(cfg, ch)
+    try:
+        g.start().enable()
+        emu.inject(2, "power_loss")
+        wait_for(lambda: g.fault is not None, 2.0, "host fault")
+        t = time.monotonic()
+        with pytest.raises(FaultActive, match=r"cable_2 \(node 2\)"):
+            g.acknowledge_fault()
+        assert time.monotonic() - t < 1.0 and g.fault is not None
+    finally:
+        g.close()
+        emu.close()
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")   # python-can's notifier dies with the bus
+def test_reconnect_after_the_adapter_dropped_out(rig):
+    """The host's CAN adapter goes away (its bus is shut down under the running cycle):
+    the group trips, acknowledge_fault cannot help (no drive is heard); reconnect()
+    reopens the bus and brings the drives up again, disabled until enable()."""
+    emu, g, sniff = rig
+    g.start().enable()
+    g.network.bus.shutdown()                                   # adapter unplugged
+    wait_for(lambda: g.fault is not None, 2.0, "host fault")
+    wait_for(lambda: all(d.state in (State.QUICK_STOP_ACTIVE, State.SWITCH_ON_DISABLED, State.FAULT)
+                         for d in emu.drives.values()), 2.0, "drives stopped by themselves")
+    with pytest.raises(FaultActive):
+        g.acknowledge_fault()
+    g.reconnect()
+    assert g.fault is None and set(g.states().values()) == {State.SWITCH_ON_DISABLED}
+    assert g.send_targets([0.001] * 4, 0.001) is False           # nothing moves before enable()
+    g.enable()
+    cable, ins, _ = g.read_positions()
+    g.move_to(cable + [0.001, 0, 0, 0], ins)
+    assert g.read_positions()[0][0] == pytest.approx(cable[0] + 0.001, abs=2e-6)
+    assert any(r.kind in (dr.INTERNAL, dr.HEARTBEAT_LOST, dr.PDO_LOST, dr.BUS_SILENT) for r in g.fault_log)
+
+
+def test_cycle_and_receive_threads_ask_for_realtime_priority():
+    import os
+    cfg = dataclasses.replace(RIG_CFG, bus=dataclasses.replace(RIG_CFG.bus, realtime_priority=20))
+    ch = f"rt-{next(_chan)}"
+    emu = DriveEmulator.from_axes(cfg, ch).start()
+    g = AxisGroup(cfg, ch)
+    try:
+        g.start()
+        try:
+            permitted = os.sched_getscheduler(g._thread.native_id) == os.SCHED_FIFO
+        except OSError:
+            permitted = False
+        assert g.realtime == permitted
+        if not permitted:
+            pytest.skip("SCHED_FIFO not permitted here (the thread logged it and runs normally)")
+        assert os.sched_getparam(g._thread.native_id).sched_priority == 20
+        rx = [t for t in g.network.notifier._readers if isinstance(t, threading.Thread)]   # the host's receive thread
+        assert rx and all(os.sched_getscheduler(t.native_id) == os.SCHED_FIFO for t in rx)
+    finally:
+        g.close()
+        emu.close()
+
+
+def _eds_with_csp(tmp_path):
+    from catheter_drake.devices.canopen_drives.emulator import EDS_FILE
+    text = EDS_FILE.read_text()
+    i = text.index("[6502]")
+    j = text.index("DefaultValue=0x00000021", i)
+    p = tmp_path / "csp_drive.eds"
+    p.write_text(text[:j] + "DefaultValue=0x000000A1" + text[j + len("DefaultValue=0x00000021"):])   # + bit 7: csp
+    return p
+
+
+@pytest.mark.parametrize("csp", [True, False])
+def test_streaming_uses_csp_where_the_drive_offers_it(tmp_path, csp):
+    """Streamed targets go out as cyclic synchronous position (mode 8, one target per SYNC,
+    controlword 0x000F, no set-point handshake) to drives whose 0x6502 lists CSP, as profile
+    position with the bit-4 handshake otherwise; a point-to-point move afterwards is
+    profile position either way, and the drive ends where it was sent."""
+    eds = _eds_with_csp(tmp_path) if csp else None
+    kw = {"eds": eds} if eds else {}
+    ch = f"csp-{next(_chan)}"
+    sniff = Sniffer(ch)
+    emu = DriveEmulator.from_axes(RIG_CFG, ch, **kw).start()
+    g = AxisGroup(RIG_CFG, ch, **kw)
+    try:
+        g.start().enable()
+        assert all(ax.csp == csp for ax in g.axes)
+        cable, ins, _ = g.read_positions()
+        t0 = time.monotonic()
+        for k in range(80):                                     # 3 mm/s ramp for 0.3 s, then hold
+            g.send_targets(cable + [min(0.0009, 0.003 * 0.005 * k), 0, 0, 0], ins)
+            time.sleep(0.005)
+        goal = CFG.axes[0].to_counts(cable[0] + 0.0009)
+        wait_for(lambda: abs(emu.drives[1].p_act - goal) < 1, 3.0, "cable_1 at the streamed target")
+        frames = [struct.unpack("<Hib", m.data) for m in sniff.of(0x201, after=t0)]
+        modes = {f[2] for f in frames}
+        handshakes = sum(1 for f in frames if f[0] & 0x10)
+        if csp:
+            assert modes == {8} and handshakes == 0, (modes, handshakes)
+            assert not emu.events_of("set_point", 1, after=t0)
+        else:
+            assert modes == {1} and handshakes > 0 and emu.events_of("set_point", 1, after=t0)
+        g.move_to(cable + [0.0002, 0, 0, 0], ins, timeout=3.0)   # back to profile position
+        assert emu.drives[1].mode == 1
+        assert g.read_positions()[0][0] == pytest.approx(cable[0] + 0.0002, abs=2e-6)
+    finally:
+        g.close()
+        emu.close()
+        sniff.close()
+
+
+@pytest.mark.parametrize("interface,channel,says", [
+    ("nosuch", "x", "unknown CAN interface 'nosuch'; python-can offers"),
+    ("pcan", "PCAN_USBBUS1", "PCAN-Basic library"),
+    (None, None, "no CAN interface given"),
+])
+def test_bus_open_failures_say_what_to_do(interface, channel, says, monkeypatch):
+    """python-can's own errors for an unknown interface, a missing vendor library and no
+    configuration at all, turned into one line with the remedy."""
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("HOME", "/nonexistent")               # no ~/.canrc
+    if interface == "pcan":
+        try:
+            import can.interfaces.pcan.basic as pb
+            pb.PCANBasic()
+            pytest.skip("PCAN-Basic is installed here")
+        except Exception:
+            pass
+    g = AxisGroup(CFG, channel, interface)
+    try:
+        with pytest.raises(dr.DriveError) as e:
+            g.start(timeout=0.3)
+    finally:
+        g.close()
+    msg = str(e.value)
+    assert msg.startswith("cannot open the CAN bus") and says in msg and "\n" not in msg, msg
