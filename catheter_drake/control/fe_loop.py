@@ -151,6 +151,13 @@ class FEControlLoop:
         s = self.projection.project(self.model.tip_position(state), None).s
         return LoopMemory(lam, s)
 
+    def warm_up(self, insertion: float = 0.0) -> None:
+        """One step from the rest state at ``insertion`` (m), discarded: loads (or, after a
+        fresh install, compiles) the step's kernels before a real-time loop starts, whose
+        first step would otherwise be late by that time (a few hundred ms)."""
+        s = self.model.rest_state(insertion)
+        self.step(s, insertion, self.initial_memory(s))
+
     def step(self, state: BeamState, insertion: float, memory: LoopMemory) -> FELoopResult:
         """One step of the FE loop at insertion ``insertion`` (m); pure (``state`` and
         ``memory`` are not modified)."""

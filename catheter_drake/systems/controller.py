@@ -42,7 +42,7 @@ from ..scenario import Scenario
 from .codec import BeamCodec
 from .ports import CONTROLLER_INPUTS, ContactSet, Shape
 
-__all__ = ["FELoopSystem", "RobotControllerSystem", "make_controller", "controller_model"]
+__all__ = ["FELoopSystem", "RobotControllerSystem", "make_controller", "controller_model", "warm_up"]
 
 
 def controller_model(scenario: Scenario) -> FEModel:
@@ -274,3 +274,11 @@ def make_controller(scenario: Scenario, trajectory: Centreline | None = None, mo
     d.set_name("controller")
     assert list(CONTROLLER_INPUTS) == [d.get_input_port(i).get_name() for i in range(d.num_input_ports())]
     return d
+
+
+def warm_up(station, insertion: float) -> None:
+    """Warm the controller block of ``station`` (or the block itself) up before a real-time
+    run: its FE loop's kernels loaded now, not during the first steps
+    (:meth:`~catheter_drake.control.fe_loop.FEControlLoop.warm_up`)."""
+    ctrl = station.GetSubsystemByName("controller") if station.HasSubsystemNamed("controller") else station
+    ctrl.GetSubsystemByName("fe_loop").loop.warm_up(insertion)
