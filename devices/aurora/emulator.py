@@ -9,8 +9,10 @@ Two transports carry it:
   speed differs from the device's, as a real UART does. A serial break does not
   cross a pty; the server stands for it with what does: the pty runs in packet
   mode (``TIOCPKT``) and a flush of the host's output queue
-  (``reset_output_buffer``, which the driver does right before its break) resets
-  the device as a break would. Clients may also use the RESET command.
+  (``reset_output_buffer``, which the driver and ndicapi do right before a break)
+  resets the device, which answers RESET if the host then stays quiet for 50 ms (a
+  break follows) and stays silent if the host sends a command at once (a flush
+  before a plain command). Clients may also use the RESET command.
 * :class:`EmulatorSerial`, an in-process object with the pyserial ``Serial``
   interface (``read``, ``write``, ``in_waiting``, ``baudrate``,
   ``send_break``...). A break resets the emulator, as on a real line.
@@ -169,6 +171,7 @@ class AuroraEmulator:
         self.write_times: dict[int, float] = {}  # frame number -> time its first reply became readable
         self.resets = 0
         self._latency = 0.0                # extra delay of the reply being composed (s)
+        self._break_reply_at = None        # RESET due after a flush taken as a break
         self._power_on()
 
     # ----------------------------------------------------------------- state
@@ -200,6 +203,8 @@ class AuroraEmulator:
     def receive(self, data: bytes):
         """Bytes arriving from the host (at the device's baud)."""
         with self._lock:
+            if data:
+                self._break_reply_at = None    # the host talks right after its flush: no break came
             self.tick()
             for b in data:
                 if b == 0x0D:
@@ -222,9 +227,30 @@ class AuroraEmulator:
             finally:
                 self._latency = 0.0
 
-    def tick(self):
-        """Advance time-driven behaviour (spontaneous reset fault)."""
+    #: after a flush taken as a break, the RESET reply waits this long for the host to stay quiet
+    FLUSH_BREAK_QUIET_S = 0.05
+
+    def flush_break(self):
+        """The stand-in for a break on a pty: the host flushed its output queue. Reset at
+        once; answer RESET only if the host then stays quiet for FLUSH_BREAK_QUIET_S (a
+        break follows), so that a flush before a plain command (ndicapi's probe flushes
+        after opening, then sends INIT) is not answered by a stray RESET."""
         with self._lock:
+            self.resets += 1
+            self._line.clear()
+            self._power_on()
+            self._break_reply_at = self.clock() + self.FLUSH_BREAK_QUIET_S
+
+    def tick(self):
+        """Advance time-driven behaviour (spontaneous reset fault, pending break reply)."""
+        with self._lock:
+            if self._break_reply_at is not None and self.clock() >= self._break_reply_at:
+                self._break_reply_at = None
+                self._latency = self.faults.latency_s.get("break", 0.0)
+                try:
+                    self._reply(b"RESET")
+                finally:
+                    self._latency = 0.0
             if self._reset_at is not None and self.clock() >= self._reset_at:
                 self._reset_at = None
                 self._reset(reply_before=False)
@@ -713,7 +739,7 @@ class PtyServer:
                 data = packet[1:] if packet[:1] == b"\x00" else b""
                 if packet[:1] not in (b"", b"\x00") and packet[0] & termios.TIOCPKT_FLUSHWRITE:
                     self.breaks += 1
-                    emu.line_break()
+                    emu.flush_break()
                 if data:
                     self.bytes_in += len(data)
                     host = self.host_baud()

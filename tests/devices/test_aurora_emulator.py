@@ -147,6 +147,7 @@ def test_second_session_on_the_pty_after_a_baud_change(aurora_pty):
     import serial
     emu, srv = aurora_pty(tools=1)
     first = serial.Serial(srv.port, 9600, timeout=0.5)
+    first.reset_output_buffer()                 # ndicapi's probe: flush after opening, INIT at once
     first.write(P.encode_command("INIT"))
     assert P.check_reply(first.read_until(b"\r")) == b"OKAY"
     first.write(P.encode_command("COMM", "60000"))
@@ -162,7 +163,7 @@ def test_second_session_on_the_pty_after_a_baud_change(aurora_pty):
     second.reset_output_buffer()
     second.send_break(0.25)
     assert P.check_reply(second.read_until(b"\r")) == b"RESET"
-    assert emu.baud == 9600 and emu.mode == "reset" and srv.breaks == 1
+    assert emu.baud == 9600 and emu.mode == "reset" and srv.breaks == 2     # the two flushes
     second.write(P.encode_command("INIT"))
     assert P.check_reply(second.read_until(b"\r")) == b"OKAY"
     second.close()
