@@ -210,7 +210,7 @@ def test_falling_behind_real_time_is_measured_reported_and_stops_the_axes(tmp_pa
     stops every axis within 100 ms (drives' clock) and holds."""
     sc = _scenario()
     with VirtualBench(sc) as bench:
-        hw = run_hardware(bench.scenario_for(), tmp_path, duration=1.0, truth=bench.truth_system(),
+        hw = run_hardware(bench.scenario_for(max_lag=0.25), tmp_path, duration=1.0, truth=bench.truth_system(),
                           insertion_source=BusyPC(sc.insertion, 0.5), step=0.05)
         falls = [f for f in hw["faults"] if f["kind"] == FELL_BEHIND]
         assert falls and "behind real time" in falls[0]["detail"], hw["faults"]

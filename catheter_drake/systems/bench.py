@@ -86,6 +86,9 @@ class StopReport:
         return max(self.t_still.values()) if self.t_still else math.inf
 
 
+BENCH_MAX_LAG = 3600.0  # s: the largest hardware.max_lag allowed (see VirtualBench.scenario_for)
+
+
 class VirtualBench:
     """Emulated drives + emulated Aurora + simulated robot (see module doc).
 
@@ -188,12 +191,21 @@ class VirtualBench:
     def aurora_port(self) -> str:
         return self.pty.port
 
-    def scenario_for(self, scenario=None):
-        """A copy of the scenario whose hardware field points at this bench's Aurora pty."""
+    def scenario_for(self, scenario=None, max_lag: float | None = None):
+        """A copy of the scenario whose hardware field points at this bench's Aurora pty.
+
+        The bench's robot is an FE model on the controller's own machine: on a small one
+        the Diagram runs below real time, and the real rig's lag stop (``hardware.max_lag``,
+        0.25 s) would end every run within a second. Unless the scenario sets another value
+        (or ``max_lag`` is given, s), a bench run is not stopped for lag
+        (:data:`BENCH_MAX_LAG`); the deadline monitor still counts and reports it."""
         sc = scenario or self.scenario
         hw = getattr(sc, "hardware", None) or HardwareSpec()
+        if max_lag is None:
+            max_lag = BENCH_MAX_LAG if hw.max_lag == HardwareSpec.max_lag else hw.max_lag
         return dataclasses.replace(sc, hardware=dataclasses.replace(hw, aurora_port=self.aurora_port,
-                                                                    devices=str(self.devices_file)))
+                                                                    devices=str(self.devices_file),
+                                                                    max_lag=max_lag))
 
     # ------------------------------------------------------------------ the simulated robot
     def counts(self) -> np.ndarray:
