@@ -245,3 +245,21 @@ def test_start_resets_a_drive_left_in_fault_by_an_earlier_run(tmp_path):
         kinds = [f["kind"] for f in hw["faults"]]
         assert kinds[:2] == ["drive_fault", "start_acknowledged"], hw["faults"]   # seen at open, reset at start
         assert "OPERATION ENABLED" in seen, (seen, hw["faults"])             # enabled after the reset
+
+
+def test_a_hardware_run_that_cannot_start_keeps_the_previous_files(tmp_path):
+    """The log and fault log of the last good run survive a re-run that fails before it
+    starts (here: its device file does not exist); a run writes under temporary names and
+    renames at the end."""
+    import dataclasses
+    from catheter_drake.systems.hardware_spec import HardwareSpec
+    sc = _scenario()
+    log = tmp_path / f"{sc.name}.log.jsonl"
+    faults = tmp_path / f"{sc.name}.faults.jsonl"
+    log.write_text('{"previous": true}\n')
+    faults.write_text('{"previous": true}\n')
+    bad = dataclasses.replace(sc, hardware=HardwareSpec(devices=str(tmp_path / "no_such_devices.yaml")))
+    with pytest.raises(Exception, match="no_such_devices"):
+        run_hardware(bad, tmp_path, duration=0.1)
+    assert log.read_text() == '{"previous": true}\n'
+    assert faults.read_text() == '{"previous": true}\n'

@@ -341,10 +341,15 @@ def run_hardware(scenario, out_dir, duration: float | None = None, truth=None, i
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     log_path = out_dir / f"{scenario.name}.log.jsonl"
-    for p in (log_path, log_path.with_suffix("").with_suffix(".faults.jsonl")):
+    faults_path = log_path.with_suffix("").with_suffix(".faults.jsonl")
+    # written under temporary names and renamed at the end: a run that fails to start or
+    # crashes leaves the previous run's files as they were (and its own .partial files)
+    tmp_log, tmp_faults = partial_path(log_path), partial_path(faults_path)
+    for p in (tmp_log, tmp_faults):
         if p.exists():
             p.unlink()
-    diagram, station, logger, session = build_hardware_run(scenario, log_path, truth, insertion_source)
+    diagram, station, logger, session = build_hardware_run(scenario, tmp_log, truth, insertion_source)
+    session.fault_log = tmp_faults
     T = scenario.duration if duration is None else float(duration)
     try:
         sim = Simulator(diagram)
@@ -361,12 +366,17 @@ def run_hardware(scenario, out_dir, duration: float | None = None, truth=None, i
                    "faults": [f.to_dict() for f in session.faults], "deadlines": session.deadlines,
                    "deadline_overruns": sum(d["overruns"] for d in session.deadlines.values()),
                    "worst_lateness_s": max((d["worst_lateness_s"] for d in session.deadlines.values()), default=0.0)}
-        _, samples, _ = read_log(log_path)
+        _, samples, _ = read_log(tmp_log)
         if truth is not None and samples:
             summary.update(summarise(scenario, samples))
         logger.close(**{k: v for k, v in summary.items() if not isinstance(v, (list, dict))},
                      faults=summary["faults"])
-        (out_dir / f"{scenario.name}.summary.json").write_text(json.dumps(summary, indent=2))
+        os.replace(tmp_log, log_path)
+        if tmp_faults.exists():
+            os.replace(tmp_faults, faults_path)
+        elif faults_path.exists():          # a previous run's faults are not this run's
+            faults_path.unlink()
+        write_text_atomic(out_dir / f"{scenario.name}.summary.json", json.dumps(summary, indent=2))
         summary["log_path"] = str(log_path)
         summary["drives_send_log"] = list(station.GetSubsystemByName("hardware_drives").send_log)
         summary["tracker_latch_log"] = list(station.GetSubsystemByName("hardware_tracker").latch_log)
