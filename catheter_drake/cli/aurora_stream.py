@@ -13,7 +13,7 @@ import serial
 
 from catheter_drake.cli.common import Parser, error, guard, number
 from catheter_drake.devices.aurora import protocol as P
-from catheter_drake.devices.aurora.driver import AuroraBringUpError, AuroraDriver, AuroraTimeout
+from catheter_drake.devices.aurora.driver import AuroraBringUpError, AuroraDriver, AuroraPortError, AuroraTimeout
 
 
 @guard
@@ -30,6 +30,9 @@ def main(argv=None):
     except (serial.SerialException, OSError) as e:
         drv.close()
         return error(f"port {a.port!r}: {e}")
+    except AuroraPortError as e:   # no such port, no permission, in use: the user's to fix
+        drv.close()
+        return error(str(e))
     except (AuroraBringUpError, AuroraTimeout, P.AuroraDeviceError) as e:
         drv.close()
         error(f"{a.port}: the tracker did not come up: {e}")
