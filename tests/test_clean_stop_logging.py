@@ -67,16 +67,21 @@ def test_a_real_fault_is_still_an_error(caplog):
 
 def test_clean_bench_teleop_stop_prints_no_warning(tmp_path):
     """On a loaded machine the bench's own watchdogs can trip (a real fault, rightly an
-    error): the run is repeated until one ends cleanly (at most three times)."""
+    error), during the run (exit 0, stopped on the fault) or while the drives are brought
+    up (exit 1, the fault named on stderr): the run is repeated until one ends cleanly (at
+    most three times). The bench's emulated drives share one process with the host and
+    the FE worker, so a busy core can starve them (issue 13: bus timing in its own process)."""
     exe = Path(sys.executable).parent / "catheter-teleop"
     for attempt in range(3):
         p = subprocess.run([str(exe), "tracking_rigid_1p2", "--set", "insertion.start=0.025", "--plant", "bench",
                             "--input", "constant", "--duration", "1", "--no-meshcat", "--out", str(tmp_path)],
                            capture_output=True, text=True, timeout=300)
-        assert p.returncode == 0, p.stderr[-3000:]
-        if "  stopped        duration reached" in p.stdout:
+        if p.returncode == 0 and "  stopped        duration reached" in p.stdout:
             break
-        assert "hardware fault" in p.stdout, p.stdout
+        if p.returncode == 0:
+            assert "hardware fault" in p.stdout, p.stdout
+        else:   # the drives could not be brought up: a watchdog fault of the loaded machine
+            assert p.returncode == 1 and "fault" in p.stderr.lower() and "Traceback" not in p.stderr, p.stderr[-3000:]
     else:
         pytest.skip(f"three bench runs stopped on a watchdog fault of the loaded machine: {p.stdout}")
     assert "quick-stopped" not in p.stderr and "host closing" not in p.stderr, p.stderr
