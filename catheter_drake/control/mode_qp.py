@@ -34,7 +34,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg.lapack import dgesv as _dgesv
 
 from ..fem._jit import njit
 from .lcp import _cholesky_solve
@@ -49,16 +48,6 @@ class ActiveSetResult:
     multipliers: np.ndarray  # (len(working),), >= 0 at an optimum (G x >= h convention)
     converged: bool
     iterations: int
-
-
-def _solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """np.linalg.solve(A, B) (LU with partial pivoting, LAPACK dgesv called directly)."""
-    _, _, x, info = _dgesv(A, B)
-    if info > 0:
-        raise np.linalg.LinAlgError("Singular matrix")
-    if info < 0:
-        raise ValueError(f"dgesv: illegal argument {-info}")
-    return np.ascontiguousarray(x)
 
 
 @njit
