@@ -51,7 +51,6 @@ from pydrake.systems.framework import DiagramBuilder
 
 from catheter_drake.files import partial_path, write_text_atomic
 from catheter_drake.scenario import Scenario
-from catheter_drake.systems.controller import warm_up
 from catheter_drake.systems.logger import RunLogger
 from catheter_drake.systems.run import LOGGED_CONTACTS, LOGGED_VECTORS
 from catheter_drake.systems.station import make_station
@@ -145,7 +144,6 @@ def build_teleop(scenario: Scenario, spec: TeleopSpec, device: InsertionDevice, 
                 bench.close()
             raise
         session = hardware_session(station)
-        warm_up(station, sc.insertion.value(0.0))   # kernels loaded before the real-time start
         session.fault_log = Path(log_path).with_suffix("").with_suffix(".faults.jsonl")
         sup = b.AddNamedSystem("safety_supervisor", SafetySupervisor(session, session.devices.supervisor_period,
                                                                      session.spec.max_solver_failures))

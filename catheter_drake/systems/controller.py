@@ -276,9 +276,8 @@ def make_controller(scenario: Scenario, trajectory: Centreline | None = None, mo
     return d
 
 
-def warm_up(station, insertion: float) -> None:
-    """Warm the controller block of ``station`` (or the block itself) up before a real-time
-    run: its FE loop's kernels loaded now, not during the first steps
+def warm_up(controller, insertion: float) -> None:
+    """Warm a controller block (:func:`make_controller`) up before a real-time run: its FE
+    loop's kernels loaded now, not during the first steps
     (:meth:`~catheter_drake.control.fe_loop.FEControlLoop.warm_up`)."""
-    ctrl = station.GetSubsystemByName("controller") if station.HasSubsystemNamed("controller") else station
-    ctrl.GetSubsystemByName("fe_loop").loop.warm_up(insertion)
+    controller.GetSubsystemByName("fe_loop").loop.warm_up(insertion)

@@ -48,7 +48,6 @@ from ..scenario import Scenario
 from .hardware import SafetySupervisor, hardware_session
 from .insertion import InsertionSource
 from .logger import RunLogger, read_log
-from .controller import warm_up
 from .station import make_station
 from .visualizer import replay_html
 
@@ -294,7 +293,6 @@ def build_hardware_run(scenario, log_path, truth=None, insertion_source=None, me
     station = b.AddNamedSystem("station", make_station(scenario, hardware=True, meshcat=meshcat))
     session = hardware_session(station)
     session.fault_log = log_path.with_suffix("").with_suffix(".faults.jsonl")
-    warm_up(station, scenario.insertion.value(0.0))   # before the real-time clock starts
     try:
         src = b.AddNamedSystem("insertion_source", insertion_source or InsertionSource(scenario.insertion))
         hw = session.spec

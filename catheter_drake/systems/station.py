@@ -20,7 +20,7 @@ from __future__ import annotations
 from pydrake.systems.framework import DiagramBuilder
 
 from ..scenario import Scenario
-from .controller import make_controller
+from .controller import make_controller, warm_up
 from .hardware import add_hardware_plant
 from .plant import add_simulated_plant
 from .ports import PLANT_OUTPUTS, PlantPorts, export_plant_ports
@@ -61,8 +61,11 @@ def make_station(scenario: Scenario, hardware: bool = False, meshcat=None, visua
     """
     builder = DiagramBuilder()
     ins0 = scenario.insertion.value(0.0)
+    block = make_controller(scenario, initial_insertion=ins0)
+    if hardware:  # kernels loaded (or compiled) now, before the devices open and the clock runs
+        warm_up(block, ins0)
     plant = add_plant(builder, scenario, hardware, ins0)
-    ctrl = builder.AddNamedSystem("controller", make_controller(scenario, initial_insertion=ins0))
+    ctrl = builder.AddNamedSystem("controller", block)
     for name in ("cable_displacement", "insertion"):
         builder.Connect(ctrl.GetOutputPort(name), plant.inputs[name])
     for name in ("tip_position", "tip_valid"):
