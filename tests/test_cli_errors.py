@@ -5,8 +5,10 @@ written; ``--version`` answers on every command; a failed re-run leaves the prev
 run's files as they were; an unknown scenario name lists the shipped ones."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+import tempfile
 import tomllib
 from importlib.metadata import version
 from pathlib import Path
@@ -23,9 +25,14 @@ OTHERS = {name for name, target in SCRIPTS.items() if target.startswith("cathete
 
 
 def run(*args, cwd=None, timeout=120):
+    """Run a console command with an empty numba cache (a fresh install, as CI's first run):
+    a user mistake must be reported before any kernel compiles, whatever ran before."""
     exe = BIN / args[0]
     assert exe.exists(), f"console script {exe} is not installed"
-    return subprocess.run([str(exe), *args[1:]], cwd=cwd, capture_output=True, text=True, timeout=timeout)
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        return subprocess.run([str(exe), *args[1:]], cwd=cwd, capture_output=True, text=True, timeout=timeout,
+                              env=env)
 
 
 def assert_user_error(p, *needles, usage=False):

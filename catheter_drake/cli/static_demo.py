@@ -17,28 +17,32 @@ import numpy as np
 
 from catheter_drake.cli.common import Parser, UsageError, guard, number
 from catheter_drake.files import atomic_path
+from catheter_drake.fem.catheter import CatheterSpec, load_catheter
 from catheter_drake.fem.model import FEModel, Inputs
 from catheter_drake.resources import models_dir
 
 MODELS = models_dir()
 
 
+CATHETER = MODELS / "catheters" / "paper_catheter.yaml"
+
+
 def load_model() -> FEModel:
-    return FEModel.from_files(MODELS / "catheters" / "paper_catheter.yaml",
-                              MODELS / "environments" / "paper_rigid_tube.yaml")
+    return FEModel.from_files(CATHETER, MODELS / "environments" / "paper_rigid_tube.yaml")
 
 
-def check_arguments(model: FEModel, insertion: float, tension: float, cable: int) -> None:
-    """UsageError unless the cable exists, 0 <= tension <= its max_tension (N) and
-    0 <= insertion <= the catheter's length (m)."""
-    n = model.n_cables
+def check_arguments(spec: CatheterSpec, insertion: float, tension: float, cable: int) -> None:
+    """UsageError unless the catheter file ``spec`` has the cable, 0 <= tension <= its
+    max_tension (N) and 0 <= insertion <= the catheter's length (m). Needs no model, so a
+    bad argument is reported before any kernel compiles."""
+    names = [c.name for c in spec.cables]
+    n = len(names)
     if not 0 <= cable < n:
-        raise UsageError(f"--cable {cable}: the catheter has cables 0..{n - 1} ({', '.join(model.cables.names)})")
-    t_max = model.spec.cables[cable].max_tension
+        raise UsageError(f"--cable {cable}: the catheter has cables 0..{n - 1} ({', '.join(names)})")
+    t_max = spec.cables[cable].max_tension
     if not (np.isfinite(tension) and 0 <= tension <= t_max):
-        raise UsageError(f"--tension {tension:g}: must be in [0, {t_max:g}] N (max_tension of "
-                         f"{model.cables.names[cable]})")
-    L = model.length
+        raise UsageError(f"--tension {tension:g}: must be in [0, {t_max:g}] N (max_tension of {names[cable]})")
+    L = sum(s.length for s in spec.segments)
     if not (np.isfinite(insertion) and 0 <= insertion <= L):
         hint = f"; if {insertion:g} is in mm, write {insertion * 1e-3:g}" if 0 <= insertion * 1e-3 <= L else ""
         raise UsageError(f"--insertion {insertion:g}: must be in [0, {L:g}] m, the catheter's length "
@@ -47,7 +51,7 @@ def check_arguments(model: FEModel, insertion: float, tension: float, cable: int
 
 def run(insertion: float, tension: float, cable: int, out: Path | None, model: FEModel | None = None) -> dict:
     model = load_model() if model is None else model
-    check_arguments(model, insertion, tension, cable)
+    check_arguments(model.spec, insertion, tension, cable)
     T = np.zeros(model.n_cables)
     T[cable] = tension
     # Insert first, then pull the cable (continuation keeps each solve well inside Newton's basin).
@@ -130,9 +134,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.out.suffix.lower() not in (".png", ".pdf", ".svg"):
         raise UsageError(f"--out {a.out}: the figure must be a .png, .pdf or .svg file")
-    model = load_model()
-    check_arguments(model, a.insertion, a.tension, a.cable)
-    run(a.insertion, a.tension, a.cable, a.out, model)
+    check_arguments(load_catheter(CATHETER), a.insertion, a.tension, a.cable)
+    run(a.insertion, a.tension, a.cable, a.out)
     return 0
 
 

@@ -508,13 +508,20 @@ class DeadlineMonitor(LeafSystem):
 
 
 # ---------------------------------------------------------------------- builders
+def hardware_devices(scenario) -> DevicesSpec:
+    """The device file named by ``scenario.hardware``, loaded and checked (a ConfigError
+    naming the file and field when it is missing or wrong); opens nothing."""
+    spec = getattr(scenario, "hardware", None) or HardwareSpec()
+    return load_devices(spec.devices_path(scenario.source))
+
+
 def add_hardware_plant(builder: DiagramBuilder, scenario, initial_insertion: float,
                        fault_log: str | Path | None = None):
     """Open the devices named by ``scenario.hardware`` and add the hardware plant to
     ``builder``: ``hardware_tracker`` (AuroraTracker) and ``hardware_drives``
     (HardwareDrives). Returns :class:`~.plant.PlantPorts` by the shared names."""
     spec = getattr(scenario, "hardware", None) or HardwareSpec()
-    devices = load_devices(spec.devices_path(scenario.source))
+    devices = hardware_devices(scenario)
     session = HardwareSession(devices, spec, fault_log=fault_log).open()
     try:
         tracker = builder.AddNamedSystem("hardware_tracker", AuroraTracker(

@@ -21,7 +21,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from ..scenario import Scenario
 from .controller import make_controller, warm_up
-from .hardware import add_hardware_plant
+from .hardware import add_hardware_plant, hardware_devices
 from .plant import add_simulated_plant
 from .ports import PLANT_OUTPUTS, PlantPorts, export_plant_ports
 
@@ -59,10 +59,12 @@ def make_station(scenario: Scenario, hardware: bool = False, meshcat=None, visua
     ``hardware=True`` puts the hardware plant (Aurora + drives, issue 6) in place of the
     simulated robot; ``meshcat`` (a ``pydrake.geometry.Meshcat``) adds the visualiser.
     """
+    if hardware:
+        hardware_devices(scenario)   # a missing or wrong device file is reported before any compilation
     builder = DiagramBuilder()
     ins0 = scenario.insertion.value(0.0)
     block = make_controller(scenario, initial_insertion=ins0)
-    if hardware:  # kernels loaded (or compiled) now, before the devices open and the clock runs
+    if hardware:                     # kernels loaded (or compiled) before the devices open and the clock runs
         warm_up(block, ins0)
     plant = add_plant(builder, scenario, hardware, ins0)
     ctrl = builder.AddNamedSystem("controller", block)

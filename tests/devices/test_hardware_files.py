@@ -2,6 +2,7 @@
 their fields obey and the shipped files and templates."""
 import pytest
 
+from catheter_drake.fem._jit import MESSAGE as COMPILE_MESSAGE
 from catheter_drake.systems.hardware_spec import HARDWARE_DIR, load_devices
 from catheter_drake.yamlio import ConfigError
 
@@ -73,6 +74,8 @@ def test_device_failures_end_in_one_line_naming_the_remedy(tmp_path, capsys):
     from catheter_drake.devices.canopen_drives.emulator import DriveEmulator
     # SocketCAN on a machine without it (here: no PF_CAN), or without can0
     rc, err, written = _teleop(tmp_path, capsys, "--devices", str(_rig(tmp_path)))
+    # the bus opens after the kernels are loaded, so a first run prints the compile line before
+    err = "\n".join(ln for ln in err.splitlines() if ln != COMPILE_MESSAGE)
     assert rc == 2 and len(err.splitlines()) == 1 and "Traceback" not in err, err
     assert "cannot open the CAN bus (interface socketcan, channel can0" in err
     assert ("modprobe" in err or "sudo ip link set can0 up type can bitrate 1000000" in err) and written == []
