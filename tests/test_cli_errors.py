@@ -174,3 +174,14 @@ def test_teleop_rejects_a_name_with_a_path(tmp_path):
     p = run("catheter-teleop", "contact_force_rod", "--input", "constant", "--no-meshcat", "--name", "../x",
             "--out", str(tmp_path / "t"))
     assert_user_error(p, "--name", "path separators", usage=True)
+
+
+@pytest.mark.parametrize("name", ["catheter-paper", "catheter-run-scenario"])
+def test_list_into_a_closed_pipe_stops_quietly(name):
+    """`catheter-paper --list | head -1`: the reader closes the pipe; the command ends with
+    128 + SIGPIPE and prints nothing, as a shell tool does (it printed a BrokenPipeError
+    traceback)."""
+    p = subprocess.Popen([str(BIN / name), "--list"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()                     # before the command writes (it takes ~1 s to import)
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 141 and err == "", err

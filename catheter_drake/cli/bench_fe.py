@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from scipy.linalg import lapack
 
-from catheter_drake.cli.common import Parser
+from catheter_drake.cli.common import Parser, guard
 from catheter_drake.fem.catheter import Sections, load_catheter
 from catheter_drake.geometry.environment import Environment, EnvironmentSpec
 from catheter_drake.fem.model import FEModel, Inputs
@@ -119,6 +119,7 @@ def machine() -> str:
     return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}"
 
 
+@guard
 def main(argv=None) -> None:
     ap = Parser(prog="catheter-bench-fe", description=__doc__)
     ap.add_argument("--quick", action="store_true", help="fewer sizes and repetitions")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import functools
 import math
+import os
 import sys
 from importlib.metadata import PackageNotFoundError, version as _dist_version
 
@@ -21,6 +22,7 @@ __all__ = ["Parser", "UsageError", "guard", "error", "package_version", "number"
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell's convention for a command stopped by Ctrl-C
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE
 
 
 class UsageError(ValueError):
@@ -59,7 +61,8 @@ class Parser(argparse.ArgumentParser):
 def guard(main):
     """Decorate a ``main(argv=None) -> int``: UsageError / ConfigError become ``error: ...``
     and exit status 2; a Ctrl-C the command did not handle itself becomes ``interrupted``
-    and status 130 (no traceback either way)."""
+    and status 130; a closed stdout (a pipe into ``head``) ends quietly with status 141
+    (no traceback in any case)."""
     @functools.wraps(main)
     def wrapped(argv=None):
         try:
@@ -69,6 +72,11 @@ def guard(main):
         except KeyboardInterrupt:
             print("interrupted", file=sys.stderr, flush=True)
             return EXIT_INTERRUPTED
+        except BrokenPipeError:
+            # the reader went away (`... | head`): stop quietly, as a shell tool killed by SIGPIPE
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            return EXIT_BROKEN_PIPE
     return wrapped
 
 

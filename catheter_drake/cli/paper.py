@@ -33,7 +33,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from catheter_drake.cli.common import Parser, error, number
+from catheter_drake.cli.common import Parser, error, guard, number
 from catheter_drake.cli.paper_runs import (IDENTIFICATION_WEIGHT_S, IDENTIFIED_CATHETER, Experiment, scenario_duration,
                                            run_experiments, table1_plan)
 from catheter_drake.resources import model_path
@@ -80,6 +80,7 @@ def select(exps: list[Experiment], only: list[str], out: Path) -> list[Experimen
     return [e for e in exps if e.name in chosen]
 
 
+@guard
 def main(argv=None) -> int:
     ap = Parser(prog="catheter-paper", description=__doc__)
     ap.add_argument("--out", default="out/paper", help="where the runs, figures and summary.md go")

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from catheter_drake.cli.common import Parser, error
+from catheter_drake.cli.common import Parser, error, guard
 from catheter_drake.scenario import load_scenario
 from catheter_drake.systems.logger import read_log
 from catheter_drake.systems.run import true_tip_errors
@@ -538,6 +538,7 @@ def write_outputs(runs: Path, out: Path) -> Outputs:
     return res
 
 
+@guard
 def main(argv=None) -> int:
     ap = Parser(prog="catheter-paper-figures", description=__doc__)
     ap.add_argument("--runs", default="out/paper", help="folder of the runs (catheter-paper --out)")

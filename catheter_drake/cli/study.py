@@ -25,6 +25,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from catheter_drake.resources import model_path
+from catheter_drake.cli.common import guard
 from catheter_drake.yamlio import ConfigError
 
 STUDY_DIR = model_path("studies")
@@ -50,6 +51,7 @@ def _version() -> str:
         return "unknown"
 
 
+@guard
 def main(argv=None) -> int:
     ap = _Parser(prog="catheter-study", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("study", help="study file (YAML) or a shipped study's name")
