@@ -520,59 +520,50 @@ def _mode_search(S: _Scaled, act0, lam_a0, lam_c0, effort, capped, max_modes=200
     it strictly decreases the objective. ``lam_c0``: the start's contact forces (used by
     the proxsuite fallback). ``check_start``: ``act0`` is only a guess (the warm start's
     contact set); when lam_a0 is not in its region, returns (None, _OUTSIDE, 0)."""
-    act = act0.copy()
     # np.clip(lam_a0, 0, amax) is lam_a0 itself here: every caller passes a point of the
     # box (the clipped warm start or a restart point, divided by F0 > 0, which keeps
     # 0 <= x <= amax / F0 exactly since division is monotonic)
-    x0 = lam_a0
+    act = act0.copy()
     try:
-        sol = _solve_mode(S, act, x0, effort, capped, check_start)
+        sol = _solve_mode(S, act, lam_a0, effort, capped, check_start)
     except np.linalg.LinAlgError:
         if check_start:
             return None, _OUTSIDE, 0
         return _mode_search_proxsuite(S, act0, lam_a0, lam_c0, effort, capped, max_modes)
     if sol is None:
         return None, _OUTSIDE, 0
-    visited = {act.tobytes()}
-    n_qp = 1
-    while n_qp < max_modes:
-        improved = False
-        for _, i in sol["cand"]:
-            new = act.copy()
-            new[i] = not new[i]
-            key = new.tobytes()
-            if key in visited:
-                continue
-            visited.add(key)
-            try:
-                s2 = _solve_mode(S, new, sol["lam_a"], effort, capped)
-            except np.linalg.LinAlgError:
-                continue
-            n_qp += 1
-            if s2["f"] < sol["f"] - 1e-13 * max(1.0, abs(sol["f"])):
-                act, sol = new, s2
-                visited = {act.tobytes()}
-                improved = True
-                break
-            if n_qp >= max_modes:
-                break
-        if not improved:
-            break
-    sol["act"] = act
-    return sol, "", n_qp
+
+    def neighbour(new, sol):
+        try:
+            return _solve_mode(S, new, sol["lam_a"], effort, capped), 1
+        except np.linalg.LinAlgError:
+            return None, 0
+
+    return _descend(act, sol, neighbour, max_modes)
 
 
 def _mode_search_proxsuite(S: _Scaled, act0, lam_a0, lam_c0, effort, capped, max_modes=200, tol_mult=1e-9):
+    """:func:`_mode_search` with proxsuite's QP for each mode (the fallback when a mode's
+    reduced system is singular); candidates with a multiplier <= ``tol_mult`` are not tried."""
     act = act0.copy()
     sol, st = _mode_qp(S, act, lam_a0, lam_c0[act], effort, capped)
     if sol is None:
         return None, f"mode QP {st}", 1
+    return _descend(act, sol, lambda new, sol: (_mode_qp(S, new, sol["lam_a"], sol["lam_c"][new], effort,
+                                                         capped)[0], 1), max_modes, tol_mult)
+
+
+def _descend(act, sol, neighbour, max_modes, min_mult=None):
+    """The mode descent from ``act`` (bool per contact) and its solution ``sol``: flip the
+    boundaries of ``sol["cand"]`` (multiplier, contact) best first, move to the first mode
+    whose solution strictly lowers the objective, stop when none does or ``max_modes`` QPs
+    are spent. ``neighbour(new_act, sol) -> (solution or None, QPs spent)``."""
     visited = {act.tobytes()}
     n_qp = 1
     while n_qp < max_modes:
         improved = False
         for mult, i in sol["cand"]:
-            if mult <= tol_mult:
+            if min_mult is not None and mult <= min_mult:
                 break
             new = act.copy()
             new[i] = not new[i]
@@ -580,8 +571,8 @@ def _mode_search_proxsuite(S: _Scaled, act0, lam_a0, lam_c0, effort, capped, max
             if key in visited:
                 continue
             visited.add(key)
-            s2, _ = _mode_qp(S, new, sol["lam_a"], sol["lam_c"][new], effort, capped)
-            n_qp += 1
+            s2, spent = neighbour(new, sol)
+            n_qp += spent
             if s2 is not None and s2["f"] < sol["f"] - 1e-13 * max(1.0, abs(sol["f"])):
                 act, sol = new, s2
                 visited = {act.tobytes()}
