@@ -1,6 +1,11 @@
 """Benchmark the Aurora driver: CPU cost per frame and write-to-latch latency at 40 Hz.
 
     python -m tools.bench_aurora [--seconds 5] [--out BENCHMARKS_aurora.md]
+    python -m tools.bench_aurora --devices models/hardware/my_rig.yaml [--seconds 5]
+
+With ``--devices`` the CPU part runs against the rig's own tracker, brought up from its
+device file as the hardware plant does (port, baud, TX/BX, time-outs, tool ROMs); the
+latency part needs the emulator's clock and is left out.
 
 1. CPU: the emulator runs in a separate process (catheter_drake.cli.aurora_emulator on a pty);
    this process runs only the driver; CPU time (user+sys, time.process_time) is
@@ -27,16 +32,20 @@ def cpu_run(seconds: float, binary: bool):
     proc = subprocess.Popen([sys.executable, "-m", "catheter_drake.cli.aurora_emulator", "--tools", "1", "--rate", "40"],
                             stdout=subprocess.PIPE, text=True, cwd=os.path.dirname(os.path.dirname(__file__)))
     try:
-        port = proc.stdout.readline().strip()
-        with AuroraDriver(port, binary=binary) as d:
-            d.wait_for_pose(1.0)
-            c0, f0, p0, t0 = time.process_time(), d.stats["frames"], d.stats["polls"], time.monotonic()
-            time.sleep(seconds)
-            c1, f1, p1, t1 = time.process_time(), d.stats["frames"], d.stats["polls"], time.monotonic()
-        return dict(cpu_s=c1 - c0, frames=f1 - f0, polls=p1 - p0, wall_s=t1 - t0)
+        return cpu_of(AuroraDriver(proc.stdout.readline().strip(), binary=binary), seconds)
     finally:
         proc.terminate()
         proc.wait(5)
+
+
+def cpu_of(driver: AuroraDriver, seconds: float):
+    """CPU time of this process per new frame and per poll while ``driver`` streams."""
+    with driver as d:
+        d.wait_for_pose(1.0)
+        c0, f0, p0, t0 = time.process_time(), d.stats["frames"], d.stats["polls"], time.monotonic()
+        time.sleep(seconds)
+        c1, f1, p1, t1 = time.process_time(), d.stats["frames"], d.stats["polls"], time.monotonic()
+    return dict(cpu_s=c1 - c0, frames=f1 - f0, polls=p1 - p0, wall_s=t1 - t0)
 
 
 def latency_run(seconds: float, latch_period_s: float, binary: bool):
@@ -71,7 +80,22 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--out", default="BENCHMARKS_aurora.md")
+    ap.add_argument("--devices", help="device file of a rig: measure its own tracker (CPU part only)")
     a = ap.parse_args(argv)
+    if a.devices:
+        from catheter_drake.systems.hardware_spec import load_devices
+        from catheter_drake.yamlio import ConfigError
+        try:
+            d = load_devices(a.devices)
+            drv = d.aurora_driver()
+        except (ConfigError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        r = cpu_of(drv, a.seconds)
+        print(f"{d.aurora_port} ({'BX' if d.aurora_binary else 'TX'}, {d.aurora_baudrate} baud): CPU per new frame "
+              f"{r['cpu_s'] / max(r['frames'], 1) * 1e3:.3f} ms, per poll {r['cpu_s'] / max(r['polls'], 1) * 1e3:.3f} "
+              f"ms, {r['frames'] / r['wall_s']:.1f} frames/s, {r['polls'] / r['wall_s']:.1f} polls/s")
+        return 0
     lines = ["## NDI Aurora driver (tools/bench_aurora.py)", "",
              f"Command: `python -m tools.bench_aurora --seconds {a.seconds:g}`. Emulator at 40 Hz on a Linux pty, "
              "1 tool, driver at 115200 baud polling every 5 ms.", ""]

@@ -165,9 +165,7 @@ class HardwareSession:
             self.group = AxisGroup(self.axes, d.can_channel, d.can_interface, on_fault=self._on_drive_fault, **eds)
             self.group.start()
             what = f"Aurora ({d.source})"
-            self.driver = AuroraDriver(self.aurora_port, baudrate=d.aurora_baudrate, binary=d.aurora_binary,
-                                       timeouts=d.aurora_timeouts,
-                                       tool_roms={k: d.path(v) for k, v in d.aurora_tool_roms.items()})
+            self.driver = d.aurora_driver(self.aurora_port)
             self.driver.open()
         except (_drive.DriveError, AuroraBringUpError) as e:
             self.close()

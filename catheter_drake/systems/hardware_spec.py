@@ -134,6 +134,15 @@ class DevicesSpec:
             except ValueError as e:
                 raise where.child("aurora_timeouts").child(k).fail(v, str(e).split(": ", 1)[-1]) from None
 
+    def aurora_driver(self, port: str | None = None):
+        """An unopened :class:`~catheter_drake.devices.aurora.driver.AuroraDriver` with this
+        file's tracker settings (baud, TX/BX, per-command time-outs, tool ROMs); ``port``
+        overrides ``aurora_port``."""
+        from catheter_drake.devices.aurora.driver import AuroraDriver
+        return AuroraDriver(port or self.aurora_port, baudrate=self.aurora_baudrate, binary=self.aurora_binary,
+                            timeouts=self.aurora_timeouts,
+                            tool_roms={k: self.path(v) for k, v in self.aurora_tool_roms.items()})
+
     def load_axes(self):
         """The axes file (:mod:`catheter_drake.devices.canopen_drives.axes`) with ``bus`` overrides applied
         and checked by the axes file's own rules."""
