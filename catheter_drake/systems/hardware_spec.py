@@ -16,8 +16,10 @@ against that file's directory. Units: SI (m, m/s, s).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from ..resources import model_path
 from ..yamlio import ConfigError, Where, check, load_dataclass
@@ -117,7 +119,7 @@ class DevicesSpec:
     supervisor_period: float = 0.01         # SafetySupervisor check period (sim clock)
     watchdog_period: float = 0.005          # host-thread tracker watchdog period (wall clock)
     limits: CommandLimits = field(default_factory=CommandLimits)
-    bus: dict[str, float] = field(default_factory=dict)   # overrides of the axes file's bus timing
+    bus: dict[str, Any] = field(default_factory=dict)   # overrides of the axes file's bus timing (numbers, words)
     source: str = "<devices>"
 
     def validate(self, where: Where) -> None:
@@ -144,8 +146,16 @@ class DevicesSpec:
         for k in self.bus:
             if k not in {f.name for f in dataclasses.fields(BusConfig)}:
                 raise where.child(k).fail(self.bus[k], "is not a bus timing field of the axes file")
-        bus = dataclasses.replace(axes.bus, **{k: (int(v) if isinstance(getattr(axes.bus, k), int) else float(v))
-                                              for k, v in self.bus.items()})
+        values = {}
+        for k, v in self.bus.items():
+            kind = type(getattr(axes.bus, k))
+            if kind is str:
+                check(isinstance(v, str), where.child(k), v, "must be a word")
+            else:
+                check(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v), where.child(k),
+                      v, "must be a finite number")
+            values[k] = v if kind is str else (int(v) if kind is int else float(v))
+        bus = dataclasses.replace(axes.bus, **values)
         bus.validate(where)
         axes.bus = bus
         return axes

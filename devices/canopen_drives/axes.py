@@ -34,6 +34,7 @@ DEFAULT_AXES_FILE = model_path("axes", "catheter_robot_axes.yaml")
 CABLE_NAMES = ("cable_1", "cable_2", "cable_3", "cable_4")
 INSERTION_NAME = "insertion"
 _INT32 = 2**31 - 1
+TIMING_MODES = ("auto", "process", "thread")
 CAN_BITRATES = (10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)   # CiA 301 table
 
 
@@ -124,7 +125,14 @@ class BusConfig:
     None leaves it to python-can's configuration (``CAN_BITRATE``, ``~/.canrc``) or the
     interface's own default (500 kbit/s for pcan and kvaser). ``realtime_priority``: the
     host's SYNC/heartbeat/watchdog thread asks for SCHED_FIFO at this priority where the
-    OS permits it (CAP_SYS_NICE or an rtprio limit; otherwise it logs and runs normally)."""
+    OS permits it (CAP_SYS_NICE or an rtprio limit; otherwise it logs and runs normally).
+
+    ``timing``: where SYNC and the host heartbeat are produced: ``process`` (the bus-timing
+    process, :mod:`.timing`, out of reach of the host's GIL), ``thread`` (the host's cycle
+    thread), ``auto`` (process, except on python-can's in-process ``virtual`` buses, which
+    other processes cannot reach). ``host_stall_timeout``: the timing process stops the host
+    heartbeat (and so the drives) when the host's keep-alive is older than this.
+    ``timing_priority``: SCHED_FIFO priority the timing process asks for (else nice -10)."""
 
     sync_period: float = 0.01
     heartbeat_period: float = 0.02
@@ -135,6 +143,9 @@ class BusConfig:
     missed_pdo_cycles: int = 3
     bitrate: Optional[int] = None
     realtime_priority: int = 0      # SCHED_FIFO priority of the host's cycle thread (1..99); 0: normal
+    timing: str = "auto"            # auto | process | thread
+    host_stall_timeout: float = 0.5
+    timing_priority: int = 40
 
     def validate(self, where: Where) -> None:
         check(0.001 <= self.sync_period <= 0.1, where.child("sync_period"), self.sync_period, "must be in [0.001, 0.1] s")
@@ -150,6 +161,11 @@ class BusConfig:
               f"must be one of the CiA 301 bit rates {CAN_BITRATES} (bit/s)")
         check(0 <= self.realtime_priority <= 99, where.child("realtime_priority"), self.realtime_priority,
               "must be 0 (normal scheduling) or a SCHED_FIFO priority 1..99")
+        check(self.timing in TIMING_MODES, where.child("timing"), self.timing, f"must be one of {TIMING_MODES}")
+        check(0.1 <= self.host_stall_timeout <= 2.0, where.child("host_stall_timeout"), self.host_stall_timeout,
+              "must be in [0.1, 2.0] s (longer than the host's GIL stalls, short enough to stop a hung host)")
+        check(0 <= self.timing_priority <= 99, where.child("timing_priority"), self.timing_priority,
+              "must be 0 (nice only) or a SCHED_FIFO priority 1..99")
         check(self.missed_pdo_cycles >= 1, where.child("missed_pdo_cycles"), self.missed_pdo_cycles, "must be >= 1")
         check(self.missed_pdo_cycles * self.sync_period <= 0.08, where.child("missed_pdo_cycles"),
               self.missed_pdo_cycles, "missed_pdo_cycles * sync_period must be <= 0.08 s (100 ms stop budget)")

@@ -7,6 +7,10 @@ NMT start), runs the cyclic exchange in one thread at ``bus.sync_period``:
               ->  host heartbeat (every ``bus.host_heartbeat_period``)
 
 and the drives answer every SYNC with one TPDO (statusword, position actual value).
+With ``bus.timing`` ``process`` (``auto``: every bus but python-can's in-process
+``virtual`` ones), SYNC and host heartbeat come from the bus-timing process instead
+(:mod:`.timing`), which the host's GIL cannot hold up; the cycle thread feeds its keep-alive
+and trips on its loss (``timing_process_lost``, ``timing_stalled``, ``host_stalled``).
 
 Units: the public API is SI — cable displacements (4,) and insertion in m; conversion to
 drive counts is :mod:`axes`. Commands are limited in range (software limits of the axis
@@ -53,6 +57,7 @@ from .cia402 import (CW, SW, State, MODE_CSP, MODE_HOMING, MODE_PROFILE_POSITION
                      SUPPORTS_CSP,
                      command_towards, decode_state)
 from .emulator import EDS_FILE
+from .timing import IN_PROCESS_INTERFACES, BusTiming, TimingError
 
 __all__ = ["AxisGroup", "FaultRecord", "DriveError", "LimitError", "FaultActive"]
 
@@ -77,6 +82,9 @@ POSITION_LIMIT = "position_limit"
 NMT_STATE = "nmt_state"
 OPERATOR = "operator_quick_stop"
 INTERNAL = "internal_error"
+TIMING_LOST = "timing_process_lost"     # the bus-timing process ended
+TIMING_STALLED = "timing_stalled"       # it runs but sends no SYNC
+HOST_STALLED = "host_stalled"           # it stopped the host heartbeat: this process fed no keep-alive
 
 
 # objects the host cannot do without (index -> what for); all others are written where the EDS has them
@@ -222,11 +230,14 @@ class AxisGroup:
         self._thread: Optional[threading.Thread] = None
         self._running = False
         self._started = False
-        self.sync_count = 0
         self._last_any_rx = 0.0
         self._error_frames: list[float] = []
         self._sync_times: collections.deque[float] = collections.deque(maxlen=16)
-        self.produce_heartbeat = True         # bench switch: False simulates a hung host
+        self._sync_count = 0
+        self._produce_heartbeat = True
+        self._timing: Optional[BusTiming] = None
+        self._own_bus = bus is None
+        self.timing_mode = "thread"           # where SYNC and host heartbeat come from (set by start())
         self.cycle_stats = _CycleStats()
         self.cycle_cpu = 0.0
         self.overruns = 0                     # cycles that woke > 2 periods late
@@ -255,6 +266,7 @@ class AxisGroup:
             self._thread.join(1.0)
         self._thread = None
         self._started = False
+        self._stop_timing()
         try:
             self.network.disconnect()
         except Exception as e:     # the old bus is gone already: nothing to close cleanly
@@ -264,11 +276,39 @@ class AxisGroup:
             self._active_conditions.clear()
             self._error_frames.clear()
             self._sync_times.clear()
+            self._sync_count = 0
         self._new_network()
         log.warning("CAN bus reopened (%s); drives brought up again, disabled", self._bus_text())
         return self.start(timeout)
 
     # ------------------------------------------------------------------ properties
+    @property
+    def sync_count(self) -> int:
+        """SYNCs sent since start (by the cycle thread or the bus-timing process)."""
+        return self._timing.sync_count if self._timing is not None else self._sync_count
+
+    def _recent_syncs(self, n: int) -> list[float]:
+        """time.monotonic() of the last ``n`` SYNCs sent, oldest first."""
+        if self._timing is not None:
+            return self._timing.sync_times(n)
+        return list(self._sync_times)[-n:]
+
+    @property
+    def produce_heartbeat(self) -> bool:
+        """Bench switch: False stops the host heartbeat (a hung host) while the cycle runs on."""
+        return self._produce_heartbeat
+
+    @produce_heartbeat.setter
+    def produce_heartbeat(self, on: bool) -> None:
+        self._produce_heartbeat = bool(on)
+        if self._timing is not None:
+            self._timing.produce_heartbeat = bool(on)
+
+    @property
+    def timing(self) -> Optional[BusTiming]:
+        """The bus-timing process's handle (None with timing in the cycle thread)."""
+        return self._timing
+
     @property
     def fault(self) -> Optional[FaultRecord]:
         """The fault that tripped the group (None when healthy). Cleared only by acknowledge_fault()."""
@@ -302,6 +342,11 @@ class AxisGroup:
         except Exception as e:      # python-can raises OSError, CanError, NameError... by interface
             raise DriveError(f"cannot open the CAN bus ({self._bus_text()}): {can_error_hint(e, self._bus_args)}") \
                 from e
+        try:
+            self._launch_timing()
+        except BaseException:
+            self.network.disconnect()
+            raise
         for ax in self.axes:
             self.network.add_node(ax.node)
             ax.node.nmt.add_heartbeat_callback(lambda st, ax=ax: self._on_heartbeat(ax, st))
@@ -313,14 +358,26 @@ class AxisGroup:
         except (can.CanError, OSError) as e:
             raise DriveError(f"cannot send on the CAN bus ({self._bus_text()}): {can_error_hint(e, self._bus_args)}") \
                 from e
-        self._wait_boot(self.axes, timeout)
-        for ax in self.axes:
-            self._configure(ax)
+        try:
+            self._wait_boot(self.axes, timeout)
+            for ax in self.axes:
+                self._configure(ax)
+            if self._timing is not None:
+                try:
+                    self._timing.ready()
+                except TimingError as e:
+                    raise DriveError(f"bus-timing process ({self._bus_text()}): {e}; or run SYNC and heartbeat "
+                                     f"in the host's thread with bus.timing: thread") from None
+        except BaseException:
+            self._stop_timing()
+            raise
         self.network.nmt.send_command(0x01)           # start remote nodes, all
         now = time.monotonic()
         for ax in self.axes:
             ax.rx_time = now
         self._last_any_rx = now
+        if self._timing is not None:
+            self._timing.arm()
         self._running = True
         self._mode = "disabled"
         self._thread = threading.Thread(target=self._cycle_loop, name="can-cycle", daemon=True)
@@ -328,6 +385,26 @@ class AxisGroup:
         self._wait(lambda: all(ax.rx_count > 0 for ax in self.axes), timeout, "first TPDO from every drive")
         self._started = True
         return self
+
+    def _launch_timing(self):
+        """Start the bus-timing process where the bus reaches other processes (see bus.timing)."""
+        b = self.bus_cfg
+        from can.interfaces.virtual import VirtualBus
+        in_process = isinstance(self.network.bus, VirtualBus) or self._bus_args.get("interface") in IN_PROCESS_INTERFACES
+        want = b.timing == "process" or (b.timing == "auto" and not in_process)
+        if want and (in_process or not self._own_bus):
+            raise DriveError(f"bus.timing: process needs a bus that other processes reach (socketcan, pcan, "
+                             f"udp_host, ...), not {'a given bus object' if not self._own_bus else self._bus_text()}")
+        self.timing_mode = "process" if want else "thread"
+        if want:
+            self._timing = BusTiming(self._bus_args, b.sync_period, b.host_heartbeat_period, b.host_node_id,
+                                     b.host_stall_timeout, b.timing_priority).launch()
+            self._timing.produce_heartbeat = self._produce_heartbeat
+
+    def _stop_timing(self):
+        if self._timing is not None:
+            self._timing.stop()
+            self._timing = None
 
     def _wait_boot(self, axes, timeout):
         end = time.monotonic() + timeout
@@ -477,6 +554,8 @@ class AxisGroup:
             elif len(self._error_frames) >= ERROR_BURST:
                 self._trip(BUS_ERROR, None, f"{len(self._error_frames)} CAN error frames within 1 s")
             return
+        if msg.arbitration_id in (0x80, 0x700 + self.bus_cfg.host_node_id):
+            return       # SYNC and heartbeat of the bus-timing process (other processes' frames reach us)
         self._last_any_rx = now
 
     # ------------------------------------------------------------------ trip / quick stop
@@ -540,7 +619,11 @@ class AxisGroup:
                             ax.hb_time = max(ax.hb_time, t0 - self.bus_cfg.heartbeat_period)
                         ax.rx_sync = max(ax.rx_sync, self.sync_count - 1)
                     self._last_any_rx = max(self._last_any_rx, t0)
+            overran = t0 - next_t > 2 * period
             try:
+                if self._timing is not None:
+                    self._timing.feed(t0)
+                    self._check_timing(t0, overran)
                 self._cycle(t0, send_heartbeat=(k % hb_every == 0))
             except Exception as e:   # a bug here must stop the robot, not hide
                 log.exception("CAN cycle failed")
@@ -562,11 +645,28 @@ class AxisGroup:
             for ax in self.axes:
                 self._compose(ax, now)
                 self._send_rpdo(ax)
+            if self._timing is not None:
+                return
             self.network.send_message(0x80, b"")
             self._sync_times.append(time.monotonic())
-            self.sync_count += 1
-        if send_heartbeat and self.produce_heartbeat:
+            self._sync_count += 1
+        if send_heartbeat and self._produce_heartbeat:
             self.network.send_message(0x700 + self.bus_cfg.host_node_id, b"\x05")
+
+    def _check_timing(self, now: float, overran: bool):
+        """Trip on the loss of the bus-timing process (named faults; see the module doc)."""
+        t, b = self._timing, self.bus_cfg
+        ended = t.ended()
+        if ended:
+            self._trip(TIMING_LOST, None, f"the bus-timing process (pid {t.pid}) ended ({ended}): no SYNC and no "
+                                          f"host heartbeat any more")
+        elif t.expired is not None:
+            self._trip(HOST_STALLED, None, f"this process fed the bus-timing process no keep-alive for "
+                                           f"{1e3 * t.expired:.0f} ms (allowed {1e3 * b.host_stall_timeout:.0f} ms): "
+                                           f"it stopped the host heartbeat, the drives stop by themselves")
+        elif not overran and t.stalled_for(now) > b.host_heartbeat_timeout:
+            self._trip(TIMING_STALLED, None, f"no SYNC from the bus-timing process (pid {t.pid}) for "
+                                             f"{1e3 * t.stalled_for(now):.0f} ms")
 
     def _watchdog(self, now: float):
         b = self.bus_cfg
@@ -589,10 +689,11 @@ class AxisGroup:
         # (cable, transceiver, supply), not of a drive. Referenced to SYNCs actually sent, so a
         # late host cycle (no SYNC, no answer expected) is not mistaken for a silent bus.
         n = b.missed_pdo_cycles
-        ref = self._sync_times[-n] if len(self._sync_times) >= n else None
+        syncs = self._recent_syncs(n)
+        ref = syncs[0] if len(syncs) >= n else None
         quiet = ref is not None and self._last_any_rx < ref and now - ref >= (n - 0.5) * b.sync_period
         silent_for = now - self._last_any_rx
-        if quiet or (lost and self._sync_times and self._last_any_rx < self._sync_times[-1] - b.sync_period):
+        if quiet or (lost and syncs and self._last_any_rx < syncs[-1] - b.sync_period):
             self._trip(BUS_SILENT, None, f"no frame from any drive for {silent_for * 1000:.0f} ms")
             return
         self._active_conditions.discard((BUS_SILENT, None))
@@ -724,6 +825,15 @@ class AxisGroup:
         self._require_started()
         now = time.monotonic()
         b = self.bus_cfg
+        if self._timing is not None:
+            ended = self._timing.ended()
+            if ended:
+                raise FaultActive(f"cannot acknowledge: the bus-timing process ended ({ended}); call reconnect()")
+            if self._timing.expired is not None:
+                self._timing.rearm()      # host heartbeat on again; drives that left OPERATIONAL restart below
+                self._wait(lambda: self._timing.expired is None, 1.0, "the host heartbeat to resume")
+                time.sleep(2 * b.host_heartbeat_period)
+                now = time.monotonic()
         # a drive that sent a boot-up message lost its configuration (heartbeat producer
         # included): it is configured and started again here, by SDO, in this (user) thread
         rebooted = [ax for ax in self.axes if ax.booted.is_set()]
@@ -918,6 +1028,7 @@ class AxisGroup:
                 self.network.nmt.send_command(0x80)
             except Exception:
                 pass
+        self._stop_timing()
         self._started = False
         self.network.disconnect()
 

@@ -43,8 +43,8 @@ RIG_CFG.bus.validate(Where("test", "bus"))
 class Sniffer(can.Listener):
     """A third bus on the channel that records every frame with its arrival time."""
 
-    def __init__(self, channel):
-        self.bus = can.Bus(interface="virtual", channel=channel)
+    def __init__(self, channel, interface="virtual", **bus_kwargs):
+        self.bus = can.Bus(interface=interface, channel=channel, **bus_kwargs)
         self.frames: list[tuple[float, can.Message]] = []
         self.lock = threading.Lock()
         self.notifier = can.Notifier(self.bus, [self], timeout=0.05)
@@ -56,6 +56,11 @@ class Sniffer(can.Listener):
     def of(self, cob, after=float("-inf")):
         with self.lock:
             return [m for t, m in self.frames if m.arbitration_id == cob and t >= after and not m.is_error_frame]
+
+    def times(self, cob, after=float("-inf"), before=float("inf")):
+        """Arrival times (time.monotonic()) of the frames with COB-ID ``cob`` in [after, before)."""
+        with self.lock:
+            return [t for t, m in self.frames if m.arbitration_id == cob and after <= t < before]
 
     def close(self):
         self.notifier.stop()
