@@ -8,7 +8,7 @@ SocketCAN carries them): the host (AxisGroup, enabled, streaming targets at 100 
 Drake publish event does), the five emulated drives (a process of their own at SCHED_FIFO
 30 where permitted: they stand for hardware), and a listener (SCHED_FIFO 50 where
 permitted) that timestamps every SYNC and host heartbeat frame on arrival, as a drive
-would. Cases, interleaved (thread, process, thread, process, ...):
+would (the kernel's arrival stamp, so the listener's own scheduling does not count). Cases, interleaved (thread, process, thread, process, ...):
 
 * ``idle``: nothing else runs (besides what the machine runs anyway);
 * ``cpu``: one CPU-spinning process per core (a ``stress``-like load);
@@ -77,7 +77,7 @@ def listen(channel: str, bitrate: int) -> int:
     while True:
         m = bus.recv(0.05)
         if m is not None:
-            now = time.monotonic()
+            now = m.timestamp           # kernel arrival time: what a drive on the wire would see
             if m.arbitration_id == 0x80:
                 sync.append(now)
             elif m.arbitration_id == 0x700 + HOST_NODE:
@@ -91,11 +91,11 @@ def listen(channel: str, bitrate: int) -> int:
     return 0
 
 
-def drives(channel: str) -> int:
+def drives(channel: str, bitrate: int) -> int:
     """Emulated drives' process (until stdin closes)."""
     from catheter_drake.devices.canopen_drives.axes import load_axes
     from catheter_drake.devices.canopen_drives.emulator import DriveEmulator
-    with DriveEmulator.from_axes(load_axes(), channel, "udp_host", realtime_priority=30):
+    with DriveEmulator.from_axes(load_axes(), channel, "udp_host", realtime_priority=30, bitrate=bitrate):
         print("ready", flush=True)
         sys.stdin.buffer.read()
     return 0
@@ -123,7 +123,7 @@ def run_case(cfg, timing: str, load: str, seconds: float, gil_hold: float, gil_e
     channel = f"bench-bus-timing-{os.getpid()}-{tag}"
     bus = dataclasses.replace(cfg.bus, timing=timing, host_heartbeat_timeout=1.0)
     cfg = dataclasses.replace(cfg, bus=bus)
-    drv = _child("--drives", channel)
+    drv = _child("--drives", channel, str(cfg.bus.bitrate))
     burners = []
     stop = threading.Event()
     try:
@@ -167,7 +167,8 @@ def run_case(cfg, timing: str, load: str, seconds: float, gil_hold: float, gil_e
                "gil_holds_ms": [round(1e3 * h, 1) for h in holds]}
         if g.timing is not None:
             out.update(process_late_max_ms=1e3 * g.timing.late_max, keepalive_age_max_ms=1e3 * g.timing.keepalive_age_max,
-                       scheduling=g.timing.scheduling)
+                       process_sync_gap_max_ms=1e3 * g.timing.sync_gap_max, scheduling=g.timing.scheduling)
+        out["rx_postponed"] = g.rx_postponed
         g.close()
         return out
     finally:
@@ -185,18 +186,25 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", default="idle,cpu,cpu+gil")
     ap.add_argument("--gil-hold", type=float, default=0.12, help="s the GIL is held each time (cpu+gil)")
     ap.add_argument("--gil-every", type=float, default=0.3, help="s between GIL holds (cpu+gil)")
+    ap.add_argument("--rt-priority", type=int, default=None, help="SCHED_FIFO priority of the host's cycle and "
+                    "receive threads (bus.realtime_priority; default: the axes file's)")
+    ap.add_argument("--axes", default=None, help="axes file (default: the shipped catheter_robot_axes.yaml)")
     ap.add_argument("--json", help="also write the results to this file")
     ap.add_argument("--listen", nargs=2, metavar=("CHANNEL", "BITRATE"), help=argparse.SUPPRESS)
-    ap.add_argument("--drives", metavar="CHANNEL", help=argparse.SUPPRESS)
+    ap.add_argument("--drives", nargs=2, metavar=("CHANNEL", "BITRATE"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.listen:
         return listen(args.listen[0], int(args.listen[1]))
     if args.drives:
-        return drives(args.drives)
+        return drives(args.drives[0], int(args.drives[1]))
     import logging
     logging.basicConfig(level=logging.CRITICAL)
     from catheter_drake.devices.canopen_drives.axes import load_axes
-    cfg = load_axes()
+    cfg = load_axes(args.axes) if args.axes else load_axes()
+    if args.rt_priority is not None:
+        cfg = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, realtime_priority=args.rt_priority))
+    print(f"host cycle/receive threads: SCHED_FIFO {cfg.bus.realtime_priority or 'off'}; "
+          f"{os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f}", flush=True)
     results = []
     for r in range(args.repeat):
         for load in args.cases.split(","):
@@ -207,7 +215,9 @@ def main(argv=None) -> int:
                 print(f"{load:8s} {timing:8s} SYNC gap ms median {s['median']:6.2f} p99 {s['p99']:6.2f} max "
                       f"{s['max']:7.2f} (n={s['n']}) | heartbeat median {b['median']:6.2f} p99 {b['p99']:6.2f} "
                       f"max {b['max']:7.2f} | EMCY 0x8130 {res['emcy_8130']} | host faults {len(res['faults'])}"
-                      + (f" | process late max {res['process_late_max_ms']:.2f} ms, keep-alive age max "
+                      + f" | checks postponed {res['rx_postponed']}"
+                      + (f" | process: late max {res['process_late_max_ms']:.2f} ms, own SYNC gap max "
+                         f"{res['process_sync_gap_max_ms']:.2f} ms, keep-alive age max "
                          f"{res['keepalive_age_max_ms']:.1f} ms ({res['scheduling']})" if timing == "process" else "")
                       + (f" | GIL held {min(res['gil_holds_ms'])}-{max(res['gil_holds_ms'])} ms x"
                          f"{len(res['gil_holds_ms'])}" if res["gil_holds_ms"] else ""), flush=True)

@@ -35,6 +35,11 @@ CABLE_NAMES = ("cable_1", "cable_2", "cable_3", "cable_4")
 INSERTION_NAME = "insertion"
 _INT32 = 2**31 - 1
 TIMING_MODES = ("auto", "process", "thread")
+# longest gap between two host heartbeats seen by a listener, from the bus-timing process with
+# both cores loaded and the host's GIL held (tools/bench_bus_timing.py, BENCHMARKS.md), s; the
+# drives' consumer time (host_heartbeat_timeout) must exceed it by this factor
+MEASURED_HEARTBEAT_GAP = 0.12
+HOST_HEARTBEAT_MARGIN = 1.5
 CAN_BITRATES = (10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)   # CiA 301 table
 
 
@@ -138,13 +143,13 @@ class BusConfig:
     heartbeat_period: float = 0.02
     heartbeat_timeout: float = 0.05
     host_heartbeat_period: float = 0.02
-    host_heartbeat_timeout: float = 0.06
+    host_heartbeat_timeout: float = 0.2
     host_node_id: int = 0x7F
     missed_pdo_cycles: int = 3
     bitrate: Optional[int] = None
     realtime_priority: int = 0      # SCHED_FIFO priority of the host's cycle thread (1..99); 0: normal
     timing: str = "auto"            # auto | process | thread
-    host_stall_timeout: float = 0.5
+    host_stall_timeout: float = 1.0
     timing_priority: int = 40
 
     def validate(self, where: Where) -> None:
@@ -156,6 +161,11 @@ class BusConfig:
               "must be <= 0.08 s so a lost drive is stopped within 100 ms")
         check(self.host_heartbeat_timeout > self.host_heartbeat_period, where.child("host_heartbeat_timeout"),
               self.host_heartbeat_timeout, f"must exceed host_heartbeat_period ({self.host_heartbeat_period} s)")
+        check(self.host_heartbeat_timeout >= HOST_HEARTBEAT_MARGIN * MEASURED_HEARTBEAT_GAP,
+              where.child("host_heartbeat_timeout"), self.host_heartbeat_timeout,
+              f"must be >= {HOST_HEARTBEAT_MARGIN * MEASURED_HEARTBEAT_GAP:g} s: {HOST_HEARTBEAT_MARGIN:g} x the "
+              f"longest host-heartbeat gap measured under load ({MEASURED_HEARTBEAT_GAP:g} s, BENCHMARKS.md), "
+              f"or the drives stop on a busy PC")
         check(1 <= self.host_node_id <= 127, where.child("host_node_id"), self.host_node_id, "must be in 1..127")
         check(self.bitrate is None or self.bitrate in CAN_BITRATES, where.child("bitrate"), self.bitrate,
               f"must be one of the CiA 301 bit rates {CAN_BITRATES} (bit/s)")

@@ -42,6 +42,7 @@ import collections
 import dataclasses
 import logging
 import math
+import select
 import struct
 import threading
 import time
@@ -58,6 +59,7 @@ from .cia402 import (CW, SW, State, MODE_CSP, MODE_HOMING, MODE_PROFILE_POSITION
                      command_towards, decode_state)
 from .emulator import EDS_FILE
 from .timing import IN_PROCESS_INTERFACES, BusTiming, TimingError
+from .udpbus import enlarge_receive_buffer
 
 __all__ = ["AxisGroup", "FaultRecord", "DriveError", "LimitError", "FaultActive"]
 
@@ -241,6 +243,7 @@ class AxisGroup:
         self.cycle_stats = _CycleStats()
         self.cycle_cpu = 0.0
         self.overruns = 0                     # cycles that woke > 2 periods late
+        self.rx_postponed = 0                 # watchdog verdicts put off: received frames not yet handed over
         self.realtime = False                 # the cycle thread runs under SCHED_FIFO
 
     def _new_network(self, bus=None):
@@ -342,6 +345,12 @@ class AxisGroup:
         except Exception as e:      # python-can raises OSError, CanError, NameError... by interface
             raise DriveError(f"cannot open the CAN bus ({self._bus_text()}): {can_error_hint(e, self._bus_args)}") \
                 from e
+        sock = getattr(self.network.bus, "socket", None)      # SocketCAN: frames survive a stall of this process
+        if sock is not None and hasattr(sock, "setsockopt"):
+            try:
+                enlarge_receive_buffer(sock)
+            except OSError as e:
+                log.info("CAN receive buffer not enlarged: %s", e)
         try:
             self._launch_timing()
         except BaseException:
@@ -671,17 +680,21 @@ class AxisGroup:
     def _watchdog(self, now: float):
         b = self.bus_cfg
         lost: list[tuple[str, _Axis, str]] = []
+        sync_count = self.sync_count
+        evidence = 0.0          # s, the oldest of the missing frames' ages
         for ax in self.axes:
             nid = ax.cfg.node_id
-            missed = self.sync_count - 1 - ax.rx_sync
+            missed = sync_count - 1 - ax.rx_sync
             if ax.rx_count and missed >= b.missed_pdo_cycles:
                 lost.append((PDO_LOST, ax, f"no TPDO for {missed} SYNC cycles"))
+                evidence = max(evidence, now - ax.rx_time)
             elif missed < b.missed_pdo_cycles:
                 self._active_conditions.discard((PDO_LOST, nid))
             age = now - ax.hb_time if ax.hb_time is not None else math.inf
             if self._started and age > b.heartbeat_timeout:
                 lost.append((HEARTBEAT_LOST, ax, f"no heartbeat for {min(age, 99.0) * 1000:.0f} ms "
                                                  f"(timeout {b.heartbeat_timeout * 1000:.0f} ms)"))
+                evidence = max(evidence, age)
             elif age <= b.heartbeat_timeout:
                 self._active_conditions.discard((HEARTBEAT_LOST, nid))
         # Every drive answers every SYNC, so on a live bus some frame follows each SYNC. Nothing
@@ -693,12 +706,31 @@ class AxisGroup:
         ref = syncs[0] if len(syncs) >= n else None
         quiet = ref is not None and self._last_any_rx < ref and now - ref >= (n - 0.5) * b.sync_period
         silent_for = now - self._last_any_rx
+        if (quiet or lost) and max(evidence, silent_for if quiet else 0.0) < b.host_stall_timeout \
+                and self._rx_pending():
+            # frames have arrived that the receive thread has not handed over yet (this process
+            # was held up: the GIL, the CPU): the evidence is not in; judge in the next cycle
+            self.rx_postponed += 1
+            return
         if quiet or (lost and syncs and self._last_any_rx < syncs[-1] - b.sync_period):
             self._trip(BUS_SILENT, None, f"no frame from any drive for {silent_for * 1000:.0f} ms")
             return
         self._active_conditions.discard((BUS_SILENT, None))
         for kind, ax, detail in lost:
             self._trip(kind, ax, detail)
+
+    def _rx_pending(self) -> bool:
+        """True if received frames wait for the receive thread (python-can's virtual queue,
+        or a readable socket: SocketCAN, udp_host); False where that cannot be seen."""
+        bus = self.network.bus
+        q = getattr(bus, "queue", None)
+        if q is not None and hasattr(q, "qsize"):
+            return q.qsize() > 0
+        try:
+            fd = bus.fileno()
+            return fd is not None and fd >= 0 and bool(select.select([fd], [], [], 0)[0])
+        except (AttributeError, NotImplementedError, OSError, ValueError):
+            return False
 
     def _compose(self, ax: _Axis, now: float):
         """Next controlword/target for one axis (called with _tx_lock held)."""

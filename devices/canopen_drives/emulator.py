@@ -210,6 +210,9 @@ class EmulatedDrive:
         if cmd in (0x81, 0x82):   # reset node / reset communication: boot again
             if cmd == 0x81:
                 self._reset_application()
+            else:                 # communication objects to power-on values: no watch on the host yet
+                self.node.data_store.pop(0x1016, None)
+                self.host_hb_last, self.host_hb_expired = None, False
             self.node.nmt.stop_heartbeat()
             self.node.nmt._state = 0
             self._emit("boot")

@@ -45,7 +45,7 @@ IN_PROCESS_INTERFACES = ("virtual", "virtual_rated")   # buses that link only th
 
 # slots (float64) of the shared memory
 SYNC_COUNT, LAST_SYNC, HB_COUNT, LAST_HB, KEEPALIVE, ARMED, EXPIRED, EXPIRED_AGE, PRODUCE_HB, \
-    REARM, LATE_MAX, SEND_ERRORS, KEEPALIVE_AGE_MAX = range(13)
+    REARM, LATE_MAX, SEND_ERRORS, KEEPALIVE_AGE_MAX, SYNC_GAP_MAX = range(14)
 RING0, RING = 16, 64
 _SIZE = 8 * (RING0 + RING)
 
@@ -200,6 +200,11 @@ class BusTiming:
         return self._slots[KEEPALIVE_AGE_MAX] if self._fd >= 0 else float("nan")
 
     @property
+    def sync_gap_max(self) -> float:
+        """Longest interval between two SYNCs sent, as the timing process measured it (s)."""
+        return self._slots[SYNC_GAP_MAX] if self._fd >= 0 else float("nan")
+
+    @property
     def late_max(self) -> float:
         """Worst wake-up lateness of the timing loop so far (s)."""
         return self._slots[LATE_MAX] if self._fd >= 0 else float("nan")
@@ -227,6 +232,7 @@ def _serve(fd: int, p: dict) -> int:
     beat = can.Message(arbitration_id=0x700 + int(p["host_node_id"]), data=b"\x05", is_extended_id=False)
     stdin = sys.stdin.buffer
     rearm_seen = 0.0
+    last_sent = 0.0
     k = 0
     next_t = time.monotonic()
     try:
@@ -250,6 +256,10 @@ def _serve(fd: int, p: dict) -> int:
                 s[SYNC_COUNT] = n + 1                   # counted before the frame: a TPDO never precedes it
                 try:
                     bus.send(sync)
+                    sent = time.monotonic()
+                    if k:
+                        s[SYNC_GAP_MAX] = max(s[SYNC_GAP_MAX], sent - last_sent)
+                    last_sent = sent
                     if k % hb_every == 0 and not s[EXPIRED] and s[PRODUCE_HB]:
                         bus.send(beat)
                         s[HB_COUNT] += 1

@@ -9,7 +9,9 @@ CANopen host would mistake for traffic from its drives), and, as with
 :class:`~.emulator.RatedVirtualBus`, a bus hears only frames sent at its own bit rate.
 
 The channel is any name; group address and UDP port are derived from it, and each datagram
-carries a hash of the name, so buses of different channels do not hear each other.
+carries a hash of the name, so buses of different channels do not hear each other. A
+received frame's ``timestamp`` is its arrival at the socket (kernel clock, ``time.time()``
+scale), as SocketCAN stamps frames, not the moment the receiver got round to reading it.
 Datagram: sender token (8 bytes), channel hash, bit rate, arbitration id (u32 each), flags
 (extended, remote, error frame), DLC (u8 each), data (0..8 bytes).
 """
@@ -25,10 +27,28 @@ from typing import Optional
 
 import can
 
-__all__ = ["HostUdpBus"]
+__all__ = ["HostUdpBus", "enlarge_receive_buffer"]
 
 _HEAD = struct.Struct("<8sIIIBB")
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)       # linux/asm-generic/socket.h
+_TIMESPEC = struct.Struct("@ll")
 _EXT, _RTR, _ERR = 1, 2, 4
+
+
+RECEIVE_BUFFER = 4 << 20       # bytes: ~1 s of a busy 1 Mbit/s bus (a datagram or CAN skb takes ~1 kB)
+
+
+def enlarge_receive_buffer(sock: socket.socket, size: int = RECEIVE_BUFFER) -> int:
+    """Ask for a ``size``-byte receive buffer (SO_RCVBUFFORCE where permitted, else
+    SO_RCVBUF, which the kernel caps at net.core.rmem_max), so that frames survive a
+    stall of the receiving process instead of being dropped; returns the size granted."""
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, size)
+            break
+        except OSError:
+            continue
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
 
 def _address(channel: str) -> tuple[str, int, int]:
@@ -56,6 +76,8 @@ class HostUdpBus(can.BusABC):
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
             sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS, 0)
             sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_LOOP, 1)
+            sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)     # arrival time stamped by the kernel
+            enlarge_receive_buffer(sock)
             sock.bind(("", self._port))
             sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_JOIN_GROUP,
                             socket.inet_pton(socket.AF_INET6, self._group) + struct.pack("@I", 0))
@@ -89,13 +111,18 @@ class HostUdpBus(can.BusABC):
                 raise can.CanOperationError(f"udp_host receive failed: {e}") from e
             if not ready:
                 return None, False
-            dgram = self._sock.recv(64)
+            dgram, anc, _, _ = self._sock.recvmsg(64, socket.CMSG_SPACE(_TIMESPEC.size))
+            stamp = time.time()
+            for level, kind, data in anc:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+                    sec, nsec = _TIMESPEC.unpack_from(data)
+                    stamp = sec + 1e-9 * nsec
             if len(dgram) < _HEAD.size:
                 continue
             token, chash, rate, can_id, flags, dlc = _HEAD.unpack_from(dgram)
             if token == self._token or chash != self._chash or rate != self.bitrate:
                 continue
-            return can.Message(timestamp=time.time(), arbitration_id=can_id, is_extended_id=bool(flags & _EXT),
+            return can.Message(timestamp=stamp, arbitration_id=can_id, is_extended_id=bool(flags & _EXT),
                                is_remote_frame=bool(flags & _RTR), is_error_frame=bool(flags & _ERR), dlc=dlc,
                                data=dgram[_HEAD.size:_HEAD.size + (0 if flags & _RTR else dlc)],
                                channel=self.channel, is_rx=True), False

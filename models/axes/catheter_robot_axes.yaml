@@ -11,7 +11,9 @@ bus:
   heartbeat_period: 0.02       # drives' producer heartbeat 0x1017
   heartbeat_timeout: 0.05      # host-side consumer timeout for each drive
   host_heartbeat_period: 0.02  # host's own heartbeat (consumed by the drives, 0x1016)
-  host_heartbeat_timeout: 0.06
+  host_heartbeat_timeout: 0.2   # >= 1.5 x the worst heartbeat gap measured under load (BENCHMARKS.md)
+  host_stall_timeout: 1.0       # host keep-alive older than this: heartbeat stops (2 x the worst measured)
+  timing: auto                  # SYNC/heartbeat from the bus-timing process (thread on virtual buses)
   host_node_id: 127
   missed_pdo_cycles: 3
   bitrate: 1000000

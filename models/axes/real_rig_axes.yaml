@@ -19,7 +19,14 @@ bus:
   heartbeat_period: 0.02       # drives' heartbeat producer (0x1017)
   heartbeat_timeout: 0.05      # host: a drive silent this long stops every axis (<= 0.08 s)
   host_heartbeat_period: 0.02  # host heartbeat, watched by the drives (0x1016)
-  host_heartbeat_timeout: 0.06 # drives: host silent this long -> they quick-stop themselves
+  host_heartbeat_timeout: 0.2  # drives: host silent this long -> they quick-stop themselves;
+                               # >= 1.5 x the worst gap measured under load (120 ms, BENCHMARKS.md)
+  timing: process              # SYNC and host heartbeat from the bus-timing process (out of
+                               # reach of the GIL); thread: from the host's cycle thread
+  host_stall_timeout: 1.0      # the timing process stops the heartbeat (so the drives stop)
+                               # when the host fed it no keep-alive this long (2 x the worst
+                               # stall measured with both cores loaded, 0.46 s)
+  timing_priority: 40          # SCHED_FIFO of the timing process where permitted, else nice -10
   host_node_id: 127            # the PC's node id (must differ from every drive)
   missed_pdo_cycles: 3         # SYNCs a drive may leave unanswered
   realtime_priority: 20        # SCHED_FIFO for the host's CAN threads where permitted

@@ -31,7 +31,8 @@ limits:
 # watch on the host's heartbeat (a dead host: not one of the faults the host must stop on
 # within 100 ms, a second line of defence) is given 250 ms here: at 90 ms a GIL stall of
 # the shared process tripped it now and then in the test suite (EMCY 0x8130 before any
-# injected fault). The axes file keeps 60 ms for real drives.
+# injected fault). On the in-process virtual bus SYNC and heartbeat come from the host's
+# cycle thread (bus.timing auto), not from the bus-timing process of a real rig.
 # The host's CAN cycle and receive threads run under SCHED_FIFO 20 where permitted (and the
 # emulated drives', standing for hardware, at 30): under a loaded CPU this cut the cycle's
 # p99 lateness from ~12 ms to 0.1-0.3 ms (BENCHMARKS.md, tools/bench_can.py --load 2).

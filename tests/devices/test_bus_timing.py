@@ -131,6 +131,10 @@ def test_killing_the_timing_process_stops_the_axes_with_a_named_fault(bench):
                  "a quick-stop controlword at every drive")
         assert all(emu.drives[n].state in (State.QUICK_STOP_ACTIVE, State.FAULT, State.FAULT_REACTION_ACTIVE)
                    for n in emu.drives)
+        # and, a second line of defence, the drives' own watch on the host heartbeat ran out
+        wait_for(lambda: all(e.detail == 0x8130 for n in emu.drives for e in emu.events_of("emcy", n, after=t_kill))
+                 and all(emu.events_of("emcy", n, after=t_kill) for n in emu.drives),
+                 CFG.bus.host_heartbeat_timeout + 2.0, "EMCY 0x8130 from every drive")
         with pytest.raises(FaultActive, match="bus-timing process ended.*reconnect"):
             g.acknowledge_fault()
         g.reconnect()                              # a new timing process; the axes stay disabled
@@ -219,14 +223,14 @@ def test_a_stalled_host_loses_its_heartbeat_and_the_drives_quick_stop_themselves
 @pytest.mark.parametrize("timing, trips", [("process", False), ("thread", True)])
 def test_a_gil_stall_of_the_host_trips_the_drives_only_with_timing_in_its_thread(bench, timing, trips):
     ch, emu, sniff = bench
-    consumer = 0.1          # the drives' watch on the host heartbeat (0x1016), s
-    host = Host(ch, {"timing": timing, "host_heartbeat_timeout": consumer})
+    consumer = CFG.bus.host_heartbeat_timeout     # the drives' watch on the host heartbeat (0x1016), s
+    host = Host(ch, {"timing": timing})
     try:
         assert host.mode == timing
         wait_for(lambda: all(d.state == State.OPERATION_ENABLED for d in emu.drives.values()), 5.0, "enabled drives")
         t0 = time.monotonic()
-        held = float(host.ask("gil 0.3", "held").split()[1])
-        assert held > 1.5 * consumer                 # the stall really outlasted the drives' timeout
+        held = float(host.ask(f"gil {CFG.bus.host_stall_timeout / 2}", "held").split()[1])
+        assert consumer + 0.05 < held < CFG.bus.host_stall_timeout    # outlasts the drives' watch, not the keep-alive's
         time.sleep(0.1)
         beats = sniff.times(HOST_HB, t0 - 0.1)        # from before the stall to after it
         gaps = [b - a for a, b in zip(beats, beats[1:])]
@@ -245,7 +249,7 @@ def test_timing_fields_are_checked_with_file_field_and_value():
     where = Where("axes.yaml", "bus")
     for field, bad in (("timing", "fork"), ("timing", 3), ("host_stall_timeout", float("nan")),
                        ("host_stall_timeout", float("inf")), ("host_stall_timeout", 0.01),
-                       ("timing_priority", 120), ("timing_priority", -1)):
+                       ("timing_priority", 120), ("timing_priority", -1), ("host_heartbeat_timeout", 0.1)):
         b = dataclasses.replace(CFG.bus, **{field: bad})
         with pytest.raises(ConfigError, match=field) as e:
             b.validate(where)
