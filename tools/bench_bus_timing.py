@@ -39,9 +39,16 @@ import time
 HOST_NODE = 127
 
 
-def hold_gil(seconds: float) -> float:
-    """Hold the GIL for about ``seconds`` s in one C call (sum over a range never releases
-    it); returns the time it took (s)."""
+def hold_gil(seconds: float, burn: bool = True) -> float:
+    """Hold the GIL for about ``seconds`` s in one C call and return the time it took (s).
+    ``burn``: on the CPU, as numba's compiler and Drake's simulator do (a sum over a range,
+    which never releases it; its length is calibrated, so under load it runs longer);
+    else asleep in libc's usleep called through ctypes.PyDLL (which keeps the GIL): exact."""
+    if not burn:
+        import ctypes
+        t = time.perf_counter()
+        ctypes.PyDLL(None).usleep(int(1e6 * seconds))
+        return time.perf_counter() - t
     n = 2_000_000
     t = time.perf_counter()
     sum(range(n))

@@ -115,7 +115,8 @@ class BusTiming:
                               f"the bus-timing process did not start within {timeout} s"
                               + (f" (exit code {self.proc.returncode})" if self.proc.returncode is not None else ""))
         self.scheduling = line[3:]
-        log.info("bus-timing process pid %d: SYNC every %.0f ms, host heartbeat every %.0f ms, %s", self.proc.pid,
+        (log.info if self.scheduling.startswith("SCHED_FIFO") else log.warning)(
+            "bus-timing process pid %d: SYNC every %.0f ms, host heartbeat every %.0f ms, %s", self.proc.pid,
                  1e3 * self.params["sync_period"], 1e3 * self.params["heartbeat_period"], self.scheduling)
         return self
 

@@ -21,8 +21,9 @@ bus:
   host_heartbeat_period: 0.02  # host heartbeat, watched by the drives (0x1016)
   host_heartbeat_timeout: 0.2  # drives: host silent this long -> they quick-stop themselves;
                                # >= 1.5 x the worst gap measured under load (120 ms, BENCHMARKS.md)
-  timing: process              # SYNC and host heartbeat from the bus-timing process (out of
-                               # reach of the GIL); thread: from the host's cycle thread
+  timing: auto                 # SYNC and host heartbeat from the bus-timing process (out of
+                               # reach of the GIL) on every bus but python-can's in-process
+                               # virtual ones; thread: from the host's cycle thread
   host_stall_timeout: 1.0      # the timing process stops the heartbeat (so the drives stop)
                                # when the host fed it no keep-alive this long (2 x the worst
                                # stall measured with both cores loaded, 0.46 s)

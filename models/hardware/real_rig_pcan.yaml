@@ -8,6 +8,10 @@
 # --- CAN ------------------------------------------------------------------------------
 can_interface: pcan
 can_channel: PCAN_USBBUS1      # first PCAN-USB; PCAN_USBBUS2 for the second, ...
+# SYNC and the host heartbeat are sent by a second process that opens the same channel
+# (the axes file's bus.timing). Should your PCAN-Basic refuse a second client on a channel
+# (start-up then fails naming the bus-timing process), send them from the host's thread:
+# bus: {timing: thread}
 # --- Aurora (NDI) ---------------------------------------------------------------------
 # The system control unit's USB serial port. Prefer the stable by-id name (ls -l
 # /dev/serial/by-id/): it survives a replug that renumbers /dev/ttyUSBn, and the driver

@@ -4,8 +4,8 @@ tests/devices/test_bus_timing.py: the test process plays the drives and the oper
     python bus_host_child.py '{"channel": ..., "bus": {...bus overrides}}'
 
 Prints ``ready <timing mode> <timing pid>`` once enabled, ``fault <kind> <text>`` for each
-fault as it happens; reads commands on stdin: ``gil S`` (hold the GIL about S s in one C
-call, then print ``held <s> overruns <n>``), ``faults`` (print ``faults <json list of
+fault as it happens; reads commands on stdin: ``gil S`` (hold the GIL S s in one C call,
+then print ``held <s> overruns <n>``), ``faults`` (print ``faults <json list of
 [kind, detail]>``, the whole fault log); stdin closed: close the group and exit.
 """
 import dataclasses
@@ -42,7 +42,7 @@ def main() -> int:
         for line in sys.stdin:
             cmd = line.split()
             if cmd and cmd[0] == "gil":
-                held = hold_gil(float(cmd[1]))
+                held = hold_gil(float(cmd[1]), burn=False)
                 say("held", f"{held:.3f}", "overruns", g.overruns)
             elif cmd and cmd[0] == "faults":
                 say("faults", json.dumps([[f.kind, f.detail] for f in g.fault_log]))

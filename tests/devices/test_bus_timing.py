@@ -229,7 +229,7 @@ def test_a_gil_stall_of_the_host_trips_the_drives_only_with_timing_in_its_thread
         assert host.mode == timing
         wait_for(lambda: all(d.state == State.OPERATION_ENABLED for d in emu.drives.values()), 5.0, "enabled drives")
         t0 = time.monotonic()
-        held = float(host.ask(f"gil {CFG.bus.host_stall_timeout / 2}", "held").split()[1])
+        held = float(host.ask(f"gil {(consumer + CFG.bus.host_stall_timeout) / 2}", "held").split()[1])
         assert consumer + 0.05 < held < CFG.bus.host_stall_timeout    # outlasts the drives' watch, not the keep-alive's
         time.sleep(0.1)
         beats = sniff.times(HOST_HB, t0 - 0.1)        # from before the stall to after it
