@@ -400,8 +400,9 @@ class AxisGroup:
         b = self.bus_cfg
         from can.interfaces.virtual import VirtualBus
         in_process = isinstance(self.network.bus, VirtualBus) or self._bus_args.get("interface") in IN_PROCESS_INTERFACES
-        want = b.timing == "process" or (b.timing == "auto" and not in_process)
-        if want and (in_process or not self._own_bus):
+        reachable = self._own_bus and not in_process        # another process can open this bus too
+        want = b.timing == "process" or (b.timing == "auto" and reachable)
+        if want and not reachable:
             raise DriveError(f"bus.timing: process needs a bus that other processes reach (socketcan, pcan, "
                              f"udp_host, ...), not {'a given bus object' if not self._own_bus else self._bus_text()}")
         self.timing_mode = "process" if want else "thread"
@@ -876,6 +877,8 @@ class AxisGroup:
                 continue
             if ax.hb_time is None or now - ax.hb_time > b.heartbeat_timeout:
                 raise FaultActive(f"cannot acknowledge: {ax.cfg.name} (node {ax.cfg.node_id}) has no heartbeat")
+            if ax.hb_state in (0x04, 0x7F):
+                continue            # stopped / pre-operational (0x1029 after losing the host): no TPDO until started below
             missed = self.sync_count - 1 - ax.rx_sync
             if missed >= b.missed_pdo_cycles or (PDO_LOST, ax.cfg.node_id) in self._active_conditions and missed > 1:
                 raise FaultActive(f"cannot acknowledge: {ax.cfg.name} (node {ax.cfg.node_id}) has not answered the "

@@ -5,8 +5,9 @@ tests/devices/test_bus_timing.py: the test process plays the drives and the oper
 
 Prints ``ready <timing mode> <timing pid>`` once enabled, ``fault <kind> <text>`` for each
 fault as it happens; reads commands on stdin: ``gil S`` (hold the GIL S s in one C call,
-then print ``held <s> overruns <n>``), ``faults`` (print ``faults <json list of
-[kind, detail]>``, the whole fault log); stdin closed: close the group and exit.
+then print ``held <s> overruns <n>``), ``resume`` (acknowledge_fault and
+enable, then print ``resumed``), ``faults`` (print ``faults <json list of [kind,
+detail]>``, the whole fault log); stdin closed: close the group and exit.
 """
 import dataclasses
 import json
@@ -44,6 +45,10 @@ def main() -> int:
             if cmd and cmd[0] == "gil":
                 held = hold_gil(float(cmd[1]), burn=False)
                 say("held", f"{held:.3f}", "overruns", g.overruns)
+            elif cmd and cmd[0] == "resume":
+                g.acknowledge_fault()
+                g.enable()
+                say("resumed", g.timing.expired if g.timing else None)
             elif cmd and cmd[0] == "faults":
                 say("faults", json.dumps([[f.kind, f.detail] for f in g.fault_log]))
     finally:

@@ -213,6 +213,12 @@ def test_a_stalled_host_loses_its_heartbeat_and_the_drives_quick_stop_themselves
         wait_for(lambda: any(k == dr.HOST_STALLED for k, _ in host.faults()), 10.0, "the host_stalled fault")
         detail = [d for k, d in host.faults() if k == dr.HOST_STALLED][0]
         assert "stopped the host heartbeat" in detail and f"allowed {1e3 * stall:.0f} ms" in detail
+        # the operator's acknowledgement turns the heartbeat on again; the drives restart and enable
+        t_ack = time.monotonic()
+        host.ask("resume", "resumed")
+        assert sniff.times(HOST_HB, after=t_ack)
+        wait_for(lambda: all(d.state == State.OPERATION_ENABLED and d.operational for d in emu.drives.values()), 5.0,
+                 "every drive operational and enabled again")
     finally:
         host.close()
     # the host closed its pipe: the timing process has ended with it
