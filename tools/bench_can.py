@@ -20,6 +20,9 @@ event would. Reported:
 * cycle-thread wake-up lateness and busy time per cycle (median, p95, max);
 * CPU: the cycle thread's own CPU time, and the whole process (host + emulator + streamer);
 * fault -> quick-stop frame at the drives (emulator clock), per fault kind (median, max).
+
+SYNC and heartbeat timing seen from another process, the host's cycle thread against the
+bus-timing process, with the host's GIL held: ``tools/bench_bus_timing.py``.
 """
 from __future__ import annotations
 

@@ -133,9 +133,9 @@ class BusConfig:
     OS permits it (CAP_SYS_NICE or an rtprio limit; otherwise it logs and runs normally).
 
     ``timing``: where SYNC and the host heartbeat are produced: ``process`` (the bus-timing
-    process, :mod:`.timing`, out of reach of the host's GIL), ``thread`` (the host's cycle
-    thread), ``auto`` (process, except on python-can's in-process ``virtual`` buses, which
-    other processes cannot reach). ``host_stall_timeout``: the timing process stops the host
+    process, :mod:`.timing`, out of reach of the host's GIL; Linux), ``thread`` (the host's
+    cycle thread), ``auto`` (process, except on python-can's in-process ``virtual`` buses,
+    which other processes cannot reach, and off Linux). ``host_stall_timeout``: the timing process stops the host
     heartbeat (and so the drives) when the host's keep-alive is older than this.
     ``timing_priority``: SCHED_FIFO priority the timing process asks for (else nice -10)."""
 

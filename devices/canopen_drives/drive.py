@@ -59,6 +59,7 @@ from .cia402 import (CW, SW, State, MODE_CSP, MODE_HOMING, MODE_PROFILE_POSITION
                      command_towards, decode_state)
 from .emulator import EDS_FILE
 from .timing import IN_PROCESS_INTERFACES, BusTiming, TimingError
+from .timing import SUPPORTED as timing_supported
 from .udpbus import enlarge_receive_buffer
 
 __all__ = ["AxisGroup", "FaultRecord", "DriveError", "LimitError", "FaultActive"]
@@ -401,10 +402,14 @@ class AxisGroup:
         from can.interfaces.virtual import VirtualBus
         in_process = isinstance(self.network.bus, VirtualBus) or self._bus_args.get("interface") in IN_PROCESS_INTERFACES
         reachable = self._own_bus and not in_process        # another process can open this bus too
-        want = b.timing == "process" or (b.timing == "auto" and reachable)
+        want = b.timing == "process" or (b.timing == "auto" and reachable and timing_supported)
         if want and not reachable:
             raise DriveError(f"bus.timing: process needs a bus that other processes reach (socketcan, pcan, "
                              f"udp_host, ...), not {'a given bus object' if not self._own_bus else self._bus_text()}")
+        if want and not timing_supported:
+            raise DriveError("bus.timing: process is implemented for Linux only; use bus.timing: thread")
+        if b.timing == "auto" and reachable and not timing_supported:
+            log.warning("SYNC and host heartbeat from the host's cycle thread: the bus-timing process needs Linux")
         self.timing_mode = "process" if want else "thread"
         if want:
             self._timing = BusTiming(self._bus_args, b.sync_period, b.host_heartbeat_period, b.host_node_id,

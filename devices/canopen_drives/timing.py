@@ -8,7 +8,7 @@ bit rate (SocketCAN and the ``udp_host`` interface deliver one process's frames 
 others'; an in-process ``virtual`` bus cannot, and keeps the cycle thread of
 :class:`~.drive.AxisGroup`). The process is started with ``subprocess`` (a fresh
 interpreter that imports only python-can, as multiprocessing's spawn would, without
-re-importing the caller's ``__main__``), and runs under SCHED_FIFO where the OS permits it,
+re-importing the caller's ``__main__``; Linux only), and runs under SCHED_FIFO where the OS permits it,
 else at a raised nice priority, else normally; what took effect is logged.
 
 Fail-safe, both ways:
@@ -37,11 +37,12 @@ import sys
 import time
 from typing import Optional
 
-__all__ = ["BusTiming", "TimingError", "IN_PROCESS_INTERFACES"]
+__all__ = ["BusTiming", "TimingError", "IN_PROCESS_INTERFACES", "SUPPORTED"]
 
 log = logging.getLogger(__name__)
 
 IN_PROCESS_INTERFACES = ("virtual", "virtual_rated")   # buses that link only the buses of one process
+SUPPORTED = hasattr(os, "memfd_create") and sys.platform.startswith("linux")   # anonymous shared memory, pipes in select
 
 # slots (float64) of the shared memory
 SYNC_COUNT, LAST_SYNC, HB_COUNT, LAST_HB, KEEPALIVE, ARMED, EXPIRED, EXPIRED_AGE, PRODUCE_HB, \
