@@ -26,7 +26,7 @@ bus:
                                # virtual ones; thread: from the host's cycle thread
   host_stall_timeout: 1.0      # the timing process stops the heartbeat (so the drives stop)
                                # when the host fed it no keep-alive this long (2 x the worst
-                               # stall measured with both cores loaded, 0.46 s)
+                               # stall measured with both cores loaded, 0.5 s)
   timing_priority: 40          # SCHED_FIFO of the timing process where permitted, else nice -10
   host_node_id: 127            # the PC's node id (must differ from every drive)
   missed_pdo_cycles: 3         # SYNCs a drive may leave unanswered
