@@ -222,8 +222,35 @@ def test_a_stalled_host_loses_its_heartbeat_and_the_drives_quick_stop_themselves
     finally:
         host.close()
     # the host closed its pipe: the timing process has ended with it
-    wait_for(lambda: not os.path.exists(f"/proc/{tpid}") or open(f"/proc/{tpid}/stat").read().split()[2] == "Z",
-             5.0, "the timing process to end")
+    wait_for(lambda: _ended(tpid), 5.0, "the timing process to end")
+
+
+def _ended(pid):
+    """The process is gone (or a zombie waiting for its parent)."""
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+def test_a_killed_host_takes_the_heartbeat_with_it_and_the_drives_quick_stop(bench):
+    ch, emu, sniff = bench
+    host = Host(ch, {})
+    tpid = host.timing_pid
+    try:
+        wait_for(lambda: all(d.state == State.OPERATION_ENABLED for d in emu.drives.values()), 5.0, "enabled drives")
+        t_kill = time.monotonic()
+        os.kill(host.pid, signal.SIGKILL)            # no close(), no quick stop from the host
+        host.p.wait(10)
+        # its end of the pipe closed: the timing process stops at once, without waiting out the keep-alive
+        wait_for(lambda: _ended(tpid), CFG.bus.host_stall_timeout, "the timing process to end")
+        wait_for(lambda: all(d.state == State.QUICK_STOP_ACTIVE for d in emu.drives.values()),
+                 CFG.bus.host_heartbeat_timeout + 3.0, "every drive quick-stopped by its own watch")
+        assert {e.detail for n in emu.drives for e in emu.events_of("emcy", n, after=t_kill)} == {0x8130}
+        assert not sniff.times(HOST_HB, after=t_kill + CFG.bus.host_heartbeat_timeout)
+    finally:
+        if host.p.poll() is None:
+            host.close()
 
 
 @pytest.mark.parametrize("timing, trips", [("process", False), ("thread", True)])
