@@ -30,6 +30,10 @@ fault                              detected by
 drive EMCY, drive fault bit,       ``AxisGroup`` in its own CAN thread (trips itself in < 1 ms of
 following error, heartbeat lost,   the frame, or at its timeout: heartbeat 50 ms, 3 missed SYNC
 missing TPDOs, bus silent          answers), reported through ``on_fault``
+bus-timing process ended or        ``AxisGroup``'s cycle thread: its end within one SYNC period
+silent; this process too late to   (``timing_process_lost``), no SYNC for host_heartbeat_timeout
+feed it (heartbeat stopped)        (``timing_stalled``), the heartbeat stopped, when this process
+                                   runs again (``host_stalled``; the drives stopped by themselves)
 tracker invalid > timeout          the session's watchdog thread (wall clock, every
                                    ``watchdog_period``): no usable Aurora sample for longer than
                                    ``hardware.tracker_invalid_timeout``
