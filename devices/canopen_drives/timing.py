@@ -111,14 +111,17 @@ class BusTiming:
         ready, _, _ = select.select([self.proc.stdout], [], [], timeout)
         line = self.proc.stdout.readline().decode(errors="replace").strip() if ready else ""
         if not line.startswith("ok "):
+            ended = self.proc.poll()
             self.stop()
-            raise TimingError(line[6:] if line.startswith("error ") else
-                              f"the bus-timing process did not start within {timeout} s"
-                              + (f" (exit code {self.proc.returncode})" if self.proc.returncode is not None else ""))
+            if line.startswith("error "):
+                raise TimingError(line[6:])
+            raise TimingError(f"the bus-timing process ended before opening its bus (exit code {ended}; see its "
+                              f"error above)" if ended is not None else
+                              f"the bus-timing process did not open its bus within {timeout} s")
         self.scheduling = line[3:]
         (log.info if self.scheduling.startswith("SCHED_FIFO") else log.warning)(
             "bus-timing process pid %d: SYNC every %.0f ms, host heartbeat every %.0f ms, %s", self.proc.pid,
-                 1e3 * self.params["sync_period"], 1e3 * self.params["heartbeat_period"], self.scheduling)
+            1e3 * self.params["sync_period"], 1e3 * self.params["heartbeat_period"], self.scheduling)
         return self
 
     def arm(self) -> None:

@@ -31,6 +31,7 @@ from catheter_drake.devices.canopen_drives.axes import DEFAULT_AXES_FILE, load_a
 from catheter_drake.devices.canopen_drives.cia402 import State
 from catheter_drake.devices.canopen_drives.drive import AxisGroup, FaultActive
 from catheter_drake.devices.canopen_drives.emulator import DriveEmulator
+from catheter_drake.devices.canopen_drives.timing import BusTiming, TimingError
 from catheter_drake.systems.hardware_spec import load_devices
 from test_canopen_drives import Sniffer   # noqa: E402  (this folder is on sys.path under pytest)
 
@@ -311,3 +312,12 @@ def test_process_timing_is_refused_on_an_in_process_bus():
     with pytest.raises(dr.DriveError, match="bus.timing: process needs a bus that other processes reach"):
         g.start()
     g.close()
+
+
+def test_a_timing_process_that_cannot_open_its_bus_says_why():
+    for args, says in (({"interface": "no_such_interface", "channel": "x"}, "Unknown interface"),
+                       ({"interface": "udp_host", "channel": "x", "bitrate": "fast"}, "invalid literal")):
+        t = BusTiming(args, 0.01, 0.02, 127, 1.0)
+        with pytest.raises(TimingError, match=f"cannot open the CAN bus for SYNC/heartbeat.*{says}"):
+            t.start()
+        assert t.proc.returncode == 2
