@@ -34,6 +34,12 @@ DEFAULT_AXES_FILE = model_path("axes", "catheter_robot_axes.yaml")
 CABLE_NAMES = ("cable_1", "cable_2", "cable_3", "cable_4")
 INSERTION_NAME = "insertion"
 _INT32 = 2**31 - 1
+TIMING_MODES = ("auto", "process", "thread")
+# longest gap between two host heartbeats seen by a listener, from the bus-timing process with
+# both cores loaded and the host's GIL held (tools/bench_bus_timing.py, BENCHMARKS.md), s; the
+# drives' consumer time (host_heartbeat_timeout) must exceed it by this factor
+MEASURED_HEARTBEAT_GAP = 0.12
+HOST_HEARTBEAT_MARGIN = 1.5
 CAN_BITRATES = (10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)   # CiA 301 table
 
 
@@ -124,17 +130,27 @@ class BusConfig:
     None leaves it to python-can's configuration (``CAN_BITRATE``, ``~/.canrc``) or the
     interface's own default (500 kbit/s for pcan and kvaser). ``realtime_priority``: the
     host's SYNC/heartbeat/watchdog thread asks for SCHED_FIFO at this priority where the
-    OS permits it (CAP_SYS_NICE or an rtprio limit; otherwise it logs and runs normally)."""
+    OS permits it (CAP_SYS_NICE or an rtprio limit; otherwise it logs and runs normally).
+
+    ``timing``: where SYNC and the host heartbeat are produced: ``process`` (the bus-timing
+    process, :mod:`.timing`, out of reach of the host's GIL; Linux), ``thread`` (the host's
+    cycle thread), ``auto`` (process, except on python-can's in-process ``virtual`` buses,
+    which other processes cannot reach, and off Linux). ``host_stall_timeout``: the timing process stops the host
+    heartbeat (and so the drives) when the host's keep-alive is older than this.
+    ``timing_priority``: SCHED_FIFO priority the timing process asks for (else nice -10)."""
 
     sync_period: float = 0.01
     heartbeat_period: float = 0.02
     heartbeat_timeout: float = 0.05
     host_heartbeat_period: float = 0.02
-    host_heartbeat_timeout: float = 0.06
+    host_heartbeat_timeout: float = 0.2
     host_node_id: int = 0x7F
     missed_pdo_cycles: int = 3
     bitrate: Optional[int] = None
     realtime_priority: int = 0      # SCHED_FIFO priority of the host's cycle thread (1..99); 0: normal
+    timing: str = "auto"            # auto | process | thread
+    host_stall_timeout: float = 1.0
+    timing_priority: int = 40
 
     def validate(self, where: Where) -> None:
         check(0.001 <= self.sync_period <= 0.1, where.child("sync_period"), self.sync_period, "must be in [0.001, 0.1] s")
@@ -145,11 +161,21 @@ class BusConfig:
               "must be <= 0.08 s so a lost drive is stopped within 100 ms")
         check(self.host_heartbeat_timeout > self.host_heartbeat_period, where.child("host_heartbeat_timeout"),
               self.host_heartbeat_timeout, f"must exceed host_heartbeat_period ({self.host_heartbeat_period} s)")
+        check(self.host_heartbeat_timeout >= HOST_HEARTBEAT_MARGIN * MEASURED_HEARTBEAT_GAP,
+              where.child("host_heartbeat_timeout"), self.host_heartbeat_timeout,
+              f"must be >= {HOST_HEARTBEAT_MARGIN * MEASURED_HEARTBEAT_GAP:g} s: {HOST_HEARTBEAT_MARGIN:g} x the "
+              f"longest host-heartbeat gap measured under load ({MEASURED_HEARTBEAT_GAP:g} s, BENCHMARKS.md), "
+              f"or the drives stop on a busy PC")
         check(1 <= self.host_node_id <= 127, where.child("host_node_id"), self.host_node_id, "must be in 1..127")
         check(self.bitrate is None or self.bitrate in CAN_BITRATES, where.child("bitrate"), self.bitrate,
               f"must be one of the CiA 301 bit rates {CAN_BITRATES} (bit/s)")
         check(0 <= self.realtime_priority <= 99, where.child("realtime_priority"), self.realtime_priority,
               "must be 0 (normal scheduling) or a SCHED_FIFO priority 1..99")
+        check(self.timing in TIMING_MODES, where.child("timing"), self.timing, f"must be one of {TIMING_MODES}")
+        check(0.1 <= self.host_stall_timeout <= 2.0, where.child("host_stall_timeout"), self.host_stall_timeout,
+              "must be in [0.1, 2.0] s (longer than the host's GIL stalls, short enough to stop a hung host)")
+        check(0 <= self.timing_priority <= 99, where.child("timing_priority"), self.timing_priority,
+              "must be 0 (nice only) or a SCHED_FIFO priority 1..99")
         check(self.missed_pdo_cycles >= 1, where.child("missed_pdo_cycles"), self.missed_pdo_cycles, "must be >= 1")
         check(self.missed_pdo_cycles * self.sync_period <= 0.08, where.child("missed_pdo_cycles"),
               self.missed_pdo_cycles, "missed_pdo_cycles * sync_period must be <= 0.08 s (100 ms stop budget)")
