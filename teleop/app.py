@@ -289,6 +289,8 @@ class TeleopApp:
             # safe stop: hold the insertion where it is and let the drives come to rest on it
             b.input.halt(in_ctx)
             sim.AdvanceTo(ctx.get_time() + settle)
+            if b.session is not None and b.session.active_fault() is not None and "hardware fault" not in reason:
+                reason += f"; hardware fault while stopping: {b.session.active_fault()}"
         except Exception as e:  # noqa: BLE001 - any failure must still stop and log
             error = e
             reason = f"error: {type(e).__name__}: {e}"

@@ -155,7 +155,7 @@ def test_virtual_bench_starts_and_stops_cleanly(tmp_path):
     if out.summary["faults"]:
         # a loaded 2-core machine can starve the emulated drives' heartbeats: the session
         # then quick-stops every axis, and the app must stop on it and log it
-        assert out.reason.startswith("hardware fault") and end["faults"] == out.summary["faults"]
+        assert "hardware fault" in out.reason and end["faults"] == out.summary["faults"]
         pytest.xfail(f"bench fault on a loaded machine (clean stop checked): {out.reason}")
     assert out.reason == "duration reached"
     # 0.5 s at (1 - deadband) / (1 - deadband) * 2 mm/s = 1 mm, then held (25 updates of 20 ms)
@@ -218,8 +218,8 @@ def test_hardware_plant_with_ports_given_runs_on_the_bench_devices(tmp_path):
         out = app.run(duration=0.5)
     header, s, end = read_log(out.log_path)
     assert header["plant"] == "hardware" and end["reason"] == out.reason
-    if out.summary["faults"]:
-        assert out.reason.startswith("hardware fault")
+    if out.summary["faults"]:        # (also during the safe stop after the duration)
+        assert "hardware fault" in out.reason
         pytest.xfail(f"bench fault on a loaded machine (clean stop checked): {out.reason}")
     assert out.reason == "duration reached"
     assert any(r["tip_valid"][0] == 1.0 for r in s)            # the Aurora pty was read
