@@ -9,7 +9,8 @@ The FE-loop ramp runs each version on its own trajectory; where a version change
 loop's behaviour (not only its speed) the largest tip difference printed at the end
 shows it.
 
-Cases: one real-time linearisation (paper catheter re-meshed to 100 nodes, 20 contacts,
+Cases: contact detection (``ContactSampler.detect``: the soft S-tube's sample points, and
+the 20 spheres of the linearisation case on the elements' Hermite centrelines), one real-time linearisation (paper catheter re-meshed to 100 nodes, 20 contacts,
 as ``catheter_drake.cli.bench_fe``), the k = 1 elastica to equilibrium (50 elements), one warm-started
 inverse solve (``solve_inverse``, 4 cables, 0 / 20 contacts, the instances of
 ``tools.bench_controller``; each version warm-started from its own previous solution on
@@ -77,6 +78,28 @@ def fe_cases(m):
     ein = M.Inputs(tip_force=[0, 0, -1.0])
     return ((lambda: model.tip_position(model.linearise(s0, inp).state)),
             (lambda: el.tip_position(el.solve(el.rest_state(), ein, tol=1e-6, max_rotation_step=1.0).state)))
+
+
+def detect_cases(m):
+    """Contact detection closures (``ContactSampler.detect``, returning the gaps) of version
+    ``m``: the paper catheter in the soft S-tube with its nodes moved off the straight
+    line (~60 candidates), and the linearise case's 20 spheres (on the Hermite centreline)."""
+    M, C, E, Y = m["model"], m["catheter"], m["environment"], m["yamlio"]
+    tube = M.FEModel.from_files(FILES[0], ROOT / "models/environments/paper_soft_tube.yaml")
+    s = tube.rest_state(0.1)
+    s.p[1:] += np.random.default_rng(0).normal(scale=2e-3, size=s.p[1:].shape)
+    spec = dataclasses.replace(C.load_catheter(FILES[0]), nodes=100)
+    probe = M.FEModel.from_spec(spec)
+    s0 = probe.rest_state(0.0)
+    ne = probe.n_nodes - 1
+    obstacles = []
+    for e in np.unique(np.linspace(ne * 0.2, ne - 2, 20).astype(int)):
+        r, rs = probe.sections.radius[e], 0.2 * probe.L0[e]
+        obstacles.append({"kind": "sphere", "center": (s0.p[e] + [0.0, 0.0, -(r + rs - 5e-8)]).tolist(),
+                          "radius": rs})
+    env = E.Environment.from_spec(Y.from_dict(E.EnvironmentSpec, {"name": "bench", "obstacles": obstacles}))
+    sph = M.FEModel.from_spec(spec, env, contact_margin=1e-7)
+    return ((lambda: tube.detect_contacts(s).gap), (lambda: sph.detect_contacts(s0).gap))
 
 
 def inverse_case(m, cs, targets):
@@ -153,6 +176,11 @@ def main(argv=None):
                                   ("linearise, N = 100, 20 contacts", "elastica k = 1, 50 elements")):
             tn, tb = interleaved(fn, fb, a.reps)
             print(f"  {name:34s} new {np.median(tn) * 1e3:7.3f} ms   base {np.median(tb) * 1e3:7.3f} ms"
+                  f"   new/base {np.median(tn) / np.median(tb):.2f}")
+        for (fn, fb), name in zip(zip(detect_cases(new), detect_cases(base)),
+                                  ("detect, soft S-tube (samples)", "detect, 20 spheres (Hermite)")):
+            tn, tb = interleaved(fn, fb, 4 * a.reps)
+            print(f"  {name:34s} new {np.median(tn) * 1e6:7.1f} us   base {np.median(tb) * 1e6:7.1f} us"
                   f"   new/base {np.median(tn) / np.median(tb):.2f}")
         from tools.bench_controller import banded_instance
         rng = np.random.default_rng(0)

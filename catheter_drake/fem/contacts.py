@@ -36,12 +36,13 @@ element counts as one sample).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
-from . import so3
-from ..geometry.environment import hermite_weights
+from ._jit import njit
+from ..geometry.centreline import _NO_BOUNDS
+from ..geometry.environment import _NO_PRE, query_points_kernel, query_segments_kernel
 
 __all__ = ["ContactSampler", "Contacts"]
 
@@ -159,71 +160,110 @@ class ContactSampler:
     def detect(self, p: np.ndarray, environment, R: np.ndarray | None = None) -> Contacts:
         """Contact candidates at node positions ``p`` (N, 3) m; ``R`` (N, 3, 3) node frames
         (axis first): point obstacles are then met on the centreline curve through the
-        nodes and their axes (else on the element chords)."""
+        nodes and their axes (else on the element chords). One compiled call
+        (:func:`_detect_kernel`) but for a spline tube's nearest points."""
         if environment is None:
             return Contacts.empty()
-        pts = self.points(p)
+        p = np.ascontiguousarray(p, dtype=float)
         by_element = environment.has_point_obstacles
-        q = environment.query(pts, self.radius, self.margin, point_obstacles=not by_element)
-        idx = np.asarray(q.index)
-        c = Contacts(np.asarray(q.gap), np.asarray(q.normal), pts[idx], np.asarray(q.surface_point),
-                     self.element[idx], self.xi[idx], self._compliance(q.stiffness, self.tributary[idx]),
-                     np.asarray(q.source), self.radius[idx], np.asarray(q.s, float), idx)
-        if by_element:
-            c = _concatenate(c, self._detect_elements(p, R, environment))
-        return c if c.count else Contacts.empty()
+        frames = by_element and R is not None
+        R = np.ascontiguousarray(R, dtype=float) if frames else _NO_FRAMES
+        pre = _NO_PRE if environment.tube is None or environment.tube.pieces is not None \
+            else environment.tube_closest(self.points(p))
+        out = _detect_kernel(p, R, frames, self.element, self.xi, self.radius, self.tributary, self.radius_element,
+                             self.L0, self.m, self.margin, by_element, environment.tube_data,
+                             environment.tube_tables, pre, environment.obstacles)
+        n_el = out[-1]
+        if not len(out[0]):
+            return Contacts.empty()
+        c = Contacts(*out[:-1])
+        if not n_el:
+            c.weight = c.rot = None   # sample contacts only: the weight is xi, no rotation terms
+        return c
 
-    def _detect_elements(self, p: np.ndarray, R: np.ndarray | None, environment) -> Contacts:
-        """Candidates of the point obstacles: the closest point of each element's centreline,
-        the cubic Hermite curve through its nodes with the node axes as tangents (scaled by
-        L0), or its chord without frames."""
-        ne = self.n_nodes - 1
-        if R is None:
-            q = environment.query_segments(p[:-1], p[1:], self.radius_element, self.margin)
+
+_NO_FRAMES = np.zeros((0, 3, 3))
+
+
+@njit
+def _detect_kernel(p, R, frames, element, xi, radius, tributary, radius_element, L0, m, margin, by_element,
+                   tube, tab, pre, obs):
+    """:meth:`ContactSampler.detect`: the candidates of the sample points (tube and planes;
+    with ``by_element`` False also spheres and capsules) followed by, with ``by_element``,
+    those of the point obstacles on each element's centreline (its Hermite curve with
+    ``frames``, else its chord), one row per closest point (see the module docstring).
+    Returns the fields of :class:`Contacts` in order and the count of point-obstacle rows."""
+    N = p.shape[0]
+    ne = N - 1
+    ns = element.shape[0]
+    pts = np.empty((ns, 3))
+    for i in range(ns):
+        e = element[i]
+        nb = min(e + 1, N - 1)
+        for a in range(3):
+            pts[i, a] = p[e, a] + xi[i] * (p[nb, a] - p[e, a])
+    k1, o1 = query_points_kernel(pts, radius, margin, _NO_BOUNDS, _NO_BOUNDS, tube, tab, pre, obs, not by_element)
+    ta = np.empty((ne if frames else 0, 3))
+    tb = np.empty((ne if frames else 0, 3))
+    for e in range(ta.shape[0]):
+        for a in range(3):
+            ta[e, a] = R[e, a, 0]
+            tb[e, a] = R[e + 1, a, 0]
+    # (without point obstacles, by_element False, there is no segment row)
+    k2, o2, sxi, spt = query_segments_kernel(p[:-1], p[1:], radius_element, margin, ta, tb,
+                                             L0 if frames else L0[:0], obs)
+    # One row per closest point: an element's closest point clamped at its end (xi = 1)
+    # is the next one's start and counted there (the tip: on the last element); one
+    # clamped at its start (xi = 0) is the centreline's closest point only when the
+    # previous element's is clamped at its end too (else that one is closer).
+    open_end = np.zeros((ne, 1 + obs[0].shape[0]), np.bool_)
+    for r in range(k2):
+        if sxi[r] < 1.0:
+            open_end[o2[0][r], o2[5][r]] = True
+    keep = np.empty(k2, np.bool_)
+    n_keep = 0
+    for r in range(k2):
+        el = o2[0][r]
+        keep[r] = (sxi[r] < 1.0 or el == ne - 1) and not (sxi[r] <= 0.0 and el > 0 and open_end[el - 1, o2[5][r]])
+        n_keep += keep[r]
+    c = k1 + n_keep
+    gap, normal, point, sp = np.empty(c), np.empty((c, 3)), np.empty((c, 3)), np.empty((c, 3))
+    el_out, xi_out, comp, src, rad = np.empty(c, np.int64), np.empty(c), np.empty(c), np.empty(c, np.int64), np.empty(c)
+    s_out, sample, weight, rot = np.empty(c), np.empty(c, np.int64), np.empty(c), np.zeros((c, 2, 3))
+    for r in range(k1):
+        i = o1[0][r]
+        gap[r], el_out[r], xi_out[r], src[r], rad[r], s_out[r], sample[r] = \
+            o1[1][r], element[i], xi[i], o1[5][r], radius[i], o1[6][r], i
+        weight[r] = xi[i]
+        k = o1[4][r]
+        comp[r] = 1.0 / (k * tributary[i]) if np.isfinite(k) else 0.0
+        for a in range(3):
+            normal[r, a], point[r, a], sp[r, a] = o1[2][r, a], pts[i, a], o1[3][r, a]
+    c = k1
+    for r in range(k2):
+        if not keep[r]:
+            continue
+        el, z = o2[0][r], sxi[r]
+        smp = min(el * m + int(np.rint(z * m)), ns - 1)
+        gap[c], el_out[c], xi_out[c], src[c], rad[c], s_out[c], sample[c] = \
+            o2[1][r], el, z, o2[5][r], radius_element[el], np.nan, smp
+        k = o2[4][r]
+        comp[c] = 1.0 / (k * tributary[smp]) if np.isfinite(k) else 0.0
+        for a in range(3):
+            normal[c, a], point[c, a], sp[c, a] = o2[2][r, a], spt[r, a], o2[3][r, a]
+        if frames:   # d gap = n . d x(xi), xi held; d(ell t) = ell dtheta x t: n . (dtheta x t) = dtheta . (t x n)
+            z2 = z * z
+            z3 = z2 * z
+            weight[c] = 3 * z2 - 2 * z3
+            h10, h11 = (z3 - 2 * z2 + z) * L0[el], (z3 - z2) * L0[el]
+            n0, n1, n2 = normal[c, 0], normal[c, 1], normal[c, 2]
+            for j in range(2):
+                nd, h = (el, h10) if j == 0 else (el + 1, h11)
+                t0, t1, t2 = R[nd, 0, 0], R[nd, 1, 0], R[nd, 2, 0]
+                rot[c, j, 0] = h * (t1 * n2 - t2 * n1)
+                rot[c, j, 1] = h * (t2 * n0 - t0 * n2)
+                rot[c, j, 2] = h * (t0 * n1 - t1 * n0)
         else:
-            t = R[:, :, 0]
-            q = environment.query_segments(p[:-1], p[1:], self.radius_element, self.margin,
-                                           (t[:-1], t[1:]), self.L0)
-        # One row per closest point: an element's closest point clamped at its end (xi = 1)
-        # is the next one's start and counted there (the tip: on the last element); one
-        # clamped at its start (xi = 0) is the centreline's closest point only when the
-        # previous element's is clamped at its end too (else that one is closer).
-        keep = (q.xi < 1.0) | (q.index == ne - 1)
-        start = np.flatnonzero((q.xi <= 0.0) & (q.index > 0))
-        if len(start):
-            open_end = np.zeros((ne, 1 + int(q.source.max())), bool)  # (element, source): xi < 1
-            open_end[q.index[q.xi < 1.0], q.source[q.xi < 1.0]] = True
-            keep[start[open_end[q.index[start] - 1, q.source[start]]]] = False
-        el = q.index[keep]
-        xi = q.xi[keep]
-        n = q.normal[keep]
-        sample = np.minimum(el * self.m + np.rint(xi * self.m).astype(int), self.n_samples - 1)
-        rot = np.zeros((len(el), 2, 3))
-        if R is None:
-            wb = xi
-        else:  # d gap = n . d x(xi), xi held; d(ell t) = ell dtheta x t: n . (dtheta x t) = dtheta . (t x n)
-            _, h10, wb, h11 = hermite_weights(xi)
-            ell = self.L0[el]
-            rot[:, 0] = (h10 * ell)[:, None] * so3.cross(t[el], n)
-            rot[:, 1] = (h11 * ell)[:, None] * so3.cross(t[el + 1], n)
-        return Contacts(q.gap[keep], n, q.point[keep], q.surface_point[keep], el, xi,
-                        self._compliance(q.stiffness[keep], self.tributary[sample]), q.source[keep],
-                        self.radius_element[el], q.s[keep], sample, wb, rot)
-
-    @staticmethod
-    def _compliance(stiffness, tributary) -> np.ndarray:
-        stiff = np.asarray(stiffness, float)
-        with np.errstate(divide="ignore"):
-            return np.where(np.isfinite(stiff), 1.0 / (stiff * tributary), 0.0)
-
-
-def _concatenate(a: Contacts, b: Contacts) -> Contacts:
-    """Sample contacts ``a`` (weight, rot None) followed by point-obstacle contacts ``b``."""
-    if not b.count:
-        return a
-    if not a.count:
-        return b
-    cols = {f.name: (getattr(a, f.name), getattr(b, f.name)) for f in fields(Contacts)}
-    cols["weight"] = (a.xi, b.weight)
-    cols["rot"] = (np.zeros((a.count, 2, 3)), b.rot)
-    return Contacts(**{k: np.concatenate(v) for k, v in cols.items()})
+            weight[c] = z
+        c += 1
+    return gap, normal, point, sp, el_out, xi_out, comp, src, rad, s_out, sample, weight, rot, n_keep

@@ -636,6 +636,17 @@ class Centreline:
         s, p, _, _ = self._b.closest(x[None, :], bounds)
         return float(s[0]), p[0].copy()
 
+    def kernel_tables(self):
+        """The piece curve's tables as the contact kernels take them (see
+        :func:`~.environment._tube_rows`): the nearest-point tables of
+        :func:`_closest_pieces` (O, D1, D2, R, H, S0, L, arc; lines first) and the pieces in
+        order (s0, is_arc, E1, E2, N0, V1, R); None for a spline."""
+        b = self._b
+        if not isinstance(b, _PieceCurve):
+            return None
+        return (b._kO, b._kD1, b._kD2, b._kR, b._kH, b._kS0, b._kL, b._kArc,
+                b.s0, b.is_arc, b.E1, b.E2, b.N0, b.V1, b.R)
+
     def closest(self, x, s_hint=None, window: float | None = None) -> Closest:
         """Nearest points on the curve to query points ``x`` ((n, 3) or (3,), m).
 

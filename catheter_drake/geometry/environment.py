@@ -41,7 +41,8 @@ from typing import Literal
 import numpy as np
 
 from ..fem._jit import njit
-from .centreline import Centreline, CentrelineSpec, _check_direction, _check_vec3
+from .centreline import (_NO_BOUNDS, Centreline, CentrelineSpec, _check_direction, _check_vec3,
+                         _closest_pieces, _window_bounds)
 from ..yamlio import Where, check, check_metres, load_dataclass
 
 __all__ = ["TubeSpec", "ObstacleSpec", "EnvironmentSpec", "Environment", "Tube", "ContactQuery",
@@ -236,15 +237,8 @@ def _perpendicular(v: np.ndarray) -> np.ndarray:
 _RHO_ZERO = 1e-12
 """Distances (m) at or below this count as zero: the direction of w is rounding noise there."""
 
-
-def _unit_rows(w: np.ndarray, d: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """w / d row-wise, with ``fallback`` rows where d <= _RHO_ZERO."""
-    out = np.empty_like(w)
-    ok = d > _RHO_ZERO
-    out[ok] = w[ok] / d[ok, None]
-    if not ok.all():
-        out[~ok] = fallback
-    return out
+_SPHERE, _CAPSULE, _PLANE = 0, 1, 2      # obstacle kinds in the kernels' tables
+_ORIGIN = np.zeros(3)
 
 
 # ----------------------------------------------------------------------------- tube
@@ -269,6 +263,14 @@ class Tube:
             self._grad_max = math.sqrt(1.0 + (float(np.abs(self._slopes).max()) / denom) ** 2)
         self.stiffness = float(stiffness)
         self.open_ends = bool(open_ends)
+        self.pieces = centreline.kernel_tables()   # None for a spline centreline
+        L = centreline.length
+        cap_t = np.array([centreline.tangent(0.0), -centreline.tangent(L)])   # into the tube
+        self.kernel_data = (
+            np.array([1.0, float(self.pieces is not None), L, float(self.constant_radius), self._grad_max,
+                      float(self.open_ends), self.stiffness]),
+            (self._ps, self._pr, self._slopes if self._slopes.size else np.zeros(1)),
+            (np.array([centreline.point(0.0), centreline.point(L)]), cap_t, np.array([0.0, L])))
 
     @classmethod
     def from_spec(cls, spec: TubeSpec) -> "Tube":
@@ -289,70 +291,28 @@ class Tube:
         inside = (i >= 0) & (i < len(self._slopes))
         return np.where(inside, self._slopes[np.minimum(np.maximum(i, 0), len(self._slopes) - 1)], 0.0)
 
-    def query(self, x, radii, margin, s_hint=None, window=None):
-        """Tube contact candidates: (index, gap, normal, surface_point, s) arrays."""
-        cl = self.centreline
-        L = cl.length
-        cq = cl.closest(x, s_hint, window)
-        s, c, t = cq.s, cq.point, cq.tangent
-        w = x - c
-        rho = cq.distance
-        beyond = np.zeros(len(x), bool)
-        ends = np.flatnonzero((s <= 0.0) | (s >= L))
-        if ends.size:   # clamped at an end: beyond it when outside the end cap's plane
-            wt = np.einsum("ij,ij->i", w[ends], t[ends])
-            beyond[ends] = ((s[ends] <= 0.0) & (wt < 0.0)) | ((s[ends] >= L) & (wt > 0.0))
-        if self.open_ends:
-            sel = ~beyond
-        else:  # capped ends: beyond a cap, the lateral wall is the end's straight extension
-            sel = None
-            b = np.flatnonzero(beyond)
-            if b.size:
-                rho = rho.copy()
-                wp = w[b] - np.einsum("ij,ij->i", w[b], t[b])[:, None] * t[b]
-                w[b] = wp
-                rho[b] = np.linalg.norm(wp, axis=1)
-        r = self.radius(s) if not self.constant_radius else self._pr[0]
-        g = r - rho - radius_arr(radii, len(x))
-        cand = g < margin * self._grad_max  # gap = g / |∇g| < margin needs g < margin |∇g|
-        if sel is not None:
-            cand &= sel
-        idx = np.flatnonzero(cand)
-        out = self._rows(idx, x, w, rho, s, t, g, r, beyond, margin)
-        if not self.open_ends:
-            caps = self._caps(x, radii, margin)
-            out = tuple(np.concatenate([a, b]) for a, b in zip(out, caps))
-        return out
+    def closest_for_kernel(self, x: np.ndarray, bounds):
+        """The nearest centreline points of a spline centreline (which has no kernel) as the
+        tube kernel takes them: (s, point, tangent, distance, curvature vector, frame normal
+        P_z), the last two only where the kernel may read them (else zeros); for a piece
+        centreline (closest points found inside the kernel) empty arrays."""
+        if self.pieces is not None:
+            return _NO_PRE
+        b = self.centreline._b
+        s, c, t, d = b.closest(x, bounds)
+        n = len(x)
+        kv = b.evaluate(s, "kappa") if not self.constant_radius else np.zeros((n, 3))
+        pz = b.evaluate(s, "normal") if (not self.open_ends or (d.size and d.min() <= 2 * _RHO_ZERO)) \
+            else np.zeros((n, 3))
+        return (s, np.ascontiguousarray(c), np.ascontiguousarray(t), d, np.ascontiguousarray(kv),
+                np.ascontiguousarray(pz))
 
-    def _rows(self, idx, x, w, rho, s, t, g, r, beyond, margin):
-        w, rho, s, t, g = w[idx], rho[idx], s[idx], t[idx], g[idx]
-        zero = rho <= _RHO_ZERO
-        fallback = self.centreline.frames(s[zero])[..., 2] if zero.any() else None
-        e = _unit_rows(w, rho, fallback)
-        if self.constant_radius:
-            return idx, g, -e, x[idx] - w + r * e, s
-        slope = np.where(beyond[idx], 0.0, self.radius_slope(s))   # s clamped there: ds/dx = 0
-        kv = self.centreline.curvature_vector(s)
-        denom = 1.0 - np.einsum("ij,ij->i", w, kv)
-        grad = (slope / denom)[:, None] * t - e
-        nrm = np.linalg.norm(grad, axis=1)
-        gap = g / nrm
-        keep = gap < margin
-        idx, s, w, e = idx[keep], s[keep], w[keep], e[keep]
-        return idx, gap[keep], grad[keep] / nrm[keep, None], x[idx] - w + self.radius(s)[:, None] * e, s
 
-    def _caps(self, x, radii, margin):
-        cl = self.centreline
-        L = cl.length
-        rad = radius_arr(radii, len(x))
-        parts = []
-        for s_end, sign in ((0.0, 1.0), (L, -1.0)):
-            c, t = cl.point(s_end), cl.tangent(s_end) * sign   # t: into the tube
-            g = (x - c) @ t - rad
-            idx = np.flatnonzero(g < margin)
-            sp = x[idx] - ((x[idx] - c) @ t)[:, None] * t
-            parts.append((idx, g[idx], np.tile(t, (len(idx), 1)), sp, np.full(len(idx), s_end)))
-        return tuple(np.concatenate([p[i] for p in parts]) for i in range(5))
+_NO_PRE = (np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
+_NO_PIECES = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0),
+              np.zeros(0), np.zeros(0, np.bool_), np.zeros(0), np.zeros(0, np.bool_), np.zeros((0, 3)),
+              np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0))
+_NO_TUBE = (np.zeros(7), (np.zeros(1), np.zeros(1), np.zeros(1)), (np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2)))
 
 
 def radius_arr(radii, n: int) -> np.ndarray:
@@ -366,118 +326,234 @@ def radius_arr(radii, n: int) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- obstacles
-class _Obstacle:
-    def __init__(self, spec: ObstacleSpec):
-        self.kind = spec.kind
-        self.stiffness = math.inf if spec.stiffness is None else float(spec.stiffness)
-        if self.kind == "sphere":
-            self.center = np.asarray(spec.center, float)
-            self.radius = float(spec.radius)
-        elif self.kind == "capsule":
-            self.a = np.asarray(spec.a, float)
-            self.ab = np.asarray(spec.b, float) - self.a
-            self.ab2 = float(self.ab @ self.ab)
-            self.radius = float(spec.radius)
-            self.fallback = _perpendicular(self.ab / math.sqrt(self.ab2))
+def _obstacle_tables(obstacles: list[ObstacleSpec]):
+    """The obstacles as the kernels take them: kind (m,) (_SPHERE, _CAPSULE, _PLANE), P (m, 3)
+    centre / axis start / plane normal, D (m, 3) capsule axis b - a, radius (m,), |D|^2 (m,),
+    stiffness (m,) N/m² (inf = rigid), fallback normal (m, 3) of a point on the centre or
+    axis, plane offset n . point (m,)."""
+    m = len(obstacles)
+    kind = np.zeros(m, np.int64)
+    P, D, fb = np.zeros((m, 3)), np.zeros((m, 3)), np.zeros((m, 3))
+    r, dd, k, off = np.zeros(m), np.ones(m), np.zeros(m), np.zeros(m)
+    for j, o in enumerate(obstacles):
+        k[j] = math.inf if o.stiffness is None else float(o.stiffness)
+        fb[j] = (0.0, 0.0, 1.0)
+        if o.kind == "sphere":
+            kind[j], P[j], r[j] = _SPHERE, o.center, o.radius
+        elif o.kind == "capsule":
+            kind[j], P[j], r[j] = _CAPSULE, o.a, o.radius
+            D[j] = np.asarray(o.b, float) - P[j]
+            dd[j] = float(D[j] @ D[j])
+            fb[j] = _perpendicular(D[j] / math.sqrt(dd[j]))
         else:
-            n = np.asarray(spec.normal, float)
-            self.normal = n / np.linalg.norm(n)
-            self.offset = float(self.normal @ np.asarray(spec.point, float))
+            n = np.asarray(o.normal, float)
+            kind[j], P[j] = _PLANE, n / np.linalg.norm(n)
+            off[j] = float(P[j] @ np.asarray(o.point, float))
+    return kind, P, D, r, dd, k, fb, off
 
-    def query(self, x, rad, margin):
-        """(index, gap, normal, surface_point) of the points with gap < margin."""
-        if self.kind == "plane":
-            h = x @ self.normal - self.offset
-            g = h - rad
-            idx = np.flatnonzero(g < margin)
-            n = np.broadcast_to(self.normal, (len(idx), 3))
-            return idx, g[idx], n, x[idx] - h[idx, None] * self.normal
-        if self.kind == "sphere":
-            w = x - self.center
+
+# ----------------------------------------------------------------------------- kernels
+@njit
+def _interp(s, ps, pr):
+    """np.interp(s, ps, pr) for one s."""
+    n = ps.shape[0]
+    if s <= ps[0]:
+        return pr[0]
+    if s >= ps[n - 1]:
+        return pr[n - 1]
+    j = np.searchsorted(ps, s, side="right") - 1
+    return (pr[j + 1] - pr[j]) / (ps[j + 1] - ps[j]) * (s - ps[j]) + pr[j]
+
+
+@njit
+def _piece_vector(s, tab, what, out):
+    """The centreline's curvature vector dt/ds (``what`` 0) or frame normal P_z (1) at arc
+    length s, on the piece found as :meth:`_PieceCurve._locate` finds it (tables ``tab``
+    from :meth:`Centreline.kernel_tables`), into ``out`` (3,)."""
+    s0, arc, E1, E2, N0, V1, R = tab[8], tab[9], tab[10], tab[11], tab[12], tab[13], tab[14]
+    j = min(max(np.searchsorted(s0, s, side="right") - 1, 0), s0.shape[0] - 1)
+    psi = (s - s0[j]) / R[j]
+    c, sn = np.cos(psi), np.sin(psi)
+    for i in range(3):
+        if what == 0:
+            out[i] = (-c / R[j] * E1[j, i] - sn / R[j] * E2[j, i]) if arc[j] else 0.0
         else:
-            u = np.minimum(np.maximum(((x - self.a) @ self.ab) / self.ab2, 0.0), 1.0)
-            w = x - self.a - u[:, None] * self.ab
-        d = np.sqrt(np.einsum("ij,ij->i", w, w))
-        g = d - self.radius - rad
-        idx = np.flatnonzero(g < margin)
-        w, d = w[idx], d[idx]
-        fb = np.array([0.0, 0.0, 1.0]) if self.kind == "sphere" else self.fallback
-        n = _unit_rows(w, d, fb)
-        return idx, g[idx], n, x[idx] - w + self.radius * n
-
-    def query_segments(self, a, b, rad, margin, curve=None):
-        """(index, xi, gap, normal, point, surface_point) of the segments a_k b_k (k, 3)
-        whose closest point to this capsule has gap < margin; with ``curve`` = (ta, tb,
-        ell), of the cubic Hermite curves :func:`hermite` instead."""
-        # Closest points of two segments (Ericson, Real-Time Collision Detection, 5.1.9):
-        # x = a + xi d1 on the chord, q = A + u d2 on the axis; both lengths are > 0.
-        d1 = b - a
-        aa = np.einsum("ij,ij->i", d1, d1)
-        d2, ee = self.ab, self.ab2
-        r = a - self.a
-        f = r @ d2
-        c = np.einsum("ij,ij->i", d1, r)
-        bb = d1 @ d2
-        den = aa * ee - bb * bb
-        par = den <= 1e-12 * aa * ee   # parallel: any xi will do, take 0
-        xi = np.where(par, 0.0, np.minimum(np.maximum((bb * f - c * ee) / np.where(par, 1.0, den), 0.0), 1.0))
-        u = (bb * xi + f) / ee
-        lo, hi = u < 0.0, u > 1.0
-        xi = np.where(lo, np.minimum(np.maximum(-c / aa, 0.0), 1.0), xi)
-        xi = np.where(hi, np.minimum(np.maximum((bb - c) / aa, 0.0), 1.0), xi)
-        x = a + xi[:, None] * d1
-        if curve is not None:  # from the chord's closest point to the curve's
-            xi, x = _closest_on_curves(a, b, *curve, xi, axis=(self.a, self.ab, self.ab2))
-        u = np.minimum(np.maximum(((x - self.a) @ self.ab) / self.ab2, 0.0), 1.0)
-        return _closest_pairs(x, self.a + u[:, None] * self.ab, xi, self.radius, rad, margin, self.fallback)
+            out[i] = N0[j, i] + V1[j] * c * E1[j, i] + V1[j] * sn * E2[j, i]
 
 
-def _closest_pairs(x, q, xi, radius, rad, margin, fallback):
-    """(index, xi, gap, normal, point, surface_point) of the pairs (x on the catheter axis,
-    q on the obstacle's axis or centre, obstacle radius ``radius``) with gap < margin."""
-    w = x - q
-    dist = np.sqrt(np.einsum("ij,ij->i", w, w))
-    g = dist - radius - rad
-    idx = np.flatnonzero(g < margin)
-    n = _unit_rows(w[idx], dist[idx], fallback)
-    rq = radius[idx, None] if np.ndim(radius) else radius
-    return idx, xi[idx], g[idx], n, x[idx], q[idx] + rq * n
-
-
-def _closest_to_points(a, b, centre, curve=None):
-    """xi and point of the closest point of each segment a_k b_k, or with ``curve`` = (ta,
-    tb, ell) of each Hermite curve, to the point centre_k (all (k, 3))."""
-    d1 = b - a
-    xi = np.minimum(np.maximum(np.einsum("ij,ij->i", centre - a, d1) / np.einsum("ij,ij->i", d1, d1), 0.0), 1.0)
-    if curve is None:
-        return xi, a + xi[:, None] * d1
-    return _closest_on_curves(a, b, *curve, xi, centre=centre)
-
-
-def _closest_on_curves(a, b, ta, tb, ell, xi, centre=None, axis=None, iterations: int = 30):
-    """Newton from ``xi`` on f(xi) = (x - q) . P x' = 0, the stationarity of
-    1/2 |P (x(xi) - q)|^2 for the Hermite curves x(xi) (:func:`hermite_weights`), xi kept in
-    [0, 1]: q = ``centre`` (k, 3) with P = I, or for ``axis`` = (A, d, |d|^2), a segment,
-    the point of the axis nearest x, with P the projector normal to the axis while that
-    point is inside the segment (else the end point and P = I). f' = x' . P x' + (x - q) .
-    P x'' > 0 while the curve's radius of curvature exceeds the distance (no wrapping).
-    Each curve iterates until its step is below 1e-12 (at most ``iterations``). Returns
-    xi, x(xi)."""
-    k = len(xi)
-    xi = np.array(xi, dtype=float)
-    x = np.empty((k, 3))
-    if axis is None:
-        A, d, dd, c = _NO_AXIS, _NO_AXIS, 1.0, np.ascontiguousarray(centre, dtype=float)
+@njit
+def _tube_rows(x, rad, margin, lo, hi, par, prof, caps, tab, pre, out, k):
+    """Rows of the tube's contact candidates of the points ``x`` (n, 3), from row ``k`` of
+    the buffers ``out`` = (index, gap, normal, surface point, stiffness, source, s); returns
+    the new row count. ``par`` = [has tube, piece centreline, length, constant radius,
+    bound of |grad g|, open ends, stiffness]; the nearest centreline points are found here
+    for a piece centreline (``tab``) within [lo, hi] (empty: everywhere), else given in
+    ``pre`` (Tube.closest_for_kernel). See the module docstring for the gap and normal;
+    beyond a closed end the lateral wall is the end's straight extension, and the end caps
+    are planes (their rows after the wall's)."""
+    n = x.shape[0]
+    if par[0] == 0.0 or n == 0:
+        return k
+    L, constant, grad_max, open_ends, stiff = par[2], par[3] != 0.0, par[4], par[5] != 0.0, par[6]
+    ps, pr, slopes = prof
+    if par[1] != 0.0:
+        s, c, t, d = np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty(n)
+        _closest_pieces(x, lo, hi, tab[0], tab[1], tab[2], tab[3], tab[4], tab[5], tab[6], tab[7], L, s, c, t, d)
     else:
-        A, d, dd = (np.asarray(axis[0], dtype=float), np.asarray(axis[1], dtype=float), float(axis[2]))
-        c = np.zeros((0, 3))
-    _curve_newton(np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float),
-                  np.ascontiguousarray(ta, dtype=float), np.ascontiguousarray(tb, dtype=float),
-                  np.ascontiguousarray(ell, dtype=float), c, A, d, dd, iterations, xi, x)
-    return xi, x
+        s, c, t, d = pre[0], pre[1], pre[2], pre[3]
+    idx, gap, nrm, sp, stf, src, s_out = out
+    w = np.empty(3)
+    e = np.empty(3)
+    gr = np.empty(3)
+    kv = np.empty(3)
+    for i in range(n):
+        si = s[i]
+        for a in range(3):
+            w[a] = x[i, a] - c[i, a]
+        rho = d[i]
+        beyond = False
+        if si <= 0.0 or si >= L:    # clamped at an end: beyond it when outside the end cap's plane
+            wt = w[0] * t[i, 0] + w[1] * t[i, 1] + w[2] * t[i, 2]
+            beyond = (si <= 0.0 and wt < 0.0) or (si >= L and wt > 0.0)
+            if beyond:
+                if open_ends:
+                    continue
+                for a in range(3):
+                    w[a] -= wt * t[i, a]
+                rho = np.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        r = pr[0] if constant else _interp(si, ps, pr)
+        g = r - rho - rad[i]
+        if not g < margin * grad_max:   # gap = g / |grad g| < margin needs g < margin |grad g|
+            continue
+        if rho > _RHO_ZERO:
+            for a in range(3):
+                e[a] = w[a] / rho
+        elif par[1] != 0.0:
+            _piece_vector(si, tab, 1, e)
+        else:
+            for a in range(3):
+                e[a] = pre[5][i, a]
+        if constant:
+            g_out = g
+            for a in range(3):
+                gr[a] = -e[a]
+        else:
+            slope = 0.0   # s is clamped beyond an end: ds/dx = 0
+            if not beyond:
+                j = np.searchsorted(ps, si, side="right") - 1
+                if 0 <= j < ps.shape[0] - 1:
+                    slope = slopes[j]
+            if par[1] != 0.0:
+                _piece_vector(si, tab, 0, kv)
+            else:
+                for a in range(3):
+                    kv[a] = pre[4][i, a]
+            f = slope / (1.0 - (w[0] * kv[0] + w[1] * kv[1] + w[2] * kv[2]))
+            for a in range(3):
+                gr[a] = f * t[i, a] - e[a]
+            gn = np.sqrt(gr[0] * gr[0] + gr[1] * gr[1] + gr[2] * gr[2])
+            g_out = g / gn
+            if not g_out < margin:
+                continue
+            for a in range(3):
+                gr[a] /= gn
+        idx[k], gap[k], stf[k], src[k], s_out[k] = i, g_out, stiff, SOURCE_TUBE, si
+        for a in range(3):
+            nrm[k, a] = gr[a]
+            sp[k, a] = x[i, a] - w[a] + r * e[a]
+        k += 1
+    if not open_ends:
+        cc, ct, cs = caps
+        for end in range(2):
+            k = _plane_rows(x, rad, margin, cc[end], ct[end], 0.0, stiff, SOURCE_TUBE, cs[end], out, k)
+    return k
 
 
-_NO_AXIS = np.zeros(3)
+@njit
+def _plane_rows(x, rad, margin, c, normal, offset, stiff, source, s, out, k):
+    """Rows, from row k, of the points x (n, 3) whose gap (x - c) . normal - offset - rad to a
+    plane is below the margin (normal: unit, the side the catheter stays on); ``s`` is
+    their arc length (a tube's end cap) or nan; returns the new row count."""
+    idx, gap, nrm, sp, stf, src, s_out = out
+    for i in range(x.shape[0]):
+        h = (x[i, 0] - c[0]) * normal[0] + (x[i, 1] - c[1]) * normal[1] + (x[i, 2] - c[2]) * normal[2] - offset
+        g = h - rad[i]
+        if g < margin:
+            idx[k], gap[k], stf[k], src[k], s_out[k] = i, g, stiff, source, s
+            for a in range(3):
+                nrm[k, a] = normal[a]
+                sp[k, a] = x[i, a] - h * normal[a]
+            k += 1
+    return k
+
+
+@njit
+def _pair_row(x, q, r, rad, margin, fb, out, k, i, j, stiff):
+    """Row k of the pair (x on the catheter axis, q on an obstacle's axis or centre, of
+    radius r) when its gap is below the margin: gap |x - q| - r - rad, normal (x - q) /
+    |x - q| (``fb`` at distance 0), surface point q + r n; returns the new row count."""
+    w0, w1, w2 = x[0] - q[0], x[1] - q[1], x[2] - q[2]
+    dist = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    g = dist - r - rad
+    if not g < margin:
+        return k
+    idx, gap, nrm, sp, stf, src = out[0], out[1], out[2], out[3], out[4], out[5]
+    if dist > _RHO_ZERO:
+        nrm[k, 0], nrm[k, 1], nrm[k, 2] = w0 / dist, w1 / dist, w2 / dist
+    else:
+        nrm[k, 0], nrm[k, 1], nrm[k, 2] = fb[0], fb[1], fb[2]
+    for a in range(3):
+        sp[k, a] = q[a] + r * nrm[k, a]
+    idx[k], gap[k], stf[k], src[k] = i, g, stiff, 1 + j
+    return k + 1
+
+
+@njit
+def _obstacle_rows(x, rad, margin, obs, point_obstacles, out, k):
+    """Rows of the obstacles' candidates of the points x (n, 3) from row k (``out`` as in
+    :func:`_tube_rows`): all spheres by point, then the other obstacles in their order
+    (capsules only with ``point_obstacles``); returns the new row count."""
+    kind, P, D, R, DD, K, FB, OFF = obs
+    n, m = x.shape[0], kind.shape[0]
+    q = np.empty(3)
+    if point_obstacles:
+        for i in range(n):
+            for j in range(m):
+                if kind[j] == _SPHERE:
+                    k = _pair_row(x[i], P[j], R[j], rad[i], margin, FB[j], out, k, i, j, K[j])
+    for j in range(m):
+        if kind[j] == _CAPSULE and point_obstacles:
+            for i in range(n):
+                u = ((x[i, 0] - P[j, 0]) * D[j, 0] + (x[i, 1] - P[j, 1]) * D[j, 1]
+                     + (x[i, 2] - P[j, 2]) * D[j, 2]) / DD[j]
+                u = min(max(u, 0.0), 1.0)
+                for a in range(3):
+                    q[a] = P[j, a] + u * D[j, a]
+                k = _pair_row(x[i], q, R[j], rad[i], margin, FB[j], out, k, i, j, K[j])
+        elif kind[j] == _PLANE:
+            k = _plane_rows(x, rad, margin, _ORIGIN, P[j], OFF[j], K[j], 1 + j, np.nan, out, k)
+    return k
+
+
+@njit
+def _point_buffers(n, tube_par, n_obstacles):
+    """Row buffers (index, gap, normal, surface point, stiffness, source, s) large enough for
+    every candidate of n points."""
+    cap = n * (n_obstacles + (0 if tube_par[0] == 0.0 else (1 if tube_par[5] != 0.0 else 3)))
+    s = np.empty(cap)
+    s[:] = np.nan
+    return (np.empty(cap, np.int64), np.empty(cap), np.empty((cap, 3)), np.empty((cap, 3)), np.empty(cap),
+            np.empty(cap, np.int64), s)
+
+
+@njit
+def query_points_kernel(x, rad, margin, lo, hi, tube, tab, pre, obs, point_obstacles):
+    """:meth:`Environment.query` (tube rows, then obstacle rows): the row count and the
+    buffers (index, gap, normal, surface point, stiffness, source, s)."""
+    out = _point_buffers(x.shape[0], tube[0], obs[0].shape[0])
+    k = _tube_rows(x, rad, margin, lo, hi, tube[0], tube[1], tube[2], tab, pre, out, 0)
+    k = _obstacle_rows(x, rad, margin, obs, point_obstacles, out, k)
+    return k, out
 
 
 @njit
@@ -500,57 +576,139 @@ def _hermite_point(a, b, ta, tb, ell, xi, out, order):
 
 
 @njit
-def _curve_newton(a, b, ta, tb, ell, centre, A, d, dd, iterations, xi, x):
-    """:func:`_closest_on_curves` for every curve k (``centre`` (k, 3), or none and the axis
-    A + u d); xi updated in place, the points into x."""
-    k = xi.shape[0]
-    by_point = centre.shape[0] == k
-    p = np.empty(3)
+def _curve_newton(a, b, ta, tb, ell, z, centre, A, d, dd, iterations, x):
+    """Closest point of the cubic Hermite curve x(xi) (:func:`_hermite_point`) by Newton
+    from ``z`` on f(xi) = (x - q) . P x' = 0, the stationarity of 1/2 |P (x(xi) - q)|^2, xi
+    kept in [0, 1]: q = ``centre`` (3,) with P = I when ``dd`` = 0, else the point of the
+    axis segment A + u d nearest x, with P the projector normal to the axis while that point
+    is inside the segment (else the end point and P = I). f' = x' . P x' + (x - q) . P x'' > 0
+    while the curve's radius of curvature exceeds the distance (no wrapping). Iterates until
+    the step is below 1e-12 (at most ``iterations``). Returns xi; the point into x (3,)."""
     p1 = np.empty(3)
     p2 = np.empty(3)
     w = np.empty(3)
-    for j in range(k):
-        z = xi[j]
-        for _ in range(iterations):
-            _hermite_point(a[j], b[j], ta[j], tb[j], ell[j], z, p, 0)
-            _hermite_point(a[j], b[j], ta[j], tb[j], ell[j], z, p1, 1)
-            _hermite_point(a[j], b[j], ta[j], tb[j], ell[j], z, p2, 2)
-            q1 = q2 = 0.0     # projections of x', x'' on the axis while it is the nearest feature
-            if by_point:
-                for i in range(3):
-                    w[i] = p[i] - centre[j, i]
-            else:
-                u = ((p[0] - A[0]) * d[0] + (p[1] - A[1]) * d[1] + (p[2] - A[2]) * d[2]) / dd
-                uc = min(max(u, 0.0), 1.0)
-                for i in range(3):
-                    w[i] = p[i] - A[i] - uc * d[i]
-                if 0.0 < u < 1.0:
-                    q1 = (p1[0] * d[0] + p1[1] * d[1] + p1[2] * d[2]) / dd
-                    q2 = (p2[0] * d[0] + p2[1] * d[1] + p2[2] * d[2]) / dd
-            f = df = n1 = 0.0
+    for _ in range(iterations):
+        _hermite_point(a, b, ta, tb, ell, z, x, 0)
+        _hermite_point(a, b, ta, tb, ell, z, p1, 1)
+        _hermite_point(a, b, ta, tb, ell, z, p2, 2)
+        q1 = q2 = 0.0     # projections of x', x'' on the axis while it is the nearest feature
+        if dd == 0.0:
             for i in range(3):
-                px1 = p1[i] - q1 * d[i]
-                px2 = p2[i] - q2 * d[i]
-                f += w[i] * px1
-                df += p1[i] * px1 + w[i] * px2
-                n1 += p1[i] * p1[i]
-            df = max(df, 1e-3 * n1)
-            new = min(max(z - f / df, 0.0), 1.0)
-            step = abs(new - z)
-            z = new
-            if step <= 1e-12:
-                break
-        xi[j] = z
-        _hermite_point(a[j], b[j], ta[j], tb[j], ell[j], z, p, 0)
+                w[i] = x[i] - centre[i]
+        else:
+            u = ((x[0] - A[0]) * d[0] + (x[1] - A[1]) * d[1] + (x[2] - A[2]) * d[2]) / dd
+            uc = min(max(u, 0.0), 1.0)
+            for i in range(3):
+                w[i] = x[i] - A[i] - uc * d[i]
+            if 0.0 < u < 1.0:
+                q1 = (p1[0] * d[0] + p1[1] * d[1] + p1[2] * d[2]) / dd
+                q2 = (p2[0] * d[0] + p2[1] * d[1] + p2[2] * d[2]) / dd
+        f = df = n1 = 0.0
         for i in range(3):
-            x[j, i] = p[i]
+            px1 = p1[i] - q1 * d[i]
+            px2 = p2[i] - q2 * d[i]
+            f += w[i] * px1
+            df += p1[i] * px1 + w[i] * px2
+            n1 += p1[i] * p1[i]
+        df = max(df, 1e-3 * n1)
+        new = min(max(z - f / df, 0.0), 1.0)
+        step = abs(new - z)
+        z = new
+        if step <= 1e-12:
+            break
+    _hermite_point(a, b, ta, tb, ell, z, x, 0)
+    return z
 
 
-def hermite_weights(xi):
-    """Cubic Hermite basis at xi (k,): (h00, h10, h01, h11), each (k,)."""
-    x2 = xi * xi
-    x3 = x2 * xi
-    return 2 * x3 - 3 * x2 + 1, x3 - 2 * x2 + xi, 3 * x2 - 2 * x3, x3 - x2
+@njit
+def query_segments_kernel(a, b, rad, margin, ta, tb, ell, obs):
+    """:meth:`Environment.query_segments` for the segments a_k b_k (k, 3), or with ``ell``
+    of length k the Hermite curves with end tangents ell ta, ell tb: the row count and the
+    buffers (index, gap, normal, surface point, stiffness, source, xi, point), sphere rows
+    by segment first, then each capsule's."""
+    kind, P, D, R, DD, K, FB = obs[0], obs[1], obs[2], obs[3], obs[4], obs[5], obs[6]
+    ns, m = a.shape[0], kind.shape[0]
+    curve = ell.shape[0] == ns
+    cap = ns * m
+    out = (np.empty(cap, np.int64), np.empty(cap), np.empty((cap, 3)), np.empty((cap, 3)), np.empty(cap),
+           np.empty(cap, np.int64))
+    xis = np.empty(cap)
+    pts = np.empty((cap, 3))
+    x = np.empty(3)
+    q = np.empty(3)
+    d1 = np.empty(3)
+    k = 0
+    for s in range(ns):    # spheres, screened with the segment's bounding sphere
+        half2 = 0.0
+        for i in range(3):
+            d1[i] = b[s, i] - a[s, i]
+            half2 += d1[i] * d1[i]
+        aa = half2
+        half = 0.5 * np.sqrt(half2)
+        if curve:   # the curve minus the chord is h10 (ell ta - d) + h11 (ell tb - d), |h| <= 4/27
+            ea = eb = 0.0
+            for i in range(3):
+                ea += (ell[s] * ta[s, i] - d1[i]) ** 2
+                eb += (ell[s] * tb[s, i] - d1[i]) ** 2
+            half += (4.0 / 27.0) * (np.sqrt(ea) + np.sqrt(eb))
+        for j in range(m):
+            if kind[j] != _SPHERE:
+                continue
+            dm = 0.0
+            for i in range(3):
+                dm += (0.5 * (a[s, i] + b[s, i]) - P[j, i]) ** 2
+            reach = R[j] + rad[s] + half + margin + 1e-9
+            if not dm < reach * reach:
+                continue
+            xi = ((P[j, 0] - a[s, 0]) * d1[0] + (P[j, 1] - a[s, 1]) * d1[1] + (P[j, 2] - a[s, 2]) * d1[2]) / aa
+            xi = min(max(xi, 0.0), 1.0)
+            if curve:
+                xi = _curve_newton(a[s], b[s], ta[s], tb[s], ell[s], xi, P[j], P[j], D[j], 0.0, 30, x)
+            else:
+                for i in range(3):
+                    x[i] = a[s, i] + xi * d1[i]
+            k1 = _pair_row(x, P[j], R[j], rad[s], margin, FB[j], out, k, s, j, K[j])
+            if k1 > k:
+                xis[k] = xi
+                pts[k] = x
+            k = k1
+    for j in range(m):
+        if kind[j] != _CAPSULE:
+            continue
+        ee = DD[j]
+        for s in range(ns):
+            # Closest points of two segments (Ericson, Real-Time Collision Detection, 5.1.9):
+            # x = a + xi d1 on the chord, q = A + u d2 on the axis; both lengths are > 0.
+            aa = c = bb = f = 0.0
+            for i in range(3):
+                d1[i] = b[s, i] - a[s, i]
+                r = a[s, i] - P[j, i]
+                aa += d1[i] * d1[i]
+                f += r * D[j, i]
+                c += d1[i] * r
+                bb += d1[i] * D[j, i]
+            den = aa * ee - bb * bb
+            xi = 0.0 if den <= 1e-12 * aa * ee else min(max((bb * f - c * ee) / den, 0.0), 1.0)  # parallel: 0
+            u = (bb * xi + f) / ee
+            if u < 0.0:
+                xi = min(max(-c / aa, 0.0), 1.0)
+            elif u > 1.0:
+                xi = min(max((bb - c) / aa, 0.0), 1.0)
+            if curve:   # from the chord's closest point to the curve's
+                xi = _curve_newton(a[s], b[s], ta[s], tb[s], ell[s], xi, P[j], P[j], D[j], ee, 30, x)
+            else:
+                for i in range(3):
+                    x[i] = a[s, i] + xi * d1[i]
+            u = ((x[0] - P[j, 0]) * D[j, 0] + (x[1] - P[j, 1]) * D[j, 1] + (x[2] - P[j, 2]) * D[j, 2]) / ee
+            u = min(max(u, 0.0), 1.0)
+            for i in range(3):
+                q[i] = P[j, i] + u * D[j, i]
+            k1 = _pair_row(x, q, R[j], rad[s], margin, FB[j], out, k, s, j, K[j])
+            if k1 > k:
+                xis[k] = xi
+                pts[k] = x
+            k = k1
+    return k, out, xis, pts
 
 
 # ----------------------------------------------------------------------------- environment
@@ -560,17 +718,10 @@ class Environment:
     def __init__(self, tube: Tube | None, obstacles: list[ObstacleSpec], name: str = "",
                  description: str = "", spec: EnvironmentSpec | None = None):
         self.tube = tube
-        self._obstacles = [_Obstacle(o) for o in obstacles]
-        # All spheres are tested in one vectorised pass (environments may hold many).
-        sph = [i for i, o in enumerate(self._obstacles) if o.kind == "sphere"]
-        self._sphere_ids = np.array(sph, int)
-        self._sphere_c = np.array([self._obstacles[i].center for i in sph]).reshape(-1, 3)
-        self._sphere_c2 = np.einsum("ij,ij->i", self._sphere_c, self._sphere_c)
-        self._sphere_r = np.array([self._obstacles[i].radius for i in sph])
-        self._others = [(i, o) for i, o in enumerate(self._obstacles) if o.kind != "sphere"]
-        self._capsules = [(i, o) for i, o in enumerate(self._obstacles) if o.kind == "capsule"]
-        self._sphere_k = np.array([self._obstacles[i].stiffness for i in sph])
         self.obstacle_specs = list(obstacles)
+        self.obstacles = _obstacle_tables(self.obstacle_specs)
+        self.tube_data = _NO_TUBE if tube is None else tube.kernel_data
+        self.tube_tables = _NO_PIECES if tube is None or tube.pieces is None else tube.pieces
         self.name = name
         self.description = description
         self.spec = spec
@@ -588,7 +739,12 @@ class Environment:
     @property
     def has_point_obstacles(self) -> bool:
         """Whether there are spheres or capsules (see :meth:`query_segments`)."""
-        return bool(len(self._sphere_ids) or self._capsules)
+        return bool(np.any(self.obstacles[0] != _PLANE))
+
+    def tube_closest(self, x: np.ndarray, bounds=None):
+        """What the kernels need of a spline centreline's nearest points (see
+        :meth:`Tube.closest_for_kernel`); empty arrays without a tube or for pieces."""
+        return _NO_PRE if self.tube is None else self.tube.closest_for_kernel(x, bounds)
 
     def query(self, points, radii, margin: float, tube_s_hint=None, tube_window=None,
               point_obstacles: bool = True) -> ContactQuery:
@@ -600,55 +756,24 @@ class Environment:
         centreline is searched (unambiguous inside the tube, whose radius is below the
         centreline's radius of curvature). ``point_obstacles=False`` leaves spheres and
         capsules out (for a caller that queries them by segment, :meth:`query_segments`).
+        Rows: the tube's (then its end caps'), spheres by point, the other obstacles in
+        their order.
         """
-        x = np.asarray(points, dtype=float)
+        x = np.ascontiguousarray(points, dtype=float)
         if x.ndim != 2 or x.shape[1] != 3:
             raise ValueError(f"points must have shape (n, 3), got {x.shape}")
         if not np.isfinite(x).all():
             raise ValueError("points must be finite")
         n = len(x)
-        rad = radius_arr(radii, n)
-        margin = float(margin)
-        parts = []
-        if self.tube is not None and n:
-            idx, gap, nrm, sp, s = self.tube.query(x, rad, margin, tube_s_hint, tube_window)
-            parts.append((idx, gap, nrm, sp, np.full(len(idx), self.tube.stiffness),
-                          np.full(len(idx), SOURCE_TUBE), s))
-        if len(self._sphere_ids) and n and point_obstacles:
-            # Screen all point-sphere pairs with |x - c|^2 = |x|^2 + |c|^2 - 2 x.c (one matrix
-            # product; its rounding, ~eps |x|^2, is far below the 1 nm slack), then evaluate
-            # the candidates exactly.
-            c = self._sphere_c
-            d2 = np.einsum("ij,ij->i", x, x)[:, None] + self._sphere_c2[None] - 2.0 * (x @ c.T)
-            reach = (self._sphere_r[None] + rad[:, None] + (margin + 1e-9))
-            ip, js = np.nonzero(d2 < reach * reach)
-            if len(ip):
-                wv = x[ip] - c[js]
-                dv = np.sqrt(np.einsum("ij,ij->i", wv, wv))
-                gv = dv - self._sphere_r[js] - rad[ip]
-                keep = gv < margin
-                ip, js, wv, dv, gv = ip[keep], js[keep], wv[keep], dv[keep], gv[keep]
-            if len(ip):
-                nrm = _unit_rows(wv, dv, np.array([0.0, 0.0, 1.0]))
-                parts.append((ip, gv, nrm, x[ip] - wv + self._sphere_r[js, None] * nrm,
-                              self._sphere_k[js], 1 + self._sphere_ids[js], np.full(len(ip), np.nan)))
-        for i, ob in self._others:
-            if ob.kind == "capsule" and not point_obstacles:
-                continue
-            idx, gap, nrm, sp = ob.query(x, rad, margin)
-            if len(idx):
-                k = len(idx)
-                parts.append((idx, gap, nrm, sp, np.full(k, ob.stiffness), np.full(k, 1 + i),
-                              np.full(k, np.nan)))
-        if not parts:
-            z = np.zeros(0)
-            return ContactQuery(np.zeros(0, int), z, np.zeros((0, 3)), np.zeros((0, 3)), z,
-                                np.zeros(0, int), z)
-        if len(parts) == 1:
-            p = parts[0]
-            return ContactQuery(p[0], p[1], np.ascontiguousarray(p[2]), p[3], p[4], p[5], p[6])
-        cols = [np.concatenate([p[j] for p in parts]) for j in range(7)]
-        return ContactQuery(*cols)
+        rad = np.ascontiguousarray(radius_arr(radii, n))
+        bounds = None
+        if self.tube is not None:
+            bounds = _window_bounds(n, self.tube.centreline.length, tube_s_hint, tube_window)
+        lo, hi = (_NO_BOUNDS, _NO_BOUNDS) if bounds is None else (np.ascontiguousarray(bounds[0]),
+                                                                  np.ascontiguousarray(bounds[1]))
+        k, out = query_points_kernel(x, rad, float(margin), lo, hi, self.tube_data, self.tube_tables,
+                                     self.tube_closest(x, bounds), self.obstacles, bool(point_obstacles))
+        return ContactQuery(*(o[:k] for o in out))
 
     def query_segments(self, a, b, radii, margin: float, tangents=None, lengths=None) -> SegmentQuery:
         """Contact candidates of catheter segments against the spheres and capsules.
@@ -658,58 +783,32 @@ class Environment:
         point of the segment to the obstacle, kept when its gap is below ``margin`` (m).
         With ``tangents`` = (ta, tb) ((k, 3) unit) and ``lengths`` (k,) m, the segment is the
         cubic Hermite curve from a to b with end tangents lengths * ta, lengths * tb
-        (:func:`hermite`; the catheter's centreline through its nodes and node frames)
+        (the catheter's centreline through its nodes and node frames)
         and the closest point is that of the curve. The normal (unit, the force direction
         on the catheter) is that of the closest pair, normal to the segment or curve where
         the point is inside it, and equals the gap's gradient with respect to the closest
         point; ``xi`` locates it. The tube and planes are not queried here (see :meth:`query`).
+        Rows: spheres by segment, then each capsule's by segment.
         """
-        a = np.asarray(a, dtype=float)
-        b = np.asarray(b, dtype=float)
+        a = np.ascontiguousarray(a, dtype=float)
+        b = np.ascontiguousarray(b, dtype=float)
         if a.ndim != 2 or a.shape[1] != 3 or b.shape != a.shape:
             raise ValueError(f"segment end points must have shapes (k, 3), got {a.shape} and {b.shape}")
         if not (np.isfinite(a).all() and np.isfinite(b).all()):
             raise ValueError("segment end points must be finite")
-        rad = radius_arr(radii, len(a))
-        margin = float(margin)
-        curve = None
-        parts = []
-        if len(a):
-            mid, half = 0.5 * (a + b), 0.5 * np.sqrt(np.einsum("ij,ij->i", b - a, b - a))
-            if tangents is not None:
-                ta, tb = (np.asarray(t, dtype=float) for t in tangents)
-                ell = radius_arr(lengths, len(a))
-                curve = (ta, tb, ell)
-                # the curve minus the chord is h10 (ell ta - d) + h11 (ell tb - d), |h| <= 4/27
-                d = b - a
-                half = half + (4.0 / 27.0) * (np.linalg.norm(ell[:, None] * ta - d, axis=1)
-                                              + np.linalg.norm(ell[:, None] * tb - d, axis=1))
-            if len(self._sphere_ids):
-                # all segment-sphere pairs screened at once with the segments' bounding spheres
-                # (|m - c|^2 = |m|^2 + |c|^2 - 2 m.c, as in query)
-                d2 = np.einsum("ij,ij->i", mid, mid)[:, None] + self._sphere_c2[None] - 2.0 * (mid @ self._sphere_c.T)
-                reach = self._sphere_r[None] + (rad + half + (margin + 1e-9))[:, None]
-                ip, js = np.nonzero(d2 < reach * reach)
-                if len(ip):
-                    cv = None if curve is None else tuple(c[ip] for c in curve)
-                    xi, x = _closest_to_points(a[ip], b[ip], self._sphere_c[js], cv)
-                    idx, xi, gap, nrm, pt, sp = _closest_pairs(x, self._sphere_c[js], xi, self._sphere_r[js],
-                                                               rad[ip], margin, np.array([0.0, 0.0, 1.0]))
-                    if len(idx):
-                        js = js[idx]
-                        parts.append((ip[idx], gap, nrm, sp, self._sphere_k[js], 1 + self._sphere_ids[js],
-                                      np.full(len(idx), np.nan), xi, pt))
-            for i, ob in self._capsules:
-                idx, xi, gap, nrm, pt, sp = ob.query_segments(a, b, rad, margin, curve)
-                if len(idx):
-                    k = len(idx)
-                    parts.append((idx, gap, nrm, sp, np.full(k, ob.stiffness), np.full(k, 1 + i),
-                                  np.full(k, np.nan), xi, pt))
-        if not parts:
-            z = np.zeros(0)
-            return SegmentQuery(np.zeros(0, int), z, np.zeros((0, 3)), np.zeros((0, 3)), z,
-                                np.zeros(0, int), z, z, np.zeros((0, 3)))
-        return SegmentQuery(*[np.concatenate([p[j] for p in parts]) for j in range(9)])
+        rad = np.ascontiguousarray(radius_arr(radii, len(a)))
+        if tangents is None:
+            ta = tb = np.zeros((0, 3))
+            ell = np.zeros(0)
+        else:
+            ta, tb = (np.ascontiguousarray(t, dtype=float) for t in tangents)
+            ell = np.ascontiguousarray(radius_arr(lengths, len(a)))
+            if ta.shape != a.shape or tb.shape != a.shape or not (np.isfinite(ta).all() and np.isfinite(tb).all()
+                                                                  and np.isfinite(ell).all()):
+                raise ValueError(f"segment tangents must be finite with shape {a.shape}, lengths finite")
+        k, out, xi, pt = query_segments_kernel(a, b, rad, float(margin), ta, tb, ell, self.obstacles)
+        z = np.full(k, np.nan)
+        return SegmentQuery(*(o[:k] for o in out), z, xi[:k], pt[:k])
 
 
 def load_environment(path: str | Path) -> Environment:
