@@ -1,11 +1,22 @@
 """The compiled kernels of the FE core against independent references: dense linear
-algebra (numpy) for the band kernels, central differences for the element tangent."""
+algebra (numpy) for the band kernels and the fused linearisation (FEModel._linearise,
+built densely here from the model's parts: element tangents and forces, cable rows and
+load tangent, contact rows), central differences for the element tangent and the tube
+contacts' curvature blocks."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from catheter_drake.fem import so3
 from catheter_drake.fem.banded import BandAssembler, BandedCholesky, NotPositiveDefinite
 from catheter_drake.fem.beam import effective_shear, element_terms
+from catheter_drake.fem.catheter import Sections
+from catheter_drake.fem.model import FEModel, Inputs
+from catheter_drake.geometry.environment import Environment, EnvironmentSpec
+from catheter_drake.yamlio import from_dict
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
 def _dense(Ke):
@@ -135,3 +146,117 @@ def test_exp_and_rotate_match_scipy(scale):
     R = Rotation.random(30, random_state=3).as_matrix()
     assert np.abs(so3.rotate(phi, R) - ref @ R).max() < 1e-15
     assert so3.exp(phi[0]).shape == (3, 3) and so3.exp(phi.reshape(5, 6, 3)).shape == (5, 6, 3, 3)
+
+
+def test_projected_compliance_keeps_the_forward_substitution_for_the_update(spd_chain):
+    """_projected_compliance with a right-hand side b: hb = H K^-1 b, and its Z gives
+    K^-1 (b + H^T lam) by one backward substitution (:func:`_increment_kernel`), both
+    against dense solves."""
+    from catheter_drake.fem.banded import _projected_compliance
+    from catheter_drake.fem.model import _increment_kernel
+    rng, Ke = spd_chain
+    ab = BandAssembler(len(Ke) + 1).assemble(Ke)[:, 6:]
+    K = _dense(Ke)[6:, 6:]
+    n, m = K.shape[0], 7
+    L = BandedCholesky(ab)
+    H = rng.standard_normal((m, n))
+    first = np.sort(rng.integers(0, n, m))[::-1].copy()
+    for i in range(m):
+        H[i, :first[i]] = 0.0
+    b, lam = rng.standard_normal(n), rng.standard_normal(m)
+    W, Z, order, hb = np.empty((m, m)), np.empty((n, m + 1)), np.empty(m, np.int64), np.empty(m)
+    Z[:, 0] = b
+    _projected_compliance(L._c, H, first, W, Z, order, hb)
+    ref_hb = H @ np.linalg.solve(K, b)
+    assert np.abs(hb - ref_hb).max() <= 1e-12 * np.abs(ref_hb).max()
+    dx = np.linalg.solve(K, b + H.T @ lam)
+    got = _increment_kernel(L._c, Z, order, lam)
+    assert np.abs(got - dx).max() <= 1e-12 * np.abs(dx).max()
+    np.testing.assert_array_equal(np.sort(first[order]), first[order])   # columns by first row
+
+
+@pytest.mark.parametrize("env", ["paper_soft_tube", "spheres"])
+def test_linearisation_equals_dense_algebra(env):
+    """W = H K^-1 H^T + compliance, delta_free = delta + H K^-1 f and the update's
+    dx = K^-1 (f + H^T lam), with K, f and H assembled densely from the parts."""
+    cath = MODELS / "catheters" / "paper_catheter.yaml"
+    if env == "spheres":
+        obs = [{"kind": "sphere", "center": [0.03 + 0.01 * i, 0.0, -0.0047], "radius": 0.001,
+                "stiffness": 1e6 if i % 2 else None} for i in range(4)]
+        m0 = FEModel.from_files(cath)
+        model = FEModel(m0.sections, m0.cables, Environment.from_spec(
+            from_dict(EnvironmentSpec, {"name": "s", "obstacles": obs})), tip_offset=0.002, spec=m0.spec)
+        state = model.rest_state(0.02)
+    else:
+        model = FEModel.from_files(cath, MODELS / "environments" / f"{env}.yaml")
+        state = model.rest_state(0.12)
+    rng = np.random.default_rng(4)
+    state.p[1:] += rng.normal(scale=2e-6, size=state.p[1:].shape)   # (small: K stays positive definite)
+    state.lam_a = np.array([0.0, 0.3, 0.0, 0.8])
+    state.lam_c_sample = np.where(rng.random(model.sampler.n_samples) < 0.5, rng.random(model.sampler.n_samples), 0)
+    inputs = Inputs(insertion=state.insertion, tip_force=[0.0, 0.01, -0.02],
+                    prescribed_tip=([[0.0, 1.0, 0.0]], [0.0]))
+    lin = model._linearise(state, inputs)
+    c = lin.contacts
+    assert c.count >= 2
+    p, R = state.p, state.R
+    t = element_terms(p, R, model.L0, model.C_gamma, model.C_kappa)
+    da, Ha, Kc = model.cables.evaluate(p, R, state.lam_a)
+    Ke = t.K + Kc
+    el, blocks = c.curvature_blocks(model.environment, state.lam_c_sample)
+    np.add.at(Ke, el, blocks)
+    K = _dense(Ke)[6:, 6:]
+    f = (model._external(state, inputs) - model._assembler.assemble_vector(t.grad))[6:]
+    N = model.n_nodes
+    tip = p[-1] + R[-1][:, 0] * model.tip_offset
+    He = np.zeros((3, 6 * N))
+    He[:, -6:-3] = np.eye(3)
+    w = R[-1][:, 0] * model.tip_offset
+    He[:, -3:] = -np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    H = np.vstack([He, Ha, c.jacobian(N), np.array([[0.0, 1.0, 0.0]]) @ He])[:, 6:]
+    delta = np.concatenate([tip, da, c.gap, [tip[1]]])
+    W = H @ np.linalg.solve(K, H.T)
+    W[np.arange(7, 7 + c.count), np.arange(7, 7 + c.count)] += c.compliance
+    scale = np.abs(W).max()
+    assert np.abs(lin.Wfull - W).max() <= 1e-9 * scale
+    dfree = delta + H @ np.linalg.solve(K, f)
+    assert np.abs(lin.dfree - dfree).max() <= 1e-9 * np.abs(dfree).max()
+    np.testing.assert_allclose(lin.H, H, rtol=0, atol=1e-15)
+    lam = np.concatenate([np.zeros(3), rng.random(len(delta) - 3)])
+    dx = np.linalg.solve(K, f + H.T @ lam)
+    assert np.abs(lin.increment(lam) - dx).max() <= 1e-9 * np.abs(dx).max()
+
+
+def test_tube_curvature_blocks_are_minus_lambda_times_the_gap_hessian():
+    """In a straight tube the gap of a sample point x = (1 - xi) p_a + xi p_b is R - rho - r,
+    so -lambda d^2 gap / dp^2 over the two nodes' positions is the curvature block; its
+    derivative is that of the contact row (normal weighted by 1 - xi, xi), by central
+    differences."""
+    env = Environment.from_spec(from_dict(EnvironmentSpec, {"name": "t", "tube": {
+        "centreline": {"start": [0, 0, 0], "direction": [1, 0, 0],
+                       "pieces": [{"kind": "straight", "length": 0.3}]}, "inner_radius": 0.01}}))
+    model = FEModel(Sections.uniform(0.2, 6, EA=1e5, GA=1e5, EI=1.0, GJ=1.0, radius=0.002), environment=env,
+                    contact_margin=1.0)
+    state = model.rest_state(0.01)
+    state.p[:, 1:] += np.random.default_rng(2).uniform(-4e-3, 4e-3, (model.n_nodes, 2))   # all off the axis
+    lam = np.random.default_rng(3).random(model.sampler.n_samples) + 0.1
+    c = model.detect_contacts(state)
+    el, blocks = c.curvature_blocks(env, lam)
+    assert len(el) == c.count == model.sampler.n_samples
+    h = 1e-7
+    for r in range(c.count):
+        e, k = c.element[r], c.sample[r]
+        Bp = blocks[r][np.ix_([0, 1, 2, 6, 7, 8], [0, 1, 2, 6, 7, 8])]
+        fd = np.empty((6, 6))
+        for j in range(6):
+            node, d = e + j // 3, j % 3
+            rows = []
+            for sgn in (1, -1):
+                s = state.copy()
+                s.p[node, d] += sgn * h
+                cc = model.detect_contacts(s)
+                i = np.flatnonzero(cc.sample == k)[0]
+                rows.append(cc.jacobian(model.n_nodes)[i].reshape(-1, 6)[[e, e + 1], :3].ravel())
+            fd[:, j] = (rows[0] - rows[1]) / (2 * h)
+        assert np.abs(Bp + lam[k] * fd).max() <= 1e-5 * np.abs(Bp).max()
+        assert np.all(blocks[r][3:6] == 0) and np.all(blocks[r][9:] == 0)

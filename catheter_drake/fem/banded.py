@@ -76,13 +76,11 @@ def _forward_row(c, Z, j, k):
 
 
 @njit
-def _solve(c, b):
-    """x = K^-1 b for the factor ``c`` (n, 12), b (n,) or (n, k) as (n, k) C-ordered, in place."""
+def _backward(c, b):
+    """x = L^-T y for the factor ``c`` (n, 12) and y = b (n, k), in place."""
     n = c.shape[0]
     k = b.shape[1]
-    for j in range(n):                    # L y = b
-        _forward_row(c, b, j, k)
-    for j in range(n - 1, -1, -1):        # L^T x = y
+    for j in range(n - 1, -1, -1):
         for i in range(1, min(BW, n - j)):
             l = c[j, i]
             for a in range(k):
@@ -93,38 +91,50 @@ def _solve(c, b):
 
 
 @njit
-def _projected_compliance(c, H, first, W):
-    """W = H K^-1 H^T = Z^T Z with Z = L^-1 H^T, for rows H (m, n) whose entries before
-    ``first[i]`` are zero.
+def _solve(c, b):
+    """x = K^-1 b for the factor ``c`` (n, 12), b (n,) or (n, k) as (n, k) C-ordered, in place."""
+    k = b.shape[1]
+    for j in range(c.shape[0]):           # L y = b
+        _forward_row(c, b, j, k)
+    _backward(c, b)                       # L^T x = y
 
-    Columns of Z are kept in order of ``first``: forward substitution leaves a column zero
-    above its first non-zero, so at band row j only the columns already started take part,
-    a prefix of that order (a tip effector row costs almost nothing, a cable row along the
-    whole catheter a full solve), and the product Z^T Z is accumulated row by row."""
+
+@njit
+def _projected_compliance(c, H, first, W, Z, order, hb):
+    """W = H K^-1 H^T = Z_H^T Z_H with Z_H = L^-1 H^T, and hb = H K^-1 b = Z_H^T L^-1 b, for
+    rows H (m, n) whose entries before ``first[i]`` are zero and b = Z[:, 0] on entry.
+
+    Columns of Z_H are kept in ``order`` (written: the rows sorted by ``first``): forward
+    substitution leaves a column zero above its first non-zero, so at band row j only the
+    columns already started take part, a prefix of that order (a tip effector row costs
+    almost nothing, a cable row along the whole catheter a full solve), and the products
+    are accumulated row by row. On return Z (n, m + 1) holds [L^-1 b | Z_H], what the
+    update needs: K^-1 (b + H^T lam) = L^-T (Z[:, 0] + Z_H lam[order])."""
     n = c.shape[0]
     m = H.shape[0]
-    order = np.argsort(first, kind="mergesort")
-    Z = np.zeros((n, m))
+    order[:] = np.argsort(first, kind="mergesort")
     for a in range(m):
         row = order[a]
-        for j in range(max(first[row], 0), n):
-            Z[j, a] = H[row, j]
-    Ws = np.zeros((m, m))
-    k = 0
+        f = max(first[row], 0)
+        for j in range(f):
+            Z[j, 1 + a] = 0.0
+        for j in range(f, n):
+            Z[j, 1 + a] = H[row, j]
+    Ws = np.zeros((m + 1, m + 1))
+    k = 1
     for j in range(n):
-        while k < m and first[order[k]] <= j:
+        while k < m + 1 and first[order[k - 1]] <= j:
             k += 1
-        if k == 0:
-            continue
         _forward_row(c, Z, j, k)
         for a in range(k):
             za = Z[j, a]
             for b in range(a + 1):
                 Ws[a, b] += za * Z[j, b]
     for a in range(m):
+        hb[order[a]] = Ws[1 + a, 0]
         for b in range(a + 1):
-            W[order[a], order[b]] = Ws[a, b]
-            W[order[b], order[a]] = Ws[a, b]
+            W[order[a], order[b]] = Ws[1 + a, 1 + b]
+            W[order[b], order[a]] = Ws[1 + a, 1 + b]
 
 
 class BandAssembler:
@@ -165,6 +175,14 @@ class BandedCholesky:
         self._c = c
         self.n = c.shape[0]
 
+    @classmethod
+    def from_factor(cls, c: np.ndarray) -> "BandedCholesky":
+        """The factor ``c`` (n, 12) computed elsewhere (by :func:`_cholesky`), not copied."""
+        self = cls.__new__(cls)
+        self._c = c
+        self.n = c.shape[0]
+        return self
+
     def solve(self, b: np.ndarray) -> np.ndarray:
         """K^-1 b for b of shape (n,) or (n, k)."""
         b = np.asarray(b, dtype=float)
@@ -176,6 +194,8 @@ class BandedCholesky:
         """H K^-1 H^T (m, m) for rows ``H`` (m, n); ``first[i]``: the first column where row i
         may be non-zero (entries before it are ignored)."""
         H = np.ascontiguousarray(H, dtype=float)
-        W = np.empty((H.shape[0], H.shape[0]))
-        _projected_compliance(self._c, H, np.ascontiguousarray(first, dtype=np.int64), W)
+        m = H.shape[0]
+        W = np.empty((m, m))
+        _projected_compliance(self._c, H, np.ascontiguousarray(first, dtype=np.int64), W, np.zeros((self.n, m + 1)),
+                              np.empty(m, np.int64), np.empty(m))
         return W

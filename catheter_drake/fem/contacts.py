@@ -42,7 +42,7 @@ import numpy as np
 
 from ._jit import njit
 from ..geometry.centreline import _NO_BOUNDS
-from ..geometry.environment import _NO_PRE, query_points_kernel, query_segments_kernel
+from ..geometry.environment import _NO_PRE, _interp, _piece_vector, query_points_kernel, query_segments_kernel
 
 __all__ = ["ContactSampler", "Contacts"]
 
@@ -80,16 +80,9 @@ class Contacts:
         """Write H_c into the zero rows ``H`` (c, 6N) (a view: the model's H block)."""
         if not H.flags.c_contiguous:
             raise ValueError("Contacts.jacobian_into: H must be C-contiguous (written through a view)")
-        n_nodes = H.shape[1] // 6
-        H3 = H.reshape(self.count, n_nodes, 6)
-        rows = np.arange(self.count)
         wb = self.xi if self.weight is None else self.weight
-        H3[rows, self.element, :3] = (1.0 - wb)[:, None] * self.normal
-        nb = np.minimum(self.element + 1, n_nodes - 1)
-        H3[rows, nb, :3] += wb[:, None] * self.normal
-        if self.rot is not None:
-            H3[rows, self.element, 3:] = self.rot[:, 0]
-            H3[rows, nb, 3:] += self.rot[:, 1]
+        rot = _NO_ROT if self.rot is None else self.rot
+        _jacobian_rows(H, 0, self.element, wb, self.normal, rot)
 
     @classmethod
     def empty(cls) -> "Contacts":
@@ -105,30 +98,95 @@ class Contacts:
         the point slides round the wall; that is -lambda d^2 gap / dx^2 = (lambda / rho)
         (I - n n^T - t t^T), t the centreline tangent. It is stabilising and, like the
         other geometric terms, only improves the Newton rate (lambda is the last solve's).
-        Obstacle contacts (convex, destabilising) are left out.
+        Obstacle contacts (convex, destabilising) are left out. See :func:`curvature_kernel`.
         """
-        none = np.zeros(0, int), np.zeros((0, 12, 12))
         if not self.count or environment is None or environment.tube is None:
-            return none
-        lam = lam_per_sample[self.sample]
-        sel = np.flatnonzero((lam > 0) & (self.source == 0) & np.isfinite(self.s))
-        if not len(sel):
-            return none
-        lam = lam[sel]
+            return np.zeros(0, int), np.zeros((0, 12, 12))
+        lam = np.ascontiguousarray(lam_per_sample, dtype=float)
+        return curvature_kernel(self.element, self.xi, self.normal, self.sample, self.source, self.s,
+                                self.radius, self.gap, lam, environment.tube_data, environment.tube_tables,
+                                self.tube_tangents(environment, lam))
+
+    def tube_tangents(self, environment, lam_per_sample: np.ndarray) -> np.ndarray:
+        """The tube centreline's tangents at the contacts' arc lengths (c, 3) where
+        :func:`curvature_kernel` needs them from outside: a spline centreline with loaded
+        contacts (a piece centreline's are computed in the kernel); else empty."""
         tube = environment.tube
-        s = self.s[sel]
-        rho = tube.radius(s) - self.radius[sel] - self.gap[sel]
-        t = tube.centreline.tangent(s)
-        n = self.normal[sel]
-        P = np.eye(3) - n[:, :, None] * n[:, None, :] - t[:, :, None] * t[:, None, :]
-        Kp = (lam / np.maximum(rho, 1e-6))[:, None, None] * P
-        xi = self.xi[sel]
-        # the point is (1 - xi) p_a + xi p_b: blocks w w^T (x) Kp on the two positions
-        wv = np.zeros((len(sel), 4))
-        wv[:, 0], wv[:, 2] = 1.0 - xi, xi
-        blocks = (wv[:, :, None, None, None] * wv[:, None, None, :, None]  # (k, 4, 1, 4, 1)
-                  * Kp[:, None, :, None, :]).reshape(len(sel), 12, 12)
-        return self.element[sel], blocks
+        if tube is None or tube.pieces is not None or not self.count or not np.any(lam_per_sample > 0):
+            return _NO_TANGENTS
+        return np.ascontiguousarray(tube.centreline.tangent(np.where(np.isfinite(self.s), self.s, 0.0)))
+
+
+_NO_ROT = np.zeros((0, 2, 3))
+_NO_TANGENTS = np.zeros((0, 3))
+
+
+@njit
+def _jacobian_rows(H, col0, element, weight, normal, rot):
+    """H_c into the zero rows H (c, n): n^T d(point)/dq, i.e. (1 - w) n at node a's position
+    and w n at node b's (b = a + 1, or a at the last node), and ``rot`` (c, 2, 3) (when of
+    length c) at their rotations; column j of H is DOF j + ``col0`` (DOFs before col0, the
+    clamped base's, dropped)."""
+    n_nodes = (H.shape[1] + col0) // 6
+    with_rot = rot.shape[0] == element.shape[0]
+    for r in range(element.shape[0]):
+        a = element[r]
+        b = min(a + 1, n_nodes - 1)
+        w = weight[r]
+        for i in range(3):
+            ca, cb = 6 * a + i - col0, 6 * b + i - col0
+            if ca >= 0:
+                H[r, ca] = (1.0 - w) * normal[r, i]
+            if cb >= 0:
+                H[r, cb] += w * normal[r, i]
+            if with_rot:
+                if ca >= 0:
+                    H[r, ca + 3] = rot[r, 0, i]
+                if cb >= 0:
+                    H[r, cb + 3] += rot[r, 1, i]
+
+
+@njit
+def curvature_kernel(element, xi, normal, sample, source, s, radius, gap, lam_per_sample, tube, tab, tangents):
+    """:meth:`Contacts.curvature_blocks`: (elements (k,), blocks (k, 12, 12)) of the loaded
+    tube contacts (force of their sample > 0, source 0, finite s): (lambda / max(rho,
+    1e-6)) (I - n n^T - t t^T) on the point (1 - xi) p_a + xi p_b, i.e. w w^T (x) that with
+    w = (1 - xi, 0, xi, 0) over (p_a, th_a, p_b, th_b); rho = r(s) - radius - gap, t the
+    centreline tangent at s (from the piece tables ``tab``, or ``tangents`` (c, 3))."""
+    par, prof = tube[0], tube[1]
+    c = element.shape[0]
+    sel = np.empty(c, np.int64)
+    k = 0
+    for j in range(c):
+        lam = lam_per_sample[sample[j]]
+        if lam > 0 and source[j] == 0 and np.isfinite(s[j]):
+            sel[k] = j
+            k += 1
+    el = np.empty(k, np.int64)
+    blocks = np.zeros((k, 12, 12))
+    t = np.empty(3)
+    P = np.empty((3, 3))
+    w = np.zeros(4)
+    for r in range(k):
+        j = sel[r]
+        el[r] = element[j]
+        rho = _interp(s[j], prof[0], prof[1]) - radius[j] - gap[j]
+        if par[1] != 0.0:
+            _piece_vector(s[j], tab, 2, t)
+        else:
+            for a in range(3):
+                t[a] = tangents[j, a]
+        f = lam_per_sample[sample[j]] / max(rho, 1e-6)
+        for a in range(3):
+            for b in range(3):
+                P[a, b] = f * ((1.0 if a == b else 0.0) - normal[j, a] * normal[j, b] - t[a] * t[b])
+        w[0], w[2] = 1.0 - xi[j], xi[j]
+        for u in (0, 2):
+            for v in (0, 2):
+                for a in range(3):
+                    for b in range(3):
+                        blocks[r, 3 * u + a, 3 * v + b] = w[u] * w[v] * P[a, b]
+    return el, blocks
 
 
 class ContactSampler:

@@ -27,24 +27,38 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
 from . import so3
-from .banded import BandAssembler, BandedCholesky, NotPositiveDefinite
-from .beam import chord_consistent_positions, effective_shear, element_terms, mid_frames, rotation_terms
+from ._jit import njit
+from .banded import (BandAssembler, BandedCholesky, NotPositiveDefinite, _assemble_band, _assemble_vector, _backward,
+                     _cholesky, _projected_compliance)
+from .beam import (_SERIES, _SERIES_MAX, _element_kernel, _rotation_kernel, chord_consistent_positions,
+                   effective_shear, element_terms, mid_frames, rotation_terms)
 from .cables import Cables
 from .catheter import CatheterSpec, Sections, load_catheter
 from .constraint_space import ConstraintSpace
-from .contacts import ContactSampler, Contacts
+from .contacts import ContactSampler, Contacts, _jacobian_rows, curvature_kernel
+from ..geometry.environment import _NO_PIECES, _NO_TUBE
 from ..control.lcp import solve_lcp
 
 __all__ = ["BeamState", "Inputs", "StepResult", "FEModel", "CatheterSim", "Linearisation", "ModelError"]
 
 _D3 = np.arange(3)
 _ROUND_OFF_MARGIN = 2.0  # FEModel._round_off_floor: the floor is twice the bound derived there
+
+
+_NO_VEC = np.zeros(0)
+_NO_ROWS = np.zeros((0, 0))
+_NO_K = np.zeros((0, 12, 12))
+_NO_ROT = np.zeros((0, 2, 3))
+_NO_TAN = np.zeros((0, 3))
+_NO_D = np.zeros((0, 3))
+_NO_Z = np.zeros((0, 0))
+_NO_ORDER = np.zeros(0, np.int64)
+_NO_ROT_TERMS = (np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 6, 3)))
 
 
 class ModelError(ValueError):
@@ -125,7 +139,8 @@ class StepResult:
 class _Linearisation:
     K: BandedCholesky
     f: np.ndarray          # f_ext + F(x) on the free DOFs
-    dx_free: np.ndarray
+    Z: np.ndarray          # (n_free, 1 + m) [L^-1 f | L^-1 H^T in ``order``] (K = L L^T)
+    order: np.ndarray      # (m,) the rows in the order of Z's columns
     H: np.ndarray          # (m, n_free) rows [e, a, c, b]
     first: np.ndarray      # (m,) first free DOF where each row may be non-zero
     delta: np.ndarray      # (m,) row values at x
@@ -134,19 +149,13 @@ class _Linearisation:
     n_c: int
     n_b: int
     contacts: Contacts
-    Rm: np.ndarray | None = None   # element mid frames at x (ne, 3, 3)
+    Rm: np.ndarray         # element mid frames at x (ne, 3, 3)
+    Wfull: np.ndarray      # (m, m) H K^-1 H^T + the environment's compliance on the contact rows
+    dfree: np.ndarray      # (m,) delta + H dx_free
 
-    @cached_property
-    def Wfull(self) -> np.ndarray:
-        """H K^-1 H^T + environment compliance (m, m), computed on first use (an equilibrium
-        iteration without constraint rows never needs it)."""
-        # W = Z^T Z with Z = L^-1 H^T (K = L L^T): one triangular band solve instead of two;
-        # the update then solves K dx = f + H^T lambda for the chosen lambda (one column).
-        W = self.K.projected(self.H, self.first)
-        if self.n_c:
-            i = self.n_e + self.n_a + np.arange(self.n_c)
-            W[i, i] += self.contacts.compliance
-        return W
+    def increment(self, lam_rows: np.ndarray) -> np.ndarray:
+        """dx = dx_free + K^-1 H^T lam for the forces ``lam_rows`` (m,) on all rows (N)."""
+        return _increment_kernel(self.K._c, self.Z, self.order, lam_rows)
 
 
 @dataclass
@@ -336,63 +345,42 @@ class FEModel:
 
     def _linearise(self, state: BeamState, inputs: Inputs, with_contacts: bool = True,
                    rot=None) -> _Linearisation:
+        """Steps 1-4 of the module docstring at ``state``: contact detection and the cable
+        pass (one compiled call each), then everything else in :func:`_linearise_kernel`."""
         p, R = state.p, state.R
-        t = element_terms(p, R, self.L0, self.C_gamma, self.C_kappa, tangent=True,
-                          geometric=self.geometric_stiffness, rot=rot)
-        Ke = t.K
         contacts = self.sampler.detect(p, self.environment, R) if with_contacts else Contacts.empty()
-        cable_rows = None
+        N = self.n_nodes
+        T = None
         if self.n_cables:
             T = inputs.cable_tensions if inputs.cable_tensions is not None else state.lam_a
-            cable_rows = self.cables.evaluate(p, R, T if self.geometric_stiffness else None)
-            if cable_rows[2] is not None:
-                Ke = Ke + cable_rows[2]
-        if self.geometric_stiffness and contacts.count and state.lam_c_sample is not None:
-            el, blocks = contacts.curvature_blocks(self.environment, state.lam_c_sample)
-            if len(el):  # Ke is this call's own array (element_terms or the cable sum)
-                np.add.at(Ke, el, blocks)
-        ab = self._assembler.assemble(Ke)[:, 6:]
-        f = (self._external(state, inputs) - self._assembler.assemble_vector(t.grad))[6:]
-        try:
-            K = BandedCholesky(ab, overwrite=True)  # (this call's own band)
-        except NotPositiveDefinite:
-            if not self.geometric_stiffness:
-                raise
-            # Compression can make the geometric part indefinite; the material part never is.
-            K = BandedCholesky(self._assembler.assemble(t.K_material)[:, 6:])
-        dx_free = K.solve(f)
-
-        # Constraint rows at x: effector, cables, contacts, prescribed tip, filled straight
-        # into H over the free DOFs; ``first`` is each row's first possibly non-zero column
-        # (rows are supported only from their first node on).
-        N = self.n_nodes
-        n_a, n_c = self.n_cables, contacts.count
-        D = None if inputs.prescribed_tip is None else np.atleast_2d(np.asarray(inputs.prescribed_tip[0], float))
-        n_b = 0 if D is None else D.shape[0]
-        m = 3 + n_a + n_c + n_b
-        H = np.zeros((m, 6 * N))
-        first = np.empty(m, int)
-        tip = self.tip_position(state)
-        He = self._effector_block(state)
-        H[:3, -6:] = He
-        first[:3] = 6 * (N - 1)
-        delta = [tip]
-        if n_a:
-            da, Ha, _ = cable_rows
-            H[3:3 + n_a] = Ha
-            first[3:3 + n_a] = self._cable_first
-            delta.append(da)
-        if n_c:
-            contacts.jacobian_into(H[3 + n_a:3 + n_a + n_c])
-            first[3 + n_a:3 + n_a + n_c] = 6 * contacts.element
-            delta.append(contacts.gap)
-        if n_b:
-            H[3 + n_a + n_c:, -6:] = D @ He
-            first[3 + n_a + n_c:] = 6 * (N - 1)
-            delta.append(D @ tip)
-        H = H[:, 6:]
-        first = np.maximum(first - 6, 0)
-        return _Linearisation(K, f, dx_free, H, first, np.concatenate(delta), 3, n_a, n_c, n_b, contacts, t.Rm)
+            da, Ha, Kc = self.cables.evaluate(p, R, T if self.geometric_stiffness else None)
+        else:
+            da, Ha, Kc = _NO_VEC, _NO_ROWS, None
+        n_c = contacts.count
+        env = self.environment
+        curv = self.geometric_stiffness and n_c and state.lam_c_sample is not None \
+            and env is not None and env.tube is not None
+        lam_s = np.ascontiguousarray(state.lam_c_sample, dtype=float) if curv else _NO_VEC
+        D = _NO_D if inputs.prescribed_tip is None else \
+            np.ascontiguousarray(np.atleast_2d(np.asarray(inputs.prescribed_tip[0], float)))
+        tube = env.tube_data if curv else _NO_TUBE
+        tab = env.tube_tables if curv else _NO_PIECES
+        out = _linearise_kernel(
+            np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(R, dtype=float),
+            *(_NO_ROT_TERMS if rot is None else rot), rot is not None, _SERIES, _SERIES_MAX,
+            self.L0, self.C_gamma, self.C_kappa, self.geometric_stiffness, _NO_K if Kc is None else Kc,
+            self._external(state, inputs), self.tip_offset, Ha, da, self._cable_first,
+            contacts.element, contacts.xi if contacts.weight is None else contacts.weight, contacts.normal,
+            _NO_ROT if contacts.rot is None else contacts.rot, contacts.gap, contacts.compliance,
+            contacts.xi, contacts.sample, contacts.source, contacts.s if contacts.s is not None else _NO_VEC,
+            contacts.radius, lam_s, tube, tab, contacts.tube_tangents(env, lam_s) if curv else _NO_TAN, D)
+        info, c, f, Z, order, H, first, delta, W, dfree, Rm = out
+        if info < 0:
+            raise NotPositiveDefinite(f"stiffness matrix is not positive definite (pivot at DOF {-info - 1})")
+        if info > 0 and not self.geometric_stiffness:
+            raise NotPositiveDefinite(f"stiffness matrix is not positive definite (pivot at DOF {info - 1})")
+        return _Linearisation(BandedCholesky.from_factor(c), f, Z, order, H, first, delta, 3, self.n_cables, n_c,
+                              D.shape[0], contacts, Rm, W, dfree)
 
     def linearise(self, state: BeamState, inputs: Inputs | None = None) -> "Linearisation":
         """One linearisation at ``state`` (insertion from ``inputs`` applied), for controllers.
@@ -433,7 +421,7 @@ class FEModel:
     def _constraint_space(lin: _Linearisation) -> ConstraintSpace:
         m = lin.n_e + lin.n_a + lin.n_c
         W = lin.Wfull[:m, lin.n_e:m]
-        dfree = lin.delta[:m] + lin.H[:m] @ lin.dx_free
+        dfree = lin.dfree[:m].copy()
         c = lin.contacts
         return ConstraintSpace(W.copy(), dfree, lin.n_e, lin.n_a, lin.n_c, c.point, c.normal,
                                c.surface_point, c.source)
@@ -466,7 +454,7 @@ class FEModel:
         e = lin.n_e
         idx = np.arange(e, e + n_a + n_c + n_b)
         W = lin.Wfull[np.ix_(idx, idx)]
-        dfree = lin.delta[idx] + lin.H[idx] @ lin.dx_free
+        dfree = lin.dfree[idx]
         target = np.zeros(len(idx))
         kind = np.full(len(idx), "u", dtype="<U1")  # u: unilateral, f: fixed, b: bilateral
         lam = np.zeros(len(idx))
@@ -510,8 +498,9 @@ class FEModel:
                 max_rotation: float = np.inf, consistent: bool = False) -> tuple[BeamState, float, tuple | None]:
         """New state, the largest correction, and (for a chord-consistent update) the
         new frames' :func:`~.beam.rotation_terms` for the next linearisation, else None."""
-        cols = slice(lin.n_e, lin.n_e + lin.n_a + lin.n_c + lin.n_b)
-        dx = lin.dx_free + lin.K.solve(lin.H[cols].T @ lam) if lam.size and np.any(lam) else lin.dx_free.copy()
+        lam_rows = np.zeros(len(lin.order))
+        lam_rows[lin.n_e:] = lam
+        dx = lin.increment(lam_rows)
         dq = dx.reshape(-1, 6)
         rot = float(np.sqrt(np.max(np.einsum("ij,ij->i", dq[:, 3:], dq[:, 3:])))) if dq.size else 0.0
         if rot > max_rotation:  # damped Newton: cap the largest nodal rotation increment
@@ -656,6 +645,129 @@ class FEModel:
                 return self._result(s, lin, lam, comp, comp_rel, "not converged", it_total, residual, corr,
                                     False, t0)
         return res
+
+
+@njit
+def _linearise_kernel(p, R, phi, Eh, JM, rot_given, series, series_max, L0, Cg, Ck, geometric, Kc, f_ext,
+                      tip_offset, Ha, da, cable_first, c_el, c_w, c_n, c_rot, c_gap, c_comp, c_xi, c_sample,
+                      c_source, c_s, c_radius, lam_sample, tube, tab, tangents, D):
+    """One linearisation (steps 1-4 of the module docstring) from the contacts and cable
+    rows already found: the element pass (:func:`~.beam._element_kernel`, rotation terms
+    unless ``rot_given``) with the cable load tangent ``Kc`` (when of length ne) and the
+    tube contacts' curvature blocks (:func:`~.contacts.curvature_kernel`, when
+    ``lam_sample`` is given) added, the band of K over the free DOFs factored (the material
+    part alone when the geometric one makes it indefinite), f = f_ext + F(x),
+    the rows H = [effector (3), cables ``Ha`` (a, 6N), contacts, prescribed ``D`` (b, 3)
+    applied to the effector] over the free DOFs with each row's first column, their values
+    delta, W = H K^-1 H^T plus the contacts' compliance, and delta + H K^-1 f, from one
+    forward substitution of [f | H^T] (no dx_free is solved for: :func:`_increment_kernel`
+    gives the update's dx with one backward substitution).
+
+    Returns (info, factor (n, 12), f, Z, order (of :func:`~.banded._projected_compliance`), H,
+    first, delta, W, delta_free, mid frames);
+    info 0, or j + 1 when the geometric tangent failed at pivot j and the material one was
+    used, or -(j + 1) when that failed too."""
+    N = p.shape[0]
+    ne = N - 1
+    if not rot_given:
+        phi, Eh, JM = np.empty((ne, 3)), np.empty((ne, 3, 3)), np.empty((ne, 6, 3))
+        _rotation_kernel(R, series, series_max, phi, Eh, JM)
+    grad, Rm = np.empty((ne, 12)), np.empty((ne, 3, 3))
+    gam, kap, nf, mf = np.empty((ne, 3)), np.empty((ne, 3)), np.empty((ne, 3)), np.empty((ne, 3))
+    Kmat = np.empty((ne, 12, 12))
+    K = np.empty((ne, 12, 12)) if geometric else Kmat
+    _element_kernel(p, R, L0, Cg, Ck, np.zeros((ne, 3)), phi, Eh, JM, True, geometric,
+                    grad, K, Kmat, Rm, gam, kap, nf, mf)
+    Ke = K + Kc if Kc.shape[0] == ne else K
+    if lam_sample.shape[0] > 0:   # (given with the geometric terms only: Ke is not Kmat)
+        el, blocks = curvature_kernel(c_el, c_xi, c_n, c_sample, c_source, c_s, c_radius, c_gap,
+                                      lam_sample, tube, tab, tangents)
+        for r in range(el.shape[0]):
+            Ke[el[r]] += blocks[r]
+    n = 6 * N
+    band = np.zeros((n, 12))
+    _assemble_band(Ke, band)
+    g = np.zeros((N, 6))
+    _assemble_vector(grad, g)
+    f = f_ext[6:] - g.reshape(-1)[6:]
+    c = band[6:]
+    info = _cholesky(c)
+    if info != 0:
+        if geometric:
+            band[:] = 0.0
+            _assemble_band(Kmat, band)
+            c = band[6:]
+            info2 = _cholesky(c)
+            if info2 != 0:
+                return -info2, c, f, _NO_Z, _NO_ORDER, _NO_Z, _NO_ORDER, f, _NO_Z, f, Rm
+        else:
+            return info, c, f, _NO_Z, _NO_ORDER, _NO_Z, _NO_ORDER, f, _NO_Z, f, Rm
+    # rows over the free DOFs (column j = DOF j + 6); first: each row's first free column
+    a, nc, nb = Ha.shape[0], c_el.shape[0], D.shape[0]
+    m = 3 + a + nc + nb
+    H = np.zeros((m, n - 6))
+    first = np.empty(m, np.int64)
+    delta = np.empty(m)
+    t0 = n - 12   # the last node's first free column
+    w = np.empty(3)
+    for i in range(3):
+        w[i] = R[ne, i, 0] * tip_offset
+    He = np.zeros((3, 6))            # d tip / d [p, theta] of the last node: [I, -[w]x]
+    for i in range(3):
+        He[i, i] = 1.0
+    He[0, 4], He[0, 5] = w[2], -w[1]
+    He[1, 3], He[1, 5] = -w[2], w[0]
+    He[2, 3], He[2, 4] = w[1], -w[0]
+    for i in range(3):
+        for j in range(6):
+            H[i, t0 + j] = He[i, j]
+        first[i] = t0
+        delta[i] = p[ne, i] + w[i]
+    for k in range(a):
+        for j in range(n - 6):
+            H[3 + k, j] = Ha[k, 6 + j]
+        first[3 + k] = max(cable_first[k] - 6, 0)
+        delta[3 + k] = da[k]
+    _jacobian_rows(H[3 + a:3 + a + nc], 6, c_el, c_w, c_n, c_rot)
+    for k in range(nc):
+        first[3 + a + k] = max(6 * c_el[k] - 6, 0)
+        delta[3 + a + k] = c_gap[k]
+    for k in range(nb):
+        r = 3 + a + nc + k
+        acc = 0.0
+        for i in range(3):
+            acc += D[k, i] * delta[i]
+        for j in range(6):
+            H[r, t0 + j] = D[k, 0] * He[0, j] + D[k, 1] * He[1, j] + D[k, 2] * He[2, j]
+        first[r] = t0
+        delta[r] = acc
+    W = np.empty((m, m))
+    Z = np.empty((n - 6, m + 1))
+    Z[:, 0] = f
+    order = np.empty(m, np.int64)
+    hf = np.empty(m)
+    _projected_compliance(c, H, first, W, Z, order, hf)
+    for k in range(nc):
+        W[3 + a + k, 3 + a + k] += c_comp[k]
+    return info, c, f, Z, order, H, first, delta, W, delta + hf, Rm
+
+
+@njit
+def _increment_kernel(c, Z, order, lam_rows):
+    """dx = K^-1 (f + H^T lam) = L^-T (L^-1 f + Z_H lam[order]) from the factor ``c`` and Z
+    = [L^-1 f | Z_H] of :func:`~.banded._projected_compliance` (``lam_rows`` (m,): the
+    force on every row, 0 on the effector's)."""
+    n = Z.shape[0]
+    x = np.empty((n, 1))
+    for j in range(n):
+        x[j, 0] = Z[j, 0]
+    for a in range(order.shape[0]):
+        la = lam_rows[order[a]]
+        if la != 0.0:
+            for j in range(n):
+                x[j, 0] += Z[j, 1 + a] * la
+    _backward(c, x)
+    return x.reshape(n)
 
 
 def _scaled(inputs: Inputs, frac: float) -> Inputs:

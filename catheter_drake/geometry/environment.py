@@ -367,9 +367,9 @@ def _interp(s, ps, pr):
 
 @njit
 def _piece_vector(s, tab, what, out):
-    """The centreline's curvature vector dt/ds (``what`` 0) or frame normal P_z (1) at arc
-    length s, on the piece found as :meth:`_PieceCurve._locate` finds it (tables ``tab``
-    from :meth:`Centreline.kernel_tables`), into ``out`` (3,)."""
+    """The centreline's curvature vector dt/ds (``what`` 0), frame normal P_z (1) or tangent
+    (2) at arc length s, on the piece found as :meth:`_PieceCurve._locate` finds it (tables
+    ``tab`` from :meth:`Centreline.kernel_tables`), into ``out`` (3,)."""
     s0, arc, E1, E2, N0, V1, R = tab[8], tab[9], tab[10], tab[11], tab[12], tab[13], tab[14]
     j = min(max(np.searchsorted(s0, s, side="right") - 1, 0), s0.shape[0] - 1)
     psi = (s - s0[j]) / R[j]
@@ -377,8 +377,10 @@ def _piece_vector(s, tab, what, out):
     for i in range(3):
         if what == 0:
             out[i] = (-c / R[j] * E1[j, i] - sn / R[j] * E2[j, i]) if arc[j] else 0.0
-        else:
+        elif what == 1:
             out[i] = N0[j, i] + V1[j] * c * E1[j, i] + V1[j] * sn * E2[j, i]
+        else:
+            out[i] = (-sn * E1[j, i] + c * E2[j, i]) if arc[j] else E1[j, i]
 
 
 @njit
