@@ -414,3 +414,33 @@ def test_active_set_qp_matches_slsqp_on_random_inequality_qps():
         # stationarity: grad = G_W^T mu
         grad = J.T @ (J @ r.x + b)
         assert np.allclose(G[r.working].T @ r.multipliers if r.working else 0 * grad, grad, atol=1e-9)
+
+
+@pytest.mark.parametrize("shape, sv", [((6, 4), [3.0, 0.5, 0.0, 0.0]),     # J: rank 2 < n_a (redundant)
+                                       ((4, 3), [2.0, 1e-6, 0.0]),         # nearly and exactly singular
+                                       ((2, 4), [1.0, 1e-13]),             # wide, below rcond: rank 1
+                                       ((4, 4), [4.0, 3.0, 2.0, 1.0])])    # full rank
+def test_mode_qp_small_svd_lstsq_and_null_space_against_a_constructed_decomposition(shape, sv):
+    """The mode QP's least-squares and null-space kernels (one-sided Jacobi SVD) on
+    A = U diag(s) V^T built here from random orthogonal U, V and chosen singular values:
+    the minimum-norm least-squares solution is V S^+ U^T b (singular values <= 1e-12 s_max
+    dropped, as gelsd), the null space is spanned by the V columns of the dropped ones
+    (<= 1e-11 s_max) and every direction A has not reached (wide A)."""
+    from catheter_drake.control.mode_qp import _lstsq, _null_space
+    rng = np.random.default_rng(11)
+    m, n = shape
+    U, _ = np.linalg.qr(rng.standard_normal((m, m)))
+    V, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    k = len(sv)
+    A = U[:, :k] @ np.diag(sv) @ V[:, :k].T
+    b = rng.standard_normal(m)
+    keep = np.array(sv) > 1e-12 * max(sv)
+    x_ref = V[:, :k][:, keep] @ ((U[:, :k][:, keep].T @ b) / np.array(sv)[keep])
+    x = _lstsq(A, b)
+    assert np.abs(x - x_ref).max() <= 1e-9 * max(1.0, np.abs(x_ref).max())
+    Z = _null_space(A, n)
+    rank = int(np.sum(np.array(sv) > 1e-11 * max(sv)))
+    assert Z.shape == (n, n - rank)
+    np.testing.assert_allclose(Z.T @ Z, np.eye(n - rank), atol=1e-12)
+    if n > rank:
+        assert np.abs(V[:, :rank].T @ Z).max() <= 1e-9   # orthogonal to the kept row space

@@ -51,23 +51,146 @@ class ActiveSetResult:
 
 
 @njit
+def _svd(A):
+    """Singular value decomposition of a small A (m, n) by one-sided Jacobi rotations
+    (Hestenes; Demmel & Veselic 1992): V orthogonal (n, n) with the columns of B = A V
+    mutually orthogonal, B_i = s_i u_i. Returns (B, s (n,), V), unsorted. A pair of
+    columns is rotated while its cosine exceeds 1e-15; each singular value comes out to
+    a few ulps of itself relative (rank-deficient A included: its null directions get
+    s = 0 or round-off)."""
+    m, n = A.shape
+    B = np.empty((m, n))
+    for i in range(m):
+        for j in range(n):
+            B[i, j] = A[i, j]
+    V = np.eye(n)
+    for _ in range(60):
+        rotated = False
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                al = be = ga = 0.0
+                for i in range(m):
+                    al += B[i, p] * B[i, p]
+                    be += B[i, q] * B[i, q]
+                    ga += B[i, p] * B[i, q]
+                if not abs(ga) > 1e-15 * np.sqrt(al * be):
+                    continue
+                rotated = True
+                zeta = (be - al) / (2.0 * ga)
+                t = (1.0 if zeta >= 0.0 else -1.0) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
+                c = 1.0 / np.sqrt(1.0 + t * t)
+                sn = c * t
+                for i in range(m):
+                    bp, bq = B[i, p], B[i, q]
+                    B[i, p] = c * bp - sn * bq
+                    B[i, q] = sn * bp + c * bq
+                for i in range(n):
+                    vp, vq = V[i, p], V[i, q]
+                    V[i, p] = c * vp - sn * vq
+                    V[i, q] = sn * vp + c * vq
+        if not rotated:
+            break
+    s = np.empty(n)
+    for j in range(n):
+        acc = 0.0
+        for i in range(m):
+            acc += B[i, j] * B[i, j]
+        s[j] = np.sqrt(acc)
+    return B, s, V
+
+
+@njit
 def _null_space(Gw, n):
     """Orthonormal basis (n, n - rank) of the null space of the rows Gw (SVD, rank at
     1e-11 of the largest singular value)."""
     if Gw.shape[0] == 0:
         return np.eye(n)
-    _, s, Vt = np.linalg.svd(Gw, full_matrices=True)
-    rank = 0
+    _, s, V = _svd(Gw)
+    tol = 1e-11 * s.max()
+    k = 0
     for v in s:
-        if v > 1e-11 * s[0]:
-            rank += 1
-    return np.ascontiguousarray(Vt[rank:].T)
+        if not v > tol:
+            k += 1
+    Z = np.empty((n, k))
+    c = 0
+    for j in range(n):
+        if not s[j] > tol:
+            for i in range(n):
+                Z[i, c] = V[i, j]
+            c += 1
+    return Z
 
 
 @njit
 def _lstsq(A, b):
-    """Minimum-norm least-squares solution of A x = b (LAPACK gelsd, rcond 1e-12)."""
-    return np.linalg.lstsq(A, b, rcond=1e-12)[0]
+    """Minimum-norm least-squares solution of A x = b (singular values at or below 1e-12
+    of the largest dropped, as LAPACK gelsd with rcond 1e-12): x = sum over the kept
+    singular triplets of (B_i . b / s_i^2) v_i, B_i = A v_i = s_i u_i (:func:`_svd`)."""
+    m, n = A.shape
+    B, s, V = _svd(A)
+    x = np.zeros(n)
+    if n == 0:
+        return x
+    tol = 1e-12 * s.max()
+    for j in range(n):
+        if s[j] > tol:
+            acc = 0.0
+            for i in range(m):
+                acc += B[i, j] * b[i]
+            f = acc / (s[j] * s[j])
+            for i in range(n):
+                x[i] += f * V[i, j]
+    return x
+
+
+@njit
+def _mv(A, x, c, csign):
+    """A x + csign c (c (m,), or empty: none) for a small A (m, n), in plain loops (no BLAS
+    binding to compile)."""
+    m, n = A.shape
+    y = np.empty(m)
+    for i in range(m):
+        acc = 0.0
+        for j in range(n):
+            acc += A[i, j] * x[j]
+        y[i] = acc + csign * c[i] if c.shape[0] else acc
+    return y
+
+
+@njit
+def _neg(v):
+    out = np.empty(v.shape[0])
+    for i in range(v.shape[0]):
+        out[i] = -v[i]
+    return out
+
+
+@njit
+def _rows(G, idx, nr, transpose):
+    """Rows idx[:nr] of G (nr, n), or their transpose (n, nr)."""
+    n = G.shape[1]
+    out = np.empty((n, nr)) if transpose else np.empty((nr, n))
+    for r in range(nr):
+        for j in range(n):
+            if transpose:
+                out[j, r] = G[idx[r], j]
+            else:
+                out[r, j] = G[idx[r], j]
+    return out
+
+
+@njit
+def _absmax(v):
+    """max |v_i| (0 for an empty v, NaN when any entry is NaN)."""
+    a = 0.0
+    for x in v:
+        if np.isnan(x):
+            return x
+        a = max(a, abs(x))
+    return a
+
+
+_NONE = np.zeros(0)
 
 
 @njit
@@ -78,41 +201,53 @@ def _active_set_kernel(J, b, G, h, x0, max_iter, work, nw):
     entries given. Returns (x, nw, mu, converged, iterations, g, have_g): the working set
     is work[:nw], mu its multipliers, g = J x + b at the returned x when have_g."""
     n = x0.size
-    x = x0.copy()
+    x = np.empty(n)
+    for j in range(n):
+        x[j] = x0[j]
     sub_opt = False
-    g = J @ x + b
+    g = _mv(J, x, b, 1.0)
     for it in range(1, max_iter + 1):
-        g = J @ x + b
+        g = _mv(J, x, b, 1.0)
         has_p = False
         p = np.zeros(n)
         if not sub_opt:
             if nw:
-                Gw = np.empty((nw, n))
-                for r in range(nw):
-                    Gw[r] = G[work[r]]
-                Z = _null_space(Gw, n)
+                Z = _null_space(_rows(G, work, nw, False), n)
                 if Z.shape[1]:
-                    p = Z @ _lstsq(J @ Z, -g)
+                    JZ = np.empty((J.shape[0], Z.shape[1]))
+                    for i in range(J.shape[0]):
+                        for c in range(Z.shape[1]):
+                            acc = 0.0
+                            for j in range(n):
+                                acc += J[i, j] * Z[j, c]
+                            JZ[i, c] = acc
+                    p = _mv(Z, _lstsq(JZ, _neg(g)), _NONE, 0.0)
                     has_p = True
             else:
-                p = _lstsq(J, -g)
+                p = _lstsq(J, _neg(g))
                 has_p = True
         if not has_p:
             pn = 0.0
-            stationary = not np.isnan(x.max())
+            stationary = True
+            for v in x:
+                if np.isnan(v):
+                    stationary = False
         else:
-            pn = np.abs(p).max()
-            stationary = pn <= 1e-15 * (1.0 + np.abs(x).max())
+            pn = _absmax(p)
+            stationary = pn <= 1e-15 * (1.0 + _absmax(x))
         if stationary:
             if nw == 0:
                 return x, nw, np.zeros(0), True, it, g, True
-            grad = J.T @ g
-            GwT = np.empty((n, nw))
-            for r in range(nw):
-                GwT[:, r] = G[work[r]]
-            mu = _lstsq(GwT, grad)
-            tol_mu = 1e-12 * max(np.abs(grad).max(), 1e-300) + 1e-18
-            j = int(np.argmin(mu))
+            grad = np.zeros(n)    # J^T g
+            for i in range(J.shape[0]):
+                for j in range(n):
+                    grad[j] += J[i, j] * g[i]
+            mu = _lstsq(_rows(G, work, nw, True), grad)
+            tol_mu = 1e-12 * max(_absmax(grad), 1e-300) + 1e-18
+            j = 0
+            for r in range(1, nw):
+                if mu[r] < mu[j]:
+                    j = r
             if mu[j] >= -tol_mu:
                 return x, nw, mu, True, it, g, True
             for r in range(j, nw - 1):     # drop row j, keeping the order
@@ -123,7 +258,7 @@ def _active_set_kernel(J, b, G, h, x0, max_iter, work, nw):
         if not has_p:   # zero step with a non-finite x: x unchanged
             sub_opt = True
             continue
-        Gp = G @ p
+        Gp = _mv(G, p, _NONE, 0.0)
         block = -1
         rbest = np.inf
         slack_done = False
@@ -139,18 +274,20 @@ def _active_set_kernel(J, b, G, h, x0, max_iter, work, nw):
             if inw:
                 continue
             if not slack_done:
-                slack = G @ x - h
+                slack = _mv(G, x, h, -1.0)
                 slack_done = True
             ratio = max(slack[i], 0.0) / (-Gp[i])
             if ratio < rbest:
                 rbest = ratio
                 block = i
         if block >= 0 and rbest < 1.0:
-            x = x + rbest * p
+            for j in range(n):
+                x[j] += rbest * p[j]
             work[nw] = block
             nw += 1
         else:
-            x = x + p
+            for j in range(n):
+                x[j] += p[j]
             sub_opt = True
     return x, nw, np.zeros(nw), False, max_iter, g, False
 
@@ -177,6 +314,9 @@ def _active_set(J, b, G, h, x0, max_iter=60, working0=()):
     return ActiveSetResult(x, work[:nw].tolist(), mu, bool(conv), int(its)), (g if have_g else None)
 
 
+_INSIDE, _OUTSIDE, _NOT_PD = 0, 1, 2
+
+
 @njit
 def _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, check_start, start_tol, big,
                  work):
@@ -184,9 +324,9 @@ def _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, c
     box lam_a >= 0 and <= lam_a,max, A, caps, I; normalised): with
     Y = -W_AA^-1 [W_Aa | -dc_A] = [M_A | -m_A] the A rows are Y itself, the I rows
     [M_I | -m_I] = [W_Ia | -dc_I] + W_IA Y and [J | -b] = [W_ea | -r] + W_eA Y; then the
-    active-set QP. Returns (inside, x, lam_c, e, nw, mu, its, converged); inside False when
-    ``check_start`` and x0 lies outside the mode's region (the rest is then meaningless).
-    W_AA is factored by Cholesky; LinAlgError when it is not positive definite."""
+    active-set QP. Returns (code, x, lam_c, e, nw, mu, its, converged); code _OUTSIDE when
+    ``check_start`` and x0 lies outside the mode's region, _NOT_PD when W_AA (factored by
+    Cholesky) is not positive definite (the rest is then meaningless), else _INSIDE."""
     ne, na1 = We_aug.shape
     na = na1 - 1
     nc = Wcc.shape[0]
@@ -207,7 +347,10 @@ def _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, c
             ii += 1
     nb = box.shape[0]
     Y = np.empty((k, na1))
-    JB = We_aug.copy()
+    JB = np.empty((ne, na1))
+    for r in range(ne):
+        for j in range(na1):
+            JB[r, j] = We_aug[r, j]
     ncap = 0
     capped_rows = np.zeros(k, dtype=np.bool_)
     if k:
@@ -216,11 +359,14 @@ def _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, c
         for r in range(k):
             for c in range(k):
                 WAA[r, c] = Wcc[A[r], A[c]]
-            rhs[r] = Wc_aug[A[r]]
+            for j in range(na1):
+                rhs[r, j] = Wc_aug[A[r], j]
         Y, pd = _cholesky_solve(WAA, rhs)   # W_AA: a principal block of the symmetrised W_cc
         if not pd:
-            raise np.linalg.LinAlgError("W_AA of the mode is not positive definite")
-        Y = -Y
+            return _NOT_PD, x0, np.zeros(nc), np.zeros(ne), 0, np.zeros(0), 0, False
+        for r in range(k):
+            for j in range(na1):
+                Y[r, j] = -Y[r, j]
         for r in range(ne):
             for c in range(k):
                 w = WeC[r, A[c]]
@@ -234,9 +380,13 @@ def _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, c
                     ncap += 1
     i0 = nb + k + ncap
     Gh = np.empty((i0 + nI, na1))
-    Gh[:nb] = box
+    for r in range(nb):
+        for j in range(na1):
+            Gh[r, j] = box[r, j]
     if k:
-        Gh[nb:nb + k] = Y
+        for r in range(k):
+            for j in range(na1):
+                Gh[nb + r, j] = Y[r, j]
         q = nb + k
         for r in range(k):
             if capped_rows[r]:
@@ -245,7 +395,8 @@ def _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, c
                 Gh[q, na] = -Y[r, na] - cmax[A[r]]
                 q += 1
     for r in range(nI):
-        Gh[i0 + r] = Wc_aug[I[r]]
+        for j in range(na1):
+            Gh[i0 + r, j] = Wc_aug[I[r], j]
         for c in range(k):
             w = Wcc[I[r], A[c]]
             for j in range(na1):
@@ -259,12 +410,18 @@ def _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, c
             s = 1.0
         for j in range(na1):
             Gh[r, j] /= s
-    G = np.ascontiguousarray(Gh[:, :na])
-    h = np.ascontiguousarray(Gh[:, na])
+    nG = i0 + nI
+    G = np.empty((nG, na))
+    h = np.empty(nG)
+    for r in range(nG):
+        for j in range(na):
+            G[r, j] = Gh[r, j]
+        h[r] = Gh[r, na]
     if check_start:
-        r_ = G @ x0 - h
-        if r_.size and r_.min() < -start_tol:
-            return False, x0, np.zeros(nc), np.zeros(ne), 0, np.zeros(0), 0, False
+        r_ = _mv(G, x0, h, -1.0)
+        for v in r_:
+            if v < -start_tol:
+                return _OUTSIDE, x0, np.zeros(nc), np.zeros(ne), 0, np.zeros(0), 0, False
     if effort:   # [J; sqrt(effort) I] x + [b; 0]
         J = np.zeros((ne + na, na))
         b = np.zeros(ne + na)
@@ -276,10 +433,14 @@ def _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, c
         for j in range(na):
             J[ne + j, j] = se
     else:
-        J = np.ascontiguousarray(JB[:, :na])
-        b = -JB[:, na]
+        J = np.empty((ne, na))
+        b = np.empty(ne)
+        for r in range(ne):
+            for j in range(na):
+                J[r, j] = JB[r, j]
+            b[r] = -JB[r, na]
     x, nw, mu, conv, its, g, have_g = _active_set_kernel(J, b, G, h, x0, 60, work, 0)
-    e = g if have_g else J @ x + b
+    e = g if have_g else _mv(J, x, b, 1.0)
     lam_c = np.zeros(nc)
     for r in range(k):
         v = -Y[r, na]
@@ -295,7 +456,7 @@ def _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, c
             work[r] = I[w - i0]
         else:
             work[r] = -1
-    return True, x, lam_c, e, nw, mu, its, conv
+    return _INSIDE, x, lam_c, e, nw, mu, its, conv
 
 
 def solve_mode(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, check_start, start_tol, big):
@@ -304,10 +465,12 @@ def solve_mode(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, che
     first, iterations, converged, tracking error of the effector rows), or None when
     ``check_start`` and ``x0`` lies outside the mode's region."""
     work = np.zeros(box.shape[0] + 2 * len(act) + 1, dtype=np.int64)  # >= the rows of G
-    inside, x, lam_c, e, nw, mu, its, conv = _mode_kernel(
+    code, x, lam_c, e, nw, mu, its, conv = _mode_kernel(
         Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, np.ascontiguousarray(act, dtype=np.bool_),
         np.ascontiguousarray(x0, dtype=float), effort, check_start, start_tol, big, work)
-    if not inside:
+    if code == _NOT_PD:
+        raise np.linalg.LinAlgError("W_AA of the mode is not positive definite")
+    if code == _OUTSIDE:
         return None
     cand = []
     if nw:
