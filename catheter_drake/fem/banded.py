@@ -112,7 +112,13 @@ def _projected_compliance(c, H, first, W, Z, order, hb):
     update needs: K^-1 (b + H^T lam) = L^-T (Z[:, 0] + Z_H lam[order])."""
     n = c.shape[0]
     m = H.shape[0]
-    order[:] = np.argsort(first, kind="mergesort")
+    for a in range(m):       # stable insertion sort by first (numba's argsort costs seconds to compile)
+        v = first[a]
+        b = a
+        while b > 0 and first[order[b - 1]] > v:
+            order[b] = order[b - 1]
+            b -= 1
+        order[b] = a
     for a in range(m):
         row = order[a]
         f = max(first[row], 0)

@@ -354,6 +354,20 @@ def _obstacle_tables(obstacles: list[ObstacleSpec]):
 
 # ----------------------------------------------------------------------------- kernels
 @njit
+def _bisect_right(a, x):
+    """np.searchsorted(a, x, side="right") for a sorted a and one x (numba's generic
+    searchsorted costs seconds of compilation)."""
+    lo, hi = 0, a.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if x < a[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+@njit
 def _interp(s, ps, pr):
     """np.interp(s, ps, pr) for one s."""
     n = ps.shape[0]
@@ -361,7 +375,7 @@ def _interp(s, ps, pr):
         return pr[0]
     if s >= ps[n - 1]:
         return pr[n - 1]
-    j = np.searchsorted(ps, s, side="right") - 1
+    j = _bisect_right(ps, s) - 1
     return (pr[j + 1] - pr[j]) / (ps[j + 1] - ps[j]) * (s - ps[j]) + pr[j]
 
 
@@ -371,7 +385,7 @@ def _piece_vector(s, tab, what, out):
     (2) at arc length s, on the piece found as :meth:`_PieceCurve._locate` finds it (tables
     ``tab`` from :meth:`Centreline.kernel_tables`), into ``out`` (3,)."""
     s0, arc, E1, E2, N0, V1, R = tab[8], tab[9], tab[10], tab[11], tab[12], tab[13], tab[14]
-    j = min(max(np.searchsorted(s0, s, side="right") - 1, 0), s0.shape[0] - 1)
+    j = min(max(_bisect_right(s0, s) - 1, 0), s0.shape[0] - 1)
     psi = (s - s0[j]) / R[j]
     c, sn = np.cos(psi), np.sin(psi)
     for i in range(3):
@@ -442,7 +456,7 @@ def _tube_rows(x, rad, margin, lo, hi, par, prof, caps, tab, pre, out, k):
         else:
             slope = 0.0   # s is clamped beyond an end: ds/dx = 0
             if not beyond:
-                j = np.searchsorted(ps, si, side="right") - 1
+                j = _bisect_right(ps, si) - 1
                 if 0 <= j < ps.shape[0] - 1:
                     slope = slopes[j]
             if par[1] != 0.0:
