@@ -36,12 +36,13 @@ element counts as one sample).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
-from . import so3
-from ..geometry.environment import hermite_weights
+from ._jit import njit
+from ..geometry.centreline import _NO_BOUNDS
+from ..geometry.environment import _NO_PRE, _interp, _piece_vector, query_points_kernel, query_segments_kernel
 
 __all__ = ["ContactSampler", "Contacts"]
 
@@ -79,16 +80,9 @@ class Contacts:
         """Write H_c into the zero rows ``H`` (c, 6N) (a view: the model's H block)."""
         if not H.flags.c_contiguous:
             raise ValueError("Contacts.jacobian_into: H must be C-contiguous (written through a view)")
-        n_nodes = H.shape[1] // 6
-        H3 = H.reshape(self.count, n_nodes, 6)
-        rows = np.arange(self.count)
         wb = self.xi if self.weight is None else self.weight
-        H3[rows, self.element, :3] = (1.0 - wb)[:, None] * self.normal
-        nb = np.minimum(self.element + 1, n_nodes - 1)
-        H3[rows, nb, :3] += wb[:, None] * self.normal
-        if self.rot is not None:
-            H3[rows, self.element, 3:] = self.rot[:, 0]
-            H3[rows, nb, 3:] += self.rot[:, 1]
+        rot = _NO_ROT if self.rot is None else self.rot
+        _jacobian_rows(H, 0, self.element, wb, self.normal, rot)
 
     @classmethod
     def empty(cls) -> "Contacts":
@@ -104,30 +98,95 @@ class Contacts:
         the point slides round the wall; that is -lambda d^2 gap / dx^2 = (lambda / rho)
         (I - n n^T - t t^T), t the centreline tangent. It is stabilising and, like the
         other geometric terms, only improves the Newton rate (lambda is the last solve's).
-        Obstacle contacts (convex, destabilising) are left out.
+        Obstacle contacts (convex, destabilising) are left out. See :func:`curvature_kernel`.
         """
-        none = np.zeros(0, int), np.zeros((0, 12, 12))
         if not self.count or environment is None or environment.tube is None:
-            return none
-        lam = lam_per_sample[self.sample]
-        sel = np.flatnonzero((lam > 0) & (self.source == 0) & np.isfinite(self.s))
-        if not len(sel):
-            return none
-        lam = lam[sel]
+            return np.zeros(0, int), np.zeros((0, 12, 12))
+        lam = np.ascontiguousarray(lam_per_sample, dtype=float)
+        return curvature_kernel(self.element, self.xi, self.normal, self.sample, self.source, self.s,
+                                self.radius, self.gap, lam, environment.tube_data, environment.tube_tables,
+                                self.tube_tangents(environment, lam))
+
+    def tube_tangents(self, environment, lam_per_sample: np.ndarray) -> np.ndarray:
+        """The tube centreline's tangents at the contacts' arc lengths (c, 3) where
+        :func:`curvature_kernel` needs them from outside: a spline centreline with loaded
+        contacts (a piece centreline's are computed in the kernel); else empty."""
         tube = environment.tube
-        s = self.s[sel]
-        rho = tube.radius(s) - self.radius[sel] - self.gap[sel]
-        t = tube.centreline.tangent(s)
-        n = self.normal[sel]
-        P = np.eye(3) - n[:, :, None] * n[:, None, :] - t[:, :, None] * t[:, None, :]
-        Kp = (lam / np.maximum(rho, 1e-6))[:, None, None] * P
-        xi = self.xi[sel]
-        # the point is (1 - xi) p_a + xi p_b: blocks w w^T (x) Kp on the two positions
-        wv = np.zeros((len(sel), 4))
-        wv[:, 0], wv[:, 2] = 1.0 - xi, xi
-        blocks = (wv[:, :, None, None, None] * wv[:, None, None, :, None]  # (k, 4, 1, 4, 1)
-                  * Kp[:, None, :, None, :]).reshape(len(sel), 12, 12)
-        return self.element[sel], blocks
+        if tube is None or tube.pieces is not None or not self.count or not np.any(lam_per_sample > 0):
+            return _NO_TANGENTS
+        return np.ascontiguousarray(tube.centreline.tangent(np.where(np.isfinite(self.s), self.s, 0.0)))
+
+
+_NO_ROT = np.zeros((0, 2, 3))
+_NO_TANGENTS = np.zeros((0, 3))
+
+
+@njit
+def _jacobian_rows(H, col0, element, weight, normal, rot):
+    """H_c into the zero rows H (c, n): n^T d(point)/dq, i.e. (1 - w) n at node a's position
+    and w n at node b's (b = a + 1, or a at the last node), and ``rot`` (c, 2, 3) (when of
+    length c) at their rotations; column j of H is DOF j + ``col0`` (DOFs before col0, the
+    clamped base's, dropped)."""
+    n_nodes = (H.shape[1] + col0) // 6
+    with_rot = rot.shape[0] == element.shape[0]
+    for r in range(element.shape[0]):
+        a = element[r]
+        b = min(a + 1, n_nodes - 1)
+        w = weight[r]
+        for i in range(3):
+            ca, cb = 6 * a + i - col0, 6 * b + i - col0
+            if ca >= 0:
+                H[r, ca] = (1.0 - w) * normal[r, i]
+            if cb >= 0:
+                H[r, cb] += w * normal[r, i]
+            if with_rot:
+                if ca >= 0:
+                    H[r, ca + 3] = rot[r, 0, i]
+                if cb >= 0:
+                    H[r, cb + 3] += rot[r, 1, i]
+
+
+@njit
+def curvature_kernel(element, xi, normal, sample, source, s, radius, gap, lam_per_sample, tube, tab, tangents):
+    """:meth:`Contacts.curvature_blocks`: (elements (k,), blocks (k, 12, 12)) of the loaded
+    tube contacts (force of their sample > 0, source 0, finite s): (lambda / max(rho,
+    1e-6)) (I - n n^T - t t^T) on the point (1 - xi) p_a + xi p_b, i.e. w w^T (x) that with
+    w = (1 - xi, 0, xi, 0) over (p_a, th_a, p_b, th_b); rho = r(s) - radius - gap, t the
+    centreline tangent at s (from the piece tables ``tab``, or ``tangents`` (c, 3))."""
+    par, prof = tube[0], tube[1]
+    c = element.shape[0]
+    sel = np.empty(c, np.int64)
+    k = 0
+    for j in range(c):
+        lam = lam_per_sample[sample[j]]
+        if lam > 0 and source[j] == 0 and np.isfinite(s[j]):
+            sel[k] = j
+            k += 1
+    el = np.empty(k, np.int64)
+    blocks = np.zeros((k, 12, 12))
+    t = np.empty(3)
+    P = np.empty((3, 3))
+    w = np.zeros(4)
+    for r in range(k):
+        j = sel[r]
+        el[r] = element[j]
+        rho = _interp(s[j], prof[0], prof[1]) - radius[j] - gap[j]
+        if par[1] != 0.0:
+            _piece_vector(s[j], tab, 2, t)
+        else:
+            for a in range(3):
+                t[a] = tangents[j, a]
+        f = lam_per_sample[sample[j]] / max(rho, 1e-6)
+        for a in range(3):
+            for b in range(3):
+                P[a, b] = f * ((1.0 if a == b else 0.0) - normal[j, a] * normal[j, b] - t[a] * t[b])
+        w[0], w[2] = 1.0 - xi[j], xi[j]
+        for u in (0, 2):
+            for v in (0, 2):
+                for a in range(3):
+                    for b in range(3):
+                        blocks[r, 3 * u + a, 3 * v + b] = w[u] * w[v] * P[a, b]
+    return el, blocks
 
 
 class ContactSampler:
@@ -159,71 +218,110 @@ class ContactSampler:
     def detect(self, p: np.ndarray, environment, R: np.ndarray | None = None) -> Contacts:
         """Contact candidates at node positions ``p`` (N, 3) m; ``R`` (N, 3, 3) node frames
         (axis first): point obstacles are then met on the centreline curve through the
-        nodes and their axes (else on the element chords)."""
+        nodes and their axes (else on the element chords). One compiled call
+        (:func:`_detect_kernel`) but for a spline tube's nearest points."""
         if environment is None:
             return Contacts.empty()
-        pts = self.points(p)
+        p = np.ascontiguousarray(p, dtype=float)
         by_element = environment.has_point_obstacles
-        q = environment.query(pts, self.radius, self.margin, point_obstacles=not by_element)
-        idx = np.asarray(q.index)
-        c = Contacts(np.asarray(q.gap), np.asarray(q.normal), pts[idx], np.asarray(q.surface_point),
-                     self.element[idx], self.xi[idx], self._compliance(q.stiffness, self.tributary[idx]),
-                     np.asarray(q.source), self.radius[idx], np.asarray(q.s, float), idx)
-        if by_element:
-            c = _concatenate(c, self._detect_elements(p, R, environment))
-        return c if c.count else Contacts.empty()
+        frames = by_element and R is not None
+        R = np.ascontiguousarray(R, dtype=float) if frames else _NO_FRAMES
+        pre = _NO_PRE if environment.tube is None or environment.tube.pieces is not None \
+            else environment.tube_closest(self.points(p))
+        out = _detect_kernel(p, R, frames, self.element, self.xi, self.radius, self.tributary, self.radius_element,
+                             self.L0, self.m, self.margin, by_element, environment.tube_data,
+                             environment.tube_tables, pre, environment.obstacles)
+        n_el = out[-1]
+        if not len(out[0]):
+            return Contacts.empty()
+        c = Contacts(*out[:-1])
+        if not n_el:
+            c.weight = c.rot = None   # sample contacts only: the weight is xi, no rotation terms
+        return c
 
-    def _detect_elements(self, p: np.ndarray, R: np.ndarray | None, environment) -> Contacts:
-        """Candidates of the point obstacles: the closest point of each element's centreline,
-        the cubic Hermite curve through its nodes with the node axes as tangents (scaled by
-        L0), or its chord without frames."""
-        ne = self.n_nodes - 1
-        if R is None:
-            q = environment.query_segments(p[:-1], p[1:], self.radius_element, self.margin)
+
+_NO_FRAMES = np.zeros((0, 3, 3))
+
+
+@njit
+def _detect_kernel(p, R, frames, element, xi, radius, tributary, radius_element, L0, m, margin, by_element,
+                   tube, tab, pre, obs):
+    """:meth:`ContactSampler.detect`: the candidates of the sample points (tube and planes;
+    with ``by_element`` False also spheres and capsules) followed by, with ``by_element``,
+    those of the point obstacles on each element's centreline (its Hermite curve with
+    ``frames``, else its chord), one row per closest point (see the module docstring).
+    Returns the fields of :class:`Contacts` in order and the count of point-obstacle rows."""
+    N = p.shape[0]
+    ne = N - 1
+    ns = element.shape[0]
+    pts = np.empty((ns, 3))
+    for i in range(ns):
+        e = element[i]
+        nb = min(e + 1, N - 1)
+        for a in range(3):
+            pts[i, a] = p[e, a] + xi[i] * (p[nb, a] - p[e, a])
+    k1, o1 = query_points_kernel(pts, radius, margin, _NO_BOUNDS, _NO_BOUNDS, tube, tab, pre, obs, not by_element)
+    ta = np.empty((ne if frames else 0, 3))
+    tb = np.empty((ne if frames else 0, 3))
+    for e in range(ta.shape[0]):
+        for a in range(3):
+            ta[e, a] = R[e, a, 0]
+            tb[e, a] = R[e + 1, a, 0]
+    # (without point obstacles, by_element False, there is no segment row)
+    k2, o2, sxi, spt = query_segments_kernel(p[:-1], p[1:], radius_element, margin, ta, tb,
+                                             L0 if frames else L0[:0], obs)
+    # One row per closest point: an element's closest point clamped at its end (xi = 1)
+    # is the next one's start and counted there (the tip: on the last element); one
+    # clamped at its start (xi = 0) is the centreline's closest point only when the
+    # previous element's is clamped at its end too (else that one is closer).
+    open_end = np.zeros((ne, 1 + obs[0].shape[0]), np.bool_)
+    for r in range(k2):
+        if sxi[r] < 1.0:
+            open_end[o2[0][r], o2[5][r]] = True
+    keep = np.empty(k2, np.bool_)
+    n_keep = 0
+    for r in range(k2):
+        el = o2[0][r]
+        keep[r] = (sxi[r] < 1.0 or el == ne - 1) and not (sxi[r] <= 0.0 and el > 0 and open_end[el - 1, o2[5][r]])
+        n_keep += keep[r]
+    c = k1 + n_keep
+    gap, normal, point, sp = np.empty(c), np.empty((c, 3)), np.empty((c, 3)), np.empty((c, 3))
+    el_out, xi_out, comp, src, rad = np.empty(c, np.int64), np.empty(c), np.empty(c), np.empty(c, np.int64), np.empty(c)
+    s_out, sample, weight, rot = np.empty(c), np.empty(c, np.int64), np.empty(c), np.zeros((c, 2, 3))
+    for r in range(k1):
+        i = o1[0][r]
+        gap[r], el_out[r], xi_out[r], src[r], rad[r], s_out[r], sample[r] = \
+            o1[1][r], element[i], xi[i], o1[5][r], radius[i], o1[6][r], i
+        weight[r] = xi[i]
+        k = o1[4][r]
+        comp[r] = 1.0 / (k * tributary[i]) if np.isfinite(k) else 0.0
+        for a in range(3):
+            normal[r, a], point[r, a], sp[r, a] = o1[2][r, a], pts[i, a], o1[3][r, a]
+    c = k1
+    for r in range(k2):
+        if not keep[r]:
+            continue
+        el, z = o2[0][r], sxi[r]
+        smp = min(el * m + int(np.rint(z * m)), ns - 1)
+        gap[c], el_out[c], xi_out[c], src[c], rad[c], s_out[c], sample[c] = \
+            o2[1][r], el, z, o2[5][r], radius_element[el], np.nan, smp
+        k = o2[4][r]
+        comp[c] = 1.0 / (k * tributary[smp]) if np.isfinite(k) else 0.0
+        for a in range(3):
+            normal[c, a], point[c, a], sp[c, a] = o2[2][r, a], spt[r, a], o2[3][r, a]
+        if frames:   # d gap = n . d x(xi), xi held; d(ell t) = ell dtheta x t: n . (dtheta x t) = dtheta . (t x n)
+            z2 = z * z
+            z3 = z2 * z
+            weight[c] = 3 * z2 - 2 * z3
+            h10, h11 = (z3 - 2 * z2 + z) * L0[el], (z3 - z2) * L0[el]
+            n0, n1, n2 = normal[c, 0], normal[c, 1], normal[c, 2]
+            for j in range(2):
+                nd, h = (el, h10) if j == 0 else (el + 1, h11)
+                t0, t1, t2 = R[nd, 0, 0], R[nd, 1, 0], R[nd, 2, 0]
+                rot[c, j, 0] = h * (t1 * n2 - t2 * n1)
+                rot[c, j, 1] = h * (t2 * n0 - t0 * n2)
+                rot[c, j, 2] = h * (t0 * n1 - t1 * n0)
         else:
-            t = R[:, :, 0]
-            q = environment.query_segments(p[:-1], p[1:], self.radius_element, self.margin,
-                                           (t[:-1], t[1:]), self.L0)
-        # One row per closest point: an element's closest point clamped at its end (xi = 1)
-        # is the next one's start and counted there (the tip: on the last element); one
-        # clamped at its start (xi = 0) is the centreline's closest point only when the
-        # previous element's is clamped at its end too (else that one is closer).
-        keep = (q.xi < 1.0) | (q.index == ne - 1)
-        start = np.flatnonzero((q.xi <= 0.0) & (q.index > 0))
-        if len(start):
-            open_end = np.zeros((ne, 1 + int(q.source.max())), bool)  # (element, source): xi < 1
-            open_end[q.index[q.xi < 1.0], q.source[q.xi < 1.0]] = True
-            keep[start[open_end[q.index[start] - 1, q.source[start]]]] = False
-        el = q.index[keep]
-        xi = q.xi[keep]
-        n = q.normal[keep]
-        sample = np.minimum(el * self.m + np.rint(xi * self.m).astype(int), self.n_samples - 1)
-        rot = np.zeros((len(el), 2, 3))
-        if R is None:
-            wb = xi
-        else:  # d gap = n . d x(xi), xi held; d(ell t) = ell dtheta x t: n . (dtheta x t) = dtheta . (t x n)
-            _, h10, wb, h11 = hermite_weights(xi)
-            ell = self.L0[el]
-            rot[:, 0] = (h10 * ell)[:, None] * so3.cross(t[el], n)
-            rot[:, 1] = (h11 * ell)[:, None] * so3.cross(t[el + 1], n)
-        return Contacts(q.gap[keep], n, q.point[keep], q.surface_point[keep], el, xi,
-                        self._compliance(q.stiffness[keep], self.tributary[sample]), q.source[keep],
-                        self.radius_element[el], q.s[keep], sample, wb, rot)
-
-    @staticmethod
-    def _compliance(stiffness, tributary) -> np.ndarray:
-        stiff = np.asarray(stiffness, float)
-        with np.errstate(divide="ignore"):
-            return np.where(np.isfinite(stiff), 1.0 / (stiff * tributary), 0.0)
-
-
-def _concatenate(a: Contacts, b: Contacts) -> Contacts:
-    """Sample contacts ``a`` (weight, rot None) followed by point-obstacle contacts ``b``."""
-    if not b.count:
-        return a
-    if not a.count:
-        return b
-    cols = {f.name: (getattr(a, f.name), getattr(b, f.name)) for f in fields(Contacts)}
-    cols["weight"] = (a.xi, b.weight)
-    cols["rot"] = (np.zeros((a.count, 2, 3)), b.rot)
-    return Contacts(**{k: np.concatenate(v) for k, v in cols.items()})
+            weight[c] = z
+        c += 1
+    return gap, normal, point, sp, el_out, xi_out, comp, src, rad, s_out, sample, weight, rot, n_keep
