@@ -77,6 +77,15 @@ def _check_centreline_lengths(spec: CentrelineSpec, where: Where) -> None:
         _check_point(p, where.child("points").child(i))
 
 
+FRICTION_MAX = 2.0
+"""Largest accepted Coulomb friction coefficient (wall or obstacle)."""
+
+
+def _check_friction(value, where: Where) -> None:
+    check(math.isfinite(value) and 0.0 <= value <= FRICTION_MAX, where, value,
+          f"must be a finite Coulomb coefficient in [0, {FRICTION_MAX:g}] (0 = frictionless)")
+
+
 def _check_stiffness(value, where: Where) -> None:
     if value is not None:
         check(value > 0, where, value, "must be > 0 (N/m², Winkler modulus) or null for rigid")
@@ -86,7 +95,8 @@ def _check_stiffness(value, where: Where) -> None:
 class TubeSpec:
     """A tube around ``centreline``; exactly one of ``inner_radius`` (m) and
     ``radius_profile`` ([[s, r], ...], m, piecewise linear in s, s strictly increasing,
-    constant beyond its ends). ``wall``: rigid, or soft with ``wall_stiffness`` (N/m²)."""
+    constant beyond its ends). ``wall``: rigid, or soft with ``wall_stiffness`` (N/m²).
+    ``friction``: Coulomb coefficient mu of the wall (0 = frictionless, the paper's case)."""
 
     centreline: CentrelineSpec
     inner_radius: float | None = None
@@ -94,8 +104,10 @@ class TubeSpec:
     wall: Literal["rigid", "soft"] = "rigid"
     wall_stiffness: float | None = None
     open_ends: bool = True
+    friction: float = 0.0
 
     def validate(self, where: Where) -> None:
+        _check_friction(self.friction, where.child("friction"))
         check((self.inner_radius is None) != (self.radius_profile is None), where.child("inner_radius"),
               self.inner_radius, "give exactly one of 'inner_radius' and 'radius_profile'")
         if self.inner_radius is not None:
@@ -144,7 +156,7 @@ class ObstacleSpec:
 
     sphere: ``center`` (3, m), ``radius`` (m). capsule/rod: axis ``a``, ``b`` (3, m, distinct),
     ``radius`` (m). plane: ``point`` (3, m), ``normal`` (3, non-zero, normalised): the catheter
-    stays on the side the normal points to.
+    stays on the side the normal points to. ``friction``: Coulomb coefficient mu (0 = frictionless).
     """
 
     kind: Literal["sphere", "capsule", "plane"]
@@ -155,8 +167,10 @@ class ObstacleSpec:
     point: list[float] | None = None
     normal: list[float] | None = None
     stiffness: float | None = None
+    friction: float = 0.0
 
     def validate(self, where: Where) -> None:
+        _check_friction(self.friction, where.child("friction"))
         need = _OBSTACLE_FIELDS[self.kind]
         for f in ("center", "radius", "a", "b", "point", "normal"):
             v = getattr(self, f)
@@ -252,8 +266,9 @@ class Tube:
     """A tube: centreline, inner radius r(s) (m) and wall stiffness (N/m², inf = rigid)."""
 
     def __init__(self, centreline: Centreline, radius_profile: np.ndarray, stiffness: float,
-                 open_ends: bool = True):
+                 open_ends: bool = True, friction: float = 0.0):
         self.centreline = centreline
+        self.friction = float(friction)
         prof = np.atleast_2d(np.asarray(radius_profile, dtype=float))
         self._ps, self._pr = prof[:, 0].copy(), prof[:, 1].copy()
         self._slopes = np.diff(self._pr) / np.diff(self._ps) if len(self._ps) > 1 else np.zeros(0)
@@ -274,7 +289,7 @@ class Tube:
     def from_spec(cls, spec: TubeSpec) -> "Tube":
         prof = [[0.0, spec.inner_radius]] if spec.inner_radius is not None else spec.radius_profile
         k = spec.wall_stiffness if spec.wall == "soft" else math.inf
-        return cls(Centreline.from_spec(spec.centreline), prof, k, spec.open_ends)
+        return cls(Centreline.from_spec(spec.centreline), prof, k, spec.open_ends, spec.friction)
 
     def radius(self, s) -> np.ndarray:
         """Inner radius r(s) (m), piecewise linear, constant beyond the profile's ends."""
@@ -571,6 +586,8 @@ class Environment:
         self._capsules = [(i, o) for i, o in enumerate(self._obstacles) if o.kind == "capsule"]
         self._sphere_k = np.array([self._obstacles[i].stiffness for i in sph])
         self.obstacle_specs = list(obstacles)
+        self.friction = np.array([0.0 if tube is None else tube.friction]
+                                 + [float(o.friction) for o in obstacles])
         self.name = name
         self.description = description
         self.spec = spec
@@ -584,6 +601,12 @@ class Environment:
     def centreline(self) -> Centreline | None:
         """The tube's centreline (the default desired trajectory), or None without a tube."""
         return None if self.tube is None else self.tube.centreline
+
+    @property
+    def frictional(self) -> bool:
+        """Whether any wall or obstacle has a Coulomb coefficient > 0 (``friction[source]``:
+        the coefficient of a contact's source, 0 = tube, 1 + i = obstacle i)."""
+        return bool(np.any(self.friction > 0.0))
 
     @property
     def has_point_obstacles(self) -> bool:
