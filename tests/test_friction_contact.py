@@ -52,3 +52,156 @@ def test_bad_friction_names_file_field_and_value(tmp_path, where, value, shown):
         load_environment(f)
     msg = str(e.value)
     assert str(f) in msg and field in msg and shown in msg, msg
+
+
+# ----------------------------------------------------------------------------- the solver
+from catheter_drake.control.friction import SLIP, STICK, friction_residual, solve_friction  # noqa: E402
+
+
+@pytest.mark.parametrize("qt, mode", [((0.03, -0.04), STICK), ((0.3, -0.4), SLIP)])
+def test_single_contact_closed_form(qt, mode):
+    """W = diag(a, b, b): lam_n = -q_n / a; sticking needs |lam_t| = |q_t| / b <= mu lam_n,
+    else slip with lam_t = -mu lam_n q_t / |q_t| (opposite the free tangential motion)."""
+    a, b, mu, qn = 2.0, 0.5, 0.4, -1.0
+    q = np.array([qn, *qt])
+    r = solve_friction(np.diag([a, b, b]), q, np.array([0, 3]), np.array([mu]))
+    ln = -qn / a
+    qt = np.array(qt)
+    lt = -qt / b if mode == STICK else -mu * ln * qt / np.linalg.norm(qt)
+    assert r.mode[0] == mode and r.status == "solved"
+    assert np.allclose(r.lam, [ln, *lt], rtol=0, atol=1e-12)
+
+
+def test_separated_contact_carries_no_force():
+    r = solve_friction(np.diag([2.0, 0.5, 0.5]), np.array([1e-3, 1.0, 2.0]), np.array([0, 3]), np.array([0.5]))
+    assert np.array_equal(r.lam, np.zeros(3)) and r.mode[0] == 0
+
+
+def test_random_coupled_instances_meet_the_residual_bound():
+    """Coupled PSD instances (cables as one-row blocks and up to 20 contacts): the residual of
+    the returned forces, re-evaluated from its definition here, is <= 1e-8, and each
+    contact's force and motion satisfy the law it reports."""
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        nc, na = int(rng.integers(1, 21)), int(rng.integers(0, 3))
+        n = na + 3 * nc
+        B = rng.standard_normal((n, n + 3))
+        W = B @ B.T / n + 1e-6 * np.eye(n)
+        q = rng.standard_normal(n)
+        ptr = np.concatenate([np.arange(na), na + 3 * np.arange(nc + 1)])
+        mu = np.concatenate([np.zeros(na), rng.uniform(0.0, 1.0, nc)])
+        r = solve_friction(W, q, ptr, mu)
+        assert r.status == "solved", r.status
+        lam, w = r.lam, W @ r.lam + q
+        s_l = np.abs(lam).max() or 1.0
+        s_w = max(np.abs(q).max(), np.abs(W @ lam).max()) or 1.0
+        for k in range(len(ptr) - 1):
+            i = ptr[k]
+            assert lam[i] >= -1e-8 * s_l and w[i] >= -1e-8 * s_w and abs(lam[i] * w[i]) <= 1e-8 * s_l * s_w
+            if ptr[k + 1] - i == 3:
+                lt, wt = lam[i + 1:i + 3], w[i + 1:i + 3]
+                assert np.linalg.norm(lt) <= mu[k] * lam[i] + 1e-8 * s_l
+                assert mu[k] * lam[i] * np.linalg.norm(wt) + lt @ wt <= 1e-8 * s_l * s_w
+        assert friction_residual(W, q, ptr, mu, lam) <= 1e-8
+
+
+# ----------------------------------------------------------------------------- tangential rows
+from catheter_drake.fem import so3  # noqa: E402
+from catheter_drake.fem.catheter import Sections  # noqa: E402
+from catheter_drake.fem.contacts import ContactSampler  # noqa: E402
+from catheter_drake.geometry.environment import Environment, EnvironmentSpec, ObstacleSpec  # noqa: E402
+from catheter_drake.yamlio import from_dict  # noqa: E402
+
+
+def _material_point(c, j, p, R, L0):
+    """The axis point of contact j at fixed (element, xi), written out here: the chord
+    (1 - xi) p_a + xi p_b, or the Hermite curve through the nodes with tangents L0 t."""
+    a, b, xi = c.element[j], c.element[j] + 1, c.xi[j]
+    if c.curve is not None and c.curve[j]:
+        h00, h10, h01, h11 = 2 * xi**3 - 3 * xi**2 + 1, xi**3 - 2 * xi**2 + xi, 3 * xi**2 - 2 * xi**3, xi**3 - xi**2
+        ell = L0[a]
+        return h00 * p[a] + h10 * ell * R[a][:, 0] + h01 * p[b] + h11 * ell * R[b][:, 0]
+    return (1 - xi) * p[a] + xi * p[b]
+
+
+def test_tangential_rows_are_the_derivative_of_the_surface_point_displacement():
+    """H_t dq = d/dh of t . (X(x + h dq) - X0) - r psi(h) . (n x t) (central differences),
+    psi the rotation since the anchor, X the material point at fixed (element, xi), for tube
+    (chord) and capsule (Hermite curve) contacts of a bent catheter."""
+    env = Environment.from_spec(from_dict(EnvironmentSpec, {
+        "name": "fd",
+        "tube": {"centreline": {"start": [0, 0, 0], "direction": [1, 0, 0], "up": [0, 0, 1],
+                                "pieces": [{"kind": "straight", "length": 0.2}]},
+                 "inner_radius": 0.004, "friction": 0.3},
+        "obstacles": [{"kind": "capsule", "a": [0.05, -0.01, 0.0025], "b": [0.05, 0.01, 0.0025],
+                       "radius": 0.001, "friction": 0.3}]}))
+    ne, L = 10, 0.1
+    sec = Sections.uniform(L, ne, EA=1e3, GA=1e3, EI=1e-3, GJ=1e-3, radius=0.001)
+    rng = np.random.default_rng(3)
+    s = np.linspace(0, L, ne + 1)
+    p = np.column_stack([s, 1e-3 * np.sin(40 * s), 2.2e-3 * s / L])
+    R = so3.exp(0.05 * rng.standard_normal((ne + 1, 3)))
+    sampler = ContactSampler(ne + 1, sec.radius, sec.L0, 3, margin=5e-3)
+    c = sampler.detect(p, env, R)
+    assert c.count and np.any(c.curve) and np.any(~c.curve)
+    sel = np.arange(c.count)
+    T = c.tangent_basis(p)
+    p0 = p - 1e-4 * rng.standard_normal(p.shape)
+    H = np.zeros((2 * c.count, 6 * (ne + 1)))
+    d = c.tangential_rows_into(H, sel, T, p, R, p0, R, sec.L0)
+    dq = rng.standard_normal((ne + 1, 6))
+
+    def value(h):
+        ph, Rh = p + h * dq[:, :3], so3.rotate(h * dq[:, 3:], R)
+        psi = so3.log(np.einsum("kij,klj->kil", Rh, R))
+        out = []
+        for j in range(c.count):
+            X = _material_point(c, j, ph, Rh, sec.L0)
+            X0 = _material_point(c, j, p0, R, sec.L0)
+            wb = c.xi[j] if c.weight is None else c.weight[j]
+            ps = (1 - wb) * psi[c.element[j]] + wb * psi[c.element[j] + 1]
+            for t in T[j]:
+                out.append(t @ (X - X0) - c.radius[j] * ps @ np.cross(c.normal[j], t))
+        return np.array(out)
+
+    assert np.allclose(value(0.0), d, rtol=0, atol=1e-15)
+    h = 1e-6
+    fd = (value(h) - value(-h)) / (2 * h)
+    assert np.allclose(H @ dq.ravel(), fd, rtol=0, atol=1e-8 * np.abs(fd).max())
+
+
+# ----------------------------------------------------------------------------- frictionless limit
+from pathlib import Path  # noqa: E402
+import copy  # noqa: E402
+
+from catheter_drake.fem.model import FEModel, Inputs  # noqa: E402
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+def _s_tube_solve(env):
+    m = FEModel.from_files(MODELS / "catheters" / "paper_catheter.yaml")
+    m.environment = env
+    return m.solve(m.rest_state(0.06), Inputs(insertion=0.06, cable_tensions=[0, 0, 0, 2.5]), tol=1e-9)
+
+
+def test_zero_friction_is_the_frictionless_path_bit_for_bit():
+    """The S-tube with friction: 0 written out, and with mu > 0 only on an obstacle that the
+    catheter never touches, give the shipped frictionless file's arrays exactly (the issue
+    demands the paper's case unchanged, bitwise)."""
+    shipped = load_environment(MODELS / "environments" / "paper_rigid_tube.yaml")
+    ref = _s_tube_solve(shipped)
+    assert ref.converged and (ref.lam_c > 1e-6).any()
+    zero = copy.deepcopy(shipped.spec)
+    zero.tube.friction = 0.0
+    far = copy.deepcopy(shipped.spec)
+    far.obstacles = [from_dict(ObstacleSpec, {"kind": "sphere", "center": [1.0, 1.0, 1.0], "radius": 0.01,
+                                              "friction": 0.5})]
+    for spec in (zero, far):
+        env = Environment.from_spec(spec)
+        r = _s_tube_solve(env)
+        assert r.iterations == ref.iterations and r.status == ref.status
+        for a, b in [(r.state.p, ref.state.p), (r.state.R, ref.state.R), (r.lam_c, ref.lam_c),
+                     (r.constraint_space.W, ref.constraint_space.W), (r.tip, ref.tip)]:
+            assert np.array_equal(a, b)
+        assert r.lam_t.size == 0 and np.all(r.contact_mode == -1) and r.friction_residual == 0.0

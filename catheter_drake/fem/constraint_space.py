@@ -34,6 +34,11 @@ class ConstraintSpace:
         contact_normals: (n_c, 3) unit direction of each contact force on the catheter.
         contact_surface_points: (n_c, 3) the matching points on the environment.
         contact_sources: (n_c,) int, 0 = tube, 1+i = obstacle i.
+        n_t: tangential rows after the contacts (2 per frictional contact: the tangential
+            displacement of its material point since the step's start, m, along its two
+            tangents), 0 without friction; W then has n_a + n_c + n_t columns.
+        friction_contacts: (n_t / 2,) the contact of each pair of tangential rows.
+        contact_tangents: (n_t / 2, 2, 3) their unit tangents (world).
     """
 
     W: np.ndarray
@@ -45,6 +50,9 @@ class ConstraintSpace:
     contact_normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     contact_surface_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     contact_sources: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    n_t: int = 0
+    friction_contacts: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    contact_tangents: np.ndarray = field(default_factory=lambda: np.zeros((0, 2, 3)))
 
     @property
     def e(self) -> slice:
@@ -58,6 +66,10 @@ class ConstraintSpace:
     def c(self) -> slice:
         return slice(self.n_e + self.n_a, self.n_e + self.n_a + self.n_c)
 
+    @property
+    def t(self) -> slice:
+        return slice(self.n_e + self.n_a + self.n_c, self.n_e + self.n_a + self.n_c + self.n_t)
+
     # Blocks named as in the paper: W_xy = rows x, columns y.
     @property
     def W_ea(self) -> np.ndarray:
@@ -65,7 +77,7 @@ class ConstraintSpace:
 
     @property
     def W_ec(self) -> np.ndarray:
-        return self.W[self.e, self.n_a:]
+        return self.W[self.e, self.n_a:self.n_a + self.n_c]
 
     @property
     def W_aa(self) -> np.ndarray:
@@ -73,7 +85,7 @@ class ConstraintSpace:
 
     @property
     def W_ac(self) -> np.ndarray:
-        return self.W[self.a, self.n_a:]
+        return self.W[self.a, self.n_a:self.n_a + self.n_c]
 
     @property
     def W_ca(self) -> np.ndarray:
@@ -81,7 +93,7 @@ class ConstraintSpace:
 
     @property
     def W_cc(self) -> np.ndarray:
-        return self.W[self.c, self.n_a:]
+        return self.W[self.c, self.n_a:self.n_a + self.n_c]
 
     @property
     def delta_e_free(self) -> np.ndarray:
@@ -110,4 +122,5 @@ class ConstraintSpace:
         W = np.vstack([P @ self.W[self.e], self.W[self.n_e:]])
         d = np.concatenate([P @ (self.delta_free[self.e] - o), self.delta_free[self.n_e:]])
         return ConstraintSpace(W, d, P.shape[0], self.n_a, self.n_c, self.contact_points,
-                               self.contact_normals, self.contact_surface_points, self.contact_sources)
+                               self.contact_normals, self.contact_surface_points, self.contact_sources,
+                               self.n_t, self.friction_contacts, self.contact_tangents)

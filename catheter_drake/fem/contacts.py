@@ -64,6 +64,7 @@ class Contacts:
     #                            point obstacle's contact the sample nearest its xi)
     weight: np.ndarray = None  # (c,) d(point)/d(p_b), the weight of node b (1 - it: node a); None = xi
     rot: np.ndarray = None     # (c, 2, 3) gap gradient w.r.t. the rotations of nodes a, b; None = 0
+    curve: np.ndarray = None   # (c,) bool: the point is on the element's Hermite curve (else its chord)
 
     @property
     def count(self) -> int:
@@ -94,7 +95,80 @@ class Contacts:
     def empty(cls) -> "Contacts":
         z = np.zeros(0)
         return cls(z, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int), z, z,
-                   np.zeros(0, int), z, z, np.zeros(0, int), z, np.zeros((0, 2, 3)))
+                   np.zeros(0, int), z, z, np.zeros(0, int), z, np.zeros((0, 2, 3)), np.zeros(0, bool))
+
+    def tangent_basis(self, p: np.ndarray) -> np.ndarray:
+        """(c, 2, 3) orthonormal tangents (t1, t2) of each contact, t2 = n x t1: t1 is the
+        element's chord direction made orthogonal to the normal (a perpendicular of n when
+        the chord is along it)."""
+        n_nodes = len(p)
+        d = p[np.minimum(self.element + 1, n_nodes - 1)] - p[self.element]
+        t1 = d - np.einsum("ij,ij->i", d, self.normal)[:, None] * self.normal
+        norm = np.linalg.norm(t1, axis=1)
+        weak = norm <= 1e-3 * np.linalg.norm(d, axis=1)
+        if np.any(weak):
+            n = self.normal[weak]
+            ref = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+            t1[weak] = ref - np.einsum("ij,ij->i", ref, n)[:, None] * n
+            norm = np.linalg.norm(t1, axis=1)
+        t1 /= norm[:, None]
+        return np.stack([t1, so3.cross(self.normal, t1)], axis=1)
+
+    def tangential_rows_into(self, H: np.ndarray, sel: np.ndarray, T: np.ndarray, p: np.ndarray,
+                             R: np.ndarray, anchor_p: np.ndarray, anchor_R: np.ndarray,
+                             L0: np.ndarray) -> np.ndarray:
+        """Tangential rows of the contacts ``sel`` (k,) with bases ``T`` (k, 2, 3): write their
+        Jacobian into the zero rows ``H`` (2k, 6N) (rows 2j, 2j+1: tangents t1, t2 of contact
+        sel[j]) and return their values (2k,) m, the tangential displacement of the catheter's
+        material point on its surface since the anchor configuration (``anchor_p``,
+        ``anchor_R``, the step's start).
+
+        The material point is the axis point X (chord or Hermite curve, as the normal row)
+        plus the surface offset -r n: its displacement is t . (X(x) - X(anchor)) - r psi .
+        (n x t), psi = (1 - w) psi_a + w psi_b the nodes' rotation vectors since the anchor
+        (R = exp([psi]) R_anchor). The row adds to the normal row's form (t in place of n)
+        the rotation term of the offset, -r (n x t) at each node with its weight.
+        """
+        if not H.flags.c_contiguous:
+            raise ValueError("Contacts.tangential_rows_into: H must be C-contiguous (written through a view)")
+        k = len(sel)
+        n_nodes = H.shape[1] // 6
+        H3 = H.reshape(k, 2, n_nodes, 6)
+        el = self.element[sel]
+        nb = np.minimum(el + 1, n_nodes - 1)
+        xi = self.xi[sel]
+        wb = xi if self.weight is None else self.weight[sel]
+        curve = np.zeros(k, bool) if self.curve is None else self.curve[sel]
+        n = self.normal[sel]
+        r = self.radius[sel]
+        # the anchor material point, on the same interpolation as the current one
+        X0 = (1.0 - wb)[:, None] * anchor_p[el] + wb[:, None] * anchor_p[nb]
+        rot_a = np.zeros((k, 2, 3))
+        rot_b = np.zeros((k, 2, 3))
+        if np.any(curve):
+            h00, h10, h01, h11 = hermite_weights(xi[curve])
+            ell = L0[el[curve]]
+            ta0, tb0 = anchor_R[el[curve], :, 0], anchor_R[nb[curve], :, 0]
+            X0[curve] = (h00[:, None] * anchor_p[el[curve]] + (h10 * ell)[:, None] * ta0
+                         + h01[:, None] * anchor_p[nb[curve]] + (h11 * ell)[:, None] * tb0)
+            ta, tb = R[el[curve], :, 0], R[nb[curve], :, 0]
+            for j in range(2):
+                rot_a[curve, j] = (h10 * ell)[:, None] * so3.cross(ta, T[curve, j])
+                rot_b[curve, j] = (h11 * ell)[:, None] * so3.cross(tb, T[curve, j])
+        psi = so3.log(np.einsum("kij,klj->kil", R, anchor_R))  # R R_anchor^T per node
+        psi_c = (1.0 - wb)[:, None] * psi[el] + wb[:, None] * psi[nb]
+        dX = self.point[sel] - X0
+        delta = np.empty((k, 2))
+        rows = np.arange(k)
+        for j in range(2):
+            t = T[:, j]
+            nxt = so3.cross(n, t)
+            delta[:, j] = np.einsum("ij,ij->i", t, dX) - r * np.einsum("ij,ij->i", psi_c, nxt)
+            H3[rows, j, el, :3] = (1.0 - wb)[:, None] * t
+            H3[rows, j, nb, :3] += wb[:, None] * t
+            H3[rows, j, el, 3:] = rot_a[:, j] - (r * (1.0 - wb))[:, None] * nxt
+            H3[rows, j, nb, 3:] += rot_b[:, j] - (r * wb)[:, None] * nxt
+        return delta.reshape(-1)
 
     def curvature_blocks(self, environment, lam_per_sample: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Tangent of the contact forces from the wall's curvature: element indices (k,) and
@@ -208,7 +282,8 @@ class ContactSampler:
             rot[:, 1] = (h11 * ell)[:, None] * so3.cross(t[el + 1], n)
         return Contacts(q.gap[keep], n, q.point[keep], q.surface_point[keep], el, xi,
                         self._compliance(q.stiffness[keep], self.tributary[sample]), q.source[keep],
-                        self.radius_element[el], q.s[keep], sample, wb, rot)
+                        self.radius_element[el], q.s[keep], sample, wb, rot,
+                        np.full(len(el), R is not None))
 
     @staticmethod
     def _compliance(stiffness, tributary) -> np.ndarray:
@@ -226,4 +301,5 @@ def _concatenate(a: Contacts, b: Contacts) -> Contacts:
     cols = {f.name: (getattr(a, f.name), getattr(b, f.name)) for f in fields(Contacts)}
     cols["weight"] = (a.xi, b.weight)
     cols["rot"] = (np.zeros((a.count, 2, 3)), b.rot)
+    cols["curve"] = (np.zeros(a.count, bool), b.curve)
     return Contacts(**{k: np.concatenate(v) for k, v in cols.items()})

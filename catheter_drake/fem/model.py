@@ -39,6 +39,7 @@ from .cables import Cables
 from .catheter import CatheterSpec, Sections, load_catheter
 from .constraint_space import ConstraintSpace
 from .contacts import ContactSampler, Contacts
+from ..control.friction import solve_friction
 from ..control.lcp import solve_lcp
 
 __all__ = ["BeamState", "Inputs", "StepResult", "FEModel", "CatheterSim", "Linearisation", "ModelError"]
@@ -60,11 +61,13 @@ class BeamState:
     insertion: float = 0.0
     lam_a: np.ndarray | None = None  # last solved cable tensions (N): tangent estimate only
     lam_c_sample: np.ndarray | None = None  # last contact force per sample point (N): tangent hint
+    lam_t_sample: np.ndarray | None = None  # last friction force per sample (n_samples, 3) N, world: warm start
 
     def copy(self) -> "BeamState":
         return BeamState(self.p.copy(), self.R.copy(), float(self.insertion),
                          None if self.lam_a is None else self.lam_a.copy(),
-                         None if self.lam_c_sample is None else self.lam_c_sample.copy())
+                         None if self.lam_c_sample is None else self.lam_c_sample.copy(),
+                         None if self.lam_t_sample is None else self.lam_t_sample.copy())
 
     def to_vector(self) -> np.ndarray:
         """Flat vector [insertion, p (3N), R (9N)] for a Drake discrete state."""
@@ -114,11 +117,16 @@ class StepResult:
     complementarity_rel: float      # the same / (max|lam| * max(|W lam|, |delta_free|))
     status: str = "ok"
     time_s: float = 0.0
+    # Contact friction (environments with mu > 0; empty / zero otherwise):
+    lam_t: np.ndarray = None               # (n_t,) forces on the tangential rows (N), 2 per frictional contact
+    contact_tangential: np.ndarray = None  # (n_c, 3) friction force on the catheter per contact (N, world)
+    contact_mode: np.ndarray = None        # (n_c,) -1 frictionless, 0 separated, 1 stick, 2 slip
+    friction_residual: float = 0.0         # cone/complementarity residual (control.friction), 0 without friction
 
     @property
     def tip(self) -> np.ndarray:
-        return self.constraint_space.delta_free[:3] + self.constraint_space.W[:3] @ np.concatenate(
-            [self.lam_a, self.lam_c])
+        lam = [self.lam_a, self.lam_c] if self.lam_t is None else [self.lam_a, self.lam_c, self.lam_t]
+        return self.constraint_space.delta_free[:3] + self.constraint_space.W[:3] @ np.concatenate(lam)
 
 
 @dataclass
@@ -135,6 +143,12 @@ class _Linearisation:
     n_b: int
     contacts: Contacts
     Rm: np.ndarray | None = None   # element mid frames at x (ne, 3, 3)
+    n_t: int = 0                   # tangential rows (after the contacts, before the prescribed tip)
+    friction_sel: np.ndarray | None = None  # (n_t / 2,) contacts with mu > 0
+    friction_mu: np.ndarray | None = None   # (n_t / 2,) their coefficients
+    tangents: np.ndarray | None = None      # (n_t / 2, 2, 3) their tangent bases
+    friction_mode: np.ndarray | None = None  # set by FEModel._forces: per frictional contact
+    friction_residual: float = 0.0
 
     @cached_property
     def Wfull(self) -> np.ndarray:
@@ -335,7 +349,10 @@ class FEModel:
         return f.reshape(-1)
 
     def _linearise(self, state: BeamState, inputs: Inputs, with_contacts: bool = True,
-                   rot=None) -> _Linearisation:
+                   rot=None, anchor: BeamState | None = None) -> _Linearisation:
+        """One linearisation at ``state``. With ``anchor`` (the step's start) contacts whose
+        source has a Coulomb coefficient > 0 gain two tangential rows each, their values the
+        tangential displacement of the material point since the anchor."""
         p, R = state.p, state.R
         t = element_terms(p, R, self.L0, self.C_gamma, self.C_kappa, tangent=True,
                           geometric=self.geometric_stiffness, rot=rot)
@@ -369,7 +386,14 @@ class FEModel:
         n_a, n_c = self.n_cables, contacts.count
         D = None if inputs.prescribed_tip is None else np.atleast_2d(np.asarray(inputs.prescribed_tip[0], float))
         n_b = 0 if D is None else D.shape[0]
-        m = 3 + n_a + n_c + n_b
+        sel = None
+        if anchor is not None and n_c and self.environment.frictional:
+            mu_c = self.environment.friction[contacts.source]
+            sel = np.flatnonzero(mu_c > 0.0)
+            if not len(sel):
+                sel = None
+        n_t = 0 if sel is None else 2 * len(sel)
+        m = 3 + n_a + n_c + n_t + n_b
         H = np.zeros((m, 6 * N))
         first = np.empty(m, int)
         tip = self.tip_position(state)
@@ -386,13 +410,23 @@ class FEModel:
             contacts.jacobian_into(H[3 + n_a:3 + n_a + n_c])
             first[3 + n_a:3 + n_a + n_c] = 6 * contacts.element
             delta.append(contacts.gap)
+        T = None
+        if n_t:
+            j = 3 + n_a + n_c
+            T = contacts.tangent_basis(p)[sel]
+            delta.append(contacts.tangential_rows_into(H[j:j + n_t], sel, T, p, R, anchor.p, anchor.R, self.L0))
+            first[j:j + n_t] = np.repeat(6 * contacts.element[sel], 2)
         if n_b:
-            H[3 + n_a + n_c:, -6:] = D @ He
-            first[3 + n_a + n_c:] = 6 * (N - 1)
+            H[3 + n_a + n_c + n_t:, -6:] = D @ He
+            first[3 + n_a + n_c + n_t:] = 6 * (N - 1)
             delta.append(D @ tip)
         H = H[:, 6:]
         first = np.maximum(first - 6, 0)
-        return _Linearisation(K, f, dx_free, H, first, np.concatenate(delta), 3, n_a, n_c, n_b, contacts, t.Rm)
+        lin = _Linearisation(K, f, dx_free, H, first, np.concatenate(delta), 3, n_a, n_c, n_b, contacts, t.Rm)
+        if n_t:
+            lin.n_t, lin.friction_sel, lin.tangents = n_t, sel, T
+            lin.friction_mu = self.environment.friction[contacts.source[sel]]
+        return lin
 
     def linearise(self, state: BeamState, inputs: Inputs | None = None) -> "Linearisation":
         """One linearisation at ``state`` (insertion from ``inputs`` applied), for controllers.
@@ -431,12 +465,15 @@ class FEModel:
 
     @staticmethod
     def _constraint_space(lin: _Linearisation) -> ConstraintSpace:
-        m = lin.n_e + lin.n_a + lin.n_c
+        m = lin.n_e + lin.n_a + lin.n_c + lin.n_t
         W = lin.Wfull[:m, lin.n_e:m]
         dfree = lin.delta[:m] + lin.H[:m] @ lin.dx_free
         c = lin.contacts
+        if not lin.n_t:
+            return ConstraintSpace(W.copy(), dfree, lin.n_e, lin.n_a, lin.n_c, c.point, c.normal,
+                                   c.surface_point, c.source)
         return ConstraintSpace(W.copy(), dfree, lin.n_e, lin.n_a, lin.n_c, c.point, c.normal,
-                               c.surface_point, c.source)
+                               c.surface_point, c.source, lin.n_t, lin.friction_sel, lin.tangents)
 
     def _with_insertion(self, state: BeamState, inputs: Inputs) -> BeamState:
         ins = state.insertion if inputs.insertion is None else float(inputs.insertion)
@@ -456,15 +493,21 @@ class FEModel:
             return None
         la = state.lam_a if state.lam_a is not None and len(state.lam_a) == lin.n_a else np.zeros(lin.n_a)
         lc = state.lam_c_sample[lin.contacts.sample] if state.lam_c_sample is not None and lin.n_c else np.zeros(lin.n_c)
-        return np.concatenate([la, lc, np.zeros(lin.n_b)])
+        if not lin.n_t:
+            return np.concatenate([la, lc, np.zeros(lin.n_b)])
+        lt = np.zeros(lin.n_t)
+        if state.lam_t_sample is not None:
+            ft = state.lam_t_sample[lin.contacts.sample[lin.friction_sel]]
+            lt = np.einsum("kj,kij->ki", ft, lin.tangents).reshape(-1)
+        return np.concatenate([la, lc, lt, np.zeros(lin.n_b)])
 
     def _forces(self, lin: _Linearisation, inputs: Inputs, lam0: np.ndarray | None = None):
         """Solve for [lam_a, lam_c, lam_b]; returns lam, complementarity (abs, rel), status."""
-        n_a, n_c, n_b = lin.n_a, lin.n_c, lin.n_b
+        n_a, n_c, n_b, n_t = lin.n_a, lin.n_c, lin.n_b, lin.n_t
         if n_a + n_c + n_b == 0:
             return np.zeros(0), 0.0, 0.0, "ok"
         e = lin.n_e
-        idx = np.arange(e, e + n_a + n_c + n_b)
+        idx = np.arange(e, e + n_a + n_c + n_t + n_b)
         W = lin.Wfull[np.ix_(idx, idx)]
         dfree = lin.delta[idx] + lin.H[idx] @ lin.dx_free
         target = np.zeros(len(idx))
@@ -478,10 +521,14 @@ class FEModel:
                 target[:n_a] = inputs.cable_displacements
             else:
                 kind[:n_a] = "f"  # no input: cables carry no tension
+        if n_t:
+            kind[n_a + n_c:n_a + n_c + n_t] = "t"  # tangential rows: solved with U by the friction solver
         if n_b:
-            kind[n_a + n_c:] = "b"
-            target[n_a + n_c:] = inputs.prescribed_tip[1]
+            kind[n_a + n_c + n_t:] = "b"
+            target[n_a + n_c + n_t:] = inputs.prescribed_tip[1]
         F, U, B = (np.nonzero(kind == k)[0] for k in "fub")
+        if n_t:
+            U = np.nonzero((kind == "u") | (kind == "t"))[0]
         q = dfree - target + W[:, F] @ lam[F]
         status = "ok"
         if len(B):
@@ -496,7 +543,9 @@ class FEModel:
         else:
             Wu, qu = W[np.ix_(U, U)], q[U]
         comp = comp_rel = 0.0
-        if len(U):
+        if len(U) and n_t:
+            lam[U], comp, comp_rel, status = self._friction_forces(lin, U, Wu, qu, lam0)
+        elif len(U):
             res = solve_lcp(0.5 * (Wu + Wu.T), qu, lam0=lam0[U] if lam0 is not None else None)
             lam[U] = res.lam
             if not res.status.startswith("solved"):
@@ -506,11 +555,52 @@ class FEModel:
             lam[B] = -(S[:, -1] + S[:, :-1] @ lam[U])
         return lam, comp, comp_rel, status
 
+    @staticmethod
+    def _friction_forces(lin: _Linearisation, U: np.ndarray, Wu: np.ndarray, qu: np.ndarray,
+                         lam0: np.ndarray | None):
+        """The unilateral and tangential rows ``U`` (indices into [a, c, t, b]) as blocks of
+        the friction solver (a cable or frictionless contact: one row; a frictional contact:
+        [normal, t1, t2]). Returns their forces (in the order of U), the normal rows'
+        largest complementarity product (N m), the friction residual and the status; the
+        modes and residual are also kept on ``lin``."""
+        n_a, n_c = lin.n_a, lin.n_c
+        pos = np.full(n_a + n_c + lin.n_t + lin.n_b, -1)
+        pos[U] = np.arange(len(U))
+        fric = np.full(n_c, -1)
+        fric[lin.friction_sel] = np.arange(len(lin.friction_sel))
+        order, ptr, mu = [], [0], []
+        for i in U[U < n_a]:
+            order.append(pos[i])
+            ptr.append(len(order))
+            mu.append(0.0)
+        for j in range(n_c):
+            order.append(pos[n_a + j])
+            f = fric[j]
+            if f >= 0:
+                order += [pos[n_a + n_c + 2 * f], pos[n_a + n_c + 2 * f + 1]]
+                mu.append(lin.friction_mu[f])
+            else:
+                mu.append(0.0)
+            ptr.append(len(order))
+        order = np.asarray(order)
+        Wp = Wu[np.ix_(order, order)]
+        res = solve_friction(0.5 * (Wp + Wp.T), qu[order], np.asarray(ptr), np.asarray(mu),
+                             None if lam0 is None else lam0[U][order])
+        out = np.empty(len(U))
+        out[order] = res.lam
+        heads = np.asarray(ptr[:-1])
+        comp = float(np.max(np.abs(res.lam[heads] * res.w[heads]))) if len(heads) else 0.0
+        blocks = np.arange(len(heads))[-n_c:] if n_c else np.zeros(0, int)
+        lin.friction_mode = res.mode[blocks][lin.friction_sel]
+        lin.friction_residual = res.residual
+        status = "ok" if res.status == "solved" else f"friction {res.status}"
+        return out, comp, res.residual, status
+
     def _update(self, state: BeamState, lin: _Linearisation, lam: np.ndarray,
                 max_rotation: float = np.inf, consistent: bool = False) -> tuple[BeamState, float, tuple | None]:
         """New state, the largest correction, and (for a chord-consistent update) the
         new frames' :func:`~.beam.rotation_terms` for the next linearisation, else None."""
-        cols = slice(lin.n_e, lin.n_e + lin.n_a + lin.n_c + lin.n_b)
+        cols = slice(lin.n_e, lin.n_e + lin.n_a + lin.n_c + lin.n_t + lin.n_b)
         dx = lin.dx_free + lin.K.solve(lin.H[cols].T @ lam) if lam.size and np.any(lam) else lin.dx_free.copy()
         dq = dx.reshape(-1, 6)
         rot = float(np.sqrt(np.max(np.einsum("ij,ij->i", dq[:, 3:], dq[:, 3:])))) if dq.size else 0.0
@@ -529,6 +619,9 @@ class FEModel:
             new.lam_a = np.array(lam[:lin.n_a], float)
         new.lam_c_sample = np.bincount(lin.contacts.sample, lam[lin.n_a:lin.n_a + lin.n_c],
                                        minlength=self.sampler.n_samples) if lin.n_c else None
+        if lin.n_t:
+            new.lam_t_sample = np.zeros((self.sampler.n_samples, 3))
+            np.add.at(new.lam_t_sample, lin.contacts.sample[lin.friction_sel], self._tangential_forces(lin, lam))
         return new, (float(np.max(np.abs(dx))) if dx.size else 0.0), rot_new
 
     def _chord_consistent_positions(self, old: BeamState, new: BeamState, dq: np.ndarray,
@@ -577,16 +670,34 @@ class FEModel:
             f += self.cables.displacement_and_jacobian(state.p, state.R)[1].T @ lam[:lin.n_a]
         if lin.n_c:
             f += lin.contacts.jacobian(N).T @ lam[lin.n_a:lin.n_a + lin.n_c]
+        if lin.n_t:
+            j = lin.n_e + lin.n_a + lin.n_c
+            f[6:] += lin.H[j:j + lin.n_t].T @ lam[lin.n_a + lin.n_c:lin.n_a + lin.n_c + lin.n_t]
         if lin.n_b:
             D = np.atleast_2d(np.asarray(inputs.prescribed_tip[0], float))
-            f[-6:] += (D @ self._effector_block(state)).T @ lam[lin.n_a + lin.n_c:]
+            f[-6:] += (D @ self._effector_block(state)).T @ lam[lin.n_a + lin.n_c + lin.n_t:]
         return float(np.max(np.abs(f[6:])))
 
+    @staticmethod
+    def _tangential_forces(lin: _Linearisation, lam: np.ndarray) -> np.ndarray:
+        """(n_t / 2, 3) friction force on the catheter of each frictional contact (N, world)."""
+        j = lin.n_a + lin.n_c
+        lt = lam[j:j + lin.n_t].reshape(-1, 2)
+        return np.einsum("ki,kij->kj", lt, lin.tangents)
+
     def _result(self, state, lin, lam, comp, comp_rel, status, it, residual, corr, converged, t0):
-        n_a, n_c = lin.n_a, lin.n_c
-        return StepResult(state, converged, it, residual, corr, lam[:n_a].copy(), lam[n_a:n_a + n_c].copy(),
-                          lam[n_a + n_c:].copy(), lin.contacts, self._constraint_space(lin), comp, comp_rel,
-                          status, time.perf_counter() - t0)
+        n_a, n_c, n_t = lin.n_a, lin.n_c, lin.n_t
+        r = StepResult(state, converged, it, residual, corr, lam[:n_a].copy(), lam[n_a:n_a + n_c].copy(),
+                       lam[n_a + n_c + n_t:].copy(), lin.contacts, self._constraint_space(lin), comp, comp_rel,
+                       status, time.perf_counter() - t0)
+        r.lam_t = lam[n_a + n_c:n_a + n_c + n_t].copy()
+        r.contact_tangential = np.zeros((n_c, 3))
+        r.contact_mode = np.full(n_c, -1)
+        if n_t:
+            r.contact_tangential[lin.friction_sel] = self._tangential_forces(lin, lam)
+            r.contact_mode[lin.friction_sel] = lin.friction_mode
+            r.friction_residual = lin.friction_residual
+        return r
 
     def step(self, state: BeamState, inputs: Inputs | None = None, tol: float = 1e-9,
              check_residual: bool = False) -> StepResult:
@@ -600,7 +711,7 @@ class FEModel:
         inputs = inputs or Inputs()
         self._check_inputs(state, inputs)
         s = self._with_insertion(state, inputs)
-        lin = self._linearise(s, inputs)
+        lin = self._linearise(s, inputs, anchor=state)
         lam, comp, comp_rel, status = self._forces(lin, inputs, self._warm_start(s, lin))
         new, corr, _ = self._update(s, lin, lam)
         if not np.all(np.isfinite(new.p)):
@@ -637,7 +748,7 @@ class FEModel:
             inp = _scaled(inputs, frac) if load_steps > 1 else inputs
             for it in range(max_iterations):
                 it_total += 1
-                lin = self._linearise(s, inp, rot=rot)
+                lin = self._linearise(s, inp, rot=rot, anchor=state)
                 lam, comp, comp_rel, status = self._forces(lin, inp, self._warm_start(s, lin))
                 new, corr, rot = self._update(s, lin, lam, max_rotation_step, consistent=True)
                 if not np.all(np.isfinite(new.p)):
@@ -736,6 +847,15 @@ class CatheterSim:
     @property
     def W(self) -> np.ndarray:
         return self.model.constraint_space(self.state, self.inputs).W
+
+    def contact_force_components(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(points (c,3) m, normals (c,3), normal magnitudes (c,) N, friction forces (c,3) N,
+        world) of the last step's contacts: the force on the catheter at contact i is
+        normal[i] * magnitude[i] + friction[i]."""
+        if self.last is None:
+            return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
+        c = self.last.contacts
+        return c.point, c.normal, self.last.lam_c, self.last.contact_tangential
 
     def contact_forces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(points (c,3) m, normals (c,3), magnitudes (c,) N) of the last step's contacts."""
