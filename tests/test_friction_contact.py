@@ -205,3 +205,51 @@ def test_zero_friction_is_the_frictionless_path_bit_for_bit():
                      (r.constraint_space.W, ref.constraint_space.W), (r.tip, ref.tip)]:
             assert np.array_equal(a, b)
         assert r.lam_t.size == 0 and np.all(r.contact_mode == -1) and r.friction_residual == 0.0
+
+
+# ----------------------------------------------------------------------------- references
+def _plane_env(r, d0, mu):
+    ob = {"kind": "plane", "point": [0, 0, -r - d0], "normal": [0, 0, 1], "friction": mu}
+    return Environment.from_spec(from_dict(EnvironmentSpec, {"name": "plane", "obstacles": [ob]}))
+
+
+def test_cantilever_tip_on_a_frictional_plane_sticks_then_slides_at_mu_n():
+    """A cantilever (EI, GJ, length L, radius r) along +x whose tip rests on the plane
+    z = -r - d0 under a tip load -P z, then is pushed along the plane by F_y.
+
+    Normal load: the plane holds the tip at deflection d0, the beam carries k d0 (k = 3EI/L^3),
+    so N = P - k d0 (P = 2 k d0 here: N = k d0), set up frictionless, then the push is a
+    second step from that state (the step's start is the anchor of the tangential rows).
+    Sticking: the friction force f (along y, at the surface point (0, 0, -r) below the tip
+    node) twists the tip by phi = r f L / GJ and the tip node moves by v = (F_y + f) c_v,
+    c_v = L^3 / 3EI; the surface point moves by v + r phi, which sticking holds at 0:
+    f = -F_y c_v / (c_v + r^2 c_t), c_t = L / GJ (the push less a 3EI r^2/(GJ L^2) share
+    taken by the twist). It slides once |f| would exceed mu N, at F* = mu N (c_v + r^2 c_t)
+    / c_v; then f = -mu N and the tip node moves by (F_y - mu N) c_v.
+    """
+    EI, GJ, L, r, mu, d0 = 1.0, 1.0 / 1.3, 1.0, 0.01, 0.3, 1e-4
+    sec = Sections.uniform(L, 20, EA=1e8, GA=1e8, EI=EI, GJ=GJ, radius=r)
+    k = 3 * EI / L ** 3
+    P, N = 2 * k * d0, k * d0
+    m0 = FEModel(sec, environment=_plane_env(r, d0, 0.0))
+    start = m0.solve(m0.rest_state(), Inputs(tip_force=[0, 0, -P]), tol=1e-12)
+    assert start.converged and start.lam_c.max() == pytest.approx(N, rel=1e-6)
+    m = FEModel(sec, environment=_plane_env(r, d0, mu))
+    cv, ct = L ** 3 / (3 * EI), L / GJ
+    F_star = mu * N * (cv + r * r * ct) / cv
+    for frac in (0.5, 0.995, 1.005, 1.5):
+        Fy = frac * F_star
+        res = m.solve(start.state, Inputs(tip_force=[0, Fy, -P]), tol=1e-12)
+        assert res.converged and res.status == "ok", res.status
+        assert res.friction_residual <= 1e-8
+        i = int(np.argmax(res.lam_c))
+        assert res.lam_c[i] == pytest.approx(N, rel=1e-6)
+        f = res.contact_tangential[i]
+        assert abs(f[0]) <= 1e-4 * mu * N and abs(f[2]) <= 1e-12 * N  # axial: the bent beam shortens
+        if frac < 1:
+            assert res.contact_mode[i] == 1
+            assert f[1] == pytest.approx(-Fy * cv / (cv + r * r * ct), rel=1e-5)
+        else:
+            assert res.contact_mode[i] == 2
+            assert f[1] == pytest.approx(-mu * N, rel=1e-6)
+            assert res.state.p[-1, 1] == pytest.approx((Fy - mu * N) * cv, rel=1e-3)
