@@ -148,7 +148,7 @@ def test_tangential_rows_are_the_derivative_of_the_surface_point_displacement():
     T = c.tangent_basis(p)
     p0 = p - 1e-4 * rng.standard_normal(p.shape)
     H = np.zeros((2 * c.count, 6 * (ne + 1)))
-    d = c.tangential_rows_into(H, sel, T, p, R, p0, R, sec.L0)
+    d = c.tangential_rows_into(H, sel, T, p, R, p0, R, sec.L0, surface=True)
     dq = rng.standard_normal((ne + 1, 6))
 
     def value(h):
@@ -174,7 +174,7 @@ def test_tangential_rows_are_the_derivative_of_the_surface_point_displacement():
 from pathlib import Path  # noqa: E402
 import copy  # noqa: E402
 
-from catheter_drake.fem.model import FEModel, Inputs  # noqa: E402
+from catheter_drake.fem.model import BeamState, FEModel, Inputs  # noqa: E402
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
@@ -234,7 +234,7 @@ def test_cantilever_tip_on_a_frictional_plane_sticks_then_slides_at_mu_n():
     m0 = FEModel(sec, environment=_plane_env(r, d0, 0.0))
     start = m0.solve(m0.rest_state(), Inputs(tip_force=[0, 0, -P]), tol=1e-12)
     assert start.converged and start.lam_c.max() == pytest.approx(N, rel=1e-6)
-    m = FEModel(sec, environment=_plane_env(r, d0, mu))
+    m = FEModel(sec, environment=_plane_env(r, d0, mu), friction_on_surface=True)
     cv, ct = L ** 3 / (3 * EI), L / GJ
     F_star = mu * N * (cv + r * r * ct) / cv
     for frac in (0.5, 0.995, 1.005, 1.5):
@@ -253,3 +253,71 @@ def test_cantilever_tip_on_a_frictional_plane_sticks_then_slides_at_mu_n():
             assert res.contact_mode[i] == 2
             assert f[1] == pytest.approx(-mu * N, rel=1e-6)
             assert res.state.p[-1, 1] == pytest.approx((Fy - mu * N) * cv, rel=1e-3)
+
+
+def _arc_rope(theta, mu, EI, T, EA=1e3, r_rod=1e-4, r_tube=2e-3, rho=0.1, h=4e-3, straight=0.03):
+    """A rod of bending stiffness EI through a rigid tube: straight 30 mm, an arc turning by
+    theta whose inner wall holds the rod's axis on radius rho, straight 30 mm; the base is
+    clamped on the entry's inner wall line, the tip pulled by T along the exit's (the rod
+    lies on the inner walls, its entry and exit lines the arc's tangents). The rod is laid
+    along that path, brought to equilibrium frictionless under 0.3 T, then loaded by T with
+    friction from there (every contact then slides towards the exit: the tension rises
+    everywhere, so every point moves forwards). One contact sample per node: the rod's axis
+    then meets the wall at the nodes only (three per element on a taut rod wrapped on a wall
+    make the contact rows nearly dependent). Returns the solve and the entry tension (EA
+    times the first element's axial strain)."""
+    Rc = rho + r_tube - r_rod
+    tube = {"centreline": {"start": [0, 0, 0], "direction": [1, 0, 0], "up": [0, 0, 1], "pieces": [
+        {"kind": "straight", "length": straight}, {"kind": "arc", "radius": Rc, "angle": theta, "bend_direction": 0.0},
+        {"kind": "straight", "length": straight}]}, "inner_radius": r_tube}
+    z0 = r_tube - r_rod
+    length = 2 * straight + rho * theta - 0.01
+    ne = int(round(length / h))
+    sec = Sections.uniform(length, ne, EA=EA, GA=EA, EI=EI, GJ=EI / 1.3, radius=r_rod)
+    models = [FEModel(sec, environment=Environment.from_spec(from_dict(EnvironmentSpec, {
+        "name": "arc", "tube": {**tube, "friction": f}})), base_position=(0, 0, z0), contact_samples_per_element=1)
+        for f in (0.0, mu)]
+    centre = np.array([straight, 0.0, z0 + rho])
+    p, R = np.zeros((ne + 1, 3)), np.zeros((ne + 1, 3, 3))
+    for i, s in enumerate(np.linspace(0, length, ne + 1)):
+        phi = min(max((s - straight) / rho, 0.0), theta)
+        t = np.array([np.cos(phi), 0.0, np.sin(phi)])
+        p[i] = centre + rho * np.array([np.sin(phi), 0.0, -np.cos(phi)]) + (s - straight - rho * phi) * t
+        if s < straight:
+            p[i] = [s, 0.0, z0]
+        R[i] = np.column_stack([t, [0.0, 1.0, 0.0], [-np.sin(phi), 0.0, np.cos(phi)]])
+    exit_dir = np.array([np.cos(theta), 0.0, np.sin(theta)])
+    pre = models[0].solve(BeamState(p, R, 0.0), Inputs(tip_force=0.3 * T * exit_dir), tol=1e-10)
+    assert pre.converged, pre.status
+    res = models[1].solve(pre.state, Inputs(tip_force=T * exit_dir), tol=1e-10, max_iterations=60)
+    return res, EA * models[1].strains(res.state)[0, 0]
+
+
+@pytest.mark.parametrize("theta", [np.pi / 2, np.pi])
+def test_capstan_ratio_of_a_flexible_rod_pulled_through_an_arc(theta):
+    """Exit / entry tension of a rod sliding on the inner wall of an arc: e^{mu theta}.
+
+    A string (EI = 0) on a wall of radius rho, sliding: normal force per length n = T / rho,
+    friction mu n opposes the slide, so dT/dphi = mu T and T_exit / T_entry = e^{mu theta}.
+
+    Bending stiffness, to first order in l / rho, l = sqrt(EI / T): the rod cannot follow
+    the jump of wall curvature (1 / rho to 0) at the arc's ends. Near each end its free
+    span is w = (l^2 / rho)(e^{-s/l} - 1 + s/l) (EI w'''' = T w'', curvature 1 / rho and
+    tangent continuous at lift-off), which carries the shear EI w''' = sqrt(EI T) / rho:
+    a concentrated reaction P = sqrt(EI T) / rho at each lift-off, whose friction mu P adds
+    the often-quoted 2 mu l / rho to the ratio. But the span's far line is turned by
+    P / T = l / rho from the lift-off tangent, and the far lines are the walls' (entry and
+    exit fixed), so the distributed contact covers only theta - 2 l / rho: its friction
+    loses exactly mu T 2 l / rho. The two cancel: the correction is
+    e^{mu theta} (1 + 2 mu l / rho - 2 mu l / rho) = e^{mu theta}, to first order, the
+    rest O(mu (l / rho)^2) (here l / rho = 0.032: ~2e-4) plus the discrete contacts' kinks
+    (angle h / rho = 0.04 each, relative mu^3 theta (h / rho)^2 / 12 ~ 1e-6) and the rod's
+    offset from the wall (none: friction acts at its axis). Within 1 %.
+    """
+    mu, EI, T = 0.2, 1e-5, 1.0
+    res, T_entry = _arc_rope(theta, mu, EI, T)
+    assert res.converged and res.status == "ok", res.status
+    assert res.friction_residual <= 1e-8
+    loaded = res.lam_c > 1e-9
+    assert loaded.sum() >= 10 and np.all(res.contact_mode[loaded] == 2)  # sliding everywhere
+    assert T / T_entry == pytest.approx(np.exp(mu * theta), rel=1e-2)

@@ -116,18 +116,22 @@ class Contacts:
 
     def tangential_rows_into(self, H: np.ndarray, sel: np.ndarray, T: np.ndarray, p: np.ndarray,
                              R: np.ndarray, anchor_p: np.ndarray, anchor_R: np.ndarray,
-                             L0: np.ndarray) -> np.ndarray:
+                             L0: np.ndarray, surface: bool = False) -> np.ndarray:
         """Tangential rows of the contacts ``sel`` (k,) with bases ``T`` (k, 2, 3): write their
         Jacobian into the zero rows ``H`` (2k, 6N) (rows 2j, 2j+1: tangents t1, t2 of contact
         sel[j]) and return their values (2k,) m, the tangential displacement of the catheter's
-        material point on its surface since the anchor configuration (``anchor_p``,
-        ``anchor_R``, the step's start).
+        material point since the anchor configuration (``anchor_p``, ``anchor_R``, the step's
+        start).
 
-        The material point is the axis point X (chord or Hermite curve, as the normal row)
-        plus the surface offset -r n: its displacement is t . (X(x) - X(anchor)) - r psi .
-        (n x t), psi = (1 - w) psi_a + w psi_b the nodes' rotation vectors since the anchor
-        (R = exp([psi]) R_anchor). The row adds to the normal row's form (t in place of n)
-        the rotation term of the offset, -r (n x t) at each node with its weight.
+        The material point is the axis point X of the normal row (chord, or Hermite curve
+        whose node-axis terms give the rows their rotation part): t . (X(x) - X(anchor)), the
+        friction force then acting on the axis like the normal force. With ``surface`` it is
+        the point on the catheter's surface, X - r n: the displacement gains - r psi . (n x t),
+        psi = (1 - w) psi_a + w psi_b the nodes' rotation vectors since the anchor (R =
+        exp([psi]) R_anchor), and the row -r (n x t) at each node with its weight (the
+        friction's moment r x f about the axis). That couples friction with the section
+        rotations, which a very flexible rod hardly constrains (its discrete rotations are
+        held by a residual shear stiffness ~12 EI / L0^2), so it is an option.
         """
         if not H.flags.c_contiguous:
             raise ValueError("Contacts.tangential_rows_into: H must be C-contiguous (written through a view)")
@@ -140,7 +144,7 @@ class Contacts:
         wb = xi if self.weight is None else self.weight[sel]
         curve = np.zeros(k, bool) if self.curve is None else self.curve[sel]
         n = self.normal[sel]
-        r = self.radius[sel]
+        r = self.radius[sel] if surface else np.zeros(k)
         # the anchor material point, on the same interpolation as the current one
         X0 = (1.0 - wb)[:, None] * anchor_p[el] + wb[:, None] * anchor_p[nb]
         rot_a = np.zeros((k, 2, 3))

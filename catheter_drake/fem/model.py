@@ -187,7 +187,8 @@ class FEModel:
                  tip_offset: float = 0.0, gravity=None, base_position=(0.0, 0.0, 0.0),
                  insertion_axis=(1.0, 0.0, 0.0), base_rotation: np.ndarray | None = None,
                  contact_samples_per_element: int = 3, contact_margin: float = 3e-4,
-                 geometric_stiffness: bool = True, spec: CatheterSpec | None = None):
+                 geometric_stiffness: bool = True, spec: CatheterSpec | None = None,
+                 friction_on_surface: bool = False):
         self.sections = sections
         self.spec = spec
         self.n_nodes = len(sections.L0) + 1
@@ -201,6 +202,7 @@ class FEModel:
         self.base_position = np.asarray(base_position, float)
         self.base_rotation = _frame_along(self.axis) if base_rotation is None else np.asarray(base_rotation, float)
         self.geometric_stiffness = geometric_stiffness
+        self.friction_on_surface = bool(friction_on_surface)  # see Contacts.tangential_rows_into
         self._assembler = BandAssembler(self.n_nodes)
         self._cable_first = 6 * np.array([r[0] for r in self.cables.routes], int)  # first DOF of each cable row
         self.sampler = ContactSampler(self.n_nodes, sections.radius, sections.L0,
@@ -414,7 +416,8 @@ class FEModel:
         if n_t:
             j = 3 + n_a + n_c
             T = contacts.tangent_basis(p)[sel]
-            delta.append(contacts.tangential_rows_into(H[j:j + n_t], sel, T, p, R, anchor.p, anchor.R, self.L0))
+            delta.append(contacts.tangential_rows_into(H[j:j + n_t], sel, T, p, R, anchor.p, anchor.R, self.L0,
+                                                       self.friction_on_surface))
             first[j:j + n_t] = np.repeat(6 * contacts.element[sel], 2)
         if n_b:
             H[3 + n_a + n_c + n_t:, -6:] = D @ He
