@@ -587,11 +587,17 @@ class FEModel:
             ptr.append(len(order))
         order = np.asarray(order)
         Wp = Wu[np.ix_(order, order)]
-        res = solve_friction(0.5 * (Wp + Wp.T), qu[order], np.asarray(ptr), np.asarray(mu),
-                             None if lam0 is None else lam0[U][order])
+        Wp = 0.5 * (Wp + Wp.T)
+        qp = qu[order]
+        heads = np.asarray(ptr[:-1])
+        if lam0 is None:  # cold: start from the frictionless solution (exact pivoting on the normal rows)
+            start = np.zeros(len(order))
+            start[heads] = solve_lcp(Wp[np.ix_(heads, heads)], qp[heads]).lam
+        else:
+            start = lam0[U][order]
+        res = solve_friction(Wp, qp, np.asarray(ptr), np.asarray(mu), start)
         out = np.empty(len(U))
         out[order] = res.lam
-        heads = np.asarray(ptr[:-1])
         comp = float(np.max(np.abs(res.lam[heads] * res.w[heads]))) if len(heads) else 0.0
         blocks = np.arange(len(heads))[-n_c:] if n_c else np.zeros(0, int)
         lin.friction_mode = res.mode[blocks][lin.friction_sel]
