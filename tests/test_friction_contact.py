@@ -321,3 +321,40 @@ def test_capstan_ratio_of_a_flexible_rod_pulled_through_an_arc(theta):
     loaded = res.lam_c > 1e-9
     assert loaded.sum() >= 10 and np.all(res.contact_mode[loaded] == 2)  # sliding everywhere
     assert T / T_entry == pytest.approx(np.exp(mu * theta), rel=1e-2)
+
+
+# ----------------------------------------------------------------------------- Meshcat
+def test_meshcat_draws_the_friction_parts_as_their_own_arrows():
+    """A contact set with a friction part: its arrow is shown along the friction force (its
+    frame's z axis), in the friction colour, beside the normal arrow; a contact without
+    friction shows no friction arrow; the legend names the friction colour."""
+    msgpack = pytest.importorskip("msgpack")
+    from pydrake.geometry import Meshcat
+    from catheter_drake.control.projection import ProjectionFrame
+    from catheter_drake.systems.ports import ContactSet, Shape
+    from catheter_drake.systems.visualizer import FRICTION_RGBA, LEGEND, CatheterVisualizer, arrow_rgba
+
+    mc = Meshcat()
+    vis = CatheterVisualizer(mc, with_plant_shape=False, max_arrows=2)
+    ctx = vis.CreateDefaultContext()
+    p = np.array([[0.0, 0, 0], [0.01, 0, 0], [0.02, 0, 0]])
+    vis.GetInputPort("fe_shape").FixValue(ctx, Shape(p, np.repeat(np.eye(3)[None], 3, 0), p[-1]))
+    ft = np.array([[0.0, 0.02, -0.02], [0.0, 0.0, 0.0]])
+    vis.GetInputPort("contact_forces").FixValue(ctx, ContactSet(p[1:], np.array([[0, 0, 1.0], [0, 0, 1.0]]),
+                                                                np.array([0.1, 0.05]), ft))
+    vis.GetInputPort("projection").FixValue(ctx, ProjectionFrame(0.0, np.zeros(3), np.eye(3), np.zeros(3), np.zeros(2)))
+    vis.GetInputPort("tip_position").FixValue(ctx, p[-1])
+    vis.GetInputPort("tip_valid").FixValue(ctx, [1.0])
+    vis._publish(ctx)
+
+    def visible(path):
+        return msgpack.unpackb(mc._GetPackedProperty(path, "visible"))["value"]
+
+    assert visible("/catheter_drake/friction/a0") and visible("/catheter_drake/contacts/a0")
+    assert not visible("/catheter_drake/friction/a1") and visible("/catheter_drake/contacts/a1")
+    M = np.array(msgpack.unpackb(mc._GetPackedTransform("/catheter_drake/friction/a0"))["matrix"]).reshape(4, 4).T
+    assert np.allclose(M[:3, 2], ft[0] / np.linalg.norm(ft[0]), atol=1e-12)
+    colour = np.array([FRICTION_RGBA.r(), FRICTION_RGBA.g(), FRICTION_RGBA.b()])
+    for f in (0.0, 0.05, 0.1):  # never one of the normal arrows' colours
+        assert np.abs(colour - np.array(arrow_rgba(f, 0.1)[:3])).max() >= 0.5
+    assert any("friction" in label for label, _ in LEGEND)

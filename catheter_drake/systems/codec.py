@@ -2,7 +2,8 @@
 
 Layout: [FEModel.state_vector(state) (state + lam_a and per-contact-sample force hints,
 the tangent estimates the FE model uses on its next linearisation) | contacts: count (1),
-then max_contacts x (point 3, normal 3, magnitude 1)]; zeros in the hints mean "none yet".
+then max_contacts x (point 3, normal 3, magnitude 1, and with a frictional environment the
+friction force 3)]; zeros in the hints mean "none yet".
 Contacts beyond ``max_contacts`` are dropped from the output (largest kept) and counted.
 """
 from __future__ import annotations
@@ -21,7 +22,9 @@ class BeamCodec:
         self.n, self.a, self.cmax = int(model.n_nodes), int(model.n_cables), int(max_contacts)
         self.nb = 1 + 12 * self.n
         self.o_c = model.state_vector_size
-        self.size = self.o_c + 1 + 7 * self.cmax
+        env = getattr(model, "environment", None)
+        self.w = 10 if env is not None and env.frictional else 7  # columns per contact
+        self.size = self.o_c + 1 + self.w * self.cmax
 
     def pack_state(self, v: np.ndarray, s: BeamState) -> None:
         v[:self.o_c] = self.model.state_vector(s)
@@ -35,21 +38,26 @@ class BeamCodec:
     def frames(self, v: np.ndarray) -> np.ndarray:
         return np.asarray(v[1 + 3 * self.n:self.nb]).reshape(self.n, 3, 3)
 
-    def pack_contacts(self, v: np.ndarray, points, normals, magnitudes) -> int:
-        """Store up to max_contacts contacts (largest first); returns how many were dropped."""
+    def pack_contacts(self, v: np.ndarray, points, normals, magnitudes, friction=None) -> int:
+        """Store up to max_contacts contacts (largest normal force first), with their friction
+        forces (c, 3) when the layout has them; returns how many were dropped."""
         m = np.asarray(magnitudes, float).ravel()
         idx = np.argsort(-m)[:self.cmax] if m.size > self.cmax else np.arange(m.size)
         k = idx.size
-        block = np.zeros((self.cmax, 7))
+        block = np.zeros((self.cmax, self.w))
         if k:
             block[:k, 0:3] = np.asarray(points, float)[idx]
             block[:k, 3:6] = np.asarray(normals, float)[idx]
             block[:k, 6] = m[idx]
+            if self.w == 10 and friction is not None and len(friction):
+                block[:k, 7:10] = np.asarray(friction, float)[idx]
         v[self.o_c] = k
         v[self.o_c + 1:self.size] = block.ravel()
         return int(m.size - k)
 
     def contacts(self, v: np.ndarray) -> ContactSet:
         k = int(v[self.o_c])
-        block = np.asarray(v[self.o_c + 1:self.size]).reshape(self.cmax, 7)[:k]
+        block = np.asarray(v[self.o_c + 1:self.size]).reshape(self.cmax, self.w)[:k]
+        if self.w == 10:
+            return ContactSet(block[:, 0:3].copy(), block[:, 3:6].copy(), block[:, 6].copy(), block[:, 7:10].copy())
         return ContactSet(block[:, 0:3].copy(), block[:, 3:6].copy(), block[:, 6].copy())

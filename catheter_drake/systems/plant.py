@@ -106,7 +106,7 @@ class FEPlantSystem(LeafSystem):
             out[-1] = v[-1] + 1
             return
         self.codec.pack_state(out, r.state)
-        self.codec.pack_contacts(out, r.contacts.point, r.contacts.normal, r.lam_c)
+        self.codec.pack_contacts(out, r.contacts.point, r.contacts.normal, r.lam_c, r.contact_tangential)
 
     def _update(self, context, discrete_state):
         v = np.array(context.get_discrete_state(self._xi).get_value())

@@ -28,11 +28,19 @@ CONTROLLER_OUTPUTS: dict[str, int | None] = {"cable_displacement": N_CABLES, "in
 @dataclass
 class ContactSet:
     """Contact forces on the catheter (world frame): points (c,3) m on the catheter axis,
-    unit normals (c,3) = direction of the force on the catheter, magnitudes (c,) N."""
+    unit normals (c,3) = direction of the force on the catheter, magnitudes (c,) N of its
+    normal part; ``friction`` (c,3) N its tangential (Coulomb) part, or (0,3) when the
+    environment is frictionless (the force at contact i is then normals[i] magnitudes[i])."""
 
     points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     magnitudes: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    friction: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+    @property
+    def friction_forces(self) -> np.ndarray:
+        """(c,3) N tangential parts (zeros when none were given)."""
+        return self.friction if len(self.friction) == self.count else np.zeros((self.count, 3))
 
     @property
     def forces(self) -> np.ndarray:

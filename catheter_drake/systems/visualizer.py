@@ -10,14 +10,18 @@ and its trace (a ring of small yellow dots, one every ``trace_period`` s), and t
 estimated contact forces as arrows (cylinder shaft + ``MeshcatCone`` head, length
 ``arrow_scale`` m per N between ``arrow_min`` and ``arrow_max``) along the force on the
 catheter, drawn from the catheter surface opposite the contact (so that the obstacle does
-not hide them), coloured from magenta (0 N) to red (``force_ref`` N and above).
+not hide them), coloured from magenta (0 N) to red (``force_ref`` N and above); their
+friction (tangential) parts, when the contact set has them, as orange arrows of the same
+scale from the same points.
 
 Colours are chosen to be told apart from pixels (tests count them): catheter green
-(hue 120), arrows magenta-red (hue 300-360), FE model blue (hue ~215), trace yellow.
+(hue 120), arrows magenta-red (hue 300-360), friction arrows orange (hue ~33), FE model
+blue (hue ~215), trace yellow.
 
 :func:`replay_html` is Meshcat's ``StaticHtml`` with three additions: the recording is
 (re)started once every command is loaded, the controls panel is open, and a small legend
-(catheter, FE model, tube, desired path, tip and trace, contact forces) is drawn in the
+(catheter, FE model, tube, desired path, tip and trace, contact forces and their friction
+parts) is drawn in the
 page's corner with the colours used here.
 
 Call Meshcat only from the thread that created it: Drake publishes from the
@@ -42,6 +46,7 @@ TIP_RGBA = Rgba(1.0, 0.9, 0.0, 1.0)
 TUBE_RGBA = Rgba(0.6, 0.6, 0.65, 0.18)
 PATH_RGBA = Rgba(0.05, 0.05, 0.05, 1.0)
 OBSTACLE_RGBA = Rgba(0.55, 0.55, 0.6, 0.6)
+FRICTION_RGBA = Rgba(1.0, 0.55, 0.0, 1.0)  # friction arrows: orange (hue ~33), apart from red, magenta and yellow
 
 
 def _css(rgba: Rgba, alpha: float | None = None) -> str:
@@ -56,6 +61,7 @@ LEGEND = (  # (label, CSS background of its swatch)
     ("desired path", _css(PATH_RGBA)),
     ("measured tip and its trace", _css(TIP_RGBA)),
     ("contact forces (0 N magenta, 0.1 N and above red)", "linear-gradient(90deg, rgb(255, 0, 255), rgb(255, 0, 0))"),
+    ("friction part of the contact forces", _css(FRICTION_RGBA)),
 )
 
 _REPLAY_ADDITIONS = """
@@ -188,6 +194,10 @@ class CatheterVisualizer(LeafSystem):
             mc.SetObject(f"{a}/head", MeshcatCone(0.005, 0.0028, 0.0028), Rgba(*arrow_rgba(0.0, 1.0)))
             mc.SetObject(f"{a}/shaft", Cylinder(0.0012, 1.0), Rgba(*arrow_rgba(0.0, 1.0)))
             mc.SetProperty(a, "visible", False)
+            a = f"{P}/friction/a{i}"
+            mc.SetObject(f"{a}/head", MeshcatCone(0.005, 0.0028, 0.0028), FRICTION_RGBA)
+            mc.SetObject(f"{a}/shaft", Cylinder(0.0012, 1.0), FRICTION_RGBA)
+            mc.SetProperty(a, "visible", False)
 
     def _set_camera(self, env, traj):
         """Look at the scene's bounding box from -y (the XZ plane of the paper's Fig. 5)."""
@@ -290,4 +300,23 @@ class CatheterVisualizer(LeafSystem):
             self.mc.SetProperty(f"{a}/shaft/<object>", "color", rgba, t)
             self.mc.SetProperty(f"{a}/head/<object>", "color", rgba, t)
             self.mc.SetProperty(a, "visible", True, t)
+        self._draw_friction(cs, n, t)
         return EventStatus.Succeeded()
+
+    def _draw_friction(self, cs, n: int, t: float) -> None:
+        """The tangential parts as arrows of their own colour, from the same surface point
+        as the normal ones, along the friction force on the catheter (same length scale)."""
+        ft = cs.friction_forces
+        for i in range(self.max_arrows):
+            a = f"{self.prefix}/friction/a{i}"
+            f = float(np.linalg.norm(ft[i])) if i < n else 0.0
+            if f <= 0.0:
+                self.mc.SetProperty(a, "visible", False, t)
+                continue
+            L = float(np.clip(self.arrow_scale * f, self.arrow_min, self.arrow_max))
+            tail = np.asarray(cs.points[i], float) + self.r * np.asarray(cs.normals[i], float)
+            self.mc.SetTransform(a, RigidTransform(_z_to(ft[i] / f), tail), t)
+            self.mc.SetTransform(f"{a}/shaft", RigidTransform([0.0, 0.0, 0.5 * L]), t)
+            self.mc.SetProperty(f"{a}/shaft", "scale", [1.0, 1.0, L], t)
+            self.mc.SetTransform(f"{a}/head", RigidTransform(RotationMatrix.MakeXRotation(np.pi), [0.0, 0.0, L + 0.005]), t)
+            self.mc.SetProperty(a, "visible", True, t)
