@@ -358,3 +358,24 @@ def test_meshcat_draws_the_friction_parts_as_their_own_arrows():
     for f in (0.0, 0.05, 0.1):  # never one of the normal arrows' colours
         assert np.abs(colour - np.array(arrow_rgba(f, 0.1)[:3])).max() >= 0.5
     assert any("friction" in label for label, _ in LEGEND)
+
+
+@pytest.mark.parametrize("step", [+0.002, -0.002])
+def test_s_tube_insertion_and_retraction_slide_against_the_motion(step):
+    """The paper's catheter bent by cable 4 (2.5 N) in the S-tube with wall mu = 0.2, from
+    its frictionless equilibrium at 60 mm inserted or retracted by 2 mm: each loaded
+    contact slides with |f_t| = mu lam_n and its friction's axial part opposes the motion."""
+    shipped = load_environment(MODELS / "environments" / "paper_rigid_tube.yaml")
+    rough = copy.deepcopy(shipped.spec)
+    rough.tube.friction = 0.2
+    T = [0, 0, 0, 2.5]
+    start = _s_tube_solve(shipped).state
+    m = FEModel.from_files(MODELS / "catheters" / "paper_catheter.yaml")
+    m.environment = Environment.from_spec(rough)
+    r = m.solve(start, Inputs(insertion=0.06 + step, cable_tensions=T), tol=1e-9)
+    assert r.converged and r.status == "ok" and r.friction_residual <= 1e-8
+    loaded = r.lam_c > 1e-9
+    assert loaded.any() and np.all(r.contact_mode[loaded] == 2)
+    ft = r.contact_tangential[loaded]
+    assert np.allclose(np.linalg.norm(ft, axis=1), 0.2 * r.lam_c[loaded], rtol=1e-7)
+    assert np.all(np.sign(ft @ m.axis) == -np.sign(step))
