@@ -42,6 +42,7 @@ from .catheter import CatheterSpec, Sections, load_catheter
 from .constraint_space import ConstraintSpace
 from .contacts import ContactSampler, Contacts, _jacobian_rows, curvature_kernel
 from ..geometry.environment import _NO_PIECES, _NO_TUBE
+from ..control.friction import solve_friction
 from ..control.lcp import solve_lcp
 
 __all__ = ["BeamState", "Inputs", "StepResult", "FEModel", "CatheterSim", "Linearisation", "ModelError"]
@@ -74,11 +75,13 @@ class BeamState:
     insertion: float = 0.0
     lam_a: np.ndarray | None = None  # last solved cable tensions (N): tangent estimate only
     lam_c_sample: np.ndarray | None = None  # last contact force per sample point (N): tangent hint
+    lam_t_sample: np.ndarray | None = None  # last friction force per sample (n_samples, 3) N, world: warm start
 
     def copy(self) -> "BeamState":
         return BeamState(self.p.copy(), self.R.copy(), float(self.insertion),
                          None if self.lam_a is None else self.lam_a.copy(),
-                         None if self.lam_c_sample is None else self.lam_c_sample.copy())
+                         None if self.lam_c_sample is None else self.lam_c_sample.copy(),
+                         None if self.lam_t_sample is None else self.lam_t_sample.copy())
 
     def to_vector(self) -> np.ndarray:
         """Flat vector [insertion, p (3N), R (9N)] for a Drake discrete state."""
@@ -128,11 +131,16 @@ class StepResult:
     complementarity_rel: float      # the same / (max|lam| * max(|W lam|, |delta_free|))
     status: str = "ok"
     time_s: float = 0.0
+    # Contact friction (environments with mu > 0; empty / zero otherwise):
+    lam_t: np.ndarray = None               # (n_t,) forces on the tangential rows (N), 2 per frictional contact
+    contact_tangential: np.ndarray = None  # (n_c, 3) friction force on the catheter per contact (N, world)
+    contact_mode: np.ndarray = None        # (n_c,) -1 frictionless, 0 separated, 1 stick, 2 slip
+    friction_residual: float = 0.0         # cone/complementarity residual (control.friction), 0 without friction
 
     @property
     def tip(self) -> np.ndarray:
-        return self.constraint_space.delta_free[:3] + self.constraint_space.W[:3] @ np.concatenate(
-            [self.lam_a, self.lam_c])
+        lam = [self.lam_a, self.lam_c] if self.lam_t is None else [self.lam_a, self.lam_c, self.lam_t]
+        return self.constraint_space.delta_free[:3] + self.constraint_space.W[:3] @ np.concatenate(lam)
 
 
 @dataclass
@@ -152,6 +160,12 @@ class _Linearisation:
     Rm: np.ndarray         # element mid frames at x (ne, 3, 3)
     Wfull: np.ndarray      # (m, m) H K^-1 H^T + the environment's compliance on the contact rows
     dfree: np.ndarray      # (m,) delta + H dx_free
+    n_t: int = 0                   # tangential rows (after the contacts, before the prescribed tip)
+    friction_sel: np.ndarray | None = None  # (n_t / 2,) contacts with mu > 0
+    friction_mu: np.ndarray | None = None   # (n_t / 2,) their coefficients
+    tangents: np.ndarray | None = None      # (n_t / 2, 2, 3) their tangent bases
+    friction_mode: np.ndarray | None = None  # set by FEModel._forces: per frictional contact
+    friction_residual: float = 0.0
 
     def increment(self, lam_rows: np.ndarray) -> np.ndarray:
         """dx = dx_free + K^-1 H^T lam for the forces ``lam_rows`` (m,) on all rows (N)."""
@@ -182,7 +196,8 @@ class FEModel:
                  tip_offset: float = 0.0, gravity=None, base_position=(0.0, 0.0, 0.0),
                  insertion_axis=(1.0, 0.0, 0.0), base_rotation: np.ndarray | None = None,
                  contact_samples_per_element: int = 3, contact_margin: float = 3e-4,
-                 geometric_stiffness: bool = True, spec: CatheterSpec | None = None):
+                 geometric_stiffness: bool = True, spec: CatheterSpec | None = None,
+                 friction_on_surface: bool = False):
         self.sections = sections
         self.spec = spec
         self.n_nodes = len(sections.L0) + 1
@@ -196,6 +211,7 @@ class FEModel:
         self.base_position = np.asarray(base_position, float)
         self.base_rotation = _frame_along(self.axis) if base_rotation is None else np.asarray(base_rotation, float)
         self.geometric_stiffness = geometric_stiffness
+        self.friction_on_surface = bool(friction_on_surface)  # see Contacts.tangential_rows_into
         self._assembler = BandAssembler(self.n_nodes)
         self._cable_first = 6 * np.array([r[0] for r in self.cables.routes], int)  # first DOF of each cable row
         self.sampler = ContactSampler(self.n_nodes, sections.radius, sections.L0,
@@ -344,9 +360,12 @@ class FEModel:
         return f.reshape(-1)
 
     def _linearise(self, state: BeamState, inputs: Inputs, with_contacts: bool = True,
-                   rot=None) -> _Linearisation:
+                   rot=None, anchor: BeamState | None = None) -> _Linearisation:
         """Steps 1-4 of the module docstring at ``state``: contact detection and the cable
-        pass (one compiled call each), then everything else in :func:`_linearise_kernel`."""
+        pass (one compiled call each), then everything else in :func:`_linearise_kernel`.
+        With ``anchor`` (the step's start) contacts whose source has a Coulomb coefficient
+        > 0 gain two tangential rows each, their values the tangential displacement of the
+        material point since the anchor."""
         p, R = state.p, state.R
         contacts = self.sampler.detect(p, self.environment, R) if with_contacts else Contacts.empty()
         N = self.n_nodes
@@ -365,6 +384,18 @@ class FEModel:
             np.ascontiguousarray(np.atleast_2d(np.asarray(inputs.prescribed_tip[0], float)))
         tube = env.tube_data if curv else _NO_TUBE
         tab = env.tube_tables if curv else _NO_PIECES
+        sel = None
+        if anchor is not None and n_c and env.frictional:
+            sel = np.flatnonzero(env.friction[contacts.source] > 0.0)
+        if sel is not None and len(sel):
+            n_t = 2 * len(sel)
+            tangents = contacts.tangent_basis(p)[sel]
+            Ht = np.zeros((n_t, 6 * N))
+            dt = contacts.tangential_rows_into(Ht, sel, tangents, p, R, anchor.p, anchor.R, self.L0,
+                                               self.friction_on_surface)
+            t_first = np.repeat(6 * contacts.element[sel], 2)
+        else:
+            n_t, Ht, dt, t_first = 0, _NO_ROWS, _NO_VEC, _NO_ORDER
         out = _linearise_kernel(
             np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(R, dtype=float),
             *(_NO_ROT_TERMS if rot is None else rot), rot is not None, _SERIES, _SERIES_MAX,
@@ -373,14 +404,19 @@ class FEModel:
             contacts.element, contacts.xi if contacts.weight is None else contacts.weight, contacts.normal,
             _NO_ROT if contacts.rot is None else contacts.rot, contacts.gap, contacts.compliance,
             contacts.xi, contacts.sample, contacts.source, contacts.s if contacts.s is not None else _NO_VEC,
-            contacts.radius, lam_s, tube, tab, contacts.tube_tangents(env, lam_s) if curv else _NO_TAN, D)
+            contacts.radius, lam_s, tube, tab, contacts.tube_tangents(env, lam_s) if curv else _NO_TAN,
+            Ht, dt, t_first, D)
         info, c, f, Z, order, H, first, delta, W, dfree, Rm = out
         if info < 0:
             raise NotPositiveDefinite(f"stiffness matrix is not positive definite (pivot at DOF {-info - 1})")
         if info > 0 and not self.geometric_stiffness:
             raise NotPositiveDefinite(f"stiffness matrix is not positive definite (pivot at DOF {info - 1})")
-        return _Linearisation(BandedCholesky.from_factor(c), f, Z, order, H, first, delta, 3, self.n_cables, n_c,
-                              D.shape[0], contacts, Rm, W, dfree)
+        lin = _Linearisation(BandedCholesky.from_factor(c), f, Z, order, H, first, delta, 3, self.n_cables, n_c,
+                             D.shape[0], contacts, Rm, W, dfree)
+        if n_t:
+            lin.n_t, lin.friction_sel, lin.tangents = n_t, sel, tangents
+            lin.friction_mu = env.friction[contacts.source[sel]]
+        return lin
 
     def linearise(self, state: BeamState, inputs: Inputs | None = None) -> "Linearisation":
         """One linearisation at ``state`` (insertion from ``inputs`` applied), for controllers.
@@ -419,12 +455,15 @@ class FEModel:
 
     @staticmethod
     def _constraint_space(lin: _Linearisation) -> ConstraintSpace:
-        m = lin.n_e + lin.n_a + lin.n_c
+        m = lin.n_e + lin.n_a + lin.n_c + lin.n_t
         W = lin.Wfull[:m, lin.n_e:m]
         dfree = lin.dfree[:m].copy()
         c = lin.contacts
+        if not lin.n_t:
+            return ConstraintSpace(W.copy(), dfree, lin.n_e, lin.n_a, lin.n_c, c.point, c.normal,
+                                   c.surface_point, c.source)
         return ConstraintSpace(W.copy(), dfree, lin.n_e, lin.n_a, lin.n_c, c.point, c.normal,
-                               c.surface_point, c.source)
+                               c.surface_point, c.source, lin.n_t, lin.friction_sel, lin.tangents)
 
     def _with_insertion(self, state: BeamState, inputs: Inputs) -> BeamState:
         ins = state.insertion if inputs.insertion is None else float(inputs.insertion)
@@ -444,15 +483,21 @@ class FEModel:
             return None
         la = state.lam_a if state.lam_a is not None and len(state.lam_a) == lin.n_a else np.zeros(lin.n_a)
         lc = state.lam_c_sample[lin.contacts.sample] if state.lam_c_sample is not None and lin.n_c else np.zeros(lin.n_c)
-        return np.concatenate([la, lc, np.zeros(lin.n_b)])
+        if not lin.n_t:
+            return np.concatenate([la, lc, np.zeros(lin.n_b)])
+        lt = np.zeros(lin.n_t)
+        if state.lam_t_sample is not None:
+            ft = state.lam_t_sample[lin.contacts.sample[lin.friction_sel]]
+            lt = np.einsum("kj,kij->ki", ft, lin.tangents).reshape(-1)
+        return np.concatenate([la, lc, lt, np.zeros(lin.n_b)])
 
     def _forces(self, lin: _Linearisation, inputs: Inputs, lam0: np.ndarray | None = None):
         """Solve for [lam_a, lam_c, lam_b]; returns lam, complementarity (abs, rel), status."""
-        n_a, n_c, n_b = lin.n_a, lin.n_c, lin.n_b
+        n_a, n_c, n_b, n_t = lin.n_a, lin.n_c, lin.n_b, lin.n_t
         if n_a + n_c + n_b == 0:
             return np.zeros(0), 0.0, 0.0, "ok"
         e = lin.n_e
-        idx = np.arange(e, e + n_a + n_c + n_b)
+        idx = np.arange(e, e + n_a + n_c + n_t + n_b)
         W = lin.Wfull[np.ix_(idx, idx)]
         dfree = lin.dfree[idx]
         target = np.zeros(len(idx))
@@ -466,10 +511,14 @@ class FEModel:
                 target[:n_a] = inputs.cable_displacements
             else:
                 kind[:n_a] = "f"  # no input: cables carry no tension
+        if n_t:
+            kind[n_a + n_c:n_a + n_c + n_t] = "t"  # tangential rows: solved with U by the friction solver
         if n_b:
-            kind[n_a + n_c:] = "b"
-            target[n_a + n_c:] = inputs.prescribed_tip[1]
+            kind[n_a + n_c + n_t:] = "b"
+            target[n_a + n_c + n_t:] = inputs.prescribed_tip[1]
         F, U, B = (np.nonzero(kind == k)[0] for k in "fub")
+        if n_t:
+            U = np.nonzero((kind == "u") | (kind == "t"))[0]
         q = dfree - target + W[:, F] @ lam[F]
         status = "ok"
         if len(B):
@@ -484,7 +533,9 @@ class FEModel:
         else:
             Wu, qu = W[np.ix_(U, U)], q[U]
         comp = comp_rel = 0.0
-        if len(U):
+        if len(U) and n_t:
+            lam[U], comp, comp_rel, status = self._friction_forces(lin, U, Wu, qu, lam0)
+        elif len(U):
             res = solve_lcp(0.5 * (Wu + Wu.T), qu, lam0=lam0[U] if lam0 is not None else None)
             lam[U] = res.lam
             if not res.status.startswith("solved"):
@@ -493,6 +544,53 @@ class FEModel:
         if len(B):
             lam[B] = -(S[:, -1] + S[:, :-1] @ lam[U])
         return lam, comp, comp_rel, status
+
+    @staticmethod
+    def _friction_forces(lin: _Linearisation, U: np.ndarray, Wu: np.ndarray, qu: np.ndarray,
+                         lam0: np.ndarray | None):
+        """The unilateral and tangential rows ``U`` (indices into [a, c, t, b]) as blocks of
+        the friction solver (a cable or frictionless contact: one row; a frictional contact:
+        [normal, t1, t2]). Returns their forces (in the order of U), the normal rows'
+        largest complementarity product (N m), the friction residual and the status; the
+        modes and residual are also kept on ``lin``."""
+        n_a, n_c = lin.n_a, lin.n_c
+        pos = np.full(n_a + n_c + lin.n_t + lin.n_b, -1)
+        pos[U] = np.arange(len(U))
+        fric = np.full(n_c, -1)
+        fric[lin.friction_sel] = np.arange(len(lin.friction_sel))
+        order, ptr, mu = [], [0], []
+        for i in U[U < n_a]:
+            order.append(pos[i])
+            ptr.append(len(order))
+            mu.append(0.0)
+        for j in range(n_c):
+            order.append(pos[n_a + j])
+            f = fric[j]
+            if f >= 0:
+                order += [pos[n_a + n_c + 2 * f], pos[n_a + n_c + 2 * f + 1]]
+                mu.append(lin.friction_mu[f])
+            else:
+                mu.append(0.0)
+            ptr.append(len(order))
+        order = np.asarray(order)
+        Wp = Wu[np.ix_(order, order)]
+        Wp = 0.5 * (Wp + Wp.T)
+        qp = qu[order]
+        heads = np.asarray(ptr[:-1])
+        if lam0 is None:  # cold: start from the frictionless solution (exact pivoting on the normal rows)
+            start = np.zeros(len(order))
+            start[heads] = solve_lcp(Wp[np.ix_(heads, heads)], qp[heads]).lam
+        else:
+            start = lam0[U][order]
+        res = solve_friction(Wp, qp, np.asarray(ptr), np.asarray(mu), start)
+        out = np.empty(len(U))
+        out[order] = res.lam
+        comp = float(np.max(np.abs(res.lam[heads] * res.w[heads]))) if len(heads) else 0.0
+        blocks = np.arange(len(heads))[-n_c:] if n_c else np.zeros(0, int)
+        lin.friction_mode = res.mode[blocks][lin.friction_sel]
+        lin.friction_residual = res.residual
+        status = "ok" if res.status == "solved" else f"friction {res.status}"
+        return out, comp, res.residual, status
 
     def _update(self, state: BeamState, lin: _Linearisation, lam: np.ndarray,
                 max_rotation: float = np.inf, consistent: bool = False) -> tuple[BeamState, float, tuple | None]:
@@ -518,6 +616,9 @@ class FEModel:
             new.lam_a = np.array(lam[:lin.n_a], float)
         new.lam_c_sample = np.bincount(lin.contacts.sample, lam[lin.n_a:lin.n_a + lin.n_c],
                                        minlength=self.sampler.n_samples) if lin.n_c else None
+        if lin.n_t:
+            new.lam_t_sample = np.zeros((self.sampler.n_samples, 3))
+            np.add.at(new.lam_t_sample, lin.contacts.sample[lin.friction_sel], self._tangential_forces(lin, lam))
         return new, (float(np.max(np.abs(dx))) if dx.size else 0.0), rot_new
 
     def _chord_consistent_positions(self, old: BeamState, new: BeamState, dq: np.ndarray,
@@ -566,16 +667,34 @@ class FEModel:
             f += self.cables.displacement_and_jacobian(state.p, state.R)[1].T @ lam[:lin.n_a]
         if lin.n_c:
             f += lin.contacts.jacobian(N).T @ lam[lin.n_a:lin.n_a + lin.n_c]
+        if lin.n_t:
+            j = lin.n_e + lin.n_a + lin.n_c
+            f[6:] += lin.H[j:j + lin.n_t].T @ lam[lin.n_a + lin.n_c:lin.n_a + lin.n_c + lin.n_t]
         if lin.n_b:
             D = np.atleast_2d(np.asarray(inputs.prescribed_tip[0], float))
-            f[-6:] += (D @ self._effector_block(state)).T @ lam[lin.n_a + lin.n_c:]
+            f[-6:] += (D @ self._effector_block(state)).T @ lam[lin.n_a + lin.n_c + lin.n_t:]
         return float(np.max(np.abs(f[6:])))
 
+    @staticmethod
+    def _tangential_forces(lin: _Linearisation, lam: np.ndarray) -> np.ndarray:
+        """(n_t / 2, 3) friction force on the catheter of each frictional contact (N, world)."""
+        j = lin.n_a + lin.n_c
+        lt = lam[j:j + lin.n_t].reshape(-1, 2)
+        return np.einsum("ki,kij->kj", lt, lin.tangents)
+
     def _result(self, state, lin, lam, comp, comp_rel, status, it, residual, corr, converged, t0):
-        n_a, n_c = lin.n_a, lin.n_c
-        return StepResult(state, converged, it, residual, corr, lam[:n_a].copy(), lam[n_a:n_a + n_c].copy(),
-                          lam[n_a + n_c:].copy(), lin.contacts, self._constraint_space(lin), comp, comp_rel,
-                          status, time.perf_counter() - t0)
+        n_a, n_c, n_t = lin.n_a, lin.n_c, lin.n_t
+        r = StepResult(state, converged, it, residual, corr, lam[:n_a].copy(), lam[n_a:n_a + n_c].copy(),
+                       lam[n_a + n_c + n_t:].copy(), lin.contacts, self._constraint_space(lin), comp, comp_rel,
+                       status, time.perf_counter() - t0)
+        r.lam_t = lam[n_a + n_c:n_a + n_c + n_t].copy()
+        r.contact_tangential = np.zeros((n_c, 3))
+        r.contact_mode = np.full(n_c, -1)
+        if n_t:
+            r.contact_tangential[lin.friction_sel] = self._tangential_forces(lin, lam)
+            r.contact_mode[lin.friction_sel] = lin.friction_mode
+            r.friction_residual = lin.friction_residual
+        return r
 
     def step(self, state: BeamState, inputs: Inputs | None = None, tol: float = 1e-9,
              check_residual: bool = False) -> StepResult:
@@ -589,7 +708,7 @@ class FEModel:
         inputs = inputs or Inputs()
         self._check_inputs(state, inputs)
         s = self._with_insertion(state, inputs)
-        lin = self._linearise(s, inputs)
+        lin = self._linearise(s, inputs, anchor=state)
         lam, comp, comp_rel, status = self._forces(lin, inputs, self._warm_start(s, lin))
         new, corr, _ = self._update(s, lin, lam)
         if not np.all(np.isfinite(new.p)):
@@ -626,7 +745,7 @@ class FEModel:
             inp = _scaled(inputs, frac) if load_steps > 1 else inputs
             for it in range(max_iterations):
                 it_total += 1
-                lin = self._linearise(s, inp, rot=rot)
+                lin = self._linearise(s, inp, rot=rot, anchor=state)
                 lam, comp, comp_rel, status = self._forces(lin, inp, self._warm_start(s, lin))
                 new, corr, rot = self._update(s, lin, lam, max_rotation_step, consistent=True)
                 if not np.all(np.isfinite(new.p)):
@@ -650,15 +769,16 @@ class FEModel:
 @njit
 def _linearise_kernel(p, R, phi, Eh, JM, rot_given, series, series_max, L0, Cg, Ck, geometric, Kc, f_ext,
                       tip_offset, Ha, da, cable_first, c_el, c_w, c_n, c_rot, c_gap, c_comp, c_xi, c_sample,
-                      c_source, c_s, c_radius, lam_sample, tube, tab, tangents, D):
+                      c_source, c_s, c_radius, lam_sample, tube, tab, tangents, Ht, dt, t_first, D):
     """One linearisation (steps 1-4 of the module docstring) from the contacts and cable
     rows already found: the element pass (:func:`~.beam._element_kernel`, rotation terms
     unless ``rot_given``) with the cable load tangent ``Kc`` (when of length ne) and the
     tube contacts' curvature blocks (:func:`~.contacts.curvature_kernel`, when
     ``lam_sample`` is given) added, the band of K over the free DOFs factored (the material
     part alone when the geometric one makes it indefinite), f = f_ext + F(x),
-    the rows H = [effector (3), cables ``Ha`` (a, 6N), contacts, prescribed ``D`` (b, 3)
-    applied to the effector] over the free DOFs with each row's first column, their values
+    the rows H = [effector (3), cables ``Ha`` (a, 6N), contacts, tangential ``Ht`` (t, 6N)
+    with values ``dt`` and first DOFs ``t_first``, prescribed ``D`` (b, 3) applied to the
+    effector] over the free DOFs with each row's first column, their values
     delta, W = H K^-1 H^T plus the contacts' compliance, and delta + H K^-1 f, from one
     forward substitution of [f | H^T] (no dx_free is solved for: :func:`_increment_kernel`
     gives the update's dx with one backward substitution).
@@ -703,8 +823,8 @@ def _linearise_kernel(p, R, phi, Eh, JM, rot_given, series, series_max, L0, Cg, 
         else:
             return info, c, f, _NO_Z, _NO_ORDER, _NO_Z, _NO_ORDER, f, _NO_Z, f, Rm
     # rows over the free DOFs (column j = DOF j + 6); first: each row's first free column
-    a, nc, nb = Ha.shape[0], c_el.shape[0], D.shape[0]
-    m = 3 + a + nc + nb
+    a, nc, nt, nb = Ha.shape[0], c_el.shape[0], Ht.shape[0], D.shape[0]
+    m = 3 + a + nc + nt + nb
     H = np.zeros((m, n - 6))
     first = np.empty(m, np.int64)
     delta = np.empty(m)
@@ -732,8 +852,14 @@ def _linearise_kernel(p, R, phi, Eh, JM, rot_given, series, series_max, L0, Cg, 
     for k in range(nc):
         first[3 + a + k] = max(6 * c_el[k] - 6, 0)
         delta[3 + a + k] = c_gap[k]
-    for k in range(nb):
+    for k in range(nt):
         r = 3 + a + nc + k
+        for j in range(n - 6):
+            H[r, j] = Ht[k, 6 + j]
+        first[r] = max(t_first[k] - 6, 0)
+        delta[r] = dt[k]
+    for k in range(nb):
+        r = 3 + a + nc + nt + k
         acc = 0.0
         for i in range(3):
             acc += D[k, i] * delta[i]
@@ -848,6 +974,15 @@ class CatheterSim:
     @property
     def W(self) -> np.ndarray:
         return self.model.constraint_space(self.state, self.inputs).W
+
+    def contact_force_components(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(points (c,3) m, normals (c,3), normal magnitudes (c,) N, friction forces (c,3) N,
+        world) of the last step's contacts: the force on the catheter at contact i is
+        normal[i] * magnitude[i] + friction[i]."""
+        if self.last is None:
+            return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3))
+        c = self.last.contacts
+        return c.point, c.normal, self.last.lam_c, self.last.contact_tangential
 
     def contact_forces(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(points (c,3) m, normals (c,3), magnitudes (c,) N) of the last step's contacts."""
