@@ -456,12 +456,15 @@ class FEModel:
             raise FloatingPointError("FE update produced non-finite positions; state left unchanged")
         return new
 
-    def constraint_space(self, state: BeamState, inputs: Inputs | None = None) -> ConstraintSpace:
-        """W and delta_free at ``state`` (eqs. 5-7), without solving for the forces."""
+    def constraint_space(self, state: BeamState, inputs: Inputs | None = None,
+                         anchor: BeamState | None = None) -> ConstraintSpace:
+        """W and delta_free at ``state`` (eqs. 5-7), without solving for the forces. With
+        ``anchor`` (the step's start; ``state`` itself for a step from it) the contacts with
+        friction get their tangential rows (displacement of the material point since it)."""
         inputs = inputs or Inputs()
         self._check_inputs(state, inputs)
         state = self._with_insertion(state, inputs)
-        return self._constraint_space(self._linearise(state, inputs))
+        return self._constraint_space(self._linearise(state, inputs, anchor=anchor))
 
     @staticmethod
     def _constraint_space(lin: _Linearisation) -> ConstraintSpace:

@@ -1,0 +1,166 @@
+"""The inverse with Coulomb friction (control/friction_inverse.py).
+
+References independent of the code under test: planted instances (cable forces and a
+contact state chosen to obey the friction law: separated, sticking or slipping contacts,
+and delta_d = the effector rows they produce, so the target is reachable) and the friction
+law checked directly from W and delta_free in the test (normal complementarity, the
+circular cone, stick => no tangential motion, slip => the force opposes the motion at
+mu lam_n). For unreachable targets, local optimality is checked by sampling feasible
+perturbations of the returned cable forces, each evaluated with an exact forward solve.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from catheter_drake.control.friction import solve_friction
+from catheter_drake.control.friction_inverse import solve_inverse_friction_blocks
+
+
+REACH = 1e-6   # the unit-scale instances' W ~ 10: the forward solves' 1e-8 residual allows ~1e-7
+
+
+def planted(rng, n_e=3, n_a=4, n_c=4, mu=0.3, n_dof=40, reachable=True):
+    """Random SPD K, rows H; a planted frictional state (modes cycle separated / stick /
+    slip); returns (W, delta_free, ptr, mus, delta_d, lam_a*)."""
+    ptr = [0]
+    for _ in range(n_c):
+        ptr.append(ptr[-1] + 3)
+    m = ptr[-1]
+    B = rng.standard_normal((n_dof, n_dof))
+    K = B @ B.T / n_dof + np.eye(n_dof)
+    H = rng.standard_normal((n_e + n_a + m, n_dof))
+    W = H @ np.linalg.solve(K, H[n_e:].T)
+    lam_a = 0.1 + 0.6 * rng.random(n_a)
+    lam_c = np.zeros(m)
+    w_c = np.zeros(m)
+    for k in range(n_c):
+        i = ptr[k]
+        kind = ("separated", "stick", "slip")[k % 3]
+        if kind == "separated":
+            w_c[i] = 0.2 + rng.random()
+            w_c[i + 1:i + 3] = rng.standard_normal(2)
+        elif kind == "stick":
+            lam_c[i] = 0.3 + rng.random()
+            t = rng.standard_normal(2)
+            lam_c[i + 1:i + 3] = 0.7 * mu * lam_c[i] * t / np.linalg.norm(t)
+        else:
+            lam_c[i] = 0.3 + rng.random()
+            d = rng.standard_normal(2)
+            d /= np.linalg.norm(d)
+            lam_c[i + 1:i + 3] = mu * lam_c[i] * d
+            w_c[i + 1:i + 3] = -(0.1 + rng.random()) * d
+    d = rng.standard_normal(n_e + n_a + m)
+    c = slice(n_e + n_a, None)
+    d[c] = w_c - W[c, :n_a] @ lam_a - W[c, n_a:] @ lam_c
+    delta_d = W[:n_e] @ np.concatenate([lam_a, lam_c]) + d[:n_e]
+    if not reachable:
+        delta_d = delta_d + 50.0 * rng.standard_normal(n_e)
+    return W, d, np.array(ptr), np.full(n_c, mu), delta_d, lam_a
+
+
+def assert_friction_law(W, d, n_e, n_a, ptr, mus, lam_a, lam_c, rtol=1e-7):
+    """The law checked from W and delta_free: w = W_ca lam_a + W_cc lam_c + delta_c_free."""
+    c = slice(n_e + n_a, None)
+    w = W[c, :n_a] @ lam_a + W[c, n_a:] @ lam_c + d[c]
+    s_f = max(np.abs(lam_c).max(initial=0.0), 1e-300)
+    s_w = max(np.abs(d[c]).max(), np.abs(W[c, :n_a] @ lam_a).max(), 1e-300)
+    for k in range(len(ptr) - 1):
+        i = ptr[k]
+        ln, lt, wn, wt, mu = lam_c[i], lam_c[i + 1:i + 3], w[i], w[i + 1:i + 3], mus[k]
+        assert ln >= -rtol * s_f and wn >= -rtol * s_w
+        assert abs(ln * wn) <= rtol * s_f * s_w
+        assert np.linalg.norm(lt) <= mu * ln + rtol * s_f
+        if ln <= rtol * s_f:
+            continue
+        if np.linalg.norm(lt) < mu * ln * (1 - 1e-6):      # inside the cone: sticking
+            assert np.linalg.norm(wt) <= rtol * s_w, (k, wt)
+        elif np.linalg.norm(wt) > rtol * s_w:              # slipping: the force opposes the motion
+            cos = -(lt @ wt) / (np.linalg.norm(lt) * np.linalg.norm(wt))
+            assert cos >= 1 - 1e-6, (k, cos)
+
+
+def tracking(W, d, n_e, n_a, lam_a, lam_c, delta_d):
+    return float(np.linalg.norm(W[:n_e, :n_a] @ lam_a + W[:n_e, n_a:] @ lam_c + d[:n_e] - delta_d))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_planted_reachable_targets_are_reached_with_the_friction_law(seed):
+    rng = np.random.default_rng(seed)
+    W, d, ptr, mus, delta_d, lam_a_star = planted(rng)
+    n_e, n_a = 3, 4
+    r = solve_inverse_friction_blocks(W, d, n_e, n_a, ptr, mus, delta_d, 1.0, starts=[lam_a_star * 0.5],
+                                      reach_abs=REACH)
+    assert r.status == "solved", (r.status, r.tracking_error)
+    assert r.friction_residual <= 1e-8
+    assert np.all(r.lam_a >= 0) and np.all(r.lam_a <= 1.0)
+    assert tracking(W, d, n_e, n_a, r.lam_a, r.lam_c, delta_d) <= REACH
+    assert_friction_law(W, d, n_e, n_a, ptr, mus, r.lam_a, r.lam_c)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_unreachable_targets_end_at_a_least_error_point_that_obeys_the_law(seed):
+    rng = np.random.default_rng(100 + seed)
+    W, d, ptr, mus, delta_d, _ = planted(rng, reachable=False)
+    n_e, n_a = 3, 4
+    r = solve_inverse_friction_blocks(W, d, n_e, n_a, ptr, mus, delta_d, 1.0)
+    assert r.status == "least_error" and r.friction_residual <= 1e-8
+    assert_friction_law(W, d, n_e, n_a, ptr, mus, r.lam_a, r.lam_c)
+    c = slice(n_e + n_a, None)
+
+    def error_at(lam_a):
+        fr = solve_friction(W[c, n_a:], W[c, :n_a] @ lam_a + d[c], ptr, mus)
+        assert fr.status == "solved"
+        return tracking(W, d, n_e, n_a, lam_a, fr.lam, delta_d)
+
+    e0 = error_at(r.lam_a)
+    assert e0 == pytest.approx(r.tracking_error, rel=1e-6)
+    for _ in range(60):        # no feasible small step does better (local least error)
+        trial = np.clip(r.lam_a + 1e-3 * rng.standard_normal(n_a), 0.0, 1.0)
+        assert error_at(trial) >= e0 * (1 - 1e-7)
+
+
+# ------------------------------------------------------------------ on the FE model
+def _s_tube_with_friction(tmp_path, mu):
+    from catheter_drake.fem.model import FEModel, Inputs
+    from catheter_drake.geometry.environment import load_environment
+    from catheter_drake.resources import model_path
+    text = model_path("environments", "paper_rigid_tube.yaml").read_text()
+    f = tmp_path / "tube.yaml"
+    f.write_text(text.replace("  wall: rigid\n", f"  wall: rigid\n  friction: {mu}\n"))
+    m = FEModel.from_files(model_path("catheters", "paper_catheter.yaml"))
+    m.environment = load_environment(f)
+    r = m.solve(m.rest_state(0.06), Inputs(insertion=0.06, cable_tensions=[0, 0, 0, 2.5]), tol=1e-9)
+    assert r.converged and (r.lam_c > 1e-4).sum() >= 2
+    return m, r.state, Inputs(insertion=0.06)
+
+
+def test_s_tube_the_forward_frictional_step_agrees_with_the_inverse(tmp_path):
+    """A 0.3 mm tip move towards the S-tube's wall the catheter is pressed on (mu = 0.2):
+    the cable displacements the inverse predicts, commanded to the FE model's own
+    frictional step from the same state (position-controlled cables, as the robot's), give
+    the cable and contact forces the inverse predicted and move the tip as predicted (one
+    step: the linearisation both share)."""
+    from catheter_drake.control.friction import friction_residual
+    from catheter_drake.control.friction_inverse import solve_inverse_friction
+    from catheter_drake.fem.model import Inputs
+    m, state, inp = _s_tube_with_friction(tmp_path, 0.2)
+    cs = m.constraint_space(state, inp, anchor=state)
+    assert cs.n_t >= 4
+    tip = m.tip_position(state)
+    delta_d = tip + np.array([0.0, 0.0, -3e-4])       # towards the wall it is pressed on
+    mu = np.full(cs.n_t // 2, 0.2)
+    r = solve_inverse_friction(cs, delta_d, 3.0, mu, warm_start=[0, 0, 0, 2.5])
+    assert r.status == "solved" and r.tracking_error <= 1e-7 and r.friction_residual <= 1e-8, r.status
+    assert (r.mode == 2).any() or (r.mode == 1).any()           # frictional contacts carry force
+    # the robot's cables are position-controlled: command the displacements the inverse predicts
+    lam = np.concatenate([r.lam_a, r.lam_c, r.lam_t])
+    cables = cs.W[cs.a] @ lam + cs.delta_a_free
+    step = m.step(state, Inputs(insertion=0.06, cable_displacements=cables))
+    assert step.status == "ok" and step.friction_residual <= 1e-8
+    # (not lam_a: four pulling cables have a near-null combination, an axial squeeze that
+    # barely moves the cable rows, so displacement control leaves it loosely determined)
+    np.testing.assert_allclose(step.lam_c, r.lam_c, atol=2e-5 * r.lam_c.max())   # (the same, to 5e-6)
+    np.testing.assert_allclose(step.lam_t, r.lam_t, atol=2e-5 * r.lam_c.max())
+    moved = m.tip_position(step.state) - tip
+    assert np.linalg.norm(moved - (delta_d - tip)) <= 0.02 * 3e-4, moved
