@@ -46,6 +46,7 @@ __all__ = ["FrictionInverseResult", "solve_inverse_friction", "solve_inverse_fri
 
 _ARMIJO = 1e-4
 _HALVINGS = 12
+_SWEEPS = 8        # Gauss-Seidel sweeps per round of the warm forward solves
 
 
 @dataclass
@@ -105,24 +106,31 @@ class _Problem:
         if self.Wcc.shape[0] == 0:
             fr = FrictionResult(np.zeros(0), np.zeros(0), np.zeros(0, np.int64), 0.0, 0, 0, "solved")
         else:
-            fr = solve_friction(self.Wcc, self.Wca @ x + self.dc, self.ptr, self.mu, lam0, tol=self.tol)
+            q = self.Wca @ x + self.dc
+            # near the last solution a few Gauss-Seidel sweeps give Newton a start in its basin
+            fr = solve_friction(self.Wcc, q, self.ptr, self.mu, lam0, tol=self.tol, sweeps=_SWEEPS)
+            if fr.status != "solved":
+                fr = solve_friction(self.Wcc, q, self.ptr, self.mu, lam0, tol=self.tol)
         if not fr.status == "solved":
             return None
         e = self.Wea @ x + self.Wec @ fr.lam + self.r
         return 0.5 * float(e @ e) + 0.5 * self.effort * float(x @ x), e, fr
 
-    def jacobian(self, fr):
-        """J = W_ea + W_ec A, A = d lam_c / d lam_a in the modes of ``fr`` (module doc)."""
+    def jacobian(self, fr, open_touching=False):
+        """J = W_ea + W_ec A, A = d lam_c / d lam_a in the modes of ``fr`` (module doc).
+        ``open_touching``: contacts touching with no force (gap and force both ~0, whose
+        label is arbitrary) are taken as open instead of as labelled."""
         m = self.Wcc.shape[0]
         if m == 0:
             return self.Wea
         M = np.zeros((m, m))
         B = np.zeros((m, self.na))
         lam, w = fr.lam, fr.w
+        tiny = 1e-12 * max(float(np.abs(lam).max(initial=0.0)), 1e-300)
         for k in range(len(self.ptr) - 1):
             i, j = int(self.ptr[k]), int(self.ptr[k + 1])
             mode = fr.mode[k]
-            if mode == SEPARATED:
+            if mode == SEPARATED or (open_touching and lam[i] <= tiny):
                 M[i:j, i:j] = np.eye(j - i)
                 continue
             if j - i == 1 or mode == STICK:
@@ -150,15 +158,24 @@ class _Problem:
             A = -np.linalg.lstsq(M, B, rcond=None)[0]
         return self.Wea + self.Wec @ A
 
-    def step(self, x, e, J):
+    def touching(self, fr) -> bool:
+        """Whether a contact labelled closed carries no force (see :meth:`jacobian`)."""
+        lam = fr.lam
+        if lam.size == 0:
+            return False
+        tiny = 1e-12 * max(float(np.abs(lam).max()), 1e-300)
+        return any(fr.mode[k] != SEPARATED and lam[self.ptr[k]] <= tiny for k in range(len(self.ptr) - 1))
+
+    def step(self, x, e, J, effort=None):
         """The box-QP point x* of the Gauss-Newton model and the model's decrease."""
-        Q = J.T @ J + self.effort * np.eye(self.na)
+        effort = self.effort if effort is None else effort
+        Q = J.T @ J + effort * np.eye(self.na)
         c = J.T @ (e - J @ x)
         res = solve_lcp(Q, c, upper=self.amax, lam0=x)
         xs = np.clip(res.lam, 0.0, self.amax)
         ep = e + J @ (xs - x)
-        pred = (0.5 * float(e @ e) + 0.5 * self.effort * float(x @ x)
-                - 0.5 * float(ep @ ep) - 0.5 * self.effort * float(xs @ xs))
+        pred = (0.5 * float(e @ e) + 0.5 * effort * float(x @ x)
+                - 0.5 * float(ep @ ep) - 0.5 * effort * float(xs @ xs))
         return xs, pred
 
 
@@ -174,7 +191,7 @@ def solve_inverse_friction_blocks(W, delta_free, n_e: int, n_a: int, ptr, mu, de
         starts: cable-force vectors (N) to descend from (e.g. the last step's and the
             frictionless inverse's); the zero vector is always tried; the best end wins.
         effort_weight: the least-tension weight in scaled units (as the frictionless inverse).
-        reach_abs: tracking error (m) at which the target counts as reached.
+        reach_abs: tracking error (m) at which the target counts as reached ("solved").
         friction_tol: residual bound of every forward solve.
     """
     t0 = time.perf_counter()
@@ -191,7 +208,7 @@ def solve_inverse_friction_blocks(W, delta_free, n_e: int, n_a: int, ptr, mu, de
         raise ValueError(f"solve_inverse_friction: lam_a_max must be finite and > 0, got {amax}")
     P = _Problem(W, delta_free, n_e, n_a, ptr, mu, delta_d, amax, float(effort_weight), friction_tol)
     reach = reach_abs / P.L0
-    best, iters = None, 0
+    best, iters, reached = None, 0, False
     seen = []
     # restarts as the frictionless inverse's: the box's centre, corner and edges
     restarts = [0.5 * amax, amax] + [amax * np.eye(n_a)[i] for i in range(n_a)]
@@ -204,7 +221,8 @@ def solve_inverse_friction_blocks(W, delta_free, n_e: int, n_a: int, ptr, mu, de
         iters += k
         if end is not None and (best is None or end[1] < best[1]):
             best = end
-        if best is not None and np.sqrt(2.0 * _tracking_half(best)) <= reach:
+        if best is not None and float(np.linalg.norm(best[2])) <= reach:
+            reached = True
             break
     dt = time.perf_counter() - t0
     if best is None:
@@ -214,14 +232,9 @@ def solve_inverse_friction_blocks(W, delta_free, n_e: int, n_a: int, ptr, mu, de
                                      iters, P.forward_solves, dt)
     x, f, e, fr = best
     err = float(np.linalg.norm(e)) * P.L0
-    status = "solved" if err <= reach_abs else "least_error"
+    status = "solved" if reached else "least_error"
     return FrictionInverseResult(x * P.F0, fr.lam * P.F0, fr.mode.copy(), fr.residual,
                                  (e + P.r) * P.L0 + delta_d, err, status, iters, P.forward_solves, dt)
-
-
-def _tracking_half(end):
-    e = end[2]
-    return 0.5 * float(e @ e)
 
 
 def _descend(P: _Problem, x, reach, max_iterations):
@@ -246,13 +259,20 @@ def _descend(P: _Problem, x, reach, max_iterations):
         if ev is not None and ev[0] <= f - _ARMIJO * pred:
             x, (f, e, fr) = xs, ev
             continue
-        if ev is not None:                       # re-plan from the trial point's mode
-            _, e1, fr1 = ev
-            x2, pred2 = P.step(xs, e1, P.jacobian(fr1))
+        # the step left the model's region: re-plan with the touching contacts opened,
+        # then from the trial point with its own modes (the map is piecewise smooth)
+        plans = [(x, e, fr, True)] if P.touching(fr) else []
+        if ev is not None:
+            plans.append((xs, ev[1], ev[2], False))
+        moved = False
+        for x1, e1, fr1, opened in plans:
+            x2, pred2 = P.step(x1, e1, P.jacobian(fr1, open_touching=opened))
             ev2 = P.evaluate(x2, fr1.lam) if pred2 > 0 else None
-            if ev2 is not None and ev2[0] <= f - _ARMIJO * (f - ev2[0]) and ev2[0] < f:
-                x, (f, e, fr) = x2, ev2
-                continue
+            if ev2 is not None and ev2[0] < f * (1 - 1e-12):
+                x, (f, e, fr), moved = x2, ev2, True
+                break
+        if moved:
+            continue
         t, accepted = 0.5, None
         for _ in range(_HALVINGS):
             xt = x + t * (xs - x)
