@@ -3,8 +3,9 @@
 Instance: the paper's catheter in the soft S-tube with wall friction mu (default 0.2),
 inserted to --insertion with cable 4 pulled (an equilibrium with friction), the constraint
 space at that state with its tangential rows (anchor: the state). A closed-loop-like
-sequence of targets: the tip moved by --step (m) per solve along a fixed direction of the
-bending plane, each solve warm-started from the previous one's (cold: no warm start).
+sequence of targets: the tip moved by --step (m) from its place in a direction turning by
+30 degrees per solve in the y-z plane, each solve warm-started from the previous one's
+(cold: no warm start).
 A and B are interleaved call by call; medians in microseconds.
 
 Run: python tools/bench_friction_inverse.py [--reps 40] [--mu 0.2] [--insertion 0.12]
@@ -52,18 +53,18 @@ def main(argv=None):
     ap.add_argument("--reps", type=int, default=40)
     ap.add_argument("--mu", type=float, default=0.2)
     ap.add_argument("--insertion", type=float, default=0.12)
-    ap.add_argument("--step", type=float, default=2e-5)
+    ap.add_argument("--step", type=float, default=1e-5)
     a = ap.parse_args(argv)
     m, r, cs, normal = instance(a.mu, a.insertion)
     mu = np.full(cs.n_t // 2, a.mu)
     tip = m.tip_position(r.state)
-    direction = np.array([0.0, 0.0, -1.0])
     active = int((r.lam_c > 0).sum())
     t_a, t_b, t_ac, t_bc, its, fwd, errs = [], [], [], [], [], [], []
     warm_a, warm_b = [0, 0, 0, 1.0], np.concatenate([[0, 0, 0, 1.0], r.lam_c])
     solve_inverse_friction(cs, tip, 3.0, mu)           # compile
     for k in range(a.reps):
-        dd = tip + (k + 1) * a.step * direction
+        ang = np.pi / 6 * k
+        dd = tip + a.step * np.array([0.0, np.cos(ang), np.sin(ang)])
         t0 = time.perf_counter()
         rb = solve_inverse(normal, dd, 3.0, warm_start=warm_b)
         t1 = time.perf_counter()
@@ -84,8 +85,8 @@ def main(argv=None):
         t_ac.append(t2 - t1)
     med = lambda v: float(np.median(v)) * 1e6
     print(f"soft S-tube, mu = {a.mu}, insertion {a.insertion * 1e3:.0f} mm: {cs.n_c} contact rows "
-          f"({active} carrying force at the start), {cs.n_t} tangential rows; {a.reps} targets, "
-          f"{a.step * 1e3:g} mm apart")
+          f"({active} carrying force at the start), {cs.n_t} tangential rows; {a.reps} targets "
+          f"{a.step * 1e3:g} mm from the tip")
     print(f"warm: friction {med(t_a):.0f} us, frictionless {med(t_b):.0f} us, ratio {med(t_a) / med(t_b):.2f} "
           f"(median of per-call ratios {float(np.median(np.array(t_a) / np.array(t_b))):.2f})")
     print(f"cold: friction {med(t_ac):.0f} us, frictionless {med(t_bc):.0f} us, ratio {med(t_ac) / med(t_bc):.2f}")
