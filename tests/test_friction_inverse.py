@@ -164,3 +164,42 @@ def test_s_tube_the_forward_frictional_step_agrees_with_the_inverse(tmp_path):
     np.testing.assert_allclose(step.lam_t, r.lam_t, atol=2e-5 * r.lam_c.max())
     moved = m.tip_position(step.state) - tip
     assert np.linalg.norm(moved - (delta_d - tip)) <= 0.02 * 3e-4, moved
+
+
+# ------------------------------------------------------------------ in the FE loop
+def _loop_run(m, state, friction, steps):
+    from catheter_drake.control.fe_loop import FEControlLoop
+    traj = m.environment.centreline
+    loop = FEControlLoop(m, traj, friction=friction)
+    s, mem, out = state, loop.initial_memory(state), []
+    for k in range(steps):
+        r = loop.step(s, 0.06 + 2.4e-3 * k / 100, mem)      # 2.4 mm/s at 100 Hz
+        s, mem = r.state, r.memory
+        out.append((r, float(traj.closest(r.tip).distance[0])))
+    return out
+
+
+def test_fe_loop_with_wall_friction_drives_the_tip_onto_the_trajectory(tmp_path):
+    """From the catheter pulled against the S-tube's wall (mu = 0.2, 6 mm off the
+    centreline), the FE loop with the model's friction brings the tip back at most
+    2 max_tip_step per step, every step's contact forces obeying the friction law."""
+    m, state, _ = _s_tube_with_friction(tmp_path, 0.2)
+    out = _loop_run(m, state, True, 40)
+    assert all(r.ok and r.complementarity <= 1e-8 for r, _ in out), [r.status for r, _ in out]
+    assert any(r.contact_friction is not None and np.abs(r.contact_friction).max() > 0 for r, _ in out)
+    d = [dist for _, dist in out]
+    assert d[-1] <= 1e-6 and d[0] > 4e-3
+    assert all(b <= a + 1e-9 for a, b in zip(d, d[1:]))
+
+
+def test_fe_loop_with_vanishing_friction_is_the_frictionless_loop(tmp_path):
+    """mu = 1e-9: the friction path (Gauss-Newton over exact friction solves) and the
+    frictionless path (mode search over the contact LCP) bring the tip to the same place.
+    (On the way they may differ: the first steps ask for 6 mm, and which of them the
+    step limit cuts depends on each method's least-tension point.)"""
+    m, state, _ = _s_tube_with_friction(tmp_path, 1e-9)
+    a = _loop_run(m, state, True, 40)
+    b = _loop_run(m, state, False, 40)
+    assert all(r.ok for r, _ in a + b)
+    assert np.linalg.norm(a[-1][0].tip - b[-1][0].tip) <= 1e-7
+    np.testing.assert_allclose(a[-1][0].lam_a, b[-1][0].lam_a, atol=1e-5)

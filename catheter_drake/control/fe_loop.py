@@ -38,7 +38,9 @@ import numpy as np
 from ..geometry.centreline import Centreline
 from .fem_controller import (LEAST_TENSION_WEIGHT, METHODS, REACH_ABS, _check_cs, _check_projected, _Contacts,
                              _solve_inverse)
-from ..fem.model import BeamState, FEModel, Inputs
+from ..fem.model import BeamState, FEModel, Inputs, ModelError
+from .friction import solve_friction
+from .friction_inverse import block_layout, solve_inverse_friction
 from .projection import Projection, ProjectionFrame
 from .robot_controller import jacobian_from_compliance
 
@@ -73,6 +75,7 @@ class FELoopResult:
     complementarity: float          # relative LCP residual of the applied contact forces
     solve_time_s: float             # wall time of the whole step (s)
     timing: dict | None = None      # breakdown (s): linearise, predict, inverse, apply, outputs
+    contact_friction: np.ndarray | None = None  # (c,3) friction force on the catheter per contact (N, world)
 
     @property
     def J_a(self) -> np.ndarray:
@@ -111,6 +114,11 @@ class FEControlLoop:
             obstacle it did not see (measured: a target 18 mm away, reached in one step,
             put the catheter under the rod post instead of on it). A far target is then
             approached at max_tip_step per step (0.3 mm x 200 Hz = 60 mm/s).
+        friction: the model's wall friction (the environment's ``friction`` coefficients)
+            in the loop: contacts gain their tangential rows (anchored at the step's start),
+            the predicted tip comes from the exact forward friction solve and the inverse
+            is :func:`~.friction_inverse.solve_inverse_friction`. Off (default): the
+            paper's frictionless model, whatever the environment says.
     """
 
     RESTART_EVERY = 20  # steps between mode-search restarts while the target stays out of reach
@@ -122,7 +130,8 @@ class FEControlLoop:
 
     def __init__(self, model: FEModel, trajectory: Centreline, method: str = "modes",
                  eps: float = 1.0, lam_a_max=None, lam_c_max=None, window: float = 0.01,
-                 effort_weight: float = LEAST_TENSION_WEIGHT, max_tip_step: float | None = None):
+                 effort_weight: float = LEAST_TENSION_WEIGHT, max_tip_step: float | None = None,
+                 friction: bool = False):
         if method not in METHODS:
             raise ValueError(f"FEControlLoop: method must be one of {METHODS}, got {method!r}")
         if model.n_cables == 0:
@@ -142,6 +151,9 @@ class FEControlLoop:
             raise ValueError(f"FEControlLoop: lam_a_max must be finite and > 0 (N), got {amax.tolist()}")
         self.lam_a_max = amax
         self.lam_c_max = np.inf if lam_c_max is None else lam_c_max
+        self.friction = bool(friction) and model.environment is not None and model.environment.frictional
+        if self.friction and method != "modes":
+            raise ValueError(f"FEControlLoop: friction needs method 'modes', got {method!r}")
 
     def initial_memory(self, state: BeamState) -> LoopMemory:
         """Memory for the first step: the state's last tensions (or none) and the arc
@@ -166,7 +178,12 @@ class FEControlLoop:
         if lam_last.shape != (self.model.n_cables,) or not np.all(np.isfinite(lam_last)):
             raise ValueError(f"FEControlLoop.step: memory.lam_a must be ({self.model.n_cables},) finite, "
                              f"got {lam_last}")
-        lin = self.model.linearise(state, Inputs(insertion=float(insertion)))
+        if self.friction:
+            lin = self.model.linearise(state, Inputs(insertion=float(insertion)), anchor=state)
+            if lin.constraint_space.n_t:
+                return self._step_friction(state, insertion, memory, lin, lam_last, t0)
+        else:
+            lin = self.model.linearise(state, Inputs(insertion=float(insertion)))
         cs = lin.constraint_space
         t1 = time.perf_counter()
         # 2. predicted tip under the last actuation (contacts by the exact LCP)
@@ -236,3 +253,94 @@ class FEControlLoop:
             complementarity=comp, solve_time_s=t5 - t0,
             timing=dict(linearise=t1 - t0, predict_project=t2 - t1, inverse=t3 - t2, apply=t4 - t3,
                         outputs=t5 - t4))
+
+    def _step_friction(self, state, insertion, memory, lin, lam_last, t0) -> FELoopResult:
+        """:meth:`step` with wall friction (``lin`` has tangential rows): the same five
+        stages, each contact-force evaluation by the exact forward friction solve."""
+        cs = lin.constraint_space
+        env = self.model.environment
+        mu = env.friction[np.asarray(cs.contact_sources)[np.asarray(cs.friction_contacts, int)]]
+        t1 = time.perf_counter()
+        forward = _FrictionForward(cs, mu)
+        lam_c0, lam_t0 = forward.forces(lam_last, exact=False)
+        tip_pred = cs.W[cs.e] @ np.concatenate([lam_last, lam_c0, lam_t0]) + cs.delta_e_free
+        pf0 = self.projection.project(tip_pred, memory.s)
+        cs2 = self.projection.project_constraint_space(cs, pf0)
+        t2 = time.perf_counter()
+        e_pred = pf0.error_2d
+        n_e = float(np.hypot(e_pred[0], e_pred[1]))
+        delta_d = np.zeros(2) if n_e <= self.max_tip_step else e_pred * (1.0 - self.max_tip_step / n_e)
+        reached_tol = max(self.REACHED, 1e-6 * self.max_tip_step)
+        r = solve_inverse_friction(cs2, delta_d, self.lam_a_max, mu, warm_start=lam_last, last_safe=lam_last,
+                                   effort_weight=self.effort_weight, reach_abs=reached_tol)
+        t3 = time.perf_counter()
+        lam_a, status = r.lam_a, r.status
+        if r.ok:
+            lam_c, lam_t, resid = r.lam_c, r.lam_t, r.friction_residual
+        else:                          # the last safe actuation with its exact contact forces
+            lam_c, lam_t = forward.forces(lam_a)
+            resid = forward.residual
+        new = self.model.apply(lin, lam_a, lam_c, lam_t)
+        move = new.p[1:] - state.p[1:] - (float(insertion) - state.insertion) * self.model.axis
+        d_max = float(np.sqrt(np.max(np.einsum("ij,ij->i", move, move))))
+        limited = d_max > 2.0 * self.max_tip_step
+        if limited:
+            lam_a = lam_last + (2.0 * self.max_tip_step / d_max) * (lam_a - lam_last)
+            lam_c, lam_t = forward.forces(lam_a)
+            resid = forward.residual
+            status += "; step limited"
+            new = self.model.apply(lin, lam_a, lam_c, lam_t)
+        t4 = time.perf_counter()
+        tip = self.model.tip_position(new)
+        pf = self.projection.project(tip, pf0.s)
+        d_a = cs.W[cs.a] @ np.concatenate([lam_a, lam_c, lam_t]) + cs.delta_a_free
+        t5 = time.perf_counter()
+        reached = r.tracking_error <= reached_tol and not limited
+        mem = LoopMemory(lam_a.copy() if r.ok else lam_last.copy(), pf.s, 0 if reached else memory.unreached + 1)
+        return FELoopResult(
+            state=new, memory=mem, lam_a=lam_a, lam_c=lam_c,
+            contact_points=np.asarray(cs.contact_points, float), contact_normals=np.asarray(cs.contact_normals, float),
+            projection=pf, W_ea=cs.W_ea, W_aa=cs.W_aa, cable_displacement=d_a, tip=tip, status=status,
+            complementarity=resid, solve_time_s=t5 - t0,
+            timing=dict(linearise=t1 - t0, predict_project=t2 - t1, inverse=t3 - t2, apply=t4 - t3,
+                        outputs=t5 - t4),
+            contact_friction=forward.world_forces(lam_t))
+
+
+class _FrictionForward:
+    """The exact forward friction solve on the contact rows of ``cs`` (block layout of
+    :mod:`.friction`) for given cable forces; the last solution warm-starts the next."""
+
+    def __init__(self, cs, mu):
+        ne, na = cs.n_e, cs.n_a
+        self.cs = cs
+        rows, self.ptr, self.mu, self.pair = block_layout(cs, mu)
+        Wcc = cs.W[np.ix_(rows, rows - ne)]
+        self.Wcc = 0.5 * (Wcc + Wcc.T)
+        self.Wca = cs.W[rows, :na]
+        self.dc = cs.delta_free[rows]
+        self.lam = None
+        self.residual = 0.0
+
+    def forces(self, lam_a, exact: bool = True):
+        """(lam_c (n_c,), lam_t (n_t,)) N for the cable forces lam_a. ``exact``: a solve
+        short of the residual bound raises ModelError (the step then fails safe); else its
+        best candidate is returned (for the predicted tip, which only places P)."""
+        nc, nt = self.cs.n_c, self.cs.n_t
+        r = solve_friction(self.Wcc, self.Wca @ lam_a + self.dc, self.ptr, self.mu, self.lam)
+        if r.status != "solved" and (exact or not np.all(np.isfinite(r.lam))):
+            raise ModelError(f"FE loop: the contact friction problem was not solved ({r.status})")
+        self.lam, self.residual = r.lam, r.residual
+        lam_c, lam_t = r.lam[self.ptr[:-1]].copy(), np.zeros(nt)
+        for j in np.flatnonzero(self.pair >= 0):
+            lam_t[2 * self.pair[j]:2 * self.pair[j] + 2] = r.lam[self.ptr[j] + 1:self.ptr[j] + 3]
+        return lam_c, lam_t
+
+    def world_forces(self, lam_t):
+        """(n_c, 3) friction force on the catheter per contact (N, world)."""
+        out = np.zeros((self.cs.n_c, 3))
+        T = np.asarray(self.cs.contact_tangents, float)
+        for j in np.flatnonzero(self.pair >= 0):
+            p = self.pair[j]
+            out[j] = lam_t[2 * p] * T[p, 0] + lam_t[2 * p + 1] * T[p, 1]
+        return out

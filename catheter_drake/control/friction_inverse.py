@@ -42,7 +42,7 @@ from .friction import SEPARATED, STICK, FrictionResult, solve_friction
 from ..fem.constraint_space import ConstraintSpace
 from .lcp import solve_lcp
 
-__all__ = ["FrictionInverseResult", "solve_inverse_friction", "solve_inverse_friction_blocks"]
+__all__ = ["FrictionInverseResult", "block_layout", "solve_inverse_friction", "solve_inverse_friction_blocks"]
 
 _ARMIJO = 1e-4
 _HALVINGS = 12
@@ -306,16 +306,8 @@ def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_
     mu = np.asarray(mu, float).reshape(-1)
     if mu.shape != (nt // 2,) or not np.all(np.isfinite(mu)) or np.any(mu < 0) or np.any(mu > 2):
         raise ValueError(f"solve_inverse_friction: mu must be ({nt // 2},) finite in [0, 2], got {mu}")
-    pair = np.full(nc, -1)
-    pair[np.asarray(cs.friction_contacts, int)] = np.arange(nt // 2)
-    order, ptr, mus = [], [0], []
-    for j in range(nc):
-        order.append(ne + na + j)
-        if pair[j] >= 0:
-            order += [ne + na + nc + 2 * pair[j], ne + na + nc + 2 * pair[j] + 1]
-        ptr.append(len(order))
-        mus.append(mu[pair[j]] if pair[j] >= 0 else 0.0)
-    rows = np.concatenate([np.arange(ne + na), np.asarray(order, int)])
+    order, ptr, mus, pair = block_layout(cs, mu)
+    rows = np.concatenate([np.arange(ne + na), order])
     cols = rows[ne:] - ne
     W = cs.W[np.ix_(rows, cols)]
     d = cs.delta_free[rows]
@@ -352,3 +344,20 @@ def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_
             lam_t[2 * pair[j]:2 * pair[j] + 2] = r.lam_c[i + 1:i + 3]
     r.lam_c, r.lam_t = lam_c, lam_t
     return r
+
+
+def block_layout(cs: ConstraintSpace, mu):
+    """The contact rows of ``cs`` in block layout: (rows of cs per block, concatenated;
+    ptr (n_c + 1,) block starts; mu per block (0 for a frictionless contact); pair (n_c,)
+    the tangential pair of each contact, -1 for none). ``mu``: (n_t / 2,) per pair."""
+    ne, na, nc, nt = cs.n_e, cs.n_a, cs.n_c, cs.n_t
+    pair = np.full(nc, -1)
+    pair[np.asarray(cs.friction_contacts, int)] = np.arange(nt // 2)
+    order, ptr, mus = [], [0], []
+    for j in range(nc):
+        order.append(ne + na + j)
+        if pair[j] >= 0:
+            order += [ne + na + nc + 2 * pair[j], ne + na + nc + 2 * pair[j] + 1]
+        ptr.append(len(order))
+        mus.append(mu[pair[j]] if pair[j] >= 0 else 0.0)
+    return np.asarray(order, int), np.asarray(ptr), np.asarray(mus, float), pair

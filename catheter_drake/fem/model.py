@@ -428,30 +428,37 @@ class FEModel:
             lin.friction_mu = self.environment.friction[contacts.source[sel]]
         return lin
 
-    def linearise(self, state: BeamState, inputs: Inputs | None = None) -> "Linearisation":
+    def linearise(self, state: BeamState, inputs: Inputs | None = None,
+                  anchor: BeamState | None = None) -> "Linearisation":
         """One linearisation at ``state`` (insertion from ``inputs`` applied), for controllers.
 
         Returns the constraint space (``.constraint_space``: W, delta_free, contacts) and what
         :meth:`apply` needs to move the model with forces chosen elsewhere (e.g. by the FEM
-        controller). The state passed in is not modified.
+        controller). The state passed in is not modified. With ``anchor`` (the step's start,
+        usually ``state``) contacts with friction get their tangential rows, as in
+        :meth:`constraint_space`.
         """
         inputs = inputs or Inputs()
         self._check_inputs(state, inputs)
         s = self._with_insertion(state, inputs)
-        lin = self._linearise(s, inputs)
+        lin = self._linearise(s, inputs, anchor=anchor)
         return Linearisation(s, lin, self._constraint_space(lin))
 
-    def apply(self, lin: "Linearisation", lam_a: np.ndarray, lam_c: np.ndarray) -> BeamState:
-        """New state dx = dx_free + K^-1 H^T lambda for the forces ``lam_a`` (N) and ``lam_c`` (N)
-        on the rows of ``lin`` (eq. 8)."""
+    def apply(self, lin: "Linearisation", lam_a: np.ndarray, lam_c: np.ndarray,
+              lam_t: np.ndarray | None = None) -> BeamState:
+        """New state dx = dx_free + K^-1 H^T lambda for the forces ``lam_a`` (N), ``lam_c`` (N)
+        and, when ``lin`` has tangential rows, ``lam_t`` (N; zero if None) on the rows of
+        ``lin`` (eq. 8)."""
+        n_t = lin._lin.n_t
         lam_a = np.asarray(lam_a, float).reshape(-1)
         lam_c = np.asarray(lam_c, float).reshape(-1)
-        if lam_a.shape != (lin._lin.n_a,) or lam_c.shape != (lin._lin.n_c,):
-            raise ModelError(f"apply: expected lam_a ({lin._lin.n_a},) and lam_c ({lin._lin.n_c},), "
-                             f"got {lam_a.shape} and {lam_c.shape}")
-        if not (np.all(np.isfinite(lam_a)) and np.all(np.isfinite(lam_c))):
+        lam_t = np.zeros(n_t) if lam_t is None else np.asarray(lam_t, float).reshape(-1)
+        if lam_a.shape != (lin._lin.n_a,) or lam_c.shape != (lin._lin.n_c,) or lam_t.shape != (n_t,):
+            raise ModelError(f"apply: expected lam_a ({lin._lin.n_a},), lam_c ({lin._lin.n_c},) and lam_t "
+                             f"({n_t},), got {lam_a.shape}, {lam_c.shape} and {lam_t.shape}")
+        if not (np.all(np.isfinite(lam_a)) and np.all(np.isfinite(lam_c)) and np.all(np.isfinite(lam_t))):
             raise ModelError("apply: forces must be finite")
-        new = self._update(lin.state, lin._lin, np.concatenate([lam_a, lam_c]))[0]
+        new = self._update(lin.state, lin._lin, np.concatenate([lam_a, lam_c, lam_t]))[0]
         if not np.all(np.isfinite(new.p)):
             raise FloatingPointError("FE update produced non-finite positions; state left unchanged")
         return new
