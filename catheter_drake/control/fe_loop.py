@@ -240,19 +240,26 @@ class FEControlLoop:
             new = self.model.apply(lin, lam_a, lam_c)
         t4 = time.perf_counter()
         # 5. outputs
+        d_a = cs.W_aa @ lam_a + cs.W_ac @ lam_c + cs.delta_a_free  # = delta_a after eq. 8 (first order)
+        reached = r.tracking_error <= reached_tol and not limited
+        return self._outputs(new, cs, pf0, lam_a, lam_c, d_a, status, comp, r.ok, reached, memory, lam_last,
+                             (t0, t1, t2, t3, t4))
+
+    def _outputs(self, new, cs, pf0, lam_a, lam_c, d_a, status, comp, ok, reached, memory, lam_last, times,
+                 contact_friction=None) -> FELoopResult:
+        """Stage 5 of :meth:`step`: the new tip's projection, the memory and the result."""
+        t0, t1, t2, t3, t4 = times
         tip = self.model.tip_position(new)
         pf = self.projection.project(tip, pf0.s)
-        d_a = cs.W_aa @ lam_a + cs.W_ac @ lam_c + cs.delta_a_free  # = delta_a after eq. 8 (first order)
         t5 = time.perf_counter()
-        reached = r.tracking_error <= reached_tol and not limited
-        mem = LoopMemory(lam_a.copy() if r.ok else lam_last.copy(), pf.s, 0 if reached else memory.unreached + 1)
+        mem = LoopMemory(lam_a.copy() if ok else lam_last.copy(), pf.s, 0 if reached else memory.unreached + 1)
         return FELoopResult(
             state=new, memory=mem, lam_a=lam_a, lam_c=lam_c,
             contact_points=np.asarray(cs.contact_points, float), contact_normals=np.asarray(cs.contact_normals, float),
             projection=pf, W_ea=cs.W_ea, W_aa=cs.W_aa, cable_displacement=d_a, tip=tip, status=status,
             complementarity=comp, solve_time_s=t5 - t0,
             timing=dict(linearise=t1 - t0, predict_project=t2 - t1, inverse=t3 - t2, apply=t4 - t3,
-                        outputs=t5 - t4))
+                        outputs=t5 - t4), contact_friction=contact_friction)
 
     def _step_friction(self, state, insertion, memory, lin, lam_last, t0) -> FELoopResult:
         """:meth:`step` with wall friction (``lin`` has tangential rows): the same five
@@ -291,20 +298,10 @@ class FEControlLoop:
             status += "; step limited"
             new = self.model.apply(lin, lam_a, lam_c, lam_t)
         t4 = time.perf_counter()
-        tip = self.model.tip_position(new)
-        pf = self.projection.project(tip, pf0.s)
         d_a = cs.W[cs.a] @ np.concatenate([lam_a, lam_c, lam_t]) + cs.delta_a_free
-        t5 = time.perf_counter()
         reached = r.tracking_error <= reached_tol and not limited
-        mem = LoopMemory(lam_a.copy() if r.ok else lam_last.copy(), pf.s, 0 if reached else memory.unreached + 1)
-        return FELoopResult(
-            state=new, memory=mem, lam_a=lam_a, lam_c=lam_c,
-            contact_points=np.asarray(cs.contact_points, float), contact_normals=np.asarray(cs.contact_normals, float),
-            projection=pf, W_ea=cs.W_ea, W_aa=cs.W_aa, cable_displacement=d_a, tip=tip, status=status,
-            complementarity=resid, solve_time_s=t5 - t0,
-            timing=dict(linearise=t1 - t0, predict_project=t2 - t1, inverse=t3 - t2, apply=t4 - t3,
-                        outputs=t5 - t4),
-            contact_friction=forward.world_forces(lam_t))
+        return self._outputs(new, cs, pf0, lam_a, lam_c, d_a, status, resid, r.ok, reached, memory, lam_last,
+                             (t0, t1, t2, t3, t4), forward.world_forces(lam_t))
 
 
 class _FrictionForward:
