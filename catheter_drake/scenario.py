@@ -258,9 +258,14 @@ class FELoopSpec:
     # (antagonist co-contraction); 0 = the paper's objective alone.
     effort_weight: float = LEAST_TENSION_WEIGHT
     max_tip_step: float | None = None  # m per FE step; default the contact margin (FEControlLoop doc)
+    # The environment's wall friction in the controller's model (FEControlLoop friction);
+    # false = the paper's frictionless model (the simulated robot has the friction anyway).
+    friction: bool = False
 
     def validate(self, where: Where) -> None:
         check(200 <= self.rate <= 5000, where.child("rate"), self.rate, "must be in [200, 5000] Hz")
+        check(not self.friction or self.method == "modes", where.child("friction"), self.friction,
+              f"needs method 'modes' (got {self.method!r})")
         check(0 <= self.effort_weight <= 1e-2, where.child("effort_weight"), self.effort_weight,
               "must be in [0, 1e-2] (scaled units)")
         if self.max_tip_step is not None:

@@ -203,3 +203,16 @@ def test_fe_loop_with_vanishing_friction_is_the_frictionless_loop(tmp_path):
     assert all(r.ok for r, _ in a + b)
     assert np.linalg.norm(a[-1][0].tip - b[-1][0].tip) <= 1e-7
     np.testing.assert_allclose(a[-1][0].lam_a, b[-1][0].lam_a, atol=1e-5)
+
+
+@pytest.mark.parametrize("value, rule", [("maybe", "must be true or false"), (".nan", "must be true or false"),
+                                         ("2", "must be true or false")])
+def test_scenario_fe_loop_friction_is_validated(value, rule):
+    from catheter_drake.cli.run_scenario import parse_sets
+    from catheter_drake.scenario import load_scenario
+    from catheter_drake.yamlio import ConfigError
+    with pytest.raises(ConfigError, match=rf"tracking_rigid_1p2.yaml.*fe_loop.friction = .*{rule}"):
+        load_scenario("tracking_rigid_1p2", parse_sets([f"fe_loop.friction={value}"]))
+    with pytest.raises(ConfigError, match=r"fe_loop.friction = True: needs method 'modes'"):
+        load_scenario("tracking_rigid_1p2", parse_sets(["fe_loop.friction=true", "fe_loop.method=converted"]))
+    assert load_scenario("tracking_rigid_1p2").fe_loop.friction is False

@@ -248,7 +248,7 @@ def make_controller(scenario: Scenario, trajectory: Centreline | None = None, mo
     ins0 = scenario.insertion.value(0.0) if initial_insertion is None else initial_insertion
     fl, rl = scenario.fe_loop, scenario.robot_loop
     loop = FEControlLoop(model, trajectory, method=fl.method, window=scenario.trajectory.window,
-                         effort_weight=fl.effort_weight, max_tip_step=fl.max_tip_step)
+                         effort_weight=fl.effort_weight, max_tip_step=fl.max_tip_step, friction=fl.friction)
     builder = DiagramBuilder()
     gate = builder.AddNamedSystem("insertion_gate", PassThrough(1))
     fe = builder.AddNamedSystem("fe_loop", FELoopSystem(loop, 1.0 / fl.rate, fl.max_contacts, ins0))
