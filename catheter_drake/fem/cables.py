@@ -1,4 +1,4 @@
-"""Cable actuators routed through the catheter wall.
+"""Cable actuators routed through the catheter wall, with optional tendon-sheath friction.
 
 Cable k passes through a guide at every node i of its routing (first..last), at the
 offset r_k = r (0, cos a, sin a) in the node's cross-section frame, and is anchored at the
@@ -11,6 +11,49 @@ tension lambda_a gives, through H_a^T lambda_a, the correct force at every guide
 along the bisector of the cable's turn) and the anchoring force at the termination - not a
 tip wrench. For a straight tip-terminated cable this gives a constant moment T r, i.e. a
 circular arc of curvature T r / EI.
+
+Tendon-sheath friction (``friction`` mu_c per cable, capstan law). The cable turns by the
+wrap angle theta_i = angle(t_(i-1), t_i) at each interior guide i (t_e: unit direction of
+span e, numbered from the actuator end). While it slides, the tension drops across a guide
+by exp(-mu_c theta_i) in the direction of sliding: pulled (sliding towards the actuator)
+T_e = T_(e-1) exp(-mu_c theta_e); released T_e = T_(e-1) exp(+mu_c theta_e). Between the two
+the guide sticks and the span keeps the tension it held. One rule gives all three, from the
+actuator end::
+
+    T_first = lambda_a,   T_e = clip(T_e,held, T_(e-1) exp(-mu_c theta_e), T_(e-1) exp(mu_c theta_e))
+
+(:func:`capstan_profile`), T_held being the profile of the last step, kept in the model's
+state (``BeamState.cable_profile``): which exponential it lies on is the direction of the
+cable's last motion, and a profile inside the band is held until the actuator tension has
+changed by enough to make the guides slip again (from the actuator end on, as in a real
+tendon-sheath: the loop of bend vs tension). A cable starting with no held profile slides as
+pulled. mu_c = 0 gives T_e = lambda_a everywhere and the frictionless arithmetic, bit for bit.
+
+Equilibrium solves (``FEModel.solve``) hold the profile of their starting state for the
+whole solve, so the result is the equilibrium reached from it. The real-time scheme (one
+Newton step per call) updates the profile every step from that step's tensions; its
+tensions zigzag from step to step, which the band reads as small reversals, so a stepped
+path is not yet the solved one (see the issue's notes).
+
+What lambda_a and delta_a mean with friction. lambda_a is the tension at the actuator end
+(the drive's force); delta_a = L0 - L(x) stays the cable's geometric displacement (an
+inextensible cable: what the drive measures). The loads on the catheter follow the local
+tension, sum_e T_e (-d l_e / dx) = lambda_a Ht_a^T with the work-conjugate row
+Ht_a = sum_e (T_e / lambda_a)(-d l_e / dx) (= H_a for mu_c = 0). The actuator row of the
+constraint space is (delta_a, Ht_a) with W = H K^-1 H^T built from Ht_a, so W stays
+symmetric positive semi-definite (the LCP stays a convex QP, the inverse unchanged). The
+exact linearisation of delta_a is H_a; its difference from Ht_a (the friction's
+non-reciprocity, |H_a - Ht_a| <= (1 - exp(-mu_c theta)) |H_a|) at the tensions T the rows
+were built with goes into the row's value (``FEModel._linearise``): delta_free = delta_a +
+H_a (dx_free + K^-1 Ht_a^T T) + Ht_a (...)(lambda_a - T). That is exact for a slack cable
+and at a fixed point (lambda_a = T, dx = 0), where both equilibrium with the frictional
+loads and delta_a(x) = commanded hold; only the response to a change of tension uses the
+symmetric part. J_a = W_ea W_aa^-1 is then the tip motion per unit of work-conjugate
+displacement, within that factor of d tip / d delta_a.
+
+The tangent is that of the loads with the profile held (T_e fixed): exact while the cable
+sticks, and missing the (non-symmetric) change of the ratios with the wrap angles while it
+slides (the tangent only sets the convergence rate).
 """
 from __future__ import annotations
 
@@ -19,15 +62,51 @@ import numpy as np
 from ._jit import njit
 from .catheter import CatheterSpec
 
-__all__ = ["Cables"]
+__all__ = ["Cables", "CableFriction", "capstan_profile"]
 
 
 @njit
-def _cable_kernel(p, R, off, on, L0, T, want_K, delta, H, K):
+def capstan_profile(theta, on, mu, T0, held, prof, ratio):
+    """Span tensions of every cable by the capstan rule with a stick band (module doc).
+
+    theta (N, a) wrap angle at each guide (rad; 0 where not interior), on (N, a) routing,
+    mu (a,), T0 (a,) actuator-end tensions (N), held (N - 1, a) last profile (N). Writes
+    prof (N - 1, a) span tensions (N) and ratio (N - 1, a) = prof / T0, or, where T0 = 0,
+    the ratios of a cable starting to be pulled (exp(-mu sum theta)). Cables with mu = 0
+    get prof = T0 and ratio = 1 on their spans."""
+    N = on.shape[0]
+    a = on.shape[1]
+    for k in range(a):
+        t = T0[k]
+        r = 1.0
+        first = True
+        for e in range(N - 1):
+            if not (on[e, k] and on[e + 1, k]):
+                prof[e, k] = 0.0
+                ratio[e, k] = 0.0
+                continue
+            if not first and mu[k] > 0.0:
+                g = np.exp(mu[k] * theta[e, k])
+                lo = t / g
+                hi = t * g
+                h = held[e, k]
+                t = lo if h < lo else (hi if h > hi else h)
+                r = r / g
+            first = False
+            prof[e, k] = t
+            ratio[e, k] = t / T0[k] if T0[k] > 0.0 else r
+    return 0
+
+
+@njit
+def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, want_K, delta, H, K, theta, prof, ratio):
     """Path lengths, rows and load tangent of every cable (see :meth:`Cables.evaluate`).
 
     Writes delta (a,) = L0 - L(x), H (a, N, 6) and, where ``want_K`` and T[k] > 0, adds the
-    tangent of the cable loads into K (ne, 12, 12). Returns -1, or e * a + k for the first
+    tangent of the cable loads into K (ne, 12, 12). With ``fric``: the wrap angles theta
+    (N, a), the span tensions prof and ratios (N - 1, a) from the actuator tensions T0 and
+    the held profile (:func:`capstan_profile`); H is then the work-conjugate row and K
+    uses the span tensions T[k] ratio[e, k]. Returns -1, or e * a + k for the first
     zero-length span (e, k)."""
     N = p.shape[0]
     a = off.shape[0]
@@ -55,11 +134,27 @@ def _cable_kernel(p, R, off, on, L0, T, want_K, delta, H, K):
             tt[e, k, 2] = s2 / l
             total += l
         delta[k] = L0[k] - total
+    if fric:
+        for k in range(a):
+            for i in range(N):
+                theta[i, k] = 0.0
+                if 0 < i < N - 1 and on[i - 1, k] and on[i, k] and on[i + 1, k]:
+                    c = tt[i - 1, k, 0] * tt[i, k, 0] + tt[i - 1, k, 1] * tt[i, k, 1] + tt[i - 1, k, 2] * tt[i, k, 2]
+                    x0 = tt[i - 1, k, 1] * tt[i, k, 2] - tt[i - 1, k, 2] * tt[i, k, 1]
+                    x1 = tt[i - 1, k, 2] * tt[i, k, 0] - tt[i - 1, k, 0] * tt[i, k, 2]
+                    x2 = tt[i - 1, k, 0] * tt[i, k, 1] - tt[i - 1, k, 1] * tt[i, k, 0]
+                    theta[i, k] = np.arctan2(np.sqrt(x0 * x0 + x1 * x1 + x2 * x2), c)
+        capstan_profile(theta, on, mu, T0, held, prof, ratio)
     f = np.empty(3)
     for k in range(a):
         for i in range(N):
-            for r in range(3):   # dL/dg_i = t_(i-1) - t_i
-                f[r] = (tt[i - 1, k, r] if i > 0 else 0.0) - (tt[i, k, r] if i < N - 1 else 0.0)
+            for r in range(3):   # dL/dg_i = t_(i-1) - t_i (span-weighted with friction)
+                fa = tt[i - 1, k, r] if i > 0 else 0.0
+                fb = tt[i, k, r] if i < N - 1 else 0.0
+                if fric:
+                    fa = fa * ratio[i - 1, k] if i > 0 else 0.0
+                    fb = fb * ratio[i, k] if i < N - 1 else 0.0
+                f[r] = fa - fb
             H[k, i, 0] = -f[0]
             H[k, i, 1] = -f[1]
             H[k, i, 2] = -f[2]
@@ -88,7 +183,7 @@ def _cable_kernel(p, R, off, on, L0, T, want_K, delta, H, K):
             if not (on[e, k] and on[e + 1, k]):
                 continue
             # span block E^T P E, P = (T / l)(I - t t^T), E = [I, -[w_a]x, -I, [w_b]x]
-            sc = T[k] / ln[e, k]
+            sc = (T[k] * ratio[e, k] if fric else T[k]) / ln[e, k]
             for r in range(3):
                 for c in range(3):
                     P[r, c] = sc * ((1.0 if r == c else 0.0) - tt[e, k, r] * tt[e, k, c])
@@ -112,10 +207,12 @@ def _cable_kernel(p, R, off, on, L0, T, want_K, delta, H, K):
 
 
 class Cables:
-    """All cables of one catheter: routing data and the vectorised length/Jacobian."""
+    """All cables of one catheter: routing data and the vectorised length/Jacobian.
+
+    ``friction``: tendon-sheath friction coefficient mu_c per cable (default 0)."""
 
     def __init__(self, n_nodes: int, routes: list[tuple[int, int]], offsets: np.ndarray,
-                 names: list[str] | None = None, max_tension=None, displacement_limits=None):
+                 names: list[str] | None = None, max_tension=None, displacement_limits=None, friction=None):
         self.n_nodes = n_nodes
         self.routes = [np.arange(a, b + 1) for a, b in routes]
         self.offsets = np.asarray(offsets, float).reshape(-1, 3)  # local frame, m
@@ -124,6 +221,10 @@ class Cables:
                             else np.asarray(max_tension, float))
         self.displacement_limits = (np.tile([-np.inf, np.inf], (len(routes), 1)) if displacement_limits is None
                                     else np.asarray(displacement_limits, float))
+        self.friction = np.zeros(len(routes)) if friction is None else np.asarray(friction, float).reshape(-1)
+        if self.friction.shape != (len(routes),) or not np.all(np.isfinite(self.friction)) \
+                or np.any(self.friction < 0):
+            raise ValueError(f"Cables: friction must be {len(routes)} finite values >= 0, got {friction!r}")
         self.L0 = np.zeros(len(routes))
 
     @classmethod
@@ -133,11 +234,17 @@ class Cables:
                    for c in spec.cables]
         return cls(spec.nodes, routes, np.array(offsets).reshape(-1, 3), [c.name for c in spec.cables],
                    [c.max_tension for c in spec.cables],
-                   [[c.min_displacement, c.max_displacement] for c in spec.cables])
+                   [[c.min_displacement, c.max_displacement] for c in spec.cables],
+                   [c.friction for c in spec.cables])
 
     @property
     def count(self) -> int:
         return len(self.routes)
+
+    @property
+    def has_friction(self) -> bool:
+        """True when some cable has mu_c > 0 (the model then keeps a tension profile)."""
+        return bool(np.any(self.friction > 0))
 
     def set_reference(self, p: np.ndarray, R: np.ndarray) -> None:
         """Take the current path lengths as L0 (call with the straight rest configuration)."""
@@ -160,8 +267,8 @@ class Cables:
         a = self.count
         delta = np.empty(a)
         _cable_kernel(np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(R, dtype=float), self.offsets,
-                      self._routing(), np.zeros(a), np.zeros(a), False, delta, np.empty((a, self.n_nodes, 6)),
-                      _NO_K)
+                      self._routing(), np.zeros(a), np.zeros(a), False, self.friction, _NO_T, _NO_P, False,
+                      delta, np.empty((a, self.n_nodes, 6)), _NO_K, _NO_P, _NO_P, _NO_P)
         return -delta
 
     def guide_points(self, p: np.ndarray, R: np.ndarray) -> list[np.ndarray]:
@@ -169,7 +276,8 @@ class Cables:
         return [p[r] + R[r] @ self.offsets[k] for k, r in enumerate(self.routes)]
 
     def displacement_and_jacobian(self, p: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """delta_a = L0 - L(x) (a,) and H_a = d delta_a / dq (a, 6N), q node-major [p, theta]."""
+        """delta_a = L0 - L(x) (a,) and H_a = d delta_a / dq (a, 6N), q node-major [p, theta]
+        (the frictionless row; :meth:`evaluate` gives the work-conjugate one with friction)."""
         delta, H, _ = self.evaluate(p, R)
         return delta, H
 
@@ -177,7 +285,8 @@ class Cables:
         """Tangent of the cable loads T d^2 L / dq^2 as per-element blocks (ne, 12, 12)."""
         return self.evaluate(p, R, tensions)[2]
 
-    def evaluate(self, p: np.ndarray, R: np.ndarray, tensions: np.ndarray | None = None):
+    def evaluate(self, p: np.ndarray, R: np.ndarray, tensions: np.ndarray | None = None,
+                 held: np.ndarray | None = None, friction: "CableFriction | None" = None):
         """delta_a (a,), H_a (a, 6N) and, with ``tensions`` (N), the tangent of the cable
         loads T d^2 L / dq^2 as per-element blocks (ne, 12, 12) (else None).
 
@@ -187,6 +296,12 @@ class Cables:
         rotation of its offset w). This term balances the compressive geometric stiffness
         a tendon puts into the beam; without it Newton steps drift out of the bending
         plane under large tensions.
+
+        Friction: give ``friction`` (a :class:`CableFriction` to fill) to evaluate the
+        capstan profile at the actuator tensions ``tensions`` (zeros if None) from the
+        ``held`` span tensions (N - 1, a) (zeros if None: a cable starting to be pulled);
+        H_a is then the work-conjugate row and the tangent uses the span tensions (module
+        doc). Without it the frictionless rows, whatever ``friction`` the cables have.
         """
         a = self.count
         N = self.n_nodes
@@ -196,13 +311,47 @@ class Cables:
         T = np.asarray(tensions, dtype=float) if want_K else np.zeros(a)
         K = np.zeros((N - 1, 12, 12)) if want_K and np.any(T > 0) else _NO_K
         delta, H = np.empty(a), np.empty((a, N, 6))
+        fric = friction is not None
+        if fric:
+            hp = np.zeros((N - 1, a)) if held is None else np.ascontiguousarray(held, dtype=float)
+            if hp.shape != (N - 1, a):
+                raise ValueError(f"Cables.evaluate: held must have shape {(N - 1, a)}, got {hp.shape}")
+            friction.theta, friction.profile, friction.ratio = np.zeros((N, a)), np.zeros((N - 1, a)), \
+                np.zeros((N - 1, a))
+            friction.held = hp
+            args = (hp, friction.theta, friction.profile, friction.ratio)
+        else:
+            args = (_NO_P, _NO_P, _NO_P, _NO_P)
         bad = _cable_kernel(np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(R, dtype=float),
-                            self.offsets, self._routing(), self.L0, T, K.shape[0] > 0, delta, H, K)
+                            self.offsets, self._routing(), self.L0, T, fric, self.friction, T, args[0],
+                            K.shape[0] > 0, delta, H, K, args[1], args[2], args[3])
         if bad >= 0:
             e, k = divmod(bad, a)
             raise FloatingPointError(f"cable {self.names[k]}: two guides coincide (zero-length span at "
                                      f"nodes {e}-{e + 1})")
         return delta, H.reshape(a, -1), (K if K.shape[0] else None)
 
+    def profile(self, friction: "CableFriction", tensions: np.ndarray, held: np.ndarray | None = None) -> np.ndarray:
+        """Span tensions (N - 1, a), N, for actuator tensions ``tensions`` (a,) with the wrap
+        angles of ``friction`` (an :meth:`evaluate` output) and its held profile, or
+        ``held`` (0: a cable sliding as pulled, inf: as paid out)."""
+        prof, ratio = np.zeros_like(friction.profile), np.zeros_like(friction.ratio)
+        capstan_profile(friction.theta, self._routing(), self.friction, np.asarray(tensions, dtype=float),
+                        friction.held if held is None else np.ascontiguousarray(held, dtype=float), prof, ratio)
+        return prof
+
+
+class CableFriction:
+    """What one friction evaluation leaves (filled by :meth:`Cables.evaluate`): the wrap
+    angles ``theta`` (N, a) rad at each guide, the ``held`` profile it started from, the
+    span tensions ``profile`` (N - 1, a) N and ``ratio`` = profile / actuator tension."""
+
+    theta: np.ndarray
+    held: np.ndarray
+    profile: np.ndarray
+    ratio: np.ndarray
+
 
 _NO_K = np.empty((0, 12, 12))
+_NO_P = np.empty((0, 0))
+_NO_T = np.empty(0)

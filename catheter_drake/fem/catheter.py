@@ -6,7 +6,8 @@ tube section and material, so a stiff shaft and a soft bending section coexist. 
 shared out between segments in proportion to their lengths, so that every segment
 boundary is a node. Cables run in the wall at a fixed offset in the cross-section frame
 (local y, z axes; local x is the catheter axis) from ``first_node`` to ``last_node``, where
-they are anchored (their termination).
+they are anchored (their termination). A cable's ``friction`` is its tendon-sheath
+friction coefficient mu_c (dimensionless, default 0: frictionless).
 
 All lengths in m, moduli in Pa, density in kg/m^3, angles in rad, tensions in N. Lengths
 have plausibility bounds (:data:`LENGTH_BOUNDS`) so that millimetres written where metres
@@ -108,8 +109,10 @@ class CableSpec:
     max_tension: float = 5.0          # N
     min_displacement: float = -0.01   # m (negative = paid out)
     max_displacement: float = 0.01    # m (positive = pulled)
+    friction: float = 0.0             # tendon-sheath friction coefficient mu_c (capstan, see fem/cables.py)
 
     def validate(self, where: Where) -> None:
+        check(0.0 <= self.friction <= 2.0, where.child("friction"), self.friction, "must be in [0, 2]")
         check(self.offset_radius > 0, where.child("offset_radius"), self.offset_radius, "must be > 0")
         check_metres(self.offset_radius, where.child("offset_radius"), *LENGTH_BOUNDS["cable_offset"], lo_open=True)
         check(self.max_tension > 0, where.child("max_tension"), self.max_tension, "must be > 0")

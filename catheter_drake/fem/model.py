@@ -35,7 +35,7 @@ import numpy as np
 from . import so3
 from .banded import BandAssembler, BandedCholesky, NotPositiveDefinite
 from .beam import chord_consistent_positions, effective_shear, element_terms, mid_frames, rotation_terms
-from .cables import Cables
+from .cables import CableFriction, Cables
 from .catheter import CatheterSpec, Sections, load_catheter
 from .constraint_space import ConstraintSpace
 from .contacts import ContactSampler, Contacts
@@ -60,11 +60,16 @@ class BeamState:
     insertion: float = 0.0
     lam_a: np.ndarray | None = None  # last solved cable tensions (N): tangent estimate only
     lam_c_sample: np.ndarray | None = None  # last contact force per sample point (N): tangent hint
+    # Tendon-sheath friction: each cable's span tensions (N - 1, a), N, after the last step;
+    # the capstan stick band holds them and their slope is the direction of the last motion
+    # (fem/cables.py). None: no friction, or no step yet.
+    cable_profile: np.ndarray | None = None
 
     def copy(self) -> "BeamState":
         return BeamState(self.p.copy(), self.R.copy(), float(self.insertion),
                          None if self.lam_a is None else self.lam_a.copy(),
-                         None if self.lam_c_sample is None else self.lam_c_sample.copy())
+                         None if self.lam_c_sample is None else self.lam_c_sample.copy(),
+                         None if self.cable_profile is None else self.cable_profile.copy())
 
     def to_vector(self) -> np.ndarray:
         """Flat vector [insertion, p (3N), R (9N)] for a Drake discrete state."""
@@ -135,6 +140,7 @@ class _Linearisation:
     n_b: int
     contacts: Contacts
     Rm: np.ndarray | None = None   # element mid frames at x (ne, 3, 3)
+    cable_friction: CableFriction | None = None  # wrap angles and held profile (cables with friction)
 
     @cached_property
     def Wfull(self) -> np.ndarray:
@@ -247,21 +253,31 @@ class FEModel:
     @property
     def state_vector_size(self) -> int:
         """Length of :meth:`state_vector`: [insertion, p (3N), R (9N), lam_a hint (a),
-        lam_c hint per contact sample]."""
-        return 1 + 12 * self.n_nodes + self.n_cables + self.sampler.n_samples
+        lam_c hint per contact sample, and with cable friction the span tensions (N - 1) a]."""
+        return 1 + 12 * self.n_nodes + self.n_cables + self.sampler.n_samples + self._profile_size
+
+    @property
+    def _profile_size(self) -> int:
+        return (self.n_nodes - 1) * self.n_cables if self.cables.has_friction else 0
 
     def state_vector(self, state: BeamState) -> np.ndarray:
         """The state and its tangent hints as one flat vector (for a Drake discrete state)."""
         la = np.zeros(self.n_cables) if state.lam_a is None else state.lam_a
         lc = np.zeros(self.sampler.n_samples) if state.lam_c_sample is None else state.lam_c_sample
-        return np.concatenate([state.to_vector(), la, lc])
+        if not self._profile_size:
+            return np.concatenate([state.to_vector(), la, lc])
+        cp = np.zeros(self._profile_size) if state.cable_profile is None else np.ravel(state.cable_profile)
+        return np.concatenate([state.to_vector(), la, lc, cp])
 
     def state_from_vector(self, v: np.ndarray) -> BeamState:
         v = np.asarray(v, float)
         nb = 1 + 12 * self.n_nodes
         s = BeamState.from_vector(v[:nb], self.n_nodes)
         s.lam_a = np.array(v[nb:nb + self.n_cables])
-        s.lam_c_sample = np.array(v[nb + self.n_cables:nb + self.n_cables + self.sampler.n_samples])
+        o = nb + self.n_cables + self.sampler.n_samples
+        s.lam_c_sample = np.array(v[nb + self.n_cables:o])
+        if self._profile_size:
+            s.cable_profile = np.array(v[o:o + self._profile_size]).reshape(self.n_nodes - 1, self.n_cables)
         return s
 
     def tip_position(self, state: BeamState) -> np.ndarray:
@@ -335,16 +351,26 @@ class FEModel:
         return f.reshape(-1)
 
     def _linearise(self, state: BeamState, inputs: Inputs, with_contacts: bool = True,
-                   rot=None) -> _Linearisation:
+                   rot=None, held: np.ndarray | None = None) -> _Linearisation:
+        """``held``: the cables' held span tensions (default ``state.cable_profile``)."""
         p, R = state.p, state.R
         t = element_terms(p, R, self.L0, self.C_gamma, self.C_kappa, tangent=True,
                           geometric=self.geometric_stiffness, rot=rot)
         Ke = t.K
         contacts = self.sampler.detect(p, self.environment, R) if with_contacts else Contacts.empty()
         cable_rows = None
+        fr = None
         if self.n_cables:
             T = inputs.cable_tensions if inputs.cable_tensions is not None else state.lam_a
-            cable_rows = self.cables.evaluate(p, R, T if self.geometric_stiffness else None)
+            if self.cables.has_friction:
+                # The profile (and so the rows) at the actuator tensions given, or the last ones.
+                fr = CableFriction()
+                T = np.zeros(self.n_cables) if T is None else np.asarray(T, float)
+                cable_rows = self.cables.evaluate(p, R, T, state.cable_profile if held is None else held, fr)
+                if not self.geometric_stiffness:
+                    cable_rows = cable_rows[:2] + (None,)
+            else:
+                cable_rows = self.cables.evaluate(p, R, T if self.geometric_stiffness else None)
             if cable_rows[2] is not None:
                 Ke = Ke + cable_rows[2]
         if self.geometric_stiffness and contacts.count and state.lam_c_sample is not None:
@@ -392,7 +418,16 @@ class FEModel:
             delta.append(D @ tip)
         H = H[:, 6:]
         first = np.maximum(first - 6, 0)
-        return _Linearisation(K, f, dx_free, H, first, np.concatenate(delta), 3, n_a, n_c, n_b, contacts, t.Rm)
+        delta = np.concatenate(delta)
+        if fr is not None:
+            # W keeps the work-conjugate row Ht_a (symmetric); the exact linearisation of
+            # delta_a is H_a. Its part at the tensions T the rows were built with goes into the
+            # row's value: delta_free = delta + H_a (dx_free + K^-1 Ht_a^T T) + Ht_a (...)(lam - T),
+            # exact for a slack cable and at a fixed point (lam = T, dx = 0).
+            Hx = self.cables.evaluate(p, R)[1][:, 6:] - H[3:3 + n_a]
+            dx_T = dx_free + K.solve(H[3:3 + n_a].T @ T) if np.any(T > 0) else dx_free
+            delta[3:3 + n_a] += Hx @ dx_T
+        return _Linearisation(K, f, dx_free, H, first, delta, 3, n_a, n_c, n_b, contacts, t.Rm, fr)
 
     def linearise(self, state: BeamState, inputs: Inputs | None = None) -> "Linearisation":
         """One linearisation at ``state`` (insertion from ``inputs`` applied), for controllers.
@@ -527,6 +562,8 @@ class FEModel:
             rot_new = rotation_terms(new.R)  # the next linearisation (or residual) needs them
         if lin.n_a:
             new.lam_a = np.array(lam[:lin.n_a], float)
+            if lin.cable_friction is not None:
+                new.cable_profile = self.cables.profile(lin.cable_friction, new.lam_a)
         new.lam_c_sample = np.bincount(lin.contacts.sample, lam[lin.n_a:lin.n_a + lin.n_c],
                                        minlength=self.sampler.n_samples) if lin.n_c else None
         return new, (float(np.max(np.abs(dx))) if dx.size else 0.0), rot_new
@@ -574,7 +611,10 @@ class FEModel:
         f = self._external(state, inputs) - self._assembler.assemble_vector(t.grad)
         N = self.n_nodes
         if lin.n_a:
-            f += self.cables.displacement_and_jacobian(state.p, state.R)[1].T @ lam[:lin.n_a]
+            fr = lin.cable_friction
+            Ha = (self.cables.evaluate(state.p, state.R, lam[:lin.n_a], fr.held, CableFriction())[1] if fr is not None
+                  else self.cables.displacement_and_jacobian(state.p, state.R)[1])
+            f += Ha.T @ lam[:lin.n_a]
         if lin.n_c:
             f += lin.contacts.jacobian(N).T @ lam[lin.n_a:lin.n_a + lin.n_c]
         if lin.n_b:
@@ -632,12 +672,16 @@ class FEModel:
         res = None
         rot = None  # the frames' rotation terms, when the last update computed them
         screen = np.sqrt(tol) * self.length
+        held = None  # the stick band holds the profile of the start for the whole solve
+        if self.cables.has_friction:
+            held = (np.zeros((self.n_nodes - 1, self.n_cables)) if s.cable_profile is None
+                    else np.array(s.cable_profile, float))
         for j in range(1, load_steps + 1):
             frac = j / load_steps
             inp = _scaled(inputs, frac) if load_steps > 1 else inputs
             for it in range(max_iterations):
                 it_total += 1
-                lin = self._linearise(s, inp, rot=rot)
+                lin = self._linearise(s, inp, rot=rot, held=held)
                 lam, comp, comp_rel, status = self._forces(lin, inp, self._warm_start(s, lin))
                 new, corr, rot = self._update(s, lin, lam, max_rotation_step, consistent=True)
                 if not np.all(np.isfinite(new.p)):
