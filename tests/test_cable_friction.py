@@ -162,6 +162,45 @@ def test_position_controlled_frictional_tendon_reaches_its_displacement_and_tens
     assert r.state.cable_profile[-1, 0] == pytest.approx(r.lam_a[0] * math.exp(-mu * theta), rel=5e-3)
 
 
+def _steps(m, s, u_from, u_to, n, hold=40):
+    for k in range(1, n + hold + 1):
+        s = m.step(s, Inputs(cable_displacements=[u_from + (u_to - u_from) * min(1.0, k / n)])).state
+    return s
+
+
+def test_stepping_a_slow_pull_reaches_the_solved_pulled_equilibrium():
+    """The real-time scheme (one Newton step per call) pulled slowly by its drive ends at the
+    pulled equilibrium that solve finds in one go (the direction comes from the commands,
+    so the step-to-step zigzag of the solved tension is not read as reversals)."""
+    mu, u = 0.3, 2e-3
+    m = tendon_model(50, mu)
+    ref = m.solve(m.rest_state(), Inputs(cable_displacements=[u]), tol=1e-11)
+    s = _steps(m, m.rest_state(), 0.0, u, 150)
+    assert m.cable_displacements(s)[0] == pytest.approx(u, abs=1e-10)
+    assert np.abs(s.p - ref.state.p).max() < 1e-9
+    assert s.lam_a[0] == pytest.approx(ref.lam_a[0], rel=1e-8)
+    assert s.cable_motion[0, 0] == 1.0
+
+
+def test_reversing_the_drive_crosses_the_stick_band_at_constant_displacement():
+    """Pulled to u then paid out by one drive quantum (0.1 um): the cable slides back, so
+    its profile turns from T_p exp(-mu a) to T_r exp(+mu a) at (almost) the same bend theta.
+    For a uniform tendon (kappa = T(s) r / EI) the same tip angle needs, pulled,
+    mu c_p L = e^(mu theta) - 1 and, released, mu c_r L = 1 - e^(-mu theta) (c = T r / EI):
+    the actuator's tension drops by T_r / T_p = e^(-mu theta), the width of the band."""
+    mu, u = 0.3, 2e-3
+    m = tendon_model(50, mu)
+    pulled = _steps(m, m.rest_state(), 0.0, u, 150)
+    back = _steps(m, pulled, u, u - 1e-7, 1)
+    assert back.cable_motion[0, 0] == -1.0
+    t = back.R[-1][:, 0]
+    theta = math.atan2(-t[2], t[0])
+    assert back.lam_a[0] / pulled.lam_a[0] == pytest.approx(math.exp(-mu * theta), rel=1e-2)
+    # Pulled again by the same quantum: back on the lower exponential and the first tension.
+    again = _steps(m, back, u - 1e-7, u, 1)
+    assert again.lam_a[0] == pytest.approx(pulled.lam_a[0], rel=1e-6)
+
+
 # ---------------------------------------------------------------- tangent and the frictionless limit
 def test_loads_and_tangent_with_a_held_profile_derive_from_its_potential():
     """In the stick band the span tensions T_e are held (independent of x): the loads derive
@@ -176,7 +215,7 @@ def test_loads_and_tangent_with_a_held_profile_derive_from_its_potential():
     cab.evaluate(p, R, np.array([T0]), None, fr)
     acc = np.concatenate([[0.0], np.cumsum(fr.theta[1:n, 0])])
     held = (T0 * np.exp(-0.5 * mu * acc))[:, None]      # half the slope: strictly inside the band
-    _, H, Ke = cab.evaluate(p, R, np.array([T0]), held, fr)
+    _, _, Ke = cab.evaluate(p, R, np.array([T0]), held, fr)
     assert fr.profile[:, 0] == pytest.approx(held[:, 0], rel=1e-14)   # sticking: held as it was
     N = n + 1
 
@@ -189,7 +228,7 @@ def test_loads_and_tangent_with_a_held_profile_derive_from_its_potential():
     E = np.eye(n6)
     h = 1e-6
     grad = np.array([(V(h * E[i]) - V(-h * E[i])) / (2 * h) for i in range(n6)])
-    loads = H.T @ np.array([T0])
+    loads = fr.secant.T @ np.array([T0])
     assert np.abs(loads + grad).max() < 1e-7 * np.abs(grad).max()
     K = np.zeros((n6, n6))
     for e in range(N - 1):
@@ -233,6 +272,10 @@ def test_profile_survives_the_flat_state_vector():
     m = tendon_model(10, 0.2)
     r = m.solve(m.rest_state(), Inputs(cable_tensions=[0.5]))
     v = m.state_vector(r.state)
-    assert v.size == m.state_vector_size == 1 + 12 * 11 + 1 + m.sampler.n_samples + 10
-    assert np.array_equal(m.state_from_vector(v).cable_profile, r.state.cable_profile)
+    r = m.step(r.state, Inputs(cable_tensions=[0.4]))      # a time step records the motion
+    v = m.state_vector(r.state)
+    assert v.size == m.state_vector_size == 1 + 12 * 11 + 1 + m.sampler.n_samples + 10 + 2
+    back = m.state_from_vector(v)
+    assert np.array_equal(back.cable_profile, r.state.cable_profile)
+    assert back.cable_motion.tolist() == [[-1.0], [0.4]]
     assert tendon_model(10).state_vector_size == 1 + 12 * 11 + 1 + m.sampler.n_samples

@@ -29,27 +29,34 @@ changed by enough to make the guides slip again (from the actuator end on, as in
 tendon-sheath: the loop of bend vs tension). A cable starting with no held profile slides as
 pulled. mu_c = 0 gives T_e = lambda_a everywhere and the frictionless arithmetic, bit for bit.
 
-Equilibrium solves (``FEModel.solve``) hold the profile of their starting state for the
-whole solve, so the result is the equilibrium reached from it. The real-time scheme (one
-Newton step per call) updates the profile every step from that step's tensions; its
-tensions zigzag from step to step, which the band reads as small reversals, so a stepped
-path is not yet the solved one (see the issue's notes).
+Equilibrium solves (``FEModel.solve``) apply this rule with the profile of their starting
+state held for the whole solve: the equilibrium reached from it, stick band included. A
+time step (``FEModel.step``, one Newton step; ``FEModel.linearise``) instead takes, for
+each cable, the exponential of the direction of its last motion (``BeamState.cable_motion``,
+from the commands between steps): an inextensible cable that its drive moves slides at
+every guide, so the band is crossed within the step in which the drive reverses (the
+actuator tension drops or rises by up to exp(2 mu_c theta) at constant displacement), and the
+profile is held while the drive does not move. (Reading the direction from the solved
+tensions would not do: they zigzag from step to step in the one-Newton-step scheme.)
 
 What lambda_a and delta_a mean with friction. lambda_a is the tension at the actuator end
 (the drive's force); delta_a = L0 - L(x) stays the cable's geometric displacement (an
 inextensible cable: what the drive measures). The loads on the catheter follow the local
-tension, sum_e T_e (-d l_e / dx) = lambda_a Ht_a^T with the work-conjugate row
-Ht_a = sum_e (T_e / lambda_a)(-d l_e / dx) (= H_a for mu_c = 0). The actuator row of the
-constraint space is (delta_a, Ht_a) with W = H K^-1 H^T built from Ht_a, so W stays
-symmetric positive semi-definite (the LCP stays a convex QP, the inverse unchanged). The
-exact linearisation of delta_a is H_a; its difference from Ht_a (the friction's
-non-reciprocity, |H_a - Ht_a| <= (1 - exp(-mu_c theta)) |H_a|) at the tensions T the rows
-were built with goes into the row's value (``FEModel._linearise``): delta_free = delta_a +
-H_a (dx_free + K^-1 Ht_a^T T) + Ht_a (...)(lambda_a - T). That is exact for a slack cable
-and at a fixed point (lambda_a = T, dx = 0), where both equilibrium with the frictional
-loads and delta_a(x) = commanded hold; only the response to a change of tension uses the
-symmetric part. J_a = W_ea W_aa^-1 is then the tip motion per unit of work-conjugate
-displacement, within that factor of d tip / d delta_a.
+tension: sum_e T_e (-d l_e / dx) = lambda_a Hs_a^T, Hs_a = sum_e (T_e / lambda_a)(-d l_e / dx)
+the secant row (= H_a for mu_c = 0). The actuator row of the constraint space is the slope
+row Hd_a = sum_e (d T_e / d lambda_a)(-d l_e / dx), the loads' change per unit of actuator
+tension (= Hs_a while every guide slides; only the spans up to the first one that holds
+while some stick), and the loads' rest, (Hs_a - Hd_a)^T lambda_a, is a load of the free
+motion. W = H K^-1 H^T is built from Hd_a, so it stays symmetric positive semi-definite
+(the LCP stays a convex QP, the inverse unchanged). The exact linearisation of delta_a is
+H_a; its difference from Hd_a (the friction's non-reciprocity, |H_a - Hd_a| <= (1 -
+exp(-mu_c theta)) |H_a| while sliding) at the tensions T the rows were built with goes into
+the row's value (``FEModel._linearise``): delta_free = delta_a + H_a (dx_free + K^-1 Hd_a^T T)
++ Hd_a (...)(lambda_a - T), exact for a slack cable and at a fixed point (lambda_a = T,
+dx = 0), where equilibrium with the frictional loads and delta_a(x) = commanded both hold;
+only the response to a change of tension uses the symmetric part. J_a = W_ea W_aa^-1 is
+then the tip motion per unit of slope-row displacement, within that factor of
+d tip / d delta_a.
 
 The tangent is that of the loads with the profile held (T_e fixed): exact while the cable
 sticks, and missing the (non-symmetric) change of the ratios with the wrap angles while it
@@ -66,48 +73,66 @@ __all__ = ["Cables", "CableFriction", "capstan_profile"]
 
 
 @njit
-def capstan_profile(theta, on, mu, T0, held, prof, ratio):
+def capstan_profile(theta, on, mu, T0, held, sense, prof, ratio, slope):
     """Span tensions of every cable by the capstan rule with a stick band (module doc).
 
     theta (N, a) wrap angle at each guide (rad; 0 where not interior), on (N, a) routing,
-    mu (a,), T0 (a,) actuator-end tensions (N), held (N - 1, a) last profile (N). Writes
-    prof (N - 1, a) span tensions (N) and ratio (N - 1, a) = prof / T0, or, where T0 = 0,
-    the ratios of a cable starting to be pulled (exp(-mu sum theta)). Cables with mu = 0
-    get prof = T0 and ratio = 1 on their spans."""
+    mu (a,), T0 (a,) actuator-end tensions (N), held (N - 1, a) last profile (N), sense (a,)
+    the way T0 is changing (>= 0 growing, < 0 falling). Writes prof (N - 1, a) span
+    tensions (N), ratio = prof / T0 (where T0 = 0, the ratios of a cable starting to be
+    pulled, exp(-mu sum theta)) and slope = d prof / d T0 for a change of T0 that way:
+    the product of the guides' factors up to the first span that holds (zero beyond it).
+    Cables with mu = 0 get prof = T0 and ratio = slope = 1 on their spans."""
     N = on.shape[0]
     a = on.shape[1]
+    tie = 1e-9  # relative: a span at a limit to round-off slips if T0 moves that way
     for k in range(a):
         t = T0[k]
         r = 1.0
+        d = 1.0
         first = True
         for e in range(N - 1):
             if not (on[e, k] and on[e + 1, k]):
                 prof[e, k] = 0.0
                 ratio[e, k] = 0.0
+                slope[e, k] = 0.0
                 continue
             if not first and mu[k] > 0.0:
                 g = np.exp(mu[k] * theta[e, k])
                 lo = t / g
                 hi = t * g
                 h = held[e, k]
-                t = lo if h < lo else (hi if h > hi else h)
                 r = r / g
+                if h < lo or (sense[k] >= 0.0 and h <= lo * (1.0 + tie)):
+                    d = d / g
+                elif h > hi or (sense[k] < 0.0 and h >= hi * (1.0 - tie)):
+                    d = d * g
+                else:
+                    d = 0.0
+                t = lo if h < lo else (hi if h > hi else h)
             first = False
             prof[e, k] = t
-            ratio[e, k] = t / T0[k] if T0[k] > 0.0 else r
+            if T0[k] > 0.0:
+                ratio[e, k] = t / T0[k]
+                slope[e, k] = d
+            else:
+                ratio[e, k] = r
+                slope[e, k] = r
     return 0
 
 
 @njit
-def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, want_K, delta, H, K, theta, prof, ratio):
+def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, sense, want_K, delta, H, K, theta, prof, ratio,
+                  slope, Hs):
     """Path lengths, rows and load tangent of every cable (see :meth:`Cables.evaluate`).
 
     Writes delta (a,) = L0 - L(x), H (a, N, 6) and, where ``want_K`` and T[k] > 0, adds the
     tangent of the cable loads into K (ne, 12, 12). With ``fric``: the wrap angles theta
-    (N, a), the span tensions prof and ratios (N - 1, a) from the actuator tensions T0 and
-    the held profile (:func:`capstan_profile`); H is then the work-conjugate row and K
-    uses the span tensions T[k] ratio[e, k]. Returns -1, or e * a + k for the first
-    zero-length span (e, k)."""
+    (N, a), the span tensions prof, ratios and slopes (N - 1, a) from the actuator tensions
+    T0 and the held profile (:func:`capstan_profile`); H is then the row weighted by the
+    slopes (the loads' change per unit of T0), Hs (a, N, 6) the one weighted by the ratios
+    (the loads are T0 Hs^T), and K uses the span tensions T[k] ratio[e, k]. Returns -1, or
+    e * a + k for the first zero-length span (e, k)."""
     N = p.shape[0]
     a = off.shape[0]
     w = np.empty((N, a, 3))
@@ -144,23 +169,41 @@ def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, want_K, delta, H, K,
                     x1 = tt[i - 1, k, 2] * tt[i, k, 0] - tt[i - 1, k, 0] * tt[i, k, 2]
                     x2 = tt[i - 1, k, 0] * tt[i, k, 1] - tt[i - 1, k, 1] * tt[i, k, 0]
                     theta[i, k] = np.arctan2(np.sqrt(x0 * x0 + x1 * x1 + x2 * x2), c)
-        capstan_profile(theta, on, mu, T0, held, prof, ratio)
+        capstan_profile(theta, on, mu, T0, held, sense, prof, ratio, slope)
     f = np.empty(3)
+    fs = np.empty(3)
     for k in range(a):
         for i in range(N):
             for r in range(3):   # dL/dg_i = t_(i-1) - t_i (span-weighted with friction)
                 fa = tt[i - 1, k, r] if i > 0 else 0.0
                 fb = tt[i, k, r] if i < N - 1 else 0.0
                 if fric:
+                    da = fa * slope[i - 1, k] if i > 0 else 0.0
+                    db = fb * slope[i, k] if i < N - 1 else 0.0
                     fa = fa * ratio[i - 1, k] if i > 0 else 0.0
                     fb = fb * ratio[i, k] if i < N - 1 else 0.0
+                    fs[r] = da - db
                 f[r] = fa - fb
-            H[k, i, 0] = -f[0]
-            H[k, i, 1] = -f[1]
-            H[k, i, 2] = -f[2]
-            H[k, i, 3] = f[1] * w[i, k, 2] - f[2] * w[i, k, 1]
-            H[k, i, 4] = f[2] * w[i, k, 0] - f[0] * w[i, k, 2]
-            H[k, i, 5] = f[0] * w[i, k, 1] - f[1] * w[i, k, 0]
+            if fric:   # Hs: the secant (load) row; H below: the slope row
+                Hs[k, i, 0] = -f[0]
+                Hs[k, i, 1] = -f[1]
+                Hs[k, i, 2] = -f[2]
+                Hs[k, i, 3] = f[1] * w[i, k, 2] - f[2] * w[i, k, 1]
+                Hs[k, i, 4] = f[2] * w[i, k, 0] - f[0] * w[i, k, 2]
+                Hs[k, i, 5] = f[0] * w[i, k, 1] - f[1] * w[i, k, 0]
+                H[k, i, 0] = -fs[0]
+                H[k, i, 1] = -fs[1]
+                H[k, i, 2] = -fs[2]
+                H[k, i, 3] = fs[1] * w[i, k, 2] - fs[2] * w[i, k, 1]
+                H[k, i, 4] = fs[2] * w[i, k, 0] - fs[0] * w[i, k, 2]
+                H[k, i, 5] = fs[0] * w[i, k, 1] - fs[1] * w[i, k, 0]
+            else:
+                H[k, i, 0] = -f[0]
+                H[k, i, 1] = -f[1]
+                H[k, i, 2] = -f[2]
+                H[k, i, 3] = f[1] * w[i, k, 2] - f[2] * w[i, k, 1]
+                H[k, i, 4] = f[2] * w[i, k, 0] - f[0] * w[i, k, 2]
+                H[k, i, 5] = f[0] * w[i, k, 1] - f[1] * w[i, k, 0]
             if want_K and T[k] > 0.0:
                 # guide term T (sym(f w^T) - (f . w) I) on node i's rotation
                 fw = f[0] * w[i, k, 0] + f[1] * w[i, k, 1] + f[2] * w[i, k, 2]
@@ -267,8 +310,8 @@ class Cables:
         a = self.count
         delta = np.empty(a)
         _cable_kernel(np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(R, dtype=float), self.offsets,
-                      self._routing(), np.zeros(a), np.zeros(a), False, self.friction, _NO_T, _NO_P, False,
-                      delta, np.empty((a, self.n_nodes, 6)), _NO_K, _NO_P, _NO_P, _NO_P)
+                      self._routing(), np.zeros(a), np.zeros(a), False, self.friction, _NO_T, _NO_P, _NO_T, False,
+                      delta, np.empty((a, self.n_nodes, 6)), _NO_K, _NO_P, _NO_P, _NO_P, _NO_P, _NO_H)
         return -delta
 
     def guide_points(self, p: np.ndarray, R: np.ndarray) -> list[np.ndarray]:
@@ -286,7 +329,8 @@ class Cables:
         return self.evaluate(p, R, tensions)[2]
 
     def evaluate(self, p: np.ndarray, R: np.ndarray, tensions: np.ndarray | None = None,
-                 held: np.ndarray | None = None, friction: "CableFriction | None" = None):
+                 held: np.ndarray | None = None, friction: "CableFriction | None" = None,
+                 sense: np.ndarray | None = None):
         """delta_a (a,), H_a (a, 6N) and, with ``tensions`` (N), the tangent of the cable
         loads T d^2 L / dq^2 as per-element blocks (ne, 12, 12) (else None).
 
@@ -299,9 +343,12 @@ class Cables:
 
         Friction: give ``friction`` (a :class:`CableFriction` to fill) to evaluate the
         capstan profile at the actuator tensions ``tensions`` (zeros if None) from the
-        ``held`` span tensions (N - 1, a) (zeros if None: a cable starting to be pulled);
-        H_a is then the work-conjugate row and the tangent uses the span tensions (module
-        doc). Without it the frictionless rows, whatever ``friction`` the cables have.
+        ``held`` span tensions (N - 1, a) (zeros if None: a cable starting to be pulled),
+        ``sense`` (a,) the way the tensions are changing (default growing). H_a is then the
+        slope row (the loads' change per unit of actuator tension), ``friction.secant`` the
+        row whose transpose times the tensions is the loads, and the tangent uses the span
+        tensions (module doc). Without it the frictionless rows, whatever ``friction`` the
+        cables have.
         """
         a = self.count
         N = self.n_nodes
@@ -316,42 +363,50 @@ class Cables:
             hp = np.zeros((N - 1, a)) if held is None else np.ascontiguousarray(held, dtype=float)
             if hp.shape != (N - 1, a):
                 raise ValueError(f"Cables.evaluate: held must have shape {(N - 1, a)}, got {hp.shape}")
-            friction.theta, friction.profile, friction.ratio = np.zeros((N, a)), np.zeros((N - 1, a)), \
-                np.zeros((N - 1, a))
+            sn = np.ones(a) if sense is None else np.ascontiguousarray(sense, dtype=float)
             friction.held = hp
-            args = (hp, friction.theta, friction.profile, friction.ratio)
+            friction.theta = np.zeros((N, a))
+            friction.profile, friction.ratio, friction.slope = (np.zeros((N - 1, a)) for _ in range(3))
+            Hs = np.empty((a, N, 6))
+            args = (hp, sn, friction.theta, friction.profile, friction.ratio, friction.slope, Hs)
         else:
-            args = (_NO_P, _NO_P, _NO_P, _NO_P)
+            args = (_NO_P, _NO_T, _NO_P, _NO_P, _NO_P, _NO_P, _NO_H)
         bad = _cable_kernel(np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(R, dtype=float),
-                            self.offsets, self._routing(), self.L0, T, fric, self.friction, T, args[0],
-                            K.shape[0] > 0, delta, H, K, args[1], args[2], args[3])
+                            self.offsets, self._routing(), self.L0, T, fric, self.friction, T, args[0], args[1],
+                            K.shape[0] > 0, delta, H, K, *args[2:])
         if bad >= 0:
             e, k = divmod(bad, a)
             raise FloatingPointError(f"cable {self.names[k]}: two guides coincide (zero-length span at "
                                      f"nodes {e}-{e + 1})")
+        if fric:
+            friction.secant = Hs.reshape(a, -1)
         return delta, H.reshape(a, -1), (K if K.shape[0] else None)
 
-    def profile(self, friction: "CableFriction", tensions: np.ndarray, held: np.ndarray | None = None) -> np.ndarray:
+    def profile(self, friction: "CableFriction", tensions: np.ndarray) -> np.ndarray:
         """Span tensions (N - 1, a), N, for actuator tensions ``tensions`` (a,) with the wrap
-        angles of ``friction`` (an :meth:`evaluate` output) and its held profile, or
-        ``held`` (0: a cable sliding as pulled, inf: as paid out)."""
-        prof, ratio = np.zeros_like(friction.profile), np.zeros_like(friction.ratio)
+        angles and held profile of ``friction`` (an :meth:`evaluate` output)."""
+        prof, ratio, slope = (np.zeros_like(friction.profile) for _ in range(3))
         capstan_profile(friction.theta, self._routing(), self.friction, np.asarray(tensions, dtype=float),
-                        friction.held if held is None else np.ascontiguousarray(held, dtype=float), prof, ratio)
+                        friction.held, np.ones(self.count), prof, ratio, slope)
         return prof
 
 
 class CableFriction:
     """What one friction evaluation leaves (filled by :meth:`Cables.evaluate`): the wrap
     angles ``theta`` (N, a) rad at each guide, the ``held`` profile it started from, the
-    span tensions ``profile`` (N - 1, a) N and ``ratio`` = profile / actuator tension."""
+    span tensions ``profile`` (N - 1, a) N, ``ratio`` = profile / actuator tension,
+    ``slope`` = d profile / d actuator tension and the ``secant`` row (a, 6N), whose
+    transpose times the actuator tensions is the cables' loads."""
 
     theta: np.ndarray
     held: np.ndarray
     profile: np.ndarray
     ratio: np.ndarray
+    slope: np.ndarray
+    secant: np.ndarray
 
 
 _NO_K = np.empty((0, 12, 12))
 _NO_P = np.empty((0, 0))
 _NO_T = np.empty(0)
+_NO_H = np.empty((0, 0, 6))

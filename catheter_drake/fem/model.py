@@ -64,12 +64,16 @@ class BeamState:
     # the capstan stick band holds them and their slope is the direction of the last motion
     # (fem/cables.py). None: no friction, or no step yet.
     cable_profile: np.ndarray | None = None
+    # With friction: (2, a) the direction of each cable's last motion (+1 pulled, -1 paid
+    # out, 0 none yet) and the last commanded displacement (m) or tension (N) of a time step.
+    cable_motion: np.ndarray | None = None
 
     def copy(self) -> "BeamState":
         return BeamState(self.p.copy(), self.R.copy(), float(self.insertion),
                          None if self.lam_a is None else self.lam_a.copy(),
                          None if self.lam_c_sample is None else self.lam_c_sample.copy(),
-                         None if self.cable_profile is None else self.cable_profile.copy())
+                         None if self.cable_profile is None else self.cable_profile.copy(),
+                         None if self.cable_motion is None else self.cable_motion.copy())
 
     def to_vector(self) -> np.ndarray:
         """Flat vector [insertion, p (3N), R (9N)] for a Drake discrete state."""
@@ -253,12 +257,13 @@ class FEModel:
     @property
     def state_vector_size(self) -> int:
         """Length of :meth:`state_vector`: [insertion, p (3N), R (9N), lam_a hint (a),
-        lam_c hint per contact sample, and with cable friction the span tensions (N - 1) a]."""
+        lam_c hint per contact sample, and with cable friction the span tensions (N - 1) a
+        and the cables' last motion 2 a]."""
         return 1 + 12 * self.n_nodes + self.n_cables + self.sampler.n_samples + self._profile_size
 
     @property
     def _profile_size(self) -> int:
-        return (self.n_nodes - 1) * self.n_cables if self.cables.has_friction else 0
+        return (self.n_nodes + 1) * self.n_cables if self.cables.has_friction else 0
 
     def state_vector(self, state: BeamState) -> np.ndarray:
         """The state and its tangent hints as one flat vector (for a Drake discrete state)."""
@@ -266,8 +271,10 @@ class FEModel:
         lc = np.zeros(self.sampler.n_samples) if state.lam_c_sample is None else state.lam_c_sample
         if not self._profile_size:
             return np.concatenate([state.to_vector(), la, lc])
-        cp = np.zeros(self._profile_size) if state.cable_profile is None else np.ravel(state.cable_profile)
-        return np.concatenate([state.to_vector(), la, lc, cp])
+        a = self.n_cables
+        cp = np.zeros((self.n_nodes - 1) * a) if state.cable_profile is None else np.ravel(state.cable_profile)
+        cm = np.zeros(2 * a) if state.cable_motion is None else np.ravel(state.cable_motion)
+        return np.concatenate([state.to_vector(), la, lc, cp, cm])
 
     def state_from_vector(self, v: np.ndarray) -> BeamState:
         v = np.asarray(v, float)
@@ -277,7 +284,9 @@ class FEModel:
         o = nb + self.n_cables + self.sampler.n_samples
         s.lam_c_sample = np.array(v[nb + self.n_cables:o])
         if self._profile_size:
-            s.cable_profile = np.array(v[o:o + self._profile_size]).reshape(self.n_nodes - 1, self.n_cables)
+            n = (self.n_nodes - 1) * self.n_cables
+            s.cable_profile = np.array(v[o:o + n]).reshape(self.n_nodes - 1, self.n_cables)
+            s.cable_motion = np.array(v[o + n:o + self._profile_size]).reshape(2, self.n_cables)
         return s
 
     def tip_position(self, state: BeamState) -> np.ndarray:
@@ -363,10 +372,19 @@ class FEModel:
         if self.n_cables:
             T = inputs.cable_tensions if inputs.cable_tensions is not None else state.lam_a
             if self.cables.has_friction:
-                # The profile (and so the rows) at the actuator tensions given, or the last ones.
+                # The profile at the actuator tensions given, or the last ones; the slope row
+                # for tensions changing the way the inputs ask (a drive pulling or paying out
+                # the cable beyond where it is, or a given tension above or below the last).
                 fr = CableFriction()
-                T = np.zeros(self.n_cables) if T is None else np.asarray(T, float)
-                cable_rows = self.cables.evaluate(p, R, T, state.cable_profile if held is None else held, fr)
+                last = np.zeros(self.n_cables) if state.lam_a is None else np.asarray(state.lam_a, float)
+                T = last if T is None else np.asarray(T, float)
+                if inputs.cable_displacements is not None:
+                    sense = np.asarray(inputs.cable_displacements, float) + self.cables.lengths(p, R) \
+                        - self.cables.L0
+                else:
+                    sense = T - last
+                cable_rows = self.cables.evaluate(p, R, T, state.cable_profile if held is None else held, fr,
+                                                  sense)
                 if not self.geometric_stiffness:
                     cable_rows = cable_rows[:2] + (None,)
             else:
@@ -379,6 +397,9 @@ class FEModel:
                 np.add.at(Ke, el, blocks)
         ab = self._assembler.assemble(Ke)[:, 6:]
         f = (self._external(state, inputs) - self._assembler.assemble_vector(t.grad))[6:]
+        if fr is not None:
+            # The cables' loads are T Hs^T = T H^T + (their part that holds whatever T does).
+            f += ((fr.secant - cable_rows[1]).T @ T)[6:]
         try:
             K = BandedCholesky(ab, overwrite=True)  # (this call's own band)
         except NotPositiveDefinite:
@@ -420,9 +441,9 @@ class FEModel:
         first = np.maximum(first - 6, 0)
         delta = np.concatenate(delta)
         if fr is not None:
-            # W keeps the work-conjugate row Ht_a (symmetric); the exact linearisation of
-            # delta_a is H_a. Its part at the tensions T the rows were built with goes into the
-            # row's value: delta_free = delta + H_a (dx_free + K^-1 Ht_a^T T) + Ht_a (...)(lam - T),
+            # W keeps the slope row Hd_a (symmetric); the exact linearisation of delta_a is
+            # H_a. Its part at the tensions T the rows were built with goes into the row's
+            # value: delta_free = delta + H_a (dx_free + K^-1 Hd_a^T T) + Hd_a (...)(lam - T),
             # exact for a slack cable and at a fixed point (lam = T, dx = 0).
             Hx = self.cables.evaluate(p, R)[1][:, 6:] - H[3:3 + n_a]
             dx_T = dx_free + K.solve(H[3:3 + n_a].T @ T) if np.any(T > 0) else dx_free
@@ -439,7 +460,7 @@ class FEModel:
         inputs = inputs or Inputs()
         self._check_inputs(state, inputs)
         s = self._with_insertion(state, inputs)
-        lin = self._linearise(s, inputs)
+        lin = self._linearise(s, inputs, held=self._sliding(s, inputs)[0])  # a time step's profile
         return Linearisation(s, lin, self._constraint_space(lin))
 
     def apply(self, lin: "Linearisation", lam_a: np.ndarray, lam_c: np.ndarray) -> BeamState:
@@ -568,6 +589,34 @@ class FEModel:
                                        minlength=self.sampler.n_samples) if lin.n_c else None
         return new, (float(np.max(np.abs(dx))) if dx.size else 0.0), rot_new
 
+    def _sliding(self, state: BeamState, inputs: Inputs) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(held profile, motion) for a time step (one Newton step) with cable friction.
+
+        An inextensible cable that the drive moves slides at every guide, so in a time step
+        each cable's profile is the exponential of the direction of its last motion (held
+        taken as 0 when pulled, inf when paid out): the stick band is crossed within the
+        step in which the motion reverses (the tension jumps at constant displacement), and
+        the profile is held while the cable does not move. The direction comes from the
+        commands (displacements, or given tensions) between steps, not from the solved
+        tensions, whose step-to-step zigzag in the one-Newton-step scheme would read as
+        reversals. Returns (None, None) without friction."""
+        if not self.cables.has_friction:
+            return None, None
+        a = self.n_cables
+        last = np.zeros((2, a)) if state.cable_motion is None else np.array(state.cable_motion, float)
+        if inputs.cable_displacements is not None:
+            cmd = np.asarray(inputs.cable_displacements, float)
+            ref = last[1] if state.cable_motion is not None else self.cables.L0 - self.cables.lengths(state.p, state.R)
+        elif inputs.cable_tensions is not None:
+            cmd = np.asarray(inputs.cable_tensions, float)
+            ref = np.zeros(a) if state.lam_a is None else np.asarray(state.lam_a, float)
+        else:
+            cmd, ref = last[1], last[1]
+        direction = np.where(cmd > ref, 1.0, np.where(cmd < ref, -1.0, last[0]))
+        held = np.zeros((self.n_nodes - 1, a))
+        held[:, direction < 0] = np.inf
+        return held, np.vstack([direction, cmd])
+
     def _chord_consistent_positions(self, old: BeamState, new: BeamState, dq: np.ndarray,
                                     Rm_old: np.ndarray | None = None) -> tuple[np.ndarray, tuple]:
         """Positions rebuilt from the new frames and each element's linearised chord.
@@ -612,8 +661,12 @@ class FEModel:
         N = self.n_nodes
         if lin.n_a:
             fr = lin.cable_friction
-            Ha = (self.cables.evaluate(state.p, state.R, lam[:lin.n_a], fr.held, CableFriction())[1] if fr is not None
-                  else self.cables.displacement_and_jacobian(state.p, state.R)[1])
+            if fr is not None:
+                fr2 = CableFriction()
+                self.cables.evaluate(state.p, state.R, lam[:lin.n_a], fr.held, fr2)
+                Ha = fr2.secant
+            else:
+                Ha = self.cables.displacement_and_jacobian(state.p, state.R)[1]
             f += Ha.T @ lam[:lin.n_a]
         if lin.n_c:
             f += lin.contacts.jacobian(N).T @ lam[lin.n_a:lin.n_a + lin.n_c]
@@ -640,9 +693,11 @@ class FEModel:
         inputs = inputs or Inputs()
         self._check_inputs(state, inputs)
         s = self._with_insertion(state, inputs)
-        lin = self._linearise(s, inputs)
+        held, motion = self._sliding(s, inputs)
+        lin = self._linearise(s, inputs, held=held)
         lam, comp, comp_rel, status = self._forces(lin, inputs, self._warm_start(s, lin))
         new, corr, _ = self._update(s, lin, lam)
+        new.cable_motion = motion
         if not np.all(np.isfinite(new.p)):
             raise FloatingPointError("FE step produced non-finite positions; state left unchanged")
         residual = self._residual(new, inputs, lin, lam) if check_residual else float("nan")
