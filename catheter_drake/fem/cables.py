@@ -122,6 +122,18 @@ def capstan_profile(theta, on, mu, T0, held, sense, prof, ratio, slope):
 
 
 @njit
+def _guide_row(out, f, w):
+    """Row entries (6,) at a guide of a cable whose length changes by f . dg there:
+    -f on the position, -(w x f) on the rotation (dg = dp + dtheta x w)."""
+    out[0] = -f[0]
+    out[1] = -f[1]
+    out[2] = -f[2]
+    out[3] = f[1] * w[2] - f[2] * w[1]
+    out[4] = f[2] * w[0] - f[0] * w[2]
+    out[5] = f[0] * w[1] - f[1] * w[0]
+
+
+@njit
 def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, sense, want_K, delta, H, K, theta, prof, ratio,
                   slope, Hs):
     """Path lengths, rows and load tangent of every cable (see :meth:`Cables.evaluate`).
@@ -184,26 +196,11 @@ def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, sense, want_K, delta
                     fb = fb * ratio[i, k] if i < N - 1 else 0.0
                     fs[r] = da - db
                 f[r] = fa - fb
-            if fric:   # Hs: the secant (load) row; H below: the slope row
-                Hs[k, i, 0] = -f[0]
-                Hs[k, i, 1] = -f[1]
-                Hs[k, i, 2] = -f[2]
-                Hs[k, i, 3] = f[1] * w[i, k, 2] - f[2] * w[i, k, 1]
-                Hs[k, i, 4] = f[2] * w[i, k, 0] - f[0] * w[i, k, 2]
-                Hs[k, i, 5] = f[0] * w[i, k, 1] - f[1] * w[i, k, 0]
-                H[k, i, 0] = -fs[0]
-                H[k, i, 1] = -fs[1]
-                H[k, i, 2] = -fs[2]
-                H[k, i, 3] = fs[1] * w[i, k, 2] - fs[2] * w[i, k, 1]
-                H[k, i, 4] = fs[2] * w[i, k, 0] - fs[0] * w[i, k, 2]
-                H[k, i, 5] = fs[0] * w[i, k, 1] - fs[1] * w[i, k, 0]
+            if fric:   # Hs: the secant (load) row; H: the slope row
+                _guide_row(Hs[k, i], f, w[i, k])
+                _guide_row(H[k, i], fs, w[i, k])
             else:
-                H[k, i, 0] = -f[0]
-                H[k, i, 1] = -f[1]
-                H[k, i, 2] = -f[2]
-                H[k, i, 3] = f[1] * w[i, k, 2] - f[2] * w[i, k, 1]
-                H[k, i, 4] = f[2] * w[i, k, 0] - f[0] * w[i, k, 2]
-                H[k, i, 5] = f[0] * w[i, k, 1] - f[1] * w[i, k, 0]
+                _guide_row(H[k, i], f, w[i, k])
             if want_K and T[k] > 0.0:
                 # guide term T (sym(f w^T) - (f . w) I) on node i's rotation
                 fw = f[0] * w[i, k, 0] + f[1] * w[i, k, 1] + f[2] * w[i, k, 2]
