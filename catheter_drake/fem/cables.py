@@ -265,6 +265,7 @@ class Cables:
         if self.friction.shape != (len(routes),) or not np.all(np.isfinite(self.friction)) \
                 or np.any(self.friction < 0):
             raise ValueError(f"Cables: friction must be {len(routes)} finite values >= 0, got {friction!r}")
+        self.has_friction = bool(np.any(self.friction > 0))  # the model then keeps a tension profile
         self.L0 = np.zeros(len(routes))
 
     @classmethod
@@ -281,10 +282,6 @@ class Cables:
     def count(self) -> int:
         return len(self.routes)
 
-    @property
-    def has_friction(self) -> bool:
-        """True when some cable has mu_c > 0 (the model then keeps a tension profile)."""
-        return bool(np.any(self.friction > 0))
 
     def set_reference(self, p: np.ndarray, R: np.ndarray) -> None:
         """Take the current path lengths as L0 (call with the straight rest configuration)."""
