@@ -279,3 +279,49 @@ def test_profile_survives_the_flat_state_vector():
     assert np.array_equal(back.cable_profile, r.state.cable_profile)
     assert back.cable_motion.tolist() == [[-1.0], [0.4]]
     assert tendon_model(10).state_vector_size == 1 + 12 * 11 + 1 + m.sampler.n_samples
+
+
+# ---------------------------------------------------------------- hysteresis
+def _cycle(mu, pull=3e-3, n=30):
+    """Quasi-static pull-release cycle of the uniform tendon (an equilibrium per sample,
+    each solved from the last, so the stick band acts on the reversal): (tension, bend
+    angle) of the pull branch and of the release branch."""
+    m = tendon_model(50, mu)
+    s = m.rest_state()
+    out = []
+    for u in np.concatenate([np.linspace(0, pull, n + 1)[1:], np.linspace(pull, 0, n + 1)[1:]]):
+        r = m.solve(s, Inputs(cable_displacements=[u]), tol=1e-10)
+        assert r.converged
+        s = r.state
+        t = s.R[-1][:, 0]
+        out.append((r.lam_a[0], math.atan2(-t[2], t[0])))
+    out = np.array(out)
+    return out[:n], out[n:]
+
+
+def test_pull_release_loop_width_grows_with_friction_and_matches_the_capstan_branches():
+    """Pulled, each guide slides as pulled: theta_p(T) = ln(1 + mu c L) / mu; released, as
+    paid out: theta_r(T) = -ln(1 - mu c L) / mu (c = T r / EI, closed forms of the tip-angle
+    test), once the tension has dropped through the stick band (by e^(-mu theta); in the
+    first decrements after the reversal the distal spans still hold). At equal tension T the release branch bends more by
+    -ln(1 - (mu c L)^2) / mu: checked at half the release branch's highest tension. The
+    width is zero at mu = 0 and grows with mu."""
+    widths = []
+    for mu in (0.0, 0.05, 0.1, 0.2, 0.3):
+        (Tp, ap), (Tr, ar) = (b.T for b in _cycle(mu))
+        T = 0.5 * Tr.max()
+        w = float(np.interp(T, Tr[::-1], ar[::-1]) - np.interp(T, Tp, ap))
+        widths.append(w)
+        if mu > 0:
+            x = mu * T * R_OFF * LB / EI
+            assert w == pytest.approx(-math.log(1 - x * x) / mu, rel=3e-2)
+            # every sample on its branch's closed form, tension for the bend reached
+            assert Tp == pytest.approx(EI * (np.exp(mu * ap) - 1) / (mu * R_OFF * LB), rel=2e-2)
+            released = EI * (1 - np.exp(-mu * ar)) / (mu * R_OFF * LB)
+            low = Tr <= 0.6 * Tr.max()   # well below the band
+            assert Tr[low] == pytest.approx(released[low], rel=2e-2)
+            # within the band (the first decrements after the reversal) between the branches
+            assert np.all(Tr >= 0.98 * released)
+            assert np.all(Tr <= 1.02 * EI * (np.exp(mu * ar) - 1) / (mu * R_OFF * LB))
+    assert abs(widths[0]) < 1e-9
+    assert np.all(np.diff(widths) > 0)
