@@ -288,8 +288,14 @@ class RobotLoopSpec:
     max_step: float = 1e-3             # m per update
     d_min: float = -0.01               # m
     d_max: float = 0.01                # m
+    # Pretension of opposite cables (control/robot_controller.py): each pair's mean held at
+    # the FE model's shortening minus slack_margin (m). Off: the paper's law.
+    pretension: bool = False
+    slack_margin: float = 5e-5
 
     def validate(self, where: Where) -> None:
+        check(0 <= self.slack_margin <= 0.005, where.child("slack_margin"), self.slack_margin,
+              "must be in [0, 5 mm] (m)")
         check(0 <= self.K_P <= 2, where.child("K_P"), self.K_P, "must be in [0, 2]")
         check(0 <= self.K_D <= 2, where.child("K_D"), self.K_D, "must be in [0, 2]")
         check(self.start_time >= 0, where.child("start_time"), self.start_time, "must be >= 0 s")

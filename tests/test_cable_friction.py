@@ -201,6 +201,31 @@ def test_reversing_the_drive_crosses_the_stick_band_at_constant_displacement():
     assert again.lam_a[0] == pytest.approx(pulled.lam_a[0], rel=1e-6)
 
 
+def test_a_reversal_shorter_than_the_play_leaves_the_guides_stuck():
+    """With friction_play p, paying the drive out by less than p from the furthest pull
+    keeps the pulled profile (the tension stays on its branch); beyond p it slips back."""
+    mu, u, play = 0.3, 2e-3, 5e-6
+    m = tendon_model(50, mu)
+    m.cables.friction_play = np.array([play])
+    pulled = _steps(m, m.rest_state(), 0.0, u, 150)
+    inside = _steps(m, pulled, u, u - 0.5 * play, 1)
+    assert inside.cable_motion[:, 0].tolist() == [1.0, u]
+    out = _steps(m, inside, u - 0.5 * play, u - 2 * play, 1)
+    assert out.cable_motion[:, 0].tolist() == [-1.0, u - 2 * play]
+    t = out.R[-1][:, 0]
+    assert out.lam_a[0] / inside.lam_a[0] == pytest.approx(math.exp(-mu * math.atan2(-t[2], t[0])), rel=2e-2)
+
+
+@pytest.mark.parametrize("value, rule", [(".nan", "must be a finite number"), ("-1.0e-5", "must be in"),
+                                         ("2", "lengths are in metres"), ("some", "must be a number")])
+def test_bad_friction_play_is_rejected(tmp_path, value, rule):
+    p = tmp_path / "fric.yaml"
+    p.write_text(PAPER.read_text().replace("angle: 0.0,       max_tension: 3.0}",
+                                           f"angle: 0.0,       max_tension: 3.0, friction_play: {value}}}"))
+    with pytest.raises(ConfigError, match=rf"fric\.yaml: cables\[0\]\.friction_play = .*{rule}"):
+        load_catheter(p)
+
+
 # ---------------------------------------------------------------- tangent and the frictionless limit
 def test_loads_and_tangent_with_a_held_profile_derive_from_its_potential():
     """In the stick band the span tensions T_e are held (independent of x): the loads derive

@@ -26,6 +26,20 @@ tip - target (insertion axis included) and the unprojected 3 x n_a Jacobian.
 
 First valid sample: e_{k-1} := e_k (no derivative kick). Invalid tip (tracker dropout):
 the last command is held and e_{k-1} is not updated.
+
+Pretension of opposite cables (``pairs`` and ``slack_margin``; off by default). The
+robot's cables only pull. A pair of opposite cables (i, j) bends the catheter through the
+difference of their displacements; their mean m = (d_i + d_j) / 2 only compresses it, once
+both are taut, i.e. once m reaches the catheter's shortening c (axial compression under
+the cables' tensions, plus the second-order path changes of the bend). Below it the pair is
+slack by c - m: the law (whose pseudo-inverse moves a pair differentially) then winds the
+pair for seconds before the tip moves (the paper's Fig. 7 positioning: cables 1 and 3 wind
+up by about +-0.55 mm while the tip sits still). With pretension the pair's mean is set
+every update to c_est - margin, c_est = (t_i + t_j) / 2 from the FE model's path
+displacements t (``taut`` in :meth:`update`: the model's shape being the robot's, to the
+mismatch); the difference d_i - d_j, which bends, is the law's. ``margin`` (m) keeps the
+pair short of co-contraction where the model's shortening exceeds the robot's.
+``last_slack`` reports the offset (c_est - margin - m) added to each cable this update.
 """
 from __future__ import annotations
 
@@ -80,11 +94,14 @@ class RobotController:
         mode: "decoupled" (projected, default) or "coupled" (3D, Fig. 1).
         sigma_threshold, damping: damped least squares near singularity (m/m).
         d0: initial cable displacement (m).
+        pairs: opposite cables [(i, j), ...] for the pretension, with ``slack_margin``
+            (m, >= 0); None (default): no pretension, the paper's law.
     """
 
     def __init__(self, n_a: int = 4, K_P: float = 0.2, K_D: float = 0.002,
                  d_min=-0.01, d_max=0.01, max_step=1e-3, mode: str = "decoupled",
-                 sigma_threshold: float = 1e-3, damping: float = 1e-2, d0=None):
+                 sigma_threshold: float = 1e-3, damping: float = 1e-2, d0=None, pairs=None,
+                 slack_margin: float | None = None):
         if mode not in ("decoupled", "coupled"):
             raise ValueError(f"mode must be 'decoupled' or 'coupled', got {mode!r}")
         self.n_a = int(n_a)
@@ -106,6 +123,16 @@ class RobotController:
         self.last_error: np.ndarray | None = None
         self.last_damping = 0.0
         self.last_u = np.zeros(n_a)
+        if (pairs is None) != (slack_margin is None):
+            raise ValueError("pairs and slack_margin go together (pretension), or neither")
+        if slack_margin is not None and not (np.isfinite(slack_margin) and slack_margin >= 0):
+            raise ValueError(f"slack_margin must be a finite value >= 0 (m), got {slack_margin!r}")
+        self.pairs = None if pairs is None else np.asarray(pairs, int).reshape(-1, 2)
+        if self.pairs is not None and (np.any(self.pairs < 0) or np.any(self.pairs >= n_a)
+                                       or np.any(self.pairs[:, 0] == self.pairs[:, 1])):
+            raise ValueError(f"pairs must index two different cables of {n_a}, got {pairs!r}")
+        self.slack_margin = None if slack_margin is None else float(slack_margin)
+        self.last_slack = np.zeros(n_a)
 
     def reset(self, d0=None):
         self.e_prev = None
@@ -113,6 +140,19 @@ class RobotController:
         self.last_u = np.zeros(self.n_a)
         if d0 is not None:
             self.cable_displacement = np.clip(np.asarray(d0, float), self.d_min, self.d_max)
+
+    def _pretension(self, taut, d) -> np.ndarray:
+        """Offsets (n_a,) m putting each pair's mean at the model's shortening minus the margin."""
+        t = np.asarray(taut, float)
+        if t.shape != (self.n_a,) or not np.all(np.isfinite(t)):
+            raise ValueError(f"taut must have shape ({self.n_a},) and be finite, got {t!r}")
+        off = np.zeros(self.n_a)
+        i, j = self.pairs[:, 0], self.pairs[:, 1]
+        o = 0.5 * (t[i] + t[j]) - self.slack_margin - 0.5 * (d[i] + d[j])
+        off[i] += o
+        off[j] += o
+        self.last_slack = off
+        return off
 
     def error(self, tip_measured, P, frame, target=None) -> np.ndarray:
         """Decoupled: [P_y, P_z]^T (tip - P) (2,); coupled: tip - target (3,), target
@@ -122,12 +162,14 @@ class RobotController:
             return np.asarray(frame, float)[:, 1:3].T @ d
         return d
 
-    def update(self, tip_measured, P, frame, J_a_3d, valid: bool = True, target=None) -> np.ndarray:
+    def update(self, tip_measured, P, frame, J_a_3d, valid: bool = True, target=None, taut=None) -> np.ndarray:
         """One control step; returns the new cable displacement command (n_a,) (m).
 
         tip_measured (3,) m world; P (3,) nearest trajectory point (m, world); frame
         (3,3) rotation with columns [P_x, P_y, P_z]; J_a_3d (3, n_a) = W_ea W_aa^-1 in the
-        world frame; valid: tracker sample valid; target: coupled mode goal (default P).
+        world frame; valid: tracker sample valid; target: coupled mode goal (default P);
+        taut (n_a,) m: the FE model's cable path displacements, used only with pretension
+        (module doc).
         """
         if not valid:
             return self.cable_displacement.copy()
@@ -149,7 +191,10 @@ class RobotController:
         ratio = float(np.max(np.abs(u) / self.max_step)) if u.size else 0.0
         if ratio > 1.0:
             u = u / ratio
-        new = np.clip(self.cable_displacement + u, self.d_min, self.d_max)
+        base = self.cable_displacement
+        if self.pairs is not None and taut is not None:
+            base = base + self._pretension(taut, base)
+        new = np.clip(base + u, self.d_min, self.d_max)
         self.last_u = new - self.cable_displacement
         self.cable_displacement = new
         self.e_prev = e

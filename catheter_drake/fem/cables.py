@@ -249,10 +249,13 @@ def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, sense, want_K, delta
 class Cables:
     """All cables of one catheter: routing data and the vectorised length/Jacobian.
 
-    ``friction``: tendon-sheath friction coefficient mu_c per cable (default 0)."""
+    ``friction``: tendon-sheath friction coefficient mu_c per cable (default 0);
+    ``friction_play`` (m, default 0): how far a drive must move back before a reversal
+    counts in a time step (FEModel._sliding)."""
 
     def __init__(self, n_nodes: int, routes: list[tuple[int, int]], offsets: np.ndarray,
-                 names: list[str] | None = None, max_tension=None, displacement_limits=None, friction=None):
+                 names: list[str] | None = None, max_tension=None, displacement_limits=None, friction=None,
+                 friction_play=None):
         self.n_nodes = n_nodes
         self.routes = [np.arange(a, b + 1) for a, b in routes]
         self.offsets = np.asarray(offsets, float).reshape(-1, 3)  # local frame, m
@@ -266,6 +269,12 @@ class Cables:
                 or np.any(self.friction < 0):
             raise ValueError(f"Cables: friction must be {len(routes)} finite values >= 0, got {friction!r}")
         self.has_friction = bool(np.any(self.friction > 0))  # the model then keeps a tension profile
+        self.friction_play = (np.zeros(len(routes)) if friction_play is None
+                              else np.asarray(friction_play, float).reshape(-1))  # m, FEModel._sliding
+        if self.friction_play.shape != (len(routes),) or not np.all(np.isfinite(self.friction_play)) \
+                or np.any(self.friction_play < 0):
+            raise ValueError(f"Cables: friction_play must be {len(routes)} finite values >= 0 (m), "
+                             f"got {friction_play!r}")
         self.L0 = np.zeros(len(routes))
 
     @classmethod
@@ -276,7 +285,7 @@ class Cables:
         return cls(spec.nodes, routes, np.array(offsets).reshape(-1, 3), [c.name for c in spec.cables],
                    [c.max_tension for c in spec.cables],
                    [[c.min_displacement, c.max_displacement] for c in spec.cables],
-                   [c.friction for c in spec.cables])
+                   [c.friction for c in spec.cables], [c.friction_play for c in spec.cables])
 
     @property
     def count(self) -> int:

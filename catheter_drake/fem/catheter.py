@@ -7,7 +7,9 @@ shared out between segments in proportion to their lengths, so that every segmen
 boundary is a node. Cables run in the wall at a fixed offset in the cross-section frame
 (local y, z axes; local x is the catheter axis) from ``first_node`` to ``last_node``, where
 they are anchored (their termination). A cable's ``friction`` is its tendon-sheath
-friction coefficient mu_c (dimensionless, default 0: frictionless).
+friction coefficient mu_c (dimensionless, default 0: frictionless), its ``friction_play``
+the distance (m, default 0) its drive moves back before its guides slip back on a reversal
+(the cable's stretch across the stick band; the FE time step's model, fem/model.py).
 
 All lengths in m, moduli in Pa, density in kg/m^3, angles in rad, tensions in N. Lengths
 have plausibility bounds (:data:`LENGTH_BOUNDS`) so that millimetres written where metres
@@ -32,6 +34,7 @@ LENGTH_BOUNDS = {             # m: plausible range of each length of a catheter 
     "diameter": (1e-4, 0.05),        # outer diameter: 0.1 mm to 50 mm
     "cable_offset": (0.0, 0.025),    # > 0, at most the largest outer radius
     "cable_travel": (-0.1, 0.1),     # cable displacement limits
+    "friction_play": (0.0, 0.005),   # a cable's play on reversal (friction)
     "tip_offset": (-0.05, 0.05),
     "contact_margin": (0.0, 0.01),   # > 0
     "position": (-5.0, 5.0),         # each coordinate of base_position
@@ -110,9 +113,11 @@ class CableSpec:
     min_displacement: float = -0.01   # m (negative = paid out)
     max_displacement: float = 0.01    # m (positive = pulled)
     friction: float = 0.0             # tendon-sheath friction coefficient mu_c (capstan, see fem/cables.py)
+    friction_play: float = 0.0        # m the drive moves back before the guides slip back (a reversal)
 
     def validate(self, where: Where) -> None:
         check(0.0 <= self.friction <= 2.0, where.child("friction"), self.friction, "must be in [0, 2]")
+        check_metres(self.friction_play, where.child("friction_play"), *LENGTH_BOUNDS["friction_play"])
         check(self.offset_radius > 0, where.child("offset_radius"), self.offset_radius, "must be > 0")
         check_metres(self.offset_radius, where.child("offset_radius"), *LENGTH_BOUNDS["cable_offset"], lo_open=True)
         check(self.max_tension > 0, where.child("max_tension"), self.max_tension, "must be > 0")

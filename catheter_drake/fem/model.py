@@ -65,7 +65,8 @@ class BeamState:
     # (fem/cables.py). None: no friction, or no step yet.
     cable_profile: np.ndarray | None = None
     # With friction: (2, a) the direction of each cable's last motion (+1 pulled, -1 paid
-    # out, 0 none yet) and the last commanded displacement (m) or tension (N) of a time step.
+    # out, 0 none yet) and the furthest commanded displacement (m) reached that way, or the
+    # last given tension (N), of a time step.
     cable_motion: np.ndarray | None = None
 
     def copy(self) -> "BeamState":
@@ -599,23 +600,34 @@ class FEModel:
         the profile is held while the cable does not move. The direction comes from the
         commands (displacements, or given tensions) between steps, not from the solved
         tensions, whose step-to-step zigzag in the one-Newton-step scheme would read as
-        reversals. Returns (None, None) without friction."""
+        reversals. A drive's reversal counts once it has moved back by more than the cable's
+        ``friction_play`` (m) from the furthest point reached (the cable's stretch across the
+        band, which a real tendon takes up before its guides slip back; 0: at once).
+        Returns (None, None) without friction."""
         if not self.cables.has_friction:
             return None, None
         a = self.n_cables
         last = np.zeros((2, a)) if state.cable_motion is None else np.array(state.cable_motion, float)
+        d = last[0]
         if inputs.cable_displacements is not None:
+            # The drive's reversal counts once it exceeds the cable's play from the last
+            # extreme (last[1]: the furthest displacement reached in the current direction).
             cmd = np.asarray(inputs.cable_displacements, float)
-            ref = last[1] if state.cable_motion is not None else self.cables.L0 - self.cables.lengths(state.p, state.R)
-        elif inputs.cable_tensions is not None:
-            cmd = np.asarray(inputs.cable_tensions, float)
-            ref = np.zeros(a) if state.lam_a is None else np.asarray(state.lam_a, float)
+            ext = last[1] if state.cable_motion is not None else self.cables.L0 - self.cables.lengths(state.p, state.R)
+            play = self.cables.friction_play
+            up = np.where(d >= 0, cmd > ext, cmd > ext + play)
+            down = np.where(d < 0, cmd < ext, cmd < ext - play)
+            direction = np.where(up, 1.0, np.where(down, -1.0, d))
+            ext = np.where(up | down, cmd, ext)
         else:
-            cmd, ref = last[1], last[1]
-        direction = np.where(cmd > ref, 1.0, np.where(cmd < ref, -1.0, last[0]))
+            cmd = np.asarray(inputs.cable_tensions, float) if inputs.cable_tensions is not None else last[1]
+            ref = last[1] if inputs.cable_tensions is None else (
+                np.zeros(a) if state.lam_a is None else np.asarray(state.lam_a, float))
+            direction = np.where(cmd > ref, 1.0, np.where(cmd < ref, -1.0, d))
+            ext = cmd
         held = np.zeros((self.n_nodes - 1, a))
         held[:, direction < 0] = np.inf
-        return held, np.vstack([direction, cmd])
+        return held, np.vstack([direction, ext])
 
     def _chord_consistent_positions(self, old: BeamState, new: BeamState, dq: np.ndarray,
                                     Rm_old: np.ndarray | None = None) -> tuple[np.ndarray, tuple]:

@@ -15,7 +15,9 @@
   Feed-forward (``robot_loop.feedforward``): the command is the FE model's own cable
   displacement (what puts the model's tip on the trajectory) plus a correction c that the
   PD law (21)-(23) integrates, so the PD only has to remove the model mismatch instead of
-  producing the whole bend. Without it, the paper's incremental PD.
+  producing the whole bend. Without it, the paper's incremental PD; with
+  ``robot_loop.pretension`` each pair of opposite cables is kept at the FE model's
+  shortening (``fe_cable_displacement``, minus ``slack_margin``; robot_controller.py).
 
 :func:`make_controller` builds the Diagram with ports :data:`~.ports.CONTROLLER_INPUTS` ->
 :data:`~.ports.CONTROLLER_OUTPUTS` plus ``projection`` (abstract
@@ -158,7 +160,8 @@ class RobotControllerSystem(LeafSystem):
 
     def __init__(self, projection: Projection, period: float, n_a: int = 4, K_P: float = 0.2, K_D: float = 0.002,
                  mode: str = "decoupled", feedforward: bool = False, start_time: float = 0.0, target=None,
-                 max_step: float = 1e-3, d_min: float = -0.01, d_max: float = 0.01):
+                 max_step: float = 1e-3, d_min: float = -0.01, d_max: float = 0.01,
+                 pairs=None, slack_margin: float | None = None):
         super().__init__()
         self.projection = projection
         self.period = float(period)
@@ -169,7 +172,9 @@ class RobotControllerSystem(LeafSystem):
         self.d_min, self.d_max = float(d_min), float(d_max)
         lim = 1.0 if feedforward else None  # the correction is limited by the total range below
         self.rc = RobotController(self.a, K_P, K_D, d_min=-lim if lim else d_min, d_max=lim if lim else d_max,
-                                  max_step=max_step, mode=mode)
+                                  max_step=max_step, mode=mode,
+                                  pairs=None if feedforward else pairs,
+                                  slack_margin=None if (feedforward or pairs is None) else slack_margin)
         self._tip = self.DeclareVectorInputPort("tip_position", 3)
         self._valid = self.DeclareVectorInputPort("tip_valid", 1)
         self._J = self.DeclareVectorInputPort("J_a", 3 * self.a)
@@ -223,7 +228,8 @@ class RobotControllerSystem(LeafSystem):
         rc = self.rc
         rc.cable_displacement = x[self.o_c:self.o_e].copy() if self.feedforward else x[:a].copy()
         rc.e_prev = x[self.o_e:self.o_h].copy() if x[self.o_h] > 0.5 else None
-        new = rc.update(tip, pf.P, pf.frame, J, True, self.target)
+        taut = np.asarray(self._dfe.Eval(context), float) if rc.pairs is not None else None
+        new = rc.update(tip, pf.P, pf.frame, J, True, self.target, taut)
         if self.feedforward:
             x[self.o_c:self.o_e] = new
             x[:a] = np.clip(np.asarray(self._dfe.Eval(context), float) + new, self.d_min, self.d_max)
@@ -237,6 +243,23 @@ class RobotControllerSystem(LeafSystem):
         x[self.o_F:] = pf.frame.ravel()
         discrete_state.get_mutable_vector(self._x).SetFromVector(x)
         return EventStatus.Succeeded()
+
+
+def opposite_cables(model: FEModel) -> list[tuple[int, int]]:
+    """Pairs of cables (i, j) of ``model`` on opposite sides of the axis (offsets within
+    1 degree of antiparallel, the same routing), for the robot loop's pretension."""
+    c = model.cables
+    off = c.offsets[:, 1:] / np.linalg.norm(c.offsets[:, 1:], axis=1, keepdims=True)
+    pairs, used = [], set()
+    for i in range(c.count):
+        for j in range(i + 1, c.count):
+            if i in used or j in used:
+                continue
+            same = c.routes[i][0] == c.routes[j][0] and c.routes[i][-1] == c.routes[j][-1]
+            if same and float(off[i] @ off[j]) < -np.cos(np.radians(1.0)):
+                pairs.append((i, j))
+                used |= {i, j}
+    return pairs
 
 
 def make_controller(scenario: Scenario, trajectory: Centreline | None = None, model: FEModel | None = None,
@@ -254,7 +277,8 @@ def make_controller(scenario: Scenario, trajectory: Centreline | None = None, mo
     fe = builder.AddNamedSystem("fe_loop", FELoopSystem(loop, 1.0 / fl.rate, fl.max_contacts, ins0))
     rc = builder.AddNamedSystem("robot_controller", RobotControllerSystem(
         Projection(trajectory, scenario.trajectory.window), 1.0 / scenario.plant.tracker.rate, model.n_cables,
-        rl.K_P, rl.K_D, rl.mode, rl.feedforward, rl.start_time, rl.target, rl.max_step, rl.d_min, rl.d_max))
+        rl.K_P, rl.K_D, rl.mode, rl.feedforward, rl.start_time, rl.target, rl.max_step, rl.d_min, rl.d_max,
+        *((opposite_cables(model), rl.slack_margin) if rl.pretension else ())))
     builder.Connect(gate.get_output_port(), fe.GetInputPort("insertion"))
     builder.Connect(fe.GetOutputPort("J_a"), rc.GetInputPort("J_a"))
     builder.Connect(fe.GetOutputPort("fe_cable_displacement"), rc.GetInputPort("fe_cable_displacement"))
