@@ -6,8 +6,10 @@ This is the paper's Section II (eqs. 1-8). One linearisation at configuration x:
    assembled in band form and factored with a banded Cholesky (:mod:`.banded`); the base
    node is clamped to the insertion stage (a moving Dirichlet condition, never a DOF);
 2. free motion  K dx_free = f_ext + F(x)  (lambda = 0);
-3. constraint rows H: the effector (tip point, 3), the cables (delta_a = L0 - L(x)), the
-   contacts found by collision detection (gap), and optionally prescribed tip coordinates;
+3. constraint rows H: the effector (tip point, 3), the cables (delta_a = L0 - L(x); with
+   tendon-sheath friction the row of the loads' change per unit of actuator tension, the
+   capstan profile kept in the state: fem/cables.py), the contacts found by collision
+   detection (gap), and optionally prescribed tip coordinates;
 4. W = H K^-1 H^T and delta_free = delta(x) + H dx_free, from solves with the factor
    (K^-1 is never formed);
 5. the constraint forces lambda from the inputs (given tensions, position-controlled
