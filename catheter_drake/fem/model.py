@@ -6,8 +6,10 @@ This is the paper's Section II (eqs. 1-8). One linearisation at configuration x:
    assembled in band form and factored with a banded Cholesky (:mod:`.banded`); the base
    node is clamped to the insertion stage (a moving Dirichlet condition, never a DOF);
 2. free motion  K dx_free = f_ext + F(x)  (lambda = 0);
-3. constraint rows H: the effector (tip point, 3), the cables (delta_a = L0 - L(x)), the
-   contacts found by collision detection (gap), and optionally prescribed tip coordinates;
+3. constraint rows H: the effector (tip point, 3), the cables (delta_a = L0 - L(x); with
+   tendon-sheath friction the row of the loads' change per unit of actuator tension, the
+   capstan profile kept in the state: fem/cables.py), the contacts found by collision
+   detection (gap), and optionally prescribed tip coordinates;
 4. W = H K^-1 H^T and delta_free = delta(x) + H dx_free, from solves with the factor
    (K^-1 is never formed);
 5. the constraint forces lambda from the inputs (given tensions, position-controlled
@@ -37,7 +39,7 @@ from .banded import (BandAssembler, BandedCholesky, NotPositiveDefinite, _assemb
                      _cholesky, _projected_compliance)
 from .beam import (_SERIES, _SERIES_MAX, _element_kernel, _rotation_kernel, chord_consistent_positions,
                    effective_shear, element_terms, mid_frames, rotation_terms)
-from .cables import Cables
+from .cables import CableFriction, Cables
 from .catheter import CatheterSpec, Sections, load_catheter
 from .constraint_space import ConstraintSpace
 from .contacts import ContactSampler, Contacts, _jacobian_rows, curvature_kernel
@@ -76,12 +78,22 @@ class BeamState:
     lam_a: np.ndarray | None = None  # last solved cable tensions (N): tangent estimate only
     lam_c_sample: np.ndarray | None = None  # last contact force per sample point (N): tangent hint
     lam_t_sample: np.ndarray | None = None  # last friction force per sample (n_samples, 3) N, world: warm start
+    # Tendon-sheath friction: each cable's span tensions (N - 1, a), N, after the last step;
+    # the capstan stick band holds them and their slope is the direction of the last motion
+    # (fem/cables.py). None: no friction, or no step yet.
+    cable_profile: np.ndarray | None = None
+    # With friction: (2, a) the direction of each cable's last motion (+1 pulled, -1 paid
+    # out, 0 none yet) and the furthest commanded displacement (m) reached that way, or the
+    # last given tension (N), of a time step.
+    cable_motion: np.ndarray | None = None
 
     def copy(self) -> "BeamState":
         return BeamState(self.p.copy(), self.R.copy(), float(self.insertion),
                          None if self.lam_a is None else self.lam_a.copy(),
                          None if self.lam_c_sample is None else self.lam_c_sample.copy(),
-                         None if self.lam_t_sample is None else self.lam_t_sample.copy())
+                         None if self.lam_t_sample is None else self.lam_t_sample.copy(),
+                         None if self.cable_profile is None else self.cable_profile.copy(),
+                         None if self.cable_motion is None else self.cable_motion.copy())
 
     def to_vector(self) -> np.ndarray:
         """Flat vector [insertion, p (3N), R (9N)] for a Drake discrete state."""
@@ -166,6 +178,7 @@ class _Linearisation:
     tangents: np.ndarray | None = None      # (n_t / 2, 2, 3) their tangent bases
     friction_mode: np.ndarray | None = None  # set by FEModel._forces: per frictional contact
     friction_residual: float = 0.0
+    cable_friction: CableFriction | None = None  # wrap angles and held profile (cables with friction)
 
     def increment(self, lam_rows: np.ndarray) -> np.ndarray:
         """dx = dx_free + K^-1 H^T lam for the forces ``lam_rows`` (m,) on all rows (N)."""
@@ -272,21 +285,36 @@ class FEModel:
     @property
     def state_vector_size(self) -> int:
         """Length of :meth:`state_vector`: [insertion, p (3N), R (9N), lam_a hint (a),
-        lam_c hint per contact sample]."""
-        return 1 + 12 * self.n_nodes + self.n_cables + self.sampler.n_samples
+        lam_c hint per contact sample, and with cable friction the span tensions (N - 1) a
+        and the cables' last motion 2 a]."""
+        return 1 + 12 * self.n_nodes + self.n_cables + self.sampler.n_samples + self._profile_size
+
+    @property
+    def _profile_size(self) -> int:
+        return (self.n_nodes + 1) * self.n_cables if self.cables.has_friction else 0
 
     def state_vector(self, state: BeamState) -> np.ndarray:
         """The state and its tangent hints as one flat vector (for a Drake discrete state)."""
         la = np.zeros(self.n_cables) if state.lam_a is None else state.lam_a
         lc = np.zeros(self.sampler.n_samples) if state.lam_c_sample is None else state.lam_c_sample
-        return np.concatenate([state.to_vector(), la, lc])
+        if not self._profile_size:
+            return np.concatenate([state.to_vector(), la, lc])
+        a = self.n_cables
+        cp = np.zeros((self.n_nodes - 1) * a) if state.cable_profile is None else np.ravel(state.cable_profile)
+        cm = np.zeros(2 * a) if state.cable_motion is None else np.ravel(state.cable_motion)
+        return np.concatenate([state.to_vector(), la, lc, cp, cm])
 
     def state_from_vector(self, v: np.ndarray) -> BeamState:
         v = np.asarray(v, float)
         nb = 1 + 12 * self.n_nodes
         s = BeamState.from_vector(v[:nb], self.n_nodes)
         s.lam_a = np.array(v[nb:nb + self.n_cables])
-        s.lam_c_sample = np.array(v[nb + self.n_cables:nb + self.n_cables + self.sampler.n_samples])
+        o = nb + self.n_cables + self.sampler.n_samples
+        s.lam_c_sample = np.array(v[nb + self.n_cables:o])
+        if self._profile_size:
+            n = (self.n_nodes - 1) * self.n_cables
+            s.cable_profile = np.array(v[o:o + n]).reshape(self.n_nodes - 1, self.n_cables)
+            s.cable_motion = np.array(v[o + n:o + self._profile_size]).reshape(2, self.n_cables)
         return s
 
     def tip_position(self, state: BeamState) -> np.ndarray:
@@ -360,19 +388,40 @@ class FEModel:
         return f.reshape(-1)
 
     def _linearise(self, state: BeamState, inputs: Inputs, with_contacts: bool = True,
-                   rot=None, anchor: BeamState | None = None) -> _Linearisation:
+                   rot=None, anchor: BeamState | None = None, held: np.ndarray | None = None) -> _Linearisation:
         """Steps 1-4 of the module docstring at ``state``: contact detection and the cable
         pass (one compiled call each), then everything else in :func:`_linearise_kernel`.
         With ``anchor`` (the step's start) contacts whose source has a Coulomb coefficient
         > 0 gain two tangential rows each, their values the tangential displacement of the
-        material point since the anchor."""
+        material point since the anchor. ``held``: the cables' held span tensions with
+        tendon-sheath friction (default ``state.cable_profile``)."""
         p, R = state.p, state.R
         contacts = self.sampler.detect(p, self.environment, R) if with_contacts else Contacts.empty()
         N = self.n_nodes
         T = None
+        fr = None
+        f_ext = self._external(state, inputs)
         if self.n_cables:
             T = inputs.cable_tensions if inputs.cable_tensions is not None else state.lam_a
-            da, Ha, Kc = self.cables.evaluate(p, R, T if self.geometric_stiffness else None)
+            if self.cables.has_friction:
+                # The profile at the actuator tensions given, or the last ones; the slope row
+                # for tensions changing the way the inputs ask (a drive pulling or paying out
+                # the cable beyond where it is, or a given tension above or below the last).
+                fr = CableFriction()
+                last = np.zeros(self.n_cables) if state.lam_a is None else np.asarray(state.lam_a, float)
+                T = last if T is None else np.asarray(T, float)
+                if inputs.cable_displacements is not None:
+                    sense = np.asarray(inputs.cable_displacements, float) + self.cables.lengths(p, R) \
+                        - self.cables.L0
+                else:
+                    sense = T - last
+                da, Ha, Kc = self.cables.evaluate(p, R, T, state.cable_profile if held is None else held, fr, sense)
+                if not self.geometric_stiffness:
+                    Kc = None
+                # The cables' loads are T Hs^T = T H^T + (their part that holds whatever T does).
+                f_ext = f_ext + (fr.secant - Ha).T @ T
+            else:
+                da, Ha, Kc = self.cables.evaluate(p, R, T if self.geometric_stiffness else None)
         else:
             da, Ha, Kc = _NO_VEC, _NO_ROWS, None
         n_c = contacts.count
@@ -400,7 +449,7 @@ class FEModel:
             np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(R, dtype=float),
             *(_NO_ROT_TERMS if rot is None else rot), rot is not None, _SERIES, _SERIES_MAX,
             self.L0, self.C_gamma, self.C_kappa, self.geometric_stiffness, _NO_K if Kc is None else Kc,
-            self._external(state, inputs), self.tip_offset, Ha, da, self._cable_first,
+            f_ext, self.tip_offset, np.ascontiguousarray(Ha), da, self._cable_first,
             contacts.element, contacts.xi if contacts.weight is None else contacts.weight, contacts.normal,
             _NO_ROT if contacts.rot is None else contacts.rot, contacts.gap, contacts.compliance,
             contacts.xi, contacts.sample, contacts.source, contacts.s if contacts.s is not None else _NO_VEC,
@@ -412,7 +461,19 @@ class FEModel:
         if info > 0 and not self.geometric_stiffness:
             raise NotPositiveDefinite(f"stiffness matrix is not positive definite (pivot at DOF {info - 1})")
         lin = _Linearisation(BandedCholesky.from_factor(c), f, Z, order, H, first, delta, 3, self.n_cables, n_c,
-                             D.shape[0], contacts, Rm, W, dfree)
+                             D.shape[0], contacts, Rm, W, dfree, cable_friction=fr)
+        if fr is not None:
+            # W keeps the slope row Hd_a (symmetric); the exact linearisation of delta_a is
+            # H_a. Its part at the tensions T the rows were built with goes into the row's
+            # value: delta_free = delta + H_a (dx_free + K^-1 Hd_a^T T) + Hd_a (...)(lam - T),
+            # exact for a slack cable and at a fixed point (lam = T, dx = 0).
+            a = self.n_cables
+            Hx = self.cables.evaluate(p, R)[1][:, 6:] - H[3:3 + a]
+            lam_rows = np.zeros(len(order))
+            lam_rows[3:3 + a] = T
+            corr = Hx @ lin.increment(lam_rows)
+            delta[3:3 + a] += corr
+            dfree[3:3 + a] += corr
         if n_t:
             lin.n_t, lin.friction_sel, lin.tangents = n_t, sel, tangents
             lin.friction_mu = env.friction[contacts.source[sel]]
@@ -431,7 +492,7 @@ class FEModel:
         inputs = inputs or Inputs()
         self._check_inputs(state, inputs)
         s = self._with_insertion(state, inputs)
-        lin = self._linearise(s, inputs, anchor=anchor)
+        lin = self._linearise(s, inputs, anchor=anchor, held=self._sliding(s, inputs)[0])  # a time step's profile
         return Linearisation(s, lin, self._constraint_space(lin))
 
     def apply(self, lin: "Linearisation", lam_a: np.ndarray, lam_c: np.ndarray,
@@ -624,12 +685,53 @@ class FEModel:
             rot_new = rotation_terms(new.R)  # the next linearisation (or residual) needs them
         if lin.n_a:
             new.lam_a = np.array(lam[:lin.n_a], float)
+            if lin.cable_friction is not None:
+                new.cable_profile = self.cables.profile(lin.cable_friction, new.lam_a)
         new.lam_c_sample = np.bincount(lin.contacts.sample, lam[lin.n_a:lin.n_a + lin.n_c],
                                        minlength=self.sampler.n_samples) if lin.n_c else None
         if lin.n_t:
             new.lam_t_sample = np.zeros((self.sampler.n_samples, 3))
             np.add.at(new.lam_t_sample, lin.contacts.sample[lin.friction_sel], self._tangential_forces(lin, lam))
         return new, (float(np.max(np.abs(dx))) if dx.size else 0.0), rot_new
+
+    def _sliding(self, state: BeamState, inputs: Inputs) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(held profile, motion) for a time step (one Newton step) with cable friction.
+
+        An inextensible cable that the drive moves slides at every guide, so in a time step
+        each cable's profile is the exponential of the direction of its last motion (held
+        taken as 0 when pulled, inf when paid out): the stick band is crossed within the
+        step in which the motion reverses (the tension jumps at constant displacement), and
+        the profile is held while the cable does not move. The direction comes from the
+        commands (displacements, or given tensions) between steps, not from the solved
+        tensions, whose step-to-step zigzag in the one-Newton-step scheme would read as
+        reversals. A drive's reversal counts once it has moved back by more than the cable's
+        ``friction_play`` (m) from the furthest point reached (the cable's stretch across the
+        band, which a real tendon takes up before its guides slip back; 0: at once).
+        Returns (None, None) without friction."""
+        if not self.cables.has_friction:
+            return None, None
+        a = self.n_cables
+        last = np.zeros((2, a)) if state.cable_motion is None else np.array(state.cable_motion, float)
+        d = last[0]
+        if inputs.cable_displacements is not None:
+            # The drive's reversal counts once it exceeds the cable's play from the last
+            # extreme (last[1]: the furthest displacement reached in the current direction).
+            cmd = np.asarray(inputs.cable_displacements, float)
+            ext = last[1] if state.cable_motion is not None else self.cables.L0 - self.cables.lengths(state.p, state.R)
+            play = self.cables.friction_play
+            up = np.where(d >= 0, cmd > ext, cmd > ext + play)
+            down = np.where(d < 0, cmd < ext, cmd < ext - play)
+            direction = np.where(up, 1.0, np.where(down, -1.0, d))
+            ext = np.where(up | down, cmd, ext)
+        else:
+            cmd = np.asarray(inputs.cable_tensions, float) if inputs.cable_tensions is not None else last[1]
+            ref = last[1] if inputs.cable_tensions is None else (
+                np.zeros(a) if state.lam_a is None else np.asarray(state.lam_a, float))
+            direction = np.where(cmd > ref, 1.0, np.where(cmd < ref, -1.0, d))
+            ext = cmd
+        held = np.zeros((self.n_nodes - 1, a))
+        held[:, direction < 0] = np.inf
+        return held, np.vstack([direction, ext])
 
     def _chord_consistent_positions(self, old: BeamState, new: BeamState, dq: np.ndarray,
                                     Rm_old: np.ndarray | None = None) -> tuple[np.ndarray, tuple]:
@@ -674,7 +776,14 @@ class FEModel:
         f = self._external(state, inputs) - self._assembler.assemble_vector(t.grad)
         N = self.n_nodes
         if lin.n_a:
-            f += self.cables.displacement_and_jacobian(state.p, state.R)[1].T @ lam[:lin.n_a]
+            fr = lin.cable_friction
+            if fr is not None:
+                fr2 = CableFriction()
+                self.cables.evaluate(state.p, state.R, lam[:lin.n_a], fr.held, fr2)
+                Ha = fr2.secant
+            else:
+                Ha = self.cables.displacement_and_jacobian(state.p, state.R)[1]
+            f += Ha.T @ lam[:lin.n_a]
         if lin.n_c:
             f += lin.contacts.jacobian(N).T @ lam[lin.n_a:lin.n_a + lin.n_c]
         if lin.n_t:
@@ -718,9 +827,11 @@ class FEModel:
         inputs = inputs or Inputs()
         self._check_inputs(state, inputs)
         s = self._with_insertion(state, inputs)
-        lin = self._linearise(s, inputs, anchor=state)
+        held, motion = self._sliding(s, inputs)
+        lin = self._linearise(s, inputs, anchor=state, held=held)
         lam, comp, comp_rel, status = self._forces(lin, inputs, self._warm_start(s, lin))
         new, corr, _ = self._update(s, lin, lam)
+        new.cable_motion = motion
         if not np.all(np.isfinite(new.p)):
             raise FloatingPointError("FE step produced non-finite positions; state left unchanged")
         residual = self._residual(new, inputs, lin, lam) if check_residual else float("nan")
@@ -750,12 +861,16 @@ class FEModel:
         res = None
         rot = None  # the frames' rotation terms, when the last update computed them
         screen = np.sqrt(tol) * self.length
+        held = None  # the stick band holds the profile of the start for the whole solve
+        if self.cables.has_friction:
+            held = (np.zeros((self.n_nodes - 1, self.n_cables)) if s.cable_profile is None
+                    else np.array(s.cable_profile, float))
         for j in range(1, load_steps + 1):
             frac = j / load_steps
             inp = _scaled(inputs, frac) if load_steps > 1 else inputs
             for it in range(max_iterations):
                 it_total += 1
-                lin = self._linearise(s, inp, rot=rot, anchor=state)
+                lin = self._linearise(s, inp, rot=rot, anchor=state, held=held)
                 lam, comp, comp_rel, status = self._forces(lin, inp, self._warm_start(s, lin))
                 new, corr, rot = self._update(s, lin, lam, max_rotation_step, consistent=True)
                 if not np.all(np.isfinite(new.p)):
