@@ -9,8 +9,10 @@ so the count measures the arrows and not something else.
 
 Needs the Debian package ``chromium`` (DESIGN.md section 7); skipped without it.
 """
+import os
 import re
 import shutil
+import signal
 import subprocess
 import tempfile
 from pathlib import Path
@@ -33,16 +35,28 @@ def chromium(url: str, output: list[str], ok, attempts: int = 3, timeout: float 
     fine), so a hung attempt is killed after ``timeout`` and retried."""
     err = ""
     for _ in range(attempts):
-        with tempfile.TemporaryDirectory() as profile:
+        # (a hung Chromium's helper processes outlive the browser process and keep writing
+        # to the profile: the whole process group is killed, and the profile's clean-up
+        # tolerates what they left)
+        with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
             cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
                    f"--user-data-dir={profile}", "--enable-unsafe-swiftshader", "--virtual-time-budget=10000",
                    "--window-size=800,600", *output, url]
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
             try:
-                p = subprocess.run(cmd, capture_output=True, timeout=timeout)
+                out, errout = proc.communicate(timeout=timeout)
             except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.communicate()
                 err = f"timed out after {timeout} s"
                 continue
+            finally:
+                try:
+                    os.killpg(proc.pid, signal.SIGKILL)   # helpers left behind by a browser that exited
+                except ProcessLookupError:
+                    pass
+            p = subprocess.CompletedProcess(cmd, proc.returncode, out, errout)
         if p.returncode == 0 and ok(p):
             return p
         err = p.stderr.decode()[-1500:]
@@ -132,7 +146,7 @@ def test_html_replay_draws_the_legend_and_the_open_controls(run):
     drake = screenshot((out / "drake_static.html").as_uri(), out / "drake_static.png")
     h, w = ours.shape[:2]
     panel = (slice(0, h // 2), slice(w - 260, w))
-    legend = (slice(h - 130, h), slice(0, 320))
+    legend = (slice(h - 170, h), slice(0, 340))    # (seven rows, bottom left)
     assert dark(ours[panel]).sum() > dark(drake[panel]).sum() + 5000, (dark(ours[panel]).sum(), dark(drake[panel]).sum())
     assert dark(ours[legend]).sum() > dark(drake[legend]).sum() + 300, (dark(ours[legend]).sum(),
                                                                         dark(drake[legend]).sum())

@@ -142,6 +142,7 @@ class CatheterVisualizer(LeafSystem):
         self.force_ref = float(force_ref)
         self.trace_period, self.trace_dots = float(trace_period), int(trace_dots)
         self._trace_k = 0
+        self._shown: dict[str, bool] = {}  # arrow path -> visible, as last set (_visible)
         self._next_trace = 0.0
         self._ports = {
             "fe_shape": self.DeclareAbstractInputPort("fe_shape", AbstractValue.Make(Shape())),
@@ -286,7 +287,7 @@ class CatheterVisualizer(LeafSystem):
         for i in range(self.max_arrows):
             a = f"{P}/contacts/a{i}"
             if i >= n or cs.magnitudes[i] <= 0:
-                self.mc.SetProperty(a, "visible", False, t)
+                self._visible(a, False, t)
                 continue
             f = float(cs.magnitudes[i])
             nrm = np.asarray(cs.normals[i], float)
@@ -299,7 +300,7 @@ class CatheterVisualizer(LeafSystem):
             rgba = arrow_rgba(f, self.force_ref)
             self.mc.SetProperty(f"{a}/shaft/<object>", "color", rgba, t)
             self.mc.SetProperty(f"{a}/head/<object>", "color", rgba, t)
-            self.mc.SetProperty(a, "visible", True, t)
+            self._visible(a, True, t)
         self._draw_friction(cs, n, t)
         return EventStatus.Succeeded()
 
@@ -311,7 +312,7 @@ class CatheterVisualizer(LeafSystem):
             a = f"{self.prefix}/friction/a{i}"
             f = float(np.linalg.norm(ft[i])) if i < n else 0.0
             if f <= 0.0:
-                self.mc.SetProperty(a, "visible", False, t)
+                self._visible(a, False, t)
                 continue
             L = float(np.clip(self.arrow_scale * f, self.arrow_min, self.arrow_max))
             tail = np.asarray(cs.points[i], float) + self.r * np.asarray(cs.normals[i], float)
@@ -319,4 +320,12 @@ class CatheterVisualizer(LeafSystem):
             self.mc.SetTransform(f"{a}/shaft", RigidTransform([0.0, 0.0, 0.5 * L]), t)
             self.mc.SetProperty(f"{a}/shaft", "scale", [1.0, 1.0, L], t)
             self.mc.SetTransform(f"{a}/head", RigidTransform(RotationMatrix.MakeXRotation(np.pi), [0.0, 0.0, L + 0.005]), t)
-            self.mc.SetProperty(a, "visible", True, t)
+            self._visible(a, True, t)
+
+    def _visible(self, path: str, visible: bool, t: float) -> None:
+        """Set an arrow's visibility only when it changes: a hidden arrow stays hidden
+        without a keyframe per publish (the recording, hence the HTML replay, would
+        otherwise grow by every arrow at every frame)."""
+        if self._shown.get(path, False) != visible:
+            self.mc.SetProperty(path, "visible", visible, t)
+            self._shown[path] = visible
