@@ -4,7 +4,8 @@ loop rates, gains, simulated-robot mismatch, drives and tracker models).
 Loaded from YAML with :func:`load_scenario` into the typed dataclasses below; unknown keys
 are rejected and every rule failure raises :class:`catheter_drake.yamlio.ConfigError`
 naming the file, the dotted field and the value. Relative file paths (``catheter``,
-``environment``, ``plant.catheter``) are resolved against the scenario file's directory.
+``environment``, ``plant.catheter``, ``plant.environment``) are resolved against the scenario
+file's directory.
 
 Units: SI everywhere (m, m/s, s, Hz, N, Pa, rad). World frame. Lengths have plausibility
 bounds (:data:`LENGTH_BOUNDS`; the insertion also at most the catheter's length) so that
@@ -136,6 +137,9 @@ class PlantSpec:
 
     rate: float = 200.0                  # Hz, FE step rate of the simulated robot
     catheter: str | None = None          # default: the scenario's catheter
+    # The simulated robot's environment (default: the scenario's): e.g. the same tube with
+    # wall friction the controller's model does not know of.
+    environment: str | None = None
     mismatch: MismatchSpec = field(default_factory=MismatchSpec)
     drives: DrivesSpec = field(default_factory=DrivesSpec)
     tracker: TrackerSpec = field(default_factory=TrackerSpec)
@@ -358,7 +362,7 @@ class Scenario:
 
     def _load_file(self, name: str, loader):
         where = Where(self.source, name)
-        value = getattr(self, name) if "." not in name else self.plant.catheter
+        value = getattr(self, name) if "." not in name else getattr(self.plant, name.split(".", 1)[1])
         path = self._path(value)
         if not path.exists():
             raise where.fail(value, f"file not found ({path})")
@@ -378,7 +382,14 @@ class Scenario:
         return self.plant.mismatch.apply(spec, Where(self.source, "plant.mismatch"))
 
     def load_environment(self) -> Environment | None:
+        """The controller's environment (file ``environment``), or None."""
         return None if self.environment is None else self._load_file("environment", load_environment)
+
+    def plant_environment(self) -> Environment | None:
+        """The simulated robot's environment: ``plant.environment`` (or ``environment``)."""
+        if self.plant.environment is None:
+            return self.load_environment()
+        return self._load_file("plant.environment", load_environment)
 
     def build_trajectory(self, environment: Environment | None) -> Centreline:
         return self.trajectory.build(environment, Where(self.source, "trajectory"))
@@ -389,6 +400,7 @@ class Scenario:
         env = self.load_environment()
         spec = self.catheter_spec()
         self.plant_catheter_spec()
+        self.plant_environment()
         self.build_trajectory(env)
         length = sum(seg.length for seg in spec.segments)
         ins = self.insertion

@@ -96,3 +96,20 @@ def test_override_errors_name_field(tmp_path):
     with pytest.raises(ConfigError) as ei:
         load_scenario("tracking_rigid_1p2", {"plant.tracker.noise_rms": "-1"})
     assert "plant.tracker.noise_rms" in str(ei.value) and "-1" in str(ei.value)
+
+
+def test_plant_environment_is_the_simulated_robots_own():
+    """plant.environment gives the simulated robot its own environment (here the S-tube with
+    wall friction) while the controller's FE model keeps the scenario's (frictionless); by
+    default both are the scenario's; a missing file names the field."""
+    from catheter_drake.systems.controller import controller_model
+    from catheter_drake.systems.plant import plant_model
+    sc = load_scenario("tracking_rigid_1p2_friction_mu0p3")
+    robot, ctrl = plant_model(sc).environment, controller_model(sc).environment
+    assert robot.frictional and list(robot.friction) == [0.3]
+    assert not ctrl.frictional and robot.name == "paper_rigid_tube_mu0p3" and ctrl.name == "paper_rigid_tube"
+    base = load_scenario("tracking_rigid_1p2")
+    assert plant_model(base).environment.name == "paper_rigid_tube"
+    with pytest.raises(ConfigError) as ei:
+        load_scenario("tracking_rigid_1p2", {"plant.environment": "no_such_tube.yaml"})
+    assert "plant.environment" in str(ei.value) and "no_such_tube.yaml" in str(ei.value) and "not found" in str(ei.value)

@@ -23,7 +23,7 @@ e.g. file names or booleans) are axes that multiply; ``uniform: [low, high]``,
 times per grid point (:mod:`.cases`). A parameter key must name a field of the scenario
 (:class:`catheter_drake.scenario.Scenario`); ``study.controller_model`` (``nominal`` or
 ``identified``) is the one key of the study itself (:mod:`.task`). File fields given as
-relative paths (``catheter``, ``environment``, ``plant.catheter``) are taken relative to
+relative paths (``catheter``, ``environment``, ``plant.catheter``, ``plant.environment``) are taken relative to
 the study file. Outputs are dotted paths into the run's summary dict (a group such as
 ``true`` keeps all its fields), or a derived output of :mod:`.outputs`.
 Every case is checked before any runs (:func:`.cases.check_cases`, the scenario loader's
@@ -51,7 +51,7 @@ KINDS = ("grid", "values", "uniform", "normal", "loguniform")
 RANDOM_KINDS = ("uniform", "normal", "loguniform")
 CONTROLLER_MODELS = ("nominal", "identified")
 STUDY_KEYS = {"study.controller_model"}           # keys of the study itself, not of the scenario
-FILE_KEYS = {"catheter", "environment", "plant.catheter"}
+FILE_KEYS = {"catheter", "environment", "plant.catheter", "plant.environment"}
 # Set by the study for every case (one process per core, the plant in-process; see runner doc)
 # or by the loader: not parameters.
 RESERVED_KEYS = {"plant.parallel", "source", "name"}

@@ -44,8 +44,9 @@ __all__ = ["FEPlantSystem", "StepperDrives", "TrackerModel", "add_simulated_plan
 
 
 def plant_model(scenario: Scenario) -> FEModel:
-    """The simulated robot's FE model: plant catheter (with the mismatch) in the environment."""
-    return FEModel.from_spec(scenario.plant_catheter_spec(), scenario.load_environment())
+    """The simulated robot's FE model: plant catheter (with the mismatch) in the plant's
+    environment (``plant.environment``, default the scenario's)."""
+    return FEModel.from_spec(scenario.plant_catheter_spec(), scenario.plant_environment())
 
 
 class FEPlantSystem(LeafSystem):
