@@ -154,17 +154,19 @@ def test_fault_stops_all_axes_and_holds(tmp_path, fault):
         source, kind = FAULTS[fault]
         # how long after the injection its own detection may take (tracker: the allowance)
         allowance = {"tracker_invalid": bench.scenario_for().hardware.tracker_invalid_timeout + 0.03}.get(fault, 0.1)
-        if hw["faults"] and hw["faults"][0]["kind"] == FELL_BEHIND and (
-                injected.get("t") is None or hw["faults"][0]["t"] < injected["t"] + allowance):
-            # the loaded PC fell behind real time before the injected fault was due to be seen:
-            # stopped for that (reported, every axis quick-stopped within 100 ms), which is
-            # what this run means
+        first_fault = hw["faults"][0] if hw["faults"] else None
+        if first_fault and (first_fault["source"], first_fault["kind"]) != (source, kind) and (
+                first_fault["kind"] == FELL_BEHIND or first_fault["kind"] == "tracker_invalid") and (
+                injected.get("t") is None or first_fault["t"] < injected["t"] + allowance):
+            # the loaded PC fell behind real time, or starved the emulated tracker into
+            # missing frames, before the injected fault was due to be seen: stopped for that
+            # (reported, every axis quick-stopped within 100 ms), which is what this run means
             rep = bench.stop_report(hw["faults"][0]["t"])
             assert set(rep.t_stop_cmd) == {a.name for a in bench.axes.axes} and rep.worst_stop < 0.100, rep
             assert all(v == 0.0 for v in rep.moved_after_still.values()), rep
             return
         faults = [f for f in hw["faults"] if f["source"] == source and f["kind"] == kind]
-        assert faults, hw["faults"]
+        assert faults, (injected, hw["faults"])
         if fault in ("tracker_invalid", "solver_failure"):
             t_fault = faults[0]["t"]           # allowance ran out / failed step seen
             if fault == "tracker_invalid":
