@@ -66,6 +66,11 @@ def test_final_error_past_the_trajectory_end_is_the_3d_distance():
     inside = TUBE_END + [-10e-3, 0.0, 0.3e-3]
     s = summarise(sc, _samples([inside] * 60))
     assert s["true"]["final_error_mm"] == pytest.approx(0.3, abs=1e-6)
+    # RMS of alternating 0.3 / 0.4 mm normal offsets: sqrt((0.09 + 0.16) / 2) mm; mean 0.35
+    other = TUBE_END + [-10e-3, 0.0, 0.4e-3]
+    s = summarise(sc, _samples([inside, other] * 30))
+    assert s["true"]["rms_error_mm"] == pytest.approx(math.sqrt(0.125), abs=1e-6)
+    assert s["true"]["mean_error_mm"] == pytest.approx(0.35, abs=1e-6)
     s_arr, e = true_tip_errors(sc, _samples([inside, beyond]))
     assert s_arr == pytest.approx([TUBE_LENGTH - 10e-3, TUBE_LENGTH], abs=1e-7)
     assert e == pytest.approx([0.3e-3, math.hypot(0.4e-3, 0.2e-3)], abs=1e-9)
@@ -79,7 +84,7 @@ def test_summary_keys_carry_units_and_counts_are_integers():
     meas = np.tile([0.0, 3e-4, 4e-4], (n, 1))          # 0.5 mm
     s = summarise(sc, _samples([TUBE_END + [5e-3, 0.0, 1e-3]] * n, dt=0.25, valid=valid, meas=meas))
     assert set(s["true"]) == set(ERROR_KEYS) == set(s["measured"])
-    assert {"max_error_mm", "mean_error_mm", "final_error_mm", "straight_mean_error_mm"} == set(ERROR_KEYS)
+    assert {"max_error_mm", "mean_error_mm", "rms_error_mm", "final_error_mm", "straight_mean_error_mm"} == set(ERROR_KEYS)
     assert s["true"]["mean_error_mm"] == pytest.approx(1.0, abs=1e-6)          # on the straight extension
     assert s["true"]["straight_mean_error_mm"] == pytest.approx(1.0, abs=1e-6)
     assert s["measured"]["max_error_mm"] == pytest.approx(0.5, abs=1e-9)

@@ -47,7 +47,10 @@ def format_summary(s: dict) -> str:
     if "target" in s:
         lines.append(f"  distance to target (mm): {mm(s['target'])}")
     lines.append(f"  contact force final: estimated {1e3 * s['contact_force_estimated_final_N']:.1f} mN, "
-                 f"simulated robot {1e3 * s['contact_force_reference_final_N']:.1f} mN; "
+                 f"simulated robot {1e3 * s['contact_force_reference_final_N']:.1f} mN"
+                 + (f" (its wall friction {1e3 * s['contact_friction_reference_final_N']:.1f} mN, largest "
+                    f"{1e3 * s['contact_friction_reference_max_N']:.1f} mN)" if "contact_friction_reference_final_N" in s
+                    else "") + "; "
                  f"FE failures {s['fe_failures']}, plant failures {s['plant_failures']}, "
                  f"dropped frames {s['dropped_frames']}")
     return "\n".join(lines)

@@ -7,7 +7,8 @@ every record up to the last publish (the kernel keeps written data of a killed p
 ``os.fsync`` runs at most once per ``fsync_period`` s of wall time (default 1 s), so a
 machine crash loses at most that much. The first line is a header (``"kind": "header"``:
 scenario, inputs, units), the last, when the run ends normally, ``"kind": "end"``.
-Abstract ``ContactSet`` inputs are logged as their magnitudes (N) and points (m).
+Abstract ``ContactSet`` inputs are logged as their magnitudes (N) and points (m), and
+when the set has them (a frictional environment) their friction forces (c, 3) N, world.
 
 :func:`read_log` parses a log, tolerating a truncated last line (a kill mid-write).
 """
@@ -65,6 +66,8 @@ class RunLogger(LeafSystem):
                 cs = port.Eval(context)
                 rec[n] = {"magnitudes": np.round(cs.magnitudes, 9).tolist(),
                           "points": np.round(cs.points, 6).tolist()}
+                if len(cs.friction) and len(cs.friction) == cs.count:
+                    rec[n]["friction"] = np.round(cs.friction, 9).tolist()
         self._write(rec)
         return EventStatus.Succeeded()
 

@@ -210,17 +210,17 @@ def run_scenario(scenario: Scenario, out_dir, meshcat=None, realtime_rate: float
     return out
 
 
-ERROR_KEYS = ("max_error_mm", "mean_error_mm", "final_error_mm", "straight_mean_error_mm")
+ERROR_KEYS = ("max_error_mm", "mean_error_mm", "rms_error_mm", "final_error_mm", "straight_mean_error_mm")
 
 
 def _stats(t, e, t_end, straight):
-    """The four ERROR_KEYS (mm) of errors ``e`` (m) at times ``t``; ``straight`` marks
+    """The ERROR_KEYS (mm) of errors ``e`` (m) at times ``t``; ``straight`` marks
     the samples whose P is on a straight part."""
     if e.size == 0:
         return dict.fromkeys(ERROR_KEYS, float("nan"))
     last = t >= t_end - 1.0
     mm = lambda v: 1e3 * float(v)
-    return {"max_error_mm": mm(np.max(e)), "mean_error_mm": mm(np.mean(e)),
+    return {"max_error_mm": mm(np.max(e)), "mean_error_mm": mm(np.mean(e)), "rms_error_mm": mm(np.sqrt(np.mean(e * e))),
             "final_error_mm": mm(np.mean(e[last])) if np.any(last) else mm(e[-1]),
             "straight_mean_error_mm": mm(np.mean(e[straight])) if np.any(straight) else float("nan")}
 
@@ -269,6 +269,11 @@ def summarise(scenario: Scenario, samples: list[dict]) -> dict:
     ref = [r["sim_contact_forces"]["magnitudes"] for r in samples]
     out["contact_force_estimated_final_N"] = float(np.sum(est[-1])) if est else 0.0
     out["contact_force_reference_final_N"] = float(np.sum(ref[-1])) if ref else 0.0
+    fric = [r["sim_contact_forces"].get("friction") for r in samples]
+    if any(f for f in fric):   # the simulated robot's wall friction (tangential parts), N
+        mags = [float(np.sum(np.linalg.norm(np.reshape(f or [], (-1, 3)), axis=1))) for f in fric]
+        out["contact_friction_reference_final_N"] = mags[-1]
+        out["contact_friction_reference_max_N"] = max(mags)
     out["fe_failures"] = int(round(samples[-1]["fe_status"][0])) if samples else 0
     out["plant_failures"] = int(round(samples[-1]["sim_step_failures"][0])) if samples else 0
     out["fe_solve_time_mean_s"] = float(np.mean([r["fe_solve_time"][0] for r in samples])) if samples else 0.0
