@@ -198,14 +198,8 @@ class FEControlLoop:
         contacts = _Contacts(cs, W, dfree)
         lam_c0 = contacts.solve(lam_last, guess).magnitudes
         tip_pred = cs.delta_e_free + cs.W_ea @ lam_last + cs.W_ec @ lam_c0
-        pf0 = self.projection.project(tip_pred, memory.s)
-        cs2 = self.projection.project_constraint_space(cs, pf0)
+        pf0, cs2, delta_d = self._plane_target(cs, tip_pred, memory)
         t2 = time.perf_counter()
-        # 3. inverse problem: the plane error to zero (delta_d = 0), or by max_tip_step
-        #    towards it when further (then delta_d is what remains of the predicted error)
-        e_pred = pf0.error_2d
-        n_e = float(np.hypot(e_pred[0], e_pred[1]))
-        delta_d = np.zeros(2) if n_e <= self.max_tip_step else e_pred * (1.0 - self.max_tip_step / n_e)
         # The mode search restarts from other points when it stops short of the target (the
         # problem is non-convex over contact modes). Held against an obstacle the target
         # stays out of reach step after step, and the restarts (several mode searches)
@@ -261,6 +255,17 @@ class FEControlLoop:
             timing=dict(linearise=t1 - t0, predict_project=t2 - t1, inverse=t3 - t2, apply=t4 - t3,
                         outputs=t5 - t4), contact_friction=contact_friction)
 
+    def _plane_target(self, cs, tip_pred, memory):
+        """(projection at the predicted tip, the constraint space projected on its plane,
+        delta_d): the plane error to zero (delta_d = 0), or by max_tip_step towards it when
+        further (then delta_d is what remains of the predicted error)."""
+        pf0 = self.projection.project(tip_pred, memory.s)
+        cs2 = self.projection.project_constraint_space(cs, pf0)
+        e_pred = pf0.error_2d
+        n_e = float(np.hypot(e_pred[0], e_pred[1]))
+        delta_d = np.zeros(2) if n_e <= self.max_tip_step else e_pred * (1.0 - self.max_tip_step / n_e)
+        return pf0, cs2, delta_d
+
     def _step_friction(self, state, insertion, memory, lin, lam_last, t0) -> FELoopResult:
         """:meth:`step` with wall friction (``lin`` has tangential rows): the same five
         stages, each contact-force evaluation by the exact forward friction solve."""
@@ -271,12 +276,8 @@ class FEControlLoop:
         forward = _FrictionForward(cs, mu)
         lam_c0, lam_t0 = forward.forces(lam_last, exact=False)
         tip_pred = cs.W[cs.e] @ np.concatenate([lam_last, lam_c0, lam_t0]) + cs.delta_e_free
-        pf0 = self.projection.project(tip_pred, memory.s)
-        cs2 = self.projection.project_constraint_space(cs, pf0)
+        pf0, cs2, delta_d = self._plane_target(cs, tip_pred, memory)
         t2 = time.perf_counter()
-        e_pred = pf0.error_2d
-        n_e = float(np.hypot(e_pred[0], e_pred[1]))
-        delta_d = np.zeros(2) if n_e <= self.max_tip_step else e_pred * (1.0 - self.max_tip_step / n_e)
         reached_tol = max(self.REACHED, 1e-6 * self.max_tip_step)
         r = solve_inverse_friction(cs2, delta_d, self.lam_a_max, mu, warm_start=lam_last, last_safe=lam_last,
                                    effort_weight=self.effort_weight, reach_abs=reached_tol)
