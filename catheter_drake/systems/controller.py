@@ -124,7 +124,7 @@ class FELoopSystem(LeafSystem):
         st = r.state
         st.lam_a = np.asarray(r.memory.lam_a, float)  # the memory's tensions are the loop's warm start
         self.codec.pack_state(out, st)
-        self.codec.pack_contacts(out, r.contact_points, r.contact_normals, r.lam_c)
+        self.codec.pack_contacts(out, r.contact_points, r.contact_normals, r.lam_c, r.contact_friction)
         out[self.o_s] = np.nan if r.memory.s is None else r.memory.s
         out[self.o_u] = r.memory.unreached
         out[self.o_J:self.o_Waa] = r.W_ea.ravel()
