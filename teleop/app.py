@@ -185,7 +185,9 @@ def build_teleop(scenario: Scenario, spec: TeleopSpec, device: InsertionDevice, 
             b.Connect(source(n), logger.GetInputPort(n))
     display = None
     if meshcat is not None:
-        display = b.AddNamedSystem("operator_display", OperatorDisplay(meshcat, spec))
+        display = b.AddNamedSystem("operator_display", OperatorDisplay(
+            meshcat, spec, insertion_axis=scenario.catheter_spec().insertion_axis))
+        b.Connect(forces, display.GetInputPort("contact_forces"))
         b.Connect(gate.GetOutputPort("gate_status"), display.GetInputPort("gate_status"))
         b.Connect(inp.GetOutputPort("input_status"), display.GetInputPort("input_status"))
         b.Connect(station.GetOutputPort("tracking_error"), display.GetInputPort("tracking_error"))

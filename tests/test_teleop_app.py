@@ -231,3 +231,44 @@ def test_unknown_hardware_override_is_named(post_scenario):
     with pytest.raises(ValueError, match="'port'"):
         with_hardware(post_scenario, port="/dev/ttyUSB0")
 
+
+
+def test_axial_friction_is_minus_the_friction_along_the_insertion_axis():
+    from catheter_drake.systems.ports import ContactSet
+    from catheter_drake.teleop.display import axial_friction
+    pts, nrm = np.zeros((2, 3)), np.tile([0.0, 0.0, 1.0], (2, 1))
+    cs = ContactSet(pts, nrm, np.array([0.05, 0.02]), np.array([[-0.010, 0.002, 0.0], [-0.005, 0.0, 0.001]]))
+    assert axial_friction(cs, [1.0, 0.0, 0.0]) == pytest.approx(0.015, abs=1e-15)   # resists insertion along +x
+    assert axial_friction(cs, [2.0, 0.0, 0.0]) == pytest.approx(0.015, abs=1e-15)   # the axis is normalised
+    assert axial_friction(cs, [0.0, 1.0, 0.0]) == pytest.approx(-0.002, abs=1e-15)
+    assert axial_friction(ContactSet(pts, nrm, np.array([0.05, 0.02])), [1.0, 0.0, 0.0]) == 0.0  # frictionless
+
+
+def test_friction_gauge_shows_the_axial_friction_of_a_rough_post(post_scenario, meshcat, tmp_path):
+    """The post with Coulomb mu = 0.3 in the simulated robot, the gate and the display on
+    its contact forces: while the catheter slides along the post the gauge reads the axial
+    friction, which is at most mu times the normal force (the gate's sum), and resists the
+    motion (insertion: > 0)."""
+    import copy
+    from catheter_drake.teleop.display import FRICTION_GAUGE
+    sc = copy.deepcopy(post_scenario)
+    rough = Path(sc.source).parent / "rough_env.yaml"
+    rough.write_text((Path(sc.source).parent / "env.yaml").read_text().replace("stiffness: null}",
+                                                                               "stiffness: null, friction: 0.3}"))
+    sc.environment = str(rough)
+    forces = ForceLimitSpec(warning=0.1, limit=0.2, retract_release=1e-3, source="simulated")
+    spec = TeleopSpec(mode="position", rate=50.0, max_speed=3e-3, position_deadband=0.0, timeout=0.1, forces=forces)
+    t = np.arange(0.0, 2.0, 0.02)
+    app = TeleopApp(sc, spec, LogReplay(times=t, insertions=2e-3 * t), meshcat=meshcat, out_dir=tmp_path,
+                    print_status=False)
+    seen = []
+    out = app.run(duration=1.5, realtime_rate=0.0,
+                  on_chunk=lambda a, tt: seen.append((meshcat.GetSliderValue(FRICTION_GAUGE), a.built.display.friction_N,
+                                                      a.built.gate.GetOutputPort("gate_status").Eval(
+                                                          a.built.gate.GetMyContextFromRoot(a.simulator.get_context()))[1])))
+    assert out.reason == "duration reached"
+    g = np.array(seen)
+    pressed = g[:, 2] > 1e-3
+    assert pressed.sum() >= 5, g
+    assert np.all(g[pressed, 1] > 0.0) and np.all(g[:, 1] <= 0.3 * g[:, 2] + 1e-9), g
+    assert np.abs(g[:, 0] - g[:, 1]).max() <= spec.forces.limit / 1000.0, g     # the gauge, to its step
