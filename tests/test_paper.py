@@ -295,3 +295,27 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_ran(tmp_path, how):
     assert not (out / "tracking_rigid_2p4.log.jsonl").exists() and not (out / ".staging").exists()
     time.sleep(0.5)
     assert _procs_with(str(out)) == []       # the experiment's process (and its workers) ended
+
+
+def test_friction_group_runs_and_draws_its_figure(tmp_path):
+    """catheter-paper --only friction (with the frictionless tracking run it is compared
+    with): the four friction runs, (b) with the wall friction in the controller's model,
+    their figure and summary section."""
+    out = tmp_path / "paper"
+    rc = paper.main(["--out", str(out), "--only", "tracking_rigid_1p2,friction", "--duration", "1", "--quiet"])
+    assert rc == 0
+    names = ["tracking_rigid_1p2_friction_mu0p1", "tracking_rigid_1p2_friction_mu0p1_model",
+             "tracking_rigid_1p2_friction_mu0p3", "tracking_rigid_1p2_friction_mu0p3_model"]
+    for n in names:
+        assert json.loads((out / f"{n}.summary.json").read_text())["sim_time_s"] == 1.0
+    model_b = {e.name: dict(e.overrides) for e in paper.plan(out)}["tracking_rigid_1p2_friction_mu0p3_model"]
+    assert model_b["fe_loop.friction"] == "true" and Path(model_b["environment"]).name == "paper_rigid_tube_mu0p3.yaml"
+    assert load_scenario("tracking_rigid_1p2_friction_mu0p3", model_b).load_environment().frictional
+    for ext in ("png", "pdf"):
+        assert (out / f"fig_friction_tracking.{ext}").stat().st_size > 1000
+    fig = paper_figures.fig_friction(out)
+    labels = [ln.get_label() for ln in _lines(fig)]
+    assert sum(lb.startswith("true error") for lb in labels) == 5
+    assert any(round(float(ln.get_ydata()[0]), 3) == 3.2 for ln in _lines(fig) if ln.get_label().startswith("paper's"))
+    text = (out / "summary.md").read_text()
+    assert "## Friction in the simulated robot" in text and all(f"| {n} (" in text for n in names)

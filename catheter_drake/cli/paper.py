@@ -13,7 +13,11 @@ The experiment set (``--list`` prints it; ``--only`` takes group or run names):
 * ``identification``: ``catheter-identify-stiffness contact_force_rod`` (the controller
   model's moduli from tracker-measured deflections of the simulated robot);
 * ``table1_identified``: the nine cases with the identified controller model (needs
-  ``identification``, added when its file is missing).
+  ``identification``, added when its file is missing);
+* ``friction`` (beyond the paper, issue 15): ``tracking_rigid_1p2_friction_mu0p1`` /
+  ``_mu0p3`` (wall and cable friction in the simulated robot, the controller's model
+  frictionless) and ``*_model`` (the same wall friction in the controller's model too,
+  ``fe_loop.friction``).
 
 Each experiment runs in its own process (``catheter-run-scenario`` /
 ``catheter-identify-stiffness``; the runner is :mod:`catheter_drake.cli.paper_runs`) writing
@@ -40,7 +44,9 @@ from catheter_drake.resources import model_path
 
 __all__ = ["GROUPS", "plan", "select", "main"]
 
-GROUPS = ("tracking", "feedforward", "positioning", "coupling", "table1", "identification", "table1_identified")
+GROUPS = ("tracking", "feedforward", "positioning", "coupling", "table1", "identification", "table1_identified",
+          "friction")
+FRICTION_KEYS = ("0p1", "0p3")
 SPEED_KEYS = ("0p6", "1p2", "2p4")
 
 
@@ -59,6 +65,12 @@ def plan(out: Path) -> list[Experiment]:
     identified = {"catheter": str((out / IDENTIFIED_CATHETER).resolve()),
                   "plant.catheter": str(model_path("catheters", "paper_catheter.yaml"))}
     exps += table1_plan(out, identified, "_identified", "table1_identified", needs=("identification",))
+    for k in FRICTION_KEYS:
+        n = f"tracking_rigid_1p2_friction_mu{k}"
+        exps.append(Experiment(n, "friction", n, scenario_duration(n)))
+        model = (("environment", str(model_path("environments", f"paper_rigid_tube_mu{k}.yaml"))),
+                 ("fe_loop.friction", "true"))
+        exps.append(Experiment(f"{n}_model", "friction", n, scenario_duration(n), model))
     return exps
 
 

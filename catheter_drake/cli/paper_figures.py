@@ -391,6 +391,65 @@ def fig1_coupling(runs: Path):
     return fig
 
 
+FRICTION_RUNS = (("tracking_rigid_1p2", "frictionless robot", "k", "-"),
+                 ("tracking_rigid_1p2_friction_mu0p1", "wall mu 0.1, frictionless model (a)", "tab:blue", "-"),
+                 ("tracking_rigid_1p2_friction_mu0p1_model", "wall mu 0.1, model with it (b)", "tab:blue", "--"),
+                 ("tracking_rigid_1p2_friction_mu0p3", "wall mu 0.3, frictionless model (a)", "tab:red", "-"),
+                 ("tracking_rigid_1p2_friction_mu0p3_model", "wall mu 0.3, model with it (b)", "tab:red", "--"))
+
+
+def _friction_sum(samples, port: str) -> np.ndarray:
+    """Summed magnitude of the contact friction forces of ``port`` per sample (mN)."""
+    return np.array([1e3 * float(np.sum(np.linalg.norm(np.reshape(r[port].get("friction", []), (-1, 3)), axis=1)))
+                     for r in samples])
+
+
+def fig_friction(runs: Path):
+    """Tracking at 1.2 mm/s with wall friction mu 0.1 / 0.3 and cable friction mu_c 0.1 in
+    the simulated robot, the controller's model (a) frictionless or (b) with the wall
+    friction: true error along the path, and the friction forces, the robot's against the
+    (b) model's estimate; None unless the frictionless run and a friction run exist."""
+    loaded = [(n, label, c, ls, load_run(runs, n)) for n, label, c, ls in FRICTION_RUNS]
+    if loaded[0][4] is None or all(r[4] is None for r in loaded[1:]):
+        return None
+    plt = _plt()
+    fig, ax = plt.subplots(2, 1, figsize=(12, 8.5))
+    for n, label, colour, ls, smp in loaded:
+        if smp is None:
+            continue
+        t, s_p, e, _ = _errors(n.removesuffix("_model"), smp)
+        ax[0].plot(s_p, e, ls, color=colour, lw=1.0, label=f"true error, {label}")
+        if n != "tracking_rigid_1p2":
+            robot = _friction_sum(smp, "sim_contact_forces")
+            keep = t >= 80.0
+            if n.endswith("_model"):
+                ax[1].plot(t[keep], _friction_sum(smp, "contact_forces")[keep], "--", color=colour, lw=1.0,
+                           label=f"estimate of the model with friction (b), {label.split(',')[0]}")
+            else:
+                ax[1].plot(t[keep], robot[keep], "-", color=colour, lw=1.4,
+                           label=f"simulated robot, {label.split(',')[0]}")
+    ax[0].axhline(PAPER["max_error_mm"]["1p2"], color="tab:orange", ls=":", lw=1,
+                  label="paper's largest error at 1.2 mm/s (frictionless): 3.2 mm")
+    ax[0].set_xlabel("curvilinear abscissa s of P along the desired trajectory (mm)")
+    ax[0].set_ylabel("bending-plane error (mm)")
+    ax[0].set_ylim(0, 3.4)
+    ax[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    ax[1].set_xlabel("time (s)")
+    ax[1].set_ylabel("friction forces, summed over contacts (mN)")
+    ax[1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    fig.suptitle("Wall and tendon-sheath friction in the simulated robot, tracking at 1.2 mm/s (beyond the paper)")
+    _caption(fig, "The robot rubs on the S-tube's wall (Coulomb mu 0.1 or 0.3) and its tendons in their "
+                  "lumens (capstan mu_c 0.1); the paper's controller runs on (a) its frictionless FE model or "
+                  "(b) the model with the same wall friction (fe_loop.friction). The catheter touches the wall "
+                  "only in the second bend (t > 85 s). Top: the true error, frictionless robot in black. "
+                  "Bottom: the robot's friction forces (solid) and the (b) model's estimate of them (dashed); "
+                  "the frictionless model (a) estimates none. The mismatched model meets the wall earlier "
+                  "and pressed harder than the robot, so its estimate leads and exceeds the robot's; once the "
+                  "insertion stops (t = 106 s) the PD's small corrections make the robot's contacts stick "
+                  f"and slip in turn. {MISMATCH}.", right=0.74)
+    return fig
+
+
 # ------------------------------------------------------------------------------ summary
 def _mm(v) -> str:
     return "-" if v is None or not math.isfinite(v) else f"{v:.2f}"
@@ -477,6 +536,17 @@ def summary_markdown(runs: Path, written: list[Path], missing: list[str]) -> str
                  f"{_mm(tr['straight_mean_error_mm'])} | {tr['final_error_mm']:.3f} | {_mm(me['max_error_mm'])} | "
                  f"{_mm(me['final_error_mm'])} | {s['samples']} | {s['dropped_frames']} | {s['fe_failures']} | "
                  f"{s['plant_failures']} | {s['sim_time_s']:g} | {s['realtime_factor']:.2f} |")
+    L += ["", "## Friction in the simulated robot, 1.2 mm/s (beyond the paper)", "",
+          "| run | true max / mean / RMS | robot's wall friction, final / largest (mN) |", "|---|---|---|"]
+    for n, label, _, _ in FRICTION_RUNS:
+        s = _summ(runs, n)
+        if s is None:
+            L.append(f"| {n} ({label}) | not run | |")
+            continue
+        fr = ("-" if "contact_friction_reference_final_N" not in s else
+              f"{1e3 * s['contact_friction_reference_final_N']:.1f} / {1e3 * s['contact_friction_reference_max_N']:.1f}")
+        L.append(f"| {n} ({label}) | " + " / ".join(_mm(s["true"].get(x, float("nan"))) for x in
+                 ("max_error_mm", "mean_error_mm", "rms_error_mm")) + f"{_short(s, n.removesuffix('_model'))} | {fr} |")
     L += ["", "## Files", ""] + [f"- `{p.name}`" for p in written]
     if missing:
         L += ["", "Not written (runs missing):", ""] + [f"- {m}" for m in missing]
@@ -506,7 +576,8 @@ def _save(fig, out: Path, stem: str) -> list[Path]:
 FIGURES = (("fig5_tracking_xz_xy", fig5, "tracking"), ("fig6_tracking_error", fig6, "tracking,feedforward"),
            ("fig7_positioning", fig7, "positioning"), ("fig_table1_contact_force", fig_table1,
                                                        "table1,table1_identified"),
-           ("fig1_coupling", fig1_coupling, "tracking_rigid_1p2,coupling"))
+           ("fig1_coupling", fig1_coupling, "tracking_rigid_1p2,coupling"),
+           ("fig_friction_tracking", fig_friction, "tracking_rigid_1p2,friction"))
 
 
 def has_runs(runs: Path) -> bool:
