@@ -379,3 +379,51 @@ def test_s_tube_insertion_and_retraction_slide_against_the_motion(step):
     ft = r.contact_tangential[loaded]
     assert np.allclose(np.linalg.norm(ft, axis=1), 0.2 * r.lam_c[loaded], rtol=1e-7)
     assert np.all(np.sign(ft @ m.axis) == -np.sign(step))
+
+
+def _stage_force(m, r, inputs):
+    """Axial force (N) the insertion stage applies to the catheter's base at the solved state
+    ``r``, from the FE model's own internal forces: the first element's elastic force on the
+    clamped base node and the cables' loads there (the cables' actuator rides on the stage),
+    with the base's external load; independent of the contact forces."""
+    from catheter_drake.fem.beam import element_terms
+    s = r.state
+    t = element_terms(s.p, s.R, m.L0, m.C_gamma, m.C_kappa, tangent=False)
+    f = m._external(s, inputs) - m._assembler.assemble_vector(t.grad)
+    f += m.cables.displacement_and_jacobian(s.p, s.R)[1].T @ r.lam_a
+    assert not np.any(r.contacts.element == 0)          # (no contact row acts on the base node)
+    return -float(f[:3] @ m.axis)                        # the stage balances what acts on the base
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.2])
+def test_stage_force_is_the_axial_sum_of_the_contact_and_friction_forces(mu):
+    """Insertion and retraction by 2 mm in the S-tube: the stage's axial force from the
+    model's internal forces equals the axial sum of the contact forces it reports, normal
+    plus friction, to 1e-6 relative (global equilibrium: the elastic and cable forces are
+    internal); with mu = 0.2 the friction's part, each contact sliding at mu lam_n against
+    the motion, makes insertion push harder than retraction by exactly its axial sum."""
+    shipped = load_environment(MODELS / "environments" / "paper_rigid_tube.yaml")
+    rough = copy.deepcopy(shipped.spec)
+    rough.tube.friction = mu
+    start = _s_tube_solve(shipped).state
+    m = FEModel.from_files(MODELS / "catheters" / "paper_catheter.yaml")
+    m.environment = Environment.from_spec(rough)
+    stage, friction = {}, {}
+    for step in (+0.002, -0.002):
+        inputs = Inputs(insertion=0.06 + step, cable_tensions=[0, 0, 0, 2.5])
+        r = m.solve(start, inputs, tol=1e-10)
+        assert r.converged and r.status == "ok"
+        normal = r.contacts.normal * r.lam_c[:, None]
+        axial_contacts = float(np.sum((normal + r.contact_tangential) @ m.axis))
+        stage[step] = _stage_force(m, r, inputs)
+        friction[step] = float(np.sum(r.contact_tangential @ m.axis))
+        scale = float(np.sum(np.abs(normal)) + np.sum(np.abs(r.contact_tangential)))
+        assert abs(stage[step] + axial_contacts) <= 1e-6 * scale, (stage[step], axial_contacts)
+        if mu == 0.0:
+            assert friction[step] == 0.0
+        else:
+            loaded = r.lam_c > 1e-9
+            assert np.allclose(np.linalg.norm(r.contact_tangential[loaded], axis=1), mu * r.lam_c[loaded], rtol=1e-7)
+            assert np.sign(friction[step]) == -np.sign(step)
+    if mu > 0.0:
+        assert stage[+0.002] > 0.0 > friction[+0.002] and friction[-0.002] > 0.0
