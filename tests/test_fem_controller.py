@@ -426,7 +426,8 @@ def test_mode_qp_small_svd_lstsq_and_null_space_against_a_constructed_decomposit
     the minimum-norm least-squares solution is V S^+ U^T b (singular values <= 1e-12 s_max
     dropped, as gelsd), the null space is spanned by the V columns of the dropped ones
     (<= 1e-11 s_max) and every direction A has not reached (wide A)."""
-    from catheter_drake.control.mode_qp import _lstsq, _null_space
+    from catheter_drake.control.lcp import _lstsq
+    from catheter_drake.control.mode_qp import _null_space
     rng = np.random.default_rng(11)
     m, n = shape
     U, _ = np.linalg.qr(rng.standard_normal((m, m)))
@@ -436,7 +437,7 @@ def test_mode_qp_small_svd_lstsq_and_null_space_against_a_constructed_decomposit
     b = rng.standard_normal(m)
     keep = np.array(sv) > 1e-12 * max(sv)
     x_ref = V[:, :k][:, keep] @ ((U[:, :k][:, keep].T @ b) / np.array(sv)[keep])
-    x = _lstsq(A, b)
+    x = _lstsq(A, b, 1e-12)
     assert np.abs(x - x_ref).max() <= 1e-9 * max(1.0, np.abs(x_ref).max())
     Z = _null_space(A, n)
     rank = int(np.sum(np.array(sv) > 1e-11 * max(sv)))

@@ -226,6 +226,77 @@ _REASONS = ("", "singular free-set system", "inconsistent free-set system", "piv
 
 
 @njit
+def _svd(A):
+    """Singular value decomposition of a small A (m, n) by one-sided Jacobi rotations
+    (Hestenes; Demmel & Veselic 1992): V orthogonal (n, n) with the columns of B = A V
+    mutually orthogonal, B_i = s_i u_i. Returns (B, s (n,), V), unsorted. A pair of
+    columns is rotated while its cosine exceeds 1e-15; each singular value comes out to
+    a few ulps of itself relative (rank-deficient A included: its null directions get
+    s = 0 or round-off)."""
+    m, n = A.shape
+    B = np.empty((m, n))
+    for i in range(m):
+        for j in range(n):
+            B[i, j] = A[i, j]
+    V = np.eye(n)
+    for _ in range(60):
+        rotated = False
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                al = be = ga = 0.0
+                for i in range(m):
+                    al += B[i, p] * B[i, p]
+                    be += B[i, q] * B[i, q]
+                    ga += B[i, p] * B[i, q]
+                if not abs(ga) > 1e-15 * np.sqrt(al * be):
+                    continue
+                rotated = True
+                zeta = (be - al) / (2.0 * ga)
+                t = (1.0 if zeta >= 0.0 else -1.0) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
+                c = 1.0 / np.sqrt(1.0 + t * t)
+                sn = c * t
+                for i in range(m):
+                    bp, bq = B[i, p], B[i, q]
+                    B[i, p] = c * bp - sn * bq
+                    B[i, q] = sn * bp + c * bq
+                for i in range(n):
+                    vp, vq = V[i, p], V[i, q]
+                    V[i, p] = c * vp - sn * vq
+                    V[i, q] = sn * vp + c * vq
+        if not rotated:
+            break
+    s = np.empty(n)
+    for j in range(n):
+        acc = 0.0
+        for i in range(m):
+            acc += B[i, j] * B[i, j]
+        s[j] = np.sqrt(acc)
+    return B, s, V
+
+
+@njit
+def _lstsq(A, b, rcond):
+    """Minimum-norm least-squares solution of A x = b (singular values at or below
+    ``rcond`` times the largest dropped, as LAPACK gelsd): x = sum over the kept
+    singular triplets of (B_i . b / s_i^2) v_i, B_i = A v_i = s_i u_i (:func:`_svd`)."""
+    m, n = A.shape
+    B, s, V = _svd(A)
+    x = np.zeros(n)
+    if n == 0:
+        return x
+    tol = rcond * s.max()
+    for j in range(n):
+        if s[j] > tol:
+            acc = 0.0
+            for i in range(m):
+                acc += B[i, j] * b[i]
+            f = acc / (s[j] * s[j])
+            for i in range(n):
+                x[i] += f * V[i, j]
+    return x
+
+
+@njit
 def _pivot(W, q, u, labels, max_iter, allow_lstsq, p_max):
     """Block principal pivoting from ``labels`` (Judice-Pires: flip every infeasible index
     while their number falls, ``p_max`` tries of grace when it does not, else only the last
@@ -282,7 +353,7 @@ def _pivot(W, q, u, labels, max_iter, allow_lstsq, p_max):
             if not pd:
                 if not allow_lstsq:
                     return lam, W @ lam + q, it, _SINGULAR
-                lamF = np.linalg.lstsq(A, bF, rcond=1e-13)[0]
+                lamF = _lstsq(A, bF, 1e-13)
                 r_ = A @ lamF - bF
                 ok = np.abs(r_).max() <= 1e-10 * (np.abs(A).max() * np.abs(lamF).max() + np.abs(bF).max()
                                                   + 1e-300)

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..fem._jit import njit
-from .lcp import _cholesky_solve
+from .lcp import _cholesky_solve, _lstsq, _svd
 
 __all__ = ["active_set_qp", "ActiveSetResult", "solve_mode"]
 
@@ -48,55 +48,6 @@ class ActiveSetResult:
     multipliers: np.ndarray  # (len(working),), >= 0 at an optimum (G x >= h convention)
     converged: bool
     iterations: int
-
-
-@njit
-def _svd(A):
-    """Singular value decomposition of a small A (m, n) by one-sided Jacobi rotations
-    (Hestenes; Demmel & Veselic 1992): V orthogonal (n, n) with the columns of B = A V
-    mutually orthogonal, B_i = s_i u_i. Returns (B, s (n,), V), unsorted. A pair of
-    columns is rotated while its cosine exceeds 1e-15; each singular value comes out to
-    a few ulps of itself relative (rank-deficient A included: its null directions get
-    s = 0 or round-off)."""
-    m, n = A.shape
-    B = np.empty((m, n))
-    for i in range(m):
-        for j in range(n):
-            B[i, j] = A[i, j]
-    V = np.eye(n)
-    for _ in range(60):
-        rotated = False
-        for p in range(n - 1):
-            for q in range(p + 1, n):
-                al = be = ga = 0.0
-                for i in range(m):
-                    al += B[i, p] * B[i, p]
-                    be += B[i, q] * B[i, q]
-                    ga += B[i, p] * B[i, q]
-                if not abs(ga) > 1e-15 * np.sqrt(al * be):
-                    continue
-                rotated = True
-                zeta = (be - al) / (2.0 * ga)
-                t = (1.0 if zeta >= 0.0 else -1.0) / (abs(zeta) + np.sqrt(1.0 + zeta * zeta))
-                c = 1.0 / np.sqrt(1.0 + t * t)
-                sn = c * t
-                for i in range(m):
-                    bp, bq = B[i, p], B[i, q]
-                    B[i, p] = c * bp - sn * bq
-                    B[i, q] = sn * bp + c * bq
-                for i in range(n):
-                    vp, vq = V[i, p], V[i, q]
-                    V[i, p] = c * vp - sn * vq
-                    V[i, q] = sn * vp + c * vq
-        if not rotated:
-            break
-    s = np.empty(n)
-    for j in range(n):
-        acc = 0.0
-        for i in range(m):
-            acc += B[i, j] * B[i, j]
-        s[j] = np.sqrt(acc)
-    return B, s, V
 
 
 @njit
@@ -119,28 +70,6 @@ def _null_space(Gw, n):
                 Z[i, c] = V[i, j]
             c += 1
     return Z
-
-
-@njit
-def _lstsq(A, b):
-    """Minimum-norm least-squares solution of A x = b (singular values at or below 1e-12
-    of the largest dropped, as LAPACK gelsd with rcond 1e-12): x = sum over the kept
-    singular triplets of (B_i . b / s_i^2) v_i, B_i = A v_i = s_i u_i (:func:`_svd`)."""
-    m, n = A.shape
-    B, s, V = _svd(A)
-    x = np.zeros(n)
-    if n == 0:
-        return x
-    tol = 1e-12 * s.max()
-    for j in range(n):
-        if s[j] > tol:
-            acc = 0.0
-            for i in range(m):
-                acc += B[i, j] * b[i]
-            f = acc / (s[j] * s[j])
-            for i in range(n):
-                x[i] += f * V[i, j]
-    return x
 
 
 @njit
@@ -221,10 +150,10 @@ def _active_set_kernel(J, b, G, h, x0, max_iter, work, nw):
                             for j in range(n):
                                 acc += J[i, j] * Z[j, c]
                             JZ[i, c] = acc
-                    p = _mv(Z, _lstsq(JZ, _neg(g)), _NONE, 0.0)
+                    p = _mv(Z, _lstsq(JZ, _neg(g), 1e-12), _NONE, 0.0)
                     has_p = True
             else:
-                p = _lstsq(J, _neg(g))
+                p = _lstsq(J, _neg(g), 1e-12)
                 has_p = True
         if not has_p:
             pn = 0.0
@@ -242,7 +171,7 @@ def _active_set_kernel(J, b, G, h, x0, max_iter, work, nw):
             for i in range(J.shape[0]):
                 for j in range(n):
                     grad[j] += J[i, j] * g[i]
-            mu = _lstsq(_rows(G, work, nw, True), grad)
+            mu = _lstsq(_rows(G, work, nw, True), grad, 1e-12)
             tol_mu = 1e-12 * max(_absmax(grad), 1e-300) + 1e-18
             j = 0
             for r in range(1, nw):
