@@ -40,7 +40,7 @@ import numpy as np
 from catheter_drake.cli.common import Parser, error, guard
 from catheter_drake.scenario import load_scenario
 from catheter_drake.systems.logger import read_log
-from catheter_drake.systems.run import true_tip_errors
+from catheter_drake.systems.run import contact_friction_sums, true_tip_errors
 
 __all__ = ["PAPER", "SPEEDS", "write_outputs", "fig5", "fig6", "fig7", "fig_table1", "fig1_coupling",
            "table1_rows", "summary_markdown", "main"]
@@ -398,12 +398,6 @@ FRICTION_RUNS = (("tracking_rigid_1p2", "frictionless robot", "k", "-"),
                  ("tracking_rigid_1p2_friction_mu0p3_model", "wall mu 0.3, model with it (b)", "tab:red", "--"))
 
 
-def _friction_sum(samples, port: str) -> np.ndarray:
-    """Summed magnitude of the contact friction forces of ``port`` per sample (mN)."""
-    return np.array([1e3 * float(np.sum(np.linalg.norm(np.reshape(r[port].get("friction", []), (-1, 3)), axis=1)))
-                     for r in samples])
-
-
 def fig_friction(runs: Path):
     """Tracking at 1.2 mm/s with wall friction mu 0.1 / 0.3 and cable friction mu_c 0.1 in
     the simulated robot, the controller's model (a) frictionless or (b) with the wall
@@ -419,15 +413,14 @@ def fig_friction(runs: Path):
             continue
         t, s_p, e, _ = _errors(n.removesuffix("_model"), smp)
         ax[0].plot(s_p, e, ls, color=colour, lw=1.0, label=f"true error, {label}")
-        if n != "tracking_rigid_1p2":
-            robot = _friction_sum(smp, "sim_contact_forces")
-            keep = t >= 80.0
-            if n.endswith("_model"):
-                ax[1].plot(t[keep], _friction_sum(smp, "contact_forces")[keep], "--", color=colour, lw=1.0,
-                           label=f"estimate of the model with friction (b), {label.split(',')[0]}")
-            else:
-                ax[1].plot(t[keep], robot[keep], "-", color=colour, lw=1.4,
-                           label=f"simulated robot, {label.split(',')[0]}")
+        if n == "tracking_rigid_1p2":
+            continue
+        keep = t >= 80.0
+        model = n.endswith("_model")
+        mN = 1e3 * contact_friction_sums(smp, "contact_forces" if model else "sim_contact_forces")
+        ax[1].plot(t[keep], mN[keep], "--" if model else "-", color=colour, lw=1.0 if model else 1.4,
+                   label=(f"estimate of the model with friction (b), {label.split(',')[0]}" if model
+                          else f"simulated robot, {label.split(',')[0]}"))
     ax[0].axhline(PAPER["max_error_mm"]["1p2"], color="tab:orange", ls=":", lw=1,
                   label="paper's largest error at 1.2 mm/s (frictionless): 3.2 mm")
     ax[0].set_xlabel("curvilinear abscissa s of P along the desired trajectory (mm)")

@@ -52,7 +52,7 @@ from .station import make_station
 from .visualizer import replay_html
 
 __all__ = ["RunOutput", "RunInterrupted", "build_run", "run_scenario", "check_run_arguments", "partial_path",
-           "summarise", "true_tip_errors", "ERROR_KEYS", "LOGGED_VECTORS", "LOGGED_CONTACTS",
+           "summarise", "true_tip_errors", "contact_friction_sums", "ERROR_KEYS", "LOGGED_VECTORS", "LOGGED_CONTACTS",
            "HARDWARE_LOGGED", "build_hardware_run", "run_hardware"]
 
 LOGGED_VECTORS = {"insertion_request": 1, "tip_position": 3, "tip_valid": 1, "measured_cable_displacement": 4,
@@ -225,6 +225,13 @@ def _stats(t, e, t_end, straight):
             "straight_mean_error_mm": mm(np.mean(e[straight])) if np.any(straight) else float("nan")}
 
 
+def contact_friction_sums(samples: list[dict], port: str) -> np.ndarray:
+    """(n,) N: per logged sample, the magnitudes of the contact set ``port``'s friction
+    forces summed over its contacts (0 where the set has none)."""
+    return np.array([float(np.sum(np.linalg.norm(np.reshape(r[port].get("friction", []), (-1, 3)), axis=1)))
+                     for r in samples])
+
+
 def true_tip_errors(scenario: Scenario, samples: list[dict], trajectory=None):
     """(s, error) of the simulated robot's true tip in every sample, both (n,) in m.
 
@@ -269,11 +276,10 @@ def summarise(scenario: Scenario, samples: list[dict]) -> dict:
     ref = [r["sim_contact_forces"]["magnitudes"] for r in samples]
     out["contact_force_estimated_final_N"] = float(np.sum(est[-1])) if est else 0.0
     out["contact_force_reference_final_N"] = float(np.sum(ref[-1])) if ref else 0.0
-    fric = [r["sim_contact_forces"].get("friction") for r in samples]
-    if any(f for f in fric):   # the simulated robot's wall friction (tangential parts), N
-        mags = [float(np.sum(np.linalg.norm(np.reshape(f or [], (-1, 3)), axis=1))) for f in fric]
-        out["contact_friction_reference_final_N"] = mags[-1]
-        out["contact_friction_reference_max_N"] = max(mags)
+    if any(r["sim_contact_forces"].get("friction") for r in samples):   # the simulated robot's wall friction
+        mags = contact_friction_sums(samples, "sim_contact_forces")
+        out["contact_friction_reference_final_N"] = float(mags[-1])
+        out["contact_friction_reference_max_N"] = float(mags.max())
     out["fe_failures"] = int(round(samples[-1]["fe_status"][0])) if samples else 0
     out["plant_failures"] = int(round(samples[-1]["sim_step_failures"][0])) if samples else 0
     out["fe_solve_time_mean_s"] = float(np.mean([r["fe_solve_time"][0] for r in samples])) if samples else 0.0
