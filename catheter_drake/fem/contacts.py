@@ -43,16 +43,10 @@ import numpy as np
 from . import so3
 from ._jit import njit
 from ..geometry.centreline import _NO_BOUNDS
-from ..geometry.environment import _NO_PRE, _interp, _piece_vector, query_points_kernel, query_segments_kernel
+from ..geometry.environment import (_NO_PRE, _interp, _piece_vector, hermite_weights, query_points_kernel,
+                                    query_segments_kernel)
 
 __all__ = ["ContactSampler", "Contacts"]
-
-
-def hermite_weights(xi):
-    """Cubic Hermite basis at xi (k,): (h00, h10, h01, h11), each (k,)."""
-    x2 = xi * xi
-    x3 = x2 * xi
-    return 2 * x3 - 3 * x2 + 1, x3 - 2 * x2 + xi, 3 * x2 - 2 * x3, x3 - x2
 
 
 @dataclass
@@ -398,10 +392,9 @@ def _detect_kernel(p, R, frames, element, xi, radius, tributary, radius_element,
         for a in range(3):
             normal[c, a], point[c, a], sp[c, a] = o2[2][r, a], spt[r, a], o2[3][r, a]
         if frames:   # d gap = n . d x(xi), xi held; d(ell t) = ell dtheta x t: n . (dtheta x t) = dtheta . (t x n)
-            z2 = z * z
-            z3 = z2 * z
-            weight[c] = 3 * z2 - 2 * z3
-            h10, h11 = (z3 - 2 * z2 + z) * L0[el], (z3 - z2) * L0[el]
+            _, h10, wb, h11 = hermite_weights(z)
+            weight[c] = wb
+            h10, h11 = h10 * L0[el], h11 * L0[el]
             n0, n1, n2 = normal[c, 0], normal[c, 1], normal[c, 2]
             for j in range(2):
                 nd, h = (el, h10) if j == 0 else (el + 1, h11)

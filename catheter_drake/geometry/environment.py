@@ -588,13 +588,21 @@ def query_points_kernel(x, rad, margin, lo, hi, tube, tab, pre, obs, point_obsta
 
 
 @njit
+def hermite_weights(xi):
+    """Cubic Hermite basis (h00, h10, h01, h11) at xi (a number, or an array: each of the
+    same shape); the curve is h00 a + h10 ell t_a + h01 b + h11 ell t_b."""
+    x2 = xi * xi
+    x3 = x2 * xi
+    return 2 * x3 - 3 * x2 + 1, x3 - 2 * x2 + xi, 3 * x2 - 2 * x3, x3 - x2
+
+
+@njit
 def _hermite_point(a, b, ta, tb, ell, xi, out, order):
     """x (order 0), dx/dxi (1) or d2x/dxi2 (2) of the cubic Hermite curve from a to b with
     end tangents ell ta, ell tb, at xi, into ``out`` (3,)."""
     x2 = xi * xi
     if order == 0:
-        x3 = x2 * xi
-        w0, w1, w2, w3 = 2 * x3 - 3 * x2 + 1, x3 - 2 * x2 + xi, 3 * x2 - 2 * x3, x3 - x2
+        w0, w1, w2, w3 = hermite_weights(xi)
         for i in range(3):
             out[i] = w0 * a[i] + w1 * ell * ta[i] + w2 * b[i] + w3 * ell * tb[i]
         return
