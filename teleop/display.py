@@ -23,12 +23,12 @@ from the simulator's thread: DESIGN.md section 7):
 from __future__ import annotations
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.geometry import Rgba, Sphere
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from catheter_drake.systems.ports import ContactSet
-from pydrake.common.value import AbstractValue
 
 from .gate import GATE_BLOCKED, GATE_WARNING
 from .spec import TeleopSpec
