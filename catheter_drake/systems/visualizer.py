@@ -290,17 +290,10 @@ class CatheterVisualizer(LeafSystem):
                 self._visible(a, False, t)
                 continue
             f = float(cs.magnitudes[i])
-            nrm = np.asarray(cs.normals[i], float)
-            L = float(np.clip(self.arrow_scale * f, self.arrow_min, self.arrow_max))
-            tail = np.asarray(cs.points[i], float) + self.r * nrm   # on the surface, away from the contact
-            self.mc.SetTransform(a, RigidTransform(_z_to(nrm), tail), t)
-            self.mc.SetTransform(f"{a}/shaft", RigidTransform([0.0, 0.0, 0.5 * L]), t)
-            self.mc.SetProperty(f"{a}/shaft", "scale", [1.0, 1.0, L], t)
-            self.mc.SetTransform(f"{a}/head", RigidTransform(RotationMatrix.MakeXRotation(np.pi), [0.0, 0.0, L + 0.005]), t)
+            self._draw_arrow(a, cs, i, np.asarray(cs.normals[i], float), f, t)
             rgba = arrow_rgba(f, self.force_ref)
             self.mc.SetProperty(f"{a}/shaft/<object>", "color", rgba, t)
             self.mc.SetProperty(f"{a}/head/<object>", "color", rgba, t)
-            self._visible(a, True, t)
         self._draw_friction(cs, n, t)
         return EventStatus.Succeeded()
 
@@ -314,13 +307,19 @@ class CatheterVisualizer(LeafSystem):
             if f <= 0.0:
                 self._visible(a, False, t)
                 continue
-            L = float(np.clip(self.arrow_scale * f, self.arrow_min, self.arrow_max))
-            tail = np.asarray(cs.points[i], float) + self.r * np.asarray(cs.normals[i], float)
-            self.mc.SetTransform(a, RigidTransform(_z_to(ft[i] / f), tail), t)
-            self.mc.SetTransform(f"{a}/shaft", RigidTransform([0.0, 0.0, 0.5 * L]), t)
-            self.mc.SetProperty(f"{a}/shaft", "scale", [1.0, 1.0, L], t)
-            self.mc.SetTransform(f"{a}/head", RigidTransform(RotationMatrix.MakeXRotation(np.pi), [0.0, 0.0, L + 0.005]), t)
-            self._visible(a, True, t)
+            self._draw_arrow(a, cs, i, ft[i] / f, f, t)
+
+    def _draw_arrow(self, a: str, cs, i: int, direction: np.ndarray, force: float, t: float) -> None:
+        """Show arrow ``a`` along the unit ``direction``, its length ``arrow_scale`` per N of
+        ``force`` (clipped), from contact i's surface point away from the contact (so that the
+        obstacle does not hide it)."""
+        L = float(np.clip(self.arrow_scale * force, self.arrow_min, self.arrow_max))
+        tail = np.asarray(cs.points[i], float) + self.r * np.asarray(cs.normals[i], float)
+        self.mc.SetTransform(a, RigidTransform(_z_to(direction), tail), t)
+        self.mc.SetTransform(f"{a}/shaft", RigidTransform([0.0, 0.0, 0.5 * L]), t)
+        self.mc.SetProperty(f"{a}/shaft", "scale", [1.0, 1.0, L], t)
+        self.mc.SetTransform(f"{a}/head", RigidTransform(RotationMatrix.MakeXRotation(np.pi), [0.0, 0.0, L + 0.005]), t)
+        self._visible(a, True, t)
 
     def _visible(self, path: str, visible: bool, t: float) -> None:
         """Set an arrow's visibility only when it changes: a hidden arrow stays hidden
