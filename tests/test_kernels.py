@@ -260,3 +260,51 @@ def test_tube_curvature_blocks_are_minus_lambda_times_the_gap_hessian():
             fd[:, j] = (rows[0] - rows[1]) / (2 * h)
         assert np.abs(Bp + lam[k] * fd).max() <= 1e-5 * np.abs(Bp).max()
         assert np.all(blocks[r][3:6] == 0) and np.all(blocks[r][9:] == 0)
+
+
+@pytest.mark.parametrize("max_rotation", [np.inf, 1e-4])
+def test_update_kernel_is_the_increment_with_exp_frames(spd_chain, max_rotation):
+    """_update_kernel: dx = K^-1 (f + H^T lam) (dense solve), scaled so that no node turns
+    by more than max_rotation; positions add, frames become exp([dtheta]x) R (scipy's
+    rotation vectors), node 0 unchanged; the contact forces summed per sample point, the
+    largest |dp_i - shift| and max |dx| from the same dense dx."""
+    from scipy.spatial.transform import Rotation
+    from catheter_drake.fem.banded import _projected_compliance
+    from catheter_drake.fem.model import _update_kernel
+    rng, Ke = spd_chain
+    ab = BandAssembler(len(Ke) + 1).assemble(Ke)[:, 6:]
+    K = _dense(Ke)[6:, 6:]
+    n, n_e, n_a, n_c = K.shape[0], 3, 2, 4
+    m = n_e + n_a + n_c
+    L = BandedCholesky(ab)
+    H = rng.standard_normal((m, n))
+    first = np.zeros(m, np.int64)
+    f, lam = 1e-3 * rng.standard_normal(n), 1e-3 * rng.random(n_a + n_c)
+    W, Z, order, hb = np.empty((m, m)), np.empty((n, m + 1)), np.empty(m, np.int64), np.empty(m)
+    Z[:, 0] = f
+    _projected_compliance(L._c, H, first, W, Z, order, hb)
+    N = len(Ke) + 1
+    p = rng.standard_normal((N, 3))
+    R = Rotation.random(N, random_state=5).as_matrix()
+    sample = np.array([3, 0, 3, 7])
+    shift = np.array([1e-4, 0.0, -2e-4])
+    got = _update_kernel(L._c, Z, order, n_e, lam, n_a, n_c, max_rotation, p, R, sample, 9, shift)
+    pn, Rn, dx, rot, corr, lc, d_max = got
+    ref = np.linalg.solve(K, f + H[n_e:].T @ lam).reshape(-1, 6)
+    ref_rot = np.linalg.norm(ref[:, 3:], axis=1).max()
+    assert rot == pytest.approx(ref_rot, rel=1e-10)
+    assert (ref_rot > max_rotation) == np.isfinite(max_rotation)   # the damped case is exercised
+    if ref_rot > max_rotation:
+        ref = ref * (max_rotation / ref_rot)
+    tol = 1e-10 * np.abs(ref).max()
+    assert np.abs(dx.reshape(-1, 6) - ref).max() <= tol
+    assert np.abs(pn[1:] - (p[1:] + ref[:, :3])).max() <= tol
+    np.testing.assert_array_equal(pn[0], p[0])
+    np.testing.assert_array_equal(Rn[0], R[0])
+    assert np.abs(Rn[1:] - Rotation.from_rotvec(ref[:, 3:]).as_matrix() @ R[1:]).max() <= 1e-12
+    assert corr == pytest.approx(np.abs(ref).max(), rel=1e-10)
+    assert d_max == pytest.approx(np.linalg.norm(ref[:, :3] - shift, axis=1).max(), rel=1e-10)
+    np.testing.assert_allclose(lc, [lam[n_a + 1], 0, 0, lam[n_a] + lam[n_a + 2], 0, 0, 0, lam[n_a + 3], 0],
+                               rtol=1e-15, atol=0)
+    assert _update_kernel(L._c, Z, order, n_e, lam, n_a, n_c, max_rotation, p, R, sample, 9,
+                          np.zeros(0))[-1] == 0.0

@@ -196,7 +196,7 @@ class FEControlLoop:
         # = estimate_contact_forces(cs, lam_last, lam_c0=guess), then solve_inverse(cs2, ...)
         W, dfree, _ = _check_cs(cs)
         contacts = _Contacts(cs, W, dfree)
-        lam_c0 = contacts.solve(lam_last, guess).magnitudes
+        lam_c0 = contacts.solve(lam_last, guess, full=False)
         tip_pred = cs.delta_e_free + cs.W_ea @ lam_last + cs.W_ec @ lam_c0
         pf0, cs2, delta_d = self._plane_target(cs, tip_pred, memory)
         t2 = time.perf_counter()
@@ -215,16 +215,20 @@ class FEControlLoop:
         t3 = time.perf_counter()
         # 4. apply (a failed solve already returns lam_a = last safe, lam_c = exact LCP for it)
         lam_a, lam_c, status, comp = r.lam_a, r.lam_c, r.status, float(r.complementarity.rel)
-        new = self.model.apply(lin, lam_a, lam_c)
+        shift = (float(insertion) - state.insertion) * self.model.axis  # the insertion's rigid advance
+        new, d_max = self.model._apply(lin, lam_a, lam_c, shift=shift)
         # Nor may any node move further than 2 max_tip_step (beyond the insertion's rigid
         # advance; the tip's plane step plus as much again along the trajectory and
         # elsewhere): the linearisation holds for small steps, and the contact candidates
         # were found within the margin. A longer step (seen: the least-tension optimum at a
         # frictionless post 0.8 N of cable force away, one step throwing the catheter 6 mm
         # into the post) goes the allowed fraction of the way in cable forces, with the
-        # exact contact forces for them.
-        move = new.p[1:] - state.p[1:] - (float(insertion) - state.insertion) * self.model.axis
-        d_max = float(np.sqrt(np.max(np.einsum("ij,ij->i", move, move))))
+        # exact contact forces for them. (d_max: the largest |dp_i - shift| over nodes 1..
+        # from the update; near the limit it is recomputed from the positions, so that the
+        # decision and the cut are those of new.p - state.p to the last bit.)
+        if d_max > 1.9 * self.max_tip_step:
+            move = new.p[1:] - state.p[1:] - shift
+            d_max = float(np.sqrt(np.max(np.einsum("ij,ij->i", move, move))))
         limited = d_max > 2.0 * self.max_tip_step
         if limited:
             lam_a = lam_last + (2.0 * self.max_tip_step / d_max) * (lam_a - lam_last)

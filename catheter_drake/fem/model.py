@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from . import so3
+from .so3 import _exp_kernel
 from ._jit import njit
 from .banded import (BandAssembler, BandedCholesky, NotPositiveDefinite, _assemble_band, _assemble_vector, _backward,
                      _cholesky, _projected_compliance)
@@ -335,6 +336,14 @@ class FEModel:
 
     # ------------------------------------------------------------------ core
     def _check_inputs(self, state: BeamState, inputs: Inputs) -> None:
+        if not (np.isfinite(state.p).all() and np.isfinite(state.R).all() and np.isfinite(state.insertion)):
+            raise ModelError("BeamState: node positions, frames or insertion are not finite")
+        if inputs.cable_tensions is None and inputs.cable_displacements is None and inputs.tip_force is None \
+                and inputs.tip_moment is None and inputs.prescribed_tip is None:   # (a controller's step)
+            if inputs.insertion is not None and not np.all(np.isfinite(np.asarray(inputs.insertion, float))):
+                raise ModelError(f"Inputs.insertion = {np.asarray(inputs.insertion, float).tolist()}: must be finite")
+            return
+
         def finite(name, v, shape=None):
             if v is None:
                 return
@@ -343,8 +352,6 @@ class FEModel:
                 raise ModelError(f"Inputs.{name}: expected shape {shape}, got {a.shape}")
             if not np.all(np.isfinite(a)):
                 raise ModelError(f"Inputs.{name} = {a.tolist()}: must be finite")
-        if not (np.all(np.isfinite(state.p)) and np.all(np.isfinite(state.R)) and np.isfinite(state.insertion)):
-            raise ModelError("BeamState: node positions, frames or insertion are not finite")
         finite("insertion", inputs.insertion)
         finite("cable_tensions", inputs.cable_tensions, (self.n_cables,))
         finite("cable_displacements", inputs.cable_displacements, (self.n_cables,))
@@ -500,19 +507,27 @@ class FEModel:
         """New state dx = dx_free + K^-1 H^T lambda for the forces ``lam_a`` (N), ``lam_c`` (N)
         and, when ``lin`` has tangential rows, ``lam_t`` (N; zero if None) on the rows of
         ``lin`` (eq. 8)."""
-        n_t = lin._lin.n_t
+        return self._apply(lin, lam_a, lam_c, lam_t)[0]
+
+    def _apply(self, lin: "Linearisation", lam_a, lam_c, lam_t=None, shift: np.ndarray | None = None):
+        """:meth:`apply`, and with ``shift`` (3,) m the largest displacement of nodes 1..
+        beyond that rigid shift (m; else 0): (new state, that displacement)."""
+        L = lin._lin
+        n_a, n_c, n_t = L.n_a, L.n_c, L.n_t
         lam_a = np.asarray(lam_a, float).reshape(-1)
         lam_c = np.asarray(lam_c, float).reshape(-1)
-        lam_t = np.zeros(n_t) if lam_t is None else np.asarray(lam_t, float).reshape(-1)
-        if lam_a.shape != (lin._lin.n_a,) or lam_c.shape != (lin._lin.n_c,) or lam_t.shape != (n_t,):
-            raise ModelError(f"apply: expected lam_a ({lin._lin.n_a},), lam_c ({lin._lin.n_c},) and lam_t "
+        lam_t = _NO_VEC if lam_t is None and not n_t else np.asarray(
+            np.zeros(n_t) if lam_t is None else lam_t, float).reshape(-1)
+        if lam_a.shape[0] != n_a or lam_c.shape[0] != n_c or lam_t.shape[0] != n_t:
+            raise ModelError(f"apply: expected lam_a ({n_a},), lam_c ({n_c},) and lam_t "
                              f"({n_t},), got {lam_a.shape}, {lam_c.shape} and {lam_t.shape}")
-        if not (np.all(np.isfinite(lam_a)) and np.all(np.isfinite(lam_c)) and np.all(np.isfinite(lam_t))):
+        lam = np.concatenate((lam_a, lam_c, lam_t))
+        if not np.isfinite(lam).all():
             raise ModelError("apply: forces must be finite")
-        new = self._update(lin.state, lin._lin, np.concatenate([lam_a, lam_c, lam_t]))[0]
-        if not np.all(np.isfinite(new.p)):
+        new, _, _, d_max = self._update(lin.state, L, lam, shift=shift)
+        if not np.isfinite(new.p).all():
             raise FloatingPointError("FE update produced non-finite positions; state left unchanged")
-        return new
+        return new, d_max
 
     def constraint_space(self, state: BeamState, inputs: Inputs | None = None,
                          anchor: BeamState | None = None) -> ConstraintSpace:
@@ -664,35 +679,37 @@ class FEModel:
         return out, comp, res.residual, status
 
     def _update(self, state: BeamState, lin: _Linearisation, lam: np.ndarray,
-                max_rotation: float = np.inf, consistent: bool = False) -> tuple[BeamState, float, tuple | None]:
-        """New state, the largest correction, and (for a chord-consistent update) the
-        new frames' :func:`~.beam.rotation_terms` for the next linearisation, else None."""
-        lam_rows = np.zeros(len(lin.order))
-        lam_rows[lin.n_e:] = lam
-        dx = lin.increment(lam_rows)
-        dq = dx.reshape(-1, 6)
-        rot = float(np.sqrt(np.max(np.einsum("ij,ij->i", dq[:, 3:], dq[:, 3:])))) if dq.size else 0.0
-        if rot > max_rotation:  # damped Newton: cap the largest nodal rotation increment
-            dx *= max_rotation / rot
-            dq = dx.reshape(-1, 6)
-        new = state.copy()
-        new.p[1:] += dq[:, :3]
-        new.R[1:] = so3.rotate(dq[:, 3:], state.R[1:])
+                max_rotation: float = np.inf, consistent: bool = False,
+                shift: np.ndarray | None = None) -> tuple[BeamState, float, tuple | None, float]:
+        """New state, the largest correction, (for a chord-consistent update) the new
+        frames' :func:`~.beam.rotation_terms` for the next linearisation, else None, and,
+        with ``shift`` (3,) m, the largest displacement of nodes 1.. beyond that rigid
+        shift (m; else 0). One compiled call (:func:`_update_kernel`) but for the
+        chord-consistent positions and friction's hints."""
+        n_a, n_c = lin.n_a, lin.n_c
+        p, R, dx, rot, corr, lc, d_max = _update_kernel(
+            lin.K._c, lin.Z, lin.order, lin.n_e, np.ascontiguousarray(lam, dtype=float), n_a, n_c,
+            float(max_rotation), np.ascontiguousarray(state.p, dtype=float),
+            np.ascontiguousarray(state.R, dtype=float),
+            lin.contacts.sample if n_c else _NO_ORDER, self.sampler.n_samples if n_c else 0,
+            _NO_VEC if shift is None else shift)
+        new = BeamState(p, R, float(state.insertion),
+                        np.array(lam[:n_a], float) if n_a else (None if state.lam_a is None else state.lam_a.copy()),
+                        lc if n_c else None,
+                        None if state.lam_t_sample is None else state.lam_t_sample.copy(),
+                        None if state.cable_profile is None else state.cable_profile.copy(),
+                        None if state.cable_motion is None else state.cable_motion.copy())
         rot_new = None
-        if consistent and rot > 0.0 and lin.n_c == 0 and lin.n_b == 0:
-            new.p, rot_new = self._chord_consistent_positions(state, new, dq, lin.Rm)
+        if consistent and rot > 0.0 and n_c == 0 and lin.n_b == 0:
+            new.p, rot_new = self._chord_consistent_positions(state, new, dx.reshape(-1, 6), lin.Rm)
         elif consistent:
             rot_new = rotation_terms(new.R)  # the next linearisation (or residual) needs them
-        if lin.n_a:
-            new.lam_a = np.array(lam[:lin.n_a], float)
-            if lin.cable_friction is not None:
-                new.cable_profile = self.cables.profile(lin.cable_friction, new.lam_a)
-        new.lam_c_sample = np.bincount(lin.contacts.sample, lam[lin.n_a:lin.n_a + lin.n_c],
-                                       minlength=self.sampler.n_samples) if lin.n_c else None
+        if n_a and lin.cable_friction is not None:
+            new.cable_profile = self.cables.profile(lin.cable_friction, new.lam_a)
         if lin.n_t:
             new.lam_t_sample = np.zeros((self.sampler.n_samples, 3))
             np.add.at(new.lam_t_sample, lin.contacts.sample[lin.friction_sel], self._tangential_forces(lin, lam))
-        return new, (float(np.max(np.abs(dx))) if dx.size else 0.0), rot_new
+        return new, corr, rot_new, d_max
 
     def _sliding(self, state: BeamState, inputs: Inputs) -> tuple[np.ndarray | None, np.ndarray | None]:
         """(held profile, motion) for a time step (one Newton step) with cable friction.
@@ -830,7 +847,7 @@ class FEModel:
         held, motion = self._sliding(s, inputs)
         lin = self._linearise(s, inputs, anchor=state, held=held)
         lam, comp, comp_rel, status = self._forces(lin, inputs, self._warm_start(s, lin))
-        new, corr, _ = self._update(s, lin, lam)
+        new, corr, _, _ = self._update(s, lin, lam)
         new.cable_motion = motion
         if not np.all(np.isfinite(new.p)):
             raise FloatingPointError("FE step produced non-finite positions; state left unchanged")
@@ -872,7 +889,7 @@ class FEModel:
                 it_total += 1
                 lin = self._linearise(s, inp, rot=rot, anchor=state, held=held)
                 lam, comp, comp_rel, status = self._forces(lin, inp, self._warm_start(s, lin))
-                new, corr, rot = self._update(s, lin, lam, max_rotation_step, consistent=True)
+                new, corr, rot, _ = self._update(s, lin, lam, max_rotation_step, consistent=True)
                 if not np.all(np.isfinite(new.p)):
                     return self._result(state, lin, lam, comp, comp_rel, "diverged", it_total, float("inf"),
                                         corr, False, t0)
@@ -1019,6 +1036,56 @@ def _increment_kernel(c, Z, order, lam_rows):
                 x[j, 0] += Z[j, 1 + a] * la
     _backward(c, x)
     return x.reshape(n)
+
+
+@njit
+def _update_kernel(c, Z, order, n_e, lam, n_a, n_c, max_rotation, p, R, sample, n_samples, shift):
+    """Eq. 8 and the state update of :meth:`FEModel._update`: dx = K^-1 (f + H^T lam)
+    (:func:`_increment_kernel`, ``lam`` (m - n_e,) N on the rows after the effector), scaled
+    down so that no node rotates by more than ``max_rotation`` (rad); positions add
+    (nodes 1..; node 0 is clamped), frames update as exp([dtheta]x) R (world spins,
+    :func:`~.so3._exp_kernel`). Returns (p, R, dx (6(N-1),), largest rotation increment
+    before scaling (rad), max |dx|, the contact forces lam[n_a:n_a + n_c] summed per
+    sample point (n_samples,), d_max): d_max is the largest |dp_i - shift| over nodes 1..
+    (m; 0 without ``shift``)."""
+    m = order.shape[0]
+    rows = np.zeros(m)
+    for k in range(lam.shape[0]):
+        rows[n_e + k] = lam[k]
+    dx = _increment_kernel(c, Z, order, rows)
+    N = p.shape[0]
+    rot2 = 0.0
+    for i in range(N - 1):
+        r2 = dx[6 * i + 3] ** 2 + dx[6 * i + 4] ** 2 + dx[6 * i + 5] ** 2
+        rot2 = max(rot2, r2)
+    rot = np.sqrt(rot2)
+    if rot > max_rotation:  # damped Newton: cap the largest nodal rotation increment
+        dx *= max_rotation / rot
+    p_new = np.empty_like(p)
+    R_new = np.empty_like(R)
+    phi = np.empty((N - 1, 3))
+    corr = 0.0
+    d2 = 0.0
+    for a in range(3):
+        p_new[0, a] = p[0, a]
+        for b in range(3):
+            R_new[0, a, b] = R[0, a, b]
+    for i in range(N - 1):
+        dd = 0.0
+        for a in range(3):
+            v = dx[6 * i + a]
+            p_new[i + 1, a] = p[i + 1, a] + v
+            phi[i, a] = dx[6 * i + 3 + a]
+            if shift.shape[0] == 3:
+                dd += (v - shift[a]) ** 2
+        d2 = max(d2, dd)
+    for j in range(dx.shape[0]):
+        corr = max(corr, abs(dx[j]))
+    _exp_kernel(phi, R[1:], R_new[1:])
+    lc = np.zeros(n_samples)
+    for k in range(n_c):
+        lc[sample[k]] += lam[n_a + k]
+    return p_new, R_new, dx, rot, corr, lc, np.sqrt(d2)
 
 
 def _scaled(inputs: Inputs, frac: float) -> Inputs:

@@ -786,7 +786,10 @@ class Environment:
     @property
     def has_point_obstacles(self) -> bool:
         """Whether there are spheres or capsules (see :meth:`query_segments`)."""
-        return bool(np.any(self.obstacles[0] != _PLANE))
+        tables = self.obstacles
+        if getattr(self, "_point_tables", None) is not tables:   # (once per obstacle tables)
+            self._point_tables, self._point_obstacles = tables, bool(np.any(tables[0] != _PLANE))
+        return self._point_obstacles
 
     def tube_closest(self, x: np.ndarray, bounds=None):
         """What the kernels need of a spline centreline's nearest points (see
