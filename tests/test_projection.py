@@ -131,6 +131,34 @@ def test_windowed_projection_never_jumps_to_the_other_branch():
     assert jumped_globally
 
 
+def test_project_kernel_in_a_window_against_brute_force_and_differences(s_curve):
+    """The piece curve's one-point kernel (nearest point in [lo, hi] and its frame, one
+    compiled call): s and the distance against a dense search restricted to the window,
+    P on the curve, P_x the central-difference tangent, an orthonormal right-handed
+    frame, the plane error its (P_y, P_z) components of x - P."""
+    from catheter_drake.geometry.centreline import _PieceCurve
+    b = s_curve._b
+    assert isinstance(b, _PieceCurve)
+    rng = np.random.default_rng(5)
+    L = s_curve.length
+    for _ in range(12):
+        s0 = rng.uniform(0.0, L)
+        x = s_curve.point(s0) + rng.normal(scale=0.006, size=3)
+        lo, hi = max(s0 - rng.uniform(0.0, 0.01), 0.0), min(s0 + rng.uniform(0.0, 0.01), L)
+        s, P, F, e3, e2 = b.project1(np.ascontiguousarray(x), lo, hi)
+        s_ref, d_ref = brute_nearest(s_curve, x, lo, hi, 20001)
+        assert s == pytest.approx(s_ref, abs=1e-6) and lo <= s <= hi
+        assert np.linalg.norm(x - P) == pytest.approx(d_ref, abs=1e-9)
+        assert np.abs(P - s_curve.point(s)).max() <= 1e-12
+        h = 1e-6
+        a, c = max(s - h, 0.0), min(s + h, L)
+        t = (s_curve.point(c) - s_curve.point(a)) / (c - a)
+        assert np.abs(F[:, 0] - t / np.linalg.norm(t)).max() <= 1e-6
+        assert np.abs(F.T @ F - np.eye(3)).max() <= 1e-12 and np.linalg.det(F) == pytest.approx(1.0)
+        np.testing.assert_array_equal(e3, x - P)
+        assert np.abs(e2 - [F[:, 1] @ (x - P), F[:, 2] @ (x - P)]).max() <= 1e-17
+
+
 def test_project_constraint_space_is_the_plane_projection_of_the_effector_rows():
     rng = np.random.default_rng(2)
     W = rng.standard_normal((3 + 4 + 2, 6))

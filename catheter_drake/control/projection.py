@@ -72,23 +72,21 @@ class Projection:
     def project(self, tip: np.ndarray, s_hint: float | None) -> ProjectionFrame:
         """P, its frame and the errors for ``tip`` (3,) m; windowed around ``s_hint`` (m),
         or a global search when ``s_hint`` is None. Pure."""
-        x = np.asarray(tip, float)
+        x = np.ascontiguousarray(tip, dtype=float)
         if x.shape != (3,):
             raise ValueError(f"Projection.project: tip must have shape (3,), got {x.shape}")
         if not np.isfinite(x).all():
             raise ValueError(f"Projection.project: tip must be finite, got {x.tolist()}")
         if s_hint is None:
-            s, P = self.trajectory._closest1(x, None, None)
+            out = self.trajectory._project1(x, None, None)
         else:
             h = float(s_hint)
             if not math.isfinite(h):
                 raise ValueError(f"Projection.project: s_hint must be finite or None, got {s_hint}")
-            s, P = self.trajectory._closest1(x, h, self.window)
+            out = self.trajectory._project1(x, h, self.window)
         # (one point, already validated: Centreline.closest and .frames without their
-        # per-call argument handling; the same arithmetic)
-        frame = self.trajectory._frame1(s)
-        e3 = x - P
-        return ProjectionFrame(s, P, frame, e3, frame[:, 1:3].T @ e3)
+        # per-call argument handling, in one compiled call on a piece curve)
+        return ProjectionFrame(*out)
 
     @staticmethod
     def project_constraint_space(cs: ConstraintSpace, pf: ProjectionFrame) -> ConstraintSpace:

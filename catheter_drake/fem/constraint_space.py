@@ -118,9 +118,14 @@ class ConstraintSpace:
         (Algorithm 1), which maps the 3D effector rows to the bending plane.
         """
         P = np.atleast_2d(np.asarray(P, float))
-        o = np.zeros(self.n_e) if origin is None else np.asarray(origin, float)
-        W = np.vstack([P @ self.W[self.e], self.W[self.n_e:]])
-        d = np.concatenate([P @ (self.delta_free[self.e] - o), self.delta_free[self.n_e:]])
+        k, ne = P.shape[0], self.n_e
+        W = np.empty((k + self.W.shape[0] - ne, self.W.shape[1]))
+        np.matmul(P, self.W[:ne], out=W[:k])
+        W[k:] = self.W[ne:]
+        d = np.empty(k + self.delta_free.shape[0] - ne)
+        de = self.delta_free[:ne] if origin is None else self.delta_free[:ne] - np.asarray(origin, float)
+        np.matmul(P, de, out=d[:k])
+        d[k:] = self.delta_free[ne:]
         return ConstraintSpace(W, d, P.shape[0], self.n_a, self.n_c, self.contact_points,
                                self.contact_normals, self.contact_surface_points, self.contact_sources,
                                self.n_t, self.friction_contacts, self.contact_tangents)

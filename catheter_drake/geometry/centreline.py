@@ -279,6 +279,10 @@ class _PieceCurve:
                 self._kH[c] = h
                 self._kD1[c] = math.cos(h) * E1 + math.sin(h) * E2
                 self._kD2[c] = -math.sin(h) * E1 + math.cos(h) * E2
+        # project1: the frame's piece tables in curve order
+        self._frame_tables = (self.s0.astype(float), self.is_arc.astype(np.bool_), np.ascontiguousarray(self.E1, float),
+                              np.ascontiguousarray(self.E2, float), np.ascontiguousarray(self.N0, float),
+                              self.V1.astype(float), self.R.astype(float))
         # frame1: plain floats per piece (the projection's one-point path)
         self._s0_list = [float(v) for v in self.s0]
         self._frame_pieces = [(bool(self.is_arc[j]), tuple(map(float, self.E1[j])), tuple(map(float, self.E2[j])),
@@ -291,6 +295,11 @@ class _PieceCurve:
         s, point, _, _ = self.closest(np.asarray(x, dtype=float).reshape(1, 3),
                                       (np.array([float(lo)]), np.array([float(hi)])))
         return float(s[0]), point[0]
+
+    def project1(self, x: np.ndarray, lo: float, hi: float):
+        """:func:`_project_kernel` for one validated point (3,) and the window [lo, hi]."""
+        return _project_kernel(x, lo, hi, self._kO, self._kD1, self._kD2, self._kR, self._kH, self._kS0,
+                               self._kL, self._kArc, self.length, *self._frame_tables)
 
     def frame1(self, s: float) -> np.ndarray:
         """The frame (3, 3) at one arc length in [0, length]: the arithmetic of :meth:`_eval`
@@ -420,6 +429,45 @@ def _closest_pieces(x, lo, hi, O, D1, D2, R, H, S0, L, arc, length, s_out, p_out
         p_out[i, 0], p_out[i, 1], p_out[i, 2] = bp0, bp1, bp2
         t_out[i, 0], t_out[i, 1], t_out[i, 2] = bt0, bt1, bt2
         d_out[i] = np.sqrt(best)
+
+
+@njit
+def _project_kernel(x, lo, hi, O, D1, D2, R, H, S0, L, arc, length, f_s0, f_arc, f_E1, f_E2, f_N0, f_V1, f_R):
+    """One point's projection on a piece curve: its nearest point in the arc-length window
+    [lo, hi] (m; :func:`_closest_pieces`), and the rotation-minimising frame there
+    (:meth:`_PieceCurve.frame1`'s arithmetic on the piece tables ``f_*``, pieces in curve
+    order), the 3D error x - P and its plane part [P_y, P_z]^T (x - P).
+    Returns (s, P (3,), frame (3, 3), error (3,), plane error (2,))."""
+    s, P, t, d = np.empty(1), np.empty((1, 3)), np.empty((1, 3)), np.empty(1)
+    bl, bh = np.empty(1), np.empty(1)
+    bl[0], bh[0] = lo, hi
+    _closest_pieces(x.reshape(1, 3), bl, bh, O, D1, D2, R, H, S0, L, arc, length, s, P, t, d)
+    sv = min(max(s[0], 0.0), length)
+    j = min(max(np.searchsorted(f_s0, sv, side="right") - 1, 0), f_s0.shape[0] - 1)
+    psi = (sv - f_s0[j]) / f_R[j]  # (lines: R = 1)
+    c, sn = np.cos(psi), np.sin(psi)
+    g1, g2 = (-sn, c) if f_arc[j] else (1.0, 0.0)
+    v = f_V1[j]
+    tv = np.empty(3)
+    nz = np.empty(3)
+    for i in range(3):
+        tv[i] = g1 * f_E1[j, i] + g2 * f_E2[j, i]
+        nz[i] = f_N0[j, i] + (v * c) * f_E1[j, i] + (v * sn) * f_E2[j, i]
+    F = np.empty((3, 3))
+    for i in range(3):
+        F[i, 0] = tv[i]
+        F[i, 2] = nz[i]
+    F[0, 1] = nz[1] * tv[2] - nz[2] * tv[1]     # ny = nz x t
+    F[1, 1] = nz[2] * tv[0] - nz[0] * tv[2]
+    F[2, 1] = nz[0] * tv[1] - nz[1] * tv[0]
+    Pv = P[0].copy()
+    e3 = np.empty(3)
+    for i in range(3):
+        e3[i] = x[i] - Pv[i]
+    e2 = np.empty(2)
+    for k in range(2):
+        e2[k] = F[0, k + 1] * e3[0] + F[1, k + 1] * e3[1] + F[2, k + 1] * e3[2]
+    return s[0], Pv, F, e3, e2
 
 
 # ----------------------------------------------------------------------------- spline
@@ -620,6 +668,23 @@ class Centreline:
         if isinstance(self._b, _PieceCurve):
             return self._b.frame1(min(max(float(s), 0.0), self._b.length))  # (= _as_s)
         return np.asarray(self.frames(s), float)
+
+    def _project1(self, x: np.ndarray, s_hint: float | None, window: float | None):
+        """(s, P, frame, x - P, plane error) for one validated finite point (3,) and a
+        finite ``s_hint`` (or None with window None): :meth:`_closest1` and
+        :meth:`_frame1`, in one compiled call on a piece curve (:func:`_project_kernel`)."""
+        if not isinstance(self._b, _PieceCurve):
+            s, P = self._closest1(x, s_hint, window)
+            frame = self._frame1(s)
+            e3 = x - P
+            return s, P, frame, e3, frame[:, 1:3].T @ e3
+        L = self.length
+        if s_hint is None:
+            lo, hi = 0.0, L
+        else:
+            hint = min(max(s_hint, 0.0), L)
+            lo, hi = max(hint - window, 0.0), min(hint + window, L)
+        return self._b.project1(x, lo, hi)
 
     def _closest1(self, x: np.ndarray, s_hint: float | None, window: float | None):
         """``closest(x, s_hint, window)`` for one validated finite point (3,) and a finite
