@@ -523,8 +523,9 @@ def solve_lcp(W: np.ndarray, q: np.ndarray, upper: np.ndarray | None = None,
         if lam0.shape != (n,) or not np.isfinite(lam0).all():
             raise ValueError(f"solve_lcp: lam0 must be finite with shape ({n},), got {lam0.shape}")
         labels = np.where(lam0 > 0, _F, _L)
-        fin = np.isfinite(u)
-        labels[fin & (lam0 >= np.where(fin, u, 0.0))] = _U
+        if upper is not None:   # (else every u_i is inf: no index starts at its upper bound)
+            fin = np.isfinite(u)
+            labels[fin & (lam0 >= np.where(fin, u, 0.0))] = _U
     lam, w, its, code = _pivot(W, q, u, labels, max_iter, False, 3)
     reason = _REASONS[code]
     if code == _OK:
