@@ -359,7 +359,7 @@ class Cables:
             return np.zeros(0), np.zeros((0, 6 * N)), None
         want_K = tensions is not None
         T = np.asarray(tensions, dtype=float) if want_K else np.zeros(a)
-        K = np.zeros((N - 1, 12, 12)) if want_K and np.any(T > 0) else _NO_K
+        K = np.zeros((N - 1, 12, 12)) if want_K and (T > 0).any() else _NO_K
         delta, H = np.empty(a), np.empty((a, N, 6))
         fric = friction is not None
         if fric:

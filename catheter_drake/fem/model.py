@@ -554,7 +554,7 @@ class FEModel:
     def _with_insertion(self, state: BeamState, inputs: Inputs) -> BeamState:
         ins = state.insertion if inputs.insertion is None else float(inputs.insertion)
         p0, R0 = self.base_pose(ins)
-        if ins == state.insertion and np.array_equal(state.p[0], p0):
+        if ins == state.insertion and (state.p[0] == p0).all():
             return state
         s = state.copy()
         s.p[0] = p0
@@ -687,11 +687,15 @@ class FEModel:
         shift (m; else 0). One compiled call (:func:`_update_kernel`) but for the
         chord-consistent positions and friction's hints."""
         n_a, n_c = lin.n_a, lin.n_c
+        lam = np.ascontiguousarray(lam, dtype=float)
+        if lam.shape != (lin.order.shape[0] - lin.n_e,):
+            raise ModelError(f"FE update: forces on the {lin.order.shape[0] - lin.n_e} rows after the effector "
+                             f"expected, got shape {lam.shape}")
         p, R, dx, rot, corr, lc, d_max = _update_kernel(
-            lin.K._c, lin.Z, lin.order, lin.n_e, np.ascontiguousarray(lam, dtype=float), n_a, n_c,
-            float(max_rotation), np.ascontiguousarray(state.p, dtype=float),
-            np.ascontiguousarray(state.R, dtype=float),
-            lin.contacts.sample if n_c else _NO_ORDER, self.sampler.n_samples if n_c else 0,
+            lin.K._c, lin.Z, lin.order, lin.n_e, lam, n_a, n_c, float(max_rotation),
+            np.ascontiguousarray(state.p, dtype=float), np.ascontiguousarray(state.R, dtype=float),
+            np.ascontiguousarray(lin.contacts.sample, dtype=np.int64) if n_c else _NO_ORDER,
+            self.sampler.n_samples if n_c else 0,
             _NO_VEC if shift is None else shift)
         new = BeamState(p, R, float(state.insertion),
                         np.array(lam[:n_a], float) if n_a else (None if state.lam_a is None else state.lam_a.copy()),
@@ -940,8 +944,10 @@ def _linearise_kernel(p, R, phi, Eh, JM, rot_given, series, series_max, L0, Cg, 
     K = np.empty((ne, 12, 12)) if geometric else Kmat
     _element_kernel(p, R, L0, Cg, Ck, np.zeros((ne, 3)), phi, Eh, JM, True, geometric,
                     grad, K, Kmat, Rm, gam, kap, nf, mf)
-    Ke = K + Kc if Kc.shape[0] == ne else K
-    if lam_sample.shape[0] > 0:   # (given with the geometric terms only: Ke is not Kmat)
+    Ke = K
+    if Kc.shape[0] == ne:   # (given with the geometric terms only, as lam_sample: K is not Kmat)
+        Ke += Kc
+    if lam_sample.shape[0] > 0:
         el, blocks = curvature_kernel(c_el, c_xi, c_n, c_sample, c_source, c_s, c_radius, c_gap,
                                       lam_sample, tube, tab, tangents)
         for r in range(el.shape[0]):
