@@ -308,3 +308,28 @@ def test_update_kernel_is_the_increment_with_exp_frames(spd_chain, max_rotation)
                                rtol=1e-15, atol=0)
     assert _update_kernel(L._c, Z, order, n_e, lam, n_a, n_c, max_rotation, p, R, sample, 9,
                           np.zeros(0))[-1] == 0.0
+
+
+def test_linearisation_falls_back_to_the_material_tangent_when_the_geometric_one_is_indefinite():
+    """A straight rod squeezed to half its length (axial force ~EA/2, far above the Euler
+    load): K_material + K_geometric is indefinite, so the fused kernel factors the material
+    tangent alone. W of the tip rows and delta_free against dense algebra on
+    element_terms(geometric=False), and against that a dense Cholesky of the full tangent
+    fails (the case is the fallback's)."""
+    model = FEModel(Sections.uniform(0.2, 12, EA=1e3, GA=1e3, EI=1e-3, GJ=1e-3))
+    state = model.rest_state(0.0)
+    state.p[:, 0] *= 0.5
+    state.p[1:, 1] += 1e-4 * np.sin(np.arange(1, len(state.p)))   # off the straight line
+    full = element_terms(state.p, state.R, model.L0, model.C_gamma, model.C_kappa)
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.cholesky(_dense(full.K)[6:, 6:])
+    lin = model._linearise(state, Inputs())
+    t = element_terms(state.p, state.R, model.L0, model.C_gamma, model.C_kappa, geometric=False)
+    K = _dense(t.K)[6:, 6:]
+    f = (model._external(state, Inputs()) - model._assembler.assemble_vector(t.grad))[6:]
+    He = np.zeros((3, K.shape[0]))
+    He[:, -6:-3] = np.eye(3)
+    W = He @ np.linalg.solve(K, He.T)
+    assert np.abs(lin.Wfull - W).max() <= 1e-9 * np.abs(W).max()
+    dfree = state.p[-1] + He @ np.linalg.solve(K, f)
+    assert np.abs(lin.dfree - dfree).max() <= 1e-9 * np.abs(dfree).max()

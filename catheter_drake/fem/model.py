@@ -940,12 +940,14 @@ def _linearise_kernel(p, R, phi, Eh, JM, rot_given, series, series_max, L0, Cg, 
         _rotation_kernel(R, series, series_max, phi, Eh, JM)
     grad, Rm = np.empty((ne, 12)), np.empty((ne, 3, 3))
     gam, kap, nf, mf = np.empty((ne, 3)), np.empty((ne, 3)), np.empty((ne, 3)), np.empty((ne, 3))
-    Kmat = np.empty((ne, 12, 12))
-    K = np.empty((ne, 12, 12)) if geometric else Kmat
+    # One tangent array: the element kernel writes each element's material block and then
+    # adds its geometric one in place; the material tangent alone (for the fallback below)
+    # is recomputed only when the geometric one fails.
+    K = np.empty((ne, 12, 12))
     _element_kernel(p, R, L0, Cg, Ck, np.zeros((ne, 3)), phi, Eh, JM, True, geometric,
-                    grad, K, Kmat, Rm, gam, kap, nf, mf)
+                    grad, K, K, Rm, gam, kap, nf, mf)
     Ke = K
-    if Kc.shape[0] == ne:   # (given with the geometric terms only, as lam_sample: K is not Kmat)
+    if Kc.shape[0] == ne:   # (given with the geometric terms only, as lam_sample)
         Ke += Kc
     if lam_sample.shape[0] > 0:
         el, blocks = curvature_kernel(c_el, c_xi, c_n, c_sample, c_source, c_s, c_radius, c_gap,
@@ -962,6 +964,10 @@ def _linearise_kernel(p, R, phi, Eh, JM, rot_given, series, series_max, L0, Cg, 
     info = _cholesky(c)
     if info != 0:
         if geometric:
+            Kmat = np.empty((ne, 12, 12))
+            _element_kernel(p, R, L0, Cg, Ck, np.zeros((ne, 3)), phi, Eh, JM, True, False,
+                            np.empty((ne, 12)), Kmat, Kmat, np.empty((ne, 3, 3)), np.empty((ne, 3)),
+                            np.empty((ne, 3)), np.empty((ne, 3)), np.empty((ne, 3)))
             band[:] = 0.0
             _assemble_band(Kmat, band)
             c = band[6:]

@@ -443,7 +443,10 @@ def _project_kernel(x, lo, hi, O, D1, D2, R, H, S0, L, arc, length, f_s0, f_arc,
     bl[0], bh[0] = lo, hi
     _closest_pieces(x.reshape(1, 3), bl, bh, O, D1, D2, R, H, S0, L, arc, length, s, P, t, d)
     sv = min(max(s[0], 0.0), length)
-    j = min(max(np.searchsorted(f_s0, sv, side="right") - 1, 0), f_s0.shape[0] - 1)
+    j = 0   # the last piece starting at or before sv (= bisect_right - 1, clipped to the pieces)
+    for k in range(1, f_s0.shape[0]):
+        if f_s0[k] <= sv:
+            j = k
     psi = (sv - f_s0[j]) / f_R[j]  # (lines: R = 1)
     c, sn = np.cos(psi), np.sin(psi)
     g1, g2 = (-sn, c) if f_arc[j] else (1.0, 0.0)
