@@ -1,5 +1,8 @@
 """Compilation cost of the FE core's kernels: a first run after a fresh install (empty numba
-cache) against a later run (cache filled), each a new process.
+cache) against a later run (cache filled), each a new process; the first run as shipped
+(every kernel compiled ahead in parallel processes, catheter_drake/fem/_jit.py
+ensure_compiled) and with that off (``CATHETER_DRAKE_PRECOMPILE=0``: each kernel compiles
+in the process at its first call), alternately.
 
 Each process imports the package and runs one of every compiled pass on the shipped
 models (an FE-loop step through the S-tube with contacts, an equilibrium solve, a
@@ -52,8 +55,8 @@ print(f"{time.perf_counter() - t0:.3f}")
 """
 
 
-def run_once(cache: str) -> float:
-    env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+def run_once(cache: str, ahead: bool = True) -> float:
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache, CATHETER_DRAKE_PRECOMPILE="1" if ahead else "0")
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, "-c", WORK], env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -66,14 +69,20 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=3, help="fresh caches to time (each: one cold, two warm runs)")
     a = ap.parse_args(argv)
-    cold, warm = [], []
+    cold, serial, warm = [], [], []
     for _ in range(a.repeat):
+        with tempfile.TemporaryDirectory(prefix="numba-cache-") as d:
+            serial.append(run_once(d, ahead=False))
         with tempfile.TemporaryDirectory(prefix="numba-cache-") as d:
             cold.append(run_once(d))
             warm += [run_once(d), run_once(d)]
-    print(f"first run (empty cache): median {np.median(cold):.1f} s  (min {min(cold):.1f}, max {max(cold):.1f})")
+    print(f"first run, kernels compiled ahead in parallel ({os.cpu_count()} CPUs): median {np.median(cold):.1f} s  "
+          f"(min {min(cold):.1f}, max {max(cold):.1f})")
+    print(f"first run, each kernel at its first call: median {np.median(serial):.1f} s  "
+          f"(min {min(serial):.1f}, max {max(serial):.1f})")
     print(f"later runs (cache filled): median {np.median(warm):.1f} s  (min {min(warm):.1f}, max {max(warm):.1f})")
-    print(f"compilation: {np.median(cold) - np.median(warm):.1f} s; load average {os.getloadavg()[0]:.2f}")
+    print(f"compilation: {np.median(cold) - np.median(warm):.1f} s ahead, {np.median(serial) - np.median(warm):.1f} s "
+          f"at first call; load average {os.getloadavg()[0]:.2f}")
     return 0
 
 

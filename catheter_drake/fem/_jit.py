@@ -12,7 +12,7 @@ import sys
 import numba
 from numba.core import event
 
-__all__ = ["njit"]
+__all__ = ["njit", "ensure_compiled", "compile_all"]
 
 MESSAGE = "compiling FE kernels (first run only)…"
 
@@ -45,3 +45,143 @@ def njit(fn=None, **kw):
     if fn is None:
         return lambda f: numba.njit(**kw)(f)
     return numba.njit(**kw)(fn)
+
+
+# ----------------------------------------------------------------------------- first run
+# The first run after an install compiles every kernel (about a minute on one core). The
+# kernels fall into independent trees (contact detection, the fused linearisation, the
+# inverse's mode QP, the LCP and friction solvers), so :func:`compile_all` compiles them
+# in parallel processes, one per group of :mod:`catheter_drake.cli.compile`, each filling
+# numba's on-disk cache; the caller then loads them from it. A stamp in the cache (the
+# kernel modules' sizes and modification times, as numba's own cache checks them, and the
+# numba and Python versions) records a complete compilation, and a lock file serialises
+# processes that start together (a study's workers).
+
+ENV_SWITCH = "CATHETER_DRAKE_PRECOMPILE"
+"""Environment variable: ``0`` turns the parallel first-run compilation off (each kernel
+then compiles in the process at its first call, as numba does by itself)."""
+
+_KERNEL_MODULES = ("fem/model.py", "fem/banded.py", "fem/so3.py", "fem/contacts.py", "fem/beam.py",
+                   "fem/cables.py", "geometry/centreline.py", "geometry/environment.py",
+                   "control/mode_qp.py", "control/friction.py", "control/lcp.py")
+_STAMP = "catheter_drake_kernels.stamp"
+_checked = False
+
+
+def _package_dir():
+    import os
+    return os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _stamp_text() -> str:
+    import os
+    import platform
+    root = _package_dir()
+    lines = [f"numba {numba.__version__}", f"python {platform.python_version()} {sys.platform} {platform.machine()}"]
+    for rel in _KERNEL_MODULES:
+        st = os.stat(os.path.join(root, rel))
+        lines.append(f"{rel} {st.st_mtime_ns} {st.st_size}")
+    return "\n".join(lines) + "\n"
+
+
+def cache_dir():
+    """The folder numba caches this package's FE kernels in (``NUMBA_CACHE_DIR`` or the
+    package's ``__pycache__``), or None when caching is off or the folder is not writable."""
+    import os
+    if numba.config.DISABLE_JIT:
+        return None
+    from .so3 import _exp_kernel   # any kernel of the package: its cache's folder
+    try:
+        path = _exp_kernel._cache._cache_path
+        os.makedirs(path, exist_ok=True)
+    except (AttributeError, OSError):
+        return None
+    return path if os.access(path, os.W_OK) else None
+
+
+def _read(path) -> str | None:
+    try:
+        with open(path) as f:
+            return f.read()
+    except OSError:
+        return None
+
+
+def ensure_compiled(jobs: int | None = None) -> None:
+    """Compile every kernel now, in parallel (:func:`compile_all`), unless the cache already
+    holds this version's kernels; called where the FE core is first used (FEModel). Cheap
+    after the first call of a process. Off with ``CATHETER_DRAKE_PRECOMPILE=0``."""
+    global _checked
+    if _checked:
+        return
+    _checked = True
+    import os
+    if os.environ.get(ENV_SWITCH, "1") == "0":
+        return
+    path = cache_dir()
+    if path is None:
+        return
+    stamp = os.path.join(path, _STAMP)
+    want = _stamp_text()
+    if _read(stamp) == want:
+        return
+    compile_all(jobs, path, want)
+
+
+def compile_all(jobs: int | None = None, path: str | None = None, want: str | None = None,
+                quiet: bool = False) -> bool:
+    """Compile the FE kernels in parallel processes (``jobs`` at a time, default: the CPU
+    count) into numba's cache and write the stamp; returns whether every group compiled.
+    A failed group is not fatal: its kernels then compile at their first call."""
+    import os
+    import subprocess
+    import time
+    from ..cli.compile import GROUPS
+    path = cache_dir() if path is None else path
+    if path is None:
+        return False
+    want = _stamp_text() if want is None else want
+    stamp = os.path.join(path, _STAMP)
+    lock = _lock(os.path.join(path, _STAMP + ".lock"))
+    try:
+        if _read(stamp) == want:   # another process compiled them while this one waited
+            return True
+        if not quiet and not _FirstCompile.said:
+            _FirstCompile.said = True
+            print(MESSAGE, file=sys.stderr, flush=True)
+        jobs = max(1, min(len(GROUPS), jobs or os.cpu_count() or 1))
+        # the workers import this very package (its folder first on their path) and do not
+        # start workers of their own
+        root = os.path.dirname(_package_dir())
+        env = dict(os.environ, **{ENV_SWITCH: "0"})
+        env["PYTHONPATH"] = os.pathsep.join([root] + [q for q in [os.environ.get("PYTHONPATH")] if q])
+        pending, running, ok = list(GROUPS), [], True
+        while pending or running:
+            while pending and len(running) < jobs:
+                g = pending.pop(0)
+                running.append(subprocess.Popen([sys.executable, "-m", "catheter_drake.cli.compile", "--group", g],
+                                                env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                                stderr=subprocess.DEVNULL))
+            time.sleep(0.05)
+            for proc in [q for q in running if q.poll() is not None]:
+                running.remove(proc)
+                ok = proc.returncode == 0 and ok
+        if ok:
+            tmp = f"{stamp}.{os.getpid()}"
+            with open(tmp, "w") as f:
+                f.write(want)
+            os.replace(tmp, stamp)
+        return ok
+    finally:
+        lock.close()
+
+
+def _lock(path):
+    """An exclusive advisory lock on ``path`` (held until the returned file is closed)."""
+    f = open(path, "a")
+    try:
+        import fcntl
+        fcntl.flock(f, fcntl.LOCK_EX)
+    except (ImportError, OSError):
+        pass   # no advisory locks here: concurrent processes may compile the same kernels
+    return f

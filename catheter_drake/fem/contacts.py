@@ -42,7 +42,6 @@ import numpy as np
 
 from . import so3
 from ._jit import njit
-from ..geometry.centreline import _NO_BOUNDS
 from ..geometry.environment import (_NO_PRE, _interp, _piece_vector, hermite_weights, query_points_kernel,
                                     query_segments_kernel)
 
@@ -252,7 +251,7 @@ def curvature_kernel(element, xi, normal, sample, source, s, radius, gap, lam_pe
         el[r] = element[j]
         rho = _interp(s[j], prof[0], prof[1]) - radius[j] - gap[j]
         if par[1] != 0.0:
-            _piece_vector(s[j], tab, 2, t)
+            _piece_vector(s[j], tab, np.int64(2), t)
         else:
             for a in range(3):
                 t[a] = tangents[j, a]
@@ -342,7 +341,8 @@ def _detect_kernel(p, R, frames, element, xi, radius, tributary, radius_element,
         nb = min(e + 1, N - 1)
         for a in range(3):
             pts[i, a] = p[e, a] + xi[i] * (p[nb, a] - p[e, a])
-    k1, o1 = query_points_kernel(pts, radius, margin, _NO_BOUNDS, _NO_BOUNDS, tube, tab, pre, obs, not by_element)
+    nob = np.empty(0)   # (a local: a global array would be a read-only type, another specialisation)
+    k1, o1 = query_points_kernel(pts, radius, margin, nob, nob, tube, tab, pre, obs, not by_element)
     ta = np.empty((ne if frames else 0, 3))
     tb = np.empty((ne if frames else 0, 3))
     for e in range(ta.shape[0]):

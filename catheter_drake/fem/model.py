@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from . import so3
-from ._jit import njit
+from ._jit import ensure_compiled, njit
 from .banded import (BandAssembler, BandedCholesky, NotPositiveDefinite, _assemble_band, _assemble_vector, _backward,
                      _cholesky, _projected_compliance)
 from .beam import (_SERIES, _SERIES_MAX, _element_kernel, _rotation_kernel, chord_consistent_positions,
@@ -211,6 +211,7 @@ class FEModel:
                  contact_samples_per_element: int = 3, contact_margin: float = 3e-4,
                  geometric_stiffness: bool = True, spec: CatheterSpec | None = None,
                  friction_on_surface: bool = False):
+        ensure_compiled()   # the first run after an install: every kernel, in parallel processes
         self.sections = sections
         self.spec = spec
         self.n_nodes = len(sections.L0) + 1
@@ -921,7 +922,7 @@ def _linearise_kernel(p, R, phi, Eh, JM, rot_given, series, series_max, L0, Cg, 
     gam, kap, nf, mf = np.empty((ne, 3)), np.empty((ne, 3)), np.empty((ne, 3)), np.empty((ne, 3))
     Kmat = np.empty((ne, 12, 12))
     K = np.empty((ne, 12, 12)) if geometric else Kmat
-    _element_kernel(p, R, L0, Cg, Ck, np.zeros((ne, 3)), phi, Eh, JM, True, geometric,
+    _element_kernel(p, R, L0, Cg, Ck, np.zeros((ne, 3)), phi, Eh, JM, np.bool_(True), geometric,
                     grad, K, Kmat, Rm, gam, kap, nf, mf)
     Ke = K + Kc if Kc.shape[0] == ne else K
     if lam_sample.shape[0] > 0:   # (given with the geometric terms only: Ke is not Kmat)
@@ -973,7 +974,7 @@ def _linearise_kernel(p, R, phi, Eh, JM, rot_given, series, series_max, L0, Cg, 
             H[3 + k, j] = Ha[k, 6 + j]
         first[3 + k] = max(cable_first[k] - 6, 0)
         delta[3 + k] = da[k]
-    _jacobian_rows(H[3 + a:3 + a + nc], 6, c_el, c_w, c_n, c_rot)
+    _jacobian_rows(H[3 + a:3 + a + nc], np.int64(6), c_el, c_w, c_n, c_rot)
     for k in range(nc):
         first[3 + a + k] = max(6 * c_el[k] - 6, 0)
         delta[3 + a + k] = c_gap[k]

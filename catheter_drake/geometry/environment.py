@@ -252,7 +252,6 @@ _RHO_ZERO = 1e-12
 """Distances (m) at or below this count as zero: the direction of w is rounding noise there."""
 
 _SPHERE, _CAPSULE, _PLANE = 0, 1, 2      # obstacle kinds in the kernels' tables
-_ORIGIN = np.zeros(3)
 
 
 # ----------------------------------------------------------------------------- tube
@@ -460,7 +459,7 @@ def _tube_rows(x, rad, margin, lo, hi, par, prof, caps, tab, pre, out, k):
             for a in range(3):
                 e[a] = w[a] / rho
         elif par[1] != 0.0:
-            _piece_vector(si, tab, 1, e)
+            _piece_vector(si, tab, np.int64(1), e)
         else:
             for a in range(3):
                 e[a] = pre[5][i, a]
@@ -475,7 +474,7 @@ def _tube_rows(x, rad, margin, lo, hi, par, prof, caps, tab, pre, out, k):
                 if 0 <= j < ps.shape[0] - 1:
                     slope = slopes[j]
             if par[1] != 0.0:
-                _piece_vector(si, tab, 0, kv)
+                _piece_vector(si, tab, np.int64(0), kv)
             else:
                 for a in range(3):
                     kv[a] = pre[4][i, a]
@@ -496,7 +495,7 @@ def _tube_rows(x, rad, margin, lo, hi, par, prof, caps, tab, pre, out, k):
     if not open_ends:
         cc, ct, cs = caps
         for end in range(2):
-            k = _plane_rows(x, rad, margin, cc[end], ct[end], 0.0, stiff, SOURCE_TUBE, cs[end], out, k)
+            k = _plane_rows(x, rad, margin, cc[end], ct[end], 0.0, stiff, np.int64(SOURCE_TUBE), cs[end], out, k)
     return k
 
 
@@ -547,6 +546,7 @@ def _obstacle_rows(x, rad, margin, obs, point_obstacles, out, k):
     kind, P, D, R, DD, K, FB, OFF = obs
     n, m = x.shape[0], kind.shape[0]
     q = np.empty(3)
+    origin = np.zeros(3)
     if point_obstacles:
         for i in range(n):
             for j in range(m):
@@ -562,7 +562,7 @@ def _obstacle_rows(x, rad, margin, obs, point_obstacles, out, k):
                     q[a] = P[j, a] + u * D[j, a]
                 k = _pair_row(x[i], q, R[j], rad[i], margin, FB[j], out, k, i, j, K[j])
         elif kind[j] == _PLANE:
-            k = _plane_rows(x, rad, margin, _ORIGIN, P[j], OFF[j], K[j], 1 + j, np.nan, out, k)
+            k = _plane_rows(x, rad, margin, origin, P[j], OFF[j], K[j], 1 + j, np.nan, out, k)
     return k
 
 
@@ -582,7 +582,7 @@ def query_points_kernel(x, rad, margin, lo, hi, tube, tab, pre, obs, point_obsta
     """:meth:`Environment.query` (tube rows, then obstacle rows): the row count and the
     buffers (index, gap, normal, surface point, stiffness, source, s)."""
     out = _point_buffers(x.shape[0], tube[0], obs[0].shape[0])
-    k = _tube_rows(x, rad, margin, lo, hi, tube[0], tube[1], tube[2], tab, pre, out, 0)
+    k = _tube_rows(x, rad, margin, lo, hi, tube[0], tube[1], tube[2], tab, pre, out, np.int64(0))
     k = _obstacle_rows(x, rad, margin, obs, point_obstacles, out, k)
     return k, out
 
@@ -627,9 +627,9 @@ def _curve_newton(a, b, ta, tb, ell, z, centre, A, d, dd, iterations, x):
     p2 = np.empty(3)
     w = np.empty(3)
     for _ in range(iterations):
-        _hermite_point(a, b, ta, tb, ell, z, x, 0)
-        _hermite_point(a, b, ta, tb, ell, z, p1, 1)
-        _hermite_point(a, b, ta, tb, ell, z, p2, 2)
+        _hermite_point(a, b, ta, tb, ell, z, x, np.int64(0))
+        _hermite_point(a, b, ta, tb, ell, z, p1, np.int64(1))
+        _hermite_point(a, b, ta, tb, ell, z, p2, np.int64(2))
         q1 = q2 = 0.0     # projections of x', x'' on the axis while it is the nearest feature
         if dd == 0.0:
             for i in range(3):
@@ -655,7 +655,7 @@ def _curve_newton(a, b, ta, tb, ell, z, centre, A, d, dd, iterations, x):
         z = new
         if step <= 1e-12:
             break
-    _hermite_point(a, b, ta, tb, ell, z, x, 0)
+    _hermite_point(a, b, ta, tb, ell, z, x, np.int64(0))
     return z
 
 
