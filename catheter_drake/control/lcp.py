@@ -195,6 +195,8 @@ def _cholesky_solve(A, b):
     """(x, True) with A x = b by Cholesky (as LAPACK dposv), b (n,) or (n, k); (b, False)
     when A is not numerically positive definite (a pivot <= 0 or NaN)."""
     n = A.shape[0]
+    if n == 0:
+        return b.copy(), True
     L = np.zeros((n, n))
     for j in range(n):
         s = A[j, j]
@@ -210,14 +212,16 @@ def _cholesky_solve(A, b):
                 s -= L[i, k] * L[j, k]
             L[i, j] = s / d
     x = b.copy()
-    for i in range(n):
-        for k in range(i):
-            x[i] -= L[i, k] * x[k]
-        x[i] /= L[i, i]
-    for i in range(n - 1, -1, -1):
-        for k in range(i + 1, n):
-            x[i] -= L[k, i] * x[k]
-        x[i] /= L[i, i]
+    X = x.reshape((n, -1))   # a view: the columns of a 2-D b, or b itself, solved in scalar loops
+    for c in range(X.shape[1]):
+        for i in range(n):
+            for k in range(i):
+                X[i, c] -= L[i, k] * X[k, c]
+            X[i, c] /= L[i, i]
+        for i in range(n - 1, -1, -1):
+            for k in range(i + 1, n):
+                X[i, c] -= L[k, i] * X[k, c]
+            X[i, c] /= L[i, i]
     return x, True
 
 
@@ -232,12 +236,18 @@ def _svd(A):
     mutually orthogonal, B_i = s_i u_i. Returns (B, s (n,), V), unsorted. A pair of
     columns is rotated while its cosine exceeds 1e-15; each singular value comes out to
     a few ulps of itself relative (rank-deficient A included: its null directions get
-    s = 0 or round-off)."""
+    s = 0 or round-off). A column whose squared norm falls to 1e-30 ||A||_F^2 (a null
+    direction of a wide or rank-deficient A, at round-off) is left alone: it cannot become
+    orthogonal to the others in floating point, and rotating it on (up to the sweep
+    limit) changes nothing above the rank tolerances its callers apply (>= 1e-13 s_max)."""
     m, n = A.shape
     B = np.empty((m, n))
+    fro2 = 0.0
     for i in range(m):
         for j in range(n):
             B[i, j] = A[i, j]
+            fro2 += A[i, j] * A[i, j]
+    tiny = 1e-30 * fro2
     V = np.eye(n)
     for _ in range(60):
         rotated = False
@@ -248,7 +258,7 @@ def _svd(A):
                     al += B[i, p] * B[i, p]
                     be += B[i, q] * B[i, q]
                     ga += B[i, p] * B[i, q]
-                if not abs(ga) > 1e-15 * np.sqrt(al * be):
+                if not abs(ga) > 1e-15 * np.sqrt(al * be) or min(al, be) <= tiny:
                     continue
                 rotated = True
                 zeta = (be - al) / (2.0 * ga)
