@@ -29,7 +29,7 @@ Methods (``solve_inverse(..., method=...)``):
   W_Aa lam_a + W_AA lam_A + delta_A_free = 0, delta_I = W_Ia lam_a + W_IA lam_A +
   delta_I_free >= 0, box bounds on lam_a and lam_A. Its solution satisfies
   complementarity by construction. The mode QP is solved reduced to lam_a alone
-  (lam_A = M_A lam_a + m_A from W_AA, see :mod:`.mode_qp`) by a numpy primal active-set
+  (lam_A = M_A lam_a + m_A from W_AA, see :mod:`.mode_qp`) by a compiled primal active-set
   method with least-change steps (no drift along the redundant co-contraction
   directions of 4 cables for 2 plane rows); a singular W_AA falls back to the unreduced
   QP in z on proxsuite (``_mode_search_proxsuite``). The proxsuite version reached its
@@ -44,6 +44,9 @@ Methods (``solve_inverse(..., method=...)``):
   landscape is non-convex (measured: a random reachable instance where the search from
   lam_a = 0 stalls at 7.6e-5 m), so when the target is not reached the search restarts
   from a few fixed actuations and keeps the best (``restarts``).
+  The whole normal path (checks, scaling, searches, restarts, the final contact forces)
+  is one compiled call (``_inverse_kernel``); it hands the rare cases (a singular mode
+  system, a contact LCP that needs Lemke, a bad argument) back to the general Python path.
 * ``"enumerate"``: the global minimum over all 2^n_c modes (same mode QP), for n_c <= 12;
   a reference and a fallback for very few contacts.
 
@@ -81,9 +84,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..fem._jit import njit
 from ..fem.constraint_space import ConstraintSpace
-from .lcp import LcpResidual, _lcp_residual_free, solve_lcp
-from .mode_qp import solve_mode
+from .lcp import _F as _LF
+from .lcp import _L as _LL
+from .lcp import LcpResidual, _lcp_residual_free, _pivot, _residual_free_kernel, solve_lcp
+from .mode_qp import _INSIDE as _QP_INSIDE
+from .mode_qp import _NOT_PD as _QP_NOT_PD
+from .mode_qp import _OUTSIDE as _QP_OUTSIDE
+from .mode_qp import _descent
 
 __all__ = ["FemControlResult", "FemController", "solve_inverse", "estimate_contact_forces",
            "ContactForces", "METHODS", "LEAST_TENSION_WEIGHT", "REACH_ABS"]
@@ -99,6 +108,7 @@ LEAST_TENSION_WEIGHT = 1e-10
 # stops 1-13 nm short of a reachable target, so with a zero tolerance every call would run
 # the restarts (7 more mode searches) for nothing.
 REACH_ABS = 1e-7
+_START_TOL = 1e-9  # (scaled) a start farther outside its mode's region is not in the mode
 _COMPLEMENTARITY_TOL = 1e-9  # solve_inverse's complementarity_tol and reach_tol defaults
 _REACH_TOL = 1e-9
 _BIG = 1e20
@@ -183,8 +193,9 @@ def _finite_scalar(x) -> bool:
     return bool(np.isfinite(x))
 
 
-def _check_cs(cs: ConstraintSpace):
-    """Validate ``cs``; returns (W, delta_free) as float arrays and max|W| (0 if empty)."""
+def _cs_arrays(cs: ConstraintSpace):
+    """(W, delta_free) of ``cs`` as float arrays, their types and shapes checked (not their
+    values: :func:`_check_cs`)."""
     if not isinstance(cs, ConstraintSpace):
         raise ValueError(f"cs must be a ConstraintSpace, got {type(cs).__name__}")
     m = cs.n_e + cs.n_a + cs.n_c
@@ -194,6 +205,14 @@ def _check_cs(cs: ConstraintSpace):
     d = np.asarray(cs.delta_free, float)
     if d.shape != (m,):
         raise ValueError(f"cs.delta_free must have shape ({m},), got {np.shape(cs.delta_free)}")
+    return W, d
+
+
+def _check_cs(cs: ConstraintSpace, W=None, d=None):
+    """Validate ``cs`` (``W``, ``d``: its :func:`_cs_arrays` when already taken); returns
+    (W, delta_free) as float arrays and max|W| (0 if empty)."""
+    if W is None:
+        W, d = _cs_arrays(cs)
     # max|W| is finite exactly when every entry is (a NaN or inf propagates into it)
     wmax = float(np.abs(W).max()) if W.size else 0.0
     if not math.isfinite(wmax):
@@ -312,42 +331,24 @@ def _contact_forces(cs: ConstraintSpace, lam_a, lam_c_candidate=None, tol: float
 
 # ------------------------------------------------------------------ scaled problem
 class _Scaled:
-    """The problem in scaled units: lam~ = lam / F0, delta~ = delta / L0, W~ = W F0 / L0.
+    """The problem in scaled units: lam~ = lam / F0, delta~ = delta / L0, W~ = W F0 / L0
+    (:func:`_scale`, compiled).
 
     Besides the blocks (We, Wc = [W_ca | sym W_cc], r, dc, amax, cmax) it holds the
-    per-call constants of the reduced mode QPs (:func:`_solve_mode`): the augmented
-    blocks Wc_aug = [W_ca | -dc], We_aug = [W_ea | -r], the contact columns of the
-    effector rows WeC, and the box rows of the mode constraints (normalised).
+    per-call constants of the reduced mode QPs: the augmented blocks Wc_aug = [W_ca | -dc],
+    We_aug = [W_ea | -r], the contact columns of the effector rows WeC, and the box rows of
+    the mode constraints (normalised).
 
     Built by :func:`solve_inverse` from what it has validated: ``W``, ``d``, ``wmax`` of
-    :func:`_check_cs`, amax finite and > 0, ``cfin`` = np.isfinite(cmax) and ``Wcc_sym``
-    the symmetric part of W_cc (unscaled, from :class:`_Contacts`)."""
+    :func:`_check_cs`, amax finite and > 0, cmax > 0 and ``Wcc_sym`` the symmetric part of
+    W_cc (unscaled, from :class:`_Contacts`)."""
 
-    def __init__(self, cs, delta_d, amax, cmax, W, d, wmax, cfin, Wcc_sym):
-        ne, na, nc = cs.n_e, cs.n_a, cs.n_c
-        any_cap = bool(cfin.any())
-        # F0 = the largest finite bound (1 when there is none)
-        F0 = float(amax.max()) if na else 0.0
-        if any_cap:
-            F0 = max(F0, float(cmax[cfin].max()))
-        if F0 <= 0.0:
-            F0 = 1.0
-        L0 = wmax * F0 if wmax > 0 else max(float(np.abs(d).max()), 1.0)
-        self.F0, self.L0 = F0, L0
-        self.ne, self.na, self.nc = ne, na, nc
-        c0 = ne + na
-        Ws = W * (F0 / L0)
-        self.We = Ws[:ne]
-        self.Wca = Ws[c0:, :na]
-        self.Wcc = Wcc_sym * (F0 / L0)
-        ds = d / L0
-        self.r = ds[:ne] - delta_d / L0
-        self.dc = ds[c0:]
-        self.amax = amax / F0
-        self.cmax = cmax / F0 if any_cap else cmax  # (inf / F0 = inf)
-        self.any_cap = any_cap
+    def __init__(self, cs, delta_d, amax, cmax, W, d, wmax, Wcc_sym):
+        self.ne, self.na, self.nc = cs.n_e, cs.n_a, cs.n_c
+        (self.F0, self.L0, self.any_cap, self.We, self.Wca, self.Wcc, self.r, self.dc, self.amax, self.cmax,
+         *mode) = _scale(W, d, cs.n_e, cs.n_a, cs.n_c, delta_d, amax, cmax, float(wmax), Wcc_sym)
+        self._mode = tuple(mode)
         self._Wc = None
-        self._mode = None
 
     @property
     def Wc(self):
@@ -357,16 +358,7 @@ class _Scaled:
         return self._Wc
 
     def mode_constants(self):
-        """(Wc_aug, We_aug, WeC, box rows) for :func:`_solve_mode`."""
-        if self._mode is None:
-            na, nc, ne = self.na, self.nc, self.ne
-            Wc_aug = np.empty((nc, na + 1))
-            Wc_aug[:, :na] = self.Wca
-            np.negative(self.dc, out=Wc_aug[:, na])
-            We_aug = np.empty((ne, na + 1))
-            We_aug[:, :na] = self.We[:, :na]
-            np.negative(self.r, out=We_aug[:, na])
-            self._mode = (Wc_aug, We_aug, np.ascontiguousarray(self.We[:, na:]), _box_rows(self.amax))
+        """(Wc_aug, We_aug, WeC, box rows) of the mode QPs (:func:`.mode_qp._descent`)."""
         return self._mode
 
     def objective(self, lam_s):
@@ -374,29 +366,311 @@ class _Scaled:
         return 0.5 * float(e @ e)
 
 
-_BOX_CACHE: dict = {}
+# ------------------------------------------------------------------ compiled core
+@njit
+def _scale(W, d, ne, na, nc, delta_d, amax, cmax, wmax, Wcc_sym):
+    """The scaled problem of :class:`_Scaled` (validated, finite W, d, delta_d, amax > 0;
+    cmax > 0, inf allowed; ``Wcc_sym`` the symmetric part of W_cc, unscaled). Returns
+    (F0, L0, any_cap, We, Wca, Wcc, r, dc, amax, cmax, Wc_aug, We_aug, WeC, box): F0 = the
+    largest finite force bound (1 when none), L0 = max|W| F0 (else max(max|d|, 1)), the
+    blocks in scaled units, the augmented blocks [W_ca | -dc], [W_ea | -r], the contact
+    columns of the effector rows and the box rows [G | h] of lam_a >= 0, -lam_a >= -amax
+    (unit rows, left unchanged by the normalisation of the mode rows)."""
+    F0 = 0.0
+    for i in range(na):
+        F0 = amax[i] if i == 0 else max(F0, amax[i])
+    any_cap = False
+    for i in range(nc):
+        if np.isfinite(cmax[i]):
+            F0 = max(F0, cmax[i])
+            any_cap = True
+    if F0 <= 0.0:
+        F0 = 1.0
+    if wmax > 0:
+        L0 = wmax * F0
+    else:
+        L0 = 1.0
+        for v in d:
+            L0 = max(L0, abs(v))
+    s = F0 / L0
+    c0 = ne + na
+    n = na + nc
+    We = np.empty((ne, n))
+    for i in range(ne):
+        for j in range(n):
+            We[i, j] = W[i, j] * s
+    Wca = np.empty((nc, na))
+    Wcc = np.empty((nc, nc))
+    for i in range(nc):
+        for j in range(na):
+            Wca[i, j] = W[c0 + i, j] * s
+        for j in range(nc):
+            Wcc[i, j] = Wcc_sym[i, j] * s
+    r = np.empty(ne)
+    for i in range(ne):
+        r[i] = d[i] / L0 - delta_d[i] / L0
+    dc = np.empty(nc)
+    for i in range(nc):
+        dc[i] = d[c0 + i] / L0
+    amax_s = np.empty(na)
+    for i in range(na):
+        amax_s[i] = amax[i] / F0
+    cmax_s = np.empty(nc)
+    for i in range(nc):
+        cmax_s[i] = cmax[i] / F0 if any_cap else cmax[i]
+    Wc_aug = np.empty((nc, na + 1))
+    for i in range(nc):
+        for j in range(na):
+            Wc_aug[i, j] = Wca[i, j]
+        Wc_aug[i, na] = -dc[i]
+    We_aug = np.empty((ne, na + 1))
+    WeC = np.empty((ne, nc))
+    for i in range(ne):
+        for j in range(na):
+            We_aug[i, j] = We[i, j]
+        We_aug[i, na] = -r[i]
+        for j in range(nc):
+            WeC[i, j] = We[i, na + j]
+    nfin = 0
+    for i in range(na):
+        if np.isfinite(amax_s[i]) and amax_s[i] < _BIG:
+            nfin += 1
+    box = np.zeros((na + nfin, na + 1))
+    q = na
+    for i in range(na):
+        box[i, i] = 1.0
+        if np.isfinite(amax_s[i]) and amax_s[i] < _BIG:
+            box[q, i] = -1.0
+            box[q, na] = -amax_s[i]
+            q += 1
+    return F0, L0, any_cap, We, Wca, Wcc, r, dc, amax_s, cmax_s, Wc_aug, We_aug, WeC, box
 
 
-def _box_rows(amax_s):
-    """Box rows [G | h] of the mode constraints, lam_a >= 0 and -lam_a >= -amax (finite
-    amax): unit rows, so the normalisation of the mode rows in :func:`_solve_mode` leaves
-    them unchanged. A pure function of amax_s, memoised on its value (read-only result)."""
-    key = amax_s.tobytes()
-    box = _BOX_CACHE.get(key)
-    if box is None:
-        na = amax_s.size
-        fin = np.isfinite(amax_s) & (amax_s < _BIG)
-        nfin = int(np.count_nonzero(fin))
-        box = np.zeros((na + nfin, na + 1))
-        box[:na, :na] = np.eye(na)
-        if nfin:
-            box[na:, :na] = -np.eye(na)[fin]
-            box[na:, na] = -amax_s[fin]
-        box.flags.writeable = False
-        if len(_BOX_CACHE) > 64:
-            _BOX_CACHE.clear()
-        _BOX_CACHE[key] = box
-    return box
+@njit
+def _sym_contact_block(W, c0, na, nc):
+    """1/2 (W_cc + W_cc^T) of the contact rows c0: and columns na: of W."""
+    S = np.empty((nc, nc))
+    for i in range(nc):
+        for j in range(nc):
+            S[i, j] = 0.5 * (W[c0 + i, na + j] + W[c0 + j, na + i])
+    return S
+
+
+@njit
+def _contact_q(W, d, c0, na, nc, lam_a):
+    """W_ca lam_a + delta_c_free (unscaled)."""
+    q = np.empty(nc)
+    for i in range(nc):
+        acc = 0.0
+        for j in range(na):
+            acc += W[c0 + i, j] * lam_a[j]
+        q[i] = acc + d[c0 + i]
+    return q
+
+
+@njit
+def _verified(Wcc, q, lam, tol, w):
+    """(residual of the candidate ``lam`` for the contact LCP (Wcc, q) as the 7 figures of
+    :class:`LcpResidual`, whether its rel <= tol); n > 0. ``w``: W lam + q when known,
+    else empty."""
+    n = q.shape[0]
+    Wl = np.empty(n)
+    known = w.shape[0] == n
+    if not known:
+        w = np.empty(n)
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += Wcc[i, j] * lam[j]
+        Wl[i] = acc
+        if not known:
+            w[i] = acc + q[i]
+    res = np.array(_residual_free_kernel(lam, w, q, Wl))
+    return res, res[6] <= tol
+
+
+@njit
+def _contact_lcp(Wcc, q, lam0, warm, tol):
+    """The contact LCP solved as :func:`.lcp.solve_lcp`'s first stage does (block pivoting
+    from the support of ``lam0`` when ``warm``, else from q < 0); (lam, residual, ok):
+    ok when pivoting ended and the result verifies to ``tol`` (else the caller takes the
+    general path, which continues with Lemke)."""
+    n = q.shape[0]
+    labels = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        labels[i] = _LF if (lam0[i] > 0 if warm else q[i] < 0) else _LL
+    lam, w, _, code = _pivot(Wcc, q, np.full(n, np.inf), labels, 10 * n + 20, False, 3)
+    if code != 0:
+        return lam, np.zeros(7), False
+    res, ok = _verified(Wcc, q, lam, tol, w)
+    return lam, res, ok
+
+
+@njit
+def _forces_if_capped_ok(lam, cmax, any_cap):
+    """not any_cap or no lam_i > cmax_i."""
+    if any_cap:
+        for i in range(lam.shape[0]):
+            if lam[i] > cmax[i]:
+                return False
+    return True
+
+
+_DONE, _GENERAL = 0, 1   # _inverse_kernel: finished; take the general (Python) path
+
+
+@njit
+def _inverse_kernel(W, d, ne, na, nc, delta_d, amax, cmax, warm, safe, effort, restarts, reach_tol,
+                    reach_abs, lcp_tol, start_tol, big, max_modes):
+    """The normal path of :func:`solve_inverse` with method "modes" in one call (module
+    doc): the finiteness checks, the scaled problem, the warm-started search (``warm``
+    of n_a + n_c entries: its contact set, checked), else the search from the contact
+    LCP's mode at the warm start's cable forces (``warm`` of n_a entries, or none), capped
+    then uncapped, the restarts, the contact forces verified for the result (the LCP
+    re-solved when they do not verify), the prediction and the over-limit flags.
+
+    Units: those of the arguments (N, m, m/N); scaled internally as :class:`_Scaled`.
+    Returns (code, lam_a, lam_c, method lam_c, delta_e_pred, tracking error, method
+    tracking error, residual (7,), method residual (7,), over (n_c,), their number, over
+    values, active set, QPs solved, lam_c is the method's). code _DONE, or _GENERAL: an
+    argument is not finite or not > 0, a start mode's W_AA is singular (proxsuite
+    fallback), a contact LCP needs Lemke, or the actuation is not finite; the general path
+    then repeats the solve (and raises or handles the case)."""
+    c0 = ne + na
+    e0 = np.zeros(0)
+    fail = (_GENERAL, e0, e0, e0, e0, 0.0, 0.0, e0, e0, np.zeros(0, dtype=np.bool_), 0, e0,
+            np.zeros(0, dtype=np.bool_), 0, False)
+    wmax = 0.0
+    for v in W.ravel():
+        if not np.isfinite(v):
+            return fail
+        wmax = max(wmax, abs(v))
+    for a in (d, delta_d, amax, warm, safe):
+        for v in a:
+            if not np.isfinite(v):
+                return fail
+    for v in amax:
+        if not v > 0:
+            return fail
+    for v in cmax:
+        if not v > 0:   # (NaN too)
+            return fail
+    ws_a = np.empty(na)
+    for i in range(na):
+        ws_a[i] = min(max(warm[i], 0.0), amax[i]) if warm.shape[0] else 0.0
+    has_c = nc > 0 and warm.shape[0] == na + nc
+    ws_c = warm[na:].copy() if has_c else np.zeros(nc)
+    Wcc_u = _sym_contact_block(W, c0, na, nc)
+    F0, L0, any_cap, We, Wca, Wcc, r, dc, amax_s, cmax_s, Wc_aug, We_aug, WeC, box = _scale(
+        W, d, ne, na, nc, delta_d, amax, cmax, wmax, Wcc_u)
+    x0 = np.empty(na)
+    for i in range(na):
+        x0[i] = ws_a[i] / F0
+    its = 0
+    code = _QP_OUTSIDE
+    x, lc, f, act, trk = x0, np.zeros(nc), 0.0, np.zeros(nc, dtype=np.bool_), 0.0
+    if has_c:
+        code, x, lc, f, act, n, trk = _descent(Wcc, Wc_aug, We_aug, WeC, box, cmax_s, any_cap, ws_c > 0, x0,
+                                               effort, True, start_tol, big, max_modes)
+        if code == _QP_INSIDE:
+            its = n
+    if code != _QP_INSIDE:
+        mag0 = np.zeros(nc)
+        if nc:
+            q = _contact_q(W, d, c0, na, nc, ws_a)
+            ok = False
+            if has_c:
+                _, ok = _verified(Wcc_u, q, ws_c, lcp_tol, np.zeros(0))
+                if ok:
+                    mag0 = ws_c
+            if not ok:
+                mag0, _, ok = _contact_lcp(Wcc_u, q, ws_c, has_c, lcp_tol)
+                if not ok:
+                    return fail
+        act0 = mag0 > 0
+        if _forces_if_capped_ok(mag0, cmax, any_cap):
+            code, x, lc, f, act, n, trk = _descent(Wcc, Wc_aug, We_aug, WeC, box, cmax_s, any_cap, act0, x0,
+                                                   effort, False, start_tol, big, max_modes)
+            if code == _QP_NOT_PD:
+                return fail
+            its = n
+        else:
+            code, x, lc, f, act, n, trk = _descent(Wcc, Wc_aug, We_aug, WeC, box, cmax_s, False, act0, x0,
+                                                   effort, False, start_tol, big, max_modes)
+            if code == _QP_NOT_PD:
+                return fail
+            its += n
+    reach = max(reach_tol, reach_abs / L0) if reach_abs > 0 else reach_tol
+    if restarts and trk > reach:
+        for p in range(3 + na):   # lam_a = 0, lam_a,max / 2, lam_a,max, each cable at its limit
+            a0 = np.zeros(na)
+            for i in range(na):
+                if p == 1:
+                    a0[i] = 0.5 * amax[i]
+                elif p == 2 or p - 3 == i:
+                    a0[i] = amax[i]
+            magr = np.zeros(nc)
+            if nc:
+                magr, _, ok = _contact_lcp(Wcc_u, _contact_q(W, d, c0, na, nc, a0), magr, False, lcp_tol)
+                if not ok:
+                    return fail
+            capped = any_cap and _forces_if_capped_ok(magr, cmax, any_cap)
+            for i in range(na):
+                a0[i] /= F0
+            c2, x2, l2, f2, act2, n, trk2 = _descent(Wcc, Wc_aug, We_aug, WeC, box, cmax_s, capped, magr > 0, a0,
+                                                     effort, False, start_tol, big, max_modes)
+            if c2 == _QP_NOT_PD:
+                return fail
+            its += n
+            if (f2 < f - 1e-12 * max(abs(f), 1e-300)) if effort else (trk2 < trk - 1e-12):
+                x, lc, f, act, trk = x2, l2, f2, act2, trk2
+            if trk <= reach:
+                break
+    lam_a = np.empty(na)
+    for i in range(na):
+        v = x[i] * F0
+        if not np.isfinite(v):
+            return fail
+        lam_a[i] = v
+    for i in range(na):
+        lam_a[i] = min(max(lam_a[i], 0.0), amax[i])
+    m_lam_c = np.empty(nc)
+    for i in range(nc):
+        m_lam_c[i] = lc[i] * F0
+    lam_c = m_lam_c
+    same = True
+    res = np.zeros(7)   # the contact forces' residual, and that of the method's (the same when verified)
+    m_res = res
+    if nc:
+        q = _contact_q(W, d, c0, na, nc, lam_a)
+        m_res, ok = _verified(Wcc_u, q, m_lam_c, lcp_tol, np.zeros(0))
+        res = m_res
+        if not ok:
+            lam_c, res, ok = _contact_lcp(Wcc_u, q, m_lam_c, True, lcp_tol)
+            if not ok:
+                return fail
+            same = False
+    over = np.zeros(nc, dtype=np.bool_)
+    n_over = 0
+    over_vals = np.zeros(nc)
+    if any_cap:
+        for i in range(nc):
+            if lam_c[i] > cmax[i] * (1 + 1e-9):
+                over[i] = True
+                n_over += 1
+                over_vals[i] = lam_c[i] - (cmax[i] if np.isfinite(cmax[i]) else 0.0)
+    # the prediction and tracking errors with BLAS products (np.dot), as the general path's
+    # numpy expressions: the same round-off
+    Wea = np.ascontiguousarray(W[:ne, :na])
+    Wec = np.ascontiguousarray(W[:ne, na:])
+    pa = np.dot(Wea, lam_a)
+    pred = pa + np.dot(Wec, lam_c) + d[:ne]
+    e = pred - delta_d
+    err = m_err = np.sqrt(np.dot(e, e))
+    if not same:
+        e = pa + np.dot(Wec, m_lam_c) + d[:ne] - delta_d
+        m_err = np.sqrt(np.dot(e, e))
+    return _DONE, lam_a, lam_c, m_lam_c, pred, err, m_err, res, m_res, over, n_over, over_vals, act, its, same
 
 
 def _proxsuite_qp(n, H, g, A, b, C, l, lb, ub, x0=None, eps=1e-10, max_iter=1000, min_eig=None):
@@ -493,53 +767,29 @@ def _mode_qp(S: _Scaled, act, x0_a, x0_A, effort, capped):
     return dict(lam_a=x[:na], lam_c=lam_c, f=f, cand=cand, its=its), st
 
 
-_START_TOL = 1e-9  # (scaled) a start farther outside its mode's region is not in the mode
-
-
-def _solve_mode(S: _Scaled, act, x0, effort, capped, check_start=False):
-    """The reduced mode QP (:mod:`.mode_qp`) of mode ``act`` from the feasible ``x0``
-    (:func:`.mode_qp.solve_mode`, one compiled call). ``check_start``: x0 is not known to
-    lie in the mode's region; return None when it does not (a row violated by more than
-    ``_START_TOL`` in the normalised rows). Raises LinAlgError when W_AA is singular."""
-    Wc_aug, We_aug, WeC, box = S.mode_constants()
-    out = solve_mode(S.Wcc, Wc_aug, We_aug, WeC, box, S.cmax, bool(capped and S.any_cap), act, x0,
-                     float(effort), bool(check_start), _START_TOL, _BIG)
-    if out is None:
-        return None
-    x, lam_c, f, cand, its, converged, trk = out
-    return dict(lam_a=x, lam_c=lam_c, f=f, cand=cand, its=its, converged=converged, trk=trk)
-
 
 _OUTSIDE = "start outside its mode"
 
 
 def _mode_search(S: _Scaled, act0, lam_a0, lam_c0, effort, capped, max_modes=200, check_start=False):
-    """Descent over contact modes with the reduced active-set mode QPs (see module doc).
-    From the contact LCP's mode at lam_a0 (a feasible point of that mode); a flip is tried
-    for every boundary whose multiplier pushes out of the mode, best first, and kept when
-    it strictly decreases the objective. ``lam_c0``: the start's contact forces (used by
-    the proxsuite fallback). ``check_start``: ``act0`` is only a guess (the warm start's
-    contact set); when lam_a0 is not in its region, returns (None, _OUTSIDE, 0)."""
-    # np.clip(lam_a0, 0, amax) is lam_a0 itself here: every caller passes a point of the
-    # box (the clipped warm start or a restart point, divided by F0 > 0, which keeps
-    # 0 <= x <= amax / F0 exactly since division is monotonic)
-    act = act0.copy()
-    try:
-        sol = _solve_mode(S, act, lam_a0, effort, capped, check_start)
-    except np.linalg.LinAlgError:
-        if check_start:
-            return None, _OUTSIDE, 0
+    """Descent over contact modes with the reduced active-set mode QPs (see module doc;
+    :func:`.mode_qp._descent`, one compiled call). From the contact LCP's mode at lam_a0 (a
+    feasible point of that mode); a flip is tried for every boundary whose multiplier
+    pushes out of the mode, best first, and kept when it strictly decreases the
+    objective. ``lam_c0``: the start's contact forces (used by the proxsuite fallback,
+    taken when the start mode's W_AA is singular). ``check_start``: ``act0`` is only a
+    guess (the warm start's contact set); when lam_a0 is not in its region (a row
+    violated by more than ``_START_TOL`` in the normalised rows), returns (None, _OUTSIDE, 0)."""
+    # lam_a0 is a point of the box: every caller passes the clipped warm start or a
+    # restart point, divided by F0 > 0
+    code, x, lam_c, f, act, n_qp, trk = _descent(
+        S.Wcc, *S.mode_constants(), S.cmax, bool(capped and S.any_cap), act0, lam_a0, float(effort),
+        bool(check_start), _START_TOL, _BIG, max_modes)
+    if code == _QP_NOT_PD and not check_start:
         return _mode_search_proxsuite(S, act0, lam_a0, lam_c0, effort, capped, max_modes)
-    if sol is None:
+    if code != _QP_INSIDE:
         return None, _OUTSIDE, 0
-
-    def neighbour(new, sol):
-        try:
-            return _solve_mode(S, new, sol["lam_a"], effort, capped), 1
-        except np.linalg.LinAlgError:
-            return None, 0
-
-    return _descend(act, sol, neighbour, max_modes)
+    return dict(lam_a=x, lam_c=lam_c, f=f, act=act, trk=trk), "", n_qp
 
 
 def _mode_search_proxsuite(S: _Scaled, act0, lam_a0, lam_c0, effort, capped, max_modes=200, tol_mult=1e-9):
@@ -666,10 +916,10 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
         ValueError: invalid arguments (shapes, non-finite values, unknown method).
     """
     t0 = time.perf_counter()
-    W, dfree, wmax = _check_cs(cs)
+    W, dfree = _cs_arrays(cs)   # the values are checked by _solve_inverse (wmax None)
     if reach_abs is None:
         reach_abs = REACH_ABS if effort_weight > 0 else 0.0
-    return _solve_inverse(cs, W, dfree, wmax, None, delta_d, lam_a_max, lam_c_max, method=method,
+    return _solve_inverse(cs, W, dfree, None, None, delta_d, lam_a_max, lam_c_max, method=method,
                           eps=eps, warm_start=warm_start, last_safe=last_safe,
                           effort_weight=effort_weight, complementarity_tol=complementarity_tol,
                           restarts=restarts, reach_tol=reach_tol, reach_abs=reach_abs, t0=t0)
@@ -678,10 +928,23 @@ def solve_inverse(cs: ConstraintSpace, delta_d, lam_a_max, lam_c_max=np.inf, *,
 def _solve_inverse(cs, W, dfree, wmax, C, delta_d, lam_a_max, lam_c_max, *, method, eps,
                    warm_start, last_safe, effort_weight, restarts, reach_abs, t0,
                    complementarity_tol=_COMPLEMENTARITY_TOL, reach_tol=_REACH_TOL):
-    """:func:`solve_inverse` on a validated ``cs`` (``W``, ``dfree``, ``wmax`` from
-    :func:`_check_cs` or :func:`_check_projected`) and, when not None, ``C`` = the
-    :class:`_Contacts` of its contact rows (shared with an earlier contact-force estimate
-    on the same rows, e.g. the FE loop's predict step). ``t0``: start of the solve's clock."""
+    """:func:`solve_inverse` on ``cs``'s arrays ``W``, ``dfree``: validated, with ``wmax``
+    from :func:`_check_cs` or :func:`_check_projected`, or (``wmax`` None) of checked
+    shapes only (:func:`_cs_arrays`); and, when not None, ``C`` = the :class:`_Contacts` of
+    its contact rows (shared with an earlier contact-force estimate on the same rows, e.g.
+    the FE loop's predict step). ``t0``: start of the solve's clock.
+
+    Method "modes" takes the compiled path (:func:`_solve_modes_compiled`); the general
+    path below serves the other methods and whatever the compiled one hands back (bad
+    arguments, which it raises on; a singular mode system, solved by proxsuite; a contact
+    LCP that needs Lemke), with the same results where both apply."""
+    if method == "modes":
+        r = _solve_modes_compiled(cs, W, dfree, C, delta_d, lam_a_max, lam_c_max, eps, warm_start, last_safe,
+                                  effort_weight, restarts, reach_tol, reach_abs, complementarity_tol, t0)
+        if r is not None:
+            return r
+    if wmax is None:
+        W, dfree, wmax = _check_cs(cs, W, dfree)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     ne, na, nc = cs.n_e, cs.n_a, cs.n_c
@@ -718,7 +981,7 @@ def _solve_inverse(cs, W, dfree, wmax, C, delta_d, lam_a_max, lam_c_max, *, meth
         raise ValueError(f"method 'enumerate' supports n_c <= 12, got n_c = {nc}")
     if C is None:
         C = _Contacts(cs, W, dfree)  # the contact LCP's constants, shared by every evaluation
-    S = _Scaled(cs, delta_d, amax, cmax, W, dfree, wmax, cfin, C.Wcc)
+    S = _Scaled(cs, delta_d, amax, cmax, W, dfree, wmax, C.Wcc)
     status, its, m_lam_c, lam_a, act_out = "", 0, None, None, np.zeros(nc, bool)
     try:
         if method == "converted":
@@ -827,6 +1090,67 @@ def _solve_inverse(cs, W, dfree, wmax, C, delta_d, lam_a_max, lam_c_max, *, meth
         method_lam_c=np.zeros(nc) if m_lam_c is None else m_lam_c,
         method_complementarity=m_res, method_tracking_error=m_err, iterations=its,
         active_set=act_out if method != "converted" else (lam_c > 0))
+
+
+def _as_vec(x, n):
+    """``x`` (a Python float, a 0-d or an (n,) array-like) as a C-contiguous float (n,)
+    array, or None when it is none of these (the general path then raises)."""
+    if type(x) is float:
+        a = np.empty(n)
+        a.fill(x)
+        return a
+    a = np.asarray(x, float)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    return a if a.shape == (n,) and a.flags.c_contiguous else None
+
+
+def _solve_modes_compiled(cs, W, dfree, C, delta_d, lam_a_max, lam_c_max, eps, warm_start, last_safe,
+                          effort_weight, restarts, reach_tol, reach_abs, complementarity_tol, t0):
+    """Method "modes" of :func:`_solve_inverse` in one compiled call
+    (:func:`_inverse_kernel`), or None when that call hands the solve back (see there) or
+    an argument has an unexpected shape or type: the general path then takes over."""
+    ne, na, nc = cs.n_e, cs.n_a, cs.n_c
+    dd, amax, cmax = _as_vec(delta_d, ne), _as_vec(lam_a_max, na), _as_vec(lam_c_max, nc)
+    if dd is None or amax is None or cmax is None:
+        return None
+    if not (_finite_scalar(eps) and eps >= 0 and _finite_scalar(effort_weight) and effort_weight >= 0):
+        return None
+    warm = np.zeros(0)   # (writeable, as every array argument: one compiled specialisation)
+    if warm_start is not None:
+        warm = np.asarray(warm_start, float)
+        if (warm.shape != (na,) and warm.shape != (na + nc,)) or not warm.flags.c_contiguous:
+            return None
+    safe = np.zeros(0)
+    if last_safe is not None:
+        safe = _as_vec(last_safe, na)
+        if safe is None:
+            return None
+    if not (W.flags.c_contiguous and dfree.flags.c_contiguous):
+        return None
+    (code, lam_a, lam_c, m_lam_c, pred, err, m_err, res, m_res, over, n_over, over_vals, act, its,
+     same) = _inverse_kernel(
+        W, dfree, ne, na, nc, dd, amax, cmax, warm, safe, float(effort_weight), bool(restarts),
+        float(reach_tol), float(reach_abs), 1e-12, _START_TOL, _BIG, 200)
+    if code != _DONE:
+        return None
+    if nc:
+        res = LcpResidual(*res.tolist())
+        m_res = res if same else LcpResidual(*m_res.tolist())
+    else:
+        res = m_res = _NO_CONTACT_RESIDUAL
+    status = "solved"
+    if m_res.rel > complementarity_tol:
+        status = "solved_complementarity_violated"
+    if n_over:
+        status = "solved_contact_over_limit" if status == "solved" else status + "+contact_over_limit"
+    P, N = (C.P, C.N) if C is not None else _contact_geometry(cs)
+    return FemControlResult(
+        lam_a=lam_a, lam_c=lam_c, delta_e_pred=pred, tracking_error=err, complementarity=res,
+        contact_points=P, contact_normals=N, contact_forces_world=lam_c[:, None] * N, status=status,
+        solve_time_s=time.perf_counter() - t0, method="modes", over_limit=over, over_limit_values=over_vals,
+        method_lam_c=m_lam_c, method_complementarity=m_res, method_tracking_error=m_err, iterations=its,
+        active_set=act)
 
 
 class FemController:

@@ -1,6 +1,7 @@
 """Contact-mode QPs of the inverse problem reduced to the cable forces, and a small
-primal active-set solver for them (a compiled kernel; no QP library). The maps below are built by
-:func:`catheter_drake.control.fem_controller._solve_mode`; this module holds the solver.
+primal active-set solver for them (a compiled kernel; no QP library), and the descent over
+contact modes built on them (:func:`_descent`, called by
+:mod:`catheter_drake.control.fem_controller`).
 
 In contact mode A (contacts in A touching, delta_A = 0; the others I open, lam_I = 0)
 the contact forces are an affine function of the cable forces, from
@@ -38,7 +39,7 @@ import numpy as np
 from ..fem._jit import njit
 from .lcp import _cholesky_solve, _lstsq, _svd
 
-__all__ = ["active_set_qp", "ActiveSetResult", "solve_mode"]
+__all__ = ["active_set_qp", "ActiveSetResult"]
 
 
 @dataclass
@@ -388,23 +389,86 @@ def _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, c
     return _INSIDE, x, lam_c, e, nw, mu, its, conv
 
 
-def solve_mode(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, check_start, start_tol, big):
-    """One contact-mode QP of the inverse problem (scaled units, see the module doc):
-    (x = lam_a, lam_c, f = 1/2 |residual|^2, flip candidates [(multiplier, contact)] best
-    first, iterations, converged, tracking error of the effector rows), or None when
-    ``check_start`` and ``x0`` lies outside the mode's region."""
-    work = np.zeros(box.shape[0] + 2 * len(act) + 1, dtype=np.int64)  # >= the rows of G
-    code, x, lam_c, e, nw, mu, its, conv = _mode_kernel(
-        Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, np.ascontiguousarray(act, dtype=np.bool_),
-        np.ascontiguousarray(x0, dtype=float), effort, check_start, start_tol, big, work)
-    if code == _NOT_PD:
-        raise np.linalg.LinAlgError("W_AA of the mode is not positive definite")
-    if code == _OUTSIDE:
-        return None
-    cand = []
-    if nw:
-        tol = 1e-9 * max(float(np.abs(mu).max()), 1e-300)
-        cand = sorted(((float(m), int(c)) for c, m in zip(work[:nw], mu) if c >= 0 and m > tol), reverse=True)
+@njit
+def _candidates(work, nw, mu, cm, cc):
+    """The flip candidates of a mode solution, best first, into (cm, cc): the contacts
+    (work[:nw] as mapped by :func:`_mode_kernel`, >= 0) whose boundary multiplier exceeds
+    1e-9 of the largest |mu|, sorted by (multiplier, contact) descending. Returns their
+    number."""
+    a = 0.0
+    for r in range(nw):
+        a = max(a, abs(mu[r]))
+    tol = 1e-9 * max(a, 1e-300)
+    k = 0
+    for r in range(nw):
+        c, m = work[r], mu[r]
+        if c >= 0 and m > tol:
+            j = k   # insertion, keeping (m, c) descending
+            while j > 0 and (cm[j - 1] < m or (cm[j - 1] == m and cc[j - 1] < c)):
+                cm[j] = cm[j - 1]
+                cc[j] = cc[j - 1]
+                j -= 1
+            cm[j] = m
+            cc[j] = c
+            k += 1
+    return k
+
+
+@njit
+def _descent(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act0, x0, effort, check_start, start_tol, big,
+             max_modes):
+    """The descent over contact modes (scaled units; module doc of
+    :mod:`.fem_controller`): the mode QP of ``act0`` from ``x0`` (:func:`_mode_kernel`),
+    then, while fewer than ``max_modes`` QPs are spent, the flip of each candidate
+    boundary (:func:`_candidates`, best first) is solved from the current point and the
+    first that lowers the objective f = 1/2 |residual|^2 by more than 1e-13 max(1, |f|)
+    is taken; stop when none does. A neighbour whose W_AA is not positive definite is
+    skipped (no QP spent). Returns (code, x = lam_a, lam_c, f, act, QPs, tracking error
+    of the effector rows); code _OUTSIDE / _NOT_PD (of the start mode) as
+    :func:`_mode_kernel`, the rest then meaningless."""
+    nc = act0.shape[0]
     ne = We_aug.shape[0]
-    et = e[:ne]
-    return x, lam_c, 0.5 * float(e @ e), cand, int(its), bool(conv), math.sqrt(float(et @ et))
+    nwork = box.shape[0] + 2 * nc + 1   # >= the rows of G
+    act = act0.copy()
+    work = np.zeros(nwork, dtype=np.int64)
+    code, x, lam_c, e, nw, mu, its, conv = _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0,
+                                                        effort, check_start, start_tol, big, work)
+    if code != _INSIDE:
+        return code, x, lam_c, 0.0, act, 0, 0.0
+    f = 0.5 * _dot(e, e, e.shape[0])
+    n_qp = 1
+    cm = np.empty(nc)
+    cc = np.empty(nc, dtype=np.int64)
+    new = np.empty(nc, dtype=np.bool_)
+    while n_qp < max_modes:
+        nk = _candidates(work, nw, mu, cm, cc)
+        improved = False
+        for q in range(nk):
+            for i in range(nc):
+                new[i] = act[i]
+            new[cc[q]] = not new[cc[q]]
+            w2 = np.zeros(nwork, dtype=np.int64)
+            c2, x2, l2, e2, nw2, mu2, _, _ = _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, new, x,
+                                                          effort, False, start_tol, big, w2)
+            if c2 == _INSIDE:
+                n_qp += 1
+                f2 = 0.5 * _dot(e2, e2, e2.shape[0])
+                if f2 < f - 1e-13 * max(1.0, abs(f)):
+                    act = new.copy()
+                    x, lam_c, e, f, work, nw, mu = x2, l2, e2, f2, w2, nw2, mu2
+                    improved = True
+                    break
+            if n_qp >= max_modes:
+                break
+        if not improved:
+            break
+    return _INSIDE, x, lam_c, f, act, n_qp, np.sqrt(_dot(e, e, ne))
+
+
+@njit
+def _dot(u, v, n):
+    """sum of u_i v_i over the first n entries."""
+    acc = 0.0
+    for i in range(n):
+        acc += u[i] * v[i]
+    return acc
