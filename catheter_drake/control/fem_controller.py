@@ -499,7 +499,8 @@ def _contact_lcp(Wcc, q, lam0, warm, tol):
     labels = np.empty(n, dtype=np.int64)
     for i in range(n):
         labels[i] = _LF if (lam0[i] > 0 if warm else q[i] < 0) else _LL
-    lam, w, _, code = _pivot(Wcc, q, np.full(n, np.inf), labels, 10 * n + 20, False, 3)
+    # (allow_lstsq, p_max as plain values, the types of solve_lcp's call: one _pivot compiled)
+    lam, w, _, code = _pivot(Wcc, q, np.full(n, np.inf), labels, 10 * n + 20, n < 0, n - n + 3)
     if code != 0:
         return lam, np.zeros(7), False
     res, ok = _verified(Wcc, q, lam, tol, w)
@@ -537,6 +538,10 @@ def _inverse_kernel(W, d, ne, na, nc, delta_d, amax, cmax, warm, safe, effort, r
     fallback), a contact LCP needs Lemke, or the actuation is not finite; the general path
     then repeats the solve (and raises or handles the case)."""
     c0 = ne + na
+    # True / False as plain bools for the callees' flags (literal ones would compile another
+    # specialisation of _descent, _mode_kernel and _contact_lcp each)
+    on = ne >= 0
+    off = not on
     e0 = np.zeros(0)
     fail = (_GENERAL, e0, e0, e0, e0, 0.0, 0.0, e0, e0, np.zeros(0, dtype=np.bool_), 0, e0,
             np.zeros(0, dtype=np.bool_), 0, False)
@@ -571,7 +576,7 @@ def _inverse_kernel(W, d, ne, na, nc, delta_d, amax, cmax, warm, safe, effort, r
     x, lc, f, act, trk = x0, np.zeros(nc), 0.0, np.zeros(nc, dtype=np.bool_), 0.0
     if has_c:
         code, x, lc, f, act, n, trk = _descent(Wcc, Wc_aug, We_aug, WeC, box, cmax_s, any_cap, ws_c > 0, x0,
-                                               effort, True, start_tol, big, max_modes)
+                                               effort, on, start_tol, big, max_modes)
         if code == _QP_INSIDE:
             its = n
     if code != _QP_INSIDE:
@@ -590,13 +595,13 @@ def _inverse_kernel(W, d, ne, na, nc, delta_d, amax, cmax, warm, safe, effort, r
         act0 = mag0 > 0
         if _forces_if_capped_ok(mag0, cmax, any_cap):
             code, x, lc, f, act, n, trk = _descent(Wcc, Wc_aug, We_aug, WeC, box, cmax_s, any_cap, act0, x0,
-                                                   effort, False, start_tol, big, max_modes)
+                                                   effort, off, start_tol, big, max_modes)
             if code == _QP_NOT_PD:
                 return fail
             its = n
         else:
-            code, x, lc, f, act, n, trk = _descent(Wcc, Wc_aug, We_aug, WeC, box, cmax_s, False, act0, x0,
-                                                   effort, False, start_tol, big, max_modes)
+            code, x, lc, f, act, n, trk = _descent(Wcc, Wc_aug, We_aug, WeC, box, cmax_s, off, act0, x0,
+                                                   effort, off, start_tol, big, max_modes)
             if code == _QP_NOT_PD:
                 return fail
             its += n
@@ -611,14 +616,14 @@ def _inverse_kernel(W, d, ne, na, nc, delta_d, amax, cmax, warm, safe, effort, r
                     a0[i] = amax[i]
             magr = np.zeros(nc)
             if nc:
-                magr, _, ok = _contact_lcp(Wcc_u, _contact_q(W, d, c0, na, nc, a0), magr, False, lcp_tol)
+                magr, _, ok = _contact_lcp(Wcc_u, _contact_q(W, d, c0, na, nc, a0), magr, off, lcp_tol)
                 if not ok:
                     return fail
             capped = any_cap and _forces_if_capped_ok(magr, cmax, any_cap)
             for i in range(na):
                 a0[i] /= F0
             c2, x2, l2, f2, act2, n, trk2 = _descent(Wcc, Wc_aug, We_aug, WeC, box, cmax_s, capped, magr > 0, a0,
-                                                     effort, False, start_tol, big, max_modes)
+                                                     effort, off, start_tol, big, max_modes)
             if c2 == _QP_NOT_PD:
                 return fail
             its += n
@@ -646,7 +651,7 @@ def _inverse_kernel(W, d, ne, na, nc, delta_d, amax, cmax, warm, safe, effort, r
         m_res, ok = _verified(Wcc_u, q, m_lam_c, lcp_tol, np.zeros(0))
         res = m_res
         if not ok:
-            lam_c, res, ok = _contact_lcp(Wcc_u, q, m_lam_c, True, lcp_tol)
+            lam_c, res, ok = _contact_lcp(Wcc_u, q, m_lam_c, on, lcp_tol)
             if not ok:
                 return fail
             same = False

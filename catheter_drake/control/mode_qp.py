@@ -428,6 +428,7 @@ def _descent(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act0, x0, effort, chec
     :func:`_mode_kernel`, the rest then meaningless."""
     nc = act0.shape[0]
     ne = We_aug.shape[0]
+    off = nc < 0   # False as a plain bool: a literal False would compile another _mode_kernel
     nwork = box.shape[0] + 2 * nc + 1   # >= the rows of G
     act = act0.copy()
     work = np.zeros(nwork, dtype=np.int64)
@@ -449,7 +450,7 @@ def _descent(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act0, x0, effort, chec
             new[cc[q]] = not new[cc[q]]
             w2 = np.zeros(nwork, dtype=np.int64)
             c2, x2, l2, e2, nw2, mu2, _, _ = _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, new, x,
-                                                          effort, False, start_tol, big, w2)
+                                                          effort, off, start_tol, big, w2)
             if c2 == _INSIDE:
                 n_qp += 1
                 f2 = 0.5 * _dot(e2, e2, e2.shape[0])
