@@ -113,3 +113,23 @@ def test_non_finite_arguments_found_by_the_compiled_call_raise_the_general_messa
         kw[what][-1] = np.nan
     with pytest.raises(ValueError, match=message):
         solve_inverse(cs, dd, kw.pop("lam_a_max"), kw.pop("lam_c_max"), **kw)
+
+
+def test_read_only_and_fortran_arguments_take_the_one_compiled_specialisation():
+    """Arrays the compiled call would type differently (Fortran order, read-only) are
+    copied to C-contiguous writeable ones: same result, no second specialisation (each
+    costs a compilation of ~40 s on this machine)."""
+    rng = np.random.default_rng(9)
+    cs, dd, la, lc = planted_instance(rng, n_e=2, n_c=4)
+    ws = np.concatenate([la, lc])
+    r = solve_inverse(cs, dd, 1.0, warm_start=ws)
+    n_sig = len(F._inverse_kernel.signatures)
+    W = np.asfortranarray(cs.W)
+    W.flags.writeable = False
+    d = cs.delta_free.copy()
+    d.flags.writeable = False
+    cs2 = ConstraintSpace(W, d, 2, 4, 4, cs.contact_points, cs.contact_normals)
+    r2 = solve_inverse(cs2, np.broadcast_to(dd, (2,)), np.broadcast_to(1.0, (4,)),
+                       warm_start=np.broadcast_to(ws, ws.shape))
+    assert len(F._inverse_kernel.signatures) == n_sig
+    assert np.array_equal(r2.lam_a, r.lam_a) and np.array_equal(r2.lam_c, r.lam_c)

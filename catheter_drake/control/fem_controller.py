@@ -1097,9 +1097,16 @@ def _solve_inverse(cs, W, dfree, wmax, C, delta_d, lam_a_max, lam_c_max, *, meth
         active_set=act_out if method != "converted" else (lam_c > 0))
 
 
+def _kernel_array(a):
+    """``a`` (a float array) as the compiled call takes every array: C-contiguous and
+    writeable (a copy otherwise), so that one specialisation of it is ever compiled."""
+    f = a.flags
+    return a if f.c_contiguous and f.writeable else np.array(a, order="C")
+
+
 def _as_vec(x, n):
-    """``x`` (a Python float, a 0-d or an (n,) array-like) as a C-contiguous float (n,)
-    array, or None when it is none of these (the general path then raises)."""
+    """``x`` (a Python float, a 0-d or an (n,) array-like) as a :func:`_kernel_array` of
+    shape (n,), or None when it is none of these (the general path then raises)."""
     if type(x) is float:
         a = np.empty(n)
         a.fill(x)
@@ -1107,7 +1114,7 @@ def _as_vec(x, n):
     a = np.asarray(x, float)
     if a.ndim == 0:
         a = np.full(n, float(a))
-    return a if a.shape == (n,) and a.flags.c_contiguous else None
+    return _kernel_array(a) if a.shape == (n,) else None
 
 
 def _solve_modes_compiled(cs, W, dfree, C, delta_d, lam_a_max, lam_c_max, eps, warm_start, last_safe,
@@ -1121,18 +1128,18 @@ def _solve_modes_compiled(cs, W, dfree, C, delta_d, lam_a_max, lam_c_max, eps, w
         return None
     if not (_finite_scalar(eps) and eps >= 0 and _finite_scalar(effort_weight) and effort_weight >= 0):
         return None
-    warm = np.zeros(0)   # (writeable, as every array argument: one compiled specialisation)
+    warm = np.zeros(0)
     if warm_start is not None:
         warm = np.asarray(warm_start, float)
-        if (warm.shape != (na,) and warm.shape != (na + nc,)) or not warm.flags.c_contiguous:
+        if warm.shape != (na,) and warm.shape != (na + nc,):
             return None
+        warm = _kernel_array(warm)
     safe = np.zeros(0)
     if last_safe is not None:
         safe = _as_vec(last_safe, na)
         if safe is None:
             return None
-    if not (W.flags.c_contiguous and dfree.flags.c_contiguous):
-        return None
+    W, dfree = _kernel_array(W), _kernel_array(dfree)
     (code, lam_a, lam_c, m_lam_c, pred, err, m_err, res, m_res, over, n_over, over_vals, act, its,
      same) = _inverse_kernel(
         W, dfree, ne, na, nc, dd, amax, cmax, warm, safe, float(effort_weight), bool(restarts),
