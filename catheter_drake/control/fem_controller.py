@@ -812,7 +812,9 @@ def _descend(act, sol, neighbour, max_modes, min_mult=None):
     """The mode descent from ``act`` (bool per contact) and its solution ``sol``: flip the
     boundaries of ``sol["cand"]`` (multiplier, contact) best first, move to the first mode
     whose solution strictly lowers the objective, stop when none does or ``max_modes`` QPs
-    are spent. ``neighbour(new_act, sol) -> (solution or None, QPs spent)``."""
+    are spent. ``neighbour(new_act, sol) -> (solution or None, QPs spent)``. The proxsuite
+    fallback's descent; the reduced QPs' is :func:`.mode_qp._descent` (compiled; proxsuite
+    cannot be called from there)."""
     visited = {act.tobytes()}
     n_qp = 1
     while n_qp < max_modes:
