@@ -9,10 +9,14 @@ compiles none of the package's kernels (numba's compile events, counted in it)."
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
+from pathlib import Path
 
-from catheter_drake.fem._jit import MESSAGE, _STAMP
+from catheter_drake.fem._jit import _KERNEL_MODULES, MESSAGE, _STAMP, _stamp_text, stale_modules
+
+PACKAGE = Path(__file__).resolve().parents[1] / "catheter_drake"
 
 BUILD = """
 from catheter_drake.fem.model import FEModel
@@ -83,12 +87,28 @@ def test_the_first_model_compiles_every_kernel_ahead_and_later_runs_compile_none
 
     q = _run(PASSES, cache)
     assert q.returncode == 0, q.stderr[-3000:]
-    assert MESSAGE not in q.stderr, q.stderr[-3000:]
     assert "compiled: []" in q.stdout, q.stdout[-3000:]
+    assert MESSAGE not in q.stderr, q.stderr[-3000:]
 
     # the command on a filled cache: nothing to do
     c = _run(["-m", "catheter_drake.cli.compile"], cache, timeout=120)
     assert c.returncode == 0 and "compiled in" in c.stderr, c.stderr
+
+    # lcp.py changed since the stamp: its cache entries go, and those of the modules whose
+    # kernels have lcp's compiled into them (mode_qp, fem_controller); the others stay
+    files = {f.name for f in cache.rglob("*.nbi")}
+    assert any(f.startswith("mode_qp.") for f in files) and any(f.startswith("friction.") for f in files)
+    clear = ("from catheter_drake.fem._jit import _clear_stale, _stamp_text\n"
+             "t = _stamp_text()\n"
+             "_clear_stale('\\n'.join(l if not l.startswith('control/lcp.py ') else 'control/lcp.py 0 0'"
+             " for l in t.splitlines()) + '\\n', t)\n")
+    d = _run(clear, cache, timeout=120)
+    assert d.returncode == 0, d.stderr
+    left = {f.name for f in cache.rglob("*.nb[ic]")}
+    for gone in ("lcp.", "mode_qp.", "fem_controller."):
+        assert not any(f.startswith(gone) for f in left), (gone, sorted(left))
+    for kept in ("friction.", "model.", "environment.", "so3."):
+        assert any(f.startswith(kept) for f in left), (kept, sorted(left))
 
 
 def test_catheter_compile_rejects_a_bad_job_count(tmp_path):
@@ -96,3 +116,29 @@ def test_catheter_compile_rejects_a_bad_job_count(tmp_path):
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert p.returncode == 2 and lines[-1].startswith("error: ") and "--jobs" in lines[-1], p.stderr
     assert not (tmp_path / "c").exists() or not list((tmp_path / "c").rglob(_STAMP))
+
+
+def test_the_stamp_lists_every_module_that_defines_kernels():
+    defining = {str(f.relative_to(PACKAGE)) for f in PACKAGE.rglob("*.py")
+                if re.search(r"^@njit", f.read_text(), re.M)}
+    assert defining == set(_KERNEL_MODULES)
+
+
+def test_a_changed_module_makes_its_callers_caches_stale():
+    """The modules' own imports (read from their sources here) say who compiles whose
+    kernels in: mode_qp and fem_controller import lcp's, beam, contacts and model so3's."""
+    t = _stamp_text()
+
+    def changed(rel):
+        return "".join(f"{rel} 0 0\n" if ln.startswith(rel + " ") else ln + "\n" for ln in t.splitlines())
+
+    src = {rel: (PACKAGE / rel).read_text() for rel in _KERNEL_MODULES}
+    assert "from .lcp import" in src["control/mode_qp.py"] and "from . import so3" in src["fem/model.py"]
+    assert stale_modules(changed("control/lcp.py"), t) == {
+        "catheter_drake.control.lcp", "catheter_drake.control.mode_qp", "catheter_drake.control.fem_controller"}
+    so3 = stale_modules(changed("fem/so3.py"), t)
+    assert {"catheter_drake.fem.so3", "catheter_drake.fem.beam", "catheter_drake.fem.contacts",
+            "catheter_drake.fem.model"} <= so3 and not any(".control." in m for m in so3)
+    assert stale_modules(t, t) == set()
+    assert len(stale_modules(None, t)) == len(_KERNEL_MODULES)
+    assert len(stale_modules(t.replace("numba ", "numba 0.0 was "), t)) == len(_KERNEL_MODULES)

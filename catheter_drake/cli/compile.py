@@ -37,10 +37,15 @@ def _obstacles():
 
 def group_detection():
     """Contact detection: the rigid S-tube (nearest points on its piece centreline) and
-    spheres, capsules and a plane on the elements' Hermite centrelines."""
+    spheres, capsules and a plane on the elements' Hermite centrelines; the projection on
+    a piece centreline."""
     from catheter_drake.fem.model import FEModel
+    from catheter_drake.control.projection import Projection
     m = _paper_model("paper_rigid_tube.yaml")
-    m.detect_contacts(m.rest_state(0.1)).jacobian(m.n_nodes)   # (H_c from Python: the equilibrium's residual)
+    s = m.rest_state(0.1)
+    m.detect_contacts(s).jacobian(m.n_nodes)   # (H_c from Python: the equilibrium's residual)
+    pr = Projection(m.environment.centreline, 0.01)   # the FE loop's projection on the tube's centreline
+    pr.project(m.tip_position(s), pr.project(m.tip_position(s), None).s)
     mo = FEModel(m.sections, m.cables, _obstacles(), spec=m.spec)
     mo.detect_contacts(mo.rest_state(0.1))
 

@@ -56,6 +56,11 @@ def njit(fn=None, **kw):
 # kernel modules' sizes and modification times, as numba's own cache checks them, and the
 # numba and Python versions) records a complete compilation, and a lock file serialises
 # processes that start together (a study's workers).
+#
+# numba's cache checks only a kernel's own source file: a kernel that calls (and so has
+# compiled into it) a kernel of another module keeps its cached code when that module
+# changes. So when the stamp differs, the cache entries of every changed module and of
+# every module whose kernels call into it (transitively) are removed before compiling.
 
 ENV_SWITCH = "CATHETER_DRAKE_PRECOMPILE"
 """Environment variable: ``0`` turns the parallel first-run compilation off (each kernel
@@ -63,7 +68,9 @@ then compiles in the process at its first call, as numba does by itself)."""
 
 _KERNEL_MODULES = ("fem/model.py", "fem/banded.py", "fem/so3.py", "fem/contacts.py", "fem/beam.py",
                    "fem/cables.py", "geometry/centreline.py", "geometry/environment.py",
-                   "control/mode_qp.py", "control/friction.py", "control/lcp.py")
+                   "control/fem_controller.py", "control/mode_qp.py", "control/friction.py", "control/lcp.py")
+"""The modules that define kernels (tests/test_compile.py checks the list against the
+sources), relative to the package folder."""
 _STAMP = "catheter_drake_kernels.stamp"
 _checked = False
 
@@ -146,6 +153,7 @@ def compile_all(jobs: int | None = None, path: str | None = None, want: str | No
     try:
         if _read(stamp) == want:   # another process compiled them while this one waited
             return True
+        _clear_stale(_read(stamp), want)
         if not quiet and not _FirstCompile.said:
             _FirstCompile.said = True
             print(MESSAGE, file=sys.stderr, flush=True)
@@ -185,3 +193,69 @@ def _lock(path):
     except (ImportError, OSError):
         pass   # no advisory locks here: concurrent processes may compile the same kernels
     return f
+
+
+def _module_name(rel: str) -> str:
+    return "catheter_drake." + rel[:-3].replace("/", ".")
+
+
+def kernel_dependencies() -> dict[str, set[str]]:
+    """{kernel module: the other kernel modules whose kernels its kernels may call}: the
+    kernels and kernel modules among each module's globals (dotted names)."""
+    import importlib
+    from numba.core.registry import CPUDispatcher
+    names = {_module_name(rel) for rel in _KERNEL_MODULES}
+    deps = {}
+    for name in names:
+        found = set()
+        for v in vars(importlib.import_module(name)).values():
+            if isinstance(v, CPUDispatcher):
+                found.add(v.py_func.__module__)
+            elif getattr(v, "__name__", None) in names and type(v).__name__ == "module":
+                found.add(v.__name__)
+        deps[name] = (found & names) - {name}
+    return deps
+
+
+def stale_modules(old: str | None, new: str) -> set[str]:
+    """The kernel modules whose cached kernels may be out of date between the stamps
+    ``old`` and ``new``: the changed ones and those that call into them, transitively
+    (all of them without an old stamp, or when numba or Python changed)."""
+    def entries(text):   # {module file: its line}; the version lines keyed by themselves
+        out = {}
+        for ln in (text or "").splitlines():
+            head = ln.split(" ", 1)[0]
+            out[head if head.endswith(".py") else ln] = ln
+        return out
+    a, b = entries(old), entries(new)
+    every = {_module_name(rel) for rel in _KERNEL_MODULES}
+    if old is None or any(k not in a for k in b if not k.endswith(".py")):
+        return every
+    changed = {_module_name(k) for k in b if k.endswith(".py") and a.get(k) != b[k]}
+    deps = kernel_dependencies()
+    while True:
+        more = {m for m, d in deps.items() if d & changed} - changed
+        if not more:
+            return changed
+        changed |= more
+
+
+def _clear_stale(old: str | None, new: str) -> None:
+    """Remove the numba cache files (index and code) of :func:`stale_modules`."""
+    import importlib
+    import os
+    from numba.core.registry import CPUDispatcher
+    for name in stale_modules(old, new):
+        mod = importlib.import_module(name)
+        disp = next((v for v in vars(mod).values()
+                     if isinstance(v, CPUDispatcher) and v.py_func.__module__ == name), None)
+        path = getattr(getattr(disp, "_cache", None), "_cache_path", None)
+        if path is None or not os.path.isdir(path):
+            continue
+        prefix = name.rsplit(".", 1)[1] + "."
+        for f in os.listdir(path):
+            if f.startswith(prefix) and (f.endswith(".nbi") or f.endswith(".nbc")):
+                try:
+                    os.remove(os.path.join(path, f))
+                except OSError:
+                    pass
