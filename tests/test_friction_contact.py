@@ -427,3 +427,32 @@ def test_stage_force_is_the_axial_sum_of_the_contact_and_friction_forces(mu):
             assert np.sign(friction[step]) == -np.sign(step)
     if mu > 0.0:
         assert stage[+0.002] > 0.0 > friction[+0.002] and friction[-0.002] > 0.0
+
+
+@pytest.mark.parametrize("insertion, tension", [(0.10, 2.0), (0.12, 1.5)])
+def test_s_tube_redundant_contacts_solve_to_the_cone_residual(insertion, tension):
+    """The paper's catheter in the S-tube with wall mu = 0.3, bent by cable 4: the
+    linearisation at the frictionless solve's end has 10-20 contacts whose rows are
+    dependent (neighbouring samples on one rigid wall: W singular, the forces not unique).
+    The forward friction solve, cold and warm-started, must reach the Coulomb conditions
+    (module doc of control.friction) to 1e-8, and the two solutions must give the same
+    gaps and tangential displacements w (unique where the forces are not: here to 1e-7 of
+    the largest |w|)."""
+    m = FEModel.from_files(MODELS / "catheters" / "paper_catheter.yaml",
+                           MODELS / "environments" / "paper_rigid_tube_mu0p3.yaml")
+    m0 = FEModel.from_files(MODELS / "catheters" / "paper_catheter.yaml",
+                            MODELS / "environments" / "paper_rigid_tube.yaml")
+    inp = Inputs(insertion=insertion, cable_tensions=[0, 0, 0, tension])
+    state = m0.solve(m0.rest_state(insertion), inp, tol=1e-9).state
+    lin = m._linearise(m._with_insertion(state, inp), inp, anchor=state)
+    e = lin.n_e
+    idx = np.arange(e, e + lin.n_a + lin.n_c + lin.n_t)
+    W = lin.Wfull[np.ix_(idx, idx)]
+    rows = np.arange(lin.n_a, len(idx))
+    assert lin.n_c >= 10 and np.linalg.matrix_rank(W[np.ix_(rows, rows)]) <= len(rows) // 2
+    ws = []
+    for warm in (m._warm_start(state, lin), None):
+        lam, _, residual, status = m._forces(lin, inp, warm)
+        assert status == "ok" and residual <= 1e-8
+        ws.append(W @ lam + lin.dfree[idx])
+    assert np.allclose(ws[0][rows], ws[1][rows], rtol=0, atol=1e-7 * np.abs(ws[0][rows]).max())

@@ -18,8 +18,11 @@ if its free gap is open, else the stick solution if it lies in the cone, else th
 solution, found as the root in the slip angle of the 1-D condition "the tangential
 displacement is parallel to the slip direction", bracketed on a scan of the circle and
 bisected), warm-started, then a semismooth Newton polish on the Alart-Curnier function
-with a backtracking line search, which converges quadratically once the modes are right;
-the two alternate until the residual is below ``tol``.
+with a backtracking line search, its Jacobian that of a proximal problem (W + D with D a
+small multiple of W's diagonal that follows the residual down, :func:`_newton`): it stays
+nonsingular when W is singular (redundant contacts, several samples on one rigid wall, the
+forces not unique but w unique) and converges fast once the modes are right; the two
+alternate until the residual is below ``tol``.
 
 Residual (:func:`friction_residual`), with s_lam = max|lam| and s_w = max(max|q|, max|W lam|)
 (each 1 when zero), the largest over blocks of
@@ -299,27 +302,44 @@ def _ac_function(W, q, ptr, mu, rho, lam, F, J, with_jacobian):
 
 @njit
 def _newton(W, q, ptr, mu, lam, iterations, tol):
-    """Semismooth Newton on the Alart-Curnier function from lam (in place, kept only if it
-    lowers the residual); returns (iterations, residual)."""
+    """Proximal semismooth Newton on the Alart-Curnier function from lam (in place, kept
+    only if it lowers the residual); returns (iterations, residual).
+
+    Each step is the Newton step of the proximal problem at the current lam_k: W + D,
+    q - D lam_k with D = eps diag(the blocks' mean diagonal of W), whose function equals
+    the original one at lam_k (w is unchanged there) and whose Jacobian is nonsingular
+    even when W is singular (redundant contacts: several rows of one rigid region), with
+    a backtracking line search on that problem's |F|^2. eps starts at min(1e-2, 10 r) and
+    follows the residual r down (eps <= 10 r, floor 1e-12): a Levenberg-Marquardt-like
+    regularisation, converging in w where the forces are not unique."""
     n = lam.shape[0]
     nb = ptr.shape[0] - 1
     rho = np.zeros(nb)
+    scale = np.zeros(n)
     for k in range(nb):
         i = ptr[k]
         s = 0.0
         for a in range(i, ptr[k + 1]):
             s += W[a, a]
         rho[k] = (ptr[k + 1] - i) / s if s > 0.0 else 1.0
+        for a in range(i, ptr[k + 1]):
+            scale[a] = s / (ptr[k + 1] - i) if s > 0.0 else 1.0
     F = np.zeros(n)
     Ft = np.zeros(n)
     J = np.zeros((n, n))
+    Wr = W.copy()
+    qr = np.empty(n)
     x = lam.copy()
-    w = _ac_function(W, q, ptr, mu, rho, x, F, J, True)
     best = _residual(lam, W @ lam + q, q, W, ptr, mu)
-    phi = F @ F
+    eps = max(min(1e-2, 10.0 * best), 1e-12)
     it = 0
     while it < iterations and best > tol:
         it += 1
+        for a in range(n):
+            Wr[a, a] = W[a, a] + eps * scale[a]
+            qr[a] = q[a] - eps * scale[a] * x[a]
+        _ac_function(Wr, qr, ptr, mu, rho, x, F, J, True)
+        phi = F @ F
         try:
             dx = np.linalg.solve(J, -F)
         except Exception:
@@ -328,7 +348,7 @@ def _newton(W, q, ptr, mu, lam, iterations, tol):
         ok = False
         for _ in range(30):
             xt = x + t * dx
-            _ac_function(W, q, ptr, mu, rho, xt, Ft, J, False)
+            _ac_function(Wr, qr, ptr, mu, rho, xt, Ft, J, False)
             if Ft @ Ft <= (1.0 - 1e-4 * t) * phi:
                 ok = True
                 break
@@ -336,9 +356,8 @@ def _newton(W, q, ptr, mu, lam, iterations, tol):
         if not ok:
             break
         x = xt
-        w = _ac_function(W, q, ptr, mu, rho, x, F, J, True)
-        phi = F @ F
-        r = _residual(x, w, q, W, ptr, mu)
+        r = _residual(x, W @ x + q, q, W, ptr, mu)
+        eps = max(min(eps, 10.0 * r), 1e-12)
         if r < best:
             best = r
             lam[:] = x
@@ -367,7 +386,7 @@ def _solve_kernel(W, q, ptr, mu, lam, rounds, sweeps, newton_it, tol, mode):
 
 def solve_friction(W: np.ndarray, q: np.ndarray, ptr: np.ndarray, mu: np.ndarray,
                    lam0: np.ndarray | None = None, tol: float = 1e-8, rounds: int = 6,
-                   sweeps: int = 200, newton_iterations: int = 30) -> FrictionResult:
+                   sweeps: int = 200, newton_iterations: int = 300) -> FrictionResult:
     """Solve the blocked Coulomb problem (module doc) for W (n, n) symmetric PSD, q (n,).
 
     ``ptr`` (nb + 1,) block start rows (blocks of 1 or 3 rows, contiguous, in order);
