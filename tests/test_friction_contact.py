@@ -293,8 +293,12 @@ def _arc_rope(theta, mu, EI, T, EA=1e3, r_rod=1e-4, r_tube=2e-3, rho=0.1, h=4e-3
     return res, EA * models[1].strains(res.state)[0, 0]
 
 
-@pytest.mark.parametrize("theta", [np.pi / 2, np.pi])
-def test_capstan_ratio_of_a_flexible_rod_pulled_through_an_arc(theta):
+@pytest.mark.parametrize("theta, EI, T, h", [
+    (np.pi / 2, 1e-5, 1.0, 4e-3), (np.pi, 1e-5, 1.0, 4e-3),
+    (np.pi / 2, 1e-7, 1.0, 1e-3),                                # very flexible, its mesh refined
+    (np.pi / 2, 1e-7, 0.02, 4e-3), (np.pi, 1e-7, 0.02, 4e-3),    # very flexible, light tension
+    (np.pi / 2, 1e-8, 3e-3, 4e-3), (np.pi, 1e-8, 3e-3, 4e-3)])
+def test_capstan_ratio_of_a_flexible_rod_pulled_through_an_arc(theta, EI, T, h):
     """Exit / entry tension of a rod sliding on the inner wall of an arc: e^{mu theta}.
 
     A string (EI = 0) on a wall of radius rho, sliding: normal force per length n = T / rho,
@@ -310,17 +314,36 @@ def test_capstan_ratio_of_a_flexible_rod_pulled_through_an_arc(theta):
     exit fixed), so the distributed contact covers only theta - 2 l / rho: its friction
     loses exactly mu T 2 l / rho. The two cancel: the correction is
     e^{mu theta} (1 + 2 mu l / rho - 2 mu l / rho) = e^{mu theta}, to first order, the
-    rest O(mu (l / rho)^2) (here l / rho = 0.032: ~2e-4) plus the discrete contacts' kinks
-    (angle h / rho = 0.04 each, relative mu^3 theta (h / rho)^2 / 12 ~ 1e-6) and the rod's
-    offset from the wall (none: friction acts at its axis). Within 1 %.
+    rest O(mu (l / rho)^2) (here l / rho <= 0.032: <= 2e-4) plus the discrete contacts'
+    kinks (angle h / rho <= 0.04 each, relative mu^3 theta (h / rho)^2 / 12 <= 1e-6) and the
+    rod's offset from the wall (none: friction acts at its axis). Within 1 %.
+
+    The very flexible rods (EI = 1e-7 and 1e-8 N m^2): the discretisation is stable only
+    where the axial force stays below the elements' effective shear stiffness 12 EI / h^2
+    (FEModel._shear_instability; the next test): 12 EI / (T h^2) = 1.2 (EI 1e-7, T 1 N,
+    h 1 mm), 3.75 (EI 1e-7, T 0.02 N, h 4 mm) and 2.5 (EI 1e-8, T 3 mN, h 4 mm); the ratio
+    does not depend on T.
     """
-    mu, EI, T = 0.2, 1e-5, 1.0
-    res, T_entry = _arc_rope(theta, mu, EI, T)
+    mu = 0.2
+    assert 12 * EI / (T * h ** 2) > 1.0
+    res, T_entry = _arc_rope(theta, mu, EI, T, h=h)
     assert res.converged and res.status == "ok", res.status
     assert res.friction_residual <= 1e-8
-    loaded = res.lam_c > 1e-9
+    loaded = res.lam_c > 1e-9 * T
     assert loaded.sum() >= 10 and np.all(res.contact_mode[loaded] == 2)  # sliding everywhere
     assert T / T_entry == pytest.approx(np.exp(mu * theta), rel=1e-2)
+
+
+def test_a_rod_in_tension_above_its_effective_shear_stiffness_is_reported_unstable():
+    """EI = 1e-7 N m^2 on 4 mm elements: effective shear stiffness 12 EI / h^2 = 0.075 N
+    (closed form, beam.effective_shear with GA >> it), below the 0.3 N tip pull of the
+    frictionless start through the arc: shearing an element by gamma releases
+    (N - 12 EI / h^2) h gamma^2 / 2 > 0, so the discrete rod has no stable equilibrium
+    near the smooth one. The solve must say so, not only "not converged"."""
+    EI, h = 1e-7, 4e-3
+    assert 12 * EI / h ** 2 < 0.3
+    with pytest.raises(AssertionError, match="not converged: .* above their effective shear stiffness"):
+        _arc_rope(np.pi / 2, 0.2, EI, 1.0, h=h)
 
 
 # ----------------------------------------------------------------------------- Meshcat

@@ -794,6 +794,68 @@ class FEModel:
             f[-6:] += (D @ self._effector_block(state)).T @ lam[lin.n_a + lin.n_c + lin.n_t:]
         return float(np.max(np.abs(f[6:])))
 
+    def _shear_instability(self, state: BeamState) -> str:
+        """``""``, or why the discretisation has no stable equilibrium at ``state``.
+
+        An element's shear stiffness is the effective one (:func:`~.beam.effective_shear`),
+        about 12 EI / L0^2 (N) for a slender rod. Under an axial force N above it, shearing
+        the element by gamma lengthens its chord by L0 gamma^2 / 2 and releases
+        N L0 gamma^2 / 2 of load potential for (12 EI / L0^2) L0 gamma^2 / 2 of energy: the
+        straight element is unstable (its frame and chord part: zigzag), whatever the
+        solver. Reported when the axial force of an element exceeds its smaller effective
+        shear stiffness."""
+        t = element_terms(state.p, state.R, self.L0, self.C_gamma, self.C_kappa, tangent=False)
+        shear = np.minimum(self.C_gamma[:, 1], self.C_gamma[:, 2])
+        over = t.n[:, 0] > shear
+        if not np.any(over):
+            return ""
+        e = int(np.flatnonzero(over)[0])
+        return (f": {int(over.sum())} elements carry an axial force above their effective shear stiffness "
+                f"(element {e}: {t.n[e, 0]:.3g} N > {shear[e]:.3g} N, ~12 EI / L0^2), where the discretisation "
+                f"is unstable in tension; the elements need L0 < sqrt(12 EI / N) for the axial force N they "
+                f"carry at equilibrium")
+
+    def _line_search(self, state: BeamState, inputs: Inputs, lin: _Linearisation, lam: np.ndarray, full,
+                     max_rotation: float, U0: float | None = None, halvings: int = 20):
+        """The Newton update ``full`` (the result of :meth:`_update`) or, when it does not
+        lower the merit enough, a fraction of it (backtracking, Armijo 1e-4).
+
+        Merit: the total potential with the external loads and the step's constraint forces
+        (contacts, their friction, cables, prescribed rows: H^T lam) held as dead loads,
+        phi(t) = U(x + t dx) - U(x) - t (f_ext + H^T lam) . dx (J; U the elastic energy):
+        its slope at 0 is -dx . K dx < 0 for the positive definite K the step was solved
+        with, and a step keeps the linearised constraints it was solved for (the
+        constraint set is convex in dx). Decrease smaller than the energy's round-off
+        (1e-12 |U| + 1e-12 |work|) counts as enough, so near the solution the full step is
+        kept. A fraction t of the step is the update with its largest rotation t times
+        the full one's. Not used with tendon-sheath friction (its loads are not the
+        external ones plus H^T lam) nor once the correction is below the residual screen. ``U0``: U(x) when known. Returns the update and its U."""
+        lam_rows = np.zeros(len(lin.order))
+        lam_rows[lin.n_e:] = lam
+        dx = lin.increment(lam_rows)
+        dq = dx.reshape(-1, 6)
+        rot = float(np.sqrt(np.max(np.einsum("ij,ij->i", dq[:, 3:], dq[:, 3:])))) if dq.size else 0.0
+        if not rot > 0.0:
+            return full, None
+        scale = min(1.0, max_rotation / rot)   # the cap _update applied
+        Ht_lam = lin.H.T @ lam_rows
+        slope = -scale * float((lin.f + Ht_lam) @ dx)
+        work = scale * float((self._external(state, inputs)[6:] + Ht_lam) @ dx)
+        if U0 is None:
+            U0 = self.energy(state)
+        best, best_phi, best_U, t = full, np.inf, None, 1.0
+        for _ in range(halvings + 1):
+            trial = full if t == 1.0 else self._update(state, lin, lam, t * scale * rot, consistent=True)
+            U = float(element_terms(trial[0].p, trial[0].R, self.L0, self.C_gamma, self.C_kappa, tangent=False,
+                                    rot=trial[2]).energy.sum())
+            phi = U - U0 - t * work
+            if phi <= 1e-4 * t * slope + 1e-12 * (abs(U0) + abs(work)):
+                return trial, U
+            if phi < best_phi:
+                best, best_phi, best_U = trial, phi, U
+            t *= 0.5
+        return best, best_U
+
     @staticmethod
     def _tangential_forces(lin: _Linearisation, lam: np.ndarray) -> np.ndarray:
         """(n_t / 2, 3) friction force on the catheter of each frictional contact (N, world)."""
@@ -849,7 +911,13 @@ class FEModel:
         fallen below sqrt(``tol``) * length: Newton converges quadratically, so the next
         correction would be of the order of ``tol`` * length.
         A Newton correction rotating any node by more than ``max_rotation_step`` (rad) is
-        scaled down to it (damped Newton), which keeps large-deflection solves robust.
+        scaled down to it (damped Newton), which keeps large-deflection solves robust, and
+        backtracked while it does not lower the total potential with the step's constraint
+        forces held (:meth:`_line_search`; a very flexible rod's first steps from a
+        tension-free state, whose tangent lacks the stiffness tension will give it).
+        A status "not converged" says when elements carry an axial force above their
+        effective shear stiffness (~12 EI / L0^2, :meth:`_shear_instability`): no solver
+        converges there, the mesh must be finer.
         ``load_steps`` > 1 ramps tip loads and cable tensions (continuation) for very large
         deflections. Never raises on non-convergence: it returns ``converged=False``.
         """
@@ -860,6 +928,7 @@ class FEModel:
         it_total = 0
         res = None
         rot = None  # the frames' rotation terms, when the last update computed them
+        U = None    # the elastic energy at s, when the line search computed it
         screen = np.sqrt(tol) * self.length
         held = None  # the stick band holds the profile of the start for the whole solve
         if self.cables.has_friction:
@@ -873,6 +942,10 @@ class FEModel:
                 lin = self._linearise(s, inp, rot=rot, anchor=state, held=held)
                 lam, comp, comp_rel, status = self._forces(lin, inp, self._warm_start(s, lin))
                 new, corr, rot = self._update(s, lin, lam, max_rotation_step, consistent=True)
+                if corr > screen and not self.cables.has_friction:  # (the residual is checked below it)
+                    (new, corr, rot), U = self._line_search(s, inp, lin, lam, (new, corr, rot), max_rotation_step, U)
+                else:
+                    U = None
                 if not np.all(np.isfinite(new.p)):
                     return self._result(state, lin, lam, comp, comp_rel, "diverged", it_total, float("inf"),
                                         corr, False, t0)
@@ -886,8 +959,8 @@ class FEModel:
                         break
             else:
                 residual = self._residual(s, inp, lin, lam)
-                return self._result(s, lin, lam, comp, comp_rel, "not converged", it_total, residual, corr,
-                                    False, t0)
+                return self._result(s, lin, lam, comp, comp_rel, "not converged" + self._shear_instability(s),
+                                    it_total, residual, corr, False, t0)
         return res
 
 
