@@ -829,7 +829,8 @@ class FEModel:
         (1e-12 |U| + 1e-12 |work|) counts as enough, so near the solution the full step is
         kept. A fraction t of the step is the update with its largest rotation t times
         the full one's. Not used with tendon-sheath friction (its loads are not the
-        external ones plus H^T lam) nor once the correction is below the residual screen. ``U0``: U(x) when known. Returns the update and its U."""
+        external ones plus H^T lam) nor for corrections below 1e-3 of the catheter's
+        length (Newton's local steps, where the full step is the right one). ``U0``: U(x) when known. Returns the update and its U."""
         lam_rows = np.zeros(len(lin.order))
         lam_rows[lin.n_e:] = lam
         dx = lin.increment(lam_rows)
@@ -930,6 +931,7 @@ class FEModel:
         rot = None  # the frames' rotation terms, when the last update computed them
         U = None    # the elastic energy at s, when the line search computed it
         screen = np.sqrt(tol) * self.length
+        big = 1e-3 * self.length  # a correction above it is line-searched (Newton's local steps are smaller)
         held = None  # the stick band holds the profile of the start for the whole solve
         if self.cables.has_friction:
             held = (np.zeros((self.n_nodes - 1, self.n_cables)) if s.cable_profile is None
@@ -942,7 +944,7 @@ class FEModel:
                 lin = self._linearise(s, inp, rot=rot, anchor=state, held=held)
                 lam, comp, comp_rel, status = self._forces(lin, inp, self._warm_start(s, lin))
                 new, corr, rot = self._update(s, lin, lam, max_rotation_step, consistent=True)
-                if corr > screen and not self.cables.has_friction:  # (the residual is checked below it)
+                if corr > big and not self.cables.has_friction:
                     (new, corr, rot), U = self._line_search(s, inp, lin, lam, (new, corr, rot), max_rotation_step, U)
                 else:
                     U = None
