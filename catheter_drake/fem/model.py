@@ -830,7 +830,8 @@ class FEModel:
         kept. A fraction t of the step is the update with its largest rotation t times
         the full one's. Not used with tendon-sheath friction (its loads are not the
         external ones plus H^T lam) nor for corrections below 1e-3 of the catheter's
-        length (Newton's local steps, where the full step is the right one). ``U0``: U(x) when known. Returns the update and its U."""
+        length (Newton's local steps, where the full step is the right one). ``U0``: U(x)
+        when known. Returns the update and its U (None when not evaluated)."""
         lam_rows = np.zeros(len(lin.order))
         lam_rows[lin.n_e:] = lam
         dx = lin.increment(lam_rows)
