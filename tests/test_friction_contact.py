@@ -293,8 +293,12 @@ def _arc_rope(theta, mu, EI, T, EA=1e3, r_rod=1e-4, r_tube=2e-3, rho=0.1, h=4e-3
     return res, EA * models[1].strains(res.state)[0, 0]
 
 
-@pytest.mark.parametrize("theta", [np.pi / 2, np.pi])
-def test_capstan_ratio_of_a_flexible_rod_pulled_through_an_arc(theta):
+@pytest.mark.parametrize("theta, EI, T, h", [
+    (np.pi / 2, 1e-5, 1.0, 4e-3), (np.pi, 1e-5, 1.0, 4e-3),
+    (np.pi / 2, 1e-7, 1.0, 1e-3),                                # very flexible, its mesh refined
+    (np.pi / 2, 1e-7, 0.02, 4e-3), (np.pi, 1e-7, 0.02, 4e-3),    # very flexible, light tension
+    (np.pi / 2, 1e-8, 3e-3, 4e-3), (np.pi, 1e-8, 3e-3, 4e-3)])
+def test_capstan_ratio_of_a_flexible_rod_pulled_through_an_arc(theta, EI, T, h):
     """Exit / entry tension of a rod sliding on the inner wall of an arc: e^{mu theta}.
 
     A string (EI = 0) on a wall of radius rho, sliding: normal force per length n = T / rho,
@@ -310,17 +314,36 @@ def test_capstan_ratio_of_a_flexible_rod_pulled_through_an_arc(theta):
     exit fixed), so the distributed contact covers only theta - 2 l / rho: its friction
     loses exactly mu T 2 l / rho. The two cancel: the correction is
     e^{mu theta} (1 + 2 mu l / rho - 2 mu l / rho) = e^{mu theta}, to first order, the
-    rest O(mu (l / rho)^2) (here l / rho = 0.032: ~2e-4) plus the discrete contacts' kinks
-    (angle h / rho = 0.04 each, relative mu^3 theta (h / rho)^2 / 12 ~ 1e-6) and the rod's
-    offset from the wall (none: friction acts at its axis). Within 1 %.
+    rest O(mu (l / rho)^2) (here l / rho <= 0.032: <= 2e-4) plus the discrete contacts'
+    kinks (angle h / rho <= 0.04 each, relative mu^3 theta (h / rho)^2 / 12 <= 1e-6) and the
+    rod's offset from the wall (none: friction acts at its axis). Within 1 %.
+
+    The very flexible rods (EI = 1e-7 and 1e-8 N m^2): the discretisation is stable only
+    where the axial force stays below the elements' effective shear stiffness 12 EI / h^2
+    (FEModel._shear_instability; the next test): 12 EI / (T h^2) = 1.2 (EI 1e-7, T 1 N,
+    h 1 mm), 3.75 (EI 1e-7, T 0.02 N, h 4 mm) and 2.5 (EI 1e-8, T 3 mN, h 4 mm); the ratio
+    does not depend on T.
     """
-    mu, EI, T = 0.2, 1e-5, 1.0
-    res, T_entry = _arc_rope(theta, mu, EI, T)
+    mu = 0.2
+    assert 12 * EI / (T * h ** 2) > 1.0
+    res, T_entry = _arc_rope(theta, mu, EI, T, h=h)
     assert res.converged and res.status == "ok", res.status
     assert res.friction_residual <= 1e-8
-    loaded = res.lam_c > 1e-9
+    loaded = res.lam_c > 1e-9 * T
     assert loaded.sum() >= 10 and np.all(res.contact_mode[loaded] == 2)  # sliding everywhere
     assert T / T_entry == pytest.approx(np.exp(mu * theta), rel=1e-2)
+
+
+def test_a_rod_in_tension_above_its_effective_shear_stiffness_is_reported_unstable():
+    """EI = 1e-7 N m^2 on 4 mm elements: effective shear stiffness 12 EI / h^2 = 0.075 N
+    (closed form, beam.effective_shear with GA >> it), below the 0.3 N tip pull of the
+    frictionless start through the arc: shearing an element by gamma releases
+    (N - 12 EI / h^2) h gamma^2 / 2 > 0, so the discrete rod has no stable equilibrium
+    near the smooth one. The solve must say so, not only "not converged"."""
+    EI, h = 1e-7, 4e-3
+    assert 12 * EI / h ** 2 < 0.3
+    with pytest.raises(AssertionError, match="not converged: .* above their effective shear stiffness"):
+        _arc_rope(np.pi / 2, 0.2, EI, 1.0, h=h)
 
 
 # ----------------------------------------------------------------------------- Meshcat
@@ -427,3 +450,32 @@ def test_stage_force_is_the_axial_sum_of_the_contact_and_friction_forces(mu):
             assert np.sign(friction[step]) == -np.sign(step)
     if mu > 0.0:
         assert stage[+0.002] > 0.0 > friction[+0.002] and friction[-0.002] > 0.0
+
+
+@pytest.mark.parametrize("insertion, tension", [(0.10, 2.0), (0.12, 1.5)])
+def test_s_tube_redundant_contacts_solve_to_the_cone_residual(insertion, tension):
+    """The paper's catheter in the S-tube with wall mu = 0.3, bent by cable 4: the
+    linearisation at the frictionless solve's end has 10-20 contacts whose rows are
+    dependent (neighbouring samples on one rigid wall: W singular, the forces not unique).
+    The forward friction solve, cold and warm-started, must reach the Coulomb conditions
+    (module doc of control.friction) to 1e-8, and the two solutions must give the same
+    gaps and tangential displacements w (unique where the forces are not: here to 1e-7 of
+    the largest |w|)."""
+    m = FEModel.from_files(MODELS / "catheters" / "paper_catheter.yaml",
+                           MODELS / "environments" / "paper_rigid_tube_mu0p3.yaml")
+    m0 = FEModel.from_files(MODELS / "catheters" / "paper_catheter.yaml",
+                            MODELS / "environments" / "paper_rigid_tube.yaml")
+    inp = Inputs(insertion=insertion, cable_tensions=[0, 0, 0, tension])
+    state = m0.solve(m0.rest_state(insertion), inp, tol=1e-9).state
+    lin = m._linearise(m._with_insertion(state, inp), inp, anchor=state)
+    e = lin.n_e
+    idx = np.arange(e, e + lin.n_a + lin.n_c + lin.n_t)
+    W = lin.Wfull[np.ix_(idx, idx)]
+    rows = np.arange(lin.n_a, len(idx))
+    assert lin.n_c >= 10 and np.linalg.matrix_rank(W[np.ix_(rows, rows)]) <= len(rows) // 2
+    ws = []
+    for warm in (m._warm_start(state, lin), None):
+        lam, _, residual, status = m._forces(lin, inp, warm)
+        assert status == "ok" and residual <= 1e-8
+        ws.append(W @ lam + lin.dfree[idx])
+    assert np.allclose(ws[0][rows], ws[1][rows], rtol=0, atol=1e-7 * np.abs(ws[0][rows]).max())
