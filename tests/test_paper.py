@@ -269,7 +269,9 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_ran(tmp_path, how):
     reaches only catheter-paper, which must still end the experiment it runs."""
     out = tmp_path / "paper"
     cmd = [sys.executable, "-m", "catheter_drake.cli.paper", "--out", str(out), "--only",
-           "tracking_rigid_2p4,tracking_rigid_1p2", "--duration", "3"]
+           "tracking_rigid_2p4,tracking_rigid_1p2", "--duration", "20"]
+    # (20 s each: the second run must still be running when its log has begun, whatever
+    # the machine's speed; at 3 s it could end before the signal reached it)
     # its own process group, as a shell's foreground job: Ctrl-C signals the whole group
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:

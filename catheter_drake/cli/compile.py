@@ -5,8 +5,9 @@ for an image or a bench to run once before use.
     catheter-compile [--jobs N]
 
 Each group below is a workload on the shipped models that calls one tree of kernels with
-the argument types the real passes use; ``--group NAME`` runs one group (the worker of
-:func:`~catheter_drake.fem._jit.compile_all`).
+the argument types the real passes use; ``--group NAME`` runs one group, ``--fan-out``
+all of them in parallel processes (what :func:`~catheter_drake.fem._jit.compile_all`
+starts, so that the FE core never imports these workloads).
 """
 from __future__ import annotations
 
@@ -97,10 +98,29 @@ def group_solvers():
     solve_friction(W, q, np.array([0, 3, 6, 9]), np.full(3, 0.3))
 
 
-GROUPS = {"detection": group_detection, "model": group_model, "inverse": group_inverse,
+GROUPS = {"inverse": group_inverse, "detection": group_detection, "model": group_model,
           "solvers": group_solvers}
 """Workloads by name, the largest first (a worker each; ``compile_all`` starts them in
-this order)."""
+this order, so that the longest tree, the inverse kernel's, does not start last)."""
+
+
+def fan_out(jobs: int) -> bool:
+    """Run every group in its own process, ``jobs`` at a time, in :data:`GROUPS`' order;
+    whether all of them succeeded."""
+    import os
+    import subprocess
+    jobs = max(1, min(len(GROUPS), jobs))
+    pending, running, ok = list(GROUPS), [], True
+    while pending or running:
+        while pending and len(running) < jobs:
+            running.append(subprocess.Popen([sys.executable, "-m", "catheter_drake.cli.compile", "--group",
+                                             pending.pop(0)], env=os.environ, stdin=subprocess.DEVNULL,
+                                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        time.sleep(0.05)
+        for proc in [q for q in running if q.poll() is not None]:
+            running.remove(proc)
+            ok = proc.returncode == 0 and ok
+    return ok
 
 
 @guard
@@ -109,10 +129,13 @@ def main(argv=None) -> int:
     p.add_argument("--jobs", type=number(1, integer=True), default=None,
                    help="processes at a time (default: the number of CPUs)")
     p.add_argument("--group", choices=sorted(GROUPS), help=argparse.SUPPRESS)
+    p.add_argument("--fan-out", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.group:
         GROUPS[a.group]()
         return 0
+    if a.fan_out:   # the worker of fem._jit.compile_all, under its lock
+        return 0 if fan_out(a.jobs or 1) else 1
     from catheter_drake.fem._jit import cache_dir, compile_all
     t0 = time.perf_counter()
     if cache_dir() is None:

@@ -91,15 +91,18 @@ def _stamp_text() -> str:
     return "\n".join(lines) + "\n"
 
 
+def _cache_probe():   # never called: its cache locator names this folder's cache
+    return 0
+
+
 def cache_dir():
     """The folder numba caches this package's FE kernels in (``NUMBA_CACHE_DIR`` or the
     package's ``__pycache__``), or None when caching is off or the folder is not writable."""
     import os
     if numba.config.DISABLE_JIT:
         return None
-    from .so3 import _exp_kernel   # any kernel of the package: its cache's folder
     try:
-        path = _exp_kernel._cache._cache_path
+        path = numba.njit(cache=True)(_cache_probe)._cache._cache_path
         os.makedirs(path, exist_ok=True)
     except (AttributeError, OSError):
         return None
@@ -138,12 +141,11 @@ def ensure_compiled(jobs: int | None = None) -> None:
 def compile_all(jobs: int | None = None, path: str | None = None, want: str | None = None,
                 quiet: bool = False) -> bool:
     """Compile the FE kernels in parallel processes (``jobs`` at a time, default: the CPU
-    count) into numba's cache and write the stamp; returns whether every group compiled.
-    A failed group is not fatal: its kernels then compile at their first call."""
+    count; ``catheter-compile --fan-out`` runs them) into numba's cache and write the
+    stamp; returns whether every group compiled. A failed group is not fatal: its kernels
+    then compile at their first call."""
     import os
     import subprocess
-    import time
-    from ..cli.compile import GROUPS
     path = cache_dir() if path is None else path
     if path is None:
         return False
@@ -157,23 +159,14 @@ def compile_all(jobs: int | None = None, path: str | None = None, want: str | No
         if not quiet and not _FirstCompile.said:
             _FirstCompile.said = True
             print(MESSAGE, file=sys.stderr, flush=True)
-        jobs = max(1, min(len(GROUPS), jobs or os.cpu_count() or 1))
         # the workers import this very package (its folder first on their path) and do not
         # start workers of their own
         root = os.path.dirname(_package_dir())
         env = dict(os.environ, **{ENV_SWITCH: "0"})
         env["PYTHONPATH"] = os.pathsep.join([root] + [q for q in [os.environ.get("PYTHONPATH")] if q])
-        pending, running, ok = list(GROUPS), [], True
-        while pending or running:
-            while pending and len(running) < jobs:
-                g = pending.pop(0)
-                running.append(subprocess.Popen([sys.executable, "-m", "catheter_drake.cli.compile", "--group", g],
-                                                env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                                stderr=subprocess.DEVNULL))
-            time.sleep(0.05)
-            for proc in [q for q in running if q.poll() is not None]:
-                running.remove(proc)
-                ok = proc.returncode == 0 and ok
+        args = [sys.executable, "-m", "catheter_drake.cli.compile", "--fan-out", "--jobs", str(jobs or os.cpu_count() or 1)]
+        ok = subprocess.run(args, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL).returncode == 0
         if ok:
             tmp = f"{stamp}.{os.getpid()}"
             with open(tmp, "w") as f:
