@@ -301,10 +301,20 @@ class RobotLoopSpec:
     # the FE model's shortening minus slack_margin (m). Off: the paper's law.
     pretension: bool = False
     slack_margin: float = 5e-5
+    # Dead-band inverse on the command (control/robot_controller.py backlash_inverse): the
+    # drive's dead band (m, total width) estimate; 0: off, the law's command as is.
+    backlash_play: float = 0.0
+    # Largest change of a cable's command per update, pretension included (m; the drives'
+    # speed times the tracker period); 0: off. Not with feedforward.
+    drive_step: float = 0.0
 
     def validate(self, where: Where) -> None:
         check(0 <= self.slack_margin <= 0.005, where.child("slack_margin"), self.slack_margin,
               "must be in [0, 5 mm] (m)")
+        check(0 <= self.backlash_play <= 0.005, where.child("backlash_play"), self.backlash_play,
+              "must be in [0, 5 mm] (m)")
+        check(0 <= self.drive_step <= 0.01, where.child("drive_step"), self.drive_step,
+              "must be in [0, 10 mm] (m; 0: off)")
         check(0 <= self.K_P <= 2, where.child("K_P"), self.K_P, "must be in [0, 2]")
         check(0 <= self.K_D <= 2, where.child("K_D"), self.K_D, "must be in [0, 2]")
         check(self.start_time >= 0, where.child("start_time"), self.start_time, "must be >= 0 s")

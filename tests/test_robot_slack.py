@@ -99,13 +99,19 @@ def test_opposite_cables_of_the_paper_catheter():
     assert opposite_cables(m) == [(0, 2), (1, 3)]
 
 
-@pytest.mark.parametrize("value, rule", [("-1.0e-4", r"must be in \[0, 5 mm\]"), (".nan", "must be a finite number"),
-                                         ("wide", "must be a number")])
-def test_bad_slack_margin_in_a_scenario_file(tmp_path, value, rule):
+@pytest.mark.parametrize("key, value, rule", [
+    ("slack_margin", "-1.0e-4", r"must be in \[0, 5 mm\]"), ("slack_margin", ".nan", "must be a finite number"),
+    ("slack_margin", "wide", "must be a number"),
+    ("backlash_play", "-1.0e-4", r"must be in \[0, 5 mm\]"), ("backlash_play", ".nan", "must be a finite number"),
+    ("backlash_play", ".inf", "must be a finite number"), ("backlash_play", "wide", "must be a number"),
+    ("drive_step", "-1.0e-4", r"must be in \[0, 10 mm\]"), ("drive_step", ".nan", "must be a finite number"),
+    ("drive_step", ".inf", "must be a finite number")])
+def test_bad_robot_loop_lengths_in_a_scenario_file(tmp_path, key, value, rule):
+    """slack_margin, and the drive compensations of tests/test_robot_compensation.py."""
     src = (ROOT / "models" / "scenarios" / "positioning_60mm.yaml").read_text()
     p = tmp_path / "pre.yaml"
-    p.write_text(src.replace("start_time: 5.5,", f"start_time: 5.5, pretension: true, slack_margin: {value},")
+    p.write_text(src.replace("start_time: 5.5,", f"start_time: 5.5, pretension: true, {key}: {value},")
                  .replace("../catheters", str(ROOT / "models" / "catheters"))
                  .replace("../environments", str(ROOT / "models" / "environments")))
-    with pytest.raises(ConfigError, match=rf"pre\.yaml: robot_loop\.slack_margin = .*: {rule}"):
+    with pytest.raises(ConfigError, match=rf"pre\.yaml: robot_loop\.{key} = .*: {rule}"):
         load_scenario(p)

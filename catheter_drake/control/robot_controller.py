@@ -40,6 +40,19 @@ displacements t (``taut`` in :meth:`update`: the model's shape being the robot's
 mismatch); the difference d_i - d_j, which bends, is the law's. ``margin`` (m) keeps the
 pair short of co-contraction where the model's shortening exceeds the robot's.
 ``last_slack`` reports the offset (c_est - margin - m) added to each cable this update.
+
+Drive rate (``drive_step``, m per update; None, the default: off). The drives move a
+cable at most so far per update (their speed times the period); a command further ahead
+(the pretension's first jump, 0.5 mm on the paper's catheter) is followed updates later
+while the law keeps integrating the unchanged error, and the tip overshoots. With
+``drive_step`` the whole change of the command in one update (law and pretension) is
+scaled down uniformly, like ``max_step``, so that no cable moves more than that.
+
+Backlash compensation (:func:`backlash_inverse`, ``robot_loop.backlash_play``; 0 by
+default: the law's command unchanged). A drive with a dead band of width b between motor
+and cable (the cable's stretch across its sheath's stick band, a gear's lash) moves the
+cable only once the motor has taken up b after a reversal. The classic inverse adds b/2 in
+the direction of the command's last motion, so a reversal jumps the command by b.
 """
 from __future__ import annotations
 
@@ -47,7 +60,7 @@ import numpy as np
 
 from ..fem.constraint_space import ConstraintSpace
 
-__all__ = ["RobotController", "actuator_jacobian", "jacobian_from_compliance", "damped_pinv"]
+__all__ = ["RobotController", "actuator_jacobian", "jacobian_from_compliance", "damped_pinv", "backlash_inverse"]
 
 
 def actuator_jacobian(cs: ConstraintSpace, rcond: float = 1e-9) -> np.ndarray:
@@ -83,6 +96,28 @@ def damped_pinv(J: np.ndarray, sigma_threshold: float, damping: float) -> tuple[
     return np.linalg.solve(JJ, J).T, float(np.sqrt(mu2))
 
 
+def backlash_inverse(d, d_prev, direction, play) -> tuple[np.ndarray, np.ndarray]:
+    """Dead-band inverse of a cable displacement command (module doc).
+
+    d (n_a,) m: the new uncompensated command; d_prev (n_a,) m: the previous one;
+    direction (n_a,): sign (-1, 0, +1) of the command's last nonzero change (0: not moved
+    yet); play (n_a,) or scalar, m >= 0: the drive's dead band (total width). Returns
+    (command, direction'): direction' = sign(d - d_prev) where d != d_prev, else
+    direction; command = d + play / 2 * direction' (m)."""
+    d = np.asarray(d, float).reshape(-1)
+    n = d.shape[0]
+    prev = np.asarray(d_prev, float).reshape(-1)
+    s = np.asarray(direction, float).reshape(-1)
+    b = np.broadcast_to(np.asarray(play, float), (n,))
+    for name, v in (("d", d), ("d_prev", prev), ("direction", s), ("play", b)):
+        if v.shape != (n,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"backlash_inverse: {name} must be {n} finite values, got {v!r}")
+    if np.any(b < 0):
+        raise ValueError(f"backlash_inverse: play must be >= 0 (m), got {b!r}")
+    s = np.where(d > prev, 1.0, np.where(d < prev, -1.0, np.sign(s)))
+    return d + 0.5 * b * s, s
+
+
 class RobotController:
     """PD bending controller with the FE model's Jacobian (eqs. 21-23).
 
@@ -96,12 +131,14 @@ class RobotController:
         d0: initial cable displacement (m).
         pairs: opposite cables [(i, j), ...] for the pretension, with ``slack_margin``
             (m, >= 0); None (default): no pretension, the paper's law.
+        drive_step: largest change of any cable's command per update, pretension included
+            (m, > 0, scalar or (n_a,)); None (default): off.
     """
 
     def __init__(self, n_a: int = 4, K_P: float = 0.2, K_D: float = 0.002,
                  d_min=-0.01, d_max=0.01, max_step=1e-3, mode: str = "decoupled",
                  sigma_threshold: float = 1e-3, damping: float = 1e-2, d0=None, pairs=None,
-                 slack_margin: float | None = None):
+                 slack_margin: float | None = None, drive_step=None):
         if mode not in ("decoupled", "coupled"):
             raise ValueError(f"mode must be 'decoupled' or 'coupled', got {mode!r}")
         self.n_a = int(n_a)
@@ -133,6 +170,12 @@ class RobotController:
             raise ValueError(f"pairs must index two different cables of {n_a}, got {pairs!r}")
         self.slack_margin = None if slack_margin is None else float(slack_margin)
         self.last_slack = np.zeros(n_a)
+        self.drive_step = None
+        if drive_step is not None:
+            ds = np.broadcast_to(np.asarray(drive_step, float), (n_a,)).copy()
+            if not np.all(np.isfinite(ds) & (ds > 0)):
+                raise ValueError(f"drive_step must be finite values > 0 (m), got {drive_step!r}")
+            self.drive_step = ds
 
     def reset(self, d0=None):
         self.e_prev = None
@@ -195,6 +238,11 @@ class RobotController:
         if self.pairs is not None and taut is not None:
             base = base + self._pretension(taut, base)
         new = np.clip(base + u, self.d_min, self.d_max)
+        if self.drive_step is not None:   # the drives' travel in one update (module doc)
+            du = new - self.cable_displacement
+            r = float(np.max(np.abs(du) / self.drive_step))
+            if r > 1.0:
+                new = self.cable_displacement + du / r
         self.last_u = new - self.cable_displacement
         self.cable_displacement = new
         self.e_prev = e

@@ -18,6 +18,10 @@
   producing the whole bend. Without it, the paper's incremental PD; with
   ``robot_loop.pretension`` each pair of opposite cables is kept at the FE model's
   shortening (``fe_cable_displacement``, minus ``slack_margin``; robot_controller.py).
+  ``robot_loop.backlash_play`` (m, 0: off) adds the dead-band inverse
+  (``backlash_inverse``) to the command; the law integrates the uncompensated command.
+  ``robot_loop.drive_step`` (m per update, 0: off) limits each update's command change,
+  pretension included (RobotController ``drive_step``; not with feed-forward).
 
 :func:`make_controller` builds the Diagram with ports :data:`~.ports.CONTROLLER_INPUTS` ->
 :data:`~.ports.CONTROLLER_OUTPUTS` plus ``projection`` (abstract
@@ -39,7 +43,7 @@ from ..geometry.centreline import Centreline
 from ..control.fe_loop import FEControlLoop, LoopMemory
 from ..fem.model import FEModel
 from ..control.projection import Projection, ProjectionFrame
-from ..control.robot_controller import RobotController, jacobian_from_compliance
+from ..control.robot_controller import RobotController, backlash_inverse, jacobian_from_compliance
 from ..scenario import Scenario
 from .codec import BeamCodec
 from .ports import CONTROLLER_INPUTS, ContactSet, Shape
@@ -161,8 +165,12 @@ class RobotControllerSystem(LeafSystem):
     def __init__(self, projection: Projection, period: float, n_a: int = 4, K_P: float = 0.2, K_D: float = 0.002,
                  mode: str = "decoupled", feedforward: bool = False, start_time: float = 0.0, target=None,
                  max_step: float = 1e-3, d_min: float = -0.01, d_max: float = 0.01,
-                 pairs=None, slack_margin: float | None = None):
+                 pairs=None, slack_margin: float | None = None, backlash_play: float = 0.0,
+                 drive_step: float = 0.0):
         super().__init__()
+        if not (np.isfinite(backlash_play) and backlash_play >= 0):
+            raise ValueError(f"backlash_play must be a finite value >= 0 (m), got {backlash_play!r}")
+        self.play = float(backlash_play)
         self.projection = projection
         self.period = float(period)
         self.a = int(n_a)
@@ -174,7 +182,8 @@ class RobotControllerSystem(LeafSystem):
         self.rc = RobotController(self.a, K_P, K_D, d_min=-lim if lim else d_min, d_max=lim if lim else d_max,
                                   max_step=max_step, mode=mode,
                                   pairs=None if feedforward else pairs,
-                                  slack_margin=None if (feedforward or pairs is None) else slack_margin)
+                                  slack_margin=None if (feedforward or pairs is None) else slack_margin,
+                                  drive_step=None if (feedforward or not drive_step) else drive_step)
         self._tip = self.DeclareVectorInputPort("tip_position", 3)
         self._valid = self.DeclareVectorInputPort("tip_valid", 1)
         self._J = self.DeclareVectorInputPort("J_a", 3 * self.a)
@@ -189,9 +198,12 @@ class RobotControllerSystem(LeafSystem):
         self.o_err = self.o_s + 1
         self.o_P = self.o_err + 3
         self.o_F = self.o_P + 3
-        x0 = np.zeros(self.o_F + 9)
+        # backlash compensation: uncompensated command (a), direction of its last motion (a)
+        self.o_law = self.o_F + 9
+        self.o_dir = self.o_law + a
+        x0 = np.zeros(self.o_dir + a)
         x0[self.o_s] = np.nan
-        x0[self.o_F:] = np.eye(3).ravel()
+        x0[self.o_F:self.o_law] = np.eye(3).ravel()
         self._x = self.DeclareDiscreteState(x0)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         xd = {self.xd_ticket()}
@@ -208,7 +220,7 @@ class RobotControllerSystem(LeafSystem):
     def _calc_projection(self, context, output):
         x = self._xv(context)
         e3 = x[self.o_err:self.o_P].copy()
-        F = x[self.o_F:].reshape(3, 3).copy()
+        F = x[self.o_F:self.o_law].reshape(3, 3).copy()
         s = 0.0 if np.isnan(x[self.o_s]) else float(x[self.o_s])
         output.set_value(ProjectionFrame(s, x[self.o_P:self.o_F].copy(), F, e3, F[:, 1:3].T @ e3))
 
@@ -226,7 +238,8 @@ class RobotControllerSystem(LeafSystem):
         pf = self.projection.project(tip, s_hint)
         J = np.asarray(self._J.Eval(context), float).reshape(3, a)
         rc = self.rc
-        rc.cable_displacement = x[self.o_c:self.o_e].copy() if self.feedforward else x[:a].copy()
+        law = x[self.o_law:self.o_dir] if self.play > 0 else x[:a]
+        rc.cable_displacement = x[self.o_c:self.o_e].copy() if self.feedforward else law.copy()
         rc.e_prev = x[self.o_e:self.o_h].copy() if x[self.o_h] > 0.5 else None
         taut = np.asarray(self._dfe.Eval(context), float) if rc.pairs is not None else None
         new = rc.update(tip, pf.P, pf.frame, J, True, self.target, taut)
@@ -235,12 +248,16 @@ class RobotControllerSystem(LeafSystem):
             x[:a] = np.clip(np.asarray(self._dfe.Eval(context), float) + new, self.d_min, self.d_max)
         else:
             x[:a] = new
+        if self.play > 0:   # dead-band inverse on the command (backlash_inverse)
+            cmd, x[self.o_dir:] = backlash_inverse(x[:a], x[self.o_law:self.o_dir], x[self.o_dir:], self.play)
+            x[self.o_law:self.o_dir] = x[:a]
+            x[:a] = np.clip(cmd, self.d_min, self.d_max)
         x[self.o_e:self.o_h] = rc.e_prev
         x[self.o_h] = 1.0
         x[self.o_s] = pf.s
         x[self.o_err:self.o_P] = pf.error_3d
         x[self.o_P:self.o_F] = pf.P
-        x[self.o_F:] = pf.frame.ravel()
+        x[self.o_F:self.o_law] = pf.frame.ravel()
         discrete_state.get_mutable_vector(self._x).SetFromVector(x)
         return EventStatus.Succeeded()
 
@@ -278,7 +295,8 @@ def make_controller(scenario: Scenario, trajectory: Centreline | None = None, mo
     rc = builder.AddNamedSystem("robot_controller", RobotControllerSystem(
         Projection(trajectory, scenario.trajectory.window), 1.0 / scenario.plant.tracker.rate, model.n_cables,
         rl.K_P, rl.K_D, rl.mode, rl.feedforward, rl.start_time, rl.target, rl.max_step, rl.d_min, rl.d_max,
-        *((opposite_cables(model), rl.slack_margin) if rl.pretension else ())))
+        *((opposite_cables(model), rl.slack_margin) if rl.pretension else (None, None)),
+        backlash_play=rl.backlash_play, drive_step=rl.drive_step))
     builder.Connect(gate.get_output_port(), fe.GetInputPort("insertion"))
     builder.Connect(fe.GetOutputPort("J_a"), rc.GetInputPort("J_a"))
     builder.Connect(fe.GetOutputPort("fe_cable_displacement"), rc.GetInputPort("fe_cable_displacement"))
