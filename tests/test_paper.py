@@ -271,12 +271,14 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_ran(tmp_path, how):
     cmd = [sys.executable, "-m", "catheter_drake.cli.paper", "--out", str(out), "--only",
            "tracking_rigid_2p4,tracking_rigid_1p2", "--duration", "20"]
     # (20 s each: the second run must still be running when its log has begun, whatever
-    # the machine's speed; at 3 s it could end before the signal reached it)
+    # the machine's speed)
     # its own process group, as a shell's foreground job: Ctrl-C signals the whole group
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         deadline = time.monotonic() + 240
-        second = out / ".staging" / "tracking_rigid_2p4.log.jsonl"     # the set's order: 1p2, then 2p4
+        # the second run under way (the set's order: 1p2, then 2p4): its log is written
+        # under the partial name until the run ends
+        second = out / ".staging" / "tracking_rigid_2p4.log.jsonl.partial"
         while not (second.exists() and second.stat().st_size > 2000):
             assert proc.poll() is None, proc.communicate()
             assert time.monotonic() < deadline
