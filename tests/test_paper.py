@@ -273,7 +273,11 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_ran(tmp_path, how):
     # (20 s each: the second run must still be running when its log has begun, whatever
     # the machine's speed)
     # its own process group, as a shell's foreground job: Ctrl-C signals the whole group
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    # with SIGINT at its default, as a foreground job has it whoever started the test run
+    # (a runner started in the background by a non-interactive shell ignores SIGINT, and
+    # an ignored signal stays ignored across exec)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 240
         # the second run under way (the set's order: 1p2, then 2p4): its log is written
