@@ -20,11 +20,11 @@ from catheter_drake.cli.common import Parser, guard, number
 __all__ = ["GROUPS", "main"]
 
 
-def _paper_model(environment: str | None):
+def _paper_model(environment: str | None, catheter: str = "paper_catheter.yaml"):
     from catheter_drake.fem.model import FEModel
     from catheter_drake.resources import model_path
     env = None if environment is None else model_path("environments", environment)
-    return FEModel.from_files(model_path("catheters", "paper_catheter.yaml"), env)
+    return FEModel.from_files(model_path("catheters", catheter), env)
 
 
 def _obstacles():
@@ -62,9 +62,7 @@ def group_model():
     m = _paper_model(None)
     m.step(m.rest_state(0.1), Inputs(insertion=0.1, cable_displacements=np.array([0, 0, 0, 1e-4])))
     m.step(m.rest_state(0.1), Inputs(insertion=0.1, cable_tensions=np.array([0, 0, 0, 0.5])))
-    from catheter_drake.fem.model import FEModel as _M
-    from catheter_drake.resources import model_path
-    mf = _M.from_files(model_path("catheters", "paper_catheter_cable_friction.yaml"))
+    mf = _paper_model(None, "paper_catheter_cable_friction.yaml")
     mf.step(mf.rest_state(0.1), Inputs(insertion=0.1, cable_tensions=np.array([0, 0, 0, 0.5])))
 
 
