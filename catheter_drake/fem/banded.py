@@ -1,7 +1,9 @@
 """Banded symmetric assembly and Cholesky factorisation for a chain of beam elements.
 
 Global DOFs are node-major, 6 per node ([p, theta]); an element couples 12 consecutive
-DOFs, so the stiffness has half-bandwidth 11. It is stored in LAPACK's lower band form
+DOFs, so the stiffness has half-bandwidth 11 and is block tridiagonal in 6 x 6 node
+blocks (the factorisation and the substitutions use that: a band always starts at a
+node and holds whole nodes). It is stored in LAPACK's lower band form
 ``ab[i - j, j] = K[i, j]`` (12 x n), Fortran-ordered, i.e. each column's band is
 contiguous. The factorisation, the solves and the projected compliance W = H K^-1 H^T
 are compiled kernels; no dense matrix, no inverse is ever formed.
@@ -43,36 +45,86 @@ def _assemble_vector(ge, out):
 @njit
 def _cholesky(c):
     """In-place lower band Cholesky of ``c`` (n, 12) = ab^T; returns 0, or j + 1 at the
-    first non-positive pivot j."""
+    first non-positive pivot j.
+
+    The band is that of a chain of 6-DOF nodes starting at a node (n a multiple of 6, DOF
+    j in node j // 6): K is block tridiagonal in 6 x 6 node blocks, and so is its factor
+    (no fill), so column j has entries only down to the end of the next node, 11 - j % 6
+    below the diagonal; the band entries beyond are ignored (they are zero in K). Per
+    node: the 6 x 6 diagonal block is factored, L21 = A21 L11^-T, and the next diagonal
+    block loses L21 L21^T, all on small fixed-size blocks held in local arrays."""
     n = c.shape[0]
-    for j in range(n):
-        ajj = c[j, 0]
-        if not ajj > 0.0:
-            return j + 1
-        ajj = np.sqrt(ajj)
-        c[j, 0] = ajj
-        kn = min(BW - 1, n - 1 - j)
-        inv = 1.0 / ajj
-        for i in range(1, kn + 1):
-            c[j, i] *= inv
-        for k in range(1, kn + 1):       # trailing update of columns j+1 .. j+kn
-            ljk = c[j, k]
-            col = j + k
-            for i in range(k, kn + 1):
-                c[col, i - k] -= c[j, i] * ljk
+    nb = n // 6
+    D = np.empty((6, 6))
+    Lo = np.empty((6, 6))
+    inv = np.empty(6)
+    for I in range(nb):
+        o = 6 * I
+        for s in range(6):
+            for r in range(s, 6):
+                D[r, s] = c[o + s, r - s]
+        for s in range(6):                  # L11 = chol(D), left-looking by columns
+            acc = D[s, s]
+            for k in range(s):
+                acc -= D[s, k] * D[s, k]
+            if not acc > 0.0:
+                return o + s + 1
+            d = np.sqrt(acc)
+            D[s, s] = d
+            iv = 1.0 / d
+            inv[s] = iv
+            for r in range(s + 1, 6):
+                acc = D[r, s]
+                for k in range(s):
+                    acc -= D[r, k] * D[s, k]
+                D[r, s] = acc * iv
+        for s in range(6):
+            for r in range(s, 6):
+                c[o + s, r - s] = D[r, s]
+        if I == nb - 1:
+            break
+        for s in range(6):                  # A21[r, s] = K[o + 6 + r, o + s] = c[o + s, 6 + r - s]
+            for r in range(6):
+                Lo[r, s] = c[o + s, 6 + r - s]
+        for s in range(6):                  # L21 = A21 L11^-T
+            iv = inv[s]
+            for r in range(6):
+                acc = Lo[r, s]
+                for k in range(s):
+                    acc -= Lo[r, k] * D[s, k]
+                Lo[r, s] = acc * iv
+        for s in range(6):
+            for r in range(6):
+                c[o + s, 6 + r - s] = Lo[r, s]
+        for s in range(6):                  # A22 -= L21 L21^T (lower part)
+            for r in range(s, 6):
+                acc = 0.0
+                for k in range(6):
+                    acc += Lo[r, k] * Lo[s, k]
+                c[o + 6 + s, r - s] -= acc
     return 0
 
 
 @njit
-def _forward_row(c, Z, j, k):
-    """Row j of forward substitution L Z = B for the first k columns of Z (n, m), in place."""
-    inv = 1.0 / c[j, 0]
-    for a in range(k):
-        Z[j, a] *= inv
-    for i in range(1, min(BW, c.shape[0] - j)):
-        l = c[j, i]
+def _forward_rows(c, Z, j0, j1, k):
+    """Rows j0 .. j1 - 1 of forward substitution L Z = B for the first k columns of Z (n, m),
+    in place (column j of L has 11 - j % 6 entries below the diagonal, see :func:`_cholesky`)."""
+    n = c.shape[0]
+    for j in range(j0, j1):
+        inv = 1.0 / c[j, 0]
+        ni = min(BW - j % 6, n - j)
+        if k == 1:
+            z = Z[j, 0] * inv
+            Z[j, 0] = z
+            for i in range(1, ni):
+                Z[j + i, 0] -= c[j, i] * z
+            continue
         for a in range(k):
-            Z[j + i, a] -= l * Z[j, a]
+            Z[j, a] *= inv
+        for i in range(1, ni):
+            l = c[j, i]
+            for a in range(k):
+                Z[j + i, a] -= l * Z[j, a]
 
 
 @njit
@@ -81,11 +133,18 @@ def _backward(c, b):
     n = c.shape[0]
     k = b.shape[1]
     for j in range(n - 1, -1, -1):
-        for i in range(1, min(BW, n - j)):
+        inv = 1.0 / c[j, 0]
+        ni = min(BW - j % 6, n - j)
+        if k == 1:
+            acc = b[j, 0]
+            for i in range(1, ni):
+                acc -= c[j, i] * b[j + i, 0]
+            b[j, 0] = acc * inv
+            continue
+        for i in range(1, ni):
             l = c[j, i]
             for a in range(k):
                 b[j, a] -= l * b[j + i, a]
-        inv = 1.0 / c[j, 0]
         for a in range(k):
             b[j, a] *= inv
 
@@ -93,10 +152,8 @@ def _backward(c, b):
 @njit
 def _solve(c, b):
     """x = K^-1 b for the factor ``c`` (n, 12), b (n,) or (n, k) as (n, k) C-ordered, in place."""
-    k = b.shape[1]
-    for j in range(c.shape[0]):           # L y = b
-        _forward_row(c, b, j, k)
-    _backward(c, b)                       # L^T x = y
+    _forward_rows(c, b, 0, c.shape[0], b.shape[1])   # L y = b
+    _backward(c, b)                                  # L^T x = y
 
 
 @njit
@@ -128,14 +185,21 @@ def _projected_compliance(c, H, first, W, Z, order, hb):
             Z[j, 1 + a] = H[row, j]
     Ws = np.zeros((m + 1, m + 1))
     k = 1
-    for j in range(n):
+    j = 0
+    while j < n:
         while k < m + 1 and first[order[k - 1]] <= j:
             k += 1
-        _forward_row(c, Z, j, k)
-        for a in range(k):
+        if k == 1:                     # b alone, up to the first row's first column
+            j1 = n if m == 0 else min(n, max(first[order[0]], j + 1))
+            _forward_rows(c, Z, j, j1, 1)
+            j = j1
+            continue
+        _forward_rows(c, Z, j, j + 1, k)
+        for a in range(1, k):          # (Ws[0, 0], |L^-1 b|^2, is not needed)
             za = Z[j, a]
             for b in range(a + 1):
                 Ws[a, b] += za * Z[j, b]
+        j += 1
     for a in range(m):
         hb[order[a]] = Ws[1 + a, 0]
         for b in range(a + 1):
@@ -170,8 +234,9 @@ class BandedCholesky:
     def __init__(self, ab: np.ndarray, overwrite: bool = False):
         """Factor the band ``ab`` (12, n); ``overwrite``: ``ab`` may be destroyed (saves a
         copy when it is Fortran-ordered)."""
-        if ab.shape[0] != BW:
-            raise ValueError(f"band of {ab.shape[0]} rows, expected {BW}")
+        if ab.shape[0] != BW or ab.shape[1] % 6:
+            raise ValueError(f"BandedCholesky: band of shape {ab.shape}, expected ({BW}, 6k): the DOFs of whole "
+                             f"6-DOF nodes of a chain")
         c = ab.T
         if not (overwrite and c.flags.c_contiguous and c.dtype == np.float64):
             c = np.array(c, dtype=float, order="C")

@@ -122,13 +122,35 @@ def _series_coefficients(degree: int) -> np.ndarray:
 _SERIES_MAX = 1.0
 _SERIES = _series_coefficients(18)
 
+
+def _terms_needed(series: np.ndarray, eps: float = 2.0 ** -54) -> np.ndarray:
+    """t_K (K = 0 .. nk): below the angle t_K the first K terms of every one of the ten
+    series are enough, the first omitted term (times 1.2 for the rest of the tail, which
+    shrinks faster than (t / pi)^2 per term) staying below ``eps`` of the function's
+    value; t_nk = inf. Found on a grid of angles up to 1 rad."""
+    nk = series.shape[0]
+    out = np.zeros(nk + 1)
+    t = np.linspace(1e-6, _SERIES_MAX, 4001)
+    q = t * t
+    vals = np.array([np.polyval(series[::-1, j], q) for j in range(series.shape[1])])
+    for K in range(1, nk):
+        bad = np.flatnonzero(~np.all(1.2 * np.abs(series[K][:, None]) * q ** K <= eps * np.abs(vals), axis=0))
+        out[K] = _SERIES_MAX if not len(bad) else (t[bad[0] - 1] if bad[0] > 0 else 0.0)
+    out[nk] = np.inf
+    return out
+
+
+_TERMS_BELOW = _terms_needed(_SERIES)   # a constant of _rotation_kernel (its degree per angle)
+
 @njit
 def _rotation_kernel(R, series, series_max, phi, Eh, JM):
     """phi = log(R_a^T R_b), exp(phi/2) and [J_r(phi)^-1; M] of every element (see
     :func:`rotation_terms`), written into ``phi`` (ne,3), ``Eh`` (ne,3,3), ``JM`` (ne,6,3).
 
     Each of the three is c0 I + c1 [v] + c2 v v^T on the axial vector v of (Dr - Dr^T)/2
-    (phi = f v), with scalar coefficients of the angle t (series in t^2 or closed forms)."""
+    (phi = f v), with scalar coefficients of the angle t (series in t^2 or closed forms).
+    A series is summed to as many terms as the angle needs (:data:`_TERMS_BELOW`, for the
+    module's ``series``: 4 at 0.01 rad), the ten of them together term by term."""
     ne = R.shape[0] - 1
     nk = series.shape[0]
     coef = np.empty(10)
@@ -144,11 +166,14 @@ def _rotation_kernel(R, series, series_max, phi, Eh, JM):
         t = np.arctan2(np.sqrt(v0 * v0 + v1 * v1 + v2 * v2), c)
         q = t * t
         if t < series_max:
+            K = 1
+            while K < nk and t >= _TERMS_BELOW[K]:
+                K += 1
             for j in range(10):
-                acc = series[nk - 1, j]
-                for k in range(nk - 2, -1, -1):
-                    acc = acc * q + series[k, j]
-                coef[j] = acc
+                coef[j] = series[K - 1, j]
+            for k in range(K - 2, -1, -1):
+                for j in range(10):
+                    coef[j] = coef[j] * q + series[k, j]
         else:
             s, cs = np.sin(t), np.cos(t)
             sh, ch = np.sin(0.5 * t), np.cos(0.5 * t)
@@ -180,6 +205,21 @@ def _rotation_kernel(R, series, series_max, phi, Eh, JM):
         poly3(JM[e, 3:6], coef[7], coef[8], coef[9], v0, v1, v2)
 
 
+@njit(inline="always")
+def _strains(e, p, R, L0, kappa0, phi, Eh, Rm, gam, kap, d):
+    """Element e's mid frame Rm[e] = R_a exp(phi/2), chord d = p_b - p_a (3,), and strains
+    gam[e] = R_m^T d / L0 - e_x, kap[e] = phi / L0 - kappa0 (1/m), in place."""
+    L = L0[e]
+    for i in range(3):
+        for j in range(3):
+            Rm[e, i, j] = R[e, i, 0] * Eh[e, 0, j] + R[e, i, 1] * Eh[e, 1, j] + R[e, i, 2] * Eh[e, 2, j]
+    for i in range(3):
+        d[i] = p[e + 1, i] - p[e, i]
+    for j in range(3):
+        gam[e, j] = (Rm[e, 0, j] * d[0] + Rm[e, 1, j] * d[1] + Rm[e, 2, j] * d[2]) / L
+        kap[e, j] = phi[e, j] / L - kappa0[e, j]
+    gam[e, 0] -= 1.0
+
 @njit
 def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
                     grad, K, Kmat, Rm, gam, kap, n, m):
@@ -196,79 +236,106 @@ def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
     D = th_b - th_a]: force N_w = R_m n gives -[N_w]x / 2 between dp and S and
     sym(N_w d^T) / 8 - (N_w . d) I / 4 within S; moment mu_w = R_m m gives [mu_w]x / 4
     between S and D (the frame's rotation of mu_w plus the variation of J_r^-T; it couples
-    torsion with bending and governs lateral-torsional modes of a bent rod)."""
+    torsion with bending and governs lateral-torsional modes of a bent rod).
+
+    Computed block by block, never as the 6 x 12 product: with A = RmT, X1 = [h](RmT -
+    M R_b^T), X2 = [h] M R_b^T, J = J_r^-1 R_b^T and Dg, Dk the diagonal stiffnesses / L0,
+    the blocks of K_material are +-A^T Dg A, +-A^T Dg X_i, X_i^T Dg X_j +- J^T Dk J."""
     ne = L0.shape[0]
-    B = np.zeros((6, 12))
-    XY = np.empty((3, 6))
-    MR = np.empty((6, 3))
-    h = np.empty(3)
     d = np.empty(3)
-    nm = np.empty(6)
-    Dm = np.empty(6)
+    h = np.empty(3)
+    MR = np.empty((6, 3))
+    X = np.empty((2, 3, 3))     # X1 = [h](RmT - M Rb^T), X2 = [h] M Rb^T
+    Y = np.empty((3, 3))
+    P = np.empty((3, 3))        # Dg A  (A = Rm^T)
+    Q = np.empty((2, 3, 3))     # Dg X1, Dg X2
+    Jd = np.empty((3, 3))       # Dk J
     Nw = np.empty(3)
     Mw = np.empty(3)
-    G = np.zeros((12, 12))
+    S = np.empty((3, 3))
+    T = np.empty((3, 3))
+    Mh = np.empty((3, 3))
     for e in range(ne):
         L = L0[e]
-        # R_m = R_a exp(phi/2); h = R_m^T d
+        _strains(e, p, R, L0, kappa0, phi, Eh, Rm, gam, kap, d)
         for i in range(3):
-            for j in range(3):
-                Rm[e, i, j] = R[e, i, 0] * Eh[e, 0, j] + R[e, i, 1] * Eh[e, 1, j] + R[e, i, 2] * Eh[e, 2, j]
-        for i in range(3):
-            d[i] = p[e + 1, i] - p[e, i]
-        for j in range(3):
-            h[j] = Rm[e, 0, j] * d[0] + Rm[e, 1, j] * d[1] + Rm[e, 2, j] * d[2]
-        for i in range(3):
-            gam[e, i] = h[i] / L - (1.0 if i == 0 else 0.0)
-            kap[e, i] = phi[e, i] / L - kappa0[e, i]
+            h[i] = L * (gam[e, i] + (1.0 if i == 0 else 0.0))
             n[e, i] = Cg[e, i] * gam[e, i]
             m[e, i] = Ck[e, i] * kap[e, i]
-            nm[i] = n[e, i]
-            nm[3 + i] = m[e, i]
-            Dm[i] = Cg[e, i] / L
-            Dm[3 + i] = Ck[e, i] / L
-        # [J_r^-1; M] R_b^T
         for i in range(6):
             for j in range(3):
                 MR[i, j] = JM[e, i, 0] * R[e + 1, j, 0] + JM[e, i, 1] * R[e + 1, j, 1] + JM[e, i, 2] * R[e + 1, j, 2]
+        # Y = columns of (A - Mr), then X1 = [h] Y, X2 = [h] Mr
         for i in range(3):
             for j in range(3):
-                XY[i, j] = Rm[e, j, i] - MR[3 + i, j]
-                XY[i, 3 + j] = MR[3 + i, j]
-        for i in range(3):
-            for j in range(3):
-                B[i, j] = -Rm[e, j, i]
-                B[i, 6 + j] = Rm[e, j, i]
-                B[3 + i, 3 + j] = -MR[i, j]
-                B[3 + i, 9 + j] = MR[i, j]
-        # [h]x XY
-        for j in range(6):
-            x0, x1, x2 = XY[0, j], XY[1, j], XY[2, j]
-            c = 3 + j if j < 3 else 6 + j
-            B[0, c] = -h[2] * x1 + h[1] * x2
-            B[1, c] = h[2] * x0 - h[0] * x2
-            B[2, c] = -h[1] * x0 + h[0] * x1
-        for c in range(12):
-            acc = 0.0
-            for r in range(6):
-                acc += nm[r] * B[r, c]
-            grad[e, c] = acc
+                Y[i, j] = Rm[e, j, i] - MR[3 + i, j]
+        for j in range(3):
+            for q in range(2):
+                if q == 0:
+                    y0, y1, y2 = Y[0, j], Y[1, j], Y[2, j]
+                else:
+                    y0, y1, y2 = MR[3, j], MR[4, j], MR[5, j]
+                X[q, 0, j] = -h[2] * y1 + h[1] * y2
+                X[q, 1, j] = h[2] * y0 - h[0] * y2
+                X[q, 2, j] = -h[1] * y0 + h[0] * y1
+        n0, n1, n2 = n[e, 0], n[e, 1], n[e, 2]
+        m0, m1, m2 = m[e, 0], m[e, 1], m[e, 2]
+        for j in range(3):
+            rn = Rm[e, j, 0] * n0 + Rm[e, j, 1] * n1 + Rm[e, j, 2] * n2      # (A^T n)_j = (Rm n)_j
+            jm = MR[0, j] * m0 + MR[1, j] * m1 + MR[2, j] * m2               # (J^T m)_j
+            grad[e, j] = -rn
+            grad[e, 6 + j] = rn
+            grad[e, 3 + j] = X[0, 0, j] * n0 + X[0, 1, j] * n1 + X[0, 2, j] * n2 - jm
+            grad[e, 9 + j] = X[1, 0, j] * n0 + X[1, 1, j] * n1 + X[1, 2, j] * n2 + jm
         if not tangent:
             continue
-        for a in range(12):
-            for b in range(a + 1):
-                acc = 0.0
-                for r in range(6):
-                    acc += B[r, a] * Dm[r] * B[r, b]
-                Kmat[e, a, b] = acc
-                Kmat[e, b, a] = acc
+        g0, g1, g2 = Cg[e, 0] / L, Cg[e, 1] / L, Cg[e, 2] / L
+        k0, k1, k2 = Ck[e, 0] / L, Ck[e, 1] / L, Ck[e, 2] / L
+        for j in range(3):
+            P[0, j] = g0 * Rm[e, j, 0]
+            P[1, j] = g1 * Rm[e, j, 1]
+            P[2, j] = g2 * Rm[e, j, 2]
+            for q in range(2):
+                Q[q, 0, j] = g0 * X[q, 0, j]
+                Q[q, 1, j] = g1 * X[q, 1, j]
+                Q[q, 2, j] = g2 * X[q, 2, j]
+            Jd[0, j] = k0 * MR[0, j]
+            Jd[1, j] = k1 * MR[1, j]
+            Jd[2, j] = k2 * MR[2, j]
+        Ke = Kmat[e]
+        for i in range(3):
+            for j in range(3):
+                # A^T P, A^T Q1, A^T Q2 (A^T[i, r] = Rm[i, r])
+                app = Rm[e, i, 0] * P[0, j] + Rm[e, i, 1] * P[1, j] + Rm[e, i, 2] * P[2, j]
+                aq1 = Rm[e, i, 0] * Q[0, 0, j] + Rm[e, i, 1] * Q[0, 1, j] + Rm[e, i, 2] * Q[0, 2, j]
+                aq2 = Rm[e, i, 0] * Q[1, 0, j] + Rm[e, i, 1] * Q[1, 1, j] + Rm[e, i, 2] * Q[1, 2, j]
+                x11 = X[0, 0, i] * Q[0, 0, j] + X[0, 1, i] * Q[0, 1, j] + X[0, 2, i] * Q[0, 2, j]
+                x12 = X[0, 0, i] * Q[1, 0, j] + X[0, 1, i] * Q[1, 1, j] + X[0, 2, i] * Q[1, 2, j]
+                x22 = X[1, 0, i] * Q[1, 0, j] + X[1, 1, i] * Q[1, 1, j] + X[1, 2, i] * Q[1, 2, j]
+                jj = MR[0, i] * Jd[0, j] + MR[1, i] * Jd[1, j] + MR[2, i] * Jd[2, j]
+                Ke[i, j] = app
+                Ke[6 + i, 6 + j] = app
+                Ke[i, 6 + j] = -app
+                Ke[6 + i, j] = -app
+                Ke[i, 3 + j] = -aq1
+                Ke[3 + j, i] = -aq1
+                Ke[i, 9 + j] = -aq2
+                Ke[9 + j, i] = -aq2
+                Ke[6 + i, 3 + j] = aq1
+                Ke[3 + j, 6 + i] = aq1
+                Ke[6 + i, 9 + j] = aq2
+                Ke[9 + j, 6 + i] = aq2
+                Ke[3 + i, 3 + j] = x11 + jj
+                Ke[9 + i, 9 + j] = x22 + jj
+                Ke[3 + i, 9 + j] = x12 - jj
+                Ke[9 + j, 3 + i] = x12 - jj
         if not geometric:
             continue
         for i in range(3):
-            Nw[i] = Rm[e, i, 0] * nm[0] + Rm[e, i, 1] * nm[1] + Rm[e, i, 2] * nm[2]
-            Mw[i] = Rm[e, i, 0] * nm[3] + Rm[e, i, 1] * nm[4] + Rm[e, i, 2] * nm[5]
+            Nw[i] = Rm[e, i, 0] * n0 + Rm[e, i, 1] * n1 + Rm[e, i, 2] * n2
+            Mw[i] = Rm[e, i, 0] * m0 + Rm[e, i, 1] * m1 + Rm[e, i, 2] * m2
         Nd = Nw[0] * d[0] + Nw[1] * d[1] + Nw[2] * d[2]
-        # S = [N_w]x / 2 and Mh = [mu_w]x / 2, in the blocks of the constant map
+        Kg = K[e]
         for i in range(3):
             for j in range(3):
                 if i == j:
@@ -276,26 +343,57 @@ def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
                     mh = 0.0
                 else:
                     k = 3 - i - j
-                    sign = 1.0 if (j - i) % 3 == 1 else -1.0   # [v]x[i, j] = -sign * v[k]
+                    sign = 1.0 if (j - i) % 3 == 1 else -1.0
                     s = -0.5 * sign * Nw[k]
                     mh = -0.5 * sign * Mw[k]
                 tt = 0.125 * (Nw[i] * d[j] + Nw[j] * d[i]) - (0.25 * Nd if i == j else 0.0)
-                # blocks a, b in {0: p_a, 1: th_a, 2: p_b, 3: th_b} of 3 x 3
-                G[0 + i, 3 + j] = s
-                G[0 + i, 9 + j] = s
-                G[3 + i, 6 + j] = s
-                G[9 + i, 6 + j] = s
-                G[6 + i, 3 + j] = -s
-                G[6 + i, 9 + j] = -s
-                G[3 + i, 0 + j] = -s
-                G[9 + i, 0 + j] = -s
-                G[3 + i, 3 + j] = tt
-                G[9 + i, 9 + j] = tt
-                G[3 + i, 9 + j] = tt + mh
-                G[9 + i, 3 + j] = tt - mh
-        for a in range(12):
-            for b in range(12):
-                K[e, a, b] = Kmat[e, a, b] + G[a, b]
+                S[i, j] = s
+                T[i, j] = tt
+                Mh[i, j] = mh
+        for i in range(3):
+            for j in range(3):
+                s = S[i, j]
+                tt = T[i, j]
+                mh = Mh[i, j]
+                Kg[0 + i, 3 + j] = Ke[0 + i, 3 + j] + s
+                Kg[0 + i, 9 + j] = Ke[0 + i, 9 + j] + s
+                Kg[3 + i, 6 + j] = Ke[3 + i, 6 + j] + s
+                Kg[9 + i, 6 + j] = Ke[9 + i, 6 + j] + s
+                Kg[6 + i, 3 + j] = Ke[6 + i, 3 + j] - s
+                Kg[6 + i, 9 + j] = Ke[6 + i, 9 + j] - s
+                Kg[3 + i, 0 + j] = Ke[3 + i, 0 + j] - s
+                Kg[9 + i, 0 + j] = Ke[9 + i, 0 + j] - s
+                Kg[3 + i, 3 + j] = Ke[3 + i, 3 + j] + tt
+                Kg[9 + i, 9 + j] = Ke[9 + i, 9 + j] + tt
+                Kg[3 + i, 9 + j] = Ke[3 + i, 9 + j] + tt + mh
+                Kg[9 + i, 3 + j] = Ke[9 + i, 3 + j] + tt - mh
+                Kg[i, j] = Ke[i, j]
+                Kg[6 + i, 6 + j] = Ke[6 + i, 6 + j]
+                Kg[i, 6 + j] = Ke[i, 6 + j]
+                Kg[6 + i, j] = Ke[6 + i, j]
+
+
+@njit
+def _energy_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh):
+    """Elastic energy (J) of the chain, sum over elements of L0/2 (Gamma . n + kappa . m)
+    (n = C_g Gamma, m = C_k kappa), from the frames' rotation terms ``phi``, ``Eh`` of
+    :func:`rotation_terms`: the strains alone, no gradient or tangent."""
+    ne = L0.shape[0]
+    Rm = np.empty((ne, 3, 3))
+    gam = np.empty((ne, 3))
+    kap = np.empty((ne, 3))
+    d = np.empty(3)
+    U = 0.0
+    for e in range(ne):
+        _strains(e, p, R, L0, kappa0, phi, Eh, Rm, gam, kap, d)
+        acc = 0.0
+        for i in range(3):
+            acc += gam[e, i] * (Cg[e, i] * gam[e, i])
+        acc2 = 0.0
+        for i in range(3):
+            acc2 += kap[e, i] * (Ck[e, i] * kap[e, i])
+        U += 0.5 * L0[e] * (acc + acc2)
+    return U
 
 
 @njit

@@ -38,8 +38,8 @@ from .so3 import _exp_kernel
 from ._jit import ensure_compiled, njit
 from .banded import (BandAssembler, BandedCholesky, NotPositiveDefinite, _assemble_band, _assemble_vector, _backward,
                      _cholesky, _projected_compliance)
-from .beam import (_SERIES, _SERIES_MAX, _element_kernel, _rotation_kernel, chord_consistent_positions,
-                   effective_shear, element_terms, mid_frames, rotation_terms)
+from .beam import (_SERIES, _SERIES_MAX, _chord_kernel, _element_kernel, _energy_kernel, _rotation_kernel,
+                   chord_consistent_positions, effective_shear, element_terms, mid_frames, rotation_terms)
 from .cables import CableFriction, Cables
 from .catheter import CatheterSpec, Sections, load_catheter
 from .constraint_space import ConstraintSpace
@@ -794,8 +794,9 @@ class FEModel:
     def _residual(self, state: BeamState, inputs: Inputs, lin: _Linearisation, lam: np.ndarray,
                   rot=None) -> float:
         """Out-of-balance force at ``state`` with forces lam along the rows of ``lin`` re-evaluated there."""
-        t = element_terms(state.p, state.R, self.L0, self.C_gamma, self.C_kappa, tangent=False, rot=rot)
-        f = self._external(state, inputs) - self._assembler.assemble_vector(t.grad)
+        R = np.ascontiguousarray(state.R, dtype=float)
+        f = _out_of_balance(np.ascontiguousarray(state.p, dtype=float), R, *(rotation_terms(R) if rot is None else rot),
+                            self.L0, self.C_gamma, self.C_kappa, self._external(state, inputs))
         N = self.n_nodes
         if lin.n_a:
             fr = lin.cable_friction
@@ -854,31 +855,34 @@ class FEModel:
         external ones plus H^T lam) nor for corrections below 1e-3 of the catheter's
         length (Newton's local steps, where the full step is the right one). ``U0``: U(x)
         when known. Returns the update and its U (None when not evaluated)."""
-        lam_rows = np.zeros(len(lin.order))
-        lam_rows[lin.n_e:] = lam
-        dx = lin.increment(lam_rows)
-        dq = dx.reshape(-1, 6)
-        rot = float(np.sqrt(np.max(np.einsum("ij,ij->i", dq[:, 3:], dq[:, 3:])))) if dq.size else 0.0
-        if not rot > 0.0:
-            return full, None
-        scale = min(1.0, max_rotation / rot)   # the cap _update applied
-        Ht_lam = lin.H.T @ lam_rows
-        slope = -scale * float((lin.f + Ht_lam) @ dx)
-        work = scale * float((self._external(state, inputs)[6:] + Ht_lam) @ dx)
-        if U0 is None:
-            U0 = self.energy(state)
-        best, best_phi, best_U, t = full, np.inf, None, 1.0
-        for _ in range(halvings + 1):
-            trial = full if t == 1.0 else self._update(state, lin, lam, t * scale * rot, consistent=True)[:3]
-            U = float(element_terms(trial[0].p, trial[0].R, self.L0, self.C_gamma, self.C_kappa, tangent=False,
-                                    rot=trial[2]).energy.sum())
-            phi = U - U0 - t * work
-            if phi <= 1e-4 * t * slope + 1e-12 * (abs(U0) + abs(work)):
-                return trial, U
-            if phi < best_phi:
-                best, best_phi, best_U = trial, phi, U
-            t *= 0.5
-        return best, best_U
+        lam = np.ascontiguousarray(lam, dtype=float)
+        chord = lin.n_c == 0 and lin.n_b == 0   # as _update's chord-consistent positions
+        new, _, rot = full
+        p = np.ascontiguousarray(state.p, dtype=float)
+        R = np.ascontiguousarray(state.R, dtype=float)
+        t, U, _, _, cap = _line_search_kernel(
+            lin.K._c, lin.Z, lin.order, lin.H, lin.n_e, lam, chord, float(max_rotation), p, R,
+            lin.Rm, lin.f, self._external(state, inputs), _SERIES, _SERIES_MAX, self.L0, self.C_gamma, self.C_kappa,
+            np.nan if U0 is None else float(U0), (new.p, new.R, *rot, 0.0, 0.0), halvings)
+        if t == 1.0:
+            return full, (None if np.isnan(U) else U)
+        return self._update(state, lin, lam, cap, consistent=True)[:3], U
+
+    def _solve_free(self, s: BeamState, inputs: Inputs, rot, U, max_iterations: int, max_rotation: float,
+                    big: float, screen: float, tol: float):
+        """:func:`_newton_kernel` from ``s`` for :meth:`solve` (no rows but the effector's)."""
+        e = Contacts.empty()
+        p = np.ascontiguousarray(s.p, dtype=float)
+        R = np.ascontiguousarray(s.R, dtype=float)
+        f_ext = self._external(s, inputs)
+        lin_args = (_SERIES, _SERIES_MAX, self.L0, self.C_gamma, self.C_kappa, self.geometric_stiffness, _NO_K,
+                    f_ext, self.tip_offset, _NO_ROWS, _NO_VEC, self._cable_first, e.element, e.weight, e.normal,
+                    e.rot, e.gap, e.compliance, e.xi, e.sample, e.source, e.s, e.radius, _NO_VEC, _NO_TUBE,
+                    _NO_PIECES, _NO_TAN, _NO_ROWS, _NO_VEC, _NO_ORDER, _NO_D)
+        floors = (_ROUND_OFF_MARGIN, self._floor_force, self._floor_moment, self._floor_bending)
+        return _newton_kernel(p, R, *(_NO_ROT_TERMS if rot is None else rot), rot is not None, lin_args, f_ext,
+                              int(max_iterations), float(max_rotation), float(big), float(screen), float(tol),
+                              floors, np.nan if U is None else float(U), 20)
 
     @staticmethod
     def _tangential_forces(lin: _Linearisation, lam: np.ndarray) -> np.ndarray:
@@ -959,9 +963,37 @@ class FEModel:
         if self.cables.has_friction:
             held = (np.zeros((self.n_nodes - 1, self.n_cables)) if s.cable_profile is None
                     else np.array(s.cable_profile, float))
+        # Only the effector's rows and loads independent of the state: the whole iteration
+        # is one compiled call per load step (_newton_kernel), the same passes in the same order.
+        free = (self.environment is None and not self.n_cables and inputs.prescribed_tip is None
+                and not (self.tip_offset and inputs.tip_force is not None))
         for j in range(1, load_steps + 1):
             frac = j / load_steps
             inp = _scaled(inputs, frac) if load_steps > 1 else inputs
+            if free:
+                out = self._solve_free(s, inp, rot, U, max_iterations, max_rotation_step, big, screen, tol)
+                status_code, n_it, info, p, R, phi, Eh, JM, U, corr, residual = out[:11]
+                it_total += n_it
+                if status_code == 3:
+                    raise NotPositiveDefinite("stiffness matrix is not positive definite (pivot at DOF "
+                                              f"{(-info if info < 0 else info) - 1})")
+                c, f, Z, order, H, first, delta, W, dfree, Rm = out[11:]
+                lin = _Linearisation(BandedCholesky.from_factor(c), f, Z, order, H, first, delta, 3, 0, 0, 0,
+                                     Contacts.empty(), Rm, W, dfree)
+                lam = np.zeros(0)
+                if status_code == 2:
+                    return self._result(state, lin, lam, 0.0, 0.0, "diverged", it_total, float("inf"), corr, False, t0)
+                s = BeamState(p, R, float(s.insertion), None if s.lam_a is None else s.lam_a.copy(), None,
+                              None if s.lam_t_sample is None else s.lam_t_sample.copy(),
+                              None if s.cable_profile is None else s.cable_profile.copy(),
+                              None if s.cable_motion is None else s.cable_motion.copy())
+                rot, U = (phi, Eh, JM), (None if np.isnan(U) else U)
+                if status_code == 1:
+                    residual = self._residual(s, inp, lin, lam)
+                    return self._result(s, lin, lam, 0.0, 0.0, "not converged" + self._shear_instability(s),
+                                        it_total, residual, corr, False, t0)
+                res = self._result(s, lin, lam, 0.0, 0.0, "ok", it_total, residual, corr, True, t0)
+                continue
             for it in range(max_iterations):
                 it_total += 1
                 lin = self._linearise(s, inp, rot=rot, anchor=state, held=held)
@@ -1128,6 +1160,20 @@ def _increment_kernel(c, Z, order, lam_rows):
 
 
 @njit
+def _step_rotation(c, Z, order, n_e, lam):
+    """dx = K^-1 (f + H^T lam) (:func:`_increment_kernel`, ``lam`` N on the rows after the
+    effector's n_e), its largest nodal rotation (rad), and the forces on all rows (m,)."""
+    rows = np.zeros(order.shape[0])
+    for k in range(lam.shape[0]):
+        rows[n_e + k] = lam[k]
+    dx = _increment_kernel(c, Z, order, rows)
+    rot2 = 0.0
+    for i in range(dx.shape[0] // 6):
+        rot2 = max(rot2, dx[6 * i + 3] ** 2 + dx[6 * i + 4] ** 2 + dx[6 * i + 5] ** 2)
+    return dx, np.sqrt(rot2), rows
+
+
+@njit
 def _update_kernel(c, Z, order, n_e, lam, n_a, n_c, max_rotation, p, R, sample, n_samples, shift):
     """Eq. 8 and the state update of :meth:`FEModel._update`: dx = K^-1 (f + H^T lam)
     (:func:`_increment_kernel`, ``lam`` (m - n_e,) N on the rows after the effector), scaled
@@ -1137,17 +1183,8 @@ def _update_kernel(c, Z, order, n_e, lam, n_a, n_c, max_rotation, p, R, sample, 
     before scaling (rad), max |dx|, the contact forces lam[n_a:n_a + n_c] summed per
     sample point (n_samples,), d_max): d_max is the largest |dp_i - shift| over nodes 1..
     (m; 0 without ``shift``)."""
-    m = order.shape[0]
-    rows = np.zeros(m)
-    for k in range(lam.shape[0]):
-        rows[n_e + k] = lam[k]
-    dx = _increment_kernel(c, Z, order, rows)
+    dx, rot, _ = _step_rotation(c, Z, order, n_e, lam)
     N = p.shape[0]
-    rot2 = 0.0
-    for i in range(N - 1):
-        r2 = dx[6 * i + 3] ** 2 + dx[6 * i + 4] ** 2 + dx[6 * i + 5] ** 2
-        rot2 = max(rot2, r2)
-    rot = np.sqrt(rot2)
     if rot > max_rotation:  # damped Newton: cap the largest nodal rotation increment
         dx *= max_rotation / rot
     p_new = np.empty_like(p)
@@ -1175,6 +1212,146 @@ def _update_kernel(c, Z, order, n_e, lam, n_a, n_c, max_rotation, p, R, sample, 
     for k in range(n_c):
         lc[sample[k]] += lam[n_a + k]
     return p_new, R_new, dx, rot, corr, lc, np.sqrt(d2)
+
+
+@njit
+def _out_of_balance(p, R, phi, Eh, JM, L0, Cg, Ck, f_ext):
+    """f_ext - dE/dx (6N,): the nodal out-of-balance forces (N) and moments (N m, world) of
+    the loads ``f_ext`` (6N,) and the elements alone, at frames R with rotation terms phi,
+    Eh, JM (:func:`~.beam.rotation_terms`)."""
+    N = p.shape[0]
+    ne = N - 1
+    grad = np.empty((ne, 12))
+    no_k = np.empty((0, 12, 12))
+    _element_kernel(p, R, L0, Cg, Ck, np.zeros((ne, 3)), phi, Eh, JM, np.bool_(False), np.bool_(False),
+                    grad, no_k, no_k, np.empty((ne, 3, 3)), np.empty((ne, 3)), np.empty((ne, 3)),
+                    np.empty((ne, 3)), np.empty((ne, 3)))
+    g = np.zeros((N, 6))
+    _assemble_vector(grad, g)
+    return f_ext - g.reshape(-1)
+
+
+@njit
+def _trial(c, Z, order, n_e, lam, chord, max_rotation, p, R, Rm, series, series_max):
+    """The update of :meth:`FEModel._update` with ``consistent``, its frames' rotation
+    terms computed, positions chord-consistent when ``chord`` (no contact or prescribed
+    rows): (p, R, phi, Eh, JM, largest rotation before the cap (rad), max |dx|). (No
+    per-sample contact forces: they do not depend on the step's length.)"""
+    p1, R1, dx, rot, corr, _, _ = _update_kernel(c, Z, order, n_e, lam, 0, 0, max_rotation, p, R,
+                                                 np.zeros(0, np.int64), 0, np.zeros(0))
+    ne = p.shape[0] - 1
+    phi, Eh, JM = np.empty((ne, 3)), np.empty((ne, 3, 3)), np.empty((ne, 6, 3))
+    _rotation_kernel(R1, series, series_max, phi, Eh, JM)
+    if chord and rot > 0.0:
+        _chord_kernel(p, dx.reshape((ne, 6)), Rm, R1, Eh, p1)
+    return p1, R1, phi, Eh, JM, rot, corr
+
+
+@njit
+def _line_search_kernel(c, Z, order, H, n_e, lam, chord, max_rotation, p, R, Rm, f, f_ext,
+                        series, series_max, L0, Cg, Ck, U0, full, halvings):
+    """The step of :meth:`FEModel._line_search` from the state (p, R) and the factor, Z
+    and rows H of its linearisation, ``full`` the full step's :func:`_trial`; U0 the
+    energy at (p, R) (J; nan: computed here). Returns (t, the energy there, U0, that
+    step's :func:`_trial`, the rotation cap that gives it (rad)); t = 1 and energy nan
+    when the step does not rotate."""
+    dx, rot, rows = _step_rotation(c, Z, order, n_e, lam)
+    n, m = dx.shape[0], rows.shape[0]
+    if not rot > 0.0:
+        return 1.0, np.nan, U0, full, np.inf
+    scale = min(1.0, max_rotation / rot)   # the cap the update applied
+    hl = np.zeros(n)                       # H^T lam
+    for a in range(m):
+        if rows[a] != 0.0:
+            for j in range(n):
+                hl[j] += H[a, j] * rows[a]
+    slope = 0.0
+    work = 0.0
+    for j in range(n):
+        slope += (f[j] + hl[j]) * dx[j]
+        work += (f_ext[6 + j] + hl[j]) * dx[j]
+    slope *= -scale
+    work *= scale
+    ne = L0.shape[0]
+    k0 = np.zeros((ne, 3))
+    if np.isnan(U0):
+        phi0, Eh0, JM0 = np.empty((ne, 3)), np.empty((ne, 3, 3)), np.empty((ne, 6, 3))
+        _rotation_kernel(R, series, series_max, phi0, Eh0, JM0)
+        U0 = _energy_kernel(p, R, L0, Cg, Ck, k0, phi0, Eh0)
+    best, best_phi, best_U, best_t, t = full, np.inf, np.nan, 1.0, 1.0
+    tol = 1e-12 * (abs(U0) + abs(work))
+    for _ in range(halvings + 1):
+        trial = full if t == 1.0 else _trial(c, Z, order, n_e, lam, chord, t * scale * rot, p, R, Rm,
+                                             series, series_max)
+        U = _energy_kernel(trial[0], trial[1], L0, Cg, Ck, k0, trial[2], trial[3])
+        merit = U - U0 - t * work
+        if merit <= 1e-4 * t * slope + tol:
+            return t, U, U0, trial, t * scale * rot
+        if merit < best_phi:
+            best, best_phi, best_U, best_t = trial, merit, U, t
+        t *= 0.5
+    return best_t, best_U, U0, best, best_t * scale * rot
+
+
+@njit
+def _newton_kernel(p, R, phi, Eh, JM, rot_given, lin_args, f_ext, max_iterations, max_rotation, big, screen,
+                   tol, floors, U, halvings):
+    """The equilibrium iteration of :meth:`FEModel.solve` (one load step) for a model whose
+    only rows are the effector's (no cables, contacts or prescribed rows) and whose loads
+    ``f_ext`` (6N,) do not depend on the state: per iteration :func:`_linearise_kernel`
+    (``lin_args``: its arguments after ``rot_given``), the chord-consistent update
+    (:func:`_trial`), the line search (:func:`_line_search_kernel`) for corrections above
+    ``big`` (m), and once the correction is below ``screen`` (m) the residual
+    (:func:`_out_of_balance`) against max(tol * load scale, the round-off floor of
+    ``floors`` = (margin, force, moment, bending), see :meth:`FEModel._round_off_floor`).
+    ``U``: the energy at (p, R) (J) or nan.
+
+    Returns (status: 0 converged, 1 not converged, 2 diverged, 3 tangent not positive
+    definite (info as :func:`_linearise_kernel`'s); iterations, info, the last state's p,
+    R, phi, Eh, JM, its energy (nan when not evaluated), the last correction (m), the
+    residual (N, N m; nan when not evaluated), and the last linearisation's outputs)."""
+    no_lam = np.zeros(0)
+    scale = 1.0
+    for v in f_ext:
+        scale = max(scale, abs(v))
+    status, it, corr, residual = 1, 0, np.inf, np.nan
+    info, c, f, Z, order, H, first, delta, W, dfree, Rm = _linearise_kernel(p, R, phi, Eh, JM, rot_given, *lin_args)
+    while True:
+        it += 1
+        if info < 0 or (info > 0 and not lin_args[5]):
+            status = 3
+            break
+        full = _trial(c, Z, order, 3, no_lam, True, max_rotation, p, R, Rm, lin_args[0], lin_args[1])
+        corr = full[6]
+        if corr > big:
+            t, U, _, full, _ = _line_search_kernel(c, Z, order, H, 3, no_lam, True, max_rotation, p, R, Rm, f,
+                                                f_ext, lin_args[0], lin_args[1], lin_args[2], lin_args[3],
+                                                lin_args[4], U, full, halvings)
+            corr = full[6]
+        else:
+            U = np.nan
+        if not np.all(np.isfinite(full[0])):
+            status = 2
+            break
+        p, R, phi, Eh, JM = full[0], full[1], full[2], full[3], full[4]
+        if corr <= screen:
+            r = _out_of_balance(p, R, phi, Eh, JM, lin_args[2], lin_args[3], lin_args[4], f_ext)
+            residual = 0.0
+            for j in range(6, r.shape[0]):
+                residual = max(residual, abs(r[j]))
+            X = 0.0
+            for v in p.ravel():
+                X = max(X, abs(v))
+            floor = floors[0] * max(floors[1] * X, floors[2] * X + floors[3])
+            if residual <= max(tol * scale, floor):
+                status = 0
+                break
+        if it >= max_iterations:
+            break
+        info, c, f, Z, order, H, first, delta, W, dfree, Rm = _linearise_kernel(p, R, phi, Eh, JM, np.bool_(True),
+                                                                                *lin_args)
+    return (status, it, info, p, R, phi, Eh, JM, U, corr, residual,
+            c, f, Z, order, H, first, delta, W, dfree, Rm)
 
 
 def _scaled(inputs: Inputs, frac: float) -> Inputs:
