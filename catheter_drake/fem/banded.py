@@ -135,11 +135,17 @@ def _backward(c, b):
     for j in range(n - 1, -1, -1):
         inv = 1.0 / c[j, 0]
         ni = min(BW - j % 6, n - j)
-        if k == 1:
-            acc = b[j, 0]
-            for i in range(1, ni):
-                acc -= c[j, i] * b[j + i, 0]
-            b[j, 0] = acc * inv
+        if k == 1:                 # two partial sums: half the dependent chain
+            a0 = b[j, 0]
+            a1 = 0.0
+            i = 1
+            while i + 1 < ni:
+                a0 -= c[j, i] * b[j + i, 0]
+                a1 -= c[j, i + 1] * b[j + i + 1, 0]
+                i += 2
+            if i < ni:
+                a0 -= c[j, i] * b[j + i, 0]
+            b[j, 0] = (a0 + a1) * inv
             continue
         for i in range(1, ni):
             l = c[j, i]

@@ -63,6 +63,10 @@ _NO_D = np.zeros((0, 3))
 _NO_Z = np.zeros((0, 0))
 _NO_ORDER = np.zeros(0, np.int64)
 _NO_ROT_TERMS = (np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 6, 3)))
+_E = Contacts.empty()
+# _linearise_kernel's arguments after the cables' without contacts, tangential or prescribed rows
+_NO_CONTACT_ARGS = (_E.element, _E.weight, _E.normal, _E.rot, _E.gap, _E.compliance, _E.xi, _E.sample, _E.source,
+                    _E.s, _E.radius, _NO_VEC, _NO_TUBE, _NO_PIECES, _NO_TAN, _NO_ROWS, _NO_VEC, _NO_ORDER, _NO_D)
 
 
 class ModelError(ValueError):
@@ -858,12 +862,14 @@ class FEModel:
         lam = np.ascontiguousarray(lam, dtype=float)
         chord = lin.n_c == 0 and lin.n_b == 0   # as _update's chord-consistent positions
         new, _, rot = full
+        dx, r, _ = _step_rotation(lin.K._c, lin.Z, lin.order, lin.n_e, lam)   # (before the cap)
         p = np.ascontiguousarray(state.p, dtype=float)
         R = np.ascontiguousarray(state.R, dtype=float)
         t, U, _, _, cap = _line_search_kernel(
             lin.K._c, lin.Z, lin.order, lin.H, lin.n_e, lam, chord, float(max_rotation), p, R,
             lin.Rm, lin.f, self._external(state, inputs), _SERIES, _SERIES_MAX, self.L0, self.C_gamma, self.C_kappa,
-            np.nan if U0 is None else float(U0), (new.p, new.R, *rot, 0.0, 0.0), halvings)
+            np.nan if U0 is None else float(U0), (new.p, new.R, *rot, r, 0.0, dx * min(1.0, max_rotation / r) if r > 0
+                                               else dx), halvings)
         if t == 1.0:
             return full, (None if np.isnan(U) else U)
         return self._update(state, lin, lam, cap, consistent=True)[:3], U
@@ -871,14 +877,11 @@ class FEModel:
     def _solve_free(self, s: BeamState, inputs: Inputs, rot, U, max_iterations: int, max_rotation: float,
                     big: float, screen: float, tol: float):
         """:func:`_newton_kernel` from ``s`` for :meth:`solve` (no rows but the effector's)."""
-        e = Contacts.empty()
         p = np.ascontiguousarray(s.p, dtype=float)
         R = np.ascontiguousarray(s.R, dtype=float)
         f_ext = self._external(s, inputs)
         lin_args = (_SERIES, _SERIES_MAX, self.L0, self.C_gamma, self.C_kappa, self.geometric_stiffness, _NO_K,
-                    f_ext, self.tip_offset, _NO_ROWS, _NO_VEC, self._cable_first, e.element, e.weight, e.normal,
-                    e.rot, e.gap, e.compliance, e.xi, e.sample, e.source, e.s, e.radius, _NO_VEC, _NO_TUBE,
-                    _NO_PIECES, _NO_TAN, _NO_ROWS, _NO_VEC, _NO_ORDER, _NO_D)
+                    f_ext, self.tip_offset, _NO_ROWS, _NO_VEC, self._cable_first, *_NO_CONTACT_ARGS)
         floors = (_ROUND_OFF_MARGIN, self._floor_force, self._floor_moment, self._floor_bending)
         return _newton_kernel(p, R, *(_NO_ROT_TERMS if rot is None else rot), rot is not None, lin_args, f_ext,
                               int(max_iterations), float(max_rotation), float(big), float(screen), float(tol),
@@ -1160,12 +1163,19 @@ def _increment_kernel(c, Z, order, lam_rows):
 
 
 @njit
-def _step_rotation(c, Z, order, n_e, lam):
-    """dx = K^-1 (f + H^T lam) (:func:`_increment_kernel`, ``lam`` N on the rows after the
-    effector's n_e), its largest nodal rotation (rad), and the forces on all rows (m,)."""
+def _all_rows(order, n_e, lam):
+    """The forces on all m rows: 0 on the effector's n_e, then ``lam``."""
     rows = np.zeros(order.shape[0])
     for k in range(lam.shape[0]):
         rows[n_e + k] = lam[k]
+    return rows
+
+
+@njit
+def _step_rotation(c, Z, order, n_e, lam):
+    """dx = K^-1 (f + H^T lam) (:func:`_increment_kernel`, ``lam`` N on the rows after the
+    effector's n_e), its largest nodal rotation (rad), and the forces on all rows (m,)."""
+    rows = _all_rows(order, n_e, lam)
     dx = _increment_kernel(c, Z, order, rows)
     rot2 = 0.0
     for i in range(dx.shape[0] // 6):
@@ -1235,8 +1245,8 @@ def _out_of_balance(p, R, phi, Eh, JM, L0, Cg, Ck, f_ext):
 def _trial(c, Z, order, n_e, lam, chord, max_rotation, p, R, Rm, series, series_max):
     """The update of :meth:`FEModel._update` with ``consistent``, its frames' rotation
     terms computed, positions chord-consistent when ``chord`` (no contact or prescribed
-    rows): (p, R, phi, Eh, JM, largest rotation before the cap (rad), max |dx|). (No
-    per-sample contact forces: they do not depend on the step's length.)"""
+    rows): (p, R, phi, Eh, JM, largest rotation before the cap (rad), max |dx|, dx after
+    the cap). (No per-sample contact forces: they do not depend on the step's length.)"""
     p1, R1, dx, rot, corr, _, _ = _update_kernel(c, Z, order, n_e, lam, 0, 0, max_rotation, p, R,
                                                  np.zeros(0, np.int64), 0, np.zeros(0))
     ne = p.shape[0] - 1
@@ -1244,7 +1254,7 @@ def _trial(c, Z, order, n_e, lam, chord, max_rotation, p, R, Rm, series, series_
     _rotation_kernel(R1, series, series_max, phi, Eh, JM)
     if chord and rot > 0.0:
         _chord_kernel(p, dx.reshape((ne, 6)), Rm, R1, Eh, p1)
-    return p1, R1, phi, Eh, JM, rot, corr
+    return p1, R1, phi, Eh, JM, rot, corr, dx
 
 
 @njit
@@ -1255,11 +1265,13 @@ def _line_search_kernel(c, Z, order, H, n_e, lam, chord, max_rotation, p, R, Rm,
     energy at (p, R) (J; nan: computed here). Returns (t, the energy there, U0, that
     step's :func:`_trial`, the rotation cap that gives it (rad)); t = 1 and energy nan
     when the step does not rotate."""
-    dx, rot, rows = _step_rotation(c, Z, order, n_e, lam)
-    n, m = dx.shape[0], rows.shape[0]
+    rot, dx = full[5], full[7]             # (dx after the cap)
     if not rot > 0.0:
         return 1.0, np.nan, U0, full, np.inf
     scale = min(1.0, max_rotation / rot)   # the cap the update applied
+    rows = _all_rows(order, n_e, lam)
+    m = rows.shape[0]
+    n = dx.shape[0]
     hl = np.zeros(n)                       # H^T lam
     for a in range(m):
         if rows[a] != 0.0:
@@ -1270,8 +1282,7 @@ def _line_search_kernel(c, Z, order, H, n_e, lam, chord, max_rotation, p, R, Rm,
     for j in range(n):
         slope += (f[j] + hl[j]) * dx[j]
         work += (f_ext[6 + j] + hl[j]) * dx[j]
-    slope *= -scale
-    work *= scale
+    slope = -slope
     ne = L0.shape[0]
     k0 = np.zeros((ne, 3))
     if np.isnan(U0):
