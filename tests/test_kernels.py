@@ -333,3 +333,91 @@ def test_linearisation_falls_back_to_the_material_tangent_when_the_geometric_one
     assert np.abs(lin.Wfull - W).max() <= 1e-9 * np.abs(W).max()
     dfree = state.p[-1] + He @ np.linalg.solve(K, f)
     assert np.abs(lin.dfree - dfree).max() <= 1e-9 * np.abs(dfree).max()
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-7, 1e-4, 3e-3, 0.02, 0.1, 0.4, 0.9, 0.99, 1.2, 2.5])
+def test_rotation_terms_match_closed_forms(angle):
+    """rotation_terms (series summed to the degree the angle needs, closed forms above
+    1 rad) against scipy's log and the closed forms of exp(phi/2), J_r(phi)^-1 and
+    M = J_r(phi/2) J_r(phi)^-1 / 2 (J_r's coefficients from their Taylor series in t)."""
+    from scipy.spatial.transform import Rotation
+    from catheter_drake.fem.beam import rotation_terms
+    rng = np.random.default_rng(int(angle * 1e4) + 5)
+    ne = 12
+    axes = rng.standard_normal((ne, 3))
+    axes /= np.linalg.norm(axes, axis=1)[:, None]
+    phi_ref = angle * rng.uniform(0.5, 1.0, ne)[:, None] * axes
+    Ra = Rotation.random(ne, random_state=4).as_matrix()
+    R = np.empty((ne + 1, 3, 3))
+    R[0] = Ra[0]
+    for e in range(ne):                         # R_b = R_a exp(phi_e)
+        R[e + 1] = R[e] @ Rotation.from_rotvec(phi_ref[e]).as_matrix()
+    phi, Eh, JM = rotation_terms(R)
+    assert np.abs(phi - phi_ref).max() <= 1e-15 + 1e-13 * angle
+
+    from math import factorial
+
+    def jr(v):   # I - (1 - cos t)/t^2 [v] + (t - sin t)/t^3 [v]^2, both coefficients by their series
+        q = float(v @ v)
+        S = so3.hat(v)
+        a = sum((-q) ** k / factorial(2 * k + 2) for k in range(16))
+        b = sum((-q) ** k / factorial(2 * k + 3) for k in range(16))
+        return np.eye(3) - a * S + b * S @ S
+
+    for e in range(ne):
+        v = phi[e]
+        np.testing.assert_allclose(Eh[e], Rotation.from_rotvec(v / 2).as_matrix(), rtol=0, atol=3e-15)
+        Jinv = np.linalg.inv(jr(v))
+        np.testing.assert_allclose(JM[e, :3], Jinv, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(JM[e, 3:], 0.5 * jr(v / 2) @ Jinv, rtol=0, atol=1e-14)
+
+
+def test_energy_kernel_matches_closed_forms_and_the_gradient():
+    """_energy_kernel: a uniformly stretched, a uniformly twisted and a uniformly bent
+    chain (nodes on a circular arc, frames along it) against L/2 (EA eps^2), L/2 GJ tau^2
+    and L/2 (EI kappa^2 + EA (chord / L0 - 1)^2); and on a deformed chain its directional
+    derivative (central differences, world-frame spins) against the element gradient."""
+    from catheter_drake.fem.beam import _energy_kernel, rotation_terms
+    ne, L = 20, 0.4
+    L0 = np.full(ne, L / ne)
+    Ck = np.tile([0.7, 1.3, 1.1], (ne, 1))          # GJ, EI_y, EI_z (N m^2)
+    Cg = np.tile([2e3, 9e2, 8e2], (ne, 1))          # EA, shear (N)
+    k0 = np.zeros((ne, 3))
+    s = np.concatenate([[0.0], np.cumsum(L0)])
+
+    def U(p, R):
+        rot = rotation_terms(R)
+        return _energy_kernel(p, R, L0, Cg, Ck, k0, rot[0], rot[1])
+
+    eps = 1e-3
+    p = np.zeros((ne + 1, 3))
+    p[:, 0] = (1 + eps) * s
+    I = np.repeat(np.eye(3)[None], ne + 1, axis=0)
+    assert U(p, I) == pytest.approx(0.5 * L * Cg[0, 0] * eps ** 2, rel=1e-12)
+    tau = 0.8
+    Rt = so3.exp(np.outer(tau * s, [1.0, 0.0, 0.0]))
+    p[:, 0] = s
+    assert U(p, Rt) == pytest.approx(0.5 * L * Ck[0, 0] * tau ** 2, rel=1e-12)
+    kappa = 2.0                                     # arc in the x-y plane, bending about z
+    a = kappa * s
+    p = np.stack([np.sin(a) / kappa, (1 - np.cos(a)) / kappa, 0 * a], axis=1)
+    Rb = so3.exp(np.outer(a, [0.0, 0.0, 1.0]))
+    chord = 2 * np.sin(kappa * L0[0] / 2) / kappa
+    ref = 0.5 * L * (Ck[0, 2] * kappa ** 2 + Cg[0, 0] * (chord / L0[0] - 1) ** 2)
+    assert U(p, Rb) == pytest.approx(ref, rel=1e-12)
+
+    p, R, L0d, Cgd, Ckd = _chain(np.random.default_rng(11), 7, 1e-2)
+    t = element_terms(p, R, L0d, Cgd, Ckd, tangent=False)
+    g = np.zeros((7, 6))
+    g[:-1] += t.grad[:, :6]
+    g[1:] += t.grad[:, 6:]
+    v = np.random.default_rng(12).standard_normal((7, 6))
+    h = 1e-6
+
+    def Ud(x):
+        q = x * v
+        Rq = so3.exp(q[:, 3:]) @ R
+        rot = rotation_terms(Rq)
+        return _energy_kernel(p + q[:, :3], Rq, L0d, Cgd, Ckd, np.zeros((6, 3)), rot[0], rot[1])
+    fd = (Ud(h) - Ud(-h)) / (2 * h)
+    assert fd == pytest.approx(float((g * v).sum()), rel=1e-6)
