@@ -861,15 +861,20 @@ class FEModel:
         when known. Returns the update and its U (None when not evaluated)."""
         lam = np.ascontiguousarray(lam, dtype=float)
         chord = lin.n_c == 0 and lin.n_b == 0   # as _update's chord-consistent positions
+        # (the argument types of _newton_kernel's call: one compiled signature for both)
         new, _, rot = full
-        dx, r, _ = _step_rotation(lin.K._c, lin.Z, lin.order, lin.n_e, lam)   # (before the cap)
+        rows = np.zeros(len(lin.order))
+        rows[lin.n_e:] = lam
+        dx = lin.increment(rows)                                    # (before the cap)
+        dq = dx.reshape(-1, 6)[:, 3:]
+        r = float(np.sqrt(np.max(np.einsum("ij,ij->i", dq, dq)))) if dq.size else 0.0
         p = np.ascontiguousarray(state.p, dtype=float)
         R = np.ascontiguousarray(state.R, dtype=float)
         t, U, _, _, cap = _line_search_kernel(
-            lin.K._c, lin.Z, lin.order, lin.H, lin.n_e, lam, chord, float(max_rotation), p, R,
+            lin.K._c, lin.Z, lin.order, lin.H, int(lin.n_e), lam, bool(chord), float(max_rotation), p, R,
             lin.Rm, lin.f, self._external(state, inputs), _SERIES, _SERIES_MAX, self.L0, self.C_gamma, self.C_kappa,
             np.nan if U0 is None else float(U0), (new.p, new.R, *rot, r, 0.0, dx * min(1.0, max_rotation / r) if r > 0
-                                               else dx), halvings)
+                                               else dx), int(halvings))
         if t == 1.0:
             return full, (None if np.isnan(U) else U)
         return self._update(state, lin, lam, cap, consistent=True)[:3], U
@@ -1322,6 +1327,8 @@ def _newton_kernel(p, R, phi, Eh, JM, rot_given, lin_args, f_ext, max_iterations
     R, phi, Eh, JM, its energy (nan when not evaluated), the last correction (m), the
     residual (N, N m; nan when not evaluated), and the last linearisation's outputs)."""
     no_lam = np.zeros(0)
+    # (not literals: the line search's compiled signature is the one FEModel._line_search calls)
+    n_e, chord = np.int64(3), np.bool_(True)
     scale = 1.0
     for v in f_ext:
         scale = max(scale, abs(v))
@@ -1332,10 +1339,10 @@ def _newton_kernel(p, R, phi, Eh, JM, rot_given, lin_args, f_ext, max_iterations
         if info < 0 or (info > 0 and not lin_args[5]):
             status = 3
             break
-        full = _trial(c, Z, order, 3, no_lam, True, max_rotation, p, R, Rm, lin_args[0], lin_args[1])
+        full = _trial(c, Z, order, n_e, no_lam, chord, max_rotation, p, R, Rm, lin_args[0], lin_args[1])
         corr = full[6]
         if corr > big:
-            t, U, _, full, _ = _line_search_kernel(c, Z, order, H, 3, no_lam, True, max_rotation, p, R, Rm, f,
+            t, U, _, full, _ = _line_search_kernel(c, Z, order, H, n_e, no_lam, chord, max_rotation, p, R, Rm, f,
                                                 f_ext, lin_args[0], lin_args[1], lin_args[2], lin_args[3],
                                                 lin_args[4], U, full, halvings)
             corr = full[6]
