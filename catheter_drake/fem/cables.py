@@ -234,16 +234,36 @@ def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, sense, want_K, delta
             wb0, wb1, wb2 = w[e + 1, k, 0], w[e + 1, k, 1], w[e + 1, k, 2]
             E[0, 4], E[0, 5], E[1, 3], E[1, 5], E[2, 3], E[2, 4] = wa2, -wa1, -wa2, wa0, wa1, -wa0
             E[0, 10], E[0, 11], E[1, 9], E[1, 11], E[2, 9], E[2, 10] = -wb2, wb1, wb2, -wb0, -wb1, wb0
+            # (E's columns have one or two non-zeros, _E_ROWS: the products over them, in
+            # the order of the full sums, are those sums to the last bit)
             for r in range(3):
                 for c in range(12):
-                    PE[r, c] = P[r, 0] * E[0, c] + P[r, 1] * E[1, c] + P[r, 2] * E[2, c]
+                    k0 = _E_ROWS[c, 0]
+                    v = P[r, k0] * E[k0, c]
+                    if _E_ROWS[c, 2] == 2:
+                        k1 = _E_ROWS[c, 1]
+                        v += P[r, k1] * E[k1, c]
+                    PE[r, c] = v
             for r in range(12):
+                k0 = _E_ROWS[r, 0]
+                k1 = _E_ROWS[r, 1]
+                two = _E_ROWS[r, 2] == 2
+                e0 = E[k0, r]
+                e1 = E[k1, r]
                 for c in range(r + 1):
-                    v = E[0, r] * PE[0, c] + E[1, r] * PE[1, c] + E[2, r] * PE[2, c]
+                    v = e0 * PE[k0, c]
+                    if two:
+                        v += e1 * PE[k1, c]
                     K[e, r, c] += v
                     if c != r:
                         K[e, c, r] += v
     return -1
+
+
+# The non-zero rows of each column of E = [I, -[w_a]x, -I, [w_b]x] (3, 12) in _cable_kernel:
+# (first, second, count).
+_E_ROWS = np.array([[0, 0, 1], [1, 1, 1], [2, 2, 1], [1, 2, 2], [0, 2, 2], [0, 1, 2],
+                    [0, 0, 1], [1, 1, 1], [2, 2, 1], [1, 2, 2], [0, 2, 2], [0, 1, 2]], np.int64)
 
 
 class Cables:

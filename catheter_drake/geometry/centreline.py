@@ -380,10 +380,20 @@ def _closest_pieces(x, lo, hi, O, D1, D2, R, H, S0, L, arc, length, s_out, p_out
     |x - O|^2 + R^2 - 2 R r cos(phi - psi) is unimodal in psi on the circle); with a
     window [lo, hi] (``lo`` of length n, else none), the window's ends within the piece
     bound q or psi, an arc's nearer end on the circle taken when phi is outside. The first
-    piece at the smallest distance wins; s is clamped to [0, length]."""
+    piece at the smallest distance wins; s is clamped to [0, length].
+
+    An arc is skipped (no trigonometry) when its full circle, at squared distance
+    (w . (D1 x D2))^2 + (|w_plane| - R)^2 <= that of any point of the arc, is farther than
+    the best piece so far by more than round-off (relative 1e-8): a piece that could win or
+    tie is always evaluated, so the result is the exhaustive search's, bit for bit."""
     n = x.shape[0]
     m = O.shape[0]
     bounded = lo.shape[0] == n
+    D3 = np.empty((m, 3))   # the arcs' plane normals
+    for c in range(m):
+        D3[c, 0] = D1[c, 1] * D2[c, 2] - D1[c, 2] * D2[c, 1]
+        D3[c, 1] = D1[c, 2] * D2[c, 0] - D1[c, 0] * D2[c, 2]
+        D3[c, 2] = D1[c, 0] * D2[c, 1] - D1[c, 1] * D2[c, 0]
     for i in range(n):
         x0, x1, x2 = x[i, 0], x[i, 1], x[i, 2]
         best = np.inf
@@ -405,8 +415,13 @@ def _closest_pieces(x, lo, hi, O, D1, D2, R, H, S0, L, arc, length, s_out, p_out
                 sq = S0[c] + q
             else:
                 b = w0 * D2[c, 0] + w1 * D2[c, 1] + w2 * D2[c, 2]
-                phi = np.arctan2(b, a)
                 Rc, h = R[c], H[c]
+                if best < np.inf:   # lower bound: the distance to the whole circle
+                    z = w0 * D3[c, 0] + w1 * D3[c, 1] + w2 * D3[c, 2]
+                    u = np.sqrt(a * a + b * b) - Rc
+                    if z * z + u * u > best * (1.0 + 1e-8) + 1e-30:
+                        continue
+                phi = np.arctan2(b, a)
                 plo, phi_hi = qlo / Rc - h, qhi / Rc - h
                 if plo <= phi <= phi_hi:
                     psi = phi
