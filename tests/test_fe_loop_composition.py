@@ -1,8 +1,10 @@
 """FEControlLoop.step is the composition its module documents, of public functions.
 
-The step validates its constraint space once and shares the contact rows' constants
-between its predict step and its inverse solve. Its outputs must be bitwise those of the
-documented sequence of public calls: FEModel.linearise, estimate_contact_forces for the
+The step validates its constraint space once (in the plane) and shares the contact rows'
+constants between its predict step and its inverse solve; its predicted tip, projection
+and plane rows are one compiled call (Projection.plane_space) that sums in its own order.
+Its outputs must be those of the documented sequence of public calls to round-off
+(forces to 1e-12 N, positions and frames to 1e-15): FEModel.linearise, estimate_contact_forces for the
 last actuation, Projection.project of the predicted tip, project_constraint_space,
 solve_inverse, FEModel.apply (and, for a step moving a node by more than twice
 max_tip_step, the cut step: estimate_contact_forces and apply for the scaled actuation).
@@ -74,9 +76,10 @@ def test_step_equals_the_public_composition(model, insertion, tensions, unreache
         assert cs.n_c > 0 and np.any(lam_c > 0)
     else:
         assert cs.n_c == 0
-    assert np.array_equal(got.lam_a, lam_a) and np.array_equal(got.lam_c, lam_c)
+    assert got.lam_c.shape == lam_c.shape
+    assert np.abs(got.lam_a - lam_a).max() <= 1e-12 and np.abs(got.lam_c - lam_c).max(initial=0.0) <= 1e-12
     assert got.status.startswith(r.status)
     if lam_a is r.lam_a:
-        assert got.complementarity == float(r.complementarity.rel)
-    assert np.array_equal(got.state.p, new.p) and np.array_equal(got.state.R, new.R)
-    assert np.array_equal(got.tip, model.tip_position(new))
+        assert abs(got.complementarity - float(r.complementarity.rel)) <= 1e-12
+    assert np.abs(got.state.p - new.p).max() <= 1e-15 and np.abs(got.state.R - new.R).max() <= 1e-15
+    assert np.abs(got.tip - model.tip_position(new)).max() <= 1e-15

@@ -179,6 +179,54 @@ def test_project_constraint_space_is_the_plane_projection_of_the_effector_rows()
         Projection.project_constraint_space(cs2, pf)
 
 
+@pytest.mark.parametrize("kind", ["pieces", "spline"])
+def test_plane_space_is_the_projection_of_the_predicted_tip_and_its_rows(s_curve, kind):
+    """Projection.plane_space (one compiled call on a piece curve) against its definition:
+    the tip d[:3] + W[:3] lam, its nearest point by brute force (windowed), the tangent by
+    finite differences, and the rows projected on the plane normal to it."""
+    curve = s_curve if kind == "pieces" else Centreline.from_points(s_curve.point(np.linspace(0, s_curve.length, 60)))
+    rng = np.random.default_rng(5)
+    n_a, n_c, n_t = 4, 3, 2
+    W = rng.standard_normal((3 + n_a + n_c + n_t, n_a + n_c + n_t)) * 1e-3
+    d = np.concatenate([curve.point(0.07) + [0.0, 0.002, -0.003], rng.standard_normal(n_a + n_c + n_t) * 1e-3])
+    cs = ConstraintSpace(W, d, 3, n_a, n_c, rng.standard_normal((n_c, 3)), np.eye(3), n_t=n_t,
+                         friction_contacts=np.array([1]), contact_tangents=np.zeros((1, 2, 3)))
+    lam = rng.random(n_a + n_c + n_t)
+    proj = Projection(curve, window=0.01)
+    for hint in (None, 0.068):
+        pf, cs2, wmax = proj.plane_space(cs, lam, hint)
+        tip = d[:3] + W[:3] @ lam
+        lo, hi = (0.0, curve.length) if hint is None else (hint - 0.01, hint + 0.01)
+        s_ref, dist = brute_nearest(curve, tip, lo, hi)
+        assert abs(pf.s - s_ref) <= 1e-7 and abs(np.linalg.norm(tip - pf.P) - dist) <= 1e-12
+        t = (curve.point(pf.s + 1e-6) - curve.point(pf.s - 1e-6)) / 2e-6
+        assert np.abs(pf.frame[:, 0] - t / np.linalg.norm(t)).max() <= 1e-6
+        Py, Pz = pf.frame[:, 1], pf.frame[:, 2]
+        assert abs(Py @ t) <= 1e-6 and abs(Pz @ t) <= 1e-6 and abs(Py @ Pz) <= 1e-12
+        assert np.abs(pf.error_3d - (tip - pf.P)).max() <= 1e-15
+        assert np.abs(pf.error_2d - [Py @ (tip - pf.P), Pz @ (tip - pf.P)]).max() <= 1e-15
+        assert (cs2.n_e, cs2.n_a, cs2.n_c, cs2.n_t) == (2, n_a, n_c, n_t)
+        assert np.abs(cs2.W[0] - Py @ W[:3]).max() <= 1e-15 and np.abs(cs2.W[1] - Pz @ W[:3]).max() <= 1e-15
+        assert np.abs(cs2.delta_free[:2] - [Py @ (d[:3] - pf.P), Pz @ (d[:3] - pf.P)]).max() <= 1e-15
+        assert np.array_equal(cs2.W[2:], W[3:]) and np.array_equal(cs2.delta_free[2:], d[3:])
+        assert wmax == np.abs(cs2.W).max()
+        assert np.array_equal(cs2.friction_contacts, [1])
+    for bad in (np.nan, np.inf):
+        for where in ("W", "d"):
+            W1, d1 = W.copy(), d.copy()
+            if where == "W":
+                W1[5, 0] = bad
+            else:
+                d1[5] = bad
+            cs1 = ConstraintSpace(W1, d1, 3, n_a, n_c + n_t, np.zeros((n_c + n_t, 3)), np.zeros((n_c + n_t, 3)))
+            with pytest.raises(ValueError, match="non-finite"):
+                proj.plane_space(cs1, lam, 0.068)
+    with pytest.raises(ValueError, match="lam"):
+        proj.plane_space(cs, lam[:-1], None)
+    with pytest.raises(ValueError, match="s_hint"):
+        proj.plane_space(cs, lam, np.nan)
+
+
 def test_invalid_inputs(s_curve):
     with pytest.raises(ValueError, match="window"):
         Projection(s_curve, window=0.0)

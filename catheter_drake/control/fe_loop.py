@@ -30,14 +30,14 @@ Units: SI (m, N); world frame everywhere except the plane coordinates of the err
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..geometry.centreline import Centreline
-from .fem_controller import (LEAST_TENSION_WEIGHT, METHODS, REACH_ABS, _check_cs, _check_projected, _Contacts,
-                             _solve_inverse)
+from .fem_controller import LEAST_TENSION_WEIGHT, METHODS, REACH_ABS, _Contacts, _solve_inverse
 from ..fem.model import BeamState, FEModel, Inputs, ModelError
 from .friction import solve_friction
 from .friction_inverse import block_layout, solve_inverse_friction
@@ -191,14 +191,15 @@ class FEControlLoop:
         hint = getattr(state, "lam_c_sample", None)
         if hint is not None and cs.n_c and lin.contacts.sample is not None:
             guess = np.asarray(hint, float)[lin.contacts.sample]
-        # cs validated once and its contact rows' constants (W_ca, symmetrised W_cc) shared by
-        # this estimate and the inverse solve on the projected copy (same contact rows):
-        # = estimate_contact_forces(cs, lam_last, lam_c0=guess), then solve_inverse(cs2, ...)
-        W, dfree, _ = _check_cs(cs)
-        contacts = _Contacts(cs, W, dfree)
+        # The contact rows' constants (W_ca, symmetrised W_cc) shared by this estimate and
+        # the inverse solve on the projected copy (same contact rows): = estimate_contact_forces(
+        # cs, lam_last, lam_c0=guess), then solve_inverse(cs2, ...). cs comes from the model
+        # (float arrays of the right shapes); its values are checked once, in the plane
+        # (Projection.plane_space: W and delta_free are finite iff the projected ones are).
+        contacts = _Contacts(cs, cs.W, cs.delta_free)
         lam_c0 = contacts.solve(lam_last, guess, full=False)
-        tip_pred = cs.delta_e_free + cs.W_ea @ lam_last + cs.W_ec @ lam_c0
-        pf0, cs2, delta_d = self._plane_target(cs, tip_pred, memory)
+        lam0 = np.concatenate([lam_last, lam_c0])
+        pf0, cs2, delta_d, wmax2 = self._plane_target(cs, lam0, memory)
         t2 = time.perf_counter()
         # The mode search restarts from other points when it stops short of the target (the
         # problem is non-convex over contact modes). Held against an obstacle the target
@@ -207,9 +208,8 @@ class FEControlLoop:
         restarts = memory.unreached % self.RESTART_EVERY == 0
         reached_tol = max(self.REACHED, 1e-6 * self.max_tip_step)
         t_inv = time.perf_counter()
-        W2, d2, wmax2 = _check_projected(cs2, cs)
-        r = _solve_inverse(cs2, W2, d2, wmax2, contacts, delta_d, self.lam_a_max, self.lam_c_max,
-                           method=self.method, eps=self.eps, warm_start=np.concatenate([lam_last, lam_c0]),
+        r = _solve_inverse(cs2, cs2.W, cs2.delta_free, wmax2, contacts, delta_d, self.lam_a_max, self.lam_c_max,
+                           method=self.method, eps=self.eps, warm_start=lam0,
                            last_safe=lam_last, effort_weight=self.effort_weight, restarts=restarts,
                            reach_abs=reached_tol, t0=t_inv)
         t3 = time.perf_counter()
@@ -259,16 +259,16 @@ class FEControlLoop:
             timing=dict(linearise=t1 - t0, predict_project=t2 - t1, inverse=t3 - t2, apply=t4 - t3,
                         outputs=t5 - t4), contact_friction=contact_friction)
 
-    def _plane_target(self, cs, tip_pred, memory):
-        """(projection at the predicted tip, the constraint space projected on its plane,
-        delta_d): the plane error to zero (delta_d = 0), or by max_tip_step towards it when
-        further (then delta_d is what remains of the predicted error)."""
-        pf0 = self.projection.project(tip_pred, memory.s)
-        cs2 = self.projection.project_constraint_space(cs, pf0)
+    def _plane_target(self, cs, lam, memory):
+        """(projection at the tip predicted for the forces ``lam`` on cs's columns, the
+        constraint space projected on its plane, delta_d, its max |W|): the plane error to
+        zero (delta_d = 0), or by max_tip_step towards it when further (then delta_d is
+        what remains of the predicted error)."""
+        pf0, cs2, wmax2 = self.projection.plane_space(cs, lam, memory.s)
         e_pred = pf0.error_2d
-        n_e = float(np.hypot(e_pred[0], e_pred[1]))
+        n_e = math.hypot(e_pred[0], e_pred[1])
         delta_d = np.zeros(2) if n_e <= self.max_tip_step else e_pred * (1.0 - self.max_tip_step / n_e)
-        return pf0, cs2, delta_d
+        return pf0, cs2, delta_d, wmax2
 
     def _step_friction(self, state, insertion, memory, lin, lam_last, t0) -> FELoopResult:
         """:meth:`step` with wall friction (``lin`` has tangential rows): the same five
@@ -279,8 +279,7 @@ class FEControlLoop:
         t1 = time.perf_counter()
         forward = _FrictionForward(cs, mu)
         lam_c0, lam_t0 = forward.forces(lam_last, exact=False)
-        tip_pred = cs.W[cs.e] @ np.concatenate([lam_last, lam_c0, lam_t0]) + cs.delta_e_free
-        pf0, cs2, delta_d = self._plane_target(cs, tip_pred, memory)
+        pf0, cs2, delta_d, _ = self._plane_target(cs, np.concatenate([lam_last, lam_c0, lam_t0]), memory)
         t2 = time.perf_counter()
         reached_tol = max(self.REACHED, 1e-6 * self.max_tip_step)
         r = solve_inverse_friction(cs2, delta_d, self.lam_a_max, mu, warm_start=lam_last, last_safe=lam_last,

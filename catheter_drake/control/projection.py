@@ -88,6 +88,38 @@ class Projection:
         # per-call argument handling, in one compiled call on a piece curve)
         return ProjectionFrame(*out)
 
+    def plane_space(self, cs: ConstraintSpace, lam: np.ndarray, s_hint: float | None):
+        """Algorithm 1 on the tip that ``cs`` predicts for the forces ``lam`` (N; one per
+        column of cs.W), with the constraint space in its plane: the predicted tip
+        delta_e,free + W_e lam (m), its :meth:`project` (windowed around ``s_hint``, m) and
+        :meth:`project_constraint_space` of ``cs`` on that projection, in one compiled call
+        on a piece curve. ``cs`` must have the 3 world tip rows as its effector (n_e = 3);
+        its arrays are taken as they are (C-contiguous float, as the FE model makes them).
+        Returns (ProjectionFrame, the projected ConstraintSpace, its max |W| (m/N)).
+        Raises ValueError when the projected rows or values are not all finite."""
+        if cs.n_e != 3:
+            raise ValueError(f"Projection.plane_space: cs must have 3 world effector rows (the tip), got n_e = {cs.n_e}")
+        W = np.ascontiguousarray(cs.W, dtype=float)
+        d = np.ascontiguousarray(cs.delta_free, dtype=float)
+        lam = np.ascontiguousarray(lam, dtype=float)
+        if lam.shape != (W.shape[1],):
+            raise ValueError(f"Projection.plane_space: lam must have shape ({W.shape[1]},), got {lam.shape}")
+        if s_hint is not None:
+            s_hint = float(s_hint)
+            if not math.isfinite(s_hint):
+                raise ValueError(f"Projection.plane_space: s_hint must be finite or None, got {s_hint}")
+        W2 = np.empty((W.shape[0] - 1, W.shape[1]))
+        d2 = np.empty(W.shape[0] - 1)
+        _, out, wmax, ok = self.trajectory._plane_space1(W, d, lam, s_hint, None if s_hint is None else self.window,
+                                                         W2, d2)
+        if not ok:
+            raise ValueError("Projection.plane_space: the constraint space in the plane has non-finite entries "
+                             "(W or delta_free)")
+        cs2 = ConstraintSpace(W2, d2, 2, cs.n_a, cs.n_c, cs.contact_points, cs.contact_normals,
+                              cs.contact_surface_points, cs.contact_sources, cs.n_t, cs.friction_contacts,
+                              cs.contact_tangents)
+        return ProjectionFrame(*out), cs2, wmax
+
     @staticmethod
     def project_constraint_space(cs: ConstraintSpace, pf: ProjectionFrame) -> ConstraintSpace:
         """Eqs. (5)-(7) with the effector rows in bending-plane coordinates:

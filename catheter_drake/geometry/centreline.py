@@ -301,6 +301,12 @@ class _PieceCurve:
         return _project_kernel(x, lo, hi, self._kO, self._kD1, self._kD2, self._kR, self._kH, self._kS0,
                                self._kL, self._kArc, self.length, *self._frame_tables)
 
+    def plane_space1(self, W, d, lam, lo: float, hi: float, W2, d2):
+        """:func:`_plane_space_kernel` for validated C-contiguous float arrays and the
+        window [lo, hi]."""
+        return _plane_space_kernel(W, d, lam, lo, hi, self._kO, self._kD1, self._kD2, self._kR, self._kH,
+                                   self._kS0, self._kL, self._kArc, self.length, *self._frame_tables, W2, d2)
+
     def frame1(self, s: float) -> np.ndarray:
         """The frame (3, 3) at one arc length in [0, length]: the arithmetic of :meth:`_eval`
         for the tangent and normal in plain floats, the piece located once (by bisect, as
@@ -486,6 +492,63 @@ def _project_kernel(x, lo, hi, O, D1, D2, R, H, S0, L, arc, length, f_s0, f_arc,
     for k in range(2):
         e2[k] = F[0, k + 1] * e3[0] + F[1, k + 1] * e3[1] + F[2, k + 1] * e3[2]
     return s[0], Pv, F, e3, e2
+
+
+@njit
+def _plane_rows(W, d, F, P, W2, d2):
+    """Rows (m, n) ``W`` and values (m,) ``d`` whose first 3 are the world tip's, in the
+    plane of the frame ``F`` (3, 3) at the trajectory point ``P`` (3,) (eqs. 5-7 in plane
+    coordinates): W2 (m - 1, n) = [F[:, 1:3]^T W[:3]; W[3:]], d2 (m - 1,) = [F[:, 1:3]^T
+    (d[:3] - P); d[3:]]. Returns (max |W2|, whether every entry of W2 and d2 is finite)."""
+    m, n = W.shape
+    wmax = 0.0
+    ok = True
+    for k in range(2):
+        a, b, c = F[0, k + 1], F[1, k + 1], F[2, k + 1]
+        for j in range(n):
+            v = a * W[0, j] + b * W[1, j] + c * W[2, j]
+            W2[k, j] = v
+            u = abs(v)
+            ok = ok and u < np.inf
+            wmax = max(wmax, u)
+        v = a * (d[0] - P[0]) + b * (d[1] - P[1]) + c * (d[2] - P[2])
+        d2[k] = v
+        ok = ok and abs(v) < np.inf
+    for i in range(3, m):
+        for j in range(n):
+            v = W[i, j]
+            W2[i - 1, j] = v
+            u = abs(v)
+            ok = ok and u < np.inf
+            wmax = max(wmax, u)
+        d2[i - 1] = d[i]
+        ok = ok and abs(d[i]) < np.inf
+    return wmax, ok
+
+
+@njit
+def _tip_rows(W, d, lam, x):
+    """x (3,) = d[:3] + W[:3] @ lam: the tip the rows predict for the forces ``lam``."""
+    for i in range(3):
+        acc = 0.0
+        for j in range(lam.shape[0]):
+            acc += W[i, j] * lam[j]
+        x[i] = d[i] + acc
+
+
+@njit
+def _plane_space_kernel(W, d, lam, lo, hi, O, D1, D2, R, H, S0, L, arc, length, f_s0, f_arc, f_E1, f_E2, f_N0,
+                        f_V1, f_R, W2, d2):
+    """:meth:`Projection.plane_space` on a piece curve: the predicted tip
+    (:func:`_tip_rows`), its projection in [lo, hi] (:func:`_project_kernel`) and the rows
+    in its plane (:func:`_plane_rows`). Returns (tip, s, P, frame, error, plane error,
+    max |W2|, all finite)."""
+    x = np.empty(3)
+    _tip_rows(W, d, lam, x)
+    s, P, F, e3, e2 = _project_kernel(x, lo, hi, O, D1, D2, R, H, S0, L, arc, length, f_s0, f_arc, f_E1, f_E2,
+                                      f_N0, f_V1, f_R)
+    wmax, ok = _plane_rows(W, d, F, P, W2, d2)
+    return x, s, P, F, e3, e2, wmax, ok
 
 
 # ----------------------------------------------------------------------------- spline
@@ -696,13 +759,35 @@ class Centreline:
             frame = self._frame1(s)
             e3 = x - P
             return s, P, frame, e3, frame[:, 1:3].T @ e3
+        return self._b.project1(x, *self._window1(s_hint, window))
+
+    def _window1(self, s_hint: float | None, window: float | None) -> tuple[float, float]:
+        """The arc-length search interval [lo, hi] (m) of one point: around a finite
+        ``s_hint`` (clamped to the curve) by ``window``, or the whole curve (None)."""
         L = self.length
         if s_hint is None:
-            lo, hi = 0.0, L
-        else:
-            hint = min(max(s_hint, 0.0), L)
-            lo, hi = max(hint - window, 0.0), min(hint + window, L)
-        return self._b.project1(x, lo, hi)
+            return 0.0, L
+        hint = min(max(s_hint, 0.0), L)
+        return max(hint - window, 0.0), min(hint + window, L)
+
+    def _plane_space1(self, W, d, lam, s_hint: float | None, window: float | None, W2, d2):
+        """(tip, (s, P, frame, tip - P, plane error) or None, max |W2|, all finite) for
+        C-contiguous float rows ``W`` (m, n), ``d`` (m,) whose first 3 are the world tip's
+        and forces ``lam`` (n,): the tip they predict (:func:`_tip_rows`), its
+        :meth:`_project1` and the rows in its plane written into W2 (m - 1, n), d2 (m - 1,)
+        (:func:`_plane_rows`); one compiled call on a piece curve
+        (:func:`_plane_space_kernel`). A non-finite tip (no projection) gives None."""
+        if isinstance(self._b, _PieceCurve):
+            x, s, P, F, e3, e2, wmax, ok = self._b.plane_space1(W, d, lam, *self._window1(s_hint, window), W2, d2)
+            return x, (s, P, F, e3, e2), wmax, ok
+        x = np.empty(3)
+        _tip_rows(W, d, lam, x)
+        if not np.isfinite(x).all():
+            return x, None, np.nan, False
+        out = self._project1(x, s_hint, window)
+        wmax, ok = _plane_rows(W, d, np.ascontiguousarray(out[2], dtype=float), np.ascontiguousarray(out[1], dtype=float),
+                               W2, d2)
+        return x, out, wmax, ok
 
     def _closest1(self, x: np.ndarray, s_hint: float | None, window: float | None):
         """``closest(x, s_hint, window)`` for one validated finite point (3,) and a finite
