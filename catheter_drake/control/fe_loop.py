@@ -247,8 +247,8 @@ class FEControlLoop:
                  contact_friction=None) -> FELoopResult:
         """Stage 5 of :meth:`step`: the new tip's projection, the memory and the result."""
         t0, t1, t2, t3, t4 = times
-        tip = self.model.tip_position(new)
-        pf = self.projection.project(tip, pf0.s)
+        tip = self.model.tip_position(new)   # (finite: apply checks the new positions)
+        pf = self.projection._project(tip, float(pf0.s))
         t5 = time.perf_counter()
         mem = LoopMemory(lam_a.copy() if ok else lam_last.copy(), pf.s, 0 if reached else memory.unreached + 1)
         return FELoopResult(

@@ -78,15 +78,17 @@ class Projection:
         if not np.isfinite(x).all():
             raise ValueError(f"Projection.project: tip must be finite, got {x.tolist()}")
         if s_hint is None:
-            out = self.trajectory._project1(x, None, None)
-        else:
-            h = float(s_hint)
-            if not math.isfinite(h):
-                raise ValueError(f"Projection.project: s_hint must be finite or None, got {s_hint}")
-            out = self.trajectory._project1(x, h, self.window)
-        # (one point, already validated: Centreline.closest and .frames without their
-        # per-call argument handling, in one compiled call on a piece curve)
-        return ProjectionFrame(*out)
+            return self._project(x, None)
+        h = float(s_hint)
+        if not math.isfinite(h):
+            raise ValueError(f"Projection.project: s_hint must be finite or None, got {s_hint}")
+        return self._project(x, h)
+
+    def _project(self, x: np.ndarray, s_hint: float | None) -> ProjectionFrame:
+        """:meth:`project` of a validated point: ``x`` a finite float array (3,), ``s_hint``
+        a finite float or None (Centreline.closest and .frames without their per-call
+        argument handling, in one compiled call on a piece curve)."""
+        return ProjectionFrame(*self.trajectory._project1(x, s_hint, None if s_hint is None else self.window))
 
     def plane_space(self, cs: ConstraintSpace, lam: np.ndarray, s_hint: float | None):
         """Algorithm 1 on the tip that ``cs`` predicts for the forces ``lam`` (N; one per

@@ -27,6 +27,7 @@ lengths in m, forces in N, moments in N m.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -337,11 +338,11 @@ class FEModel:
 
     # ------------------------------------------------------------------ core
     def _check_inputs(self, state: BeamState, inputs: Inputs) -> None:
-        if not (np.isfinite(state.p).all() and np.isfinite(state.R).all() and np.isfinite(state.insertion)):
+        if not (np.isfinite(state.p).all() and np.isfinite(state.R).all() and _finite(state.insertion)):
             raise ModelError("BeamState: node positions, frames or insertion are not finite")
         if inputs.cable_tensions is None and inputs.cable_displacements is None and inputs.tip_force is None \
                 and inputs.tip_moment is None and inputs.prescribed_tip is None:   # (a controller's step)
-            if inputs.insertion is not None and not np.all(np.isfinite(np.asarray(inputs.insertion, float))):
+            if inputs.insertion is not None and not _finite(inputs.insertion):
                 raise ModelError(f"Inputs.insertion = {np.asarray(inputs.insertion, float).tolist()}: must be finite")
             return
 
@@ -1175,6 +1176,14 @@ def _update_kernel(c, Z, order, n_e, lam, n_a, n_c, max_rotation, p, R, sample, 
     for k in range(n_c):
         lc[sample[k]] += lam[n_a + k]
     return p_new, R_new, dx, rot, corr, lc, np.sqrt(d2)
+
+
+def _finite(x) -> bool:
+    """Every value of ``x`` (a number or an array-like) is finite (math.isfinite for a
+    number, whose numpy test costs more than the check)."""
+    if isinstance(x, (float, int)):
+        return math.isfinite(x)
+    return bool(np.all(np.isfinite(np.asarray(x, float))))
 
 
 def _scaled(inputs: Inputs, frac: float) -> Inputs:
