@@ -175,7 +175,7 @@ class FEControlLoop:
         ``memory`` are not modified)."""
         t0 = time.perf_counter()
         lam_last = np.asarray(memory.lam_a, float)
-        if lam_last.shape != (self.model.n_cables,) or not np.all(np.isfinite(lam_last)):
+        if lam_last.shape != (self.model.n_cables,) or not np.isfinite(lam_last).all():
             raise ValueError(f"FEControlLoop.step: memory.lam_a must be ({self.model.n_cables},) finite, "
                              f"got {lam_last}")
         if self.friction:
@@ -238,7 +238,8 @@ class FEControlLoop:
             new = self.model.apply(lin, lam_a, lam_c)
         t4 = time.perf_counter()
         # 5. outputs
-        d_a = cs.W_aa @ lam_a + cs.W_ac @ lam_c + cs.delta_a_free  # = delta_a after eq. 8 (first order)
+        a = cs.a   # delta_a after eq. 8 (first order): W_aa lam_a + W_ac lam_c + delta_a,free
+        d_a = cs.W[a] @ np.concatenate((lam_a, lam_c)) + cs.delta_free[a]
         reached = r.tracking_error <= reached_tol and not limited
         return self._outputs(new, cs, pf0, lam_a, lam_c, d_a, status, comp, r.ok, reached, memory, lam_last,
                              (t0, t1, t2, t3, t4))
