@@ -39,7 +39,9 @@ def _obstacles():
 def group_detection():
     """Contact detection: the rigid S-tube (nearest points on its piece centreline) and
     spheres, capsules and a plane on the elements' Hermite centrelines; the projection on
-    a piece centreline."""
+    a piece centreline and the FE loop's predict step on it (Projection.plane_space)."""
+    import numpy as np
+    from catheter_drake.fem.constraint_space import ConstraintSpace
     from catheter_drake.fem.model import FEModel
     from catheter_drake.control.projection import Projection
     m = _paper_model("paper_rigid_tube.yaml")
@@ -47,6 +49,7 @@ def group_detection():
     m.detect_contacts(s).jacobian(m.n_nodes)   # (H_c from Python: the equilibrium's residual)
     pr = Projection(m.environment.centreline, 0.01)   # the FE loop's projection on the tube's centreline
     pr.project(m.tip_position(s), pr.project(m.tip_position(s), None).s)
+    pr.plane_space(ConstraintSpace(np.zeros((9, 6)), np.zeros(9), 3, 4, 2), np.zeros(6), 0.05)
     mo = FEModel(m.sections, m.cables, _obstacles(), spec=m.spec)
     mo.detect_contacts(mo.rest_state(0.1))
 
