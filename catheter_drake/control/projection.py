@@ -78,15 +78,49 @@ class Projection:
         if not np.isfinite(x).all():
             raise ValueError(f"Projection.project: tip must be finite, got {x.tolist()}")
         if s_hint is None:
-            out = self.trajectory._project1(x, None, None)
-        else:
-            h = float(s_hint)
-            if not math.isfinite(h):
-                raise ValueError(f"Projection.project: s_hint must be finite or None, got {s_hint}")
-            out = self.trajectory._project1(x, h, self.window)
-        # (one point, already validated: Centreline.closest and .frames without their
-        # per-call argument handling, in one compiled call on a piece curve)
-        return ProjectionFrame(*out)
+            return self._project(x, None)
+        h = float(s_hint)
+        if not math.isfinite(h):
+            raise ValueError(f"Projection.project: s_hint must be finite or None, got {s_hint}")
+        return self._project(x, h)
+
+    def _project(self, x: np.ndarray, s_hint: float | None) -> ProjectionFrame:
+        """:meth:`project` of a validated point: ``x`` a finite float array (3,), ``s_hint``
+        a finite float or None (Centreline.closest and .frames without their per-call
+        argument handling, in one compiled call on a piece curve)."""
+        return ProjectionFrame(*self.trajectory._project1(x, s_hint, None if s_hint is None else self.window))
+
+    def plane_space(self, cs: ConstraintSpace, lam: np.ndarray, s_hint: float | None):
+        """Algorithm 1 on the tip that ``cs`` predicts for the forces ``lam`` (N; one per
+        column of cs.W), with the constraint space in its plane: the predicted tip
+        delta_e,free + W_e lam (m), its :meth:`project` (windowed around ``s_hint``, m) and
+        :meth:`project_constraint_space` of ``cs`` on that projection, in one compiled call
+        on a piece curve. ``cs`` must have the 3 world tip rows as its effector (n_e = 3);
+        its arrays are taken as they are (C-contiguous float, as the FE model makes them).
+        Returns (ProjectionFrame, the projected ConstraintSpace, its max |W| (m/N)).
+        Raises ValueError when the projected rows or values are not all finite."""
+        if cs.n_e != 3:
+            raise ValueError(f"Projection.plane_space: cs must have 3 world effector rows (the tip), got n_e = {cs.n_e}")
+        W = np.ascontiguousarray(cs.W, dtype=float)
+        d = np.ascontiguousarray(cs.delta_free, dtype=float)
+        lam = np.ascontiguousarray(lam, dtype=float)
+        if lam.shape != (W.shape[1],):
+            raise ValueError(f"Projection.plane_space: lam must have shape ({W.shape[1]},), got {lam.shape}")
+        if s_hint is not None:
+            s_hint = float(s_hint)
+            if not math.isfinite(s_hint):
+                raise ValueError(f"Projection.plane_space: s_hint must be finite or None, got {s_hint}")
+        W2 = np.empty((W.shape[0] - 1, W.shape[1]))
+        d2 = np.empty(W.shape[0] - 1)
+        _, out, wmax, ok = self.trajectory._plane_space1(W, d, lam, s_hint, None if s_hint is None else self.window,
+                                                         W2, d2)
+        if not ok:
+            raise ValueError("Projection.plane_space: the constraint space in the plane has non-finite entries "
+                             "(W or delta_free)")
+        cs2 = ConstraintSpace(W2, d2, 2, cs.n_a, cs.n_c, cs.contact_points, cs.contact_normals,
+                              cs.contact_surface_points, cs.contact_sources, cs.n_t, cs.friction_contacts,
+                              cs.contact_tangents)
+        return ProjectionFrame(*out), cs2, wmax
 
     @staticmethod
     def project_constraint_space(cs: ConstraintSpace, pf: ProjectionFrame) -> ConstraintSpace:

@@ -27,6 +27,7 @@ lengths in m, forces in N, moments in N m.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -341,11 +342,11 @@ class FEModel:
 
     # ------------------------------------------------------------------ core
     def _check_inputs(self, state: BeamState, inputs: Inputs) -> None:
-        if not (np.isfinite(state.p).all() and np.isfinite(state.R).all() and np.isfinite(state.insertion)):
+        if not (np.isfinite(state.p).all() and np.isfinite(state.R).all() and _finite(state.insertion)):
             raise ModelError("BeamState: node positions, frames or insertion are not finite")
         if inputs.cable_tensions is None and inputs.cable_displacements is None and inputs.tip_force is None \
                 and inputs.tip_moment is None and inputs.prescribed_tip is None:   # (a controller's step)
-            if inputs.insertion is not None and not np.all(np.isfinite(np.asarray(inputs.insertion, float))):
+            if inputs.insertion is not None and not _finite(inputs.insertion):
                 raise ModelError(f"Inputs.insertion = {np.asarray(inputs.insertion, float).tolist()}: must be finite")
             return
 
@@ -1370,6 +1371,14 @@ def _newton_kernel(p, R, phi, Eh, JM, rot_given, lin_args, f_ext, max_iterations
                                                                                 *lin_args)
     return (status, it, info, p, R, phi, Eh, JM, U, corr, residual,
             c, f, Z, order, H, first, delta, W, dfree, Rm)
+
+
+def _finite(x) -> bool:
+    """Every value of ``x`` (a number or an array-like) is finite (math.isfinite for a
+    number, whose numpy test costs more than the check)."""
+    if isinstance(x, (float, int)):
+        return math.isfinite(x)
+    return bool(np.all(np.isfinite(np.asarray(x, float))))
 
 
 def _scaled(inputs: Inputs, frac: float) -> Inputs:
