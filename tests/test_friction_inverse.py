@@ -222,3 +222,33 @@ def test_scenario_fe_loop_friction_is_validated(value, rule):
     with pytest.raises(ConfigError, match=r"fe_loop.friction = True: needs method 'modes'"):
         load_scenario("tracking_rigid_1p2", parse_sets(["fe_loop.friction=true", "fe_loop.method=converted"]))
     assert load_scenario("tracking_rigid_1p2").fe_loop.friction is False
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_step_box_qp_is_the_kkt_point_found_by_enumeration(seed):
+    """The Gauss-Newton step's box QP (compiled active-set method) against the KKT point
+    found by trying every split of the variables into free / at 0 / at u (closed form on
+    each: the free block's linear system), for a strictly convex QP (unique minimiser)."""
+    import itertools
+    from catheter_drake.control.friction_inverse import _box_qp
+    rng = np.random.default_rng(seed)
+    n = 3 + seed % 4
+    B = rng.standard_normal((n + 2, n))
+    Q = B.T @ B + 1e-3 * np.eye(n)
+    c = 3.0 * rng.standard_normal(n)
+    u = 0.5 + rng.random(n)
+    y, ok = _box_qp(Q, c, u, rng.random(n) * u, 10 * n + 20)
+    assert ok
+    found = []
+    for labels in itertools.product((-1, 0, 1), repeat=n):
+        lab = np.array(labels)
+        z = np.where(lab == 1, u, 0.0)
+        F = np.flatnonzero(lab == 0)
+        if F.size:
+            z[F] = np.linalg.solve(Q[np.ix_(F, F)], -(c[F] + Q[F][:, lab != 0] @ z[lab != 0]))
+        g = Q @ z + c
+        if (np.all(z >= -1e-12) and np.all(z <= u + 1e-12) and np.all(g[lab == -1] >= -1e-12)
+                and np.all(g[lab == 1] <= 1e-12)):
+            found.append(z)
+    assert len(found) >= 1
+    assert np.allclose(y, found[0], atol=1e-10, rtol=0)

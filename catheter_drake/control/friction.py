@@ -46,7 +46,8 @@ from ..fem._jit import njit
 __all__ = ["FrictionResult", "solve_friction", "friction_residual", "SEPARATED", "STICK", "SLIP"]
 
 SEPARATED, STICK, SLIP = 0, 1, 2
-"""Contact modes of a frictional block (and of a unilateral row: SEPARATED or STICK = active)."""
+"""Contact modes of a frictional block (and of a unilateral row: SEPARATED or STICK = active);
+a block whose normal force is of round-off size beside its open gap is SEPARATED."""
 
 _SCAN = 48          # slip-angle scan points of the exact block solve
 _BISECT = 60        # bisection steps on the bracketed slip angle
@@ -160,17 +161,19 @@ def _contact_block(A, b, mu, out):
 
 
 @njit
-def _residual(lam, w, q, W, ptr, mu):
-    n = lam.shape[0]
+def _scales(lam, w, q):
+    """(s_lam, s_w) of the residual (module doc)."""
     s_lam = 0.0
     s_w = 0.0
-    for i in range(n):
+    for i in range(lam.shape[0]):
         s_lam = max(s_lam, abs(lam[i]))
         s_w = max(s_w, abs(q[i]), abs(w[i] - q[i]))
-    if s_lam == 0.0:
-        s_lam = 1.0
-    if s_w == 0.0:
-        s_w = 1.0
+    return (s_lam if s_lam > 0.0 else 1.0), (s_w if s_w > 0.0 else 1.0)
+
+
+@njit
+def _residual(lam, w, q, W, ptr, mu):
+    s_lam, s_w = _scales(lam, w, q)
     r = 0.0
     for k in range(ptr.shape[0] - 1):
         i = ptr[k]
@@ -185,10 +188,14 @@ def _residual(lam, w, q, W, ptr, mu):
 
 
 @njit
-def _modes(lam, w, ptr, mu, mode):
+def _modes(lam, w, q, ptr, mu, mode):
+    """The mode of each block: SEPARATED when its normal force, relative to the largest
+    force, is not above its gap relative to the largest displacement (so a force of
+    round-off size at an open gap is no contact), else STICK or SLIP (at the cone)."""
+    s_lam, s_w = _scales(lam, w, q)
     for k in range(ptr.shape[0] - 1):
         i = ptr[k]
-        if lam[i] <= 0.0:
+        if lam[i] <= 0.0 or lam[i] * s_w <= w[i] * s_lam:
             mode[k] = SEPARATED
         elif ptr[k + 1] - i == 1:
             mode[k] = STICK
@@ -301,6 +308,49 @@ def _ac_function(W, q, ptr, mu, rho, lam, F, J, with_jacobian):
 
 
 @njit
+def _newton_step(J, F):
+    """dx with J dx = -F, the rows of J that are unit rows (the open contacts' rows of the
+    Alart-Curnier Jacobian: dx_i = -F_i) eliminated first (least squares if the rest is
+    singular)."""
+    n = F.shape[0]
+    dx = np.zeros(n)
+    keep = np.empty(n, np.int64)
+    nk = 0
+    for a in range(n):
+        unit = J[a, a] == 1.0
+        if unit:
+            for c in range(n):
+                if c != a and J[a, c] != 0.0:
+                    unit = False
+                    break
+        if unit:
+            dx[a] = -F[a]
+        else:
+            keep[nk] = a
+            nk += 1
+    if nk == 0:
+        return dx
+    Jr = np.empty((nk, nk))
+    r = np.empty(nk)
+    for i in range(nk):
+        a = keep[i]
+        v = -F[a]
+        for c in range(n):
+            if dx[c] != 0.0:
+                v -= J[a, c] * dx[c]
+        r[i] = v
+        for j in range(nk):
+            Jr[i, j] = J[a, keep[j]]
+    try:
+        y = np.linalg.solve(Jr, r)
+    except Exception:
+        y = np.linalg.lstsq(Jr, r, rcond=1e-13)[0]
+    for i in range(nk):
+        dx[keep[i]] = y[i]
+    return dx
+
+
+@njit
 def _newton(W, q, ptr, mu, lam, iterations, tol):
     """Proximal semismooth Newton on the Alart-Curnier function from lam (in place, kept
     only if it lowers the residual); returns (iterations, residual).
@@ -340,10 +390,7 @@ def _newton(W, q, ptr, mu, lam, iterations, tol):
             qr[a] = q[a] - eps * scale[a] * x[a]
         _ac_function(Wr, qr, ptr, mu, rho, x, F, J, True)
         phi = F @ F
-        try:
-            dx = np.linalg.solve(J, -F)
-        except Exception:
-            dx = np.linalg.lstsq(J, -F, rcond=1e-13)[0]
+        dx = _newton_step(J, F)
         t = 1.0
         ok = False
         for _ in range(30):
@@ -365,6 +412,20 @@ def _newton(W, q, ptr, mu, lam, iterations, tol):
 
 
 @njit
+def _project_cones(lam, ptr, mu):
+    """lam in place on each block's cone (lam_n >= 0, |lam_t| <= mu lam_n, radially)."""
+    for k in range(ptr.shape[0] - 1):
+        i = ptr[k]
+        lam[i] = max(lam[i], 0.0)
+        if ptr[k + 1] - i == 3:
+            t = np.hypot(lam[i + 1], lam[i + 2])
+            if t > mu[k] * lam[i]:
+                f = mu[k] * lam[i] / t
+                lam[i + 1] *= f
+                lam[i + 2] *= f
+
+
+@njit
 def _solve_kernel(W, q, ptr, mu, lam, rounds, sweeps, newton_it, tol, mode):
     w = W @ lam + q
     total_sweeps = 0
@@ -380,7 +441,7 @@ def _solve_kernel(W, q, ptr, mu, lam, rounds, sweeps, newton_it, tol, mode):
         it, r = _newton(W, q, ptr, mu, lam, newton_it, tol)
         total_newton += it
         w[:] = W @ lam + q
-    _modes(lam, w, ptr, mu, mode)
+    _modes(lam, w, q, ptr, mu, mode)
     return w, r, total_sweeps, total_newton
 
 
@@ -403,13 +464,7 @@ def solve_friction(W: np.ndarray, q: np.ndarray, ptr: np.ndarray, mu: np.ndarray
     lam = np.zeros(n) if lam0 is None else np.array(lam0, float)
     if lam.shape != (n,) or not np.all(np.isfinite(lam)):
         lam = np.zeros(n)
-    for k in range(len(ptr) - 1):  # project the warm start on each block's cone
-        i = ptr[k]
-        lam[i] = max(lam[i], 0.0)
-        if ptr[k + 1] - i == 3:
-            t = np.hypot(lam[i + 1], lam[i + 2])
-            if t > mu[k] * lam[i]:
-                lam[i + 1:i + 3] *= mu[k] * lam[i] / t
+    _project_cones(lam, ptr, mu)
     mode = np.zeros(len(ptr) - 1, np.int64)
     w, r, s, it = _solve_kernel(W, q, ptr, mu, lam, rounds, sweeps, newton_iterations, tol, mode)
     status = "solved" if r <= tol else f"failed: residual {r:.3g} > {tol:g}"

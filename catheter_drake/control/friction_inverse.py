@@ -16,15 +16,19 @@ Method: Gauss-Newton descent on the piecewise-smooth map ``lam_c(lam_a)``. At th
 
 * separated: ``lam_c = 0``; stick: ``w = 0`` (all three rows);
 * slip: ``w_n = 0`` and ``lam_t = mu lam_n d`` with ``d = -w_t / |w_t|``, whose derivative
-  is ``dd = -(I - d d^T) dw_t / |w_t|`` (the direction is frozen when ``|w_t|`` is ~0);
+  is ``dd = -(I - d d^T) dw_t / |w_t|``; a contact on the cone with no slip (``|w_t|`` ~0,
+  stick and slip both fit) is taken as stuck;
 
-so ``M dlam_c = -B dlam_a`` and the effector Jacobian is ``J = W_ea + W_ec A``. The step is
-the box QP ``min 1/2 ||e + J (x - lam_a)||^2 + effort/2 ||x||^2, 0 <= x <= lam_a_max``
-(solved exactly as a box-LCP, :func:`.lcp.solve_lcp`), and a backtracking line search on the
-true objective (one forward solve per trial) keeps every accepted step a descent. The
+so ``M dlam_c = -B dlam_a`` (on the rows of the closed contacts: one compiled kernel) and
+the effector Jacobian is ``J = W_ea + W_ec A``. The step is the box QP
+``min 1/2 ||e + J (x - lam_a)||^2 + effort/2 ||x||^2, 0 <= x <= lam_a_max`` (solved exactly
+by a compiled primal active-set method, :func:`.lcp.solve_lcp` as a box-LCP when Q is
+singular), and a backtracking line search on the true objective (one forward solve
+per trial, warm from the current contact forces) keeps every accepted step a descent. The
 descent stops when the target is reached (``reach``), when no trial step decreases the
-objective (a stationary point of the nonsmooth problem: for an unreachable target, the
-least-error solution that still obeys the friction law) or after ``max_iterations``.
+objective or the model's predicted decrease is below ``_STATIONARY`` f (a stationary point
+of the nonsmooth problem: for an unreachable target, the least-error solution that still
+obeys the friction law) or after ``max_iterations``.
 
 Layout of the arrays: rows ``[e (n_e) | a (n_a) | contact blocks]``, columns
 ``[a | contact blocks]``; a contact block is one row (frictionless contact) or three
@@ -38,7 +42,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .friction import SEPARATED, STICK, FrictionResult, solve_friction
+from .friction import SEPARATED, SLIP, STICK, FrictionResult, solve_friction
+from ..fem._jit import njit
 from ..fem.constraint_space import ConstraintSpace
 from .lcp import solve_lcp
 
@@ -46,7 +51,8 @@ __all__ = ["FrictionInverseResult", "block_layout", "solve_inverse_friction", "s
 
 _ARMIJO = 1e-4
 _HALVINGS = 12
-_SWEEPS = 8        # Gauss-Seidel sweeps per round of the warm forward solves
+_STATIONARY = 1e-10  # a step whose model decrease is below this fraction of f ends the descent
+_SWEEPS = 0        # Gauss-Seidel sweeps per round of the warm forward solves (Newton first)
 
 
 @dataclass
@@ -98,6 +104,7 @@ class _Problem:
         self.dc = delta_free[c0:] / self.L0
         self.amax = amax / self.F0
         self.effort = effort
+        self.dc_scale = float(np.abs(self.dc).max(initial=0.0))
         self.forward_solves = 0
 
     def evaluate(self, x, lam0):
@@ -116,47 +123,35 @@ class _Problem:
         e = self.Wea @ x + self.Wec @ fr.lam + self.r
         return 0.5 * float(e @ e) + 0.5 * self.effort * float(x @ x), e, fr
 
-    def jacobian(self, fr, open_touching=False):
-        """J = W_ea + W_ec A, A = d lam_c / d lam_a in the modes of ``fr`` (module doc).
-        ``open_touching``: contacts touching with no force (gap and force both ~0, whose
-        label is arbitrary) are taken as open instead of as labelled."""
-        m = self.Wcc.shape[0]
-        if m == 0:
-            return self.Wea
-        M = np.zeros((m, m))
-        B = np.zeros((m, self.na))
-        lam, w = fr.lam, fr.w
-        tiny = 1e-12 * max(float(np.abs(lam).max(initial=0.0)), 1e-300)
-        for k in range(len(self.ptr) - 1):
-            i, j = int(self.ptr[k]), int(self.ptr[k + 1])
-            mode = fr.mode[k]
-            if mode == SEPARATED or (open_touching and lam[i] <= tiny):
-                M[i:j, i:j] = np.eye(j - i)
-                continue
-            if j - i == 1 or mode == STICK:
-                M[i:j] = self.Wcc[i:j]
-                B[i:j] = self.Wca[i:j]
-                continue
-            # slip: the normal row closed, lam_t = mu lam_n d(w_t)
-            M[i] = self.Wcc[i]
-            B[i] = self.Wca[i]
-            mu = float(self.mu[k])
-            wt = w[i + 1:j]
-            s = float(np.hypot(wt[0], wt[1]))
-            lt = lam[i + 1:j]
-            d = lt / max(float(np.hypot(lt[0], lt[1])), 1e-300)      # = -w_t / |w_t| at a slip
-            M[i + 1:j, i + 1:j] = np.eye(2)
-            M[i + 1:j, i] = -mu * d
-            scale = max(float(np.abs(w).max()), float(np.abs(self.dc).max()), 1e-300)
-            if s > 1e-9 * scale:
-                g = (mu * lam[i] / s) * (np.eye(2) - np.outer(d, d))
-                M[i + 1:j] += g @ self.Wcc[i + 1:j]
-                B[i + 1:j] = g @ self.Wca[i + 1:j]
-        try:
-            A = -np.linalg.solve(M, B)
-        except np.linalg.LinAlgError:
-            A = -np.linalg.lstsq(M, B, rcond=None)[0]
-        return self.Wea + self.Wec @ A
+    def jacobian(self, fr, open_touching=False, mode=None):
+        """J = W_ea + W_ec A, A = d lam_c / d lam_a in the modes of ``fr`` (module doc), or
+        in ``mode`` (per block) if given; (J, A (k, n_a), rows (k,) the contact rows of A,
+        the others' dlam_c being 0). ``open_touching``: contacts touching with no force
+        (gap and force both ~0, whose label is arbitrary) are taken as open instead of as
+        labelled."""
+        if self.Wcc.shape[0] == 0:
+            return self.Wea, np.zeros((0, self.na)), np.zeros(0, np.int64)
+        mode = fr.mode if mode is None else mode
+        args = (self.Wea, self.Wec, self.Wcc, self.Wca, self.ptr, self.mu, fr.lam, fr.w, mode, self.dc_scale,
+                open_touching)
+        J, A, rows, ok = _mode_jacobian(*args)
+        if not ok:   # a singular mode system: its least-squares sensitivity
+            J, A, rows = _mode_jacobian_lstsq(*args)
+        return J, A, rows
+
+    def step_modes(self, fr):
+        """The modes a Gauss-Newton step is planned in: those of ``fr``, except that a
+        contact on the cone with no slip (tangential increment ~0, where stick and slip
+        both fit and the label is the forward solve's tie-break) is taken as stuck."""
+        mode = fr.mode.copy()
+        starts = self.ptr[:-1]
+        three = np.flatnonzero((self.ptr[1:] - starts == 3) & (mode == SLIP))
+        if three.size:
+            w = fr.w
+            tw = 1e-9 * max(float(np.abs(w).max(initial=0.0)), self.dc_scale, 1e-300)
+            i = starts[three]
+            mode[three[np.hypot(w[i + 1], w[i + 2]) <= tw]] = STICK
+        return mode
 
     def touching(self, fr) -> bool:
         """Whether a contact labelled closed carries no force (see :meth:`jacobian`)."""
@@ -169,18 +164,200 @@ class _Problem:
     def step(self, x, e, J, effort=None):
         """The box-QP point x* of the Gauss-Newton model and the model's decrease."""
         effort = self.effort if effort is None else effort
-        Q = J.T @ J + effort * np.eye(self.na)
-        c = J.T @ (e - J @ x)
-        res = solve_lcp(Q, c, upper=self.amax, lam0=x)
-        xs = np.clip(res.lam, 0.0, self.amax)
-        ep = e + J @ (xs - x)
-        pred = (0.5 * float(e @ e) + 0.5 * effort * float(x @ x)
-                - 0.5 * float(ep @ ep) - 0.5 * effort * float(xs @ xs))
+        xs, pred, ok = _gn_step(J, e, x, effort, self.amax)
+        if not ok:   # a singular Q (no effort weight): the exact LCP solver
+            Q = J.T @ J + effort * np.eye(self.na)
+            c = J.T @ (e - J @ x)
+            res = solve_lcp(Q, c, upper=self.amax, lam0=x)
+            xs = np.clip(res.lam, 0.0, self.amax)
+            ep = e + J @ (xs - x)
+            pred = (0.5 * float(e @ e) + 0.5 * effort * float(x @ x)
+                    - 0.5 * float(ep @ ep) - 0.5 * effort * float(xs @ xs))
         return xs, pred
 
 
+@njit
+def _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching):
+    """The modes' linearised equations M dlam_c = -B dlam_a (module doc) on the rows of the
+    contacts that carry force: (M (k, k), B (k, n_a), rows (k,)); the other rows have
+    dlam_c = 0."""
+    m = Wcc.shape[0]
+    na = Wca.shape[1]
+    lmax = 0.0
+    wmax = 0.0
+    for i in range(m):
+        lmax = max(lmax, abs(lam[i]))
+        wmax = max(wmax, abs(w[i]))
+    tiny = 1e-12 * max(lmax, 1e-300)
+    scale = max(wmax, dc_scale, 1e-300)
+    nb = ptr.shape[0] - 1
+    closed = np.zeros(nb, np.bool_)
+    pos = np.full(m, -1)
+    k = 0
+    for b in range(nb):
+        i = ptr[b]
+        closed[b] = not (mode[b] == SEPARATED or (open_touching and lam[i] <= tiny))
+        if closed[b]:
+            for r in range(i, ptr[b + 1]):
+                pos[r] = k
+                k += 1
+    rows = np.empty(k, np.int64)
+    for r in range(m):
+        if pos[r] >= 0:
+            rows[pos[r]] = r
+    M = np.zeros((k, k))
+    B = np.zeros((k, na))
+    for b in range(nb):
+        if not closed[b]:
+            continue
+        i, j = ptr[b], ptr[b + 1]
+        if j - i == 1 or mode[b] == STICK:
+            for r in range(i, j):
+                for c in range(k):
+                    M[pos[r], c] = Wcc[r, rows[c]]
+                for c in range(na):
+                    B[pos[r], c] = Wca[r, c]
+            continue
+        # slip: the normal row closed, lam_t = mu lam_n d(w_t), d = -w_t / |w_t|
+        p0, p1, p2 = pos[i], pos[i + 1], pos[i + 2]
+        for c in range(k):
+            M[p0, c] = Wcc[i, rows[c]]
+        for c in range(na):
+            B[p0, c] = Wca[i, c]
+        s = np.hypot(w[i + 1], w[i + 2])
+        lt = max(np.hypot(lam[i + 1], lam[i + 2]), 1e-300)
+        d1, d2 = lam[i + 1] / lt, lam[i + 2] / lt
+        M[p1, p1] = 1.0
+        M[p2, p2] = 1.0
+        M[p1, p0] -= mu[b] * d1
+        M[p2, p0] -= mu[b] * d2
+        if s > 1e-9 * scale:
+            g = mu[b] * lam[i] / s
+            g11, g12, g22 = g * (1.0 - d1 * d1), -g * d1 * d2, g * (1.0 - d2 * d2)
+            for c in range(k):
+                M[p1, c] += g11 * Wcc[i + 1, rows[c]] + g12 * Wcc[i + 2, rows[c]]
+                M[p2, c] += g12 * Wcc[i + 1, rows[c]] + g22 * Wcc[i + 2, rows[c]]
+            for c in range(na):
+                B[p1, c] = g11 * Wca[i + 1, c] + g12 * Wca[i + 2, c]
+                B[p2, c] = g12 * Wca[i + 1, c] + g22 * Wca[i + 2, c]
+    return M, B, rows
+
+
+@njit
+def _jacobian_from(Wea, Wec, A, rows):
+    J = Wea.copy()
+    for a in range(J.shape[0]):
+        for r in range(rows.shape[0]):
+            v = Wec[a, rows[r]]
+            for c in range(J.shape[1]):
+                J[a, c] += v * A[r, c]
+    return J
+
+
+@njit
+def _mode_jacobian(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching):
+    """(J = W_ea + W_ec A, A = d lam_c / d lam_a on the contact rows ``rows`` in the modes
+    (module doc), rows, ok): ok False when the mode system is singular (J, A then undefined)."""
+    M, B, rows = _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching)
+    try:
+        A = np.linalg.solve(M, -B)
+    except Exception:
+        return Wea.copy(), B, rows, False
+    return _jacobian_from(Wea, Wec, A, rows), A, rows, True
+
+
+@njit
+def _mode_jacobian_lstsq(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching):
+    """:func:`_mode_jacobian` with the least-squares (min-norm) sensitivity."""
+    M, B, rows = _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching)
+    A = np.linalg.lstsq(M, -B)[0]
+    return _jacobian_from(Wea, Wec, A, rows), A, rows
+
+
+@njit
+def _box_qp(Q, c, u, x0, max_iter):
+    """``min 1/2 y^T Q y + c^T y, 0 <= y <= u`` for Q positive definite by a primal
+    active-set method from x0 (clipped to the box): the free variables' Newton point, cut
+    at the first bound it crosses (which joins the active set), and when it is feasible
+    the active bound whose multiplier has the wrong sign leaves; (y, ok). ok False: Q
+    singular on a free set, or the iteration limit."""
+    n = c.shape[0]
+    y = np.empty(n)
+    act = np.zeros(n, np.int64)   # 0 free, -1 at 0, +1 at u
+    for i in range(n):
+        y[i] = min(max(x0[i], 0.0), u[i])
+        act[i] = -1 if y[i] <= 0.0 else (1 if y[i] >= u[i] else 0)
+    for _ in range(max_iter):
+        nf = 0
+        for i in range(n):
+            if act[i] == 0:
+                nf += 1
+        idx = np.empty(nf, np.int64)
+        k = 0
+        for i in range(n):
+            if act[i] == 0:
+                idx[k] = i
+                k += 1
+        g = Q @ y + c
+        if nf:
+            A = np.empty((nf, nf))
+            r = np.empty(nf)
+            for a in range(nf):
+                r[a] = -g[idx[a]]
+                for b in range(nf):
+                    A[a, b] = Q[idx[a], idx[b]]
+            try:
+                d = np.linalg.solve(A, r)
+            except Exception:
+                return y, False
+            t, hit = 1.0, -1
+            for a in range(nf):
+                i = idx[a]
+                if d[a] < 0.0 and y[i] + d[a] < 0.0:
+                    ti = -y[i] / d[a]
+                elif d[a] > 0.0 and y[i] + d[a] > u[i]:
+                    ti = (u[i] - y[i]) / d[a]
+                else:
+                    continue
+                if ti < t:
+                    t, hit = ti, i
+            for a in range(nf):
+                y[idx[a]] += t * d[a]
+            if hit >= 0:
+                y[hit] = 0.0 if d[np.searchsorted(idx, hit)] < 0.0 else u[hit]
+                act[hit] = -1 if y[hit] == 0.0 else 1
+                continue
+            g = Q @ y + c
+        worst, out = 0.0, -1
+        scale = 1e-12 * (np.abs(g).max() + np.abs(c).max() + 1e-300)
+        for i in range(n):   # the multipliers: g_i >= 0 at 0, g_i <= 0 at u
+            v = -g[i] if act[i] == -1 else (g[i] if act[i] == 1 else 0.0)
+            if v > scale and v > worst:
+                worst, out = v, i
+        if out < 0:
+            return y, True
+        act[out] = 0
+    return y, False
+
+
+@njit
+def _gn_step(J, e, x, effort, amax):
+    """The Gauss-Newton step's box QP ``min 1/2 ||e + J (y - x)||^2 + effort/2 ||y||^2,
+    0 <= y <= amax`` (:func:`_box_qp` from x): (y, the model's decrease, ok)."""
+    na = x.shape[0]
+    r = e - J @ x
+    Q = J.T @ J
+    c = J.T @ r
+    for i in range(na):
+        Q[i, i] += effort
+    y, ok = _box_qp(Q, c, amax, x, 10 * na + 20)
+    ep = r + J @ y
+    pred = 0.5 * (e @ e) + 0.5 * effort * (x @ x) - 0.5 * (ep @ ep) - 0.5 * effort * (y @ y)
+    return y, pred, ok
+
+
 def solve_inverse_friction_blocks(W, delta_free, n_e: int, n_a: int, ptr, mu, delta_d, lam_a_max, *,
-                                  starts=(), effort_weight: float = 1e-10, reach_abs: float = 1e-7,
+                                  starts=(), lam_c0=None, effort_weight: float = 1e-10, reach_abs: float = 1e-7,
                                   friction_tol: float = 1e-8, max_iterations: int = 50) -> FrictionInverseResult:
     """Solve the inverse with friction (module doc) on arrays in block layout.
 
@@ -189,7 +366,11 @@ def solve_inverse_friction_blocks(W, delta_free, n_e: int, n_a: int, ptr, mu, de
         ptr: (n_blocks + 1,) block starts within the m contact rows; mu: (n_blocks,).
         delta_d: (n_e,) target (m); lam_a_max: (n_a,) cable-force limits (N, > 0).
         starts: cable-force vectors (N) to descend from (e.g. the last step's and the
-            frictionless inverse's); the zero vector is always tried; the best end wins.
+            frictionless inverse's), in order, each until one reaches the target; an entry
+            may be a callable giving the vector or None, called only when its turn comes;
+            then the zero vector and the restarts; the best end wins.
+        lam_c0: (m,) N contact forces in block layout (e.g. the last step's) that
+            warm-start the first start's forward solve.
         effort_weight: the least-tension weight in scaled units (as the frictionless inverse).
         reach_abs: tracking error (m) at which the target counts as reached ("solved").
         friction_tol: residual bound of every forward solve.
@@ -208,16 +389,27 @@ def solve_inverse_friction_blocks(W, delta_free, n_e: int, n_a: int, ptr, mu, de
         raise ValueError(f"solve_inverse_friction: lam_a_max must be finite and > 0, got {amax}")
     P = _Problem(W, delta_free, n_e, n_a, ptr, mu, delta_d, amax, float(effort_weight), friction_tol)
     reach = reach_abs / P.L0
+    lam0 = None
+    if lam_c0 is not None:
+        lam0 = np.asarray(lam_c0, float).reshape(-1) / P.F0
+        if lam0.shape != (P.Wcc.shape[0],) or not np.all(np.isfinite(lam0)):
+            raise ValueError(f"solve_inverse_friction: lam_c0 must be finite with shape ({P.Wcc.shape[0]},), "
+                             f"got {np.shape(lam_c0)}")
     best, iters, reached = None, 0, False
     seen = []
     # restarts as the frictionless inverse's: the box's centre, corner and edges
     restarts = [0.5 * amax, amax] + [amax * np.eye(n_a)[i] for i in range(n_a)]
     for s in [*starts, np.zeros(n_a), *restarts]:
+        if callable(s):
+            s = s()
+            if s is None:
+                continue
         x = np.clip(np.asarray(s, float) / P.F0, 0.0, P.amax)
         if any(np.array_equal(x, y) for y in seen):
             continue
         seen.append(x)
-        end, k = _descend(P, x, reach, max_iterations)
+        end, k = _descend(P, x, reach, max_iterations, lam0)
+        lam0 = None
         iters += k
         if end is not None and (best is None or end[1] < best[1]):
             best = end
@@ -237,23 +429,24 @@ def solve_inverse_friction_blocks(W, delta_free, n_e: int, n_a: int, ptr, mu, de
                                  (e + P.r) * P.L0 + delta_d, err, status, iters, P.forward_solves, dt)
 
 
-def _descend(P: _Problem, x, reach, max_iterations):
-    """Gauss-Newton from x: ((x, f, e, forward), iterations) or (None, 0).
+def _descend(P: _Problem, x, reach, max_iterations, lam0=None):
+    """Gauss-Newton from x (the first forward solve warm from the scaled contact forces
+    lam0): ((x, f, e, forward), iterations) or (None, 0).
 
     A step is kept when it decreases f enough (Armijo). When the full step does not, the
     trial point usually lies in another contact mode: the step is re-planned from there
     with that mode's Jacobian (the map is piecewise smooth, so the next mode's model is the
     one that holds near the solution) and kept if it improves on x; failing that, a
     backtracking line search along the first step."""
-    ev = P.evaluate(x, None)
+    ev = P.evaluate(x, lam0)
     if ev is None:
         return None, 0
     f, e, fr = ev
     k = 0
     while k < max_iterations and float(np.linalg.norm(e)) > reach:
         k += 1
-        xs, pred = P.step(x, e, P.jacobian(fr))
-        if not pred > 1e-15 * max(f, 1e-300):
+        xs, pred = P.step(x, e, P.jacobian(fr, mode=P.step_modes(fr))[0])
+        if not pred > _STATIONARY * max(f, 1e-300):
             break
         ev = P.evaluate(xs, fr.lam)
         if ev is not None and ev[0] <= f - _ARMIJO * pred:
@@ -266,7 +459,7 @@ def _descend(P: _Problem, x, reach, max_iterations):
             plans.append((xs, ev[1], ev[2], False))
         moved = False
         for x1, e1, fr1, opened in plans:
-            x2, pred2 = P.step(x1, e1, P.jacobian(fr1, open_touching=opened))
+            x2, pred2 = P.step(x1, e1, P.jacobian(fr1, open_touching=opened)[0])
             ev2 = P.evaluate(x2, fr1.lam) if pred2 > 0 else None
             if ev2 is not None and ev2[0] < f * (1 - 1e-12):
                 x, (f, e, fr), moved = x2, ev2, True
@@ -293,8 +486,10 @@ def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_
     """The inverse with friction on a ConstraintSpace with tangential rows (``cs.n_t``).
 
     ``mu`` (n_t / 2,): the Coulomb coefficient of each frictional contact
-    (``cs.friction_contacts``). The descent starts from ``warm_start`` (lam_a, N) and from
-    the frictionless exact inverse on the normal rows (:func:`.fem_controller.solve_inverse`).
+    (``cs.friction_contacts``). The descent starts from ``warm_start`` (lam_a (n_a,) N, or
+    [lam_a | lam_c (n_c,) | lam_t (n_t,)] N, a result's forces, whose contact forces then
+    warm-start its first forward solve) and, if that does not reach the target, from the
+    frictionless exact inverse on the normal rows (:func:`.fem_controller.solve_inverse`).
     Defaults as the frictionless inverse's (least-tension weight, ``REACH_ABS``). A failed
     solve returns ``last_safe`` (default: the warm start, else zero) with status
     ``"failed: ...; kept last safe actuation"`` and no contact forces.
@@ -311,20 +506,28 @@ def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_
     cols = rows[ne:] - ne
     W = cs.W[np.ix_(rows, cols)]
     d = cs.delta_free[rows]
-    starts = []
+    starts, lam_c0 = [], None
     if warm_start is not None:
-        starts.append(np.asarray(warm_start, float).reshape(-1)[:na])
-    m = ne + na + nc
-    normal = ConstraintSpace(cs.W[:m, :na + nc], cs.delta_free[:m], ne, na, nc, cs.contact_points,
-                             cs.contact_normals, cs.contact_surface_points, cs.contact_sources)
-    r0 = solve_inverse(normal, delta_d, lam_a_max, warm_start=starts[0] if starts else None,
-                       effort_weight=effort, reach_abs=reach)
-    if r0.ok:
-        starts.append(r0.lam_a)
+        ws = np.asarray(warm_start, float).reshape(-1)
+        starts.append(ws[:na])
+        if ws.size == na + nc + nt:   # with the contact forces [lam_c | lam_t]: in block layout
+            lam_c0 = np.zeros(len(order))
+            lam_c0[ptr[:-1]] = ws[na:na + nc]
+            for j in np.flatnonzero(pair >= 0):
+                lam_c0[ptr[j] + 1:ptr[j] + 3] = ws[na + nc + 2 * pair[j]:na + nc + 2 * pair[j] + 2]
+    warm = starts[0] if starts else None
+
+    def frictionless():   # a start, solved only if the warm start does not reach the target
+        m = ne + na + nc
+        normal = ConstraintSpace(cs.W[:m, :na + nc], cs.delta_free[:m], ne, na, nc, cs.contact_points,
+                                 cs.contact_normals, cs.contact_surface_points, cs.contact_sources)
+        r0 = solve_inverse(normal, delta_d, lam_a_max, warm_start=warm, effort_weight=effort, reach_abs=reach)
+        return r0.lam_a if r0.ok else None
+    starts.append(frictionless)
     why = ""
     try:
         r = solve_inverse_friction_blocks(W, d, ne, na, np.asarray(ptr), np.asarray(mus), delta_d, lam_a_max,
-                                          starts=starts, effort_weight=effort, reach_abs=reach,
+                                          starts=starts, lam_c0=lam_c0, effort_weight=effort, reach_abs=reach,
                                           friction_tol=friction_tol, max_iterations=max_iterations)
     except (ValueError, np.linalg.LinAlgError) as e:
         r, why = None, f"failed: {type(e).__name__}: {e}"

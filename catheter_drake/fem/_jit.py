@@ -68,7 +68,8 @@ then compiles in the process at its first call, as numba does by itself)."""
 
 _KERNEL_MODULES = ("fem/model.py", "fem/banded.py", "fem/so3.py", "fem/contacts.py", "fem/beam.py",
                    "fem/cables.py", "geometry/centreline.py", "geometry/environment.py",
-                   "control/fem_controller.py", "control/mode_qp.py", "control/friction.py", "control/lcp.py")
+                   "control/fem_controller.py", "control/mode_qp.py", "control/friction.py",
+                   "control/friction_inverse.py", "control/lcp.py")
 """The modules that define kernels (tests/test_compile.py checks the list against the
 sources), relative to the package folder."""
 _STAMP = "catheter_drake_kernels.stamp"
