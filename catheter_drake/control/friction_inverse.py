@@ -51,6 +51,7 @@ __all__ = ["FrictionInverseResult", "block_layout", "solve_inverse_friction", "s
 
 _ARMIJO = 1e-4
 _HALVINGS = 12
+_QUADRATIC_RISE = 3.5  # a line search ends when f's rise over x falls this much per halving, twice
 _STATIONARY = 1e-10  # a step whose model decrease is below this fraction of f ends the descent
 _SWEEPS = 0        # Gauss-Seidel sweeps per round of the warm forward solves (Newton first)
 
@@ -466,12 +467,17 @@ def _descend(P: _Problem, x, reach, max_iterations, lam0=None):
                 break
         if moved:
             continue
-        t, accepted = 0.5, None
+        t, accepted, rises = 0.5, None, []
         for _ in range(_HALVINGS):
             xt = x + t * (xs - x)
             ev = P.evaluate(xt, fr.lam)
             if ev is not None and ev[0] <= f - _ARMIJO * t * pred:
                 accepted = (xt, ev)
+                break
+            # f rising as t^2 along the step (the rise falling 4x per halving, twice): no
+            # first-order decrease at x in this direction (the model's is from another mode)
+            rises.append(ev[0] - f if ev is not None else np.inf)
+            if len(rises) >= 3 and all(0.0 < rises[-j] * _QUADRATIC_RISE <= rises[-j - 1] for j in (1, 2)):
                 break
             t *= 0.5
         if accepted is None:
