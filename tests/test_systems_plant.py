@@ -158,3 +158,56 @@ def test_parallel_plant_step_is_the_inline_step_one_period_ahead():
     par_p, fe2 = _plant_run(True, T, perturb_at=40)
     assert fe2.parallel_misses == 1
     assert np.array_equal(ref_p, par_p) and not np.array_equal(ref_p, ref)
+
+
+def test_controller_block_counts_a_failed_step_and_holds_its_state(scenario):
+    # A corrupted FE state (two nodes at one point: their cable guides coincide, the cable
+    # pass raises FloatingPointError) must not escape the controller block: the step counts
+    # as failed (fe_status + 1) and the state and outputs are held, finite.
+    c = make_controller(scenario)
+    fe = c.GetSubsystemByName("fe_loop")
+    ctx = c.CreateDefaultContext()
+    c.GetInputPort("insertion_request").FixValue(ctx, [0.0])
+    c.GetInputPort("tip_position").FixValue(ctx, [0.0, 0.0, 0.0])
+    c.GetInputPort("tip_valid").FixValue(ctx, [0.0])
+    sim = Simulator(c, ctx)
+    sim.AdvanceTo(0.02)
+    fctx = fe.GetMyContextFromRoot(ctx)
+    assert fe.GetOutputPort("fe_status").Eval(fctx)[0] == 0
+    v = np.array(fctx.get_discrete_state(fe._xi).get_value())
+    st = fe.codec.state(v)
+    st.p[5] = st.p[4]
+    fe.codec.pack_state(v, st)
+    fctx.get_mutable_discrete_state(fe._xi).SetFromVector(v)
+    with pytest.raises(FloatingPointError, match="two guides coincide"):
+        fe.model.linearise(fe.codec.state(v))           # the fault is real, in the cable pass
+    steps = 5
+    sim.AdvanceTo(0.02 + steps * fe.period)
+    assert fe.GetOutputPort("fe_status").Eval(fctx)[0] == steps
+    held = np.array(fctx.get_discrete_state(fe._xi).get_value())
+    assert np.array_equal(held[:fe.o_f], v[:fe.o_f])      # state, memory, J, W, d_a held
+    assert np.all(np.isfinite(c.GetOutputPort("cable_displacement").Eval(ctx)))
+
+
+def test_simulated_plant_counts_a_failed_step_and_holds_its_state(scenario):
+    # The same corrupted state in the simulated robot (FEPlantSystem without the parallel
+    # worker): step_failures + 1 per step, the state held.
+    from catheter_drake.systems.controller import controller_model
+    from catheter_drake.systems.plant import FEPlantSystem
+    model = controller_model(scenario)
+    b = DiagramBuilder()
+    fe = b.AddSystem(FEPlantSystem(model, 0.01))
+    b.Connect(b.AddSystem(ConstantVectorSource(np.zeros(model.n_cables))).get_output_port(),
+              fe.GetInputPort("cable_displacement"))
+    b.Connect(b.AddSystem(ConstantVectorSource([0.0])).get_output_port(), fe.GetInputPort("insertion"))
+    d = b.Build()
+    sim = Simulator(d)
+    ctx = fe.GetMyContextFromRoot(sim.get_mutable_context())
+    v = np.array(ctx.get_discrete_state(0).get_value())
+    st = fe.codec.state(v)
+    st.p[5] = st.p[4]
+    fe.codec.pack_state(v, st)
+    ctx.get_mutable_discrete_state(0).SetFromVector(v)
+    sim.AdvanceTo(0.035)                                   # updates at 0, 0.01, 0.02, 0.03
+    assert fe.GetOutputPort("step_failures").Eval(ctx)[0] == 4
+    assert np.array_equal(np.array(ctx.get_discrete_state(0).get_value())[:-1], v[:-1])

@@ -313,7 +313,7 @@ class _RobotStepper:
         try:
             r = model.step(self.state, Inputs(insertion=float(ins), cable_displacements=np.asarray(cable, float)))
             ok = bool(np.all(np.isfinite(r.state.p))) and bool(np.all(np.isfinite(r.state.R)))
-        except (ModelError, np.linalg.LinAlgError, ValueError):
+        except (ModelError, np.linalg.LinAlgError, ValueError, ArithmeticError):
             ok = False
         if not ok:
             return (False, None, None, None, None)

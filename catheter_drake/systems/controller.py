@@ -119,7 +119,8 @@ class FELoopSystem(LeafSystem):
         try:
             r = self.loop.step(s, ins, mem)
             ok = r.ok and bool(np.all(np.isfinite(r.state.p)))
-        except (ValueError, np.linalg.LinAlgError):
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            # (ArithmeticError: a non-finite update or a degenerate cable path, FloatingPointError)
             ok, r = False, None
         if not ok:
             out[self.o_f] = v[self.o_f] + 1

@@ -101,7 +101,7 @@ class FEPlantSystem(LeafSystem):
         try:
             r = self.model.step(self.codec.state(v), Inputs(insertion=ins, cable_displacements=u))
             ok = bool(np.all(np.isfinite(r.state.p))) and bool(np.all(np.isfinite(r.state.R)))
-        except (ModelError, np.linalg.LinAlgError, ValueError):
+        except (ModelError, np.linalg.LinAlgError, ValueError, ArithmeticError):
             ok = False
         if not ok:
             out[-1] = v[-1] + 1
