@@ -120,9 +120,6 @@ def _absmax(v):
     return a
 
 
-_NONE = np.zeros(0)
-
-
 @njit
 def _active_set_kernel(J, b, G, h, x0, max_iter, work, nw):
     """The primal active-set iteration of :func:`active_set_qp`.
@@ -134,6 +131,10 @@ def _active_set_kernel(J, b, G, h, x0, max_iter, work, nw):
     x = np.empty(n)
     for j in range(n):
         x[j] = x0[j]
+    # no offset for _mv, and _rows' flags, as plain (writeable, non-literal) values: a global
+    # array (read-only) or literal flags would compile a second specialisation of each
+    none = np.zeros(0)
+    tr = n >= 0
     sub_opt = False
     g = _mv(J, x, b, 1.0)
     for it in range(1, max_iter + 1):
@@ -142,7 +143,7 @@ def _active_set_kernel(J, b, G, h, x0, max_iter, work, nw):
         p = np.zeros(n)
         if not sub_opt:
             if nw:
-                Z = _null_space(_rows(G, work, nw, False), n)
+                Z = _null_space(_rows(G, work, nw, not tr), n)
                 if Z.shape[1]:
                     JZ = np.empty((J.shape[0], Z.shape[1]))
                     for i in range(J.shape[0]):
@@ -151,7 +152,7 @@ def _active_set_kernel(J, b, G, h, x0, max_iter, work, nw):
                             for j in range(n):
                                 acc += J[i, j] * Z[j, c]
                             JZ[i, c] = acc
-                    p = _mv(Z, _lstsq(JZ, _neg(g), 1e-12), _NONE, 0.0)
+                    p = _mv(Z, _lstsq(JZ, _neg(g), 1e-12), none, 0.0)
                     has_p = True
             else:
                 p = _lstsq(J, _neg(g), 1e-12)
@@ -172,7 +173,7 @@ def _active_set_kernel(J, b, G, h, x0, max_iter, work, nw):
             for i in range(J.shape[0]):
                 for j in range(n):
                     grad[j] += J[i, j] * g[i]
-            mu = _lstsq(_rows(G, work, nw, True), grad, 1e-12)
+            mu = _lstsq(_rows(G, work, nw, tr), grad, 1e-12)
             tol_mu = 1e-12 * max(_absmax(grad), 1e-300) + 1e-18
             j = 0
             for r in range(1, nw):
@@ -188,7 +189,7 @@ def _active_set_kernel(J, b, G, h, x0, max_iter, work, nw):
         if not has_p:   # zero step with a non-finite x: x unchanged
             sub_opt = True
             continue
-        Gp = _mv(G, p, _NONE, 0.0)
+        Gp = _mv(G, p, none, 0.0)
         block = -1
         rbest = np.inf
         slack_done = False
@@ -369,7 +370,11 @@ def _mode_kernel(Wcc, Wc_aug, We_aug, WeC, box, cmax, capped, act, x0, effort, c
             for j in range(na):
                 J[r, j] = JB[r, j]
             b[r] = -JB[r, na]
-    x, nw, mu, conv, its, g, have_g = _active_set_kernel(J, b, G, h, x0, 60, work, 0)
+    # 60 iterations from an empty working set, as plain int64 values: literal ones would
+    # compile a second _active_set_kernel beside that of active_set_qp's calls, and
+    # literal-0 twins of its callees
+    n0 = nc - nc
+    x, nw, mu, conv, its, g, have_g = _active_set_kernel(J, b, G, h, x0, n0 + 60, work, n0)
     e = g if have_g else _mv(J, x, b, 1.0)
     lam_c = np.zeros(nc)
     for r in range(k):
