@@ -5,16 +5,21 @@ Checked from outside: a fresh process that builds an FE model fills the cache (t
 ``compiling FE kernels`` line on stderr) and writes the stamp; a second fresh process then
 runs one of every real pass (FE loop in the S-tube with contacts, equilibrium, obstacles
 by segments, the inverse cold and warm, the LCP, the friction solve, tendon friction) and
-compiles none of the package's kernels (numba's compile events, counted in it)."""
+compiles none of the package's kernels (numba's compile events, counted in it). The
+workers' own logs of those events show that no specialisation was compiled by two of
+them (the groups that call another's kernels start after it)."""
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
 import sys
 from pathlib import Path
 
+from catheter_drake.cli.compile import GROUPS, LOG_ENV
 from catheter_drake.fem._jit import _KERNEL_MODULES, MESSAGE, _STAMP, _stamp_text, stale_modules
+
 
 PACKAGE = Path(__file__).resolve().parents[1] / "catheter_drake"
 
@@ -68,17 +73,34 @@ print("compiled:", sorted(set(compiled)))
 """
 
 
-def _run(code_or_args, cache, timeout=900):
-    env = {k: v for k, v in os.environ.items() if k != "CATHETER_DRAKE_PRECOMPILE"}
+def _run(code_or_args, cache, timeout=900, **extra):
+    env = {k: v for k, v in os.environ.items() if k not in ("CATHETER_DRAKE_PRECOMPILE", LOG_ENV)}
     env["NUMBA_CACHE_DIR"] = str(cache)
+    env.update(extra)
     args = code_or_args if isinstance(code_or_args, list) else ["-c", code_or_args]
     return subprocess.run([sys.executable, *args], env=env, capture_output=True, text=True, timeout=timeout)
 
 
 def test_the_first_model_compiles_every_kernel_ahead_and_later_runs_compile_none(tmp_path):
     cache = tmp_path / "numba-cache"
-    p = _run(BUILD, cache)
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    p = _run(BUILD, cache, **{LOG_ENV: str(logs)})
     assert p.returncode == 0, p.stderr[-3000:]
+    # every group ran in its own worker, and a kernel specialisation that several groups
+    # call (the LCP's pivoting, the cable pass, the mode search) was compiled by one of them
+    # only, the others loading it from the cache (numba's compile events in each worker)
+    by_group = {f.stem: json.loads(f.read_text())["compiled"] for f in logs.glob("*.json")}
+    assert set(by_group) == set(GROUPS), sorted(by_group)
+    where = {}
+    for g, names in by_group.items():
+        for k in names:
+            where.setdefault(k, []).append(g)
+    twice = {k: v for k, v in where.items() if len(v) > 1}
+    assert not twice, twice
+    for k in ("catheter_drake.control.lcp._pivot", "catheter_drake.fem.cables._cable_kernel",
+              "catheter_drake.control.mode_qp._mode_kernel"):
+        assert len([g for g, names in by_group.items() if any(n.startswith(k + "(") for n in names)]) == 1, k
     assert p.stderr.splitlines().count(MESSAGE) == 1, p.stderr[-3000:]
     stamps = list(cache.rglob(_STAMP))
     assert len(stamps) == 1, stamps

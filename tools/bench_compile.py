@@ -10,18 +10,28 @@ static-demo equilibrium with sphere and capsule obstacles, a contact LCP and a c
 warm inverse), and prints its wall time. The numba cache goes to a fresh temporary folder
 (``NUMBA_CACHE_DIR``), so the repository's own cache is neither used nor touched.
 
-    python -m tools.bench_compile [--repeat 3]
+With ``--base REV`` the package of git revision REV (``git archive``) is timed too, its
+runs alternating with this tree's, so that both see the same load; the CPU seconds (the
+process and the compiling workers it waits for) are less sensitive to the load of a
+shared machine than the wall time.
+
+    python -m tools.bench_compile [--repeat 3] [--base REV] [--no-serial]
 """
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
+import tarfile
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
 
 WORK = r"""
 import time
@@ -55,34 +65,82 @@ print(f"{time.perf_counter() - t0:.3f}")
 """
 
 
-def run_once(cache: str, ahead: bool = True) -> float:
+def run_once(cache: str, ahead: bool = True, root: str | None = None) -> tuple[float, float]:
+    """(wall, CPU) seconds of one benchmark process (CPU: user + system of it and the
+    compiling workers it waited for), on the package under ``root`` (default: this tree)."""
     env = dict(os.environ, NUMBA_CACHE_DIR=cache, CATHETER_DRAKE_PRECOMPILE="1" if ahead else "0")
+    if root is not None:
+        env["PYTHONPATH"] = os.pathsep.join([root] + [q for q in [os.environ.get("PYTHONPATH")] if q])
     t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, "-c", WORK], env=env, capture_output=True, text=True)
+    p = subprocess.Popen([sys.executable, "-c", WORK], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, cwd=root)
+    out, err = p.communicate()
     wall = time.perf_counter() - t0
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = ru.ru_utime + ru.ru_stime - run_once.cpu_seen
+    run_once.cpu_seen = ru.ru_utime + ru.ru_stime
     if p.returncode != 0:
-        raise SystemExit(f"error: the benchmark process failed: {p.stderr.strip().splitlines()[-1:]}")
-    return wall
+        raise SystemExit(f"error: the benchmark process failed: {err.strip().splitlines()[-1:]}")
+    return wall, cpu
+
+
+run_once.cpu_seen = 0.0
+
+
+def extract(rev: str, into: str) -> str:
+    """The package of git revision ``rev`` extracted under ``into``; the folder."""
+    with tempfile.TemporaryFile() as f:
+        subprocess.run(["git", "-C", str(ROOT), "archive", rev, "catheter_drake"], stdout=f, check=True)
+        f.seek(0)
+        with tarfile.open(fileobj=f) as t:
+            t.extractall(into, filter="data")
+    return into
+
+
+def _line(label: str, runs: list[tuple[float, float]]) -> str:
+    w, c = [r[0] for r in runs], [r[1] for r in runs]
+    return (f"{label}: wall median {np.median(w):.1f} s (min {min(w):.1f}, max {max(w):.1f}), "
+            f"CPU median {np.median(c):.1f} s")
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=3, help="fresh caches to time (each: one cold, two warm runs)")
+    ap.add_argument("--base", help="also time this git revision, alternately with this tree (A/B)")
+    ap.add_argument("--no-serial", action="store_true",
+                    help="skip the first run with each kernel compiled at its first call")
     a = ap.parse_args(argv)
-    cold, serial, warm = [], [], []
-    for _ in range(a.repeat):
-        with tempfile.TemporaryDirectory(prefix="numba-cache-") as d:
-            serial.append(run_once(d, ahead=False))
-        with tempfile.TemporaryDirectory(prefix="numba-cache-") as d:
-            cold.append(run_once(d))
-            warm += [run_once(d), run_once(d)]
-    print(f"first run, kernels compiled ahead in parallel ({os.cpu_count()} CPUs): median {np.median(cold):.1f} s  "
-          f"(min {min(cold):.1f}, max {max(cold):.1f})")
-    print(f"first run, each kernel at its first call: median {np.median(serial):.1f} s  "
-          f"(min {min(serial):.1f}, max {max(serial):.1f})")
-    print(f"later runs (cache filled): median {np.median(warm):.1f} s  (min {min(warm):.1f}, max {max(warm):.1f})")
-    print(f"compilation: {np.median(cold) - np.median(warm):.1f} s ahead, {np.median(serial) - np.median(warm):.1f} s "
-          f"at first call; load average {os.getloadavg()[0]:.2f}")
+    if a.repeat < 1:
+        raise SystemExit("error: --repeat must be >= 1")
+    with tempfile.TemporaryDirectory(prefix="bench-compile-base-") as base_dir:
+        roots = {"this tree": str(ROOT)}
+        if a.base:
+            roots = {f"base {a.base}": extract(a.base, base_dir), **roots}
+        res = {k: {"cold": [], "serial": [], "warm": []} for k in roots}
+        loads = []
+        for _ in range(a.repeat):
+            for name, root in roots.items():
+                r = res[name]
+                loads.append(os.getloadavg()[0])
+                if not a.no_serial:
+                    with tempfile.TemporaryDirectory(prefix="numba-cache-") as d:
+                        r["serial"].append(run_once(d, ahead=False, root=root))
+                with tempfile.TemporaryDirectory(prefix="numba-cache-") as d:
+                    r["cold"].append(run_once(d, root=root))
+                    r["warm"] += [run_once(d, root=root), run_once(d, root=root)]
+        for name, r in res.items():
+            print(f"[{name}]")
+            print("  " + _line(f"first run, kernels compiled ahead in parallel ({os.cpu_count()} CPUs)", r["cold"]))
+            if r["serial"]:
+                print("  " + _line("first run, each kernel at its first call", r["serial"]))
+            print("  " + _line("later runs (cache filled)", r["warm"]))
+        if a.base:
+            (na, ra), (nb, rb) = res.items()
+            for case in ("cold", "warm"):
+                print(f"ratio this tree / base, {case}: wall {np.median([x[0] for x in rb[case]]) / np.median([x[0] for x in ra[case]]):.2f}, "
+                      f"CPU {np.median([x[1] for x in rb[case]]) / np.median([x[1] for x in ra[case]]):.2f}")
+    print(f"load average (1 min) at the runs' starts: median {np.median(loads):.2f} (min {min(loads):.2f}, "
+          f"max {max(loads):.2f}), now {os.getloadavg()[0]:.2f}")
     return 0
 
 

@@ -6,7 +6,7 @@ for an image or a bench to run once before use.
 
 Each group below is a workload on the shipped models that calls one tree of kernels with
 the argument types the real passes use; ``--group NAME`` runs one group, ``--fan-out``
-all of them in parallel processes (what :func:`~catheter_drake.fem._jit.compile_all`
+all of them in parallel worker processes (what :func:`~catheter_drake.fem._jit.compile_all`
 starts, so that the FE core never imports these workloads).
 """
 from __future__ import annotations
@@ -67,8 +67,10 @@ def group_model():
 
 
 def group_inverse():
-    """The inverse solve (mode QPs, their active-set kernel), cold and warm, on a
-    constraint space of the paper's catheter with contacts against its side."""
+    """The inverse solve (:func:`_inverse_kernel` with the finiteness checks, the scaling,
+    the contact-LCP verification), cold and warm, on a constraint space of the paper's
+    catheter with contacts against its side; its mode search and its LCP come compiled
+    from the ``mode_qp`` and ``lcp`` groups."""
     import numpy as np
     from catheter_drake.control.fem_controller import solve_inverse
     from catheter_drake.fem.constraint_space import ConstraintSpace
@@ -83,42 +85,159 @@ def group_inverse():
     solve_inverse(cs2, np.zeros(2), 1.0, warm_start=np.concatenate([r.lam_a, r.lam_c]))
 
 
-def group_solvers():
-    """The forward contact LCP and the Coulomb friction solve."""
+def group_mode_qp():
+    """The inverse's search over contact modes (``_descent``, the mode QPs, the active-set
+    kernel), compiled for the argument types of its calls in ``_inverse_kernel`` (C-order
+    float64 arrays, a bool mode vector, bool flags, float64 tolerances, an int64 budget)
+    without running it."""
+    import numba
     import numpy as np
-    from catheter_drake.control.friction import solve_friction
-    from catheter_drake.control.lcp import solve_lcp
+    from catheter_drake.control.mode_qp import _descent
+    f2, f1, b1 = np.zeros((1, 1)), np.zeros(1), np.zeros(1, dtype=np.bool_)
+    args = (f2, f2, f2, f2, f2, f1, False, b1, f1, 0.0, False, 0.0, 0.0, 200)
+    _descent.compile(tuple(numba.typeof(a) for a in args))
+
+
+def _lcp_problem():
+    """A 9-row contact LCP (W symmetric positive definite, q mixed in sign)."""
+    import numpy as np
     rng = np.random.default_rng(1)
     B = rng.standard_normal((9, 12))
-    W = B @ B.T / 12 + 1e-3 * np.eye(9)
-    q = rng.standard_normal(9)
-    solve_lcp(W, q)
+    return B @ B.T / 12 + 1e-3 * np.eye(9), rng.standard_normal(9)
+
+
+def group_lcp():
+    """The contact LCP's block pivoting (with its least-squares and Cholesky steps), called
+    as :func:`~catheter_drake.control.lcp.solve_lcp` calls it, which the FE model's step,
+    the inverse's contact LCP and the friction solve share."""
+    from catheter_drake.control.lcp import solve_lcp
+    solve_lcp(*_lcp_problem())
+
+
+def group_cables():
+    """The cable pass (path lengths at the reference configuration) of the paper's
+    catheter, which both contact detection and the model's passes call."""
+    _paper_model(None)
+
+
+def group_solvers():
+    """The Coulomb friction solve (its LCP from the ``lcp`` group)."""
+    import numpy as np
+    from catheter_drake.control.friction import solve_friction
+    W, q = _lcp_problem()
     solve_friction(W, q, np.array([0, 3, 6, 9]), np.full(3, 0.3))
 
 
-GROUPS = {"inverse": group_inverse, "detection": group_detection, "model": group_model,
-          "solvers": group_solvers}
-"""Workloads by name, the largest first (a worker each; ``compile_all`` starts them in
-this order, so that the longest tree, the inverse kernel's, does not start last)."""
+GROUPS = {"lcp": group_lcp, "mode_qp": group_mode_qp, "inverse": group_inverse, "cables": group_cables,
+          "model": group_model, "detection": group_detection, "solvers": group_solvers}
+"""Workloads by name, in the order a free worker takes the first whose :data:`NEEDS` are
+compiled (the inverse's tree, the longest chain, first)."""
+
+NEEDS = {"lcp": (), "mode_qp": ("lcp",), "cables": (), "inverse": ("mode_qp", "lcp"),
+         "model": ("lcp", "cables"), "detection": ("cables",), "solvers": ("lcp",)}
+"""The groups whose kernels a group calls (compiled into its own; the mode search calls the
+LCP module's least squares): it starts once they have filled the cache, so that it loads
+them from there instead of compiling them again in its own process."""
+
+LOG_ENV = "CATHETER_DRAKE_COMPILE_LOG"
+"""Environment variable: a folder; each group's worker then writes there ``<group>.json``
+(wall and CPU seconds, and the package's kernel specialisations it compiled)."""
+
+
+def _run_group(name: str) -> None:
+    """Run group ``name``; with :data:`LOG_ENV` set, log what it compiled (numba's compile
+    events of the package's kernels, by module, name and argument types)."""
+    import os
+    folder = os.environ.get(LOG_ENV)
+    if not folder:
+        GROUPS[name]()
+        return
+    import json
+    from numba.core import event
+    compiled = []
+
+    class _Log(event.Listener):
+        def on_start(self, ev):
+            f = getattr(ev.data.get("dispatcher"), "py_func", None)
+            if f is not None and f.__module__.startswith("catheter_drake"):
+                compiled.append(f"{f.__module__}.{f.__qualname__}{ev.data.get('args')}")
+
+        def on_end(self, ev):
+            pass
+
+    w0, c0 = time.perf_counter(), time.process_time()
+    with event.install_listener("numba:compile", _Log()):
+        GROUPS[name]()
+    with open(os.path.join(folder, f"{name}.json"), "w") as f:
+        json.dump({"group": name, "wall_s": time.perf_counter() - w0, "cpu_s": time.process_time() - c0,
+                   "compiled": compiled}, f)
 
 
 def fan_out(jobs: int) -> bool:
-    """Run every group in its own process, ``jobs`` at a time, in :data:`GROUPS`' order;
-    whether all of them succeeded."""
+    """Run every group in ``jobs`` worker processes (``--worker``), each taking group after
+    group, so that the compiled numba internals (array constructors, indexing, BLAS
+    bindings: compiled once per process, never cached) serve all the groups of a worker: a
+    free worker takes the first group of :data:`GROUPS` whose :data:`NEEDS` have ended (a
+    failed one too: the group then compiles those kernels itself). Whether all of them
+    succeeded."""
     import os
+    import selectors
     import subprocess
     jobs = max(1, min(len(GROUPS), jobs))
-    pending, running, ok = list(GROUPS), [], True
-    while pending or running:
-        while pending and len(running) < jobs:
-            running.append(subprocess.Popen([sys.executable, "-m", "catheter_drake.cli.compile", "--group",
-                                             pending.pop(0)], env=os.environ, stdin=subprocess.DEVNULL,
-                                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        time.sleep(0.05)
-        for proc in [q for q in running if q.poll() is not None]:
-            running.remove(proc)
-            ok = proc.returncode == 0 and ok
-    return ok
+    sel = selectors.DefaultSelector()
+    workers = []
+    for _ in range(jobs):
+        w = subprocess.Popen([sys.executable, "-m", "catheter_drake.cli.compile", "--worker"], env=os.environ,
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                             bufsize=1)
+        sel.register(w.stdout, selectors.EVENT_READ, w)
+        workers.append(w)
+    pending, busy, done, ok = list(GROUPS), {}, set(), True
+    try:
+        while pending or busy:
+            for w in [w for w in workers if w not in busy and w.poll() is None]:
+                name = next((g for g in pending if all(n in done for n in NEEDS[g])), None)
+                if name is None:
+                    break
+                pending.remove(name)
+                busy[w] = name
+                w.stdin.write(name + "\n")
+                w.stdin.flush()
+            if not busy:   # every worker died with groups left
+                return False
+            for key, _ in sel.select():
+                w = key.data
+                line = w.stdout.readline()
+                name = busy.pop(w, None)
+                if name is not None:
+                    done.add(name)
+                    ok = ok and line.strip() == f"ok {name}"
+                if not line:   # the worker ended
+                    sel.unregister(w.stdout)
+                    ok = False
+        return ok
+    finally:
+        for w in workers:
+            if w.poll() is None:
+                w.stdin.close()
+        for w in workers:
+            w.wait()
+
+
+def _worker() -> int:
+    """``--worker``: run the groups named on stdin, one a line, answering ``ok NAME`` or
+    ``failed NAME`` on stdout after each (anything else the groups print goes to stderr);
+    end at the end of stdin."""
+    out, sys.stdout = sys.stdout, sys.stderr
+    for line in sys.stdin:
+        name = line.strip()
+        try:
+            _run_group(name)
+            out.write(f"ok {name}\n")
+        except Exception:   # noqa: BLE001 (a failed group is not fatal: its kernels compile at first use)
+            out.write(f"failed {name}\n")
+        out.flush()
+    return 0
 
 
 @guard
@@ -128,10 +247,13 @@ def main(argv=None) -> int:
                    help="processes at a time (default: the number of CPUs)")
     p.add_argument("--group", choices=sorted(GROUPS), help=argparse.SUPPRESS)
     p.add_argument("--fan-out", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.group:
-        GROUPS[a.group]()
+        _run_group(a.group)
         return 0
+    if a.worker:
+        return _worker()
     if a.fan_out:   # the worker of fem._jit.compile_all, under its lock
         return 0 if fan_out(a.jobs or 1) else 1
     from catheter_drake.fem._jit import cache_dir, compile_all

@@ -49,13 +49,15 @@ def njit(fn=None, **kw):
 
 # ----------------------------------------------------------------------------- first run
 # The first run after an install compiles every kernel (about a minute on one core). The
-# kernels fall into independent trees (contact detection, the fused linearisation, the
-# inverse's mode QP, the LCP and friction solvers), so :func:`compile_all` compiles them
-# in parallel processes, one per group of :mod:`catheter_drake.cli.compile`, each filling
-# numba's on-disk cache; the caller then loads them from it. A stamp in the cache (the
-# kernel modules' sizes and modification times, as numba's own cache checks them, and the
-# numba and Python versions) records a complete compilation, and a lock file serialises
-# processes that start together (a study's workers).
+# kernels fall into trees (contact detection, the fused linearisation, the inverse and its
+# mode search, the LCP and friction solvers), so :func:`compile_all` compiles them in
+# parallel worker processes, group after group of :mod:`catheter_drake.cli.compile`, each
+# filling numba's on-disk cache, a group that calls another's kernels after it (it then
+# loads them from the cache instead of compiling them again); the caller then loads them
+# from it. A stamp in the cache (the kernel modules' sizes and modification times, as
+# numba's own cache checks them, and the numba and Python versions) records a complete
+# compilation, and a lock file serialises processes that start together (a study's
+# workers).
 #
 # numba's cache checks only a kernel's own source file: a kernel that calls (and so has
 # compiled into it) a kernel of another module keeps its cached code when that module
@@ -140,7 +142,7 @@ def ensure_compiled(jobs: int | None = None) -> None:
 
 def compile_all(jobs: int | None = None, path: str | None = None, want: str | None = None,
                 quiet: bool = False) -> bool:
-    """Compile the FE kernels in parallel processes (``jobs`` at a time, default: the CPU
+    """Compile the FE kernels in parallel worker processes (``jobs`` of them, default: the CPU
     count; ``catheter-compile --fan-out`` runs them) into numba's cache and write the
     stamp; returns whether every group compiled. A failed group is not fatal: its kernels
     then compile at their first call."""
