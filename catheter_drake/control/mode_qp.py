@@ -131,9 +131,10 @@ def _active_set_kernel(J, b, G, h, x0, max_iter, work, nw):
     x = np.empty(n)
     for j in range(n):
         x[j] = x0[j]
-    # no offset for _mv, and _rows' flags, as plain (writeable, non-literal) values: a global
-    # array (read-only) or literal flags would compile a second specialisation of each
-    none = np.zeros(0)
+    # no offset for _mv (an empty view, no allocation), and _rows' flags, as plain
+    # (writeable, non-literal) values: a global array (read-only) or literal flags would
+    # compile a second specialisation of each
+    none = x[:0]
     tr = n >= 0
     sub_opt = False
     g = _mv(J, x, b, 1.0)
