@@ -15,7 +15,14 @@ runs alternating with this tree's, so that both see the same load; the CPU secon
 process and the compiling workers it waits for) are less sensitive to the load of a
 shared machine than the wall time.
 
+``--profile [GROUP ...]`` instead compiles each group of :mod:`catheter_drake.cli.compile`
+alone on an empty cache and lists its costliest kernels (numba's compile events, CPU
+seconds, exclusive of the compilations nested in them) and its share in LLVM's
+finalisation (each library's linked module optimised and turned into machine code, the
+callees' code included).
+
     python -m tools.bench_compile [--repeat 3] [--base REV] [--no-serial]
+    python -m tools.bench_compile --profile [GROUP ...] [--top 12]
 """
 from __future__ import annotations
 
@@ -65,6 +72,62 @@ print(f"{time.perf_counter() - t0:.3f}")
 """
 
 
+PROFILE = r"""
+import json, sys, time
+from numba.core import codegen, event
+stack, rows, fin = [], [], [0.0]
+class Timer(event.Listener):   # inclusive / exclusive CPU seconds of each compilation
+    def on_start(self, ev):
+        stack.append([ev.data.get("dispatcher"), str(ev.data.get("args")), time.process_time(), 0.0])
+    def on_end(self, ev):
+        d, sig, c0, inner = stack.pop()
+        dt = time.process_time() - c0
+        f = getattr(d, "py_func", None)
+        rows.append((f"{f.__module__}.{f.__qualname__}" if f else "?", sig, dt, dt - inner))
+        if stack:
+            stack[-1][3] += dt
+event.register("numba:compile", Timer())
+_finalize = codegen.CPUCodeLibrary.finalize
+def finalize(self):   # LLVM: the linked module's optimisation and machine code
+    c0 = time.process_time()
+    _finalize(self)
+    fin[0] += time.process_time() - c0
+codegen.CPUCodeLibrary.finalize = finalize
+from catheter_drake.cli.compile import GROUPS
+c0 = time.process_time()
+GROUPS[sys.argv[1]]()
+json.dump({"cpu": time.process_time() - c0, "finalize": fin[0], "rows": rows}, sys.stdout)
+"""
+
+
+def profile(groups: list[str], top: int) -> None:
+    """Each group of catheter_drake.cli.compile in a fresh process on an empty cache (so a
+    group compiles the kernels of the groups it needs too): its CPU seconds, the share in
+    LLVM's finalisation of the libraries, and its costliest kernels by exclusive CPU
+    seconds, summed over its specialisations (the compilations nested in a kernel's typing
+    counted in theirs), the inclusive seconds of its largest one, and the number of its
+    specialisations."""
+    import json
+    from collections import defaultdict
+    for g in groups:
+        with tempfile.TemporaryDirectory(prefix="numba-cache-") as d:
+            env = dict(os.environ, NUMBA_CACHE_DIR=d, CATHETER_DRAKE_PRECOMPILE="0")
+            p = subprocess.run([sys.executable, "-c", PROFILE, g], env=env, capture_output=True, text=True, cwd=ROOT)
+        if p.returncode != 0:
+            raise SystemExit(f"error: profiling group {g} failed: {p.stderr.strip().splitlines()[-1:]}")
+        r = json.loads(p.stdout)
+        agg = defaultdict(lambda: [0, 0.0, 0.0])
+        for name, _, incl, excl in r["rows"]:
+            a = agg[name]
+            a[0] += 1
+            a[1] += excl
+            a[2] = max(a[2], incl)
+        print(f"[{g}] CPU {r['cpu']:.1f} s, of which LLVM finalisation {r['finalize']:.1f} s; "
+              f"{len(r['rows'])} compilations; load {os.getloadavg()[0]:.2f}")
+        for name, (n, excl, incl) in sorted(agg.items(), key=lambda kv: -kv[1][1])[:top]:
+            print(f"  {excl:6.2f} s excl  {incl:6.2f} s incl (largest)  x{n:<3d} {name}")
+
+
 def run_once(cache: str, ahead: bool = True, root: str | None = None) -> tuple[float, float]:
     """(wall, CPU) seconds of one benchmark process (CPU: user + system of it and the
     compiling workers it waited for), on the package under ``root`` (default: this tree)."""
@@ -109,7 +172,18 @@ def main(argv=None) -> int:
     ap.add_argument("--base", help="also time this git revision, alternately with this tree (A/B)")
     ap.add_argument("--no-serial", action="store_true",
                     help="skip the first run with each kernel compiled at its first call")
+    ap.add_argument("--profile", nargs="*", metavar="GROUP",
+                    help="instead: per-kernel compile CPU seconds of these groups of catheter_drake.cli.compile "
+                         "(all without names)")
+    ap.add_argument("--top", type=int, default=12, help="with --profile: kernels listed per group")
     a = ap.parse_args(argv)
+    if a.profile is not None:
+        from catheter_drake.cli.compile import GROUPS
+        bad = [g for g in a.profile if g not in GROUPS]
+        if bad:
+            raise SystemExit(f"error: --profile: unknown group(s) {bad}; known: {sorted(GROUPS)}")
+        profile(a.profile or list(GROUPS), a.top)
+        return 0
     if a.repeat < 1:
         raise SystemExit("error: --repeat must be >= 1")
     with tempfile.TemporaryDirectory(prefix="bench-compile-base-") as base_dir:
