@@ -128,16 +128,18 @@ def group_solvers():
     solve_friction(W, q, np.array([0, 3, 6, 9]), np.full(3, 0.3))
 
 
-GROUPS = {"lcp": group_lcp, "mode_qp": group_mode_qp, "inverse": group_inverse, "cables": group_cables,
+GROUPS = {"mode_qp": group_mode_qp, "lcp": group_lcp, "inverse": group_inverse, "cables": group_cables,
           "model": group_model, "detection": group_detection, "solvers": group_solvers}
 """Workloads by name, in the order a free worker takes the first whose :data:`NEEDS` are
 compiled (the inverse's tree, the longest chain, first)."""
 
-NEEDS = {"lcp": (), "mode_qp": ("lcp",), "cables": (), "inverse": ("mode_qp", "lcp"),
+NEEDS = {"mode_qp": (), "lcp": (), "cables": (), "inverse": ("mode_qp", "lcp"),
          "model": ("lcp", "cables"), "detection": ("cables",), "solvers": ("lcp",)}
-"""The groups whose kernels a group calls (compiled into its own; the mode search calls the
-LCP module's least squares): it starts once they have filled the cache, so that it loads
-them from there instead of compiling them again in its own process."""
+"""The groups whose kernels a group calls (compiled into its own): it starts once they
+have filled the cache, so that it loads them from there instead of compiling them again
+in its own process. (The mode search also calls the LCP module's least squares and SVD; it
+does not wait for the lcp group, so that the inverse's chain stays as short as one tree
+with more workers than two: those two specialisations, ~2 s, may compile twice.)"""
 
 LOG_ENV = "CATHETER_DRAKE_COMPILE_LOG"
 """Environment variable: a folder; each group's worker then writes there ``<group>.json``
