@@ -26,8 +26,6 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from scipy.interpolate import CubicHermiteSpline, CubicSpline
-from scipy.spatial import cKDTree
 
 from ..fem._jit import njit
 from ..yamlio import Where, check, load_dataclass
@@ -557,6 +555,10 @@ class _SplineCurve:
     table s(u) and its inverse u(s) as cubic Hermite interpolants."""
 
     def __init__(self, points, direction, up, sample_spacing=2e-4):
+        # (imported here: scipy.interpolate and scipy.spatial cost ~0.4 s of CPU to import,
+        # which a run on piece centrelines, the shipped tubes, does not need)
+        from scipy.interpolate import CubicHermiteSpline, CubicSpline
+        from scipy.spatial import cKDTree
         pts = np.asarray(points, dtype=float)
         u = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
         if direction is not None:
