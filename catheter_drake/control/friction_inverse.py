@@ -37,12 +37,13 @@ tangents), as :func:`.friction.solve_friction` takes them (``ptr``, ``mu``).
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .friction import SEPARATED, SLIP, STICK, FrictionResult, solve_friction
+from .friction import SEPARATED, STICK, FrictionResult, _solve_prepared
 from ..fem._jit import njit
 from ..fem.constraint_space import ConstraintSpace
 from .lcp import solve_lcp
@@ -115,44 +116,34 @@ class _Problem:
             fr = FrictionResult(np.zeros(0), np.zeros(0), np.zeros(0, np.int64), 0.0, 0, 0, "solved")
         else:
             q = self.Wca @ x + self.dc
-            # near the last solution a few Gauss-Seidel sweeps give Newton a start in its basin
-            fr = solve_friction(self.Wcc, q, self.ptr, self.mu, lam0, tol=self.tol, sweeps=_SWEEPS)
+            m = q.shape[0]
+            # Newton first from the last solution (lam0 finite: a solved forward's or checked)
+            fr = _solve_prepared(self.Wcc, q, self.ptr, self.mu, np.zeros(m) if lam0 is None else lam0.copy(),
+                                 self.tol, sweeps=_SWEEPS)
             if fr.status != "solved":
-                fr = solve_friction(self.Wcc, q, self.ptr, self.mu, lam0, tol=self.tol)
+                fr = _solve_prepared(self.Wcc, q, self.ptr, self.mu, np.zeros(m) if lam0 is None else lam0.copy(),
+                                     self.tol)
         if not fr.status == "solved":
             return None
         e = self.Wea @ x + self.Wec @ fr.lam + self.r
         return 0.5 * float(e @ e) + 0.5 * self.effort * float(x @ x), e, fr
 
-    def jacobian(self, fr, open_touching=False, mode=None):
-        """J = W_ea + W_ec A, A = d lam_c / d lam_a in the modes of ``fr`` (module doc), or
-        in ``mode`` (per block) if given; (J, A (k, n_a), rows (k,) the contact rows of A,
-        the others' dlam_c being 0). ``open_touching``: contacts touching with no force
-        (gap and force both ~0, whose label is arbitrary) are taken as open instead of as
-        labelled."""
+    def jacobian(self, fr, open_touching=False, cone_stick=False):
+        """J = W_ea + W_ec A, A = d lam_c / d lam_a in the modes of ``fr`` (module doc);
+        (J, A (k, n_a), rows (k,) the contact rows of A, the others' dlam_c being 0).
+        ``open_touching``: contacts touching with no force (gap and force both ~0, whose
+        label is arbitrary) are taken as open instead of as labelled. ``cone_stick``: the
+        modes a Gauss-Newton step is planned in, a contact on the cone with no slip
+        (tangential increment ~0, where stick and slip both fit and the label is the
+        forward solve's tie-break) taken as stuck."""
         if self.Wcc.shape[0] == 0:
             return self.Wea, np.zeros((0, self.na)), np.zeros(0, np.int64)
-        mode = fr.mode if mode is None else mode
-        args = (self.Wea, self.Wec, self.Wcc, self.Wca, self.ptr, self.mu, fr.lam, fr.w, mode, self.dc_scale,
-                open_touching)
+        args = (self.Wea, self.Wec, self.Wcc, self.Wca, self.ptr, self.mu, fr.lam, fr.w, fr.mode, self.dc_scale,
+                open_touching, cone_stick)
         J, A, rows, ok = _mode_jacobian(*args)
         if not ok:   # a singular mode system: its least-squares sensitivity
             J, A, rows = _mode_jacobian_lstsq(*args)
         return J, A, rows
-
-    def step_modes(self, fr):
-        """The modes a Gauss-Newton step is planned in: those of ``fr``, except that a
-        contact on the cone with no slip (tangential increment ~0, where stick and slip
-        both fit and the label is the forward solve's tie-break) is taken as stuck."""
-        mode = fr.mode.copy()
-        starts = self.ptr[:-1]
-        three = np.flatnonzero((self.ptr[1:] - starts == 3) & (mode == SLIP))
-        if three.size:
-            w = fr.w
-            tw = 1e-9 * max(float(np.abs(w).max(initial=0.0)), self.dc_scale, 1e-300)
-            i = starts[three]
-            mode[three[np.hypot(w[i + 1], w[i + 2]) <= tw]] = STICK
-        return mode
 
     def touching(self, fr) -> bool:
         """Whether a contact labelled closed carries no force (see :meth:`jacobian`)."""
@@ -178,10 +169,11 @@ class _Problem:
 
 
 @njit
-def _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching):
+def _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick):
     """The modes' linearised equations M dlam_c = -B dlam_a (module doc) on the rows of the
     contacts that carry force: (M (k, k), B (k, n_a), rows (k,)); the other rows have
-    dlam_c = 0."""
+    dlam_c = 0. ``cone_stick``: a SLIP contact whose tangential increment is below 1e-9
+    of the displacement scale is taken as stuck (:meth:`_Problem.jacobian`)."""
     m = Wcc.shape[0]
     na = Wca.shape[1]
     lmax = 0.0
@@ -212,7 +204,7 @@ def _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching):
         if not closed[b]:
             continue
         i, j = ptr[b], ptr[b + 1]
-        if j - i == 1 or mode[b] == STICK:
+        if j - i == 1 or mode[b] == STICK or (cone_stick and np.hypot(w[i + 1], w[i + 2]) <= 1e-9 * scale):
             for r in range(i, j):
                 for c in range(k):
                     M[pos[r], c] = Wcc[r, rows[c]]
@@ -256,10 +248,10 @@ def _jacobian_from(Wea, Wec, A, rows):
 
 
 @njit
-def _mode_jacobian(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching):
+def _mode_jacobian(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick):
     """(J = W_ea + W_ec A, A = d lam_c / d lam_a on the contact rows ``rows`` in the modes
     (module doc), rows, ok): ok False when the mode system is singular (J, A then undefined)."""
-    M, B, rows = _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching)
+    M, B, rows = _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick)
     try:
         A = np.linalg.solve(M, -B)
     except Exception:
@@ -268,9 +260,9 @@ def _mode_jacobian(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_tou
 
 
 @njit
-def _mode_jacobian_lstsq(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching):
+def _mode_jacobian_lstsq(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick):
     """:func:`_mode_jacobian` with the least-squares (min-norm) sensitivity."""
-    M, B, rows = _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching)
+    M, B, rows = _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick)
     A = np.linalg.lstsq(M, -B)[0]
     return _jacobian_from(Wea, Wec, A, rows), A, rows
 
@@ -384,22 +376,22 @@ def solve_inverse_friction_blocks(W, delta_free, n_e: int, n_a: int, ptr, mu, de
     mu = np.ascontiguousarray(mu, float)
     delta_d = np.asarray(delta_d, float)
     for name, v in (("W", W), ("delta_free", delta_free), ("delta_d", delta_d), ("mu", mu)):
-        if not np.all(np.isfinite(v)):
+        if not np.isfinite(v).all():
             raise ValueError(f"solve_inverse_friction: {name} has non-finite values")
-    if not np.all((amax > 0) & np.isfinite(amax)):
+    if not ((amax > 0) & np.isfinite(amax)).all():
         raise ValueError(f"solve_inverse_friction: lam_a_max must be finite and > 0, got {amax}")
     P = _Problem(W, delta_free, n_e, n_a, ptr, mu, delta_d, amax, float(effort_weight), friction_tol)
     reach = reach_abs / P.L0
     lam0 = None
     if lam_c0 is not None:
         lam0 = np.asarray(lam_c0, float).reshape(-1) / P.F0
-        if lam0.shape != (P.Wcc.shape[0],) or not np.all(np.isfinite(lam0)):
+        if lam0.shape != (P.Wcc.shape[0],) or not np.isfinite(lam0).all():
             raise ValueError(f"solve_inverse_friction: lam_c0 must be finite with shape ({P.Wcc.shape[0]},), "
                              f"got {np.shape(lam_c0)}")
     best, iters, reached = None, 0, False
     seen = []
     # restarts as the frictionless inverse's: the box's centre, corner and edges
-    restarts = [0.5 * amax, amax] + [amax * np.eye(n_a)[i] for i in range(n_a)]
+    restarts = (lambda: 0.5 * amax, lambda: amax, *(lambda i=i: amax * np.eye(n_a)[i] for i in range(n_a)))
     for s in [*starts, np.zeros(n_a), *restarts]:
         if callable(s):
             s = s()
@@ -444,9 +436,9 @@ def _descend(P: _Problem, x, reach, max_iterations, lam0=None):
         return None, 0
     f, e, fr = ev
     k = 0
-    while k < max_iterations and float(np.linalg.norm(e)) > reach:
+    while k < max_iterations and math.sqrt(float(e @ e)) > reach:
         k += 1
-        xs, pred = P.step(x, e, P.jacobian(fr, mode=P.step_modes(fr))[0])
+        xs, pred = P.step(x, e, P.jacobian(fr, cone_stick=True)[0])
         if not pred > _STATIONARY * max(f, 1e-300):
             break
         ev = P.evaluate(xs, fr.lam)
@@ -505,22 +497,19 @@ def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_
     reach = (REACH_ABS if effort > 0 else 0.0) if reach_abs is None else float(reach_abs)
     ne, na, nc, nt = cs.n_e, cs.n_a, cs.n_c, cs.n_t
     mu = np.asarray(mu, float).reshape(-1)
-    if mu.shape != (nt // 2,) or not np.all(np.isfinite(mu)) or np.any(mu < 0) or np.any(mu > 2):
+    if mu.shape != (nt // 2,) or not (np.isfinite(mu) & (mu >= 0) & (mu <= 2)).all():
         raise ValueError(f"solve_inverse_friction: mu must be ({nt // 2},) finite in [0, 2], got {mu}")
     order, ptr, mus, pair = block_layout(cs, mu)
     rows = np.concatenate([np.arange(ne + na), order])
     cols = rows[ne:] - ne
-    W = cs.W[np.ix_(rows, cols)]
+    W = cs.W[rows][:, cols]
     d = cs.delta_free[rows]
     starts, lam_c0 = [], None
     if warm_start is not None:
         ws = np.asarray(warm_start, float).reshape(-1)
         starts.append(ws[:na])
         if ws.size == na + nc + nt:   # with the contact forces [lam_c | lam_t]: in block layout
-            lam_c0 = np.zeros(len(order))
-            lam_c0[ptr[:-1]] = ws[na:na + nc]
-            for j in np.flatnonzero(pair >= 0):
-                lam_c0[ptr[j] + 1:ptr[j] + 3] = ws[na + nc + 2 * pair[j]:na + nc + 2 * pair[j] + 2]
+            lam_c0 = ws[cols[na:]]
     warm = starts[0] if starts else None
 
     def frictionless():   # a start, solved only if the warm start does not reach the target
@@ -544,14 +533,9 @@ def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_
                                      np.full(ne, np.nan), np.inf, (why or r.status) + "; kept last safe actuation",
                                      0 if r is None else r.iterations, 0 if r is None else r.forward_solves,
                                      0.0, np.zeros(nt))
-    lam_c = np.empty(nc)
-    lam_t = np.zeros(nt)
-    for j in range(nc):
-        i = ptr[j]
-        lam_c[j] = r.lam_c[i]
-        if pair[j] >= 0:
-            lam_t[2 * pair[j]:2 * pair[j] + 2] = r.lam_c[i + 1:i + 3]
-    r.lam_c, r.lam_t = lam_c, lam_t
+    forces = np.empty(nc + nt)
+    forces[cols[na:] - na] = r.lam_c   # every tangential row is one of a pair's
+    r.lam_c, r.lam_t = forces[:nc], forces[nc:]
     return r
 
 
@@ -561,12 +545,17 @@ def block_layout(cs: ConstraintSpace, mu):
     the tangential pair of each contact, -1 for none). ``mu``: (n_t / 2,) per pair."""
     ne, na, nc, nt = cs.n_e, cs.n_a, cs.n_c, cs.n_t
     pair = np.full(nc, -1)
-    pair[np.asarray(cs.friction_contacts, int)] = np.arange(nt // 2)
-    order, ptr, mus = [], [0], []
-    for j in range(nc):
-        order.append(ne + na + j)
-        if pair[j] >= 0:
-            order += [ne + na + nc + 2 * pair[j], ne + na + nc + 2 * pair[j] + 1]
-        ptr.append(len(order))
-        mus.append(mu[pair[j]] if pair[j] >= 0 else 0.0)
-    return np.asarray(order, int), np.asarray(ptr), np.asarray(mus, float), pair
+    fc = np.asarray(cs.friction_contacts, int)
+    pair[fc] = np.arange(nt // 2)
+    ptr = np.zeros(nc + 1, np.int64)
+    sizes = np.ones(nc, np.int64)
+    sizes[fc] = 3
+    np.cumsum(sizes, out=ptr[1:])
+    order = np.empty(int(ptr[-1]), np.int64)
+    order[ptr[:-1]] = ne + na + np.arange(nc)
+    t = ptr[fc]
+    order[t + 1] = ne + na + nc + 2 * np.arange(nt // 2)
+    order[t + 2] = order[t + 1] + 1
+    mus = np.zeros(nc)
+    mus[fc] = np.asarray(mu, float).reshape(-1)[:nt // 2]
+    return order, ptr, mus, pair
