@@ -278,12 +278,16 @@ class FEControlLoop:
         env = self.model.environment
         mu = env.friction[np.asarray(cs.contact_sources)[np.asarray(cs.friction_contacts, int)]]
         t1 = time.perf_counter()
-        forward = _FrictionForward(cs, mu)
+        # warm from the last step's contact forces at each contact's sample point (N; friction
+        # forces on this step's tangents)
+        last = self.model._warm_start(state, lin._lin)
+        forward = _FrictionForward(cs, mu, None if last is None else last[cs.n_a:cs.n_a + cs.n_c + cs.n_t])
         lam_c0, lam_t0 = forward.forces(lam_last, exact=False)
-        pf0, cs2, delta_d, _ = self._plane_target(cs, np.concatenate([lam_last, lam_c0, lam_t0]), memory)
+        lam0 = np.concatenate([lam_last, lam_c0, lam_t0])
+        pf0, cs2, delta_d, _ = self._plane_target(cs, lam0, memory)
         t2 = time.perf_counter()
         reached_tol = max(self.REACHED, 1e-6 * self.max_tip_step)
-        r = solve_inverse_friction(cs2, delta_d, self.lam_a_max, mu, warm_start=lam_last, last_safe=lam_last,
+        r = solve_inverse_friction(cs2, delta_d, self.lam_a_max, mu, warm_start=lam0, last_safe=lam_last,
                                    effort_weight=self.effort_weight, reach_abs=reached_tol)
         t3 = time.perf_counter()
         lam_a, status = r.lam_a, r.status
@@ -311,17 +315,19 @@ class FEControlLoop:
 
 class _FrictionForward:
     """The exact forward friction solve on the contact rows of ``cs`` (block layout of
-    :mod:`.friction`) for given cable forces; the last solution warm-starts the next."""
+    :mod:`.friction`) for given cable forces; the last solution warm-starts the next, the
+    first from ``lam0`` = [lam_c (n_c,) | lam_t (n_t,)] N if given."""
 
-    def __init__(self, cs, mu):
+    def __init__(self, cs, mu, lam0=None):
         ne, na = cs.n_e, cs.n_a
         self.cs = cs
         rows, self.ptr, self.mu, self.pair = block_layout(cs, mu)
-        Wcc = cs.W[np.ix_(rows, rows - ne)]
+        self.at = rows - ne - na   # block row -> index in [lam_c | lam_t]
+        Wcc = cs.W[rows][:, rows - ne]
         self.Wcc = 0.5 * (Wcc + Wcc.T)
         self.Wca = cs.W[rows, :na]
         self.dc = cs.delta_free[rows]
-        self.lam = None
+        self.lam = None if lam0 is None else np.asarray(lam0, float)[self.at]
         self.residual = 0.0
 
     def forces(self, lam_a, exact: bool = True):
@@ -333,10 +339,9 @@ class _FrictionForward:
         if r.status != "solved" and (exact or not np.all(np.isfinite(r.lam))):
             raise ModelError(f"FE loop: the contact friction problem was not solved ({r.status})")
         self.lam, self.residual = r.lam, r.residual
-        lam_c, lam_t = r.lam[self.ptr[:-1]].copy(), np.zeros(nt)
-        for j in np.flatnonzero(self.pair >= 0):
-            lam_t[2 * self.pair[j]:2 * self.pair[j] + 2] = r.lam[self.ptr[j] + 1:self.ptr[j] + 3]
-        return lam_c, lam_t
+        out = np.empty(nc + nt)
+        out[self.at] = r.lam   # every tangential row is one of a pair's
+        return out[:nc], out[nc:]
 
     def world_forces(self, lam_t):
         """(n_c, 3) friction force on the catheter per contact (N, world)."""
