@@ -87,26 +87,19 @@ class FrictionInverseResult:
 
 
 class _Problem:
-    """The scaled problem: lam~ = lam / F0, delta~ = delta / L0, W~ = W F0 / L0."""
+    """The scaled problem: lam~ = lam / F0, delta~ = delta / L0, W~ = W F0 / L0, on the rows
+    ``rows`` and columns ``cols`` of W (block layout, module doc)."""
 
-    def __init__(self, W, delta_free, n_e, n_a, ptr, mu, delta_d, amax, effort, tol):
+    def __init__(self, W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, amax, effort, tol):
         self.ne, self.na = n_e, n_a
         self.ptr, self.mu, self.tol = ptr, mu, tol
         self.F0 = float(amax.max())
-        wmax = float(np.abs(W).max())
-        self.L0 = wmax * self.F0 if wmax > 0 else max(float(np.abs(delta_free).max()), 1.0)
-        Ws = W * (self.F0 / self.L0)
-        c0 = n_e + n_a
-        self.Wea = np.ascontiguousarray(Ws[:n_e, :n_a])
-        self.Wec = np.ascontiguousarray(Ws[:n_e, n_a:])
-        self.Wca = np.ascontiguousarray(Ws[c0:, :n_a])
-        Wcc = Ws[c0:, n_a:]
-        self.Wcc = np.ascontiguousarray(0.5 * (Wcc + Wcc.T))
-        self.r = (delta_free[:n_e] - delta_d) / self.L0
-        self.dc = delta_free[c0:] / self.L0
+        bad, self.L0, self.Wea, self.Wec, self.Wca, self.Wcc, self.r, self.dc, self.dc_scale = _scaled_problem(
+            W, delta_free, rows, cols, n_e, n_a, delta_d, self.F0)
+        if bad:
+            raise ValueError(f"solve_inverse_friction: {('W', 'delta_free')[bad - 1]} has non-finite values")
         self.amax = amax / self.F0
         self.effort = effort
-        self.dc_scale = float(np.abs(self.dc).max(initial=0.0))
         self.forward_solves = 0
 
     def evaluate(self, x, lam0):
@@ -166,6 +159,54 @@ class _Problem:
             pred = (0.5 * float(e @ e) + 0.5 * effort * float(x @ x)
                     - 0.5 * float(ep @ ep) - 0.5 * effort * float(xs @ xs))
         return xs, pred
+
+
+@njit
+def _scaled_problem(W, d, rows, cols, ne, na, delta_d, F0):
+    """The scaled blocks of W[rows][:, cols], d[rows] (:class:`_Problem`): (bad: 1 if
+    those W entries, 2 if those d entries are not all finite, else 0; L0; W_ea, W_ec, W_ca,
+    the symmetrised W_cc; r = (d_e - delta_d) / L0; d_c / L0; max |d_c| / L0)."""
+    nr, nc = rows.shape[0], cols.shape[0]
+    bad = 0
+    wmax = 0.0
+    dmax = 0.0
+    for i in range(nr):
+        v = d[rows[i]]
+        if not np.isfinite(v):
+            bad = 2
+        dmax = max(dmax, abs(v))
+        for j in range(nc):
+            v = W[rows[i], cols[j]]
+            if not np.isfinite(v):
+                bad = 1
+            wmax = max(wmax, abs(v))
+    L0 = wmax * F0 if wmax > 0 else max(dmax, 1.0)
+    s = F0 / L0
+    c0 = ne + na
+    m = nr - c0
+    Wea = np.empty((ne, na))
+    Wec = np.empty((ne, nc - na))
+    Wca = np.empty((m, na))
+    Wcc = np.empty((m, nc - na))
+    for i in range(ne):
+        for j in range(na):
+            Wea[i, j] = W[rows[i], cols[j]] * s
+        for j in range(na, nc):
+            Wec[i, j - na] = W[rows[i], cols[j]] * s
+    for i in range(m):
+        for j in range(na):
+            Wca[i, j] = W[rows[c0 + i], cols[j]] * s
+        for j in range(m):
+            Wcc[i, j] = 0.5 * (W[rows[c0 + i], cols[na + j]] * s + W[rows[c0 + j], cols[na + i]] * s)
+    r = np.empty(ne)
+    for i in range(ne):
+        r[i] = (d[rows[i]] - delta_d[i]) / L0
+    dc = np.empty(m)
+    dc_scale = 0.0
+    for i in range(m):
+        dc[i] = d[rows[c0 + i]] / L0
+        dc_scale = max(dc_scale, abs(dc[i]))
+    return bad, L0, Wea, Wec, Wca, Wcc, r, dc, dc_scale
 
 
 @njit
@@ -368,19 +409,32 @@ def solve_inverse_friction_blocks(W, delta_free, n_e: int, n_a: int, ptr, mu, de
         reach_abs: tracking error (m) at which the target counts as reached ("solved").
         friction_tol: residual bound of every forward solve.
     """
+    W = np.ascontiguousarray(W, float)
+    delta_free = np.ascontiguousarray(delta_free, float)
+    if W.ndim != 2 or delta_free.shape != (W.shape[0],):
+        raise ValueError(f"solve_inverse_friction: W {W.shape} and delta_free {delta_free.shape} do not match")
+    return _solve_blocks(W, delta_free, np.arange(W.shape[0]), np.arange(W.shape[1]), n_e, n_a,
+                         ptr, mu, delta_d, lam_a_max, starts, lam_c0, effort_weight, reach_abs, friction_tol,
+                         max_iterations)
+
+
+def _solve_blocks(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, lam_a_max, starts, lam_c0, effort_weight,
+                  reach_abs, friction_tol, max_iterations) -> FrictionInverseResult:
+    """:func:`solve_inverse_friction_blocks` on W[rows][:, cols], delta_free[rows] (W, delta_free
+    float, C-contiguous; rows, cols int arrays)."""
     t0 = time.perf_counter()
-    W = np.asarray(W, float)
-    delta_free = np.asarray(delta_free, float)
     amax = np.broadcast_to(np.asarray(lam_a_max, float), (n_a,)).copy()
     ptr = np.ascontiguousarray(ptr, np.int64)
     mu = np.ascontiguousarray(mu, float)
-    delta_d = np.asarray(delta_d, float)
-    for name, v in (("W", W), ("delta_free", delta_free), ("delta_d", delta_d), ("mu", mu)):
+    delta_d = np.ascontiguousarray(delta_d, float).reshape(-1)
+    if delta_d.shape != (n_e,):
+        raise ValueError(f"solve_inverse_friction: delta_d must have shape ({n_e},), got {delta_d.shape}")
+    for name, v in (("delta_d", delta_d), ("mu", mu)):
         if not np.isfinite(v).all():
             raise ValueError(f"solve_inverse_friction: {name} has non-finite values")
     if not ((amax > 0) & np.isfinite(amax)).all():
         raise ValueError(f"solve_inverse_friction: lam_a_max must be finite and > 0, got {amax}")
-    P = _Problem(W, delta_free, n_e, n_a, ptr, mu, delta_d, amax, float(effort_weight), friction_tol)
+    P = _Problem(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, amax, float(effort_weight), friction_tol)
     reach = reach_abs / P.L0
     lam0 = None
     if lam_c0 is not None:
@@ -412,7 +466,7 @@ def solve_inverse_friction_blocks(W, delta_free, n_e: int, n_a: int, ptr, mu, de
     dt = time.perf_counter() - t0
     if best is None:
         nb = len(ptr) - 1
-        return FrictionInverseResult(np.zeros(n_a), np.zeros(W.shape[1] - n_a), np.zeros(nb, np.int64), np.inf,
+        return FrictionInverseResult(np.zeros(n_a), np.zeros(cols.shape[0] - n_a), np.zeros(nb, np.int64), np.inf,
                                      np.full(n_e, np.nan), np.inf, "failed: no forward friction solve converged",
                                      iters, P.forward_solves, dt)
     x, f, e, fr = best
@@ -502,8 +556,6 @@ def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_
     order, ptr, mus, pair = block_layout(cs, mu)
     rows = np.concatenate([np.arange(ne + na), order])
     cols = rows[ne:] - ne
-    W = cs.W[rows][:, cols]
-    d = cs.delta_free[rows]
     starts, lam_c0 = [], None
     if warm_start is not None:
         ws = np.asarray(warm_start, float).reshape(-1)
@@ -521,9 +573,8 @@ def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_
     starts.append(frictionless)
     why = ""
     try:
-        r = solve_inverse_friction_blocks(W, d, ne, na, np.asarray(ptr), np.asarray(mus), delta_d, lam_a_max,
-                                          starts=starts, lam_c0=lam_c0, effort_weight=effort, reach_abs=reach,
-                                          friction_tol=friction_tol, max_iterations=max_iterations)
+        r = _solve_blocks(np.ascontiguousarray(cs.W, float), np.ascontiguousarray(cs.delta_free, float), rows, cols, ne, na,
+                          ptr, mus, delta_d, lam_a_max, starts, lam_c0, effort, reach, friction_tol, max_iterations)
     except (ValueError, np.linalg.LinAlgError) as e:
         r, why = None, f"failed: {type(e).__name__}: {e}"
     if r is None or not r.ok:
