@@ -464,14 +464,8 @@ def solve_friction(W: np.ndarray, q: np.ndarray, ptr: np.ndarray, mu: np.ndarray
     lam = np.zeros(n) if lam0 is None else np.array(lam0, float)
     if lam.shape != (n,) or not np.all(np.isfinite(lam)):
         lam = np.zeros(n)
-    return _solve_prepared(W, q, ptr, mu, lam, tol, rounds, sweeps, newton_iterations)
-
-
-def _solve_prepared(W, q, ptr, mu, lam, tol, rounds=6, sweeps=200, newton_iterations=300) -> FrictionResult:
-    """:func:`solve_friction` on arrays already contiguous float64 (ptr int64) and a finite
-    start ``lam`` (n,) of the caller's, updated in place."""
     _project_cones(lam, ptr, mu)
-    mode = np.zeros(ptr.shape[0] - 1, np.int64)
+    mode = np.zeros(len(ptr) - 1, np.int64)
     w, r, s, it = _solve_kernel(W, q, ptr, mu, lam, rounds, sweeps, newton_iterations, tol, mode)
     status = "solved" if r <= tol else f"failed: residual {r:.3g} > {tol:g}"
     return FrictionResult(lam, w, mode, float(r), int(s), int(it), status)

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .friction import SEPARATED, STICK, FrictionResult, _solve_prepared
+from .friction import SEPARATED, STICK, FrictionResult, _project_cones, _solve_kernel
 from ..fem._jit import njit
 from ..fem.constraint_space import ConstraintSpace
 from .lcp import solve_lcp
@@ -105,51 +105,43 @@ class _Problem:
     def evaluate(self, x, lam0):
         """(f, e, forward result) at scaled cable forces x; None if the forward solve fails."""
         self.forward_solves += 1
-        if self.Wcc.shape[0] == 0:
+        m = self.Wcc.shape[0]
+        if m == 0:
             fr = FrictionResult(np.zeros(0), np.zeros(0), np.zeros(0, np.int64), 0.0, 0, 0, "solved")
-        else:
-            q = self.Wca @ x + self.dc
-            m = q.shape[0]
-            # Newton first from the last solution (lam0 finite: a solved forward's or checked)
-            fr = _solve_prepared(self.Wcc, q, self.ptr, self.mu, np.zeros(m) if lam0 is None else lam0.copy(),
-                                 self.tol, sweeps=_SWEEPS)
-            if fr.status != "solved":
-                fr = _solve_prepared(self.Wcc, q, self.ptr, self.mu, np.zeros(m) if lam0 is None else lam0.copy(),
-                                     self.tol)
-        if not fr.status == "solved":
+            e = self.Wea @ x + self.r
+            return 0.5 * float(e @ e) + 0.5 * self.effort * float(x @ x), e, fr
+        # lam0 finite: a solved forward's or checked
+        mode = np.zeros(self.ptr.shape[0] - 1, np.int64)
+        lam, w, res, sweeps, newton, e, f = _evaluate_kernel(
+            self.Wea, self.Wec, self.Wca, self.Wcc, self.r, self.dc, self.ptr, self.mu, x,
+            np.zeros(m) if lam0 is None else lam0, self.tol, self.effort, mode)
+        if not res <= self.tol:
             return None
-        e = self.Wea @ x + self.Wec @ fr.lam + self.r
-        return 0.5 * float(e @ e) + 0.5 * self.effort * float(x @ x), e, fr
-
-    def jacobian(self, fr, open_touching=False, cone_stick=False):
-        """J = W_ea + W_ec A, A = d lam_c / d lam_a in the modes of ``fr`` (module doc);
-        (J, A (k, n_a), rows (k,) the contact rows of A, the others' dlam_c being 0).
-        ``open_touching``: contacts touching with no force (gap and force both ~0, whose
-        label is arbitrary) are taken as open instead of as labelled. ``cone_stick``: the
-        modes a Gauss-Newton step is planned in, a contact on the cone with no slip
-        (tangential increment ~0, where stick and slip both fit and the label is the
-        forward solve's tie-break) taken as stuck."""
-        if self.Wcc.shape[0] == 0:
-            return self.Wea, np.zeros((0, self.na)), np.zeros(0, np.int64)
-        args = (self.Wea, self.Wec, self.Wcc, self.Wca, self.ptr, self.mu, fr.lam, fr.w, fr.mode, self.dc_scale,
-                open_touching, cone_stick)
-        J, A, rows, ok = _mode_jacobian(*args)
-        if not ok:   # a singular mode system: its least-squares sensitivity
-            J, A, rows = _mode_jacobian_lstsq(*args)
-        return J, A, rows
+        return f, e, FrictionResult(lam, w, mode, res, sweeps, newton, "solved")
 
     def touching(self, fr) -> bool:
-        """Whether a contact labelled closed carries no force (see :meth:`jacobian`)."""
+        """Whether a contact labelled closed carries no force (see :meth:`step`)."""
         lam = fr.lam
         if lam.size == 0:
             return False
         tiny = 1e-12 * max(float(np.abs(lam).max()), 1e-300)
         return any(fr.mode[k] != SEPARATED and lam[self.ptr[k]] <= tiny for k in range(len(self.ptr) - 1))
 
-    def step(self, x, e, J, effort=None):
-        """The box-QP point x* of the Gauss-Newton model and the model's decrease."""
-        effort = self.effort if effort is None else effort
-        xs, pred, ok = _gn_step(J, e, x, effort, self.amax)
+    def step(self, x, e, fr, open_touching=False, cone_stick=False):
+        """The box-QP point x* of the Gauss-Newton model at x (error e, forward solution
+        ``fr``) and the model's decrease; the model's J = W_ea + W_ec A, A = d lam_c / d lam_a
+        in the modes of ``fr`` (module doc). ``open_touching``: contacts touching with no
+        force (gap and force both ~0, whose label is arbitrary) are taken as open instead of
+        as labelled. ``cone_stick``: a contact on the cone with no slip (tangential increment
+        ~0, where stick and slip both fit and the label is the forward solve's tie-break) is
+        taken as stuck (the modes a Gauss-Newton step is planned in)."""
+        effort = self.effort
+        if self.Wcc.shape[0] == 0:
+            J = self.Wea
+            xs, pred, ok = _gn_step(J, e, x, effort, self.amax)
+        else:
+            xs, pred, ok, J = _plan(self.Wea, self.Wec, self.Wcc, self.Wca, self.ptr, self.mu, fr.lam, fr.w, fr.mode,
+                                    self.dc_scale, open_touching, cone_stick, e, x, effort, self.amax)
         if not ok:   # a singular Q (no effort weight): the exact LCP solver
             Q = J.T @ J + effort * np.eye(self.na)
             c = J.T @ (e - J @ x)
@@ -159,6 +151,26 @@ class _Problem:
             pred = (0.5 * float(e @ e) + 0.5 * effort * float(x @ x)
                     - 0.5 * float(ep @ ep) - 0.5 * effort * float(xs @ xs))
         return xs, pred
+
+
+@njit
+def _evaluate_kernel(Wea, Wec, Wca, Wcc, r, dc, ptr, mu, x, lam0, tol, effort, mode):
+    """The forward friction solve at scaled cable forces x (:func:`.friction.solve_friction`
+    from lam0: Newton first, _SWEEPS Gauss-Seidel sweeps per round; if short of tol, again
+    with the default 200) and the objective: (lam, w, residual, sweeps, Newton iterations,
+    e, f); ``mode`` (blocks,) filled."""
+    q = Wca @ x + dc
+    lam = lam0.copy()
+    _project_cones(lam, ptr, mu)
+    w, res, sweeps, newton = _solve_kernel(Wcc, q, ptr, mu, lam, 6, _SWEEPS, 300, tol, mode)
+    if not res <= tol:
+        lam = lam0.copy()
+        _project_cones(lam, ptr, mu)
+        w, res, s2, n2 = _solve_kernel(Wcc, q, ptr, mu, lam, 6, 200, 300, tol, mode)
+        sweeps += s2
+        newton += n2
+    e = Wea @ x + Wec @ lam + r
+    return lam, w, res, sweeps, newton, e, 0.5 * (e @ e) + 0.5 * effort * (x @ x)
 
 
 @njit
@@ -306,6 +318,18 @@ def _mode_jacobian_lstsq(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, op
     M, B, rows = _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick)
     A = np.linalg.lstsq(M, -B)[0]
     return _jacobian_from(Wea, Wec, A, rows), A, rows
+
+
+@njit
+def _plan(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick, e, x, effort, amax):
+    """:func:`_gn_step` with J of :func:`_mode_jacobian` (its least-squares sensitivity if
+    the mode system is singular): (y, the model's decrease, ok, J)."""
+    J, A, rows, ok = _mode_jacobian(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick)
+    if not ok:
+        J, A, rows = _mode_jacobian_lstsq(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching,
+                                          cone_stick)
+    y, pred, ok = _gn_step(J, e, x, effort, amax)
+    return y, pred, ok, J
 
 
 @njit
@@ -492,7 +516,7 @@ def _descend(P: _Problem, x, reach, max_iterations, lam0=None):
     k = 0
     while k < max_iterations and math.sqrt(float(e @ e)) > reach:
         k += 1
-        xs, pred = P.step(x, e, P.jacobian(fr, cone_stick=True)[0])
+        xs, pred = P.step(x, e, fr, cone_stick=True)
         if not pred > _STATIONARY * max(f, 1e-300):
             break
         ev = P.evaluate(xs, fr.lam)
@@ -506,7 +530,7 @@ def _descend(P: _Problem, x, reach, max_iterations, lam0=None):
             plans.append((xs, ev[1], ev[2], False))
         moved = False
         for x1, e1, fr1, opened in plans:
-            x2, pred2 = P.step(x1, e1, P.jacobian(fr1, open_touching=opened)[0])
+            x2, pred2 = P.step(x1, e1, fr1, open_touching=opened)
             ev2 = P.evaluate(x2, fr1.lam) if pred2 > 0 else None
             if ev2 is not None and ev2[0] < f * (1 - 1e-12):
                 x, (f, e, fr), moved = x2, ev2, True
