@@ -37,6 +37,7 @@ tangents), as :func:`.friction.solve_friction` takes them (``ptr``, ``mu``).
 """
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -447,7 +448,8 @@ def _solve_blocks(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, lam_a_m
     """:func:`solve_inverse_friction_blocks` on W[rows][:, cols], delta_free[rows] (W, delta_free
     float, C-contiguous; rows, cols int arrays)."""
     t0 = time.perf_counter()
-    amax = np.broadcast_to(np.asarray(lam_a_max, float), (n_a,)).copy()
+    amax = np.empty(n_a)
+    amax[:] = lam_a_max
     ptr = np.ascontiguousarray(ptr, np.int64)
     mu = np.ascontiguousarray(mu, float)
     delta_d = np.ascontiguousarray(delta_d, float).reshape(-1)
@@ -456,7 +458,7 @@ def _solve_blocks(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, lam_a_m
     for name, v in (("delta_d", delta_d), ("mu", mu)):
         if not np.isfinite(v).all():
             raise ValueError(f"solve_inverse_friction: {name} has non-finite values")
-    if not ((amax > 0) & np.isfinite(amax)).all():
+    if n_a and not (amax.min() > 0.0 and amax.max() < np.inf):
         raise ValueError(f"solve_inverse_friction: lam_a_max must be finite and > 0, got {amax}")
     P = _Problem(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, amax, float(effort_weight), friction_tol)
     reach = reach_abs / P.L0
@@ -468,9 +470,7 @@ def _solve_blocks(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, lam_a_m
                              f"got {np.shape(lam_c0)}")
     best, iters, reached = None, 0, False
     seen = []
-    # restarts as the frictionless inverse's: the box's centre, corner and edges
-    restarts = (lambda: 0.5 * amax, lambda: amax, *(lambda i=i: amax * np.eye(n_a)[i] for i in range(n_a)))
-    for s in [*starts, np.zeros(n_a), *restarts]:
+    for s in itertools.chain(starts, (np.zeros(n_a),), _restarts(amax)):
         if callable(s):
             s = s()
             if s is None:
@@ -484,7 +484,7 @@ def _solve_blocks(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, lam_a_m
         iters += k
         if end is not None and (best is None or end[1] < best[1]):
             best = end
-        if best is not None and float(np.linalg.norm(best[2])) <= reach:
+        if best is not None and math.sqrt(float(best[2] @ best[2])) <= reach:
             reached = True
             break
     dt = time.perf_counter() - t0
@@ -494,10 +494,18 @@ def _solve_blocks(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, lam_a_m
                                      np.full(n_e, np.nan), np.inf, "failed: no forward friction solve converged",
                                      iters, P.forward_solves, dt)
     x, f, e, fr = best
-    err = float(np.linalg.norm(e)) * P.L0
+    err = math.sqrt(float(e @ e)) * P.L0
     status = "solved" if reached else "least_error"
     return FrictionInverseResult(x * P.F0, fr.lam * P.F0, fr.mode.copy(), fr.residual,
                                  (e + P.r) * P.L0 + delta_d, err, status, iters, P.forward_solves, dt)
+
+
+def _restarts(amax):
+    """The restarts, as the frictionless inverse's: the box's centre, corner and edges."""
+    yield 0.5 * amax
+    yield amax
+    for i in range(amax.shape[0]):
+        yield amax * np.eye(amax.shape[0])[i]
 
 
 def _descend(P: _Problem, x, reach, max_iterations, lam0=None):
@@ -575,7 +583,7 @@ def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_
     reach = (REACH_ABS if effort > 0 else 0.0) if reach_abs is None else float(reach_abs)
     ne, na, nc, nt = cs.n_e, cs.n_a, cs.n_c, cs.n_t
     mu = np.asarray(mu, float).reshape(-1)
-    if mu.shape != (nt // 2,) or not (np.isfinite(mu) & (mu >= 0) & (mu <= 2)).all():
+    if mu.shape != (nt // 2,) or (mu.size and not (mu.min() >= 0.0 and mu.max() <= 2.0)):   # (NaN fails)
         raise ValueError(f"solve_inverse_friction: mu must be ({nt // 2},) finite in [0, 2], got {mu}")
     order, ptr, mus, pair = block_layout(cs, mu)
     rows = np.concatenate([np.arange(ne + na), order])
