@@ -582,11 +582,10 @@ def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_
     effort = LEAST_TENSION_WEIGHT if effort_weight is None else float(effort_weight)
     reach = (REACH_ABS if effort > 0 else 0.0) if reach_abs is None else float(reach_abs)
     ne, na, nc, nt = cs.n_e, cs.n_a, cs.n_c, cs.n_t
-    mu = np.asarray(mu, float).reshape(-1)
+    mu = np.ascontiguousarray(mu, float).reshape(-1)
     if mu.shape != (nt // 2,) or (mu.size and not (mu.min() >= 0.0 and mu.max() <= 2.0)):   # (NaN fails)
         raise ValueError(f"solve_inverse_friction: mu must be ({nt // 2},) finite in [0, 2], got {mu}")
-    order, ptr, mus, pair = block_layout(cs, mu)
-    rows = np.concatenate([np.arange(ne + na), order])
+    rows, ptr, mus, pair = _layout_kernel(ne, na, nc, np.asarray(cs.friction_contacts, np.int64), mu)
     cols = rows[ne:] - ne
     starts, lam_c0 = [], None
     if warm_start is not None:
@@ -626,19 +625,30 @@ def block_layout(cs: ConstraintSpace, mu):
     """The contact rows of ``cs`` in block layout: (rows of cs per block, concatenated;
     ptr (n_c + 1,) block starts; mu per block (0 for a frictionless contact); pair (n_c,)
     the tangential pair of each contact, -1 for none). ``mu``: (n_t / 2,) per pair."""
-    ne, na, nc, nt = cs.n_e, cs.n_a, cs.n_c, cs.n_t
-    pair = np.full(nc, -1)
-    fc = np.asarray(cs.friction_contacts, int)
-    pair[fc] = np.arange(nt // 2)
+    rows, ptr, mus, pair = _layout_kernel(cs.n_e, cs.n_a, cs.n_c, np.asarray(cs.friction_contacts, np.int64),
+                                          np.ascontiguousarray(mu, float).reshape(-1))
+    return rows[cs.n_e + cs.n_a:], ptr, mus, pair
+
+
+@njit
+def _layout_kernel(ne, na, nc, fc, mu):
+    """(rows: [0, ne + na) then the contact rows per block, ptr, mu per block, pair) of
+    :func:`block_layout` for the frictional contacts fc (n_t / 2,), mu per pair."""
+    pair = np.full(nc, -1, np.int64)
+    for p in range(fc.shape[0]):
+        pair[fc[p]] = p
     ptr = np.zeros(nc + 1, np.int64)
-    sizes = np.ones(nc, np.int64)
-    sizes[fc] = 3
-    np.cumsum(sizes, out=ptr[1:])
-    order = np.empty(int(ptr[-1]), np.int64)
-    order[ptr[:-1]] = ne + na + np.arange(nc)
-    t = ptr[fc]
-    order[t + 1] = ne + na + nc + 2 * np.arange(nt // 2)
-    order[t + 2] = order[t + 1] + 1
+    for j in range(nc):
+        ptr[j + 1] = ptr[j] + (3 if pair[j] >= 0 else 1)
+    c0 = ne + na
+    rows = np.empty(c0 + ptr[nc], np.int64)
     mus = np.zeros(nc)
-    mus[fc] = np.asarray(mu, float).reshape(-1)[:nt // 2]
-    return order, ptr, mus, pair
+    for i in range(c0):
+        rows[i] = i
+    for j in range(nc):
+        rows[c0 + ptr[j]] = c0 + j
+        if pair[j] >= 0:
+            rows[c0 + ptr[j] + 1] = c0 + nc + 2 * pair[j]
+            rows[c0 + ptr[j] + 2] = c0 + nc + 2 * pair[j] + 1
+            mus[j] = mu[pair[j]]
+    return rows, ptr, mus, pair
