@@ -90,7 +90,7 @@ def group_solvers():
     """The forward contact LCP, the Coulomb friction solve and the inverse with friction."""
     import numpy as np
     from catheter_drake.control.friction import solve_friction
-    from catheter_drake.control.friction_inverse import solve_inverse_friction_blocks
+    from catheter_drake.control.friction_inverse import _layout_kernel, solve_inverse_friction_blocks
     from catheter_drake.control.lcp import solve_lcp
     rng = np.random.default_rng(1)
     B = rng.standard_normal((9, 12))
@@ -99,6 +99,7 @@ def group_solvers():
     solve_lcp(W, q)
     solve_friction(W, q, np.array([0, 3, 6, 9]), np.full(3, 0.3))
     solve_inverse_friction_blocks(W[:, 2:], q, 2, 1, np.array([0, 3, 6]), np.full(2, 0.3), np.zeros(2), 1.0)
+    _layout_kernel(2, 1, 2, np.array([0, 1]), np.full(2, 0.3))   # solve_inverse_friction's block layout
 
 
 GROUPS = {"inverse": group_inverse, "detection": group_detection, "model": group_model,
