@@ -128,10 +128,11 @@ def group_solvers():
     group)."""
     import numpy as np
     from catheter_drake.control.friction import solve_friction
-    from catheter_drake.control.friction_inverse import solve_inverse_friction_blocks
+    from catheter_drake.control.friction_inverse import _layout_kernel, solve_inverse_friction_blocks
     W, q = _lcp_problem()
     solve_friction(W, q, np.array([0, 3, 6, 9]), np.full(3, 0.3))
     solve_inverse_friction_blocks(W[:, 2:], q, 2, 1, np.array([0, 3, 6]), np.full(2, 0.3), np.zeros(2), 1.0)
+    _layout_kernel(2, 1, 2, np.array([0, 1]), np.full(2, 0.3))   # solve_inverse_friction's block layout
 
 
 GROUPS = {"mode_qp": group_mode_qp, "lcp": group_lcp, "inverse": group_inverse, "cables": group_cables,

@@ -37,12 +37,14 @@ tangents), as :func:`.friction.solve_friction` takes them (``ptr``, ``mu``).
 """
 from __future__ import annotations
 
+import itertools
+import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .friction import SEPARATED, SLIP, STICK, FrictionResult, solve_friction
+from .friction import SEPARATED, STICK, FrictionResult, _project_cones, _solve_kernel
 from ..fem._jit import njit
 from ..fem.constraint_space import ConstraintSpace
 from .lcp import solve_lcp
@@ -86,86 +88,61 @@ class FrictionInverseResult:
 
 
 class _Problem:
-    """The scaled problem: lam~ = lam / F0, delta~ = delta / L0, W~ = W F0 / L0."""
+    """The scaled problem: lam~ = lam / F0, delta~ = delta / L0, W~ = W F0 / L0, on the rows
+    ``rows`` and columns ``cols`` of W (block layout, module doc)."""
 
-    def __init__(self, W, delta_free, n_e, n_a, ptr, mu, delta_d, amax, effort, tol):
+    def __init__(self, W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, amax, effort, tol):
         self.ne, self.na = n_e, n_a
         self.ptr, self.mu, self.tol = ptr, mu, tol
         self.F0 = float(amax.max())
-        wmax = float(np.abs(W).max())
-        self.L0 = wmax * self.F0 if wmax > 0 else max(float(np.abs(delta_free).max()), 1.0)
-        Ws = W * (self.F0 / self.L0)
-        c0 = n_e + n_a
-        self.Wea = np.ascontiguousarray(Ws[:n_e, :n_a])
-        self.Wec = np.ascontiguousarray(Ws[:n_e, n_a:])
-        self.Wca = np.ascontiguousarray(Ws[c0:, :n_a])
-        Wcc = Ws[c0:, n_a:]
-        self.Wcc = np.ascontiguousarray(0.5 * (Wcc + Wcc.T))
-        self.r = (delta_free[:n_e] - delta_d) / self.L0
-        self.dc = delta_free[c0:] / self.L0
+        bad, self.L0, self.Wea, self.Wec, self.Wca, self.Wcc, self.r, self.dc, self.dc_scale = _scaled_problem(
+            W, delta_free, rows, cols, n_e, n_a, delta_d, self.F0)
+        if bad:
+            raise ValueError(f"solve_inverse_friction: {('W', 'delta_free')[bad - 1]} has non-finite values")
         self.amax = amax / self.F0
         self.effort = effort
-        self.dc_scale = float(np.abs(self.dc).max(initial=0.0))
         self.forward_solves = 0
 
     def evaluate(self, x, lam0):
         """(f, e, forward result) at scaled cable forces x; None if the forward solve fails."""
         self.forward_solves += 1
-        if self.Wcc.shape[0] == 0:
+        m = self.Wcc.shape[0]
+        if m == 0:
             fr = FrictionResult(np.zeros(0), np.zeros(0), np.zeros(0, np.int64), 0.0, 0, 0, "solved")
-        else:
-            q = self.Wca @ x + self.dc
-            # near the last solution a few Gauss-Seidel sweeps give Newton a start in its basin
-            fr = solve_friction(self.Wcc, q, self.ptr, self.mu, lam0, tol=self.tol, sweeps=_SWEEPS)
-            if fr.status != "solved":
-                fr = solve_friction(self.Wcc, q, self.ptr, self.mu, lam0, tol=self.tol)
-        if not fr.status == "solved":
+            e = self.Wea @ x + self.r
+            return 0.5 * float(e @ e) + 0.5 * self.effort * float(x @ x), e, fr
+        # lam0 finite: a solved forward's or checked
+        mode = np.zeros(self.ptr.shape[0] - 1, np.int64)
+        lam, w, res, sweeps, newton, e, f = _evaluate_kernel(
+            self.Wea, self.Wec, self.Wca, self.Wcc, self.r, self.dc, self.ptr, self.mu, x,
+            np.zeros(m) if lam0 is None else lam0, self.tol, self.effort, mode)
+        if not res <= self.tol:
             return None
-        e = self.Wea @ x + self.Wec @ fr.lam + self.r
-        return 0.5 * float(e @ e) + 0.5 * self.effort * float(x @ x), e, fr
-
-    def jacobian(self, fr, open_touching=False, mode=None):
-        """J = W_ea + W_ec A, A = d lam_c / d lam_a in the modes of ``fr`` (module doc), or
-        in ``mode`` (per block) if given; (J, A (k, n_a), rows (k,) the contact rows of A,
-        the others' dlam_c being 0). ``open_touching``: contacts touching with no force
-        (gap and force both ~0, whose label is arbitrary) are taken as open instead of as
-        labelled."""
-        if self.Wcc.shape[0] == 0:
-            return self.Wea, np.zeros((0, self.na)), np.zeros(0, np.int64)
-        mode = fr.mode if mode is None else mode
-        args = (self.Wea, self.Wec, self.Wcc, self.Wca, self.ptr, self.mu, fr.lam, fr.w, mode, self.dc_scale,
-                open_touching)
-        J, A, rows, ok = _mode_jacobian(*args)
-        if not ok:   # a singular mode system: its least-squares sensitivity
-            J, A, rows = _mode_jacobian_lstsq(*args)
-        return J, A, rows
-
-    def step_modes(self, fr):
-        """The modes a Gauss-Newton step is planned in: those of ``fr``, except that a
-        contact on the cone with no slip (tangential increment ~0, where stick and slip
-        both fit and the label is the forward solve's tie-break) is taken as stuck."""
-        mode = fr.mode.copy()
-        starts = self.ptr[:-1]
-        three = np.flatnonzero((self.ptr[1:] - starts == 3) & (mode == SLIP))
-        if three.size:
-            w = fr.w
-            tw = 1e-9 * max(float(np.abs(w).max(initial=0.0)), self.dc_scale, 1e-300)
-            i = starts[three]
-            mode[three[np.hypot(w[i + 1], w[i + 2]) <= tw]] = STICK
-        return mode
+        return f, e, FrictionResult(lam, w, mode, res, sweeps, newton, "solved")
 
     def touching(self, fr) -> bool:
-        """Whether a contact labelled closed carries no force (see :meth:`jacobian`)."""
+        """Whether a contact labelled closed carries no force (see :meth:`step`)."""
         lam = fr.lam
         if lam.size == 0:
             return False
         tiny = 1e-12 * max(float(np.abs(lam).max()), 1e-300)
         return any(fr.mode[k] != SEPARATED and lam[self.ptr[k]] <= tiny for k in range(len(self.ptr) - 1))
 
-    def step(self, x, e, J, effort=None):
-        """The box-QP point x* of the Gauss-Newton model and the model's decrease."""
-        effort = self.effort if effort is None else effort
-        xs, pred, ok = _gn_step(J, e, x, effort, self.amax)
+    def step(self, x, e, fr, open_touching=False, cone_stick=False):
+        """The box-QP point x* of the Gauss-Newton model at x (error e, forward solution
+        ``fr``) and the model's decrease; the model's J = W_ea + W_ec A, A = d lam_c / d lam_a
+        in the modes of ``fr`` (module doc). ``open_touching``: contacts touching with no
+        force (gap and force both ~0, whose label is arbitrary) are taken as open instead of
+        as labelled. ``cone_stick``: a contact on the cone with no slip (tangential increment
+        ~0, where stick and slip both fit and the label is the forward solve's tie-break) is
+        taken as stuck (the modes a Gauss-Newton step is planned in)."""
+        effort = self.effort
+        if self.Wcc.shape[0] == 0:
+            J = self.Wea
+            xs, pred, ok = _gn_step(J, e, x, effort, self.amax)
+        else:
+            xs, pred, ok, J = _plan(self.Wea, self.Wec, self.Wcc, self.Wca, self.ptr, self.mu, fr.lam, fr.w, fr.mode,
+                                    self.dc_scale, open_touching, cone_stick, e, x, effort, self.amax)
         if not ok:   # a singular Q (no effort weight): the exact LCP solver
             Q = J.T @ J + effort * np.eye(self.na)
             c = J.T @ (e - J @ x)
@@ -178,10 +155,79 @@ class _Problem:
 
 
 @njit
-def _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching):
+def _evaluate_kernel(Wea, Wec, Wca, Wcc, r, dc, ptr, mu, x, lam0, tol, effort, mode):
+    """The forward friction solve at scaled cable forces x (:func:`.friction.solve_friction`
+    from lam0: Newton first, _SWEEPS Gauss-Seidel sweeps per round; if short of tol, again
+    with the default 200) and the objective: (lam, w, residual, sweeps, Newton iterations,
+    e, f); ``mode`` (blocks,) filled."""
+    q = Wca @ x + dc
+    lam = lam0.copy()
+    _project_cones(lam, ptr, mu)
+    w, res, sweeps, newton = _solve_kernel(Wcc, q, ptr, mu, lam, 6, _SWEEPS, 300, tol, mode)
+    if not res <= tol:
+        lam = lam0.copy()
+        _project_cones(lam, ptr, mu)
+        w, res, s2, n2 = _solve_kernel(Wcc, q, ptr, mu, lam, 6, 200, 300, tol, mode)
+        sweeps += s2
+        newton += n2
+    e = Wea @ x + Wec @ lam + r
+    return lam, w, res, sweeps, newton, e, 0.5 * (e @ e) + 0.5 * effort * (x @ x)
+
+
+@njit
+def _scaled_problem(W, d, rows, cols, ne, na, delta_d, F0):
+    """The scaled blocks of W[rows][:, cols], d[rows] (:class:`_Problem`): (bad: 1 if
+    those W entries, 2 if those d entries are not all finite, else 0; L0; W_ea, W_ec, W_ca,
+    the symmetrised W_cc; r = (d_e - delta_d) / L0; d_c / L0; max |d_c| / L0)."""
+    nr, nc = rows.shape[0], cols.shape[0]
+    bad = 0
+    wmax = 0.0
+    dmax = 0.0
+    for i in range(nr):
+        v = d[rows[i]]
+        if not np.isfinite(v):
+            bad = 2
+        dmax = max(dmax, abs(v))
+        for j in range(nc):
+            v = W[rows[i], cols[j]]
+            if not np.isfinite(v):
+                bad = 1
+            wmax = max(wmax, abs(v))
+    L0 = wmax * F0 if wmax > 0 else max(dmax, 1.0)
+    s = F0 / L0
+    c0 = ne + na
+    m = nr - c0
+    Wea = np.empty((ne, na))
+    Wec = np.empty((ne, nc - na))
+    Wca = np.empty((m, na))
+    Wcc = np.empty((m, nc - na))
+    for i in range(ne):
+        for j in range(na):
+            Wea[i, j] = W[rows[i], cols[j]] * s
+        for j in range(na, nc):
+            Wec[i, j - na] = W[rows[i], cols[j]] * s
+    for i in range(m):
+        for j in range(na):
+            Wca[i, j] = W[rows[c0 + i], cols[j]] * s
+        for j in range(m):
+            Wcc[i, j] = 0.5 * (W[rows[c0 + i], cols[na + j]] * s + W[rows[c0 + j], cols[na + i]] * s)
+    r = np.empty(ne)
+    for i in range(ne):
+        r[i] = (d[rows[i]] - delta_d[i]) / L0
+    dc = np.empty(m)
+    dc_scale = 0.0
+    for i in range(m):
+        dc[i] = d[rows[c0 + i]] / L0
+        dc_scale = max(dc_scale, abs(dc[i]))
+    return bad, L0, Wea, Wec, Wca, Wcc, r, dc, dc_scale
+
+
+@njit
+def _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick):
     """The modes' linearised equations M dlam_c = -B dlam_a (module doc) on the rows of the
     contacts that carry force: (M (k, k), B (k, n_a), rows (k,)); the other rows have
-    dlam_c = 0."""
+    dlam_c = 0. ``cone_stick``: a SLIP contact whose tangential increment is below 1e-9
+    of the displacement scale is taken as stuck (:meth:`_Problem.jacobian`)."""
     m = Wcc.shape[0]
     na = Wca.shape[1]
     lmax = 0.0
@@ -212,7 +258,7 @@ def _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching):
         if not closed[b]:
             continue
         i, j = ptr[b], ptr[b + 1]
-        if j - i == 1 or mode[b] == STICK:
+        if j - i == 1 or mode[b] == STICK or (cone_stick and np.hypot(w[i + 1], w[i + 2]) <= 1e-9 * scale):
             for r in range(i, j):
                 for c in range(k):
                     M[pos[r], c] = Wcc[r, rows[c]]
@@ -256,10 +302,10 @@ def _jacobian_from(Wea, Wec, A, rows):
 
 
 @njit
-def _mode_jacobian(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching):
+def _mode_jacobian(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick):
     """(J = W_ea + W_ec A, A = d lam_c / d lam_a on the contact rows ``rows`` in the modes
     (module doc), rows, ok): ok False when the mode system is singular (J, A then undefined)."""
-    M, B, rows = _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching)
+    M, B, rows = _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick)
     try:
         A = np.linalg.solve(M, -B)
     except Exception:
@@ -268,11 +314,23 @@ def _mode_jacobian(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_tou
 
 
 @njit
-def _mode_jacobian_lstsq(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching):
+def _mode_jacobian_lstsq(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick):
     """:func:`_mode_jacobian` with the least-squares (min-norm) sensitivity."""
-    M, B, rows = _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching)
+    M, B, rows = _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick)
     A = np.linalg.lstsq(M, -B)[0]
     return _jacobian_from(Wea, Wec, A, rows), A, rows
+
+
+@njit
+def _plan(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick, e, x, effort, amax):
+    """:func:`_gn_step` with J of :func:`_mode_jacobian` (its least-squares sensitivity if
+    the mode system is singular): (y, the model's decrease, ok, J)."""
+    J, A, rows, ok = _mode_jacobian(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick)
+    if not ok:
+        J, A, rows = _mode_jacobian_lstsq(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching,
+                                          cone_stick)
+    y, pred, ok = _gn_step(J, e, x, effort, amax)
+    return y, pred, ok, J
 
 
 @njit
@@ -376,31 +434,43 @@ def solve_inverse_friction_blocks(W, delta_free, n_e: int, n_a: int, ptr, mu, de
         reach_abs: tracking error (m) at which the target counts as reached ("solved").
         friction_tol: residual bound of every forward solve.
     """
+    W = np.ascontiguousarray(W, float)
+    delta_free = np.ascontiguousarray(delta_free, float)
+    if W.ndim != 2 or delta_free.shape != (W.shape[0],):
+        raise ValueError(f"solve_inverse_friction: W {W.shape} and delta_free {delta_free.shape} do not match")
+    return _solve_blocks(W, delta_free, np.arange(W.shape[0]), np.arange(W.shape[1]), n_e, n_a,
+                         ptr, mu, delta_d, lam_a_max, starts, lam_c0, effort_weight, reach_abs, friction_tol,
+                         max_iterations)
+
+
+def _solve_blocks(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, lam_a_max, starts, lam_c0, effort_weight,
+                  reach_abs, friction_tol, max_iterations) -> FrictionInverseResult:
+    """:func:`solve_inverse_friction_blocks` on W[rows][:, cols], delta_free[rows] (W, delta_free
+    float, C-contiguous; rows, cols int arrays)."""
     t0 = time.perf_counter()
-    W = np.asarray(W, float)
-    delta_free = np.asarray(delta_free, float)
-    amax = np.broadcast_to(np.asarray(lam_a_max, float), (n_a,)).copy()
+    amax = np.empty(n_a)
+    amax[:] = lam_a_max
     ptr = np.ascontiguousarray(ptr, np.int64)
     mu = np.ascontiguousarray(mu, float)
-    delta_d = np.asarray(delta_d, float)
-    for name, v in (("W", W), ("delta_free", delta_free), ("delta_d", delta_d), ("mu", mu)):
-        if not np.all(np.isfinite(v)):
+    delta_d = np.ascontiguousarray(delta_d, float).reshape(-1)
+    if delta_d.shape != (n_e,):
+        raise ValueError(f"solve_inverse_friction: delta_d must have shape ({n_e},), got {delta_d.shape}")
+    for name, v in (("delta_d", delta_d), ("mu", mu)):
+        if not np.isfinite(v).all():
             raise ValueError(f"solve_inverse_friction: {name} has non-finite values")
-    if not np.all((amax > 0) & np.isfinite(amax)):
+    if n_a and not (amax.min() > 0.0 and amax.max() < np.inf):
         raise ValueError(f"solve_inverse_friction: lam_a_max must be finite and > 0, got {amax}")
-    P = _Problem(W, delta_free, n_e, n_a, ptr, mu, delta_d, amax, float(effort_weight), friction_tol)
+    P = _Problem(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, amax, float(effort_weight), friction_tol)
     reach = reach_abs / P.L0
     lam0 = None
     if lam_c0 is not None:
         lam0 = np.asarray(lam_c0, float).reshape(-1) / P.F0
-        if lam0.shape != (P.Wcc.shape[0],) or not np.all(np.isfinite(lam0)):
+        if lam0.shape != (P.Wcc.shape[0],) or not np.isfinite(lam0).all():
             raise ValueError(f"solve_inverse_friction: lam_c0 must be finite with shape ({P.Wcc.shape[0]},), "
                              f"got {np.shape(lam_c0)}")
     best, iters, reached = None, 0, False
     seen = []
-    # restarts as the frictionless inverse's: the box's centre, corner and edges
-    restarts = [0.5 * amax, amax] + [amax * np.eye(n_a)[i] for i in range(n_a)]
-    for s in [*starts, np.zeros(n_a), *restarts]:
+    for s in itertools.chain(starts, (np.zeros(n_a),), _restarts(amax)):
         if callable(s):
             s = s()
             if s is None:
@@ -414,20 +484,28 @@ def solve_inverse_friction_blocks(W, delta_free, n_e: int, n_a: int, ptr, mu, de
         iters += k
         if end is not None and (best is None or end[1] < best[1]):
             best = end
-        if best is not None and float(np.linalg.norm(best[2])) <= reach:
+        if best is not None and math.sqrt(float(best[2] @ best[2])) <= reach:
             reached = True
             break
     dt = time.perf_counter() - t0
     if best is None:
         nb = len(ptr) - 1
-        return FrictionInverseResult(np.zeros(n_a), np.zeros(W.shape[1] - n_a), np.zeros(nb, np.int64), np.inf,
+        return FrictionInverseResult(np.zeros(n_a), np.zeros(cols.shape[0] - n_a), np.zeros(nb, np.int64), np.inf,
                                      np.full(n_e, np.nan), np.inf, "failed: no forward friction solve converged",
                                      iters, P.forward_solves, dt)
     x, f, e, fr = best
-    err = float(np.linalg.norm(e)) * P.L0
+    err = math.sqrt(float(e @ e)) * P.L0
     status = "solved" if reached else "least_error"
     return FrictionInverseResult(x * P.F0, fr.lam * P.F0, fr.mode.copy(), fr.residual,
                                  (e + P.r) * P.L0 + delta_d, err, status, iters, P.forward_solves, dt)
+
+
+def _restarts(amax):
+    """The restarts, as the frictionless inverse's: the box's centre, corner and edges."""
+    yield 0.5 * amax
+    yield amax
+    for i in range(amax.shape[0]):
+        yield amax * np.eye(amax.shape[0])[i]
 
 
 def _descend(P: _Problem, x, reach, max_iterations, lam0=None):
@@ -444,9 +522,9 @@ def _descend(P: _Problem, x, reach, max_iterations, lam0=None):
         return None, 0
     f, e, fr = ev
     k = 0
-    while k < max_iterations and float(np.linalg.norm(e)) > reach:
+    while k < max_iterations and math.sqrt(float(e @ e)) > reach:
         k += 1
-        xs, pred = P.step(x, e, P.jacobian(fr, mode=P.step_modes(fr))[0])
+        xs, pred = P.step(x, e, fr, cone_stick=True)
         if not pred > _STATIONARY * max(f, 1e-300):
             break
         ev = P.evaluate(xs, fr.lam)
@@ -460,7 +538,7 @@ def _descend(P: _Problem, x, reach, max_iterations, lam0=None):
             plans.append((xs, ev[1], ev[2], False))
         moved = False
         for x1, e1, fr1, opened in plans:
-            x2, pred2 = P.step(x1, e1, P.jacobian(fr1, open_touching=opened)[0])
+            x2, pred2 = P.step(x1, e1, fr1, open_touching=opened)
             ev2 = P.evaluate(x2, fr1.lam) if pred2 > 0 else None
             if ev2 is not None and ev2[0] < f * (1 - 1e-12):
                 x, (f, e, fr), moved = x2, ev2, True
@@ -504,23 +582,17 @@ def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_
     effort = LEAST_TENSION_WEIGHT if effort_weight is None else float(effort_weight)
     reach = (REACH_ABS if effort > 0 else 0.0) if reach_abs is None else float(reach_abs)
     ne, na, nc, nt = cs.n_e, cs.n_a, cs.n_c, cs.n_t
-    mu = np.asarray(mu, float).reshape(-1)
-    if mu.shape != (nt // 2,) or not np.all(np.isfinite(mu)) or np.any(mu < 0) or np.any(mu > 2):
+    mu = np.ascontiguousarray(mu, float).reshape(-1)
+    if mu.shape != (nt // 2,) or (mu.size and not (mu.min() >= 0.0 and mu.max() <= 2.0)):   # (NaN fails)
         raise ValueError(f"solve_inverse_friction: mu must be ({nt // 2},) finite in [0, 2], got {mu}")
-    order, ptr, mus, pair = block_layout(cs, mu)
-    rows = np.concatenate([np.arange(ne + na), order])
+    rows, ptr, mus, pair = _layout_kernel(ne, na, nc, np.asarray(cs.friction_contacts, np.int64), mu)
     cols = rows[ne:] - ne
-    W = cs.W[np.ix_(rows, cols)]
-    d = cs.delta_free[rows]
     starts, lam_c0 = [], None
     if warm_start is not None:
         ws = np.asarray(warm_start, float).reshape(-1)
         starts.append(ws[:na])
         if ws.size == na + nc + nt:   # with the contact forces [lam_c | lam_t]: in block layout
-            lam_c0 = np.zeros(len(order))
-            lam_c0[ptr[:-1]] = ws[na:na + nc]
-            for j in np.flatnonzero(pair >= 0):
-                lam_c0[ptr[j] + 1:ptr[j] + 3] = ws[na + nc + 2 * pair[j]:na + nc + 2 * pair[j] + 2]
+            lam_c0 = ws[cols[na:]]
     warm = starts[0] if starts else None
 
     def frictionless():   # a start, solved only if the warm start does not reach the target
@@ -532,9 +604,8 @@ def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_
     starts.append(frictionless)
     why = ""
     try:
-        r = solve_inverse_friction_blocks(W, d, ne, na, np.asarray(ptr), np.asarray(mus), delta_d, lam_a_max,
-                                          starts=starts, lam_c0=lam_c0, effort_weight=effort, reach_abs=reach,
-                                          friction_tol=friction_tol, max_iterations=max_iterations)
+        r = _solve_blocks(np.ascontiguousarray(cs.W, float), np.ascontiguousarray(cs.delta_free, float), rows, cols, ne, na,
+                          ptr, mus, delta_d, lam_a_max, starts, lam_c0, effort, reach, friction_tol, max_iterations)
     except (ValueError, np.linalg.LinAlgError) as e:
         r, why = None, f"failed: {type(e).__name__}: {e}"
     if r is None or not r.ok:
@@ -544,14 +615,9 @@ def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_
                                      np.full(ne, np.nan), np.inf, (why or r.status) + "; kept last safe actuation",
                                      0 if r is None else r.iterations, 0 if r is None else r.forward_solves,
                                      0.0, np.zeros(nt))
-    lam_c = np.empty(nc)
-    lam_t = np.zeros(nt)
-    for j in range(nc):
-        i = ptr[j]
-        lam_c[j] = r.lam_c[i]
-        if pair[j] >= 0:
-            lam_t[2 * pair[j]:2 * pair[j] + 2] = r.lam_c[i + 1:i + 3]
-    r.lam_c, r.lam_t = lam_c, lam_t
+    forces = np.empty(nc + nt)
+    forces[cols[na:] - na] = r.lam_c   # every tangential row is one of a pair's
+    r.lam_c, r.lam_t = forces[:nc], forces[nc:]
     return r
 
 
@@ -559,14 +625,30 @@ def block_layout(cs: ConstraintSpace, mu):
     """The contact rows of ``cs`` in block layout: (rows of cs per block, concatenated;
     ptr (n_c + 1,) block starts; mu per block (0 for a frictionless contact); pair (n_c,)
     the tangential pair of each contact, -1 for none). ``mu``: (n_t / 2,) per pair."""
-    ne, na, nc, nt = cs.n_e, cs.n_a, cs.n_c, cs.n_t
-    pair = np.full(nc, -1)
-    pair[np.asarray(cs.friction_contacts, int)] = np.arange(nt // 2)
-    order, ptr, mus = [], [0], []
+    rows, ptr, mus, pair = _layout_kernel(cs.n_e, cs.n_a, cs.n_c, np.asarray(cs.friction_contacts, np.int64),
+                                          np.ascontiguousarray(mu, float).reshape(-1))
+    return rows[cs.n_e + cs.n_a:], ptr, mus, pair
+
+
+@njit
+def _layout_kernel(ne, na, nc, fc, mu):
+    """(rows: [0, ne + na) then the contact rows per block, ptr, mu per block, pair) of
+    :func:`block_layout` for the frictional contacts fc (n_t / 2,), mu per pair."""
+    pair = np.full(nc, -1, np.int64)
+    for p in range(fc.shape[0]):
+        pair[fc[p]] = p
+    ptr = np.zeros(nc + 1, np.int64)
     for j in range(nc):
-        order.append(ne + na + j)
+        ptr[j + 1] = ptr[j] + (3 if pair[j] >= 0 else 1)
+    c0 = ne + na
+    rows = np.empty(c0 + ptr[nc], np.int64)
+    mus = np.zeros(nc)
+    for i in range(c0):
+        rows[i] = i
+    for j in range(nc):
+        rows[c0 + ptr[j]] = c0 + j
         if pair[j] >= 0:
-            order += [ne + na + nc + 2 * pair[j], ne + na + nc + 2 * pair[j] + 1]
-        ptr.append(len(order))
-        mus.append(mu[pair[j]] if pair[j] >= 0 else 0.0)
-    return np.asarray(order, int), np.asarray(ptr), np.asarray(mus, float), pair
+            rows[c0 + ptr[j] + 1] = c0 + nc + 2 * pair[j]
+            rows[c0 + ptr[j] + 2] = c0 + nc + 2 * pair[j] + 1
+            mus[j] = mu[pair[j]]
+    return rows, ptr, mus, pair
