@@ -167,8 +167,12 @@ def test_state_machine_to_operation_enabled_by_the_cia402_sequence(rig):
 
     # The sniffer is a third bus with its own notifier thread: it may lag the drives by a
     # frame or two under load, so give it up to 1 s to see what the drives already acted on.
+    def enabled_seen(nid):
+        tp = sniff.of(0x180 + nid)
+        return bool(tp) and struct.unpack("<Hi", tp[-1].data)[0] & 0x6F == 0x27
+
     deadline = time.monotonic() + 1.0
-    while time.monotonic() < deadline and any(len(controlwords(n)) < 4 for n in IDS):
+    while time.monotonic() < deadline and any(len(controlwords(n)) < 4 or not enabled_seen(n) for n in IDS):
         time.sleep(0.01)
     for nid in IDS:
         seq = controlwords(nid)
@@ -622,6 +626,12 @@ def test_streaming_uses_csp_where_the_drive_offers_it(tmp_path, csp):
         goal = CFG.axes[0].to_counts(cable[0] + 0.0009)
         wait_for(lambda: abs(emu.drives[1].p_act - goal) < 1, 3.0, "cable_1 at the streamed target")
         frames = [struct.unpack("<Hib", m.data) for m in sniff.of(0x201, after=t0)]
+        if csp:
+            # (the sniffer stamps a frame when its thread receives it: under load, the last
+            # profile-position frames of the enable can arrive after t0; the stream starts at
+            # the first CSP frame, and no other mode may follow it)
+            first = next((i for i, f in enumerate(frames) if f[2] == 8), len(frames))
+            frames = frames[first:]
         modes = {f[2] for f in frames}
         handshakes = sum(1 for f in frames if f[0] & 0x10)
         if csp:
