@@ -246,9 +246,9 @@ class FEModel:
         self.cables.set_reference(rest.p, rest.R)
         # The residual's round-off bound (see _round_off_floor), per unit of coordinate size.
         eps = np.finfo(float).eps
-        self._floor_force = 2 * eps * float(np.max(self.C_gamma / self.L0[:, None]))
-        self._floor_moment = eps * float(np.max(self.C_gamma))
-        self._floor_bending = 4 * eps * float(np.max(self.C_kappa / self.L0[:, None]))
+        # (margin, force, moment, bending) coefficients of :meth:`_round_off_floor`
+        self._floors = (float(_ROUND_OFF_MARGIN), 2 * eps * float(np.max(self.C_gamma / self.L0[:, None])),
+                        eps * float(np.max(self.C_gamma)), 4 * eps * float(np.max(self.C_kappa / self.L0[:, None])))
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -793,8 +793,7 @@ class FEModel:
         The floor is that bound times ``_ROUND_OFF_MARGIN`` (the force evaluation's own
         arithmetic adds a few eps of the resultants).
         """
-        X = float(np.max(np.abs(state.p)))
-        return _ROUND_OFF_MARGIN * max(self._floor_force * X, self._floor_moment * X + self._floor_bending)
+        return _round_off_floor_kernel(np.ascontiguousarray(state.p, dtype=float), self._floors)
 
     def _residual(self, state: BeamState, inputs: Inputs, lin: _Linearisation, lam: np.ndarray,
                   rot=None) -> float:
@@ -888,7 +887,7 @@ class FEModel:
         f_ext = self._external(s, inputs)
         lin_args = (_SERIES, _SERIES_MAX, self.L0, self.C_gamma, self.C_kappa, self.geometric_stiffness, _NO_K,
                     f_ext, self.tip_offset, _NO_ROWS, _NO_VEC, self._cable_first, *_NO_CONTACT_ARGS)
-        floors = (_ROUND_OFF_MARGIN, self._floor_force, self._floor_moment, self._floor_bending)
+        floors = self._floors
         return _newton_kernel(p, R, *(_NO_ROT_TERMS if rot is None else rot), rot is not None, lin_args, f_ext,
                               int(max_iterations), float(max_rotation), float(big), float(screen), float(tol),
                               floors, np.nan if U is None else float(U), 20)
@@ -1311,6 +1310,16 @@ def _line_search_kernel(c, Z, order, H, n_e, lam, chord, max_rotation, p, R, Rm,
 
 
 @njit
+def _round_off_floor_kernel(p, floors):
+    """The residual's round-off floor (N, N m) at node positions p (N, 3) m, ``floors`` =
+    (margin, force, moment, bending) coefficients (:meth:`FEModel._round_off_floor`)."""
+    X = 0.0
+    for v in p.ravel():
+        X = max(X, abs(v))
+    return floors[0] * max(floors[1] * X, floors[2] * X + floors[3])
+
+
+@njit
 def _newton_kernel(p, R, phi, Eh, JM, rot_given, lin_args, f_ext, max_iterations, max_rotation, big, screen,
                    tol, floors, U, halvings):
     """The equilibrium iteration of :meth:`FEModel.solve` (one load step) for a model whose
@@ -1358,11 +1367,7 @@ def _newton_kernel(p, R, phi, Eh, JM, rot_given, lin_args, f_ext, max_iterations
             residual = 0.0
             for j in range(6, r.shape[0]):
                 residual = max(residual, abs(r[j]))
-            X = 0.0
-            for v in p.ravel():
-                X = max(X, abs(v))
-            floor = floors[0] * max(floors[1] * X, floors[2] * X + floors[3])
-            if residual <= max(tol * scale, floor):
+            if residual <= max(tol * scale, _round_off_floor_kernel(p, floors)):
                 status = 0
                 break
         if it >= max_iterations:
