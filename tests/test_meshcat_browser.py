@@ -30,9 +30,11 @@ pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed
 
 def chromium(url: str, output: list[str], ok, attempts: int = 3, timeout: float = 75.0):
     """Run headless Chromium (DESIGN.md section 7 flags) with ``output`` flags on ``url``
-    until ``ok(process)`` holds. Measured here: a render takes 10-30 s, but on a loaded
-    machine headless Chromium sometimes never returns (same page, same flags, next try
-    fine), so a hung attempt is killed after ``timeout`` and retried."""
+    until ``ok(process)`` holds. With the virtual-time budget alone, Chromium 156 often
+    never wrote the screenshot of a WebGL page (two runs in three on an idle machine):
+    ``--run-all-compositor-stages-before-draw`` makes the compositor draw each frame
+    within virtual time, so a screenshot is taken of a drawn frame and the same page gives
+    the same pixels. A hung attempt is still killed after ``timeout`` and retried."""
     err = ""
     for _ in range(attempts):
         # (a hung Chromium's helper processes outlive the browser process and keep writing
@@ -42,6 +44,7 @@ def chromium(url: str, output: list[str], ok, attempts: int = 3, timeout: float 
             cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                    "--disable-background-networking", "--disable-component-update", "--disable-sync",
                    f"--user-data-dir={profile}", "--enable-unsafe-swiftshader", "--virtual-time-budget=10000",
+                   "--run-all-compositor-stages-before-draw",
                    "--window-size=800,600", *output, url]
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
             try:
