@@ -421,3 +421,24 @@ def test_energy_kernel_matches_closed_forms_and_the_gradient():
         return _energy_kernel(p + q[:, :3], Rq, L0d, Cgd, Ckd, np.zeros((6, 3)), rot[0], rot[1])
     fd = (Ud(h) - Ud(-h)) / (2 * h)
     assert fd == pytest.approx(float((g * v).sum()), rel=1e-6)
+
+
+@pytest.mark.parametrize("strain", [-1e-3, 1e-3, 1e-2])
+def test_axially_stressed_element_has_no_stiffness_against_a_spin_about_its_axis(strain):
+    # A straight element stretched (or compressed) along its axis: spinning both nodes by
+    # the same angle about that axis is a rigid motion that leaves the axial force on the
+    # axis, so dF = 0 exactly (closed form), in the tangent as in the central differences.
+    rng = np.random.default_rng(11)
+    Q = so3.exp(rng.standard_normal((1, 3)))[0]
+    L0 = np.full(1, 0.05)
+    p = np.array([np.zeros(3), 0.05 * (1 + strain) * Q[:, 0]]) + rng.standard_normal(3)
+    R = np.repeat(Q[None], 2, axis=0)
+    Ck = np.array([[1.0, 2.0, 3.0]])
+    Cg = effective_shear(np.array([[300.0, 100.0, 80.0]]), Ck, L0)
+    t = element_terms(p, R, L0, Cg, Ck)
+    axial = t.grad[0, 6:9] @ Q[:, 0]
+    assert abs(axial - Cg[0, 0] * strain) <= 1e-9 * abs(Cg[0, 0] * strain)   # EA strain, the pre-stress
+    spin = np.concatenate([np.zeros(3), Q[:, 0], np.zeros(3), Q[:, 0]])
+    scale = np.abs(_dense(t.K)).max()
+    assert np.abs(_dense(t.K) @ spin).max() <= 1e-12 * scale
+    assert np.abs(_fd_hessian(p, R, L0, Cg, Ck) @ spin).max() <= 1e-6 * scale
