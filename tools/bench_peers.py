@@ -32,8 +32,13 @@ process's CPU time, which leaves out the time the process was descheduled (on a 
 machine a call of 1-2 ms is often preempted for 5-15 ms, one of 0.3 ms rarely, which
 biases wall-time medians against the longer call).
 
+With ``--base REV`` the FE solve of git revision REV (its ``catheter_drake`` extracted
+with ``git archive`` into the temporary folder ``catheter_drake_base_REV``, kept so that
+its numba cache is compiled once) is a further case of the same rotation: an A/B of our
+solve with MuJoCo beside it, the tips of both versions printed.
+
     pip install mujoco        # a benchmark peer only, not a dependency of catheter_drake
-    python tools/bench_peers.py [--reps 1000]
+    python tools/bench_peers.py [--reps 1000] [--base REV]
 """
 from __future__ import annotations
 
@@ -176,9 +181,34 @@ def sweep(mujoco, n: int) -> tuple[float, str]:
     return best[1], best[2]
 
 
+def load_base(rev: str):
+    """``catheter_drake`` of git revision ``rev`` imported as the package catheter_drake_base
+    (``tools.bench_ab.load_base``), from a folder under the temporary directory kept between
+    runs (numba caches there). Returns its fem.catheter and fem.model modules."""
+    import importlib
+    import tempfile
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    sha = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", rev], capture_output=True,
+                         text=True)
+    if sha.returncode:
+        fail(f"--base {rev}: not a git revision of {root} ({sha.stderr.strip()})")
+    where = Path(tempfile.gettempdir()) / f"catheter_drake_base_{sha.stdout.strip()}"
+    if (where / "catheter_drake_base").is_dir():
+        sys.path.insert(0, str(where))
+    else:
+        sys.path.insert(0, str(root))
+        from tools.bench_ab import load_base as extract
+        where.mkdir(exist_ok=True)
+        extract(rev, where)
+    return (importlib.import_module("catheter_drake_base.fem.catheter"),
+            importlib.import_module("catheter_drake_base.fem.model"))
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--reps", type=int, default=1000, help="interleaved repetitions (default 1000)")
+    ap.add_argument("--base", default=None, help="also time the FE solve of this git revision (A/B)")
     a = ap.parse_args(argv)
     if a.reps < 5:
         fail(f"--reps must be >= 5, got {a.reps}")
@@ -207,6 +237,14 @@ def main(argv=None) -> None:
         ours["r"] = model.solve(model.rest_state(), inp, tol=TOL, max_rotation_step=1.0)
 
     cases = {"ours": run_ours, "fixed50": lambda: fixed.run_fixed(n50)}
+    if a.base:
+        bC, bM = load_base(a.base)
+        base_model = bM.FEModel(bC.Sections.uniform(L, 50, EA=1e8, GA=1e8, EI=EI, GJ=1 / 1.3))
+        base_inp = bM.Inputs(tip_force=[0, 0, -P])
+
+        def run_base():
+            ours["base"] = base_model.solve(base_model.rest_state(), base_inp, tol=TOL, max_rotation_step=1.0)
+        cases["base"] = run_base
     cases.update({f"mj{n}": ch.run for n, ch in chains.items()})
     for fn in cases.values():           # warm-up (numba kernels compile or load here)
         for _ in range(3):
@@ -245,12 +283,21 @@ def main(argv=None) -> None:
     rows = [("mj50", chains[50], "residual checked after every step")]
     rows.append(("fixed50", fixed, f"`mj_step(nstep={n50})`, no check (lower bound)"))
     rows += [(f"mj{n}", chains[n], "residual checked after every step") for n in (100, 200)]
+    if a.base:
+        rb = ours["base"]
+        tip_base = base_model.tip_position(rb.state)
+        ratio = float(np.median(t["ours"] / t["base"]))
+        print(f"| FE model of {a.base} (base), same call | 50 | {med['base']:.3f} | {med_cpu['base']:.3f} "
+              f"| {rb.iterations} Newton | {tip_error(tip_base):.1e} | {med['ours'] / med['base']:.2f} ({ratio:.2f}) "
+              f"| {med_cpu['ours'] / med_cpu['base']:.2f} |")
     for k, ch, how in rows:
         steps = n50 if k == "fixed50" else ch.steps
         ratio = float(np.median(t["ours"] / t[k]))
         print(f"| MuJoCo hinge chain ({ch.setting}), {how} | {ch.n} | {med[k]:.3f} | {med_cpu[k]:.3f} "
               f"| {steps} steps | {tip_error(ch.tip_position()):.1e} | {med['ours'] / med[k]:.2f} ({ratio:.2f}) "
               f"| {med_cpu['ours'] / med_cpu[k]:.2f} |")
+    if a.base:
+        print(f"\n|tip ours - tip base| = {np.max(np.abs(tip_ours - tip_base)):.1e} m")
     print("\nconvergence: |tip at the timed tolerance - tip at 1e-11 N (ours) / 1e-12 N m (MuJoCo)| / L: "
           f"ours {gap['ours']:.1e}, " + ", ".join(f"MuJoCo {n} links {gap[n]:.1e}" for n in chains))
 

@@ -124,27 +124,36 @@ def main(argv=None) -> None:
     ap = Parser(prog="catheter-bench-fe", description=__doc__)
     ap.add_argument("--quick", action="store_true", help="fewer sizes and repetitions")
     ap.add_argument("--out", type=Path, default=None, help="write a markdown table here")
+    ap.add_argument("--sizes", type=int, nargs="+", default=None,
+                    help="node counts (default 25 50 100 200 500 1000 2000; --quick: 25 100)")
+    ap.add_argument("--contacts", type=int, nargs="+", default=[0, 10, 20], help="contact counts (default 0 10 20)")
     a = ap.parse_args(argv)
-    sizes = [25, 100] if a.quick else [25, 50, 100, 200, 500, 1000]
+    sizes = a.sizes or ([25, 100] if a.quick else [25, 50, 100, 200, 500, 1000, 2000])
+    bad = [n for n in sizes if n < 25] + [c for c in a.contacts if not 0 <= c <= 20]
+    if bad:
+        ap.error(f"--sizes must be >= 25 nodes and --contacts in 0 .. 20, got {bad}")
     rows = []
     for n in sizes:
-        for c in (0, 10, 20):
+        for c in a.contacts:
             reps = 15 if a.quick else (200 if n <= 200 else 40)
             rows.append(bench_step(n, c, reps))
             r = rows[-1]
             print(f"N={r['N']:5d} contacts={r['contacts']:3d}  linearise {r['linearise_ms']:7.3f} ms  "
                   f"step {r['step_ms']:7.3f} ms  bare factor+solves {r['bare_ms']:6.3f} ms  "
+                  f"linearise/bare {r['linearise_ms'] / r['bare_ms']:5.2f}  step/bare {r['step_ms'] / r['bare_ms']:5.2f}  "
                   f"peak {r['peak_MiB']:6.2f} MiB", flush=True)
     eq = bench_equilibrium(20 if a.quick else 200)
     print(f"equilibrium k=1 elastica, 50 elements: {eq['ms']:.2f} ms, {eq['iterations']} iterations, "
           f"tip error {eq['tip_error_over_L']:.2e} L, converged={eq['converged']}")
     if a.out:
         lines = [f"Machine: {machine()}", "", "Command: `python -m catheter_drake.cli.bench_fe" + (" --quick" if a.quick else "") + "`",
-                 "", "| N | contacts | linearise (ms) | step with LCP (ms) | bare LAPACK part (ms) | linearise / bare | peak (MiB) |",
-                 "|---:|---:|---:|---:|---:|---:|---:|"]
+                 "", "| N | contacts | linearise (ms) | step with LCP (ms) | bare LAPACK part (ms) | linearise / bare "
+                 "| step / bare | peak (MiB) |",
+                 "|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for r in rows:
             lines.append(f"| {r['N']} | {r['contacts']} | {r['linearise_ms']:.3f} | {r['step_ms']:.3f} | "
-                         f"{r['bare_ms']:.3f} | {r['linearise_ms'] / r['bare_ms']:.1f} | {r['peak_MiB']:.2f} |")
+                         f"{r['bare_ms']:.3f} | {r['linearise_ms'] / r['bare_ms']:.2f} | {r['step_ms'] / r['bare_ms']:.2f} "
+                         f"| {r['peak_MiB']:.2f} |")
         lines += ["", f"Equilibrium, k = 1 elastica, 50 elements: {eq['ms']:.2f} ms median, "
                   f"{eq['iterations']} Newton iterations, tip error {eq['tip_error_over_L']:.1e} L."]
         a.out.write_text("\n".join(lines) + "\n")

@@ -233,6 +233,8 @@ class FEModel:
         self.geometric_stiffness = geometric_stiffness
         self.friction_on_surface = bool(friction_on_surface)  # see Contacts.tangential_rows_into
         self._assembler = BandAssembler(self.n_nodes)
+        self._arc = np.concatenate([[0.0], np.cumsum(self.L0)])[:, None]   # (N, 1) rest arc length of each node (m)
+        self._length = float(self.L0.sum())
         self._cable_first = 6 * np.array([r[0] for r in self.cables.routes], int)  # first DOF of each cable row
         self.sampler = ContactSampler(self.n_nodes, sections.radius, sections.L0,
                                       contact_samples_per_element, contact_margin)
@@ -273,7 +275,8 @@ class FEModel:
 
     @property
     def length(self) -> float:
-        return float(self.L0.sum())
+        """Rest length of the catheter (m)."""
+        return self._length
 
     def base_pose(self, insertion: float) -> tuple[np.ndarray, np.ndarray]:
         """World position and frame of the clamped base node for an insertion (m)."""
@@ -282,9 +285,9 @@ class FEModel:
     def rest_state(self, insertion: float = 0.0) -> BeamState:
         """The straight, unloaded catheter along the insertion axis."""
         p0, R0 = self.base_pose(insertion)
-        s = np.concatenate([[0.0], np.cumsum(self.L0)])
-        p = p0 + s[:, None] * R0[:, 0]
-        R = np.repeat(R0[None], self.n_nodes, axis=0)
+        p = p0 + self._arc * R0[:, 0]
+        R = np.empty((self.n_nodes, 3, 3))
+        R[:] = R0
         return BeamState(p, R, float(insertion))
 
     # ------------------------------------------------------------------ read-outs
@@ -342,7 +345,7 @@ class FEModel:
 
     # ------------------------------------------------------------------ core
     def _check_inputs(self, state: BeamState, inputs: Inputs) -> None:
-        if not (np.isfinite(state.p).all() and np.isfinite(state.R).all() and _finite(state.insertion)):
+        if not (_all_finite(state.p) and _all_finite(state.R) and _finite(state.insertion)):
             raise ModelError("BeamState: node positions, frames or insertion are not finite")
         if inputs.cable_tensions is None and inputs.cable_displacements is None and inputs.tip_force is None \
                 and inputs.tip_moment is None and inputs.prescribed_tip is None:   # (a controller's step)
@@ -356,7 +359,7 @@ class FEModel:
             a = np.asarray(v, float)
             if shape is not None and a.shape != shape:
                 raise ModelError(f"Inputs.{name}: expected shape {shape}, got {a.shape}")
-            if not np.all(np.isfinite(a)):
+            if not _all_finite(a):
                 raise ModelError(f"Inputs.{name} = {a.tolist()}: must be finite")
         finite("insertion", inputs.insertion)
         finite("cable_tensions", inputs.cable_tensions, (self.n_cables,))
@@ -879,18 +882,42 @@ class FEModel:
             return full, (None if np.isnan(U) else U)
         return self._update(state, lin, lam, cap, consistent=True)[:3], U
 
-    def _solve_free(self, s: BeamState, inputs: Inputs, rot, U, max_iterations: int, max_rotation: float,
-                    big: float, screen: float, tol: float):
-        """:func:`_newton_kernel` from ``s`` for :meth:`solve` (no rows but the effector's)."""
+    def _solve_free(self, state: BeamState, s: BeamState, inputs: Inputs, load_steps: int, max_iterations: int,
+                    max_rotation: float, big: float, screen: float, tol: float, t0: float) -> StepResult:
+        """:meth:`solve` from ``s`` (``state`` with the insertion applied) for a model with
+        no rows but the effector's and loads independent of the state: one
+        :func:`_newton_kernel` call per load step."""
         p = np.ascontiguousarray(s.p, dtype=float)
         R = np.ascontiguousarray(s.R, dtype=float)
-        f_ext = self._external(s, inputs)
-        lin_args = (_SERIES, _SERIES_MAX, self.L0, self.C_gamma, self.C_kappa, self.geometric_stiffness, _NO_K,
-                    f_ext, self.tip_offset, _NO_ROWS, _NO_VEC, self._cable_first, *_NO_CONTACT_ARGS)
-        floors = self._floors
-        return _newton_kernel(p, R, *(_NO_ROT_TERMS if rot is None else rot), rot is not None, lin_args, f_ext,
-                              int(max_iterations), float(max_rotation), float(big), float(screen), float(tol),
-                              floors, np.nan if U is None else float(U), 20)
+        rot, given, U = _NO_ROT_TERMS, False, np.nan
+        it_total = 0
+        head = (_SERIES, _SERIES_MAX, self.L0, self.C_gamma, self.C_kappa, self.geometric_stiffness, _NO_K)
+        for j in range(1, load_steps + 1):
+            inp = _scaled(inputs, j / load_steps) if load_steps > 1 else inputs
+            f_ext = self._external(s, inp)
+            lin_args = (*head, f_ext, self.tip_offset, _NO_ROWS, _NO_VEC, self._cable_first, *_NO_CONTACT_ARGS)
+            status, n_it, info, p, R, phi, Eh, JM, U, corr, residual, W, dfree = _newton_kernel(
+                p, R, *rot, given, lin_args, f_ext, int(max_iterations), float(max_rotation), float(big),
+                float(screen), float(tol), self._floors, U, 20)
+            it_total += n_it
+            if status == 3:
+                raise NotPositiveDefinite("stiffness matrix is not positive definite (pivot at DOF "
+                                          f"{(-info if info < 0 else info) - 1})")
+            # (the result needs only the constraint space: W and delta_free of the last linearisation)
+            lin = _Linearisation(None, None, None, None, None, None, None, 3, 0, 0, 0, Contacts.empty(), None, W, dfree)
+            lam = _NO_VEC
+            if status == 2:
+                return self._result(state, lin, lam, 0.0, 0.0, "diverged", it_total, float("inf"), corr, False, t0)
+            s = BeamState(p, R, s.insertion, None if s.lam_a is None else s.lam_a.copy(), None,
+                          None if s.lam_t_sample is None else s.lam_t_sample.copy(),
+                          None if s.cable_profile is None else s.cable_profile.copy(),
+                          None if s.cable_motion is None else s.cable_motion.copy())
+            if status == 1:
+                residual = self._residual(s, inp, lin, lam)
+                return self._result(s, lin, lam, 0.0, 0.0, "not converged" + self._shear_instability(s),
+                                    it_total, residual, corr, False, t0)
+            rot, given = (phi, Eh, JM), True
+        return self._result(s, lin, lam, 0.0, 0.0, "ok", it_total, residual, corr, True, t0)
 
     @staticmethod
     def _tangential_forces(lin: _Linearisation, lam: np.ndarray) -> np.ndarray:
@@ -930,7 +957,7 @@ class FEModel:
         lam, comp, comp_rel, status = self._forces(lin, inputs, self._warm_start(s, lin))
         new, corr, _, _ = self._update(s, lin, lam)
         new.cable_motion = motion
-        if not np.all(np.isfinite(new.p)):
+        if not _all_finite(new.p):
             raise FloatingPointError("FE step produced non-finite positions; state left unchanged")
         residual = self._residual(new, inputs, lin, lam) if check_residual else float("nan")
         return self._result(new, lin, lam, comp, comp_rel, status, 1, residual, corr, corr <= tol, t0)
@@ -958,6 +985,8 @@ class FEModel:
         deflections. Never raises on non-convergence: it returns ``converged=False``.
         """
         t0 = time.perf_counter()
+        if not 0.0 < tol < math.inf:
+            raise ModelError(f"FEModel.solve: tol = {tol!r}: must be a finite number > 0")
         inputs = inputs or Inputs()
         self._check_inputs(state, inputs)
         s = self._with_insertion(state, inputs)
@@ -965,8 +994,8 @@ class FEModel:
         res = None
         rot = None  # the frames' rotation terms, when the last update computed them
         U = None    # the elastic energy at s, when the line search computed it
-        screen = np.sqrt(tol) * self.length
-        big = 1e-3 * self.length  # a correction above it is line-searched (Newton's local steps are smaller)
+        screen = math.sqrt(tol) * self._length
+        big = 1e-3 * self._length  # a correction above it is line-searched (Newton's local steps are smaller)
         held = None  # the stick band holds the profile of the start for the whole solve
         if self.cables.has_friction:
             held = (np.zeros((self.n_nodes - 1, self.n_cables)) if s.cable_profile is None
@@ -975,33 +1004,12 @@ class FEModel:
         # is one compiled call per load step (_newton_kernel), the same passes in the same order.
         free = (self.environment is None and not self.n_cables and inputs.prescribed_tip is None
                 and not (self.tip_offset and inputs.tip_force is not None))
+        if free:
+            return self._solve_free(state, s, inputs, load_steps, max_iterations, max_rotation_step, big, screen, tol,
+                                    t0)
         for j in range(1, load_steps + 1):
             frac = j / load_steps
             inp = _scaled(inputs, frac) if load_steps > 1 else inputs
-            if free:
-                out = self._solve_free(s, inp, rot, U, max_iterations, max_rotation_step, big, screen, tol)
-                status_code, n_it, info, p, R, phi, Eh, JM, U, corr, residual = out[:11]
-                it_total += n_it
-                if status_code == 3:
-                    raise NotPositiveDefinite("stiffness matrix is not positive definite (pivot at DOF "
-                                              f"{(-info if info < 0 else info) - 1})")
-                c, f, Z, order, H, first, delta, W, dfree, Rm = out[11:]
-                lin = _Linearisation(BandedCholesky.from_factor(c), f, Z, order, H, first, delta, 3, 0, 0, 0,
-                                     Contacts.empty(), Rm, W, dfree)
-                lam = np.zeros(0)
-                if status_code == 2:
-                    return self._result(state, lin, lam, 0.0, 0.0, "diverged", it_total, float("inf"), corr, False, t0)
-                s = BeamState(p, R, float(s.insertion), None if s.lam_a is None else s.lam_a.copy(), None,
-                              None if s.lam_t_sample is None else s.lam_t_sample.copy(),
-                              None if s.cable_profile is None else s.cable_profile.copy(),
-                              None if s.cable_motion is None else s.cable_motion.copy())
-                rot, U = (phi, Eh, JM), (None if np.isnan(U) else U)
-                if status_code == 1:
-                    residual = self._residual(s, inp, lin, lam)
-                    return self._result(s, lin, lam, 0.0, 0.0, "not converged" + self._shear_instability(s),
-                                        it_total, residual, corr, False, t0)
-                res = self._result(s, lin, lam, 0.0, 0.0, "ok", it_total, residual, corr, True, t0)
-                continue
             for it in range(max_iterations):
                 it_total += 1
                 lin = self._linearise(s, inp, rot=rot, anchor=state, held=held)
@@ -1011,7 +1019,7 @@ class FEModel:
                     (new, corr, rot), U = self._line_search(s, inp, lin, lam, (new, corr, rot), max_rotation_step, U)
                 else:
                     U = None
-                if not np.all(np.isfinite(new.p)):
+                if not _all_finite(new.p):
                     return self._result(state, lin, lam, comp, comp_rel, "diverged", it_total, float("inf"),
                                         corr, False, t0)
                 s = new
@@ -1335,7 +1343,8 @@ def _newton_kernel(p, R, phi, Eh, JM, rot_given, lin_args, f_ext, max_iterations
     Returns (status: 0 converged, 1 not converged, 2 diverged, 3 tangent not positive
     definite (info as :func:`_linearise_kernel`'s); iterations, info, the last state's p,
     R, phi, Eh, JM, its energy (nan when not evaluated), the last correction (m), the
-    residual (N, N m; nan when not evaluated), and the last linearisation's outputs)."""
+    residual (N, N m; nan when not evaluated), and the last linearisation's W and
+    delta_free: what the result's constraint space needs)."""
     no_lam = np.zeros(0)
     # (not literals: the line search's compiled signature is the one FEModel._line_search calls)
     n_e, chord = np.int64(3), np.bool_(True)
@@ -1374,8 +1383,14 @@ def _newton_kernel(p, R, phi, Eh, JM, rot_given, lin_args, f_ext, max_iterations
             break
         info, c, f, Z, order, H, first, delta, W, dfree, Rm = _linearise_kernel(p, R, phi, Eh, JM, np.bool_(True),
                                                                                 *lin_args)
-    return (status, it, info, p, R, phi, Eh, JM, U, corr, residual,
-            c, f, Z, order, H, first, delta, W, dfree, Rm)
+    return status, it, info, p, R, phi, Eh, JM, U, corr, residual, W, dfree
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """Every entry of the float array ``a`` is finite: its sum is (inf and nan propagate
+    through it), or, when the sum overflows, each entry is (one pass instead of two and
+    no temporary array for a finite array)."""
+    return math.isfinite(a.sum()) or bool(np.isfinite(a).all())
 
 
 def _finite(x) -> bool:
