@@ -49,6 +49,21 @@ def test_non_finite_state_is_rejected():
         m.step(s)
 
 
+def test_infinite_frame_is_rejected_by_solve():
+    m = model()
+    s = m.rest_state()
+    s.R[4, 2, 2] = -np.inf
+    with pytest.raises(ModelError, match="not finite"):
+        m.solve(s)
+
+
+@pytest.mark.parametrize("tol", [0.0, -1e-6, np.nan, np.inf])
+def test_solve_rejects_a_tolerance_that_is_not_positive(tol):
+    m = model()
+    with pytest.raises(ModelError, match=r"FEModel.solve: tol = .*must be a finite number > 0"):
+        m.solve(m.rest_state(), Inputs(cable_tensions=[0.5]), tol=tol)
+
+
 def test_non_convergence_is_flagged_not_raised():
     m = model()
     s = m.rest_state()

@@ -6,9 +6,11 @@ linearisation: assembly, banded factorisation, collision detection, W and delta_
 (``FEModel.linearise``), and one full real-time step with position-controlled cables
 (``FEModel.step``: the above plus the forward LCP and the update). Beside it, in the same
 run, the bare banded factorisation plus the constraint solves for the same matrix
-(LAPACK dpbtrf, dtbtrs with the same right-hand sides, Z^T Z, two single solves). Peak memory from
+(LAPACK dpbtrf, dtbtrs with the same right-hand sides, Z^T Z, two single solves); the three
+are called in rotating order within each repetition. Peak memory from
 tracemalloc over one step. Then the time to equilibrium of the k = 1 elastica with 50
-elements. Medians of repeated runs; the machine is shared, so compare ratios.
+elements. Medians of repeated runs; the machine is shared, so compare ratios. On a loaded
+machine multithreaded BLAS stalls the bare part (Z^T Z): run with OPENBLAS_NUM_THREADS=1.
 
     python -m catheter_drake.cli.bench_fe [--quick] [--out BENCHMARKS_fe.md]
 """
@@ -58,6 +60,21 @@ def median_time(fn, reps: int) -> float:
     return float(np.median(ts))
 
 
+def interleaved_medians(fns, reps: int) -> list[float]:
+    """Median wall time (s) of each of ``fns``, called in rotating order within each of
+    ``reps`` rounds (after one warm-up call each), so that the machine's drift and the other
+    cases' cache effects fall on all of them alike."""
+    for fn in fns:
+        fn()
+    ts = [[] for _ in fns]
+    for i in range(reps):
+        for k in [(i + j) % len(fns) for j in range(len(fns))]:
+            t0 = time.perf_counter()
+            fns[k]()
+            ts[k].append(time.perf_counter() - t0)
+    return [float(np.median(t)) for t in ts]
+
+
 def bench_step(n_nodes: int, n_contacts: int, reps: int) -> dict:
     spec = dataclasses.replace(load_catheter(model_path("catheters", "paper_catheter.yaml")), nodes=n_nodes)
     probe = FEModel.from_spec(spec)
@@ -67,8 +84,6 @@ def bench_step(n_nodes: int, n_contacts: int, reps: int) -> dict:
     inp = Inputs(insertion=1e-5, cable_displacements=np.array([0.0, 0.0, 0.0, 1e-4]))
     lin = model.linearise(s0, inp)
     got = lin.constraint_space.n_c
-    t_lin = median_time(lambda: model.linearise(s0, inp), reps)
-    t_step = median_time(lambda: model.step(s0, inp), reps)
     # Bare factorisation + solves for the same matrix, same number of right-hand sides.
     ab = np.asfortranarray(model._assembler.assemble(
         __import__("catheter_drake.fem.beam", fromlist=["element_terms"]).element_terms(
@@ -84,7 +99,8 @@ def bench_step(n_nodes: int, n_contacts: int, reps: int) -> dict:
         lapack.dpbtrs(c, one, lower=1)
         lapack.dpbtrs(c, one, lower=1)
 
-    t_bare = median_time(bare, reps)
+    t_lin, t_step, t_bare = interleaved_medians([lambda: model.linearise(s0, inp), lambda: model.step(s0, inp), bare],
+                                                reps)
     tracemalloc.start()
     model.step(s0, inp)
     peak = tracemalloc.get_traced_memory()[1]

@@ -345,7 +345,7 @@ class FEModel:
 
     # ------------------------------------------------------------------ core
     def _check_inputs(self, state: BeamState, inputs: Inputs) -> None:
-        if not (_all_finite(state.p) and _all_finite(state.R) and _finite(state.insertion)):
+        if not (np.isfinite(state.p).all() and np.isfinite(state.R).all() and _finite(state.insertion)):
             raise ModelError("BeamState: node positions, frames or insertion are not finite")
         if inputs.cable_tensions is None and inputs.cable_displacements is None and inputs.tip_force is None \
                 and inputs.tip_moment is None and inputs.prescribed_tip is None:   # (a controller's step)
@@ -359,7 +359,7 @@ class FEModel:
             a = np.asarray(v, float)
             if shape is not None and a.shape != shape:
                 raise ModelError(f"Inputs.{name}: expected shape {shape}, got {a.shape}")
-            if not _all_finite(a):
+            if not np.all(np.isfinite(a)):
                 raise ModelError(f"Inputs.{name} = {a.tolist()}: must be finite")
         finite("insertion", inputs.insertion)
         finite("cable_tensions", inputs.cable_tensions, (self.n_cables,))
@@ -957,7 +957,7 @@ class FEModel:
         lam, comp, comp_rel, status = self._forces(lin, inputs, self._warm_start(s, lin))
         new, corr, _, _ = self._update(s, lin, lam)
         new.cable_motion = motion
-        if not _all_finite(new.p):
+        if not np.all(np.isfinite(new.p)):
             raise FloatingPointError("FE step produced non-finite positions; state left unchanged")
         residual = self._residual(new, inputs, lin, lam) if check_residual else float("nan")
         return self._result(new, lin, lam, comp, comp_rel, status, 1, residual, corr, corr <= tol, t0)
@@ -1019,7 +1019,7 @@ class FEModel:
                     (new, corr, rot), U = self._line_search(s, inp, lin, lam, (new, corr, rot), max_rotation_step, U)
                 else:
                     U = None
-                if not _all_finite(new.p):
+                if not np.all(np.isfinite(new.p)):
                     return self._result(state, lin, lam, comp, comp_rel, "diverged", it_total, float("inf"),
                                         corr, False, t0)
                 s = new
@@ -1384,13 +1384,6 @@ def _newton_kernel(p, R, phi, Eh, JM, rot_given, lin_args, f_ext, max_iterations
         info, c, f, Z, order, H, first, delta, W, dfree, Rm = _linearise_kernel(p, R, phi, Eh, JM, np.bool_(True),
                                                                                 *lin_args)
     return status, it, info, p, R, phi, Eh, JM, U, corr, residual, W, dfree
-
-
-def _all_finite(a: np.ndarray) -> bool:
-    """Every entry of the float array ``a`` is finite: its sum is (inf and nan propagate
-    through it), or, when the sum overflows, each entry is (one pass instead of two and
-    no temporary array for a finite array)."""
-    return math.isfinite(a.sum()) or bool(np.isfinite(a).all())
 
 
 def _finite(x) -> bool:
