@@ -592,6 +592,8 @@ class FEModel:
         if n_a + n_c + n_b == 0:
             return np.zeros(0), 0.0, 0.0, "ok"
         e = lin.n_e
+        if not (n_t or n_b):
+            return self._unilateral_forces(lin, inputs, lam0)
         idx = np.arange(e, e + n_a + n_c + n_t + n_b)
         W = lin.Wfull[np.ix_(idx, idx)]
         dfree = lin.dfree[idx]
@@ -639,6 +641,34 @@ class FEModel:
         if len(B):
             lam[B] = -(S[:, -1] + S[:, :-1] @ lam[U])
         return lam, comp, comp_rel, status
+
+    @staticmethod
+    def _unilateral_forces(lin: _Linearisation, inputs: Inputs, lam0: np.ndarray | None):
+        """:meth:`_forces` without tangential or prescribed rows, the same operations on
+        contiguous blocks instead of index sets: the cables are fixed (given tensions, or
+        none: no tension) or position-controlled (unilateral with the contacts, target the
+        commanded displacement); one LCP over the unilateral rows."""
+        n_a, n_c, e = lin.n_a, lin.n_c, lin.n_e
+        m = n_a + n_c
+        W = lin.Wfull[e:e + m, e:e + m]
+        lam = np.zeros(m)
+        if n_a and inputs.cable_displacements is None:     # fixed cables: their loads act on the rest
+            if inputs.cable_tensions is not None:
+                lam[:n_a] = inputs.cable_tensions
+            q = lin.dfree[e:e + m] + W[:, :n_a] @ lam[:n_a]
+            u = n_a
+        else:
+            q = lin.dfree[e:e + m].copy()
+            if n_a:
+                q[:n_a] -= inputs.cable_displacements
+            u = 0
+        if u == m:
+            return lam, 0.0, 0.0, "ok"
+        Wu = W[u:, u:]
+        res = solve_lcp(0.5 * (Wu + Wu.T), q[u:], lam0=lam0[u:] if lam0 is not None else None)
+        lam[u:] = res.lam
+        status = "ok" if res.status.startswith("solved") else f"lcp {res.status}"
+        return lam, res.residual.comp_abs, res.residual.comp_rel, status
 
     @staticmethod
     def _friction_forces(lin: _Linearisation, U: np.ndarray, Wu: np.ndarray, qu: np.ndarray,
