@@ -356,10 +356,14 @@ class FEModel:
         def finite(name, v, shape=None):
             if v is None:
                 return
+            if shape is None and isinstance(v, float):   # (a number: math.isfinite, no array)
+                if not math.isfinite(v):
+                    raise ModelError(f"Inputs.{name} = {v}: must be finite")
+                return
             a = np.asarray(v, float)
             if shape is not None and a.shape != shape:
                 raise ModelError(f"Inputs.{name}: expected shape {shape}, got {a.shape}")
-            if not np.all(np.isfinite(a)):
+            if not np.isfinite(a).all():
                 raise ModelError(f"Inputs.{name} = {a.tolist()}: must be finite")
         finite("insertion", inputs.insertion)
         finite("cable_tensions", inputs.cable_tensions, (self.n_cables,))
