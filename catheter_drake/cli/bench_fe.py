@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import platform
 import subprocess
+import sys
 import time
 import tracemalloc
 from pathlib import Path
@@ -162,7 +163,8 @@ def main(argv=None) -> None:
     print(f"equilibrium k=1 elastica, 50 elements: {eq['ms']:.2f} ms, {eq['iterations']} iterations, "
           f"tip error {eq['tip_error_over_L']:.2e} L, converged={eq['converged']}")
     if a.out:
-        lines = [f"Machine: {machine()}", "", "Command: `python -m catheter_drake.cli.bench_fe" + (" --quick" if a.quick else "") + "`",
+        lines = [f"Machine: {machine()}", "", "Command: `" + " ".join(["python -m catheter_drake.cli.bench_fe", *(sys.argv[1:] if argv is None else argv)])
+                 + "`",
                  "", "| N | contacts | linearise (ms) | step with LCP (ms) | bare LAPACK part (ms) | linearise / bare "
                  "| step / bare | peak (MiB) |",
                  "|---:|---:|---:|---:|---:|---:|---:|---:|"]
