@@ -6,9 +6,11 @@ linearisation: assembly, banded factorisation, collision detection, W and delta_
 (``FEModel.linearise``), and one full real-time step with position-controlled cables
 (``FEModel.step``: the above plus the forward LCP and the update). Beside it, in the same
 run, the bare banded factorisation plus the constraint solves for the same matrix
-(LAPACK dpbtrf, dtbtrs with the same right-hand sides, Z^T Z, two single solves). Peak memory from
+(LAPACK dpbtrf, dtbtrs with the same right-hand sides, Z^T Z, two single solves); the three
+are called in rotating order within each repetition. Peak memory from
 tracemalloc over one step. Then the time to equilibrium of the k = 1 elastica with 50
-elements. Medians of repeated runs; the machine is shared, so compare ratios.
+elements. Medians of repeated runs; the machine is shared, so compare ratios. On a loaded
+machine multithreaded BLAS stalls the bare part (Z^T Z): run with OPENBLAS_NUM_THREADS=1.
 
     python -m catheter_drake.cli.bench_fe [--quick] [--out BENCHMARKS_fe.md]
 """
@@ -17,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import platform
 import subprocess
+import sys
 import time
 import tracemalloc
 from pathlib import Path
@@ -58,6 +61,21 @@ def median_time(fn, reps: int) -> float:
     return float(np.median(ts))
 
 
+def interleaved_medians(fns, reps: int) -> list[float]:
+    """Median wall time (s) of each of ``fns``, called in rotating order within each of
+    ``reps`` rounds (after one warm-up call each), so that the machine's drift and the other
+    cases' cache effects fall on all of them alike."""
+    for fn in fns:
+        fn()
+    ts = [[] for _ in fns]
+    for i in range(reps):
+        for k in [(i + j) % len(fns) for j in range(len(fns))]:
+            t0 = time.perf_counter()
+            fns[k]()
+            ts[k].append(time.perf_counter() - t0)
+    return [float(np.median(t)) for t in ts]
+
+
 def bench_step(n_nodes: int, n_contacts: int, reps: int) -> dict:
     spec = dataclasses.replace(load_catheter(model_path("catheters", "paper_catheter.yaml")), nodes=n_nodes)
     probe = FEModel.from_spec(spec)
@@ -67,8 +85,6 @@ def bench_step(n_nodes: int, n_contacts: int, reps: int) -> dict:
     inp = Inputs(insertion=1e-5, cable_displacements=np.array([0.0, 0.0, 0.0, 1e-4]))
     lin = model.linearise(s0, inp)
     got = lin.constraint_space.n_c
-    t_lin = median_time(lambda: model.linearise(s0, inp), reps)
-    t_step = median_time(lambda: model.step(s0, inp), reps)
     # Bare factorisation + solves for the same matrix, same number of right-hand sides.
     ab = np.asfortranarray(model._assembler.assemble(
         __import__("catheter_drake.fem.beam", fromlist=["element_terms"]).element_terms(
@@ -84,7 +100,8 @@ def bench_step(n_nodes: int, n_contacts: int, reps: int) -> dict:
         lapack.dpbtrs(c, one, lower=1)
         lapack.dpbtrs(c, one, lower=1)
 
-    t_bare = median_time(bare, reps)
+    t_lin, t_step, t_bare = interleaved_medians([lambda: model.linearise(s0, inp), lambda: model.step(s0, inp), bare],
+                                                reps)
     tracemalloc.start()
     model.step(s0, inp)
     peak = tracemalloc.get_traced_memory()[1]
@@ -124,27 +141,37 @@ def main(argv=None) -> None:
     ap = Parser(prog="catheter-bench-fe", description=__doc__)
     ap.add_argument("--quick", action="store_true", help="fewer sizes and repetitions")
     ap.add_argument("--out", type=Path, default=None, help="write a markdown table here")
+    ap.add_argument("--sizes", type=int, nargs="+", default=None,
+                    help="node counts (default 25 50 100 200 500 1000 2000; --quick: 25 100)")
+    ap.add_argument("--contacts", type=int, nargs="+", default=[0, 10, 20], help="contact counts (default 0 10 20)")
     a = ap.parse_args(argv)
-    sizes = [25, 100] if a.quick else [25, 50, 100, 200, 500, 1000]
+    sizes = a.sizes or ([25, 100] if a.quick else [25, 50, 100, 200, 500, 1000, 2000])
+    bad = [n for n in sizes if n < 25] + [c for c in a.contacts if not 0 <= c <= 20]
+    if bad:
+        ap.error(f"--sizes must be >= 25 nodes and --contacts in 0 .. 20, got {bad}")
     rows = []
     for n in sizes:
-        for c in (0, 10, 20):
+        for c in a.contacts:
             reps = 15 if a.quick else (200 if n <= 200 else 40)
             rows.append(bench_step(n, c, reps))
             r = rows[-1]
             print(f"N={r['N']:5d} contacts={r['contacts']:3d}  linearise {r['linearise_ms']:7.3f} ms  "
                   f"step {r['step_ms']:7.3f} ms  bare factor+solves {r['bare_ms']:6.3f} ms  "
+                  f"linearise/bare {r['linearise_ms'] / r['bare_ms']:5.2f}  step/bare {r['step_ms'] / r['bare_ms']:5.2f}  "
                   f"peak {r['peak_MiB']:6.2f} MiB", flush=True)
     eq = bench_equilibrium(20 if a.quick else 200)
     print(f"equilibrium k=1 elastica, 50 elements: {eq['ms']:.2f} ms, {eq['iterations']} iterations, "
           f"tip error {eq['tip_error_over_L']:.2e} L, converged={eq['converged']}")
     if a.out:
-        lines = [f"Machine: {machine()}", "", "Command: `python -m catheter_drake.cli.bench_fe" + (" --quick" if a.quick else "") + "`",
-                 "", "| N | contacts | linearise (ms) | step with LCP (ms) | bare LAPACK part (ms) | linearise / bare | peak (MiB) |",
-                 "|---:|---:|---:|---:|---:|---:|---:|"]
+        lines = [f"Machine: {machine()}", "", "Command: `" + " ".join(["python -m catheter_drake.cli.bench_fe", *(sys.argv[1:] if argv is None else argv)])
+                 + "`",
+                 "", "| N | contacts | linearise (ms) | step with LCP (ms) | bare LAPACK part (ms) | linearise / bare "
+                 "| step / bare | peak (MiB) |",
+                 "|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for r in rows:
             lines.append(f"| {r['N']} | {r['contacts']} | {r['linearise_ms']:.3f} | {r['step_ms']:.3f} | "
-                         f"{r['bare_ms']:.3f} | {r['linearise_ms'] / r['bare_ms']:.1f} | {r['peak_MiB']:.2f} |")
+                         f"{r['bare_ms']:.3f} | {r['linearise_ms'] / r['bare_ms']:.2f} | {r['step_ms'] / r['bare_ms']:.2f} "
+                         f"| {r['peak_MiB']:.2f} |")
         lines += ["", f"Equilibrium, k = 1 elastica, 50 elements: {eq['ms']:.2f} ms median, "
                   f"{eq['iterations']} Newton iterations, tip error {eq['tip_error_over_L']:.1e} L."]
         a.out.write_text("\n".join(lines) + "\n")
