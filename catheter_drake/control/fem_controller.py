@@ -88,7 +88,7 @@ from ..fem._jit import njit
 from ..fem.constraint_space import ConstraintSpace
 from .lcp import _F as _LF
 from .lcp import _L as _LL
-from .lcp import LcpResidual, _lcp_residual_free, _pivot, _residual_free_kernel, solve_lcp
+from .lcp import LcpResidual, _first_stage, _lcp_residual_free, _pivot, _residual_free_kernel, solve_lcp
 from .mode_qp import _INSIDE as _QP_INSIDE
 from .mode_qp import _NOT_PD as _QP_NOT_PD
 from .mode_qp import _OUTSIDE as _QP_OUTSIDE
@@ -257,7 +257,7 @@ class _Contacts:
     the symmetrised W_cc, delta_c_free and the contact geometry, computed once and
     shared by every contact-force evaluation of one solve."""
 
-    __slots__ = ("n_c", "Wca", "Wcc", "dcf", "P", "N")
+    __slots__ = ("n_c", "Wca", "Wcc", "dcf", "P", "N", "u")
 
     def __init__(self, cs, W, d):
         ne, na, nc = cs.n_e, cs.n_a, cs.n_c
@@ -268,6 +268,7 @@ class _Contacts:
         self.Wcc = 0.5 * (Wcc + Wcc.T)
         self.dcf = d[c0:]
         self.P, self.N = _contact_geometry(cs)
+        self.u = np.full(nc, np.inf)   # no upper bounds (solve_lcp's array for none)
 
     def solve(self, lam_a, lam_c0=None, tol: float = 1e-12, full=True):
         """:func:`estimate_contact_forces` (validated ``lam_a``): the LCP solved exactly.
@@ -279,6 +280,16 @@ class _Contacts:
             return ContactForces(self.P, self.N, z, z[:, None] * self.N, np.zeros(0),
                                  _NO_CONTACT_RESIDUAL, "solved")
         q = self.Wca @ lam_a + self.dcf
+        # solve_lcp's first stage without its argument checks: W_cc and delta_c are those
+        # of a validated constraint space, or non-finite entries make the residual NaN (not
+        # accepted) and solve_lcp below raises on them, as it would have
+        lam0 = None if lam_c0 is None else np.asarray(lam_c0, float)
+        if lam0 is None or (lam0.shape == q.shape and np.isfinite(lam0).all()):
+            lam, w, _, _, res = _first_stage(self.Wcc, q, self.u, None, lam0, 10 * self.n_c + 20)
+            if res is not None and res.rel <= tol:   # = solve_lcp's "solved"
+                if not full:
+                    return lam
+                return ContactForces(self.P, self.N, lam, lam[:, None] * self.N, w, res, "solved")
         r = solve_lcp(self.Wcc, q, tol=tol, lam0=lam_c0)
         lam_c = r.lam if r.ok else np.maximum(r.lam, 0.0)
         if not full:

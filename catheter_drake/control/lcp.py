@@ -500,6 +500,24 @@ def _labels_from(lam, w, u, s_lam, s_w):
     return labels
 
 
+def _first_stage(W, q, u, upper, lam0, max_iter):
+    """Stage 1 of :func:`solve_lcp` on its checked arguments (``u`` the bounds as an (n,)
+    array, ``upper`` as given, ``lam0`` None or finite (n,)): block pivoting from the support
+    of ``lam0`` (and its components at their bound), or from the signs of q, and the
+    residual of its solution when the pivoting ends without error. Returns (lam, w,
+    iterations, code, :class:`LcpResidual` or None)."""
+    if lam0 is None:
+        labels = np.where(q < 0, _F, _L)
+    else:
+        labels = np.where(lam0 > 0, _F, _L)
+        if upper is not None:   # (else every u_i is inf: no index starts at its upper bound)
+            fin = np.isfinite(u)
+            labels[fin & (lam0 >= np.where(fin, u, 0.0))] = _U
+    lam, w, its, code = _pivot(W, q, u, labels, max_iter, False, 3)
+    res = lcp_residual(W, q, lam, upper if upper is None else u, w) if code == _OK else None
+    return lam, w, its, code, res
+
+
 def solve_lcp(W: np.ndarray, q: np.ndarray, upper: np.ndarray | None = None,
               tol: float = 1e-12, lam0: np.ndarray | None = None,
               max_iter: int | None = None) -> LcpResult:
@@ -526,20 +544,13 @@ def solve_lcp(W: np.ndarray, q: np.ndarray, upper: np.ndarray | None = None,
         return LcpResult(np.zeros(0), np.zeros(0), res, "solved", 0, time.perf_counter() - t0)
     if max_iter is None:
         max_iter = 10 * n + 20
-    if lam0 is None:
-        labels = np.where(q < 0, _F, _L)
-    else:
+    if lam0 is not None:
         lam0 = np.asarray(lam0, float)
         if lam0.shape != (n,) or not np.isfinite(lam0).all():
             raise ValueError(f"solve_lcp: lam0 must be finite with shape ({n},), got {lam0.shape}")
-        labels = np.where(lam0 > 0, _F, _L)
-        if upper is not None:   # (else every u_i is inf: no index starts at its upper bound)
-            fin = np.isfinite(u)
-            labels[fin & (lam0 >= np.where(fin, u, 0.0))] = _U
-    lam, w, its, code = _pivot(W, q, u, labels, max_iter, False, 3)
+    lam, w, its, code, res = _first_stage(W, q, u, upper, lam0, max_iter)
     reason = _REASONS[code]
     if code == _OK:
-        res = lcp_residual(W, q, lam, upper if upper is None else u, w)
         if res.rel <= tol:
             return LcpResult(lam, w, res, "solved", its, time.perf_counter() - t0)
         reason = f"pivoting residual {res.rel:.2e} > tol"

@@ -216,54 +216,52 @@ def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, sense, want_K, delta
     P = np.empty((3, 3))
     E = np.zeros((3, 12))
     PE = np.empty((3, 12))
-    for k in range(a):
-        if not T[k] > 0.0:
-            continue
-        for e in range(N - 1):
-            if not (on[e, k] and on[e + 1, k]):
+    acc = np.empty((12, 12))   # one element's block (lower triangle), all its cables' spans added
+    for r in range(3):
+        E[r, r] = 1.0
+        E[r, 6 + r] = -1.0
+    for e in range(N - 1):
+        loaded = False
+        for k in range(a):
+            if not (T[k] > 0.0 and on[e, k] and on[e + 1, k]):
                 continue
+            if not loaded:
+                for r in range(12):
+                    for c in range(r + 1):
+                        acc[r, c] = K[e, r, c]
+                loaded = True
             # span block E^T P E, P = (T / l)(I - t t^T), E = [I, -[w_a]x, -I, [w_b]x]
             sc = (T[k] * ratio[e, k] if fric else T[k]) / ln[e, k]
             for r in range(3):
                 for c in range(3):
                     P[r, c] = sc * ((1.0 if r == c else 0.0) - tt[e, k, r] * tt[e, k, c])
-            for r in range(3):
-                E[r, r] = 1.0
-                E[r, 6 + r] = -1.0
             wa0, wa1, wa2 = w[e, k, 0], w[e, k, 1], w[e, k, 2]
             wb0, wb1, wb2 = w[e + 1, k, 0], w[e + 1, k, 1], w[e + 1, k, 2]
             E[0, 4], E[0, 5], E[1, 3], E[1, 5], E[2, 3], E[2, 4] = wa2, -wa1, -wa2, wa0, wa1, -wa0
             E[0, 10], E[0, 11], E[1, 9], E[1, 11], E[2, 9], E[2, 10] = -wb2, wb1, wb2, -wb0, -wb1, wb0
-            # (E's columns have one or two non-zeros, _E_ROWS: the products over them, in
-            # the order of the full sums, are those sums to the last bit)
+            # E^T P E from its blocks: E's position columns are +-I (rows 0-2 and 6-8 of the
+            # product are +-P E, exactly), only its rotation columns need sums; each sum runs
+            # over all three rows in order, its zero terms exact, so the result is that of the
+            # full product to the last bit. The spans are added in cable order, as one by one
+            # into K, and K stays exactly symmetric (its guide terms are).
             for r in range(3):
                 for c in range(12):
-                    k0 = _E_ROWS[c, 0]
-                    v = P[r, k0] * E[k0, c]
-                    if _E_ROWS[c, 2] == 2:
-                        k1 = _E_ROWS[c, 1]
-                        v += P[r, k1] * E[k1, c]
-                    PE[r, c] = v
+                    PE[r, c] = P[r, 0] * E[0, c] + P[r, 1] * E[1, c] + P[r, 2] * E[2, c]
             for r in range(12):
-                k0 = _E_ROWS[r, 0]
-                k1 = _E_ROWS[r, 1]
-                two = _E_ROWS[r, 2] == 2
-                e0 = E[k0, r]
-                e1 = E[k1, r]
+                blk = r // 3
                 for c in range(r + 1):
-                    v = e0 * PE[k0, c]
-                    if two:
-                        v += e1 * PE[k1, c]
-                    K[e, r, c] += v
-                    if c != r:
-                        K[e, c, r] += v
+                    if blk == 0:
+                        acc[r, c] += PE[r, c]
+                    elif blk == 2:
+                        acc[r, c] += -PE[r - 6, c]
+                    else:
+                        acc[r, c] += E[0, r] * PE[0, c] + E[1, r] * PE[1, c] + E[2, r] * PE[2, c]
+        if loaded:
+            for r in range(12):
+                for c in range(r + 1):
+                    K[e, r, c] = acc[r, c]
+                    K[e, c, r] = acc[r, c]
     return -1
-
-
-# The non-zero rows of each column of E = [I, -[w_a]x, -I, [w_b]x] (3, 12) in _cable_kernel:
-# (first, second, count).
-_E_ROWS = np.array([[0, 0, 1], [1, 1, 1], [2, 2, 1], [1, 2, 2], [0, 2, 2], [0, 1, 2],
-                    [0, 0, 1], [1, 1, 1], [2, 2, 1], [1, 2, 2], [0, 2, 2], [0, 1, 2]], np.int64)
 
 
 class Cables:

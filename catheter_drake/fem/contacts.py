@@ -349,9 +349,14 @@ def _detect_kernel(p, R, frames, element, xi, radius, tributary, radius_element,
         for a in range(3):
             ta[e, a] = R[e, a, 0]
             tb[e, a] = R[e + 1, a, 0]
-    # (without point obstacles, by_element False, there is no segment row)
-    k2, o2, sxi, spt = query_segments_kernel(p[:-1], p[1:], radius_element, margin, ta, tb,
-                                             L0 if frames else L0[:0], obs)
+    # (without point obstacles, by_element False, there is no segment row: the query is skipped)
+    if by_element:
+        k2, o2, sxi, spt = query_segments_kernel(p[:-1], p[1:], radius_element, margin, ta, tb,
+                                                 L0 if frames else L0[:0], obs)
+    else:
+        k2, sxi, spt = 0, np.empty(0), np.empty((0, 3))
+        o2 = (np.empty(0, np.int64), np.empty(0), np.empty((0, 3)), np.empty((0, 3)), np.empty(0),
+              np.empty(0, np.int64))
     # One row per closest point: an element's closest point clamped at its end (xi = 1)
     # is the next one's start and counted there (the tip: on the last element); one
     # clamped at its start (xi = 0) is the centreline's closest point only when the
