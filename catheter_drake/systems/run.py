@@ -28,6 +28,7 @@ last sample. :func:`run_scenario` adds ``wall_time_s``, ``sim_time_s`` and
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import math
 import os
@@ -141,6 +142,22 @@ def check_run_arguments(name: str, duration: float, realtime_rate: float) -> Non
         raise ValueError(f"real-time rate {realtime_rate!r} must be a finite number >= 0 (0 = as fast as possible)")
 
 
+@contextlib.contextmanager
+def frozen_heap():
+    """Within the block, the objects alive at its start (Drake's, numba's, the diagram's:
+    ~150 000 after a build) are out of reach of the garbage collector's full passes
+    (``gc.freeze``), so a full collection during a run looks only at what the run
+    allocated: without it one took 90-130 ms in the middle of a closed-loop run, dozens of
+    500 Hz control periods, and on the hardware plant a missed deadline for the drives.
+    They are handed back (``gc.unfreeze``) when the block ends."""
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def run_scenario(scenario: Scenario, out_dir, meshcat=None, realtime_rate: float = 0.0, progress: bool = True,
                  duration: float | None = None, html: bool = True) -> RunOutput:
     """Simulate ``scenario``; writes ``<out_dir>/<name>.log.jsonl``, ``<name>.summary.json``
@@ -170,7 +187,7 @@ def run_scenario(scenario: Scenario, out_dir, meshcat=None, realtime_rate: float
     n = max(20, int(np.ceil(T / 0.5)))  # progress chunks: 0.5 s of simulated time, 20 at least
     interrupted = False
     bar = Progress(T, scenario.name, "s", enabled=progress)
-    with _Interrupts().active() as sigint:
+    with _Interrupts().active() as sigint, frozen_heap():
         sim.set_monitor(lambda ctx: EventStatus.ReachedTermination(diagram, "interrupted (SIGINT)")
                         if sigint.requested else EventStatus.Succeeded())
         try:
@@ -364,13 +381,14 @@ def run_hardware(scenario, out_dir, duration: float | None = None, truth=None, i
         sim = Simulator(diagram)
         sim.set_target_realtime_rate(realtime_rate)
         sim.Initialize()
-        t0 = time.perf_counter()
-        n = max(1, int(math.ceil(T / step)))
-        for k in range(1, n + 1):
-            sim.AdvanceTo(min(T, k * step))
-            if on_step is not None:
-                on_step(sim, session)
-        wall = time.perf_counter() - t0
+        with frozen_heap():
+            t0 = time.perf_counter()
+            n = max(1, int(math.ceil(T / step)))
+            for k in range(1, n + 1):
+                sim.AdvanceTo(min(T, k * step))
+                if on_step is not None:
+                    on_step(sim, session)
+            wall = time.perf_counter() - t0
         summary = {"scenario": scenario.name, "sim_time_s": T, "wall_time_s": wall, "realtime_factor": T / wall,
                    "faults": [f.to_dict() for f in session.faults], "deadlines": session.deadlines,
                    "deadline_overruns": sum(d["overruns"] for d in session.deadlines.values()),
