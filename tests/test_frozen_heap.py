@@ -33,10 +33,13 @@ def test_run_scenario_runs_with_the_start_heap_frozen(tmp_path):
     def watch(phase, info):
         if phase == "start":
             seen.append(gc.get_freeze_count())
+    thresholds = gc.get_threshold()
     gc.callbacks.append(watch)
+    gc.set_threshold(50)               # a young collection every 50 allocations: some fall in the loop
     try:
         run_scenario(load_scenario("tracking_rigid_1p2"), tmp_path, duration=0.3, progress=False)
     finally:
+        gc.set_threshold(*thresholds)
         gc.callbacks.remove(watch)
     frozen = [n for n in seen if n > 0]
     assert frozen and min(frozen) > 10_000, (len(seen), frozen[:5])   # (collections seen in the loop)

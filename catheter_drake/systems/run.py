@@ -149,8 +149,9 @@ def frozen_heap():
     (``gc.freeze``), so a full collection during a run looks only at what the run
     allocated: without it one took 90-130 ms in the middle of a closed-loop run, dozens of
     500 Hz control periods, and on the hardware plant a missed deadline for the drives.
-    They are handed back (``gc.unfreeze``) when the block ends."""
-    gc.collect()
+    They are handed back (``gc.unfreeze``) when the block ends. No collection first: it
+    would itself be such a pause, with the devices of a hardware run already live
+    (garbage frozen with the rest is collected after the block)."""
     gc.freeze()
     try:
         yield
