@@ -52,7 +52,7 @@ from pydrake.systems.framework import DiagramBuilder
 from catheter_drake.files import partial_path, write_text_atomic
 from catheter_drake.scenario import Scenario
 from catheter_drake.systems.logger import RunLogger
-from catheter_drake.systems.run import LOGGED_CONTACTS, LOGGED_VECTORS
+from catheter_drake.systems.run import LOGGED_CONTACTS, LOGGED_VECTORS, frozen_heap
 from catheter_drake.systems.station import make_station
 
 from .device import InsertionDevice
@@ -269,30 +269,31 @@ class TeleopApp:
         error = None
         try:
             sim.Initialize()
-            while reason is None:
-                t = ctx.get_time()
-                if self._stop_reason is not None:
-                    reason = self._stop_reason
-                elif b.input.stop_requested(in_ctx):
-                    reason = "stop requested by the operator (input device)"
-                elif b.session is not None and b.session.active_fault() is not None:
-                    reason = f"hardware fault: {b.session.active_fault()}"
-                elif self._browser_closed(browser):
-                    reason = "browser closed"
-                elif duration is not None and t >= duration - 1e-9:
-                    reason = "duration reached"
-                else:
-                    sim.AdvanceTo(t + chunk)
-                    if on_chunk is not None:
-                        on_chunk(self, ctx.get_time())
-                    if b.display is not None and self.print_status and b.display.message != last_msg:
-                        last_msg = b.display.message
-                        print(f"[t = {ctx.get_time():7.2f} s] {last_msg}", file=sys.stderr, flush=True)
-            # safe stop: hold the insertion where it is and let the drives come to rest on it
-            b.input.halt(in_ctx)
-            sim.AdvanceTo(ctx.get_time() + settle)
-            if b.session is not None and b.session.active_fault() is not None and "hardware fault" not in reason:
-                reason += f"; hardware fault while stopping: {b.session.active_fault()}"
+            with frozen_heap():   # (run.frozen_heap: no full collection over the start heap)
+                while reason is None:
+                    t = ctx.get_time()
+                    if self._stop_reason is not None:
+                        reason = self._stop_reason
+                    elif b.input.stop_requested(in_ctx):
+                        reason = "stop requested by the operator (input device)"
+                    elif b.session is not None and b.session.active_fault() is not None:
+                        reason = f"hardware fault: {b.session.active_fault()}"
+                    elif self._browser_closed(browser):
+                        reason = "browser closed"
+                    elif duration is not None and t >= duration - 1e-9:
+                        reason = "duration reached"
+                    else:
+                        sim.AdvanceTo(t + chunk)
+                        if on_chunk is not None:
+                            on_chunk(self, ctx.get_time())
+                        if b.display is not None and self.print_status and b.display.message != last_msg:
+                            last_msg = b.display.message
+                            print(f"[t = {ctx.get_time():7.2f} s] {last_msg}", file=sys.stderr, flush=True)
+                # safe stop: hold the insertion where it is and let the drives come to rest on it
+                b.input.halt(in_ctx)
+                sim.AdvanceTo(ctx.get_time() + settle)
+                if b.session is not None and b.session.active_fault() is not None and "hardware fault" not in reason:
+                    reason += f"; hardware fault while stopping: {b.session.active_fault()}"
         except Exception as e:  # noqa: BLE001 - any failure must still stop and log
             error = e
             reason = f"error: {type(e).__name__}: {e}"

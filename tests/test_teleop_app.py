@@ -142,6 +142,18 @@ def test_browser_closed_stops(post_scenario, meshcat, tmp_path):
     assert read_log(out.log_path)[2]["reason"] == "browser closed"
 
 
+def test_the_loop_runs_with_the_start_heap_frozen(post_scenario, tmp_path):
+    """(systems.run.frozen_heap, tests/test_frozen_heap.py) no full garbage collection over
+    the ~150 000 objects alive at the start can pause the operator's loop; handed back after."""
+    import gc
+    app = TeleopApp(post_scenario, TeleopSpec(timeout=0.25), ConstantSpeed(0.5), out_dir=tmp_path, print_status=False)
+    frozen = []
+    out = app.run(duration=0.3, realtime_rate=0.0, on_chunk=lambda a, t: frozen.append(gc.get_freeze_count()))
+    assert out.reason == "duration reached"
+    assert frozen and min(frozen) > 10_000, frozen
+    assert gc.get_freeze_count() == 0
+
+
 def test_virtual_bench_starts_and_stops_cleanly(tmp_path):
     pytest.importorskip("catheter_drake.systems.bench")
     sc = load_scenario("tracking_rigid_1p2", {"insertion.start": 0.025})
