@@ -23,6 +23,13 @@ from catheter_drake.fem._jit import _KERNEL_MODULES, MESSAGE, _STAMP, _stamp_tex
 
 PACKAGE = Path(__file__).resolve().parents[1] / "catheter_drake"
 
+SEVERAL_SPECIALISATIONS = {
+    "catheter_drake.control.lcp._cholesky_solve",     # right-hand sides (n,) in lcp, (n, k) in mode_qp
+    "catheter_drake.geometry.environment._pair_row",  # the tube's and the obstacles' row tuples
+}
+"""Kernels compiled for more than one set of argument types in the first run (tiny
+ones, for genuinely different arguments)."""
+
 BUILD = """
 from catheter_drake.fem.model import FEModel
 from catheter_drake.resources import model_path
@@ -103,6 +110,15 @@ def test_the_first_model_compiles_every_kernel_ahead_and_later_runs_compile_none
     for k in ("catheter_drake.control.lcp._pivot", "catheter_drake.fem.cables._cable_kernel",
               "catheter_drake.control.mode_qp._mode_kernel"):
         assert len([g for g, names in by_group.items() if any(n.startswith(k + "(") for n in names)]) == 1, k
+    # one specialisation per kernel: a literal constant, a read-only global or another
+    # layout at one call site compiles the whole tree under it again (each several seconds)
+    sigs = {}
+    for k in where:
+        name, args = k.split("(", 1)
+        sigs.setdefault(name, set()).add(args)
+    several = {k: v for k, v in sigs.items() if len(v) > 1 and k not in SEVERAL_SPECIALISATIONS}
+    assert not several, several
+    assert len(sigs) > 60, len(sigs)   # (the logs name the kernels compiled: most of the package's)
     assert p.stderr.splitlines().count(MESSAGE) == 1, p.stderr[-3000:]
     stamps = list(cache.rglob(_STAMP))
     assert len(stamps) == 1, stamps
@@ -166,3 +182,34 @@ def test_a_changed_module_makes_its_callers_caches_stale():
     assert stale_modules(t, t) == set()
     assert len(stale_modules(None, t)) == len(_KERNEL_MODULES)
     assert len(stale_modules(t.replace("numba ", "numba 0.0 was "), t)) == len(_KERNEL_MODULES)
+
+
+def _makespan(workers: int) -> tuple[float, float]:
+    """(end, critical path) of the groups on ``workers`` workers, each taking
+    cli.compile.next_group when free, every group lasting its COST (an event simulation)."""
+    from catheter_drake.cli.compile import COST, NEEDS, next_group
+    pending, done, clock, running = list(GROUPS), set(), 0.0, []   # running: (end, group)
+    while pending or running:
+        while len(running) < workers:
+            g = next_group(pending, done)
+            if g is None:
+                break
+            pending.remove(g)
+            running.append((clock + COST[g], g))
+        running.sort()
+        clock, g = running.pop(0)
+        done.add(g)
+
+    def chain(g):   # the longest chain of NEEDS ending with g, independently of compile.rank
+        return COST[g] + max((chain(n) for n in NEEDS[g]), default=0.0)
+    return clock, max(chain(g) for g in GROUPS)
+
+
+def test_the_groups_schedule_on_two_workers_within_a_tenth_of_the_bound():
+    """The lower bound of any schedule: max(total / workers, the longest chain)."""
+    from catheter_drake.cli.compile import COST
+    for workers in (1, 2, 3):
+        end, path = _makespan(workers)
+        bound = max(sum(COST.values()) / workers, path)
+        assert end <= 1.1 * bound, (workers, end, bound)
+    assert _makespan(1)[0] == sum(COST.values())

@@ -106,7 +106,8 @@ def profile(groups: list[str], top: int) -> None:
     LLVM's finalisation of the libraries, and its costliest kernels by exclusive CPU
     seconds, summed over its specialisations (the compilations nested in a kernel's typing
     counted in theirs), the inclusive seconds of its largest one, and the number of its
-    specialisations."""
+    specialisations; then the argument types of every package kernel compiled more than
+    once (literal, read-only or layout variants of one call)."""
     import json
     from collections import defaultdict
     for g in groups:
@@ -126,6 +127,15 @@ def profile(groups: list[str], top: int) -> None:
               f"{len(r['rows'])} compilations; load {os.getloadavg()[0]:.2f}")
         for name, (n, excl, incl) in sorted(agg.items(), key=lambda kv: -kv[1][1])[:top]:
             print(f"  {excl:6.2f} s excl  {incl:6.2f} s incl (largest)  x{n:<3d} {name}")
+        sigs = defaultdict(set)
+        for name, sig, _, _ in r["rows"]:
+            if name.startswith("catheter_drake."):
+                sigs[name].add(sig)
+        for name, ss in sorted(sigs.items()):
+            if len(ss) > 1:   # the package's kernels compiled for several argument types
+                print(f"  {len(ss)} specialisations of {name}:")
+                for sig in sorted(ss):
+                    print(f"      {sig}")
 
 
 def run_once(cache: str, ahead: bool = True, root: str | None = None) -> tuple[float, float]:

@@ -17,7 +17,7 @@ import time
 
 from catheter_drake.cli.common import Parser, guard, number
 
-__all__ = ["GROUPS", "main"]
+__all__ = ["GROUPS", "NEEDS", "COST", "main", "next_group", "rank"]
 
 
 def _paper_model(environment: str | None, catheter: str = "paper_catheter.yaml"):
@@ -137,8 +137,7 @@ def group_solvers():
 
 GROUPS = {"mode_qp": group_mode_qp, "lcp": group_lcp, "inverse": group_inverse, "cables": group_cables,
           "model": group_model, "detection": group_detection, "solvers": group_solvers}
-"""Workloads by name, in the order a free worker takes the first whose :data:`NEEDS` are
-compiled (the inverse's tree, the longest chain, first)."""
+"""Workloads by name."""
 
 NEEDS = {"mode_qp": (), "lcp": (), "cables": (), "inverse": ("mode_qp", "lcp"),
          "model": ("lcp", "cables"), "detection": ("cables",), "solvers": ("lcp",)}
@@ -147,6 +146,25 @@ have filled the cache, so that it loads them from there instead of compiling the
 in its own process. (The mode search also calls the LCP module's least squares and SVD; it
 does not wait for the lcp group, so that the inverse's chain stays as short as one tree
 with more workers than two: those two specialisations, ~2 s, may compile twice.)"""
+
+COST = {"mode_qp": 15.0, "lcp": 8.0, "inverse": 14.0, "cables": 4.0, "model": 45.0, "detection": 20.0,
+        "solvers": 40.0}
+"""Each group's compile CPU seconds (as measured with :data:`LOG_ENV`, on a cache holding
+its :data:`NEEDS`): only the order of :func:`next_group` depends on them."""
+
+
+def rank(name: str) -> float:
+    """The CPU seconds from the start of group ``name`` to the end of the longest chain of
+    groups that need it (:data:`COST`, :data:`NEEDS`): its critical path."""
+    return COST[name] + max((rank(g) for g, needs in NEEDS.items() if name in needs), default=0.0)
+
+
+def next_group(pending, done) -> str | None:
+    """The group a free worker takes: of those ``pending`` whose :data:`NEEDS` are all
+    ``done``, the one with the longest critical path (:func:`rank`); None if none is ready."""
+    ready = [g for g in pending if all(n in done for n in NEEDS[g])]
+    return max(ready, key=rank, default=None)
+
 
 LOG_ENV = "CATHETER_DRAKE_COMPILE_LOG"
 """Environment variable: a folder; each group's worker then writes there ``<group>.json``
@@ -186,9 +204,9 @@ def fan_out(jobs: int) -> bool:
     """Run every group in ``jobs`` worker processes (``--worker``), each taking group after
     group, so that the compiled numba internals (array constructors, indexing, BLAS
     bindings: compiled once per process, never cached) serve all the groups of a worker: a
-    free worker takes the first group of :data:`GROUPS` whose :data:`NEEDS` have ended (a
-    failed one too: the group then compiles those kernels itself). Whether all of them
-    succeeded."""
+    free worker takes a group whose :data:`NEEDS` have ended (a
+    failed one too: the group then compiles those kernels itself), the longest critical
+    path first (:func:`next_group`). Whether all of them succeeded."""
     import os
     import selectors
     import subprocess
@@ -205,7 +223,7 @@ def fan_out(jobs: int) -> bool:
     try:
         while pending or busy:
             for w in [w for w in workers if w not in busy and w.poll() is None]:
-                name = next((g for g in pending if all(n in done for n in NEEDS[g])), None)
+                name = next_group(pending, done)
                 if name is None:
                     break
                 pending.remove(name)

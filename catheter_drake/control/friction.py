@@ -388,14 +388,14 @@ def _newton(W, q, ptr, mu, lam, iterations, tol):
         for a in range(n):
             Wr[a, a] = W[a, a] + eps * scale[a]
             qr[a] = q[a] - eps * scale[a] * x[a]
-        _ac_function(Wr, qr, ptr, mu, rho, x, F, J, True)
+        _ac_function(Wr, qr, ptr, mu, rho, x, F, J, np.bool_(True))   # (not literals: one specialisation)
         phi = F @ F
         dx = _newton_step(J, F)
         t = 1.0
         ok = False
         for _ in range(30):
             xt = x + t * dx
-            _ac_function(Wr, qr, ptr, mu, rho, xt, Ft, J, False)
+            _ac_function(Wr, qr, ptr, mu, rho, xt, Ft, J, np.bool_(False))
             if Ft @ Ft <= (1.0 - 1e-4 * t) * phi:
                 ok = True
                 break

@@ -163,11 +163,12 @@ def _evaluate_kernel(Wea, Wec, Wca, Wcc, r, dc, ptr, mu, x, lam0, tol, effort, m
     q = Wca @ x + dc
     lam = lam0.copy()
     _project_cones(lam, ptr, mu)
-    w, res, sweeps, newton = _solve_kernel(Wcc, q, ptr, mu, lam, 6, _SWEEPS, 300, tol, mode)
+    rounds, newton_it = np.int64(6), np.int64(300)   # (not literals: one _solve_kernel specialisation)
+    w, res, sweeps, newton = _solve_kernel(Wcc, q, ptr, mu, lam, rounds, np.int64(_SWEEPS), newton_it, tol, mode)
     if not res <= tol:
         lam = lam0.copy()
         _project_cones(lam, ptr, mu)
-        w, res, s2, n2 = _solve_kernel(Wcc, q, ptr, mu, lam, 6, 200, 300, tol, mode)
+        w, res, s2, n2 = _solve_kernel(Wcc, q, ptr, mu, lam, rounds, np.int64(200), newton_it, tol, mode)
         sweeps += s2
         newton += n2
     e = Wea @ x + Wec @ lam + r
@@ -307,7 +308,7 @@ def _mode_jacobian(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_tou
     (module doc), rows, ok): ok False when the mode system is singular (J, A then undefined)."""
     M, B, rows = _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick)
     try:
-        A = np.linalg.solve(M, -B)
+        A = np.ascontiguousarray(np.linalg.solve(M, -B))   # (C order, as lstsq's: one _jacobian_from)
     except Exception:
         return Wea.copy(), B, rows, False
     return _jacobian_from(Wea, Wec, A, rows), A, rows, True

@@ -158,7 +158,7 @@ def _backward(c, b):
 @njit
 def _solve(c, b):
     """x = K^-1 b for the factor ``c`` (n, 12), b (n,) or (n, k) as (n, k) C-ordered, in place."""
-    _forward_rows(c, b, 0, c.shape[0], b.shape[1])   # L y = b
+    _forward_rows(c, b, np.int64(0), c.shape[0], b.shape[1])   # L y = b (not literals: one specialisation)
     _backward(c, b)                                  # L^T x = y
 
 
@@ -190,14 +190,14 @@ def _projected_compliance(c, H, first, W, Z, order, hb):
         for j in range(f, n):
             Z[j, 1 + a] = H[row, j]
     Ws = np.zeros((m + 1, m + 1))
-    k = 1
-    j = 0
+    k = np.int64(1)   # (not literals: typing would compile _forward_rows for them too)
+    j = np.int64(0)
     while j < n:
         while k < m + 1 and first[order[k - 1]] <= j:
             k += 1
         if k == 1:                     # b alone, up to the first row's first column
             j1 = n if m == 0 else min(n, max(first[order[0]], j + 1))
-            _forward_rows(c, Z, j, j1, 1)
+            _forward_rows(c, Z, j, j1, np.int64(1))
             j = j1
             continue
         _forward_rows(c, Z, j, j + 1, k)

@@ -1252,8 +1252,9 @@ def _trial(c, Z, order, n_e, lam, chord, max_rotation, p, R, Rm, series, series_
     terms computed, positions chord-consistent when ``chord`` (no contact or prescribed
     rows): (p, R, phi, Eh, JM, largest rotation before the cap (rad), max |dx|, dx after
     the cap). (No per-sample contact forces: they do not depend on the step's length.)"""
-    p1, R1, dx, rot, corr, _, _ = _update_kernel(c, Z, order, n_e, lam, 0, 0, max_rotation, p, R,
-                                                 np.zeros(0, np.int64), 0, np.zeros(0))
+    zero = np.int64(0)   # (not a literal: the specialisation FEModel._update calls)
+    p1, R1, dx, rot, corr, _, _ = _update_kernel(c, Z, order, n_e, lam, zero, zero, max_rotation, p, R,
+                                                 np.zeros(0, np.int64), zero, np.zeros(0))
     ne = p.shape[0] - 1
     phi, Eh, JM = np.empty((ne, 3)), np.empty((ne, 3, 3)), np.empty((ne, 6, 3))
     _rotation_kernel(R1, series, series_max, phi, Eh, JM)

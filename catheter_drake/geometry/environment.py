@@ -676,7 +676,7 @@ def query_segments_kernel(a, b, rad, margin, ta, tb, ell, obs):
     x = np.empty(3)
     q = np.empty(3)
     d1 = np.empty(3)
-    k = 0
+    k = np.int64(0)   # (not a literal: typing would compile _pair_row for it too)
     for s in range(ns):    # spheres, screened with the segment's bounding sphere
         half2 = 0.0
         for i in range(3):
