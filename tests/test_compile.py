@@ -1,13 +1,16 @@
 """The first run after an install: every kernel compiled ahead, in parallel processes
 (catheter_drake/fem/_jit.py ensure_compiled, catheter-compile), into an empty numba cache.
 
-Checked from outside: a fresh process that builds an FE model fills the cache (the one
-``compiling FE kernels`` line on stderr) and writes the stamp; a second fresh process then
-runs one of every real pass (FE loop in the S-tube with contacts, equilibrium, obstacles
-by segments, the inverse cold and warm, the LCP, the friction solve, tendon friction) and
-compiles none of the package's kernels (numba's compile events, counted in it). The
-workers' own logs of those events show that no specialisation was compiled by two of
-them (the groups that call another's kernels start after it)."""
+Checked from outside: a fresh process that builds an FE model fills the cache with the
+core kernels (the one ``compiling FE kernels`` line on stderr) and writes the stamp; a
+second fresh process then runs one of every real pass but the friction solves (FE loop in
+the S-tube with contacts, equilibrium, obstacles by segments, the inverse cold and warm,
+the LCP, tendon friction) and compiles none of the package's kernels (numba's compile
+events, counted in it); a third, the Coulomb friction solve and its inverse, has their
+kernels compiled ahead at their first call (one ``compiling the friction kernels`` line)
+and compiles none itself either. The workers' own logs of those events show that no
+specialisation was compiled by two of them (the groups that call another's kernels start
+after it) and that each kernel was compiled for one set of argument types."""
 from __future__ import annotations
 
 import json
@@ -18,7 +21,8 @@ import sys
 from pathlib import Path
 
 from catheter_drake.cli.compile import GROUPS, LOG_ENV
-from catheter_drake.fem._jit import _KERNEL_MODULES, MESSAGE, _STAMP, _stamp_text, stale_modules
+from catheter_drake.fem._jit import (_KERNEL_MODULES, FRICTION_MESSAGE, KERNEL_SETS, MESSAGE, _STAMP, _stamp_name,
+                                     _stamp_text, stale_modules)
 
 
 PACKAGE = Path(__file__).resolve().parents[1] / "catheter_drake"
@@ -50,7 +54,6 @@ class Count(event.Listener):
 event.register("numba:compile", Count())
 from catheter_drake.control.fe_loop import FEControlLoop
 from catheter_drake.control.fem_controller import solve_inverse
-from catheter_drake.control.friction import solve_friction
 from catheter_drake.control.lcp import solve_lcp
 from catheter_drake.fem.model import FEModel, Inputs
 from catheter_drake.cli.compile import _obstacles
@@ -75,7 +78,16 @@ mf = FEModel.from_files(model_path("catheters", "paper_catheter_cable_friction.y
 mf.step(mf.rest_state(0.1), Inputs(insertion=0.1, cable_tensions=np.array([0, 0, 0, 0.5])))
 W = np.eye(6) + 0.1
 solve_lcp(W, -np.ones(6))
-solve_friction(W, -np.ones(6), np.array([0, 3, 6]), np.full(2, 0.3))
+print("compiled:", sorted(set(compiled)))
+"""
+
+FRICTION = PASSES.split("from catheter_drake.control.fe_loop")[0] + """
+from catheter_drake.control.friction import solve_friction
+from catheter_drake.control.friction_inverse import solve_inverse_friction_blocks
+W = np.eye(6) + 0.1
+r = solve_friction(W, -np.ones(6), np.array([0, 3, 6]), np.full(2, 0.3))
+assert r.status == "solved", r.status
+solve_inverse_friction_blocks(W[:, 2:], -np.ones(6), 2, 1, np.array([0, 3]), np.full(1, 0.3), np.zeros(2), 1.0)
 print("compiled:", sorted(set(compiled)))
 """
 
@@ -98,7 +110,28 @@ def test_the_first_model_compiles_every_kernel_ahead_and_later_runs_compile_none
     # call (the LCP's pivoting, the cable pass, the mode search) was compiled by one of them
     # only, the others loading it from the cache (numba's compile events in each worker)
     by_group = {f.stem: json.loads(f.read_text())["compiled"] for f in logs.glob("*.json")}
-    assert set(by_group) == set(GROUPS), sorted(by_group)
+    assert set(by_group) == set(KERNEL_SETS["core"]), sorted(by_group)
+    assert p.stderr.splitlines().count(MESSAGE) == 1, p.stderr[-3000:]
+    assert not list(cache.rglob(_stamp_name("friction")))
+
+    q = _run(PASSES, cache)
+    assert q.returncode == 0, q.stderr[-3000:]
+    assert "compiled: []" in q.stdout, q.stdout[-3000:]
+    assert MESSAGE not in q.stderr and FRICTION_MESSAGE not in q.stderr, q.stderr[-3000:]
+
+    # the friction solves: their set compiled ahead by their first call, once
+    logs2 = tmp_path / "logs2"
+    logs2.mkdir()
+    fr = _run(FRICTION, cache, **{LOG_ENV: str(logs2)})
+    assert fr.returncode == 0, fr.stderr[-3000:]
+    assert "compiled: []" in fr.stdout, fr.stdout[-3000:]
+    assert fr.stderr.splitlines().count(FRICTION_MESSAGE) == 1 and MESSAGE not in fr.stderr, fr.stderr[-3000:]
+    friction_groups = {f.stem: json.loads(f.read_text())["compiled"] for f in logs2.glob("*.json")}
+    assert set(friction_groups) == set(KERNEL_SETS["friction"]), sorted(friction_groups)
+    assert set(KERNEL_SETS["core"]) | set(KERNEL_SETS["friction"]) == set(GROUPS)
+    by_group.update(friction_groups)
+    fr2 = _run(FRICTION, cache)
+    assert "compiled: []" in fr2.stdout and FRICTION_MESSAGE not in fr2.stderr, (fr2.stdout[-3000:], fr2.stderr[-3000:])
     where = {}
     for g, names in by_group.items():
         for k in names:
@@ -119,16 +152,11 @@ def test_the_first_model_compiles_every_kernel_ahead_and_later_runs_compile_none
     several = {k: v for k, v in sigs.items() if len(v) > 1 and k not in SEVERAL_SPECIALISATIONS}
     assert not several, several
     assert len(sigs) > 60, len(sigs)   # (the logs name the kernels compiled: most of the package's)
-    assert p.stderr.splitlines().count(MESSAGE) == 1, p.stderr[-3000:]
     stamps = list(cache.rglob(_STAMP))
     assert len(stamps) == 1, stamps
     text = stamps[0].read_text()
     assert "numba " in text and "fem/model.py " in text and "control/mode_qp.py " in text
-
-    q = _run(PASSES, cache)
-    assert q.returncode == 0, q.stderr[-3000:]
-    assert "compiled: []" in q.stdout, q.stdout[-3000:]
-    assert MESSAGE not in q.stderr, q.stderr[-3000:]
+    assert [f.read_text() for f in cache.rglob(_stamp_name("friction"))] == [text]
 
     # the command on a filled cache: nothing to do
     c = _run(["-m", "catheter_drake.cli.compile"], cache, timeout=120)
@@ -213,3 +241,10 @@ def test_the_groups_schedule_on_two_workers_within_a_tenth_of_the_bound():
         bound = max(sum(COST.values()) / workers, path)
         assert end <= 1.1 * bound, (workers, end, bound)
     assert _makespan(1)[0] == sum(COST.values())
+
+
+def test_an_unknown_kernel_set_is_refused():
+    import pytest
+    from catheter_drake.fem._jit import ensure_compiled
+    with pytest.raises(ValueError, match="kernel_set 'frictions'"):
+        ensure_compiled(kernel_set="frictions")

@@ -1,13 +1,15 @@
 """Compile the FE core's kernels into numba's cache, in parallel: what the first run after
-an install does by itself (:func:`catheter_drake.fem._jit.ensure_compiled`), as a command
-for an image or a bench to run once before use.
+an install does by itself (:func:`catheter_drake.fem._jit.ensure_compiled`: the core
+kernels at the first FE model, the friction solves' at their first call), as a command
+for an image or a bench to run once before use (every set).
 
     catheter-compile [--jobs N]
 
 Each group below is a workload on the shipped models that calls one tree of kernels with
-the argument types the real passes use; ``--group NAME`` runs one group, ``--fan-out``
-all of them in parallel worker processes (what :func:`~catheter_drake.fem._jit.compile_all`
-starts, so that the FE core never imports these workloads).
+the argument types the real passes use; ``--group NAME`` runs one group, ``--fan-out
+[--groups A,B]`` all of them (or those) in parallel worker processes (what
+:func:`~catheter_drake.fem._jit.compile_all` starts, so that the FE core never imports
+these workloads).
 """
 from __future__ import annotations
 
@@ -123,32 +125,56 @@ def group_cables():
     _paper_model(None)
 
 
-def group_solvers():
-    """The Coulomb friction solve and the inverse with friction (their LCP from the ``lcp``
-    group)."""
+def group_friction():
+    """The Coulomb friction solve (the forward solve of the inverse with friction) and the
+    inverse's block layout."""
     import numpy as np
     from catheter_drake.control.friction import solve_friction
-    from catheter_drake.control.friction_inverse import _layout_kernel, solve_inverse_friction_blocks
+    from catheter_drake.control.friction_inverse import _layout_kernel
     W, q = _lcp_problem()
     solve_friction(W, q, np.array([0, 3, 6, 9]), np.full(3, 0.3))
-    solve_inverse_friction_blocks(W[:, 2:], q, 2, 1, np.array([0, 3, 6]), np.full(2, 0.3), np.zeros(2), 1.0)
     _layout_kernel(2, 1, 2, np.array([0, 1]), np.full(2, 0.3))   # solve_inverse_friction's block layout
 
 
+def group_friction_plan():
+    """The inverse with friction's Gauss-Newton step (its mode Jacobian and box QP, and the
+    scaled problem) from a forward solution given, without a forward solve: in parallel
+    with ``friction``."""
+    import numpy as np
+    from catheter_drake.control.friction import FrictionResult
+    from catheter_drake.control.friction_inverse import _Problem
+    W, q = _lcp_problem()
+    P = _Problem(np.ascontiguousarray(W[:, 2:]), q, np.arange(9), np.arange(7), 2, 1, np.array([0, 3, 6]),
+                 np.full(2, 0.3), np.zeros(2), np.ones(1), 1e-10, 1e-8)
+    fr = FrictionResult(np.full(6, 0.1), np.zeros(6), np.ones(2, np.int64), 0.0, 0, 0, "solved")
+    P.step(np.zeros(1), np.full(2, 1e-3), fr, cone_stick=True)
+
+
+def group_solvers():
+    """The inverse with friction (its forward solve from ``friction``, its step from
+    ``friction_plan``, its LCP from ``lcp``)."""
+    import numpy as np
+    from catheter_drake.control.friction_inverse import solve_inverse_friction_blocks
+    W, q = _lcp_problem()
+    solve_inverse_friction_blocks(W[:, 2:], q, 2, 1, np.array([0, 3, 6]), np.full(2, 0.3), np.zeros(2), 1.0)
+
+
 GROUPS = {"mode_qp": group_mode_qp, "lcp": group_lcp, "inverse": group_inverse, "cables": group_cables,
-          "model": group_model, "detection": group_detection, "solvers": group_solvers}
+          "model": group_model, "detection": group_detection, "friction": group_friction,
+          "friction_plan": group_friction_plan, "solvers": group_solvers}
 """Workloads by name."""
 
 NEEDS = {"mode_qp": (), "lcp": (), "cables": (), "inverse": ("mode_qp", "lcp"),
-         "model": ("lcp", "cables"), "detection": ("cables",), "solvers": ("lcp",)}
+         "model": ("lcp", "cables"), "detection": ("cables",), "friction": (), "friction_plan": ("lcp",),
+         "solvers": ("lcp", "friction", "friction_plan")}
 """The groups whose kernels a group calls (compiled into its own): it starts once they
 have filled the cache, so that it loads them from there instead of compiling them again
 in its own process. (The mode search also calls the LCP module's least squares and SVD; it
 does not wait for the lcp group, so that the inverse's chain stays as short as one tree
 with more workers than two: those two specialisations, ~2 s, may compile twice.)"""
 
-COST = {"mode_qp": 15.0, "lcp": 8.0, "inverse": 14.0, "cables": 4.0, "model": 45.0, "detection": 20.0,
-        "solvers": 40.0}
+COST = {"mode_qp": 19.0, "lcp": 11.0, "inverse": 17.5, "cables": 5.0, "model": 58.0, "detection": 25.0,
+        "friction": 28.0, "friction_plan": 27.0, "solvers": 5.0}
 """Each group's compile CPU seconds (as measured with :data:`LOG_ENV`, on a cache holding
 its :data:`NEEDS`): only the order of :func:`next_group` depends on them."""
 
@@ -200,17 +226,18 @@ def _run_group(name: str) -> None:
                    "compiled": compiled}, f)
 
 
-def fan_out(jobs: int) -> bool:
+def fan_out(jobs: int, groups=tuple(GROUPS)) -> bool:
     """Run every group in ``jobs`` worker processes (``--worker``), each taking group after
     group, so that the compiled numba internals (array constructors, indexing, BLAS
     bindings: compiled once per process, never cached) serve all the groups of a worker: a
     free worker takes a group whose :data:`NEEDS` have ended (a
     failed one too: the group then compiles those kernels itself), the longest critical
-    path first (:func:`next_group`). Whether all of them succeeded."""
+    path first (:func:`next_group`); only ``groups`` (those they need are in the cache).
+    Whether all of them succeeded."""
     import os
     import selectors
     import subprocess
-    jobs = max(1, min(len(GROUPS), jobs))
+    jobs = max(1, min(len(groups), jobs))
     sel = selectors.DefaultSelector()
     workers = []
     for _ in range(jobs):
@@ -219,7 +246,7 @@ def fan_out(jobs: int) -> bool:
                              bufsize=1)
         sel.register(w.stdout, selectors.EVENT_READ, w)
         workers.append(w)
-    pending, busy, done, ok = list(GROUPS), {}, set(), True
+    pending, busy, done, ok = list(groups), {}, set(GROUPS) - set(groups), True
     try:
         while pending or busy:
             for w in [w for w in workers if w not in busy and w.poll() is None]:
@@ -275,6 +302,7 @@ def main(argv=None) -> int:
     p.add_argument("--group", choices=sorted(GROUPS), help=argparse.SUPPRESS)
     p.add_argument("--fan-out", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--groups", help=argparse.SUPPRESS)   # with --fan-out: comma-separated names
     a = p.parse_args(argv)
     if a.group:
         _run_group(a.group)
@@ -282,7 +310,11 @@ def main(argv=None) -> int:
     if a.worker:
         return _worker()
     if a.fan_out:   # the worker of fem._jit.compile_all, under its lock
-        return 0 if fan_out(a.jobs or 1) else 1
+        groups = GROUPS if a.groups is None else a.groups.split(",")
+        bad = [g for g in groups if g not in GROUPS]
+        if bad:
+            p.error(f"--groups: unknown group(s) {bad}; known: {sorted(GROUPS)}")
+        return 0 if fan_out(a.jobs or 1, tuple(groups)) else 1
     from catheter_drake.fem._jit import cache_dir, compile_all
     t0 = time.perf_counter()
     if cache_dir() is None:

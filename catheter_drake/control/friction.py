@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..fem._jit import njit
+from ..fem._jit import ensure_compiled, njit
 
 __all__ = ["FrictionResult", "solve_friction", "friction_residual", "SEPARATED", "STICK", "SLIP"]
 
@@ -456,6 +456,7 @@ def solve_friction(W: np.ndarray, q: np.ndarray, ptr: np.ndarray, mu: np.ndarray
     after ``rounds`` of Gauss-Seidel + Newton gives status ``"failed: ..."`` with the best
     candidate.
     """
+    ensure_compiled(kernel_set="friction")   # (the friction kernels ahead, at the first use)
     W = np.ascontiguousarray(W, float)
     q = np.ascontiguousarray(q, float)
     ptr = np.ascontiguousarray(ptr, np.int64)
@@ -474,6 +475,7 @@ def solve_friction(W: np.ndarray, q: np.ndarray, ptr: np.ndarray, mu: np.ndarray
 def friction_residual(W: np.ndarray, q: np.ndarray, ptr: np.ndarray, mu: np.ndarray,
                       lam: np.ndarray) -> float:
     """The relative residual of ``lam`` (module doc)."""
+    ensure_compiled(kernel_set="friction")   # (the friction kernels ahead, at the first use)
     W = np.ascontiguousarray(W, float)
     q = np.ascontiguousarray(q, float)
     lam = np.ascontiguousarray(lam, float)

@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .friction import SEPARATED, STICK, FrictionResult, _project_cones, _solve_kernel
-from ..fem._jit import njit
+from ..fem._jit import ensure_compiled, njit
 from ..fem.constraint_space import ConstraintSpace
 from .lcp import solve_lcp
 
@@ -448,6 +448,7 @@ def _solve_blocks(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, lam_a_m
                   reach_abs, friction_tol, max_iterations) -> FrictionInverseResult:
     """:func:`solve_inverse_friction_blocks` on W[rows][:, cols], delta_free[rows] (W, delta_free
     float, C-contiguous; rows, cols int arrays)."""
+    ensure_compiled(kernel_set="friction")   # (the friction kernels ahead, at the first use)
     t0 = time.perf_counter()
     amax = np.empty(n_a)
     amax[:] = lam_a_max
@@ -579,6 +580,7 @@ def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_
     solve returns ``last_safe`` (default: the warm start, else zero) with status
     ``"failed: ...; kept last safe actuation"`` and no contact forces.
     """
+    ensure_compiled(kernel_set="friction")   # (the friction kernels ahead, at the first use)
     from .fem_controller import LEAST_TENSION_WEIGHT, REACH_ABS, solve_inverse
     effort = LEAST_TENSION_WEIGHT if effort_weight is None else float(effort_weight)
     reach = (REACH_ABS if effort > 0 else 0.0) if reach_abs is None else float(reach_abs)
@@ -626,6 +628,7 @@ def block_layout(cs: ConstraintSpace, mu):
     """The contact rows of ``cs`` in block layout: (rows of cs per block, concatenated;
     ptr (n_c + 1,) block starts; mu per block (0 for a frictionless contact); pair (n_c,)
     the tangential pair of each contact, -1 for none). ``mu``: (n_t / 2,) per pair."""
+    ensure_compiled(kernel_set="friction")   # (the friction kernels ahead, at the first use)
     rows, ptr, mus, pair = _layout_kernel(cs.n_e, cs.n_a, cs.n_c, np.asarray(cs.friction_contacts, np.int64),
                                           np.ascontiguousarray(mu, float).reshape(-1))
     return rows[cs.n_e + cs.n_a:], ptr, mus, pair

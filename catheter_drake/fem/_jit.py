@@ -15,6 +15,7 @@ from numba.core import event
 __all__ = ["njit", "ensure_compiled", "compile_all"]
 
 MESSAGE = "compiling FE kernels (first run only)…"
+FRICTION_MESSAGE = "compiling the friction kernels (first use only)…"
 
 
 class _FirstCompile(event.Listener):
@@ -63,6 +64,12 @@ def njit(fn=None, **kw):
 # compiled into it) a kernel of another module keeps its cached code when that module
 # changes. So when the stamp differs, the cache entries of every changed module and of
 # every module whose kernels call into it (transitively) are removed before compiling.
+#
+# The kernels come in two sets (:data:`KERNEL_SETS`), each with its own stamp: the core
+# (every FE model compiles it ahead at its construction) and the Coulomb contact friction
+# solve with its inverse, which only models with wall friction use (about a third of the
+# compilation): their entry points compile that set ahead at their first call. The core's
+# compilation removes the stale cache entries of both sets (and so the friction stamp).
 
 ENV_SWITCH = "CATHETER_DRAKE_PRECOMPILE"
 """Environment variable: ``0`` turns the parallel first-run compilation off (each kernel
@@ -75,7 +82,16 @@ _KERNEL_MODULES = ("fem/model.py", "fem/banded.py", "fem/so3.py", "fem/contacts.
 """The modules that define kernels (tests/test_compile.py checks the list against the
 sources), relative to the package folder."""
 _STAMP = "catheter_drake_kernels.stamp"
-_checked = False
+KERNEL_SETS = {"core": ("mode_qp", "lcp", "inverse", "cables", "model", "detection"),
+               "friction": ("friction", "friction_plan", "solvers")}
+"""The groups of :mod:`catheter_drake.cli.compile` in each set of kernels compiled ahead
+together (each set's stamp: ``catheter_drake_kernels.stamp`` for the core,
+``catheter_drake_kernels.<set>.stamp`` for another)."""
+_checked = set()
+
+
+def _stamp_name(kernel_set: str) -> str:
+    return _STAMP if kernel_set == "core" else f"catheter_drake_kernels.{kernel_set}.stamp"
 
 
 def _package_dir():
@@ -120,32 +136,36 @@ def _read(path) -> str | None:
         return None
 
 
-def ensure_compiled(jobs: int | None = None) -> None:
-    """Compile every kernel now, in parallel (:func:`compile_all`), unless the cache already
-    holds this version's kernels; called where the FE core is first used (FEModel). Cheap
-    after the first call of a process. Off with ``CATHETER_DRAKE_PRECOMPILE=0``."""
-    global _checked
-    if _checked:
+def ensure_compiled(jobs: int | None = None, kernel_set: str = "core") -> None:
+    """Compile the kernels of ``kernel_set`` (:data:`KERNEL_SETS`; the core first) now, in
+    parallel (:func:`compile_all`), unless the cache already holds this version's; called
+    where they are first used (FEModel for the core, the friction solves' entry points).
+    Cheap after the first call of a process. Off with ``CATHETER_DRAKE_PRECOMPILE=0``."""
+    if kernel_set in _checked:
         return
-    _checked = True
+    if kernel_set not in KERNEL_SETS:
+        raise ValueError(f"ensure_compiled: kernel_set {kernel_set!r} is not one of {sorted(KERNEL_SETS)}")
+    if kernel_set != "core":
+        ensure_compiled(jobs)
+    _checked.add(kernel_set)
     import os
     if os.environ.get(ENV_SWITCH, "1") == "0":
         return
     path = cache_dir()
     if path is None:
         return
-    stamp = os.path.join(path, _STAMP)
     want = _stamp_text()
-    if _read(stamp) == want:
+    if _read(os.path.join(path, _stamp_name(kernel_set))) == want:
         return
-    compile_all(jobs, path, want)
+    compile_all(jobs, path, want, kernel_sets=(kernel_set,))
 
 
 def compile_all(jobs: int | None = None, path: str | None = None, want: str | None = None,
-                quiet: bool = False) -> bool:
-    """Compile the FE kernels in parallel worker processes (``jobs`` of them, default: the CPU
-    count; ``catheter-compile --fan-out`` runs them) into numba's cache and write the
-    stamp; returns whether every group compiled. A failed group is not fatal: its kernels
+                quiet: bool = False, kernel_sets=tuple(KERNEL_SETS)) -> bool:
+    """Compile the FE kernels of ``kernel_sets`` (:data:`KERNEL_SETS`; the core too when its
+    stamp is not current) in parallel worker processes (``jobs`` of them, default: the
+    CPU count; ``catheter-compile --fan-out`` runs them) into numba's cache and write their
+    stamps; returns whether every group compiled. A failed group is not fatal: its kernels
     then compile at their first call."""
     import os
     import subprocess
@@ -153,13 +173,21 @@ def compile_all(jobs: int | None = None, path: str | None = None, want: str | No
     if path is None:
         return False
     want = _stamp_text() if want is None else want
-    stamp = os.path.join(path, _STAMP)
+    stamps = {k: os.path.join(path, _stamp_name(k)) for k in KERNEL_SETS}
     lock = _lock(os.path.join(path, _STAMP + ".lock"))
     try:
-        if _read(stamp) == want:   # another process compiled them while this one waited
+        todo = [k for k in KERNEL_SETS if (k in kernel_sets or k == "core") and _read(stamps[k]) != want]
+        if not todo:   # (another process compiled them while this one waited)
             return True
-        _clear_stale(_read(stamp), want)
-        if not quiet and not _FirstCompile.said:
+        if "core" in todo:   # stale entries of every set go; so do the other sets' stamps
+            _clear_stale(_read(stamps["core"]), want)
+            for k, f in stamps.items():
+                if k != "core" and os.path.exists(f):
+                    os.remove(f)
+            todo = [k for k in KERNEL_SETS if k in kernel_sets or k == "core"]
+        if not quiet and "core" not in todo:
+            print(FRICTION_MESSAGE, file=sys.stderr, flush=True)
+        elif not quiet and not _FirstCompile.said:
             _FirstCompile.said = True
             print(MESSAGE, file=sys.stderr, flush=True)
         # the workers import this very package (its folder first on their path) and do not
@@ -167,14 +195,17 @@ def compile_all(jobs: int | None = None, path: str | None = None, want: str | No
         root = os.path.dirname(_package_dir())
         env = dict(os.environ, **{ENV_SWITCH: "0"})
         env["PYTHONPATH"] = os.pathsep.join([root] + [q for q in [os.environ.get("PYTHONPATH")] if q])
-        args = [sys.executable, "-m", "catheter_drake.cli.compile", "--fan-out", "--jobs", str(jobs or os.cpu_count() or 1)]
+        groups = ",".join(g for k in todo for g in KERNEL_SETS[k])
+        args = [sys.executable, "-m", "catheter_drake.cli.compile", "--fan-out",
+                "--jobs", str(jobs or os.cpu_count() or 1), "--groups", groups]
         ok = subprocess.run(args, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL).returncode == 0
         if ok:
-            tmp = f"{stamp}.{os.getpid()}"
-            with open(tmp, "w") as f:
-                f.write(want)
-            os.replace(tmp, stamp)
+            for k in todo:
+                tmp = f"{stamps[k]}.{os.getpid()}"
+                with open(tmp, "w") as f:
+                    f.write(want)
+                os.replace(tmp, stamps[k])
         return ok
     finally:
         lock.close()
