@@ -136,9 +136,7 @@ def test_the_first_model_compiles_every_kernel_ahead_and_later_runs_compile_none
     for g, names in by_group.items():
         for k in names:
             where.setdefault(k, []).append(g)
-    twice = {k: v for k, v in where.items() if len(v) > 1 and not (
-        k.startswith(("catheter_drake.control.lcp._lstsq(", "catheter_drake.control.lcp._svd(")) and
-        sorted(v) == ["lcp", "mode_qp"])}   # (cli.compile.NEEDS: these two start together)
+    twice = {k: v for k, v in where.items() if len(v) > 1}
     assert not twice, twice
     for k in ("catheter_drake.control.lcp._pivot", "catheter_drake.fem.cables._cable_kernel",
               "catheter_drake.control.mode_qp._mode_kernel"):

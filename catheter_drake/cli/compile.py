@@ -164,14 +164,12 @@ GROUPS = {"mode_qp": group_mode_qp, "lcp": group_lcp, "inverse": group_inverse, 
           "friction_plan": group_friction_plan, "solvers": group_solvers}
 """Workloads by name."""
 
-NEEDS = {"mode_qp": (), "lcp": (), "cables": (), "inverse": ("mode_qp", "lcp"),
+NEEDS = {"mode_qp": ("lcp",), "lcp": (), "cables": (), "inverse": ("mode_qp", "lcp"),
          "model": ("lcp", "cables"), "detection": ("cables",), "friction": (), "friction_plan": ("lcp",),
          "solvers": ("lcp", "friction", "friction_plan")}
 """The groups whose kernels a group calls (compiled into its own): it starts once they
 have filled the cache, so that it loads them from there instead of compiling them again
-in its own process. (The mode search also calls the LCP module's least squares and SVD; it
-does not wait for the lcp group, so that the inverse's chain stays as short as one tree
-with more workers than two: those two specialisations, ~2 s, may compile twice.)"""
+in its own process (the mode search calls the LCP module's least squares and SVD)."""
 
 COST = {"mode_qp": 19.0, "lcp": 11.0, "inverse": 17.5, "cables": 5.0, "model": 58.0, "detection": 25.0,
         "friction": 28.0, "friction_plan": 27.0, "solvers": 5.0}
