@@ -1,13 +1,16 @@
 """The first run after an install: every kernel compiled ahead, in parallel processes
 (catheter_drake/fem/_jit.py ensure_compiled, catheter-compile), into an empty numba cache.
 
-Checked from outside: a fresh process that builds an FE model fills the cache (the one
-``compiling FE kernels`` line on stderr) and writes the stamp; a second fresh process then
-runs one of every real pass (FE loop in the S-tube with contacts, equilibrium, obstacles
-by segments, the inverse cold and warm, the LCP, the friction solve, tendon friction) and
-compiles none of the package's kernels (numba's compile events, counted in it). The
-workers' own logs of those events show that no specialisation was compiled by two of
-them (the groups that call another's kernels start after it)."""
+Checked from outside: a fresh process that builds an FE model fills the cache with the
+core kernels (the one ``compiling FE kernels`` line on stderr) and writes the stamp; a
+second fresh process then runs one of every real pass but the friction solves (FE loop in
+the S-tube with contacts, equilibrium, obstacles by segments, the inverse cold and warm,
+the LCP, tendon friction) and compiles none of the package's kernels (numba's compile
+events, counted in it); a third, the Coulomb friction solve and its inverse, has their
+kernels compiled ahead at their first call (one ``compiling the friction kernels`` line)
+and compiles none itself either. The workers' own logs of those events show that no
+specialisation was compiled by two of them (the groups that call another's kernels start
+after it) and that each kernel was compiled for one set of argument types."""
 from __future__ import annotations
 
 import json
@@ -18,10 +21,18 @@ import sys
 from pathlib import Path
 
 from catheter_drake.cli.compile import GROUPS, LOG_ENV
-from catheter_drake.fem._jit import _KERNEL_MODULES, MESSAGE, _STAMP, _stamp_text, stale_modules
+from catheter_drake.fem._jit import (_KERNEL_MODULES, FRICTION_MESSAGE, KERNEL_SETS, MESSAGE, _STAMP, _stamp_name,
+                                     _stamp_text, stale_modules)
 
 
 PACKAGE = Path(__file__).resolve().parents[1] / "catheter_drake"
+
+SEVERAL_SPECIALISATIONS = {
+    "catheter_drake.control.lcp._cholesky_solve",     # right-hand sides (n,) in lcp, (n, k) in mode_qp
+    "catheter_drake.geometry.environment._pair_row",  # the tube's and the obstacles' row tuples
+}
+"""Kernels compiled for more than one set of argument types in the first run (tiny
+ones, for genuinely different arguments)."""
 
 BUILD = """
 from catheter_drake.fem.model import FEModel
@@ -43,7 +54,6 @@ class Count(event.Listener):
 event.register("numba:compile", Count())
 from catheter_drake.control.fe_loop import FEControlLoop
 from catheter_drake.control.fem_controller import solve_inverse
-from catheter_drake.control.friction import solve_friction
 from catheter_drake.control.lcp import solve_lcp
 from catheter_drake.fem.model import FEModel, Inputs
 from catheter_drake.cli.compile import _obstacles
@@ -68,7 +78,16 @@ mf = FEModel.from_files(model_path("catheters", "paper_catheter_cable_friction.y
 mf.step(mf.rest_state(0.1), Inputs(insertion=0.1, cable_tensions=np.array([0, 0, 0, 0.5])))
 W = np.eye(6) + 0.1
 solve_lcp(W, -np.ones(6))
-solve_friction(W, -np.ones(6), np.array([0, 3, 6]), np.full(2, 0.3))
+print("compiled:", sorted(set(compiled)))
+"""
+
+FRICTION = PASSES.split("from catheter_drake.control.fe_loop")[0] + """
+from catheter_drake.control.friction import solve_friction
+from catheter_drake.control.friction_inverse import solve_inverse_friction_blocks
+W = np.eye(6) + 0.1
+r = solve_friction(W, -np.ones(6), np.array([0, 3, 6]), np.full(2, 0.3))
+assert r.status == "solved", r.status
+solve_inverse_friction_blocks(W[:, 2:], -np.ones(6), 2, 1, np.array([0, 3]), np.full(1, 0.3), np.zeros(2), 1.0)
 print("compiled:", sorted(set(compiled)))
 """
 
@@ -91,28 +110,51 @@ def test_the_first_model_compiles_every_kernel_ahead_and_later_runs_compile_none
     # call (the LCP's pivoting, the cable pass, the mode search) was compiled by one of them
     # only, the others loading it from the cache (numba's compile events in each worker)
     by_group = {f.stem: json.loads(f.read_text())["compiled"] for f in logs.glob("*.json")}
-    assert set(by_group) == set(GROUPS), sorted(by_group)
-    where = {}
-    for g, names in by_group.items():
-        for k in names:
-            where.setdefault(k, []).append(g)
-    twice = {k: v for k, v in where.items() if len(v) > 1 and not (
-        k.startswith(("catheter_drake.control.lcp._lstsq(", "catheter_drake.control.lcp._svd(")) and
-        sorted(v) == ["lcp", "mode_qp"])}   # (cli.compile.NEEDS: these two start together)
-    assert not twice, twice
-    for k in ("catheter_drake.control.lcp._pivot", "catheter_drake.fem.cables._cable_kernel",
-              "catheter_drake.control.mode_qp._mode_kernel"):
-        assert len([g for g, names in by_group.items() if any(n.startswith(k + "(") for n in names)]) == 1, k
+    assert set(by_group) == set(KERNEL_SETS["core"]), sorted(by_group)
     assert p.stderr.splitlines().count(MESSAGE) == 1, p.stderr[-3000:]
-    stamps = list(cache.rglob(_STAMP))
-    assert len(stamps) == 1, stamps
-    text = stamps[0].read_text()
-    assert "numba " in text and "fem/model.py " in text and "control/mode_qp.py " in text
+    assert not list(cache.rglob(_stamp_name("friction")))
 
     q = _run(PASSES, cache)
     assert q.returncode == 0, q.stderr[-3000:]
     assert "compiled: []" in q.stdout, q.stdout[-3000:]
-    assert MESSAGE not in q.stderr, q.stderr[-3000:]
+    assert MESSAGE not in q.stderr and FRICTION_MESSAGE not in q.stderr, q.stderr[-3000:]
+
+    # the friction solves: their set compiled ahead by their first call, once
+    logs2 = tmp_path / "logs2"
+    logs2.mkdir()
+    fr = _run(FRICTION, cache, **{LOG_ENV: str(logs2)})
+    assert fr.returncode == 0, fr.stderr[-3000:]
+    assert "compiled: []" in fr.stdout, fr.stdout[-3000:]
+    assert fr.stderr.splitlines().count(FRICTION_MESSAGE) == 1 and MESSAGE not in fr.stderr, fr.stderr[-3000:]
+    friction_groups = {f.stem: json.loads(f.read_text())["compiled"] for f in logs2.glob("*.json")}
+    assert set(friction_groups) == set(KERNEL_SETS["friction"]), sorted(friction_groups)
+    assert set(KERNEL_SETS["core"]) | set(KERNEL_SETS["friction"]) == set(GROUPS)
+    by_group.update(friction_groups)
+    fr2 = _run(FRICTION, cache)
+    assert "compiled: []" in fr2.stdout and FRICTION_MESSAGE not in fr2.stderr, (fr2.stdout[-3000:], fr2.stderr[-3000:])
+    where = {}
+    for g, names in by_group.items():
+        for k in names:
+            where.setdefault(k, []).append(g)
+    twice = {k: v for k, v in where.items() if len(v) > 1}
+    assert not twice, twice
+    for k in ("catheter_drake.control.lcp._pivot", "catheter_drake.fem.cables._cable_kernel",
+              "catheter_drake.control.mode_qp._mode_kernel"):
+        assert len([g for g, names in by_group.items() if any(n.startswith(k + "(") for n in names)]) == 1, k
+    # one specialisation per kernel: a literal constant, a read-only global or another
+    # layout at one call site compiles the whole tree under it again (each several seconds)
+    sigs = {}
+    for k in where:
+        name, args = k.split("(", 1)
+        sigs.setdefault(name, set()).add(args)
+    several = {k: v for k, v in sigs.items() if len(v) > 1 and k not in SEVERAL_SPECIALISATIONS}
+    assert not several, several
+    assert len(sigs) > 60, len(sigs)   # (the logs name the kernels compiled: most of the package's)
+    stamps = list(cache.rglob(_STAMP))
+    assert len(stamps) == 1, stamps
+    text = stamps[0].read_text()
+    assert "numba " in text and "fem/model.py " in text and "control/mode_qp.py " in text
+    assert [f.read_text() for f in cache.rglob(_stamp_name("friction"))] == [text]
 
     # the command on a filled cache: nothing to do
     c = _run(["-m", "catheter_drake.cli.compile"], cache, timeout=120)
@@ -166,3 +208,41 @@ def test_a_changed_module_makes_its_callers_caches_stale():
     assert stale_modules(t, t) == set()
     assert len(stale_modules(None, t)) == len(_KERNEL_MODULES)
     assert len(stale_modules(t.replace("numba ", "numba 0.0 was "), t)) == len(_KERNEL_MODULES)
+
+
+def _makespan(workers: int) -> tuple[float, float]:
+    """(end, critical path) of the groups on ``workers`` workers, each taking
+    cli.compile.next_group when free, every group lasting its COST (an event simulation)."""
+    from catheter_drake.cli.compile import COST, NEEDS, next_group
+    pending, done, clock, running = list(GROUPS), set(), 0.0, []   # running: (end, group)
+    while pending or running:
+        while len(running) < workers:
+            g = next_group(pending, done)
+            if g is None:
+                break
+            pending.remove(g)
+            running.append((clock + COST[g], g))
+        running.sort()
+        clock, g = running.pop(0)
+        done.add(g)
+
+    def chain(g):   # the longest chain of NEEDS ending with g, independently of compile.rank
+        return COST[g] + max((chain(n) for n in NEEDS[g]), default=0.0)
+    return clock, max(chain(g) for g in GROUPS)
+
+
+def test_the_groups_schedule_on_two_workers_within_a_tenth_of_the_bound():
+    """The lower bound of any schedule: max(total / workers, the longest chain)."""
+    from catheter_drake.cli.compile import COST
+    for workers in (1, 2, 3):
+        end, path = _makespan(workers)
+        bound = max(sum(COST.values()) / workers, path)
+        assert end <= 1.1 * bound, (workers, end, bound)
+    assert _makespan(1)[0] == sum(COST.values())
+
+
+def test_an_unknown_kernel_set_is_refused():
+    import pytest
+    from catheter_drake.fem._jit import ensure_compiled
+    with pytest.raises(ValueError, match="kernel_set 'frictions'"):
+        ensure_compiled(kernel_set="frictions")
