@@ -159,7 +159,8 @@ def test_a_changed_module_makes_its_callers_caches_stale():
     src = {rel: (PACKAGE / rel).read_text() for rel in _KERNEL_MODULES}
     assert "from .lcp import" in src["control/mode_qp.py"] and "from . import so3" in src["fem/model.py"]
     assert stale_modules(changed("control/lcp.py"), t) == {
-        "catheter_drake.control.lcp", "catheter_drake.control.mode_qp", "catheter_drake.control.fem_controller"}
+        "catheter_drake.control.lcp", "catheter_drake.control.mode_qp", "catheter_drake.control.fem_controller",
+        "catheter_drake.control.friction_inverse"}
     so3 = stale_modules(changed("fem/so3.py"), t)
     assert {"catheter_drake.fem.so3", "catheter_drake.fem.beam", "catheter_drake.fem.contacts",
             "catheter_drake.fem.model"} <= so3 and not any(".control." in m for m in so3)

@@ -226,29 +226,46 @@ def test_scenario_fe_loop_friction_is_validated(value, rule):
 
 @pytest.mark.parametrize("seed", range(8))
 def test_the_step_box_qp_is_the_kkt_point_found_by_enumeration(seed):
-    """The Gauss-Newton step's box QP (compiled active-set method) against the KKT point
-    found by trying every split of the variables into free / at 0 / at u (closed form on
-    each: the free block's linear system), for a strictly convex QP (unique minimiser)."""
+    """The Gauss-Newton step's box QP (friction_inverse._gn_step: the model
+    1/2 ||e + J (y - x)||^2 + effort/2 ||y||^2 over 0 <= y <= u, by mode_qp's active-set
+    kernel) against the KKT point found by trying every split of the variables into free /
+    at 0 / at u (closed form on each: the free block's linear system). Strictly convex
+    (effort > 0, unique minimiser: the point itself) for even seeds; for odd ones effort 0
+    with fewer rows than variables (semidefinite, as the controller's J with n_e = 2): the
+    objective's minimum, and the returned model decrease against its definition."""
     import itertools
-    from catheter_drake.control.friction_inverse import _box_qp
+    from catheter_drake.control.friction_inverse import _gn_step
     rng = np.random.default_rng(seed)
     n = 3 + seed % 4
-    B = rng.standard_normal((n + 2, n))
-    Q = B.T @ B + 1e-3 * np.eye(n)
-    c = 3.0 * rng.standard_normal(n)
+    convex = seed % 2 == 0
+    ne = n + 2 if convex else 2
+    J = rng.standard_normal((ne, n))
+    e = 3.0 * rng.standard_normal(ne)
+    effort = 1e-3 if convex else 0.0
     u = 0.5 + rng.random(n)
-    y, ok = _box_qp(Q, c, u, rng.random(n) * u, 10 * n + 20)
-    assert ok
+    x = rng.random(n) * u
+    Q = J.T @ J + effort * np.eye(n)
+    c = J.T @ (e - J @ x)
+    obj = lambda y: 0.5 * float((e + J @ (y - x)) @ (e + J @ (y - x))) + 0.5 * effort * float(y @ y)
+    y, pred = _gn_step(J, e, x, effort, u)
+    assert np.all(y >= 0.0) and np.all(y <= u)
+    assert pred == pytest.approx(obj(x) - obj(y), rel=1e-12, abs=1e-12)
     found = []
     for labels in itertools.product((-1, 0, 1), repeat=n):
         lab = np.array(labels)
         z = np.where(lab == 1, u, 0.0)
         F = np.flatnonzero(lab == 0)
         if F.size:
-            z[F] = np.linalg.solve(Q[np.ix_(F, F)], -(c[F] + Q[F][:, lab != 0] @ z[lab != 0]))
+            QF = Q[np.ix_(F, F)]
+            if np.linalg.matrix_rank(QF) < F.size:
+                continue
+            z[F] = np.linalg.solve(QF, -(c[F] + Q[F][:, lab != 0] @ z[lab != 0]))
         g = Q @ z + c
-        if (np.all(z >= -1e-12) and np.all(z <= u + 1e-12) and np.all(g[lab == -1] >= -1e-12)
-                and np.all(g[lab == 1] <= 1e-12)):
+        if (np.all(z >= -1e-12) and np.all(z <= u + 1e-12) and np.all(g[lab == -1] >= -1e-9)
+                and np.all(g[lab == 1] <= 1e-9) and np.all(np.abs(g[F]) <= 1e-9)):
             found.append(z)
     assert len(found) >= 1
-    assert np.allclose(y, found[0], atol=1e-10, rtol=0)
+    if convex:
+        assert np.allclose(y, found[0], atol=1e-10, rtol=0)
+    best = min(obj(z) for z in found)
+    assert obj(y) == pytest.approx(best, rel=1e-10, abs=1e-12)

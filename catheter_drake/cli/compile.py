@@ -125,7 +125,7 @@ def group_cables():
 
 def group_solvers():
     """The Coulomb friction solve and the inverse with friction (their LCP from the ``lcp``
-    group)."""
+    group, the step's active-set kernel from ``mode_qp``)."""
     import numpy as np
     from catheter_drake.control.friction import solve_friction
     from catheter_drake.control.friction_inverse import _layout_kernel, solve_inverse_friction_blocks
@@ -141,7 +141,7 @@ GROUPS = {"mode_qp": group_mode_qp, "lcp": group_lcp, "inverse": group_inverse, 
 compiled (the inverse's tree, the longest chain, first)."""
 
 NEEDS = {"mode_qp": (), "lcp": (), "cables": (), "inverse": ("mode_qp", "lcp"),
-         "model": ("lcp", "cables"), "detection": ("cables",), "solvers": ("lcp",)}
+         "model": ("lcp", "cables"), "detection": ("cables",), "solvers": ("lcp", "mode_qp")}
 """The groups whose kernels a group calls (compiled into its own): it starts once they
 have filled the cache, so that it loads them from there instead of compiling them again
 in its own process. (The mode search also calls the LCP module's least squares and SVD; it

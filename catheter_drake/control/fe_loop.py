@@ -280,7 +280,7 @@ class FEControlLoop:
         t1 = time.perf_counter()
         # warm from the last step's contact forces at each contact's sample point (N; friction
         # forces on this step's tangents)
-        last = self.model._warm_start(state, lin._lin)
+        last = self.model.warm_start_forces(state, lin)
         forward = _FrictionForward(cs, mu, None if last is None else last[cs.n_a:cs.n_a + cs.n_c + cs.n_t])
         lam_c0, lam_t0 = forward.forces(lam_last, exact=False)
         lam0 = np.concatenate([lam_last, lam_c0, lam_t0])

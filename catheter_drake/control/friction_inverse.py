@@ -22,8 +22,8 @@ Method: Gauss-Newton descent on the piecewise-smooth map ``lam_c(lam_a)``. At th
 so ``M dlam_c = -B dlam_a`` (on the rows of the closed contacts: one compiled kernel) and
 the effector Jacobian is ``J = W_ea + W_ec A``. The step is the box QP
 ``min 1/2 ||e + J (x - lam_a)||^2 + effort/2 ||x||^2, 0 <= x <= lam_a_max`` (solved exactly
-by a compiled primal active-set method, :func:`.lcp.solve_lcp` as a box-LCP when Q is
-singular), and a backtracking line search on the true objective (one forward solve
+by the project's primal active-set method, :func:`.mode_qp._active_set_kernel`, in its
+least-squares form), and a backtracking line search on the true objective (one forward solve
 per trial, warm from the current contact forces) keeps every accepted step a descent. The
 descent stops when the target is reached (``reach``), when no trial step decreases the
 objective or the model's predicted decrease is below ``_STATIONARY`` f (a stationary point
@@ -44,10 +44,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .friction import SEPARATED, STICK, FrictionResult, _project_cones, _solve_kernel
+from .friction import SEPARATED, STICK, _project_cones, _solve_kernel
 from ..fem._jit import njit
 from ..fem.constraint_space import ConstraintSpace
-from .lcp import solve_lcp
+from .mode_qp import _active_set_kernel
 
 __all__ = ["FrictionInverseResult", "block_layout", "solve_inverse_friction", "solve_inverse_friction_blocks"]
 
@@ -102,56 +102,6 @@ class _Problem:
         self.amax = amax / self.F0
         self.effort = effort
         self.forward_solves = 0
-
-    def evaluate(self, x, lam0):
-        """(f, e, forward result) at scaled cable forces x; None if the forward solve fails."""
-        self.forward_solves += 1
-        m = self.Wcc.shape[0]
-        if m == 0:
-            fr = FrictionResult(np.zeros(0), np.zeros(0), np.zeros(0, np.int64), 0.0, 0, 0, "solved")
-            e = self.Wea @ x + self.r
-            return 0.5 * float(e @ e) + 0.5 * self.effort * float(x @ x), e, fr
-        # lam0 finite: a solved forward's or checked
-        mode = np.zeros(self.ptr.shape[0] - 1, np.int64)
-        lam, w, res, sweeps, newton, e, f = _evaluate_kernel(
-            self.Wea, self.Wec, self.Wca, self.Wcc, self.r, self.dc, self.ptr, self.mu, x,
-            np.zeros(m) if lam0 is None else lam0, self.tol, self.effort, mode)
-        if not res <= self.tol:
-            return None
-        return f, e, FrictionResult(lam, w, mode, res, sweeps, newton, "solved")
-
-    def touching(self, fr) -> bool:
-        """Whether a contact labelled closed carries no force (see :meth:`step`)."""
-        lam = fr.lam
-        if lam.size == 0:
-            return False
-        tiny = 1e-12 * max(float(np.abs(lam).max()), 1e-300)
-        return any(fr.mode[k] != SEPARATED and lam[self.ptr[k]] <= tiny for k in range(len(self.ptr) - 1))
-
-    def step(self, x, e, fr, open_touching=False, cone_stick=False):
-        """The box-QP point x* of the Gauss-Newton model at x (error e, forward solution
-        ``fr``) and the model's decrease; the model's J = W_ea + W_ec A, A = d lam_c / d lam_a
-        in the modes of ``fr`` (module doc). ``open_touching``: contacts touching with no
-        force (gap and force both ~0, whose label is arbitrary) are taken as open instead of
-        as labelled. ``cone_stick``: a contact on the cone with no slip (tangential increment
-        ~0, where stick and slip both fit and the label is the forward solve's tie-break) is
-        taken as stuck (the modes a Gauss-Newton step is planned in)."""
-        effort = self.effort
-        if self.Wcc.shape[0] == 0:
-            J = self.Wea
-            xs, pred, ok = _gn_step(J, e, x, effort, self.amax)
-        else:
-            xs, pred, ok, J = _plan(self.Wea, self.Wec, self.Wcc, self.Wca, self.ptr, self.mu, fr.lam, fr.w, fr.mode,
-                                    self.dc_scale, open_touching, cone_stick, e, x, effort, self.amax)
-        if not ok:   # a singular Q (no effort weight): the exact LCP solver
-            Q = J.T @ J + effort * np.eye(self.na)
-            c = J.T @ (e - J @ x)
-            res = solve_lcp(Q, c, upper=self.amax, lam0=x)
-            xs = np.clip(res.lam, 0.0, self.amax)
-            ep = e + J @ (xs - x)
-            pred = (0.5 * float(e @ e) + 0.5 * effort * float(x @ x)
-                    - 0.5 * float(ep @ ep) - 0.5 * effort * float(xs @ xs))
-        return xs, pred
 
 
 @njit
@@ -324,95 +274,46 @@ def _mode_jacobian_lstsq(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, op
 @njit
 def _plan(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick, e, x, effort, amax):
     """:func:`_gn_step` with J of :func:`_mode_jacobian` (its least-squares sensitivity if
-    the mode system is singular): (y, the model's decrease, ok, J)."""
+    the mode system is singular): (y, the model's decrease)."""
     J, A, rows, ok = _mode_jacobian(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick)
     if not ok:
         J, A, rows = _mode_jacobian_lstsq(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching,
                                           cone_stick)
-    y, pred, ok = _gn_step(J, e, x, effort, amax)
-    return y, pred, ok, J
-
-
-@njit
-def _box_qp(Q, c, u, x0, max_iter):
-    """``min 1/2 y^T Q y + c^T y, 0 <= y <= u`` for Q positive definite by a primal
-    active-set method from x0 (clipped to the box): the free variables' Newton point, cut
-    at the first bound it crosses (which joins the active set), and when it is feasible
-    the active bound whose multiplier has the wrong sign leaves; (y, ok). ok False: Q
-    singular on a free set, or the iteration limit."""
-    n = c.shape[0]
-    y = np.empty(n)
-    act = np.zeros(n, np.int64)   # 0 free, -1 at 0, +1 at u
-    for i in range(n):
-        y[i] = min(max(x0[i], 0.0), u[i])
-        act[i] = -1 if y[i] <= 0.0 else (1 if y[i] >= u[i] else 0)
-    for _ in range(max_iter):
-        nf = 0
-        for i in range(n):
-            if act[i] == 0:
-                nf += 1
-        idx = np.empty(nf, np.int64)
-        k = 0
-        for i in range(n):
-            if act[i] == 0:
-                idx[k] = i
-                k += 1
-        g = Q @ y + c
-        if nf:
-            A = np.empty((nf, nf))
-            r = np.empty(nf)
-            for a in range(nf):
-                r[a] = -g[idx[a]]
-                for b in range(nf):
-                    A[a, b] = Q[idx[a], idx[b]]
-            try:
-                d = np.linalg.solve(A, r)
-            except Exception:
-                return y, False
-            t, hit = 1.0, -1
-            for a in range(nf):
-                i = idx[a]
-                if d[a] < 0.0 and y[i] + d[a] < 0.0:
-                    ti = -y[i] / d[a]
-                elif d[a] > 0.0 and y[i] + d[a] > u[i]:
-                    ti = (u[i] - y[i]) / d[a]
-                else:
-                    continue
-                if ti < t:
-                    t, hit = ti, i
-            for a in range(nf):
-                y[idx[a]] += t * d[a]
-            if hit >= 0:
-                y[hit] = 0.0 if d[np.searchsorted(idx, hit)] < 0.0 else u[hit]
-                act[hit] = -1 if y[hit] == 0.0 else 1
-                continue
-            g = Q @ y + c
-        worst, out = 0.0, -1
-        scale = 1e-12 * (np.abs(g).max() + np.abs(c).max() + 1e-300)
-        for i in range(n):   # the multipliers: g_i >= 0 at 0, g_i <= 0 at u
-            v = -g[i] if act[i] == -1 else (g[i] if act[i] == 1 else 0.0)
-            if v > scale and v > worst:
-                worst, out = v, i
-        if out < 0:
-            return y, True
-        act[out] = 0
-    return y, False
+    return _gn_step(J, e, x, effort, amax)
 
 
 @njit
 def _gn_step(J, e, x, effort, amax):
     """The Gauss-Newton step's box QP ``min 1/2 ||e + J (y - x)||^2 + effort/2 ||y||^2,
-    0 <= y <= amax`` (:func:`_box_qp` from x): (y, the model's decrease, ok)."""
-    na = x.shape[0]
+    0 <= y <= amax`` from x (in the box): the least-squares form
+    ``min 1/2 ||[J; sqrt(effort) I] y + [e - J x; 0]||^2, [I; -I] y >= [0; -amax]`` solved
+    by :func:`.mode_qp._active_set_kernel` (a semidefinite Hessian, effort 0, included):
+    (y in the box, the model's decrease)."""
+    ne, na = J.shape
     r = e - J @ x
-    Q = J.T @ J
-    c = J.T @ r
-    for i in range(na):
-        Q[i, i] += effort
-    y, ok = _box_qp(Q, c, amax, x, 10 * na + 20)
+    Ja = np.zeros((ne + na, na))
+    ba = np.zeros(ne + na)
+    G = np.zeros((2 * na, na))
+    h = np.zeros(2 * na)
+    se = np.sqrt(effort)
+    for i in range(ne):
+        for j in range(na):
+            Ja[i, j] = J[i, j]
+        ba[i] = r[i]
+    x0 = np.empty(na)
+    for j in range(na):
+        Ja[ne + j, j] = se
+        G[j, j] = 1.0
+        G[na + j, j] = -1.0
+        h[na + j] = -amax[j]
+        x0[j] = min(max(x[j], 0.0), amax[j])
+    work = np.zeros(2 * na, np.int64)
+    y = _active_set_kernel(Ja, ba, G, h, x0, 10 * na + 20, work, na - na)[0]
+    for j in range(na):   # feasible up to round-off: onto the box
+        y[j] = min(max(y[j], 0.0), amax[j])
     ep = r + J @ y
     pred = 0.5 * (e @ e) + 0.5 * effort * (x @ x) - 0.5 * (ep @ ep) - 0.5 * effort * (y @ y)
-    return y, pred, ok
+    return y, pred
 
 
 def solve_inverse_friction_blocks(W, delta_free, n_e: int, n_a: int, ptr, mu, delta_d, lam_a_max, *,
@@ -493,10 +394,10 @@ def _solve_blocks(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, lam_a_m
         return FrictionInverseResult(np.zeros(n_a), np.zeros(cols.shape[0] - n_a), np.zeros(nb, np.int64), np.inf,
                                      np.full(n_e, np.nan), np.inf, "failed: no forward friction solve converged",
                                      iters, P.forward_solves, dt)
-    x, f, e, fr = best
+    x, f, e, lam, mode, res = best
     err = math.sqrt(float(e @ e)) * P.L0
     status = "solved" if reached else "least_error"
-    return FrictionInverseResult(x * P.F0, fr.lam * P.F0, fr.mode.copy(), fr.residual,
+    return FrictionInverseResult(x * P.F0, lam * P.F0, mode, res,
                                  (e + P.r) * P.L0 + delta_d, err, status, iters, P.forward_solves, dt)
 
 
@@ -510,58 +411,124 @@ def _restarts(amax):
 
 def _descend(P: _Problem, x, reach, max_iterations, lam0=None):
     """Gauss-Newton from x (the first forward solve warm from the scaled contact forces
-    lam0): ((x, f, e, forward), iterations) or (None, 0).
+    lam0; :func:`_descend_kernel`): ((x, f, e, lam, mode, residual), iterations) or
+    (None, 0) when the first forward solve fails."""
+    m = P.Wcc.shape[0]
+    ok, x, f, e, lam, mode, res, k, n = _descend_kernel(
+        P.Wea, P.Wec, P.Wca, P.Wcc, P.r, P.dc, P.ptr, P.mu, P.dc_scale, x,
+        np.zeros(m) if lam0 is None else lam0, P.tol, P.effort, P.amax, reach, max_iterations)
+    P.forward_solves += n
+    return ((x, f, e, lam, mode, res), k) if ok else (None, 0)
+
+
+@njit
+def _forward(Wea, Wec, Wca, Wcc, r, dc, ptr, mu, x, lam0, tol, effort):
+    """:func:`_evaluate_kernel` at x from lam0, no contact rows included: (solved, f, e,
+    lam, w, mode, residual)."""
+    mode = np.zeros(ptr.shape[0] - 1, np.int64)
+    if Wcc.shape[0] == 0:
+        e = Wea @ x + r
+        return True, 0.5 * (e @ e) + 0.5 * effort * (x @ x), e, lam0.copy(), lam0.copy(), mode, 0.0
+    lam, w, res, _, _, e, f = _evaluate_kernel(Wea, Wec, Wca, Wcc, r, dc, ptr, mu, x, lam0, tol, effort, mode)
+    return res <= tol, f, e, lam, w, mode, res
+
+
+@njit
+def _touching(lam, mode, ptr):
+    """Whether a contact labelled closed carries no force (``open_touching`` of :func:`_plan`)."""
+    lmax = 0.0
+    for v in lam:
+        lmax = max(lmax, abs(v))
+    tiny = 1e-12 * max(lmax, 1e-300)
+    for k in range(ptr.shape[0] - 1):
+        if mode[k] != SEPARATED and lam[ptr[k]] <= tiny:
+            return True
+    return False
+
+
+@njit
+def _step(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick, e, x, effort, amax):
+    """The box-QP point of the Gauss-Newton model at x and the model's decrease
+    (:func:`_plan`; :func:`_gn_step` on W_ea with no contact rows)."""
+    if Wcc.shape[0] == 0:
+        return _gn_step(Wea, e, x, effort, amax)
+    return _plan(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_stick, e, x, effort, amax)
+
+
+@njit
+def _descend_kernel(Wea, Wec, Wca, Wcc, r, dc, ptr, mu, dc_scale, x, lam0, tol, effort, amax, reach,
+                    max_iterations):
+    """Gauss-Newton from scaled cable forces x (scaled units of :class:`_Problem`; the first
+    forward solve warm from lam0): (first forward solved, x, f, e, lam, mode, residual,
+    iterations, forward solves).
 
     A step is kept when it decreases f enough (Armijo). When the full step does not, the
-    trial point usually lies in another contact mode: the step is re-planned from there
-    with that mode's Jacobian (the map is piecewise smooth, so the next mode's model is the
-    one that holds near the solution) and kept if it improves on x; failing that, a
-    backtracking line search along the first step."""
-    ev = P.evaluate(x, lam0)
-    if ev is None:
-        return None, 0
-    f, e, fr = ev
+    trial point usually lies in another contact mode: the step is re-planned with the
+    touching contacts opened (if any), then from the trial point with its own modes (the
+    map is piecewise smooth, so the next mode's model is the one that holds near the
+    solution), and kept if it improves on x; failing that, a backtracking line search along
+    the first step, which also ends when f rises as t^2 along it (no first-order decrease
+    at x in that direction: the model's is from another mode)."""
+    yes = ptr.shape[0] > 0   # plain (non-literal) flags: one specialisation of _plan
+    no = not yes
+    nfwd = 1
+    ok, f, e, lam, w, mode, res = _forward(Wea, Wec, Wca, Wcc, r, dc, ptr, mu, x, lam0, tol, effort)
+    if not ok:
+        return False, x, f, e, lam, mode, res, 0, nfwd
     k = 0
-    while k < max_iterations and math.sqrt(float(e @ e)) > reach:
+    while k < max_iterations and np.sqrt(e @ e) > reach:
         k += 1
-        xs, pred = P.step(x, e, fr, cone_stick=True)
+        xs, pred = _step(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, no, yes, e, x, effort, amax)
         if not pred > _STATIONARY * max(f, 1e-300):
             break
-        ev = P.evaluate(xs, fr.lam)
-        if ev is not None and ev[0] <= f - _ARMIJO * pred:
-            x, (f, e, fr) = xs, ev
+        nfwd += 1
+        ok1, f1, e1, lam1, w1, mode1, res1 = _forward(Wea, Wec, Wca, Wcc, r, dc, ptr, mu, xs, lam, tol, effort)
+        if ok1 and f1 <= f - _ARMIJO * pred:
+            x, f, e, lam, w, mode, res = xs, f1, e1, lam1, w1, mode1, res1
             continue
-        # the step left the model's region: re-plan with the touching contacts opened,
-        # then from the trial point with its own modes (the map is piecewise smooth)
-        plans = [(x, e, fr, True)] if P.touching(fr) else []
-        if ev is not None:
-            plans.append((xs, ev[1], ev[2], False))
         moved = False
-        for x1, e1, fr1, opened in plans:
-            x2, pred2 = P.step(x1, e1, fr1, open_touching=opened)
-            ev2 = P.evaluate(x2, fr1.lam) if pred2 > 0 else None
-            if ev2 is not None and ev2[0] < f * (1 - 1e-12):
-                x, (f, e, fr), moved = x2, ev2, True
+        for plan in range(2):
+            if plan == 0:   # x with the touching contacts opened
+                if not _touching(lam, mode, ptr):
+                    continue
+                x2, pred2 = _step(Wea, Wec, Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, yes, no, e, x, effort, amax)
+                start = lam
+            else:           # the trial point in its own modes
+                if not ok1:
+                    continue
+                x2, pred2 = _step(Wea, Wec, Wcc, Wca, ptr, mu, lam1, w1, mode1, dc_scale, no, no, e1, xs, effort,
+                                  amax)
+                start = lam1
+            if not pred2 > 0:
+                continue
+            nfwd += 1
+            ok2, f2, e2, lam2, w2, mode2, res2 = _forward(Wea, Wec, Wca, Wcc, r, dc, ptr, mu, x2, start, tol, effort)
+            if ok2 and f2 < f * (1 - 1e-12):
+                x, f, e, lam, w, mode, res = x2, f2, e2, lam2, w2, mode2, res2
+                moved = True
                 break
         if moved:
             continue
-        t, accepted, rises = 0.5, None, []
+        t = 0.5
+        accepted = False
+        r1 = r2 = r3 = np.inf   # the last three rises of f, newest first
+        n_rises = 0
         for _ in range(_HALVINGS):
             xt = x + t * (xs - x)
-            ev = P.evaluate(xt, fr.lam)
-            if ev is not None and ev[0] <= f - _ARMIJO * t * pred:
-                accepted = (xt, ev)
+            nfwd += 1
+            okt, ft, et, lamt, wt, modet, rest = _forward(Wea, Wec, Wca, Wcc, r, dc, ptr, mu, xt, lam, tol, effort)
+            if okt and ft <= f - _ARMIJO * t * pred:
+                x, f, e, lam, w, mode, res = xt, ft, et, lamt, wt, modet, rest
+                accepted = True
                 break
-            # f rising as t^2 along the step (the rise falling 4x per halving, twice): no
-            # first-order decrease at x in this direction (the model's is from another mode)
-            rises.append(ev[0] - f if ev is not None else np.inf)
-            if len(rises) >= 3 and all(0.0 < rises[-j] * _QUADRATIC_RISE <= rises[-j - 1] for j in (1, 2)):
+            r3, r2, r1 = r2, r1, (ft - f if okt else np.inf)
+            n_rises += 1
+            if (n_rises >= 3 and 0.0 < r1 * _QUADRATIC_RISE <= r2 and 0.0 < r2 * _QUADRATIC_RISE <= r3):
                 break
             t *= 0.5
-        if accepted is None:
+        if not accepted:
             break
-        x, (f, e, fr) = accepted[0], accepted[1]
-    return (x, f, e, fr), k
+    return True, x, f, e, lam, mode, res, k, nfwd
 
 
 def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_start=None, last_safe=None,

@@ -568,6 +568,14 @@ class FEModel:
         s.insertion = ins
         return s
 
+    def warm_start_forces(self, state: BeamState, lin: "Linearisation") -> np.ndarray | None:
+        """The last step's forces of ``state`` mapped onto the rows of ``lin`` (N), as the
+        model's own solves warm-start: [lam_a (n_a,) | lam_c (n_c,) at each contact's sample
+        | lam_t (n_t,), each frictional contact's sample force on this linearisation's two
+        tangents (world frame -> tangent components) | zeros (n_b,) for the prescribed-tip
+        rows]; zeros where the state has no such force; None when it has none at all."""
+        return self._warm_start(state, lin._lin)
+
     @staticmethod
     def _warm_start(state: BeamState, lin: _Linearisation) -> np.ndarray | None:
         """Last step's forces on the current rows: in a stepping loop the active set rarely changes."""
