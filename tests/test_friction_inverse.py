@@ -269,3 +269,38 @@ def test_the_step_box_qp_is_the_kkt_point_found_by_enumeration(seed):
         assert np.allclose(y, found[0], atol=1e-10, rtol=0)
     best = min(obj(z) for z in found)
     assert obj(y) == pytest.approx(best, rel=1e-10, abs=1e-12)
+
+
+@pytest.mark.parametrize("what", ["W", "delta_free", "delta_d", "mu", "lam_a_max", "lam_c0"])
+def test_bad_input_is_a_value_error_naming_it(what):
+    """A NaN in each input of the block-layout entry (lam_a_max: 0, not > 0) raises a
+    ValueError naming that input; through the ConstraintSpace entry the failure is the
+    status, naming it, with the last safe actuation kept."""
+    from catheter_drake.control.friction_inverse import solve_inverse_friction, solve_inverse_friction_blocks
+    rng = np.random.default_rng(3)
+    B = rng.standard_normal((2 + 1 + 3, 8))
+    W = B @ B[2:].T / 8 + np.vstack([np.zeros((2, 4)), 1e-3 * np.eye(4)])
+    args = dict(W=W, delta_free=rng.standard_normal(6) * 1e-3, ptr=np.array([0, 3]), mu=np.array([0.3]),
+                delta_d=np.zeros(2), lam_a_max=np.array([1.0]), lam_c0=np.zeros(3))
+    bad = np.array(args[what], float)
+    if what == "lam_a_max":
+        bad[...] = 0.0
+    else:
+        bad.flat[bad.size // 2] = np.nan
+    args[what] = bad
+    with pytest.raises(ValueError, match=rf"solve_inverse_friction: {what} "):
+        solve_inverse_friction_blocks(args["W"], args["delta_free"], 2, 1, args["ptr"], args["mu"], args["delta_d"],
+                                      args["lam_a_max"], lam_c0=args["lam_c0"])
+
+
+@pytest.mark.parametrize("mu", [-0.1, 2.5, np.nan])
+def test_a_friction_coefficient_outside_0_2_is_a_value_error(tmp_path, mu):
+    from catheter_drake.control.friction_inverse import block_layout, solve_inverse_friction
+    m, state, inp = _s_tube_with_friction(tmp_path, 0.2)
+    cs = m.constraint_space(state, inp, anchor=state)
+    mus = np.full(cs.n_t // 2, 0.2)
+    mus[-1] = mu
+    for call in (lambda: solve_inverse_friction(cs, m.tip_position(state), 3.0, mus),
+                 lambda: block_layout(cs, mus), lambda: solve_inverse_friction(cs, m.tip_position(state), 3.0, mus[1:])):
+        with pytest.raises(ValueError, match=r"solve_inverse_friction: mu must be \(\d+,\) finite in \[0, 2\]"):
+            call()

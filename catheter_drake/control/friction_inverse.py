@@ -47,11 +47,13 @@ import numpy as np
 from .friction import SEPARATED, STICK, _project_cones, _solve_kernel
 from ..fem._jit import njit
 from ..fem.constraint_space import ConstraintSpace
+from .fem_controller import LEAST_TENSION_WEIGHT, REACH_ABS, solve_inverse
 from .mode_qp import _active_set_kernel
 
 __all__ = ["FrictionInverseResult", "block_layout", "solve_inverse_friction", "solve_inverse_friction_blocks"]
 
 _ARMIJO = 1e-4
+_NONE = np.zeros(0)   # no warm start (lam_c0 None); read-only use
 _HALVINGS = 12
 _QUADRATIC_RISE = 3.5  # a line search ends when f's rise over x falls this much per halving, twice
 _STATIONARY = 1e-10  # a step whose model decrease is below this fraction of f ends the descent
@@ -91,15 +93,15 @@ class _Problem:
     """The scaled problem: lam~ = lam / F0, delta~ = delta / L0, W~ = W F0 / L0, on the rows
     ``rows`` and columns ``cols`` of W (block layout, module doc)."""
 
-    def __init__(self, W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, amax, effort, tol):
+    def __init__(self, W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, amax, effort, tol, lam_c0):
         self.ne, self.na = n_e, n_a
         self.ptr, self.mu, self.tol = ptr, mu, tol
-        self.F0 = float(amax.max())
-        bad, self.L0, self.Wea, self.Wec, self.Wca, self.Wcc, self.r, self.dc, self.dc_scale = _scaled_problem(
-            W, delta_free, rows, cols, n_e, n_a, delta_d, self.F0)
+        (bad, self.F0, self.L0, self.Wea, self.Wec, self.Wca, self.Wcc, self.r, self.dc, self.dc_scale, self.amax,
+         self.lam0) = _scaled_problem(W, delta_free, rows, cols, n_e, n_a, delta_d, mu, amax, lam_c0)
         if bad:
-            raise ValueError(f"solve_inverse_friction: {('W', 'delta_free')[bad - 1]} has non-finite values")
-        self.amax = amax / self.F0
+            what = ("W", "delta_free", "delta_d", "mu", "lam_a_max", "lam_c0")[bad - 1]
+            rule = "must be finite and > 0" if what == "lam_a_max" else "has non-finite values"
+            raise ValueError(f"solve_inverse_friction: {what} {rule}" + (f", got {amax}" if bad == 5 else ""))
         self.effort = effort
         self.forward_solves = 0
 
@@ -125,12 +127,30 @@ def _evaluate_kernel(Wea, Wec, Wca, Wcc, r, dc, ptr, mu, x, lam0, tol, effort, m
 
 
 @njit
-def _scaled_problem(W, d, rows, cols, ne, na, delta_d, F0):
-    """The scaled blocks of W[rows][:, cols], d[rows] (:class:`_Problem`): (bad: 1 if
-    those W entries, 2 if those d entries are not all finite, else 0; L0; W_ea, W_ec, W_ca,
-    the symmetrised W_cc; r = (d_e - delta_d) / L0; d_c / L0; max |d_c| / L0)."""
-    nr, nc = rows.shape[0], cols.shape[0]
+def _scaled_problem(W, d, rows, cols, ne, na, delta_d, mu, amax, lam_c0):
+    """The scaled blocks of W[rows][:, cols], d[rows] (:class:`_Problem`), and the input
+    checks: (bad: 1 if those W entries, 2 if those d entries, 3 if delta_d, 4 if mu, 6 if
+    lam_c0 (N, block layout, or empty: none) are not all finite, 5 if lam_a_max (amax, N)
+    is not finite and > 0, else 0; F0 = max amax; L0; W_ea, W_ec, W_ca, the symmetrised
+    W_cc; r = (d_e - delta_d) / L0; d_c / L0; max |d_c| / L0; amax / F0; lam_c0 / F0)."""
     bad = 0
+    F0 = 0.0
+    for v in amax:
+        if not (v > 0.0 and v < np.inf):
+            bad = 5
+        F0 = max(F0, v)
+    if bad or F0 == 0.0:   # (no cables: F0 only scales)
+        F0 = 1.0
+    for v in lam_c0:
+        if not np.isfinite(v):
+            bad = 6
+    for v in mu:
+        if not np.isfinite(v):
+            bad = 4
+    for v in delta_d:
+        if not np.isfinite(v):
+            bad = 3
+    nr, nc = rows.shape[0], cols.shape[0]
     wmax = 0.0
     dmax = 0.0
     for i in range(nr):
@@ -169,7 +189,7 @@ def _scaled_problem(W, d, rows, cols, ne, na, delta_d, F0):
     for i in range(m):
         dc[i] = d[rows[c0 + i]] / L0
         dc_scale = max(dc_scale, abs(dc[i]))
-    return bad, L0, Wea, Wec, Wca, Wcc, r, dc, dc_scale
+    return bad, F0, L0, Wea, Wec, Wca, Wcc, r, dc, dc_scale, amax / F0, lam_c0 / F0
 
 
 @njit
@@ -356,19 +376,14 @@ def _solve_blocks(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, lam_a_m
     delta_d = np.ascontiguousarray(delta_d, float).reshape(-1)
     if delta_d.shape != (n_e,):
         raise ValueError(f"solve_inverse_friction: delta_d must have shape ({n_e},), got {delta_d.shape}")
-    for name, v in (("delta_d", delta_d), ("mu", mu)):
-        if not np.isfinite(v).all():
-            raise ValueError(f"solve_inverse_friction: {name} has non-finite values")
-    if n_a and not (amax.min() > 0.0 and amax.max() < np.inf):
-        raise ValueError(f"solve_inverse_friction: lam_a_max must be finite and > 0, got {amax}")
-    P = _Problem(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, amax, float(effort_weight), friction_tol)
+    m = rows.shape[0] - n_e - n_a
+    lam_c = _NONE if lam_c0 is None else np.ascontiguousarray(lam_c0, float).reshape(-1)
+    if lam_c0 is not None and lam_c.shape != (m,):
+        raise ValueError(f"solve_inverse_friction: lam_c0 must be finite with shape ({m},), got {np.shape(lam_c0)}")
+    P = _Problem(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, amax, float(effort_weight), friction_tol,
+                 lam_c)
     reach = reach_abs / P.L0
-    lam0 = None
-    if lam_c0 is not None:
-        lam0 = np.asarray(lam_c0, float).reshape(-1) / P.F0
-        if lam0.shape != (P.Wcc.shape[0],) or not np.isfinite(lam0).all():
-            raise ValueError(f"solve_inverse_friction: lam_c0 must be finite with shape ({P.Wcc.shape[0]},), "
-                             f"got {np.shape(lam_c0)}")
+    lam0 = None if lam_c0 is None else P.lam0
     best, iters, reached = None, 0, False
     seen = []
     for s in itertools.chain(starts, (np.zeros(n_a),), _restarts(amax)):
@@ -376,7 +391,7 @@ def _solve_blocks(W, delta_free, rows, cols, n_e, n_a, ptr, mu, delta_d, lam_a_m
             s = s()
             if s is None:
                 continue
-        x = np.clip(np.asarray(s, float) / P.F0, 0.0, P.amax)
+        x = np.minimum(np.maximum(np.asarray(s, float) / P.F0, 0.0), P.amax)   # (np.clip's wrapper costs more)
         if any(np.array_equal(x, y) for y in seen):
             continue
         seen.append(x)
@@ -545,14 +560,10 @@ def solve_inverse_friction(cs: ConstraintSpace, delta_d, lam_a_max, mu, *, warm_
     solve returns ``last_safe`` (default: the warm start, else zero) with status
     ``"failed: ...; kept last safe actuation"`` and no contact forces.
     """
-    from .fem_controller import LEAST_TENSION_WEIGHT, REACH_ABS, solve_inverse
     effort = LEAST_TENSION_WEIGHT if effort_weight is None else float(effort_weight)
     reach = (REACH_ABS if effort > 0 else 0.0) if reach_abs is None else float(reach_abs)
     ne, na, nc, nt = cs.n_e, cs.n_a, cs.n_c, cs.n_t
-    mu = np.ascontiguousarray(mu, float).reshape(-1)
-    if mu.shape != (nt // 2,) or (mu.size and not (mu.min() >= 0.0 and mu.max() <= 2.0)):   # (NaN fails)
-        raise ValueError(f"solve_inverse_friction: mu must be ({nt // 2},) finite in [0, 2], got {mu}")
-    rows, ptr, mus, pair = _layout_kernel(ne, na, nc, np.asarray(cs.friction_contacts, np.int64), mu)
+    rows, ptr, mus, pair = _checked_layout(cs, mu)
     cols = rows[ne:] - ne
     starts, lam_c0 = [], None
     if warm_start is not None:
@@ -592,15 +603,33 @@ def block_layout(cs: ConstraintSpace, mu):
     """The contact rows of ``cs`` in block layout: (rows of cs per block, concatenated;
     ptr (n_c + 1,) block starts; mu per block (0 for a frictionless contact); pair (n_c,)
     the tangential pair of each contact, -1 for none). ``mu``: (n_t / 2,) per pair."""
-    rows, ptr, mus, pair = _layout_kernel(cs.n_e, cs.n_a, cs.n_c, np.asarray(cs.friction_contacts, np.int64),
-                                          np.ascontiguousarray(mu, float).reshape(-1))
+    rows, ptr, mus, pair = _checked_layout(cs, mu)
     return rows[cs.n_e + cs.n_a:], ptr, mus, pair
+
+
+def _checked_layout(cs: ConstraintSpace, mu):
+    """:func:`_layout_kernel` of cs, with rows [0, n_e + n_a) first; ValueError unless mu is
+    (n_t / 2,) finite in [0, 2]."""
+    mu = np.ascontiguousarray(mu, float).reshape(-1)
+    fc = cs.friction_contacts
+    fc = fc if isinstance(fc, np.ndarray) and fc.dtype == np.int64 else np.asarray(fc, np.int64)
+    if mu.shape != fc.shape:
+        raise ValueError(f"solve_inverse_friction: mu must be ({cs.n_t // 2},) finite in [0, 2], got {mu}")
+    rows, ptr, mus, pair, ok = _layout_kernel(cs.n_e, cs.n_a, cs.n_c, fc, mu)
+    if not ok:
+        raise ValueError(f"solve_inverse_friction: mu must be ({cs.n_t // 2},) finite in [0, 2], got {mu}")
+    return rows, ptr, mus, pair
 
 
 @njit
 def _layout_kernel(ne, na, nc, fc, mu):
-    """(rows: [0, ne + na) then the contact rows per block, ptr, mu per block, pair) of
-    :func:`block_layout` for the frictional contacts fc (n_t / 2,), mu per pair."""
+    """(rows: [0, ne + na) then the contact rows per block, ptr, mu per block, pair, whether
+    every mu is in [0, 2] (NaN is not)) of :func:`block_layout` for the frictional contacts
+    fc (n_t / 2,), mu per pair."""
+    ok = True
+    for v in mu:
+        if not (v >= 0.0 and v <= 2.0):
+            ok = False
     pair = np.full(nc, -1, np.int64)
     for p in range(fc.shape[0]):
         pair[fc[p]] = p
@@ -618,4 +647,4 @@ def _layout_kernel(ne, na, nc, fc, mu):
             rows[c0 + ptr[j] + 1] = c0 + nc + 2 * pair[j]
             rows[c0 + ptr[j] + 2] = c0 + nc + 2 * pair[j] + 1
             mus[j] = mu[pair[j]]
-    return rows, ptr, mus, pair
+    return rows, ptr, mus, pair, ok
