@@ -153,16 +153,20 @@ def _scaled_problem(W, d, rows, cols, ne, na, delta_d, mu, amax, lam_c0):
     nr, nc = rows.shape[0], cols.shape[0]
     wmax = 0.0
     dmax = 0.0
+    G = np.empty((nr, nc))   # W[rows][:, cols], gathered once
     for i in range(nr):
-        v = d[rows[i]]
-        if not np.isfinite(v):
+        v = abs(d[rows[i]])
+        if not v < np.inf:   # (NaN fails too)
             bad = 2
-        dmax = max(dmax, abs(v))
+        dmax = max(dmax, v)
+        Wi = W[rows[i]]
         for j in range(nc):
-            v = W[rows[i], cols[j]]
-            if not np.isfinite(v):
+            v = Wi[cols[j]]
+            G[i, j] = v
+            v = abs(v)
+            if not v < np.inf:
                 bad = 1
-            wmax = max(wmax, abs(v))
+            wmax = max(wmax, v)
     L0 = wmax * F0 if wmax > 0 else max(dmax, 1.0)
     s = F0 / L0
     c0 = ne + na
@@ -173,14 +177,17 @@ def _scaled_problem(W, d, rows, cols, ne, na, delta_d, mu, amax, lam_c0):
     Wcc = np.empty((m, nc - na))
     for i in range(ne):
         for j in range(na):
-            Wea[i, j] = W[rows[i], cols[j]] * s
+            Wea[i, j] = G[i, j] * s
         for j in range(na, nc):
-            Wec[i, j - na] = W[rows[i], cols[j]] * s
+            Wec[i, j - na] = G[i, j] * s
+    h = 0.5 * s
     for i in range(m):
         for j in range(na):
-            Wca[i, j] = W[rows[c0 + i], cols[j]] * s
-        for j in range(m):
-            Wcc[i, j] = 0.5 * (W[rows[c0 + i], cols[na + j]] * s + W[rows[c0 + j], cols[na + i]] * s)
+            Wca[i, j] = G[c0 + i, j] * s
+        for j in range(i, m):
+            v = (G[c0 + i, na + j] + G[c0 + j, na + i]) * h
+            Wcc[i, j] = v
+            Wcc[j, i] = v
     r = np.empty(ne)
     for i in range(ne):
         r[i] = (d[rows[i]] - delta_d[i]) / L0
