@@ -137,17 +137,18 @@ def group_friction():
 
 
 def group_friction_plan():
-    """The inverse with friction's Gauss-Newton step (its mode Jacobian and box QP, and the
-    scaled problem) from a forward solution given, without a forward solve: in parallel
-    with ``friction``."""
+    """The inverse with friction's Gauss-Newton step (``_step``: the mode Jacobian and the
+    box QP) and its scaled problem, from a forward solution given, without a forward solve:
+    in parallel with ``friction``."""
     import numpy as np
-    from catheter_drake.control.friction import FrictionResult
-    from catheter_drake.control.friction_inverse import _Problem
+    from catheter_drake.control.friction_inverse import _Problem, _step
     W, q = _lcp_problem()
     P = _Problem(np.ascontiguousarray(W[:, 2:]), q, np.arange(9), np.arange(7), 2, 1, np.array([0, 3, 6]),
-                 np.full(2, 0.3), np.zeros(2), np.ones(1), 1e-10, 1e-8)
-    fr = FrictionResult(np.full(6, 0.1), np.zeros(6), np.ones(2, np.int64), 0.0, 0, 0, "solved")
-    P.step(np.zeros(1), np.full(2, 1e-3), fr, cone_stick=True)
+                 np.full(2, 0.3), np.zeros(2), np.ones(1), 1e-10, 1e-8, np.zeros(0))
+    m = P.Wcc.shape[0]
+    no, yes = np.bool_(False), np.bool_(True)   # (as _descend_kernel's flags: not literals)
+    _step(P.Wea, P.Wec, P.Wcc, P.Wca, P.ptr, P.mu, np.full(m, 0.1), np.zeros(m), np.ones(2, np.int64), P.dc_scale,
+          no, yes, np.full(2, 1e-3), np.zeros(1), P.effort, P.amax)
 
 
 def group_solvers():
@@ -165,7 +166,7 @@ GROUPS = {"mode_qp": group_mode_qp, "lcp": group_lcp, "inverse": group_inverse, 
 """Workloads by name."""
 
 NEEDS = {"mode_qp": ("lcp",), "lcp": (), "cables": (), "inverse": ("mode_qp", "lcp"),
-         "model": ("lcp", "cables"), "detection": ("cables",), "friction": (), "friction_plan": ("lcp",),
+         "model": ("lcp", "cables"), "detection": ("cables",), "friction": (), "friction_plan": ("lcp", "mode_qp"),
          "solvers": ("lcp", "friction", "friction_plan")}
 """The groups whose kernels a group calls (compiled into its own): it starts once they
 have filled the cache, so that it loads them from there instead of compiling them again
