@@ -211,14 +211,16 @@ def test_a_changed_module_makes_its_callers_caches_stale():
     assert len(stale_modules(t.replace("numba ", "numba 0.0 was "), t)) == len(_KERNEL_MODULES)
 
 
-def _makespan(workers: int) -> tuple[float, float]:
+def _makespan(workers: int, pick=None) -> tuple[float, float]:
     """(end, critical path) of the groups on ``workers`` workers, each taking
-    cli.compile.next_group when free, every group lasting its COST (an event simulation)."""
+    ``pick(pending, done)`` (default cli.compile.next_group) when free, every group lasting
+    its COST (an event simulation)."""
     from catheter_drake.cli.compile import COST, NEEDS, next_group
+    pick = pick or next_group
     pending, done, clock, running = list(GROUPS), set(), 0.0, []   # running: (end, group)
     while pending or running:
         while len(running) < workers:
-            g = next_group(pending, done)
+            g = pick(pending, done)
             if g is None:
                 break
             pending.remove(g)
@@ -232,13 +234,30 @@ def _makespan(workers: int) -> tuple[float, float]:
     return clock, max(chain(g) for g in GROUPS)
 
 
-def test_the_groups_schedule_on_two_workers_within_a_tenth_of_the_bound():
-    """The lower bound of any schedule: max(total / workers, the longest chain)."""
-    from catheter_drake.cli.compile import COST
+def _topological_orders(done=frozenset(), rest=None):
+    from catheter_drake.cli.compile import NEEDS
+    rest = set(GROUPS) if rest is None else rest
+    if not rest:
+        yield []
+    for g in sorted(rest):
+        if all(n in done for n in NEEDS[g]):
+            for o in _topological_orders(done | {g}, rest - {g}):
+                yield [g, *o]
+
+
+def test_the_groups_schedule_as_well_as_the_best_priority_order():
+    """The scheduler (a free worker takes the ready group with the longest chain after it)
+    against every priority order there is (each topological order of NEEDS, a free worker
+    taking the first ready group in it; 2 195 of them): within 5 % of the best on 1, 2 and
+    3 workers, and never below max(total / workers, the longest chain), no schedule can."""
+    from catheter_drake.cli.compile import COST, NEEDS
+    orders = list(_topological_orders())
+    assert len(orders) > 100
     for workers in (1, 2, 3):
         end, path = _makespan(workers)
-        bound = max(sum(COST.values()) / workers, path)
-        assert end <= 1.1 * bound, (workers, end, bound)
+        best = min(_makespan(workers, lambda pending, done, o=o: next(
+            (g for g in o if g in pending and all(n in done for n in NEEDS[g])), None))[0] for o in orders)
+        assert max(sum(COST.values()) / workers, path) <= best <= end <= 1.05 * best, (workers, end, best)
     assert _makespan(1)[0] == sum(COST.values())
 
 
