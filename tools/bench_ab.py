@@ -2,8 +2,8 @@
 
 This machine's speed drifts by up to ~40 % within minutes, so two benchmark runs minutes
 apart cannot tell a 10 % change from noise. Here the base revision's ``catheter_drake`` is
-extracted (``git archive``) into a temporary directory as the package
-``catheter_drake_base`` and both versions are called alternately, call by call, on the
+extracted (``git archive``; :func:`load_base`, into a folder kept per commit with its
+compiled kernels) as the package ``catheter_drake_base`` and both versions are called alternately, call by call, on the
 same inputs: the drift is common to both, and the ratio of the medians is the figure.
 The FE-loop ramp runs each version on its own trajectory; where a version changed the
 loop's behaviour (not only its speed) the largest tip difference printed at the end
@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib
+import shutil
 import subprocess
 import sys
 import tarfile
@@ -40,14 +41,35 @@ ROOT = Path(__file__).resolve().parents[1]
 FILES = (ROOT / "models/catheters/paper_catheter.yaml", ROOT / "models/environments/paper_rigid_tube.yaml")
 
 
-def load_base(rev: str, where: Path):
-    """Import ``catheter_drake`` of git revision ``rev`` as the package catheter_drake_base."""
-    tar = where / "base.tar"
-    with open(tar, "wb") as f:
-        subprocess.run(["git", "-C", str(ROOT), "archive", rev, "catheter_drake"], stdout=f, check=True)
-    with tarfile.open(tar) as t:
-        t.extractall(where, filter="data")
-    (where / "catheter_drake").rename(where / "catheter_drake_base")
+def load_base(rev: str, where: Path | None = None):
+    """Import ``catheter_drake`` of git revision ``rev`` as the package catheter_drake_base,
+    extracted (``git archive``) into ``where``; by default into a folder kept under the
+    temporary directory per commit (``catheter_drake_base_<sha>``), so that its compiled
+    kernels (numba's cache beside the sources) serve the next run instead of compiling the
+    base again (minutes on 2 cores). ValueError if ``rev`` is not a revision here."""
+    sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", f"{rev}^{{commit}}"],
+                         capture_output=True, text=True)
+    if sha.returncode:
+        raise ValueError(f"--base {rev}: not a git revision of {ROOT} ({sha.stderr.strip()})")
+    sha = sha.stdout.strip()
+    given = where is not None   # (the default folder is named by the commit)
+    where = Path(where) if given else Path(tempfile.gettempdir()) / f"catheter_drake_base_{sha[:12]}"
+    mark = where / "REVISION"
+    if (where / "catheter_drake_base").is_dir():
+        held = mark.read_text().strip() if mark.exists() else "unknown"
+        if given and held != sha:
+            raise ValueError(f"{where}: holds revision {held}, not {rev} ({sha}); give an empty or another folder")
+    else:
+        where.mkdir(parents=True, exist_ok=True)
+        part = Path(tempfile.mkdtemp(dir=where))   # (extracted whole, then renamed: no half base is kept)
+        tar = part / "base.tar"
+        with open(tar, "wb") as f:
+            subprocess.run(["git", "-C", str(ROOT), "archive", sha, "catheter_drake"], stdout=f, check=True)
+        with tarfile.open(tar) as t:
+            t.extractall(part, filter="data")
+        (part / "catheter_drake").rename(where / "catheter_drake_base")
+        shutil.rmtree(part)
+        mark.write_text(sha + "\n")
     sys.path.insert(0, str(where))
     return importlib.import_module("catheter_drake_base")
 
@@ -168,36 +190,35 @@ def main(argv=None):
     ap.add_argument("--speed", type=float, default=0.01)
     ap.add_argument("--reps", type=int, default=300)
     a = ap.parse_args(argv)
-    with tempfile.TemporaryDirectory() as d:
-        load_base(a.base, Path(d))
-        new, base = modules("catheter_drake"), modules("catheter_drake_base")
-        print(f"A/B: working tree vs {a.base} (medians of interleaved calls)")
-        for (fn, fb), name in zip(zip(fe_cases(new), fe_cases(base)),
-                                  ("linearise, N = 100, 20 contacts", "elastica k = 1, 50 elements")):
-            tn, tb = interleaved(fn, fb, a.reps)
-            print(f"  {name:34s} new {np.median(tn) * 1e3:7.3f} ms   base {np.median(tb) * 1e3:7.3f} ms"
-                  f"   new/base {np.median(tn) / np.median(tb):.2f}")
-        for (fn, fb), name in zip(zip(detect_cases(new), detect_cases(base)),
-                                  ("detect, soft S-tube (samples)", "detect, 20 spheres (Hermite)")):
-            tn, tb = interleaved(fn, fb, 4 * a.reps)
-            print(f"  {name:34s} new {np.median(tn) * 1e6:7.1f} us   base {np.median(tb) * 1e6:7.1f} us"
-                  f"   new/base {np.median(tn) / np.median(tb):.2f}")
-        from tools.bench_controller import banded_instance
-        rng = np.random.default_rng(0)
-        for n_c in (0, 20):
-            cs, _, dd = banded_instance(rng, n_c=n_c)
-            targets = [dd + 1e-6 * rng.standard_normal(2) * np.abs(dd).max() for _ in range(50)]
-            tn, tb = interleaved(inverse_case(new, cs, targets), inverse_case(base, cs, targets), 4 * a.reps)
-            print(f"  {f'inverse (modes), n_c = {n_c}, warm':34s} new {np.median(tn) * 1e6:7.1f} us   "
-                  f"base {np.median(tb) * 1e6:7.1f} us   new/base {np.median(tn) / np.median(tb):.2f}")
-        n_c, tn, tb, dtip = fe_loop_ramp(new, base, a.rate, a.speed)
-        for lo, hi, label in ((0, 0, "no contacts"), (1, 10 ** 6, "with contacts")):
-            m = (n_c >= lo) & (n_c <= hi)
-            if m.any():
-                print(f"  FEControlLoop.step, {label:13s} ({m.sum():5d} steps) new {np.median(tn[m]) * 1e3:7.3f} ms"
-                      f"   base {np.median(tb[m]) * 1e3:7.3f} ms   new/base {np.median(tn[m]) / np.median(tb[m]):.2f}"
-                      f"   (p90 {np.percentile(tn[m], 90) * 1e3:.3f} / {np.percentile(tb[m], 90) * 1e3:.3f} ms)")
-        print(f"  FE tips of the two versions agree to {dtip:.1e} m over the ramp")
+    load_base(a.base)
+    new, base = modules("catheter_drake"), modules("catheter_drake_base")
+    print(f"A/B: working tree vs {a.base} (medians of interleaved calls)")
+    for (fn, fb), name in zip(zip(fe_cases(new), fe_cases(base)),
+                              ("linearise, N = 100, 20 contacts", "elastica k = 1, 50 elements")):
+        tn, tb = interleaved(fn, fb, a.reps)
+        print(f"  {name:34s} new {np.median(tn) * 1e3:7.3f} ms   base {np.median(tb) * 1e3:7.3f} ms"
+              f"   new/base {np.median(tn) / np.median(tb):.2f}")
+    for (fn, fb), name in zip(zip(detect_cases(new), detect_cases(base)),
+                              ("detect, soft S-tube (samples)", "detect, 20 spheres (Hermite)")):
+        tn, tb = interleaved(fn, fb, 4 * a.reps)
+        print(f"  {name:34s} new {np.median(tn) * 1e6:7.1f} us   base {np.median(tb) * 1e6:7.1f} us"
+              f"   new/base {np.median(tn) / np.median(tb):.2f}")
+    from tools.bench_controller import banded_instance
+    rng = np.random.default_rng(0)
+    for n_c in (0, 20):
+        cs, _, dd = banded_instance(rng, n_c=n_c)
+        targets = [dd + 1e-6 * rng.standard_normal(2) * np.abs(dd).max() for _ in range(50)]
+        tn, tb = interleaved(inverse_case(new, cs, targets), inverse_case(base, cs, targets), 4 * a.reps)
+        print(f"  {f'inverse (modes), n_c = {n_c}, warm':34s} new {np.median(tn) * 1e6:7.1f} us   "
+              f"base {np.median(tb) * 1e6:7.1f} us   new/base {np.median(tn) / np.median(tb):.2f}")
+    n_c, tn, tb, dtip = fe_loop_ramp(new, base, a.rate, a.speed)
+    for lo, hi, label in ((0, 0, "no contacts"), (1, 10 ** 6, "with contacts")):
+        m = (n_c >= lo) & (n_c <= hi)
+        if m.any():
+            print(f"  FEControlLoop.step, {label:13s} ({m.sum():5d} steps) new {np.median(tn[m]) * 1e3:7.3f} ms"
+                  f"   base {np.median(tb[m]) * 1e3:7.3f} ms   new/base {np.median(tn[m]) / np.median(tb[m]):.2f}"
+                  f"   (p90 {np.percentile(tn[m], 90) * 1e3:.3f} / {np.percentile(tb[m], 90) * 1e3:.3f} ms)")
+    print(f"  FE tips of the two versions agree to {dtip:.1e} m over the ramp")
 
 
 if __name__ == "__main__":

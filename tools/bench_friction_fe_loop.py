@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -54,10 +53,9 @@ def main(argv=None):
     for flag, default in (("--rate", 100.0), ("--speed", 0.01), ("--stop", 0.13)):   # Hz, m/s, m
         ap.add_argument(flag, type=float, default=default)
     a = ap.parse_args(argv)
-    with tempfile.TemporaryDirectory() as d:
-        load_base(a.base, Path(d))
-        pkgs = {"new": modules("catheter_drake"), "base": modules("catheter_drake_base")}
-        n_c, t, tips = ramp(pkgs, Path(a.env), a.rate, a.speed, a.stop)
+    load_base(a.base)
+    pkgs = {"new": modules("catheter_drake"), "base": modules("catheter_drake_base")}
+    n_c, t, tips = ramp(pkgs, Path(a.env), a.rate, a.speed, a.stop)
     print(f"FE loop with wall friction ({Path(a.env).name}), ramp to {a.stop * 1e3:.0f} mm at "
           f"{a.speed * 1e3:g} mm/s, {a.rate:g} Hz: working tree vs {a.base}, load {os.getloadavg()}")
     for lo, hi, label in ((0, 0, "no contacts"), (1, 10 ** 6, "with contacts")):

@@ -78,7 +78,7 @@ def main(argv=None):
         if a.base:
             import importlib
             from tools.bench_ab import load_base
-            base = load_base(a.base, Path(tmp))
+            base = load_base(a.base)
             solvers[f"friction@{a.base}"] = importlib.import_module(
                 f"{base.__name__}.control.friction_inverse").solve_inverse_friction
         for f in solvers.values():

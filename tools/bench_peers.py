@@ -33,8 +33,8 @@ machine a call of 1-2 ms is often preempted for 5-15 ms, one of 0.3 ms rarely, w
 biases wall-time medians against the longer call).
 
 With ``--base REV`` the FE solve of git revision REV (its ``catheter_drake`` extracted
-with ``git archive`` into the temporary folder ``catheter_drake_base_REV``, kept so that
-its numba cache is compiled once) is a further case of the same rotation: an A/B of our
+with ``git archive`` by ``tools.bench_ab.load_base`` into a folder kept per commit, so
+that its numba cache is compiled once) is a further case of the same rotation: an A/B of our
 solve with MuJoCo beside it, the tips of both versions printed.
 
     pip install mujoco        # a benchmark peer only, not a dependency of catheter_drake
@@ -183,24 +183,17 @@ def sweep(mujoco, n: int) -> tuple[float, str]:
 
 def load_base(rev: str):
     """``catheter_drake`` of git revision ``rev`` imported as the package catheter_drake_base
-    (``tools.bench_ab.load_base``), from a folder under the temporary directory kept between
-    runs (numba caches there). Returns its fem.catheter and fem.model modules."""
+    (``tools.bench_ab.load_base``: kept per commit, numba caches there). Returns its
+    fem.catheter and fem.model modules."""
     import importlib
-    import tempfile
     from pathlib import Path
     root = Path(__file__).resolve().parents[1]
-    sha = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", rev], capture_output=True,
-                         text=True)
-    if sha.returncode:
-        fail(f"--base {rev}: not a git revision of {root} ({sha.stderr.strip()})")
-    where = Path(tempfile.gettempdir()) / f"catheter_drake_base_{sha.stdout.strip()}"
-    if (where / "catheter_drake_base").is_dir():
-        sys.path.insert(0, str(where))
-    else:
-        sys.path.insert(0, str(root))
-        from tools.bench_ab import load_base as extract
-        where.mkdir(exist_ok=True)
-        extract(rev, where)
+    sys.path.insert(0, str(root))
+    from tools.bench_ab import load_base as extract
+    try:
+        extract(rev)
+    except ValueError as e:
+        fail(str(e))
     return (importlib.import_module("catheter_drake_base.fem.catheter"),
             importlib.import_module("catheter_drake_base.fem.model"))
 

@@ -14,15 +14,12 @@ two runs are printed (equal when only the speed changed).
         [--base-dir DIR]
 
 ``--base-dir``: extract the base into DIR (kept, with its compiled kernels, for the next
-run) instead of a temporary folder that is compiled afresh each time.
+run); by default :func:`tools.bench_ab.load_base`'s folder kept per commit.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
-import subprocess
-import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -31,7 +28,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from tools.bench_ab import ROOT, load_base
+from tools.bench_ab import load_base
 
 CHUNK = 0.25  # s of simulated time per alternation
 
@@ -91,28 +88,11 @@ def main(argv=None):
     ap.add_argument("--speed", type=float, default=0.01)
     ap.add_argument("--stop", type=float, default=0.18)
     ap.add_argument("--base-dir", type=Path, default=None,
-                    help="folder to extract the base into and keep (default: a temporary one)")
+                    help="folder to extract the base into and keep (default: tools.bench_ab.load_base's, kept per commit)")
     a = ap.parse_args(argv)
     versions = (("new", "catheter_drake"), ("base", "catheter_drake_base"))
-    if a.base_dir is not None:
-        rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", a.base], capture_output=True, text=True,
-                             check=True).stdout.strip()
-        a.base_dir.mkdir(parents=True, exist_ok=True)
-        mark = a.base_dir / "REVISION"
-        if (a.base_dir / "catheter_drake_base").is_dir():
-            held = mark.read_text().strip() if mark.exists() else "unknown"
-            if held != rev:
-                raise ValueError(f"--base-dir {a.base_dir}: holds revision {held}, not {a.base} ({rev}); "
-                                 "give an empty or another folder")
-            sys.path.insert(0, str(a.base_dir))
-        else:
-            load_base(rev, a.base_dir)
-            mark.write_text(rev + "\n")
-        run(a, versions)
-        return 0
-    with tempfile.TemporaryDirectory() as d:
-        load_base(a.base, Path(d))
-        run(a, versions)
+    load_base(a.base, a.base_dir)
+    run(a, versions)
     return 0
 
 
