@@ -599,88 +599,56 @@ class FEModel:
         return np.concatenate([la, lc, lt, np.zeros(lin.n_b)])
 
     def _forces(self, lin: _Linearisation, inputs: Inputs, lam0: np.ndarray | None = None):
-        """Solve for [lam_a, lam_c, lam_b]; returns lam, complementarity (abs, rel), status."""
+        """Solve for [lam_a, lam_c, lam_t, lam_b]; returns lam, complementarity (abs, rel), status.
+
+        The rows are contiguous by kind: the cables [0, n_a), fixed (given tensions, or none:
+        no tension) or position-controlled (unilateral with the contacts, target the
+        commanded displacement); the contacts, then their tangential rows (solved with the
+        unilateral ones by the friction solver), up to b; the prescribed tip's bilateral rows
+        [b, m), eliminated first."""
         n_a, n_c, n_b, n_t = lin.n_a, lin.n_c, lin.n_b, lin.n_t
         if n_a + n_c + n_b == 0:
             return np.zeros(0), 0.0, 0.0, "ok"
         e = lin.n_e
-        if not (n_t or n_b):
-            return self._unilateral_forces(lin, inputs, lam0)
-        idx = np.arange(e, e + n_a + n_c + n_t + n_b)
-        W = lin.Wfull[np.ix_(idx, idx)]
-        dfree = lin.dfree[idx]
-        target = np.zeros(len(idx))
-        kind = np.full(len(idx), "u", dtype="<U1")  # u: unilateral, f: fixed, b: bilateral
-        lam = np.zeros(len(idx))
+        m = n_a + n_c + n_t + n_b
+        b = m - n_b     # the first bilateral row
+        W = lin.Wfull[e:e + m, e:e + m]
+        q = lin.dfree[e:e + m].copy()
+        lam = np.zeros(m)
+        u = n_a         # the first unilateral row: after the cables when they are fixed
         if n_a:
             if inputs.cable_tensions is not None:
-                kind[:n_a] = "f"
                 lam[:n_a] = inputs.cable_tensions
             elif inputs.cable_displacements is not None:
-                target[:n_a] = inputs.cable_displacements
-            else:
-                kind[:n_a] = "f"  # no input: cables carry no tension
-        if n_t:
-            kind[n_a + n_c:n_a + n_c + n_t] = "t"  # tangential rows: solved with U by the friction solver
+                q[:n_a] -= inputs.cable_displacements
+                u = 0
         if n_b:
-            kind[n_a + n_c + n_t:] = "b"
-            target[n_a + n_c + n_t:] = inputs.prescribed_tip[1]
-        F, U, B = (np.nonzero(kind == k)[0] for k in "fub")
-        if n_t:
-            U = np.nonzero((kind == "u") | (kind == "t"))[0]
-        q = dfree - target + W[:, F] @ lam[F]
+            q[b:] -= inputs.prescribed_tip[1]
+        if u:
+            q += W[:, :u] @ lam[:u]
         status = "ok"
-        if len(B):
-            WBB = W[np.ix_(B, B)]
+        if n_b:
             try:
-                S = np.linalg.solve(WBB, np.column_stack([W[np.ix_(B, U)], q[B]]))
-            except np.linalg.LinAlgError as e:
+                S = np.linalg.solve(W[b:, b:], np.column_stack([W[b:, u:b], q[b:]]))
+            except np.linalg.LinAlgError as err:
                 raise ModelError("Inputs.prescribed_tip: its rows are linearly dependent "
-                                 "(singular bilateral constraint)") from e
-            Wu = W[np.ix_(U, U)] - W[np.ix_(U, B)] @ S[:, :-1]
-            qu = q[U] - W[np.ix_(U, B)] @ S[:, -1]
+                                 "(singular bilateral constraint)") from err
+            Wu = W[u:b, u:b] - W[u:b, b:] @ S[:, :-1]
+            qu = q[u:b] - W[u:b, b:] @ S[:, -1]
         else:
-            Wu, qu = W[np.ix_(U, U)], q[U]
+            Wu, qu = W[u:b, u:b], q[u:b]
         comp = comp_rel = 0.0
-        if len(U) and n_t:
-            lam[U], comp, comp_rel, status = self._friction_forces(lin, U, Wu, qu, lam0)
-        elif len(U):
-            res = solve_lcp(0.5 * (Wu + Wu.T), qu, lam0=lam0[U] if lam0 is not None else None)
-            lam[U] = res.lam
+        if b > u and n_t:
+            lam[u:b], comp, comp_rel, status = self._friction_forces(lin, np.arange(u, b), Wu, qu, lam0)
+        elif b > u:
+            res = solve_lcp(0.5 * (Wu + Wu.T), qu, lam0=lam0[u:b] if lam0 is not None else None)
+            lam[u:b] = res.lam
             if not res.status.startswith("solved"):
                 status = f"lcp {res.status}"
             comp, comp_rel = res.residual.comp_abs, res.residual.comp_rel
-        if len(B):
-            lam[B] = -(S[:, -1] + S[:, :-1] @ lam[U])
+        if n_b:
+            lam[b:] = -(S[:, -1] + S[:, :-1] @ lam[u:b])
         return lam, comp, comp_rel, status
-
-    @staticmethod
-    def _unilateral_forces(lin: _Linearisation, inputs: Inputs, lam0: np.ndarray | None):
-        """:meth:`_forces` without tangential or prescribed rows, the same operations on
-        contiguous blocks instead of index sets: the cables are fixed (given tensions, or
-        none: no tension) or position-controlled (unilateral with the contacts, target the
-        commanded displacement); one LCP over the unilateral rows."""
-        n_a, n_c, e = lin.n_a, lin.n_c, lin.n_e
-        m = n_a + n_c
-        W = lin.Wfull[e:e + m, e:e + m]
-        lam = np.zeros(m)
-        if n_a and inputs.cable_displacements is None:     # fixed cables: their loads act on the rest
-            if inputs.cable_tensions is not None:
-                lam[:n_a] = inputs.cable_tensions
-            q = lin.dfree[e:e + m] + W[:, :n_a] @ lam[:n_a]
-            u = n_a
-        else:
-            q = lin.dfree[e:e + m].copy()
-            if n_a:
-                q[:n_a] -= inputs.cable_displacements
-            u = 0
-        if u == m:
-            return lam, 0.0, 0.0, "ok"
-        Wu = W[u:, u:]
-        res = solve_lcp(0.5 * (Wu + Wu.T), q[u:], lam0=lam0[u:] if lam0 is not None else None)
-        lam[u:] = res.lam
-        status = "ok" if res.status.startswith("solved") else f"lcp {res.status}"
-        return lam, res.residual.comp_abs, res.residual.comp_rel, status
 
     @staticmethod
     def _friction_forces(lin: _Linearisation, U: np.ndarray, Wu: np.ndarray, qu: np.ndarray,
