@@ -205,7 +205,7 @@ def _mode_system(Wcc, Wca, ptr, mu, lam, w, mode, dc_scale, open_touching, cone_
     """The modes' linearised equations M dlam_c = -B dlam_a (module doc) on the rows of the
     contacts that carry force: (M (k, k), B (k, n_a), rows (k,)); the other rows have
     dlam_c = 0. ``cone_stick``: a SLIP contact whose tangential increment is below 1e-9
-    of the displacement scale is taken as stuck (:meth:`_Problem.jacobian`)."""
+    of the displacement scale is taken as stuck (as :func:`_descend_kernel` plans its steps)."""
     m = Wcc.shape[0]
     na = Wca.shape[1]
     lmax = 0.0
@@ -336,7 +336,8 @@ def _gn_step(J, e, x, effort, amax):
         h[na + j] = -amax[j]
         x0[j] = min(max(x[j], 0.0), amax[j])
     work = np.zeros(2 * na, np.int64)
-    y = _active_set_kernel(Ja, ba, G, h, x0, 10 * na + 20, work, na - na)[0]
+    no_rows = np.int64(0)   # (an empty working set to start; not a literal: one specialisation)
+    y = _active_set_kernel(Ja, ba, G, h, x0, 10 * na + 20, work, no_rows)[0]
     for j in range(na):   # feasible up to round-off: onto the box
         y[j] = min(max(y[j], 0.0), amax[j])
     ep = r + J @ y
@@ -624,9 +625,9 @@ def _checked_layout(cs: ConstraintSpace, mu):
     mu = np.ascontiguousarray(mu, float).reshape(-1)
     fc = cs.friction_contacts
     fc = fc if isinstance(fc, np.ndarray) and fc.dtype == np.int64 else np.asarray(fc, np.int64)
-    if mu.shape != fc.shape:
-        raise ValueError(f"solve_inverse_friction: mu must be ({cs.n_t // 2},) finite in [0, 2], got {mu}")
-    rows, ptr, mus, pair, ok = _layout_kernel(cs.n_e, cs.n_a, cs.n_c, fc, mu)
+    ok = mu.shape == fc.shape   # (the kernel reads mu per frictional contact)
+    if ok:
+        rows, ptr, mus, pair, ok = _layout_kernel(cs.n_e, cs.n_a, cs.n_c, fc, mu)
     if not ok:
         raise ValueError(f"solve_inverse_friction: mu must be ({cs.n_t // 2},) finite in [0, 2], got {mu}")
     return rows, ptr, mus, pair
