@@ -136,6 +136,25 @@ def test_element_tangent_matches_the_derivative_to_leading_order(deform):
     np.testing.assert_allclose(t.K, np.swapaxes(t.K, 1, 2), rtol=0, atol=1e-13 * scale)
 
 
+@pytest.mark.parametrize("geometric", [False, True])
+def test_element_kernel_band_output_is_the_dense_sum_of_its_element_tangents(geometric):
+    # the fused linearisation takes the element kernel's band output (each element's tangent
+    # added straight into the band); its values are those of the per-element tangents (checked
+    # against central differences above), summed densely here
+    from catheter_drake.fem.beam import _element_kernel, rotation_terms
+    p, R, L0, Cg, Ck = _chain(np.random.default_rng(4), 6, 1e-2)
+    t = element_terms(p, R, L0, Cg, Ck, geometric=geometric)
+    ne, N = len(L0), len(p)
+    band = np.zeros((6 * N, 12))
+    no_k = np.empty((0, 12, 12))
+    _element_kernel(p, R, L0, Cg, Ck, np.zeros((ne, 3)), *rotation_terms(R), True, geometric, np.empty((ne, 12)),
+                    no_k, no_k, band, np.empty((ne, 3, 3)), *[np.empty((ne, 3)) for _ in range(4)])
+    K = _dense(t.K)
+    assert np.abs(K).max() > 0
+    for r in range(12):
+        np.testing.assert_allclose(band[:6 * N - r, r], np.diagonal(K, -r), rtol=0, atol=1e-12 * np.abs(K).max())
+
+
 @pytest.mark.parametrize("scale", [0.0, 1e-9, 1e-5, 1e-3, 0.5, 3.0])
 def test_exp_and_rotate_match_scipy(scale):
     from scipy.spatial.transform import Rotation

@@ -222,8 +222,15 @@ def _strains(e, p, R, L0, kappa0, phi, Eh, Rm, gam, kap, d):
 
 @njit
 def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
-                    grad, K, Kmat, Rm, gam, kap, n, m):
+                    grad, K, Kmat, band, Rm, gam, kap, n, m):
     """Strains, resultants, gradient and tangent of every element (see :func:`element_terms`).
+
+    Outputs of the tangent (with ``tangent``; each may be empty, shape (0, ...), to skip it):
+    ``K`` (ne, 12, 12) each element's tangent (material + geometric with ``geometric``),
+    ``Kmat`` (ne, 12, 12) its material part alone, ``band`` (6N, 12) the tangent's lower
+    band, added in (``band[6e + c, r - c] += K_e[r, c]`` for r >= c, the layout of
+    :func:`~.banded._assemble_band`). Each element's tangent is built in a local 12 x 12
+    and written once to the outputs asked for.
 
     Per element, with RmT = R_m^T and [J_r^-1; M] R_b^T, the strain map B (6 x 12) over
     [p_a, th_a, p_b, th_b] is::
@@ -252,9 +259,8 @@ def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
     Jd = np.empty((3, 3))       # Dk J
     Nw = np.empty(3)
     Mw = np.empty(3)
-    S = np.empty((3, 3))
-    T = np.empty((3, 3))
-    Mh = np.empty((3, 3))
+    Ke = np.empty((12, 12))
+    to_k, to_mat, to_band = K.shape[0] == ne, Kmat.shape[0] == ne, band.shape[0] > 0
     for e in range(ne):
         L = L0[e]
         _strains(e, p, R, L0, kappa0, phi, Eh, Rm, gam, kap, d)
@@ -302,7 +308,6 @@ def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
             Jd[0, j] = k0 * MR[0, j]
             Jd[1, j] = k1 * MR[1, j]
             Jd[2, j] = k2 * MR[2, j]
-        Ke = Kmat[e]
         for i in range(3):
             for j in range(3):
                 # A^T P, A^T Q1, A^T Q2 (A^T[i, r] = Rm[i, r])
@@ -329,48 +334,47 @@ def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
                 Ke[9 + i, 9 + j] = x22 + jj
                 Ke[3 + i, 9 + j] = x12 - jj
                 Ke[9 + j, 3 + i] = x12 - jj
-        if not geometric:
-            continue
-        for i in range(3):
-            Nw[i] = Rm[e, i, 0] * n0 + Rm[e, i, 1] * n1 + Rm[e, i, 2] * n2
-            Mw[i] = Rm[e, i, 0] * m0 + Rm[e, i, 1] * m1 + Rm[e, i, 2] * m2
-        Nd = Nw[0] * d[0] + Nw[1] * d[1] + Nw[2] * d[2]
-        Kg = K[e]
-        for i in range(3):
-            for j in range(3):
-                if i == j:
-                    s = 0.0
-                    mh = 0.0
-                else:
-                    k = 3 - i - j
-                    sign = 1.0 if (j - i) % 3 == 1 else -1.0
-                    s = -0.5 * sign * Nw[k]
-                    mh = -0.5 * sign * Mw[k]
-                tt = 0.125 * (Nw[i] * d[j] + Nw[j] * d[i]) - (0.25 * Nd if i == j else 0.0)
-                S[i, j] = s
-                T[i, j] = tt
-                Mh[i, j] = mh
-        for i in range(3):
-            for j in range(3):
-                s = S[i, j]
-                tt = T[i, j]
-                mh = Mh[i, j]
-                Kg[0 + i, 3 + j] = Ke[0 + i, 3 + j] + s
-                Kg[0 + i, 9 + j] = Ke[0 + i, 9 + j] + s
-                Kg[3 + i, 6 + j] = Ke[3 + i, 6 + j] + s
-                Kg[9 + i, 6 + j] = Ke[9 + i, 6 + j] + s
-                Kg[6 + i, 3 + j] = Ke[6 + i, 3 + j] - s
-                Kg[6 + i, 9 + j] = Ke[6 + i, 9 + j] - s
-                Kg[3 + i, 0 + j] = Ke[3 + i, 0 + j] - s
-                Kg[9 + i, 0 + j] = Ke[9 + i, 0 + j] - s
-                Kg[3 + i, 3 + j] = Ke[3 + i, 3 + j] + tt
-                Kg[9 + i, 9 + j] = Ke[9 + i, 9 + j] + tt
-                Kg[3 + i, 9 + j] = Ke[3 + i, 9 + j] + tt + mh
-                Kg[9 + i, 3 + j] = Ke[9 + i, 3 + j] + tt - mh
-                Kg[i, j] = Ke[i, j]
-                Kg[6 + i, 6 + j] = Ke[6 + i, 6 + j]
-                Kg[i, 6 + j] = Ke[i, 6 + j]
-                Kg[6 + i, j] = Ke[6 + i, j]
+        if to_mat:
+            for i in range(12):
+                for j in range(12):
+                    Kmat[e, i, j] = Ke[i, j]
+        if geometric:
+            for i in range(3):
+                Nw[i] = Rm[e, i, 0] * n0 + Rm[e, i, 1] * n1 + Rm[e, i, 2] * n2
+                Mw[i] = Rm[e, i, 0] * m0 + Rm[e, i, 1] * m1 + Rm[e, i, 2] * m2
+            Nd = Nw[0] * d[0] + Nw[1] * d[1] + Nw[2] * d[2]
+            for i in range(3):
+                for j in range(3):
+                    if i == j:
+                        s = 0.0
+                        mh = 0.0
+                    else:
+                        k = 3 - i - j
+                        sign = 1.0 if (j - i) % 3 == 1 else -1.0
+                        s = -0.5 * sign * Nw[k]
+                        mh = -0.5 * sign * Mw[k]
+                    tt = 0.125 * (Nw[i] * d[j] + Nw[j] * d[i]) - (0.25 * Nd if i == j else 0.0)
+                    Ke[0 + i, 3 + j] += s
+                    Ke[0 + i, 9 + j] += s
+                    Ke[3 + i, 6 + j] += s
+                    Ke[9 + i, 6 + j] += s
+                    Ke[6 + i, 3 + j] -= s
+                    Ke[6 + i, 9 + j] -= s
+                    Ke[3 + i, 0 + j] -= s
+                    Ke[9 + i, 0 + j] -= s
+                    Ke[3 + i, 3 + j] += tt
+                    Ke[9 + i, 9 + j] += tt
+                    Ke[3 + i, 9 + j] += tt + mh
+                    Ke[9 + i, 3 + j] += tt - mh
+        if to_k:
+            for i in range(12):
+                for j in range(12):
+                    K[e, i, j] = Ke[i, j]
+        if to_band:
+            o = 6 * e
+            for c in range(12):
+                for r in range(c, 12):
+                    band[o + c, r - c] += Ke[r, c]
 
 
 @njit
@@ -477,14 +481,15 @@ def element_terms(p: np.ndarray, R: np.ndarray, L0: np.ndarray, C_gamma: np.ndar
     out.grad = np.empty((ne, 12))
     out.Rm, out.gam, out.kap = np.empty((ne, 3, 3)), np.empty((ne, 3)), np.empty((ne, 3))
     out.n, out.m = np.empty((ne, 3)), np.empty((ne, 3))
-    Kmat = np.empty((ne, 12, 12)) if tangent else _NO_K
-    K = np.empty((ne, 12, 12)) if tangent and geometric else Kmat
+    K = np.empty((ne, 12, 12)) if tangent else _NO_K
+    Kmat = np.empty((ne, 12, 12)) if tangent and geometric else _NO_K
     k0 = np.zeros((ne, 3)) if kappa0 is None else np.ascontiguousarray(kappa0, dtype=float)
     _element_kernel(p, R, L0, C_gamma, C_kappa, k0, phi, Eh, JM, tangent, geometric,
-                    out.grad, K, Kmat, out.Rm, out.gam, out.kap, out.n, out.m)
+                    out.grad, K, Kmat, _NO_BAND, out.Rm, out.gam, out.kap, out.n, out.m)
     out.K = K if tangent else None
     out.K_material = Kmat if tangent and geometric else None
     return out
 
 
 _NO_K = np.empty((0, 12, 12))
+_NO_BAND = np.empty((0, 12))

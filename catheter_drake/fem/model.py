@@ -345,7 +345,8 @@ class FEModel:
 
     # ------------------------------------------------------------------ core
     def _check_inputs(self, state: BeamState, inputs: Inputs) -> None:
-        if not (np.isfinite(state.p).all() and np.isfinite(state.R).all() and _finite(state.insertion)):
+        if not (_all_finite(np.asarray(state.p, float).ravel(), np.asarray(state.R, float).ravel())
+                and _finite(state.insertion)):
             raise ModelError("BeamState: node positions, frames or insertion are not finite")
         if inputs.cable_tensions is None and inputs.cable_displacements is None and inputs.tip_force is None \
                 and inputs.tip_moment is None and inputs.prescribed_tip is None:   # (a controller's step)
@@ -363,7 +364,7 @@ class FEModel:
             a = np.asarray(v, float)
             if shape is not None and a.shape != shape:
                 raise ModelError(f"Inputs.{name}: expected shape {shape}, got {a.shape}")
-            if not np.isfinite(a).all():
+            if not (all(map(math.isfinite, a.ravel().tolist())) if a.size <= 6 else np.isfinite(a).all()):
                 raise ModelError(f"Inputs.{name} = {a.tolist()}: must be finite")
         finite("insertion", inputs.insertion)
         finite("cable_tensions", inputs.cable_tensions, (self.n_cables,))
@@ -567,7 +568,7 @@ class FEModel:
     def _with_insertion(self, state: BeamState, inputs: Inputs) -> BeamState:
         ins = state.insertion if inputs.insertion is None else float(inputs.insertion)
         p0, R0 = self.base_pose(ins)
-        if ins == state.insertion and (state.p[0] == p0).all():
+        if ins == state.insertion and state.p[0].tolist() == p0.tolist():
             return state
         s = state.copy()
         s.p[0] = p0
@@ -914,7 +915,8 @@ class FEModel:
                 raise NotPositiveDefinite("stiffness matrix is not positive definite (pivot at DOF "
                                           f"{(-info if info < 0 else info) - 1})")
             # (the result needs only the constraint space: W and delta_free of the last linearisation)
-            lin = _Linearisation(None, None, None, None, None, None, None, 3, 0, 0, 0, Contacts.empty(), None, W, dfree)
+            # (_E: the empty contacts, shared: their arrays have no entries to change)
+            lin = _Linearisation(None, None, None, None, None, None, None, 3, 0, 0, 0, _E, None, W, dfree)
             lam = _NO_VEC
             if status == 2:
                 return self._result(state, lin, lam, 0.0, 0.0, "diverged", it_total, float("inf"), corr, False, t0)
@@ -1075,23 +1077,23 @@ def _linearise_kernel(p, R, phi, Eh, JM, rot_given, series, series_max, L0, Cg, 
         _rotation_kernel(R, series, series_max, phi, Eh, JM)
     grad, Rm = np.empty((ne, 12)), np.empty((ne, 3, 3))
     gam, kap, nf, mf = np.empty((ne, 3)), np.empty((ne, 3)), np.empty((ne, 3)), np.empty((ne, 3))
-    # One tangent array: the element kernel writes each element's material block and then
-    # adds its geometric one in place; the material tangent alone (for the fallback below)
-    # is recomputed only when the geometric one fails.
-    K = np.empty((ne, 12, 12))
+    # The element kernel adds each element's tangent straight into the band; the material
+    # tangent alone (for the fallback below) is recomputed only when the geometric one fails.
+    n = 6 * N
+    band = np.zeros((n, 12))
+    no_k = np.empty((0, 12, 12))   # (not the global _NO_K: numba would type it read-only)
     _element_kernel(p, R, L0, Cg, Ck, np.zeros((ne, 3)), phi, Eh, JM, np.bool_(True), geometric,
-                    grad, K, K, Rm, gam, kap, nf, mf)
-    Ke = K
+                    grad, no_k, no_k, band, Rm, gam, kap, nf, mf)
     if Kc.shape[0] == ne:   # (given with the geometric terms only, as lam_sample)
-        Ke += Kc
+        _assemble_band(Kc, band)
     if lam_sample.shape[0] > 0:
         el, blocks = curvature_kernel(c_el, c_xi, c_n, c_sample, c_source, c_s, c_radius, c_gap,
                                       lam_sample, tube, tab, tangents)
         for r in range(el.shape[0]):
-            Ke[el[r]] += blocks[r]
-    n = 6 * N
-    band = np.zeros((n, 12))
-    _assemble_band(Ke, band)
+            o = 6 * el[r]
+            for cc in range(12):
+                for rr in range(cc, 12):
+                    band[o + cc, rr - cc] += blocks[r, rr, cc]
     g = np.zeros((N, 6))
     _assemble_vector(grad, g)
     f = f_ext[6:] - g.reshape(-1)[6:]
@@ -1099,12 +1101,10 @@ def _linearise_kernel(p, R, phi, Eh, JM, rot_given, series, series_max, L0, Cg, 
     info = _cholesky(c)
     if info != 0:
         if geometric:
-            Kmat = np.empty((ne, 12, 12))
-            _element_kernel(p, R, L0, Cg, Ck, np.zeros((ne, 3)), phi, Eh, JM, np.bool_(True), np.bool_(False),
-                            np.empty((ne, 12)), Kmat, Kmat, np.empty((ne, 3, 3)), np.empty((ne, 3)),
-                            np.empty((ne, 3)), np.empty((ne, 3)), np.empty((ne, 3)))
             band[:] = 0.0
-            _assemble_band(Kmat, band)
+            _element_kernel(p, R, L0, Cg, Ck, np.zeros((ne, 3)), phi, Eh, JM, np.bool_(True), np.bool_(False),
+                            np.empty((ne, 12)), no_k, no_k, band, np.empty((ne, 3, 3)), np.empty((ne, 3)),
+                            np.empty((ne, 3)), np.empty((ne, 3)), np.empty((ne, 3)))
             c = band[6:]
             info2 = _cholesky(c)
             if info2 != 0:
@@ -1257,8 +1257,8 @@ def _out_of_balance(p, R, phi, Eh, JM, L0, Cg, Ck, f_ext):
     grad = np.empty((ne, 12))
     no_k = np.empty((0, 12, 12))
     _element_kernel(p, R, L0, Cg, Ck, np.zeros((ne, 3)), phi, Eh, JM, np.bool_(False), np.bool_(False),
-                    grad, no_k, no_k, np.empty((ne, 3, 3)), np.empty((ne, 3)), np.empty((ne, 3)),
-                    np.empty((ne, 3)), np.empty((ne, 3)))
+                    grad, no_k, no_k, np.empty((0, 12)), np.empty((ne, 3, 3)), np.empty((ne, 3)),
+                    np.empty((ne, 3)), np.empty((ne, 3)), np.empty((ne, 3)))
     g = np.zeros((N, 6))
     _assemble_vector(grad, g)
     return f_ext - g.reshape(-1)
@@ -1395,6 +1395,18 @@ def _newton_kernel(p, R, phi, Eh, JM, rot_given, lin_args, f_ext, max_iterations
         info, c, f, Z, order, H, first, delta, W, dfree, Rm = _linearise_kernel(p, R, phi, Eh, JM, np.bool_(True),
                                                                                 *lin_args)
     return status, it, info, p, R, phi, Eh, JM, U, corr, residual, W, dfree
+
+
+@njit
+def _all_finite(a, b):
+    """Every value of the 1-D arrays ``a`` and ``b`` is finite."""
+    for v in a:
+        if not np.isfinite(v):
+            return False
+    for v in b:
+        if not np.isfinite(v):
+            return False
+    return True
 
 
 def _finite(x) -> bool:
