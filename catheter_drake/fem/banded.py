@@ -51,57 +51,49 @@ def _cholesky(c):
     j in node j // 6): K is block tridiagonal in 6 x 6 node blocks, and so is its factor
     (no fill), so column j has entries only down to the end of the next node, 11 - j % 6
     below the diagonal; the band entries beyond are ignored (they are zero in K). Per
-    node: the 6 x 6 diagonal block is factored, L21 = A21 L11^-T, and the next diagonal
-    block loses L21 L21^T, all on small fixed-size blocks held in local arrays."""
+    node, on a local 12 x 6 panel P = [D; A21] (its diagonal block, already reduced by the
+    previous node, over the block below it): the panel is factored right-looking, column
+    by column (pivot, scale, rank-1 update of the columns to its right), which gives L11
+    and L21 = A21 L11^-T together; the next node's diagonal block is then loaded and
+    reduced by L21 L21^T into the panel's top."""
     n = c.shape[0]
     nb = n // 6
-    D = np.empty((6, 6))
-    Lo = np.empty((6, 6))
-    inv = np.empty(6)
+    P = np.empty((12, 6))
+    for s in range(6):
+        for r in range(s, 6):
+            P[r, s] = c[s, r - s]
     for I in range(nb):
         o = 6 * I
+        last = I == nb - 1
+        rows = 6 if last else 12
+        if not last:                        # A21[r, s] = K[o + 6 + r, o + s] = c[o + s, 6 + r - s]
+            for s in range(6):
+                for r in range(6):
+                    P[6 + r, s] = c[o + s, 6 + r - s]
         for s in range(6):
-            for r in range(s, 6):
-                D[r, s] = c[o + s, r - s]
-        for s in range(6):                  # L11 = chol(D), left-looking by columns
-            acc = D[s, s]
-            for k in range(s):
-                acc -= D[s, k] * D[s, k]
+            acc = P[s, s]
             if not acc > 0.0:
                 return o + s + 1
             d = np.sqrt(acc)
-            D[s, s] = d
             iv = 1.0 / d
-            inv[s] = iv
-            for r in range(s + 1, 6):
-                acc = D[r, s]
-                for k in range(s):
-                    acc -= D[r, k] * D[s, k]
-                D[r, s] = acc * iv
+            P[s, s] = d
+            for r in range(s + 1, rows):
+                P[r, s] *= iv
+            for t in range(s + 1, 6):
+                lts = P[t, s]
+                for r in range(t, rows):
+                    P[r, t] -= P[r, s] * lts
         for s in range(6):
-            for r in range(s, 6):
-                c[o + s, r - s] = D[r, s]
-        if I == nb - 1:
+            for r in range(s, rows):
+                c[o + s, r - s] = P[r, s]
+        if last:
             break
-        for s in range(6):                  # A21[r, s] = K[o + 6 + r, o + s] = c[o + s, 6 + r - s]
-            for r in range(6):
-                Lo[r, s] = c[o + s, 6 + r - s]
-        for s in range(6):                  # L21 = A21 L11^-T
-            iv = inv[s]
-            for r in range(6):
-                acc = Lo[r, s]
-                for k in range(s):
-                    acc -= Lo[r, k] * D[s, k]
-                Lo[r, s] = acc * iv
-        for s in range(6):
-            for r in range(6):
-                c[o + s, 6 + r - s] = Lo[r, s]
-        for s in range(6):                  # A22 -= L21 L21^T (lower part)
+        for s in range(6):                  # the next diagonal block: A22 - L21 L21^T (lower part)
             for r in range(s, 6):
-                acc = 0.0
+                acc = c[o + 6 + s, r - s]
                 for k in range(6):
-                    acc += Lo[r, k] * Lo[s, k]
-                c[o + 6 + s, r - s] -= acc
+                    acc -= P[6 + r, k] * P[6 + s, k]
+                P[r, s] = acc
     return 0
 
 

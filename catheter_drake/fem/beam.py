@@ -229,8 +229,8 @@ def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
     ``K`` (ne, 12, 12) each element's tangent (material + geometric with ``geometric``),
     ``Kmat`` (ne, 12, 12) its material part alone, ``band`` (6N, 12) the tangent's lower
     band, added in (``band[6e + c, r - c] += K_e[r, c]`` for r >= c, the layout of
-    :func:`~.banded._assemble_band`). Each element's tangent is built in a local 12 x 12
-    and written once to the outputs asked for.
+    :func:`~.banded._assemble_band`). Each entry is computed once, geometric terms
+    included, and written only to the outputs asked for (the band: its lower entries alone).
 
     Per element, with RmT = R_m^T and [J_r^-1; M] R_b^T, the strain map B (6 x 12) over
     [p_a, th_a, p_b, th_b] is::
@@ -259,7 +259,9 @@ def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
     Jd = np.empty((3, 3))       # Dk J
     Nw = np.empty(3)
     Mw = np.empty(3)
-    Ke = np.empty((12, 12))
+    S = np.empty((3, 3))
+    T = np.empty((3, 3))
+    Mh = np.empty((3, 3))
     to_k, to_mat, to_band = K.shape[0] == ne, Kmat.shape[0] == ne, band.shape[0] > 0
     for e in range(ne):
         L = L0[e]
@@ -308,36 +310,8 @@ def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
             Jd[0, j] = k0 * MR[0, j]
             Jd[1, j] = k1 * MR[1, j]
             Jd[2, j] = k2 * MR[2, j]
-        for i in range(3):
-            for j in range(3):
-                # A^T P, A^T Q1, A^T Q2 (A^T[i, r] = Rm[i, r])
-                app = Rm[e, i, 0] * P[0, j] + Rm[e, i, 1] * P[1, j] + Rm[e, i, 2] * P[2, j]
-                aq1 = Rm[e, i, 0] * Q[0, 0, j] + Rm[e, i, 1] * Q[0, 1, j] + Rm[e, i, 2] * Q[0, 2, j]
-                aq2 = Rm[e, i, 0] * Q[1, 0, j] + Rm[e, i, 1] * Q[1, 1, j] + Rm[e, i, 2] * Q[1, 2, j]
-                x11 = X[0, 0, i] * Q[0, 0, j] + X[0, 1, i] * Q[0, 1, j] + X[0, 2, i] * Q[0, 2, j]
-                x12 = X[0, 0, i] * Q[1, 0, j] + X[0, 1, i] * Q[1, 1, j] + X[0, 2, i] * Q[1, 2, j]
-                x22 = X[1, 0, i] * Q[1, 0, j] + X[1, 1, i] * Q[1, 1, j] + X[1, 2, i] * Q[1, 2, j]
-                jj = MR[0, i] * Jd[0, j] + MR[1, i] * Jd[1, j] + MR[2, i] * Jd[2, j]
-                Ke[i, j] = app
-                Ke[6 + i, 6 + j] = app
-                Ke[i, 6 + j] = -app
-                Ke[6 + i, j] = -app
-                Ke[i, 3 + j] = -aq1
-                Ke[3 + j, i] = -aq1
-                Ke[i, 9 + j] = -aq2
-                Ke[9 + j, i] = -aq2
-                Ke[6 + i, 3 + j] = aq1
-                Ke[3 + j, 6 + i] = aq1
-                Ke[6 + i, 9 + j] = aq2
-                Ke[9 + j, 6 + i] = aq2
-                Ke[3 + i, 3 + j] = x11 + jj
-                Ke[9 + i, 9 + j] = x22 + jj
-                Ke[3 + i, 9 + j] = x12 - jj
-                Ke[9 + j, 3 + i] = x12 - jj
-        if to_mat:
-            for i in range(12):
-                for j in range(12):
-                    Kmat[e, i, j] = Ke[i, j]
+        # The geometric terms as 3 x 3 blocks (zero without ``geometric``): S = [N_w]x / 2,
+        # Mh = [mu_w]x / 2, T = sym(N_w d^T) / 8 - (N_w . d) I / 4 (module docstring).
         if geometric:
             for i in range(3):
                 Nw[i] = Rm[e, i, 0] * n0 + Rm[e, i, 1] * n1 + Rm[e, i, 2] * n2
@@ -346,35 +320,95 @@ def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
             for i in range(3):
                 for j in range(3):
                     if i == j:
-                        s = 0.0
-                        mh = 0.0
+                        S[i, j] = 0.0
+                        Mh[i, j] = 0.0
                     else:
                         k = 3 - i - j
                         sign = 1.0 if (j - i) % 3 == 1 else -1.0
-                        s = -0.5 * sign * Nw[k]
-                        mh = -0.5 * sign * Mw[k]
-                    tt = 0.125 * (Nw[i] * d[j] + Nw[j] * d[i]) - (0.25 * Nd if i == j else 0.0)
-                    Ke[0 + i, 3 + j] += s
-                    Ke[0 + i, 9 + j] += s
-                    Ke[3 + i, 6 + j] += s
-                    Ke[9 + i, 6 + j] += s
-                    Ke[6 + i, 3 + j] -= s
-                    Ke[6 + i, 9 + j] -= s
-                    Ke[3 + i, 0 + j] -= s
-                    Ke[9 + i, 0 + j] -= s
-                    Ke[3 + i, 3 + j] += tt
-                    Ke[9 + i, 9 + j] += tt
-                    Ke[3 + i, 9 + j] += tt + mh
-                    Ke[9 + i, 3 + j] += tt - mh
-        if to_k:
-            for i in range(12):
-                for j in range(12):
-                    K[e, i, j] = Ke[i, j]
-        if to_band:
-            o = 6 * e
-            for c in range(12):
-                for r in range(c, 12):
-                    band[o + c, r - c] += Ke[r, c]
+                        S[i, j] = -0.5 * sign * Nw[k]
+                        Mh[i, j] = -0.5 * sign * Mw[k]
+                    T[i, j] = 0.125 * (Nw[i] * d[j] + Nw[j] * d[i]) - (0.25 * Nd if i == j else 0.0)
+        o = 6 * e
+        for i in range(3):
+            # row i of A^T, X1^T, X2^T, J^T held in scalars across j (stores to the outputs
+            # would force their reloads: the compiler cannot tell the arrays apart)
+            r0, r1, r2 = Rm[e, i, 0], Rm[e, i, 1], Rm[e, i, 2]
+            a0, a1, a2 = X[0, 0, i], X[0, 1, i], X[0, 2, i]
+            b0, b1, b2 = X[1, 0, i], X[1, 1, i], X[1, 2, i]
+            u0, u1, u2 = MR[0, i], MR[1, i], MR[2, i]
+            for j in range(3):
+                p0, p1, p2 = P[0, j], P[1, j], P[2, j]
+                q0, q1, q2 = Q[0, 0, j], Q[0, 1, j], Q[0, 2, j]
+                w0, w1, w2 = Q[1, 0, j], Q[1, 1, j], Q[1, 2, j]
+                app = r0 * p0 + r1 * p1 + r2 * p2                  # A^T Dg A
+                aq1 = r0 * q0 + r1 * q1 + r2 * q2                  # A^T Dg X1
+                aq2 = r0 * w0 + r1 * w1 + r2 * w2                  # A^T Dg X2
+                x11 = a0 * q0 + a1 * q1 + a2 * q2                  # X1^T Dg X1
+                x12 = a0 * w0 + a1 * w1 + a2 * w2                  # X1^T Dg X2
+                x22 = b0 * w0 + b1 * w1 + b2 * w2                  # X2^T Dg X2
+                jj = u0 * Jd[0, j] + u1 * Jd[1, j] + u2 * Jd[2, j]  # J^T Dk J
+                # the material entries at (row, column), each with its mirror (column, row):
+                # (i, j), (6+i, 6+j) app; (6+i, j) -app; (3+j, i) -aq1; (9+j, i) -aq2;
+                # (6+i, 3+j) aq1; (9+j, 6+i) aq2; (3+i, 3+j) x11 + jj; (9+i, 9+j) x22 + jj;
+                # (9+j, 3+i) x12 - jj
+                if to_mat:
+                    Kmat[e, i, j] = app
+                    Kmat[e, 6 + i, 6 + j] = app
+                    Kmat[e, 6 + i, j] = -app
+                    Kmat[e, j, 6 + i] = -app
+                    Kmat[e, 3 + j, i] = -aq1
+                    Kmat[e, i, 3 + j] = -aq1
+                    Kmat[e, 9 + j, i] = -aq2
+                    Kmat[e, i, 9 + j] = -aq2
+                    Kmat[e, 6 + i, 3 + j] = aq1
+                    Kmat[e, 3 + j, 6 + i] = aq1
+                    Kmat[e, 9 + j, 6 + i] = aq2
+                    Kmat[e, 6 + i, 9 + j] = aq2
+                    Kmat[e, 3 + i, 3 + j] = x11 + jj
+                    Kmat[e, 9 + i, 9 + j] = x22 + jj
+                    Kmat[e, 9 + j, 3 + i] = x12 - jj
+                    Kmat[e, 3 + i, 9 + j] = x12 - jj
+                if geometric:   # (S, Mh skew, T symmetric: the mirrors stay symmetric)
+                    sij, sji, tij, mij = S[i, j], S[j, i], T[i, j], Mh[i, j]
+                    v_t1a = -aq1 - sji
+                    v_t2a = -aq2 - sji
+                    v_bt1 = aq1 - sij
+                    v_t2b = aq2 + sji
+                    v_t11 = x11 + jj + tij
+                    v_t22 = x22 + jj + tij
+                    v_t21 = x12 - jj + tij + mij
+                else:
+                    v_t1a, v_t2a, v_bt1, v_t2b = -aq1, -aq2, aq1, aq2
+                    v_t11, v_t22, v_t21 = x11 + jj, x22 + jj, x12 - jj
+                if to_k:
+                    K[e, i, j] = app
+                    K[e, 6 + i, 6 + j] = app
+                    K[e, 6 + i, j] = -app
+                    K[e, j, 6 + i] = -app
+                    K[e, 3 + j, i] = v_t1a
+                    K[e, i, 3 + j] = v_t1a
+                    K[e, 9 + j, i] = v_t2a
+                    K[e, i, 9 + j] = v_t2a
+                    K[e, 6 + i, 3 + j] = v_bt1
+                    K[e, 3 + j, 6 + i] = v_bt1
+                    K[e, 9 + j, 6 + i] = v_t2b
+                    K[e, 6 + i, 9 + j] = v_t2b
+                    K[e, 3 + i, 3 + j] = v_t11
+                    K[e, 9 + i, 9 + j] = v_t22
+                    K[e, 9 + j, 3 + i] = v_t21
+                    K[e, 3 + i, 9 + j] = v_t21
+                if to_band:     # the lower entries (row >= column) at band[o + column, row - column]
+                    if i >= j:
+                        band[o + j, i - j] += app
+                        band[o + 6 + j, i - j] += app
+                        band[o + 3 + j, i - j] += v_t11
+                        band[o + 9 + j, i - j] += v_t22
+                    band[o + j, 6 + i - j] -= app
+                    band[o + i, 3 + j - i] += v_t1a
+                    band[o + i, 9 + j - i] += v_t2a
+                    band[o + 3 + j, 3 + i - j] += v_bt1
+                    band[o + 6 + i, 3 + j - i] += v_t2b
+                    band[o + 3 + i, 6 + j - i] += v_t21
 
 
 @njit
