@@ -187,17 +187,16 @@ def _projected_compliance(c, H, first, W, Z, order, hb):
     while j < n:
         while k < m + 1 and first[order[k - 1]] <= j:
             k += 1
-        if k == 1:                     # b alone, up to the first row's first column
-            j1 = n if m == 0 else min(n, max(first[order[0]], j + 1))
-            _forward_rows(c, Z, j, j1, np.int64(1))
-            j = j1
-            continue
-        _forward_rows(c, Z, j, j + 1, k)
-        for a in range(1, k):          # (Ws[0, 0], |L^-1 b|^2, is not needed)
-            za = Z[j, a]
-            for b in range(a + 1):
-                Ws[a, b] += za * Z[j, b]
-        j += 1
+        # rows j .. j1 - 1 have the same k columns started (j1: the next column's first row);
+        # each is final once substituted, so W's products follow the segment's substitution
+        j1 = n if k == m + 1 else min(n, max(first[order[k - 1]], j + 1))
+        _forward_rows(c, Z, j, j1, k)
+        for r in range(j, j1):
+            for a in range(1, k):      # (Ws[0, 0], |L^-1 b|^2, is not needed)
+                za = Z[r, a]
+                for b in range(a + 1):
+                    Ws[a, b] += za * Z[r, b]
+        j = j1
     for a in range(m):
         hb[order[a]] = Ws[1 + a, 0]
         for b in range(a + 1):
