@@ -211,8 +211,9 @@ def _strains(e, p, R, L0, kappa0, phi, Eh, Rm, gam, kap, d):
     gam[e] = R_m^T d / L0 - e_x, kap[e] = phi / L0 - kappa0 (1/m), in place."""
     L = L0[e]
     for i in range(3):
+        a0, a1, a2 = R[e, i, 0], R[e, i, 1], R[e, i, 2]   # (scalars: the stores to Rm would reload them)
         for j in range(3):
-            Rm[e, i, j] = R[e, i, 0] * Eh[e, 0, j] + R[e, i, 1] * Eh[e, 1, j] + R[e, i, 2] * Eh[e, 2, j]
+            Rm[e, i, j] = a0 * Eh[e, 0, j] + a1 * Eh[e, 1, j] + a2 * Eh[e, 2, j]
     for i in range(3):
         d[i] = p[e + 1, i] - p[e, i]
     for j in range(3):
@@ -270,9 +271,10 @@ def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
             h[i] = L * (gam[e, i] + (1.0 if i == 0 else 0.0))
             n[e, i] = Cg[e, i] * gam[e, i]
             m[e, i] = Ck[e, i] * kap[e, i]
-        for i in range(6):
-            for j in range(3):
-                MR[i, j] = JM[e, i, 0] * R[e + 1, j, 0] + JM[e, i, 1] * R[e + 1, j, 1] + JM[e, i, 2] * R[e + 1, j, 2]
+        for j in range(3):
+            b0, b1, b2 = R[e + 1, j, 0], R[e + 1, j, 1], R[e + 1, j, 2]
+            for i in range(6):
+                MR[i, j] = JM[e, i, 0] * b0 + JM[e, i, 1] * b1 + JM[e, i, 2] * b2
         # Y = columns of (A - Mr), then X1 = [h] Y, X2 = [h] Mr
         for i in range(3):
             for j in range(3):
