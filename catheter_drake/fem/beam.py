@@ -255,9 +255,6 @@ def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
     MR = np.empty((6, 3))
     X = np.empty((2, 3, 3))     # X1 = [h](RmT - M Rb^T), X2 = [h] M Rb^T
     Y = np.empty((3, 3))
-    P = np.empty((3, 3))        # Dg A  (A = Rm^T)
-    Q = np.empty((2, 3, 3))     # Dg X1, Dg X2
-    Jd = np.empty((3, 3))       # Dk J
     Nw = np.empty(3)
     Mw = np.empty(3)
     S = np.empty((3, 3))
@@ -301,17 +298,6 @@ def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
             continue
         g0, g1, g2 = Cg[e, 0] / L, Cg[e, 1] / L, Cg[e, 2] / L
         k0, k1, k2 = Ck[e, 0] / L, Ck[e, 1] / L, Ck[e, 2] / L
-        for j in range(3):
-            P[0, j] = g0 * Rm[e, j, 0]
-            P[1, j] = g1 * Rm[e, j, 1]
-            P[2, j] = g2 * Rm[e, j, 2]
-            for q in range(2):
-                Q[q, 0, j] = g0 * X[q, 0, j]
-                Q[q, 1, j] = g1 * X[q, 1, j]
-                Q[q, 2, j] = g2 * X[q, 2, j]
-            Jd[0, j] = k0 * MR[0, j]
-            Jd[1, j] = k1 * MR[1, j]
-            Jd[2, j] = k2 * MR[2, j]
         # The geometric terms as 3 x 3 blocks (zero without ``geometric``): S = [N_w]x / 2,
         # Mh = [mu_w]x / 2, T = sym(N_w d^T) / 8 - (N_w . d) I / 4 (module docstring).
         if geometric:
@@ -339,16 +325,18 @@ def _element_kernel(p, R, L0, Cg, Ck, kappa0, phi, Eh, JM, tangent, geometric,
             b0, b1, b2 = X[1, 0, i], X[1, 1, i], X[1, 2, i]
             u0, u1, u2 = MR[0, i], MR[1, i], MR[2, i]
             for j in range(3):
-                p0, p1, p2 = P[0, j], P[1, j], P[2, j]
-                q0, q1, q2 = Q[0, 0, j], Q[0, 1, j], Q[0, 2, j]
-                w0, w1, w2 = Q[1, 0, j], Q[1, 1, j], Q[1, 2, j]
+                # column j of Dg A, Dg X1, Dg X2, Dk J (A = Rm^T)
+                p0, p1, p2 = g0 * Rm[e, j, 0], g1 * Rm[e, j, 1], g2 * Rm[e, j, 2]
+                q0, q1, q2 = g0 * X[0, 0, j], g1 * X[0, 1, j], g2 * X[0, 2, j]
+                w0, w1, w2 = g0 * X[1, 0, j], g1 * X[1, 1, j], g2 * X[1, 2, j]
+                v0, v1, v2 = k0 * MR[0, j], k1 * MR[1, j], k2 * MR[2, j]
                 app = r0 * p0 + r1 * p1 + r2 * p2                  # A^T Dg A
                 aq1 = r0 * q0 + r1 * q1 + r2 * q2                  # A^T Dg X1
                 aq2 = r0 * w0 + r1 * w1 + r2 * w2                  # A^T Dg X2
                 x11 = a0 * q0 + a1 * q1 + a2 * q2                  # X1^T Dg X1
                 x12 = a0 * w0 + a1 * w1 + a2 * w2                  # X1^T Dg X2
                 x22 = b0 * w0 + b1 * w1 + b2 * w2                  # X2^T Dg X2
-                jj = u0 * Jd[0, j] + u1 * Jd[1, j] + u2 * Jd[2, j]  # J^T Dk J
+                jj = u0 * v0 + u1 * v1 + u2 * v2                   # J^T Dk J
                 # the material entries at (row, column), each with its mirror (column, row):
                 # (i, j), (6+i, 6+j) app; (6+i, j) -app; (3+j, i) -aq1; (9+j, i) -aq2;
                 # (6+i, 3+j) aq1; (9+j, 6+i) aq2; (3+i, 3+j) x11 + jj; (9+i, 9+j) x22 + jj;

@@ -945,7 +945,8 @@ class FEModel:
                        status, time.perf_counter() - t0)
         r.lam_t = lam[n_a + n_c:n_a + n_c + n_t].copy()
         r.contact_tangential = np.zeros((n_c, 3))
-        r.contact_mode = np.full(n_c, -1)
+        r.contact_mode = np.empty(n_c, np.int64)   # (np.full costs more than this at these sizes)
+        r.contact_mode.fill(-1)
         if n_t:
             r.contact_tangential[lin.friction_sel] = self._tangential_forces(lin, lam)
             r.contact_mode[lin.friction_sel] = lin.friction_mode
@@ -969,7 +970,7 @@ class FEModel:
         lam, comp, comp_rel, status = self._forces(lin, inputs, self._warm_start(s, lin))
         new, corr, _, _ = self._update(s, lin, lam)
         new.cable_motion = motion
-        if not np.all(np.isfinite(new.p)):
+        if not _all_finite(new.p.ravel(), _NO_VEC):
             raise FloatingPointError("FE step produced non-finite positions; state left unchanged")
         residual = self._residual(new, inputs, lin, lam) if check_residual else float("nan")
         return self._result(new, lin, lam, comp, comp_rel, status, 1, residual, corr, corr <= tol, t0)
@@ -1031,7 +1032,7 @@ class FEModel:
                     (new, corr, rot), U = self._line_search(s, inp, lin, lam, (new, corr, rot), max_rotation_step, U)
                 else:
                     U = None
-                if not np.all(np.isfinite(new.p)):
+                if not _all_finite(new.p.ravel(), _NO_VEC):
                     return self._result(state, lin, lam, comp, comp_rel, "diverged", it_total, float("inf"),
                                         corr, False, t0)
                 s = new
