@@ -26,15 +26,17 @@ k = PL^2/EI = 1; reference tip u/L = 0.056433, w/L = 0.30172 (DESIGN.md section 
     bound for a user who knew n in advance. Chains of 100 and 200 links show accuracy
     against cost.
 
-All cases are timed interleaved, call by call in rotating order, in the same process, so
-the machine's drift cancels in the ratios; medians of wall time and, beside them, of the
-process's CPU time, which leaves out the time the process was descheduled (on a loaded
-machine a call of 1-2 ms is often preempted for 5-15 ms, one of 0.3 ms rarely, which
-biases wall-time medians against the longer call).
+All cases are timed interleaved, call by call, each round in a new random order (seeded),
+in the same process, so that the machine's drift cancels in the ratios and no case always
+runs after the same one (in a fixed cyclic order our solve always ran after the 200-link
+chain, whose run leaves the caches cold, and its copy as the base after a short one);
+medians of wall time and, beside them, of the process's CPU time, which leaves out the
+time the process was descheduled (on a loaded machine a call of 1-2 ms is often preempted
+for 5-15 ms, one of 0.3 ms rarely, which biases wall-time medians against the longer call).
 
 With ``--base REV`` the FE solve of git revision REV (its ``catheter_drake`` extracted
 with ``git archive`` by ``tools.bench_ab.load_base`` into a folder kept per commit, so
-that its numba cache is compiled once) is a further case of the same rotation: an A/B of our
+that its numba cache is compiled once) is a further case of the same rounds: an A/B of our
 solve with MuJoCo beside it, the tips of both versions printed.
 
     pip install mujoco        # a benchmark peer only, not a dependency of catheter_drake
@@ -245,8 +247,9 @@ def main(argv=None) -> None:
     names = list(cases)
     t = {k: np.empty(a.reps) for k in names}      # wall time
     cpu = {k: np.empty(a.reps) for k in names}    # process CPU time (excludes time descheduled)
+    rng = np.random.default_rng(0)
     for i in range(a.reps):
-        for k in names[i % len(names):] + names[:i % len(names)]:
+        for k in rng.permutation(names):
             c0, t0 = time.process_time(), time.perf_counter()
             cases[k]()
             t1, c1 = time.perf_counter(), time.process_time()
@@ -267,7 +270,7 @@ def main(argv=None) -> None:
         probe.run(limit=1e-12)
         gap[n] = np.max(np.abs(tip - probe.tip_position())) / L
     print(f"load at end: {load_end}")
-    print(f"\ninterleaved, {a.reps} repetitions of each case in rotating order, medians:\n")
+    print(f"\ninterleaved, {a.reps} repetitions of each case, each round in a random order, medians:\n")
     print("| model | elements / links | wall time to equilibrium (ms) | CPU time (ms) | iterations / steps "
           "| tip error / L | ours / this, wall: ratio of medians (median of paired ratios) | ours / this, CPU |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
