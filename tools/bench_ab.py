@@ -217,7 +217,8 @@ def main(argv=None):
         if m.any():
             print(f"  FEControlLoop.step, {label:13s} ({m.sum():5d} steps) new {np.median(tn[m]) * 1e3:7.3f} ms"
                   f"   base {np.median(tb[m]) * 1e3:7.3f} ms   new/base {np.median(tn[m]) / np.median(tb[m]):.2f}"
-                  f"   (p90 {np.percentile(tn[m], 90) * 1e3:.3f} / {np.percentile(tb[m], 90) * 1e3:.3f} ms)")
+                  f"   (p90 {np.percentile(tn[m], 90) * 1e3:.3f} / {np.percentile(tb[m], 90) * 1e3:.3f} ms,"
+                  f" p99 {np.percentile(tn[m], 99) * 1e3:.3f} / {np.percentile(tb[m], 99) * 1e3:.3f} ms)")
     print(f"  FE tips of the two versions agree to {dtip:.1e} m over the ramp")
 
 

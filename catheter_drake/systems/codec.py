@@ -42,18 +42,22 @@ class BeamCodec:
         """Store up to max_contacts contacts (largest normal force first), with their friction
         forces (c, 3) when the layout has them; returns how many were dropped."""
         m = np.asarray(magnitudes, float).ravel()
-        idx = np.argsort(-m)[:self.cmax] if m.size > self.cmax else np.arange(m.size)
-        k = idx.size
-        block = np.zeros((self.cmax, self.w))
+        block = v[self.o_c + 1:self.size]
+        block.shape = (self.cmax, self.w)   # (a view written in place; raises where it would be a copy)
+        if m.size > self.cmax:
+            idx = np.argsort(-m)[:self.cmax]
+            points, normals, m = np.asarray(points, float)[idx], np.asarray(normals, float)[idx], m[idx]
+            friction = None if friction is None or not len(friction) else np.asarray(friction, float)[idx]
+        k = m.size
         if k:
-            block[:k, 0:3] = np.asarray(points, float)[idx]
-            block[:k, 3:6] = np.asarray(normals, float)[idx]
-            block[:k, 6] = m[idx]
-            if self.w == 10 and friction is not None and len(friction):
-                block[:k, 7:10] = np.asarray(friction, float)[idx]
+            block[:k, 0:3] = points
+            block[:k, 3:6] = normals
+            block[:k, 6] = m
+            if self.w == 10:
+                block[:k, 7:10] = friction if friction is not None and len(friction) else 0.0
+        block[k:] = 0.0
         v[self.o_c] = k
-        v[self.o_c + 1:self.size] = block.ravel()
-        return int(m.size - k)
+        return int(np.size(magnitudes) - k)
 
     def contacts(self, v: np.ndarray) -> ContactSet:
         k = int(v[self.o_c])

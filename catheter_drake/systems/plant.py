@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import math
+import multiprocessing
 import weakref
 
 import numpy as np
@@ -38,9 +39,14 @@ from ..fem.model import FEModel, Inputs, ModelError
 from ..scenario import Scenario
 from .codec import BeamCodec
 from .ports import N_CABLES, ContactSet, PlantPorts, Shape
-from .worker import start_worker, stop_worker
+from .worker import start_worker, stop_worker, wait_for
 
 __all__ = ["FEPlantSystem", "StepperDrives", "TrackerModel", "add_simulated_plant", "plant_model"]
+
+# s the plant and its worker poll (yielding the core) for each other's message before
+# sleeping (worker.py's module doc: a sleeper woken by the pipe preempts the writer on a busy
+# machine); a closed loop's period is ~1 ms of wall time, so neither sleeps while it runs.
+WORKER_SPIN = 2e-3
 
 
 def plant_model(scenario: Scenario) -> FEModel:
@@ -128,14 +134,16 @@ class FEPlantSystem(LeafSystem):
             return
         if self._worker is None:
             try:
-                conn, proc = start_worker(functools.partial(_plant_step, self), "plant-fe-step")
+                conn, proc = start_worker(functools.partial(_plant_step, self), "plant-fe-step", raw=True,
+                                          spin=WORKER_SPIN)
             except (OSError, ValueError):
                 self._worker = False  # no worker on this machine: every step is computed here
                 return
             self._worker = (conn, proc)
-            weakref.finalize(self, stop_worker, conn, proc)
-        try:
-            self._worker[0].send((v, u, ins))
+            self._reply = np.empty(v.size)
+            weakref.finalize(self, stop_worker, conn, proc, 1.0, True)
+        try:   # request: [state vector | cable (a,) | insertion] as float64 bytes
+            self._worker[0].send_bytes(np.concatenate((v, u, (ins,))))
             self._pending = (v, u, ins)
         except (OSError, ValueError, BrokenPipeError):
             self._drop_worker()
@@ -147,22 +155,22 @@ class FEPlantSystem(LeafSystem):
         pv, pu, pins = self._pending
         self._pending = None
         try:
-            if not self._worker[0].poll(30.0):
+            if not wait_for(self._worker[0], 30.0, WORKER_SPIN):
                 raise TimeoutError("plant worker silent for 30 s")
-            res = self._worker[0].recv()
-        except (OSError, EOFError, TimeoutError):
+            n = self._worker[0].recv_bytes_into(self._reply)   # 0: the worker's "compute it yourself"
+        except (OSError, EOFError, TimeoutError, multiprocessing.BufferTooShort):
             self._drop_worker()
             return False
-        if res is None or not (pins == ins and np.array_equal(pu, u) and np.array_equal(pv, v)):
+        if not n or not (pins == ins and np.array_equal(pu, u) and np.array_equal(pv, v)):
             self.parallel_misses += 1
             return False
-        out[:] = res
+        out[:] = self._reply
         self.parallel_hits += 1
         return True
 
     def _drop_worker(self) -> None:
         if self._worker:
-            stop_worker(*self._worker)
+            stop_worker(*self._worker, raw=True)
         self._worker, self._pending = False, None
 
     # ------------------------------------------------------------------ outputs
@@ -184,17 +192,29 @@ class FEPlantSystem(LeafSystem):
         output.SetFromVector([self._v(context)[-1]])
 
 
-def _plant_step(system: FEPlantSystem, msg):
-    """Worker side: the next state vector for (state vector, cable (a,), insertion), or
-    None when the step raised something :meth:`FEPlantSystem._step_into` does not catch
-    (the parent then computes that step itself and meets the same error)."""
-    v, u, ins = msg
+def _plant_step(system: FEPlantSystem, msg: bytes):
+    """Worker side: the next state vector for the request [state vector | cable (a,) |
+    insertion] (float64 bytes), or None when the step raised something
+    :meth:`FEPlantSystem._step_into` does not catch (the parent then computes that step
+    itself and meets the same error)."""
+    req = np.frombuffer(msg, float).copy()   # (writeable, as the kernels take every array)
+    a = system.model.n_cables
+    v, u, ins = req[:-1 - a], req[-1 - a:-1], float(req[-1])
     out = np.empty_like(v)
     try:
         system._step_into(out, v, u, ins)
     except Exception:  # noqa: BLE001 - reported to the parent as "compute it yourself"
         return None
     return out
+
+
+def _steps(v: float, step: float) -> float:
+    """``v`` rounded to whole ``step`` (half to even; the sign of a zero kept), as
+    np.round(v / step) * step; ``v`` itself when ``step`` is 0."""
+    if not step > 0:
+        return v
+    q = v / step
+    return (math.copysign(round(q), q) if abs(q) < 2.0 ** 52 else q) * step
 
 
 class StepperDrives(LeafSystem):
@@ -212,11 +232,12 @@ class StepperDrives(LeafSystem):
         self.step = np.array([cable_step] * self.n + [insertion_step], float)
         self.vmax = np.array([cable_max_speed] * self.n + [insertion_max_speed], float)
         # Per-period constants of next_state: the largest move, whole steps per period at
-        # most (never zero: at least one step can always be made).
+        # most (never zero: at least one step can always be made); as Python floats, for
+        # the per-axis arithmetic of next_state (5 axes: numpy's per-call cost dominated).
         pos = self.step > 0
         dmax = self.vmax * self.period
-        self._dmax = np.where(pos, np.maximum(np.floor(dmax / np.where(pos, self.step, 1.0)), 1.0) * self.step, dmax)
-        self._all_steps = bool(pos.all())
+        dmax = np.where(pos, np.maximum(np.floor(dmax / np.where(pos, self.step, 1.0)), 1.0) * self.step, dmax)
+        self._axes = tuple(zip(self.step.tolist(), dmax.tolist()))
         self._u = self.DeclareVectorInputPort("cable_displacement", self.n)
         self._ins = self.DeclareVectorInputPort("insertion", 1)
         x0 = np.zeros(self.n + 1)
@@ -236,20 +257,18 @@ class StepperDrives(LeafSystem):
         return context.get_discrete_state(self._x).get_value()
 
     def next_state(self, x: np.ndarray, cmd: np.ndarray) -> np.ndarray:
-        """Axis positions after one period from ``x`` (a + 1) under command ``cmd`` (a + 1)."""
-        x = np.asarray(x, float)
-        cmd = np.asarray(cmd, float)
-        if not np.all(np.isfinite(cmd)):
-            return x.copy()  # hold position on a non-finite command
-        dmax = self._dmax
-        target = self._q(cmd)
-        return self._q(x + np.minimum(np.maximum(target - x, -dmax), dmax))
-
-    def _q(self, x):
-        """_quantise(x, self.step), without the masks when every axis is stepped."""
-        if self._all_steps:
-            return np.round(x / self.step) * self.step
-        return self._quantise(x, self.step)
+        """Axis positions after one period from ``x`` (a + 1) under command ``cmd`` (a + 1):
+        per axis, the command quantised to whole steps, approached by at most the period's
+        largest move, the result quantised (an axis with step 0 is not quantised). A
+        non-finite command holds the position."""
+        xs, cs = np.asarray(x, float).tolist(), np.asarray(cmd, float).tolist()
+        if not all(map(math.isfinite, cs)):
+            return np.array(xs)
+        out = []
+        for xi, ci, (st, dm) in zip(xs, cs, self._axes):
+            d = _steps(ci, st) - xi
+            out.append(_steps(xi + (dm if d > dm else -dm if d < -dm else d), st))
+        return np.array(out)
 
     def _update(self, context, discrete_state):
         cmd = np.concatenate([self._u.Eval(context), self._ins.Eval(context)])
