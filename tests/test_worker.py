@@ -52,3 +52,26 @@ def test_worker_ignores_ctrl_c_of_the_process_group():
         assert conn.recv() == "still here"
     finally:
         stop_worker(conn, proc)
+
+
+def _twice(msg: bytes):
+    import numpy as np
+    x = np.frombuffer(msg, float)
+    return None if x.size == 1 else 2.0 * x
+
+
+def test_raw_worker_answers_bytes_none_as_empty_and_stops():
+    import numpy as np
+    conn, proc = start_worker(_twice, "twice", raw=True)
+    try:
+        buf = np.empty(4)
+        for k in range(3):
+            conn.send_bytes(np.arange(4.0) + k)
+            assert conn.recv_bytes_into(buf) == 32
+            assert buf.tolist() == [2.0 * (i + k) for i in range(4)]
+        conn.send_bytes(np.zeros(1))            # the handler's None arrives as an empty message
+        assert conn.recv_bytes_into(buf) == 0
+    finally:
+        stop_worker(conn, proc, raw=True)
+    assert not proc.is_alive() and proc.exitcode == 0
+

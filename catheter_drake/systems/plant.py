@@ -39,14 +39,9 @@ from ..fem.model import FEModel, Inputs, ModelError
 from ..scenario import Scenario
 from .codec import BeamCodec
 from .ports import N_CABLES, ContactSet, PlantPorts, Shape
-from .worker import start_worker, stop_worker, wait_for
+from .worker import start_worker, stop_worker
 
 __all__ = ["FEPlantSystem", "StepperDrives", "TrackerModel", "add_simulated_plant", "plant_model"]
-
-# s the plant and its worker poll (yielding the core) for each other's message before
-# sleeping (worker.py's module doc: a sleeper woken by the pipe preempts the writer on a busy
-# machine); a closed loop's period is ~1 ms of wall time, so neither sleeps while it runs.
-WORKER_SPIN = 2e-3
 
 
 def plant_model(scenario: Scenario) -> FEModel:
@@ -134,8 +129,7 @@ class FEPlantSystem(LeafSystem):
             return
         if self._worker is None:
             try:
-                conn, proc = start_worker(functools.partial(_plant_step, self), "plant-fe-step", raw=True,
-                                          spin=WORKER_SPIN)
+                conn, proc = start_worker(functools.partial(_plant_step, self), "plant-fe-step", raw=True)
             except (OSError, ValueError):
                 self._worker = False  # no worker on this machine: every step is computed here
                 return
@@ -155,7 +149,7 @@ class FEPlantSystem(LeafSystem):
         pv, pu, pins = self._pending
         self._pending = None
         try:
-            if not wait_for(self._worker[0], 30.0, WORKER_SPIN):
+            if not self._worker[0].poll(30.0):
                 raise TimeoutError("plant worker silent for 30 s")
             n = self._worker[0].recv_bytes_into(self._reply)   # 0: the worker's "compute it yourself"
         except (OSError, EOFError, TimeoutError, multiprocessing.BufferTooShort):

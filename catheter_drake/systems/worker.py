@@ -4,43 +4,21 @@ Used to run an FE model's step on the second core (the simulated robot's step ah
 time, the virtual bench's robot). Forked, so the model and everything it needs are the
 parent's memory at the fork (nothing is pickled but the requests and the replies; with
 ``raw`` not even those: they are bytes, e.g. a float64 array's).
-
-``spin`` (s): how long a waiting side keeps polling (yielding its core between polls)
-before it sleeps. A process asleep on a pipe and woken by the other's write is, on a
-machine with no idle core, run on the writer's core and preempts it, typically for its
-whole step: the two processes then take turns instead of running side by side. A side
-that polls is never asleep when the other writes.
 """
 from __future__ import annotations
 
 import multiprocessing
 import os
 import signal
-import time
 from typing import Any, Callable
 
-__all__ = ["start_worker", "stop_worker", "wait_for"]
+__all__ = ["start_worker", "stop_worker"]
 
 _PARENT_CHECK = 1.0  # s between checks that the parent is still alive while idle
 
 
-def wait_for(conn, timeout: float, spin: float = 0.0) -> bool:
-    """True when a message is waiting on ``conn`` within ``timeout`` s: polled (the core
-    yielded between polls) for the first ``spin`` s, then waited for asleep."""
-    if spin > 0:
-        end = time.perf_counter() + min(spin, timeout)
-        while True:
-            if conn.poll(0):
-                return True
-            if time.perf_counter() >= end:
-                break
-            os.sched_yield()
-        timeout -= min(spin, timeout)
-    return conn.poll(max(timeout, 0.0))
-
-
 def _serve(conn, handle: Callable[[Any], Any], parent_end=None, parent_pid: int | None = None,
-           raw: bool = False, spin: float = 0.0) -> None:
+           raw: bool = False) -> None:
     """Reply ``handle(request)`` to every request until ``None`` (with ``raw``: an empty
     message), the pipe closes or the parent dies. With ``raw`` requests and replies are
     bytes (a reply None is sent as an empty message). The parent's end of the pipe, inherited by the fork, is closed here: else
@@ -59,7 +37,7 @@ def _serve(conn, handle: Callable[[Any], Any], parent_end=None, parent_pid: int 
         parent_end.close()
     while True:
         try:
-            if not wait_for(conn, _PARENT_CHECK, spin):
+            if not conn.poll(_PARENT_CHECK):
                 if parent_pid is not None and os.getppid() != parent_pid:
                     return
                 continue
@@ -78,12 +56,12 @@ def _serve(conn, handle: Callable[[Any], Any], parent_end=None, parent_pid: int 
             return
 
 
-def start_worker(handle: Callable[[Any], Any], name: str, raw: bool = False, spin: float = 0.0):
-    """Fork a daemon process serving ``handle`` (``raw``, ``spin``: see the module doc);
-    returns (parent connection, process)."""
+def start_worker(handle: Callable[[Any], Any], name: str, raw: bool = False):
+    """Fork a daemon process serving ``handle`` (``raw``: bytes in and out, see the module
+    doc); returns (parent connection, process)."""
     ctx = multiprocessing.get_context("fork")
     conn, child = ctx.Pipe()
-    proc = ctx.Process(target=_serve, args=(child, handle, conn, os.getpid(), raw, spin), name=name, daemon=True)
+    proc = ctx.Process(target=_serve, args=(child, handle, conn, os.getpid(), raw), name=name, daemon=True)
     proc.start()
     child.close()
     return conn, proc
