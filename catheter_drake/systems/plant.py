@@ -236,19 +236,22 @@ class StepperDrives(LeafSystem):
         self._ins = self.DeclareVectorInputPort("insertion", 1)
         x0 = np.zeros(self.n + 1)
         x0[-1] = self._quantise(np.array([initial_insertion]), self.step[-1:])[0]
-        self._x = self.DeclareDiscreteState(x0)
+        # Two state groups, cables and insertion, each its own output port: evaluated by
+        # Drake itself, no Python call per evaluation (the plant reads both every period).
+        self._xc = self.DeclareDiscreteState(x0[:self.n])
+        self._xi = self.DeclareDiscreteState(x0[self.n:])
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
-        xd = {self.xd_ticket()}
-        self.DeclareVectorOutputPort("cable_displacement", self.n,
-                                     lambda c, o: o.SetFromVector(self._xv(c)[:self.n]), xd)
-        self.DeclareVectorOutputPort("insertion", 1, lambda c, o: o.SetFromVector(self._xv(c)[self.n:]), xd)
+        self.DeclareStateOutputPort("cable_displacement", self._xc)
+        self.DeclareStateOutputPort("insertion", self._xi)
 
     @staticmethod
     def _quantise(x, step):
         return np.where(step > 0, np.round(x / np.where(step > 0, step, 1.0)) * step, x)
 
     def _xv(self, context):
-        return context.get_discrete_state(self._x).get_value()
+        """The axis positions (a + 1) in the Context: cables, then insertion."""
+        return np.concatenate((context.get_discrete_state(self._xc).get_value(),
+                               context.get_discrete_state(self._xi).get_value()))
 
     def next_state(self, x: np.ndarray, cmd: np.ndarray) -> np.ndarray:
         """Axis positions after one period from ``x`` (a + 1) under command ``cmd`` (a + 1):
@@ -266,7 +269,9 @@ class StepperDrives(LeafSystem):
 
     def _update(self, context, discrete_state):
         cmd = np.concatenate([self._u.Eval(context), self._ins.Eval(context)])
-        discrete_state.get_mutable_vector(self._x).SetFromVector(self.next_state(self._xv(context), cmd))
+        x = self.next_state(self._xv(context), cmd)
+        discrete_state.get_mutable_vector(self._xc).SetFromVector(x[:self.n])
+        discrete_state.get_mutable_vector(self._xi).SetFromVector(x[self.n:])
         return EventStatus.Succeeded()
 
 
