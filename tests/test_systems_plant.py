@@ -211,3 +211,32 @@ def test_simulated_plant_counts_a_failed_step_and_holds_its_state(scenario):
     sim.AdvanceTo(0.035)                                   # updates at 0, 0.01, 0.02, 0.03
     assert fe.GetOutputPort("step_failures").Eval(ctx)[0] == 4
     assert np.array_equal(np.array(ctx.get_discrete_state(0).get_value())[:-1], v[:-1])
+
+
+@pytest.mark.parametrize("frictional", [False, True])
+def test_codec_keeps_the_largest_contacts_and_clears_the_rest(frictional):
+    from types import SimpleNamespace
+    from catheter_drake.systems.codec import BeamCodec
+    env = SimpleNamespace(frictional=frictional)
+    codec = BeamCodec(SimpleNamespace(n_nodes=2, n_cables=4, state_vector_size=5, environment=env), 3)
+    v = np.full(codec.size, 7.0)                 # stale values everywhere
+    mag = np.array([1.0, 5.0, 2.0, 4.0, 3.0])
+    pts = np.arange(15.0).reshape(5, 3)
+    nrm = -np.arange(15.0).reshape(5, 3)
+    fr = 0.1 * np.arange(15.0).reshape(5, 3)
+    assert codec.pack_contacts(v, pts, nrm, mag, fr if frictional else None) == 2
+    c = codec.contacts(v)
+    assert c.magnitudes.tolist() == [5.0, 4.0, 3.0]   # the three largest, largest first
+    assert np.array_equal(c.points, pts[[1, 3, 4]]) and np.array_equal(c.normals, nrm[[1, 3, 4]])
+    if frictional:
+        assert np.array_equal(c.friction, fr[[1, 3, 4]])
+    assert np.all(v[:5] == 7.0)                      # the state part untouched
+    # fewer contacts next time: in their order, the rest of the block zero
+    assert codec.pack_contacts(v, pts[:1], nrm[:1], mag[:1]) == 0
+    c = codec.contacts(v)
+    assert c.count == 1 and c.magnitudes.tolist() == [1.0] and np.array_equal(c.points, pts[:1])
+    assert np.all(v[codec.o_c + 1 + codec.w:] == 0.0)
+    if frictional:
+        assert np.all(c.friction == 0.0)             # none given
+    assert codec.pack_contacts(v, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)) == 0
+    assert codec.contacts(v).count == 0 and np.all(v[codec.o_c + 1:] == 0.0)
