@@ -266,3 +266,79 @@ def test_an_unknown_kernel_set_is_refused():
     from catheter_drake.fem._jit import ensure_compiled
     with pytest.raises(ValueError, match="kernel_set 'frictions'"):
         ensure_compiled(kernel_set="frictions")
+
+
+KERNELS = '''
+import numpy as np
+from catheter_drake.fem._jit import njit
+
+@njit
+def affine(x):
+    return 2.0 * x + 1.0
+
+@njit
+def squares(n):   # an array allocated by numba's runtime
+    return np.arange(n) ** 2.0
+
+@njit
+def calls_affine(x):   # compiled after affine was loaded: links affine's cached bitcode
+    return 3.0 * affine(x)
+'''
+
+LOAD = """
+import sys
+import kernels_under_test as k
+a, s = k.affine(2.0), float(k.squares(5).sum())
+loaded = tuple(sum(f.stats.cache_hits.values()) for f in (k.affine, k.squares))
+registries = [m for m in ("numba.np.arraymath", "numba.np.linalg", "scipy.linalg") if m in sys.modules]
+c = k.calls_affine(2.0) if len(sys.argv) > 1 else None
+print(repr((a, s, loaded, registries, c)))
+"""
+
+
+def test_cached_kernels_load_without_numbas_registries_and_link_into_later_callers(tmp_path):
+    """A kernel loaded from the cache (catheter_drake/fem/_jit.py _Cache) runs as compiled,
+    its array allocated by numba's runtime; loading imports none of numba's compile-time
+    registries; a kernel compiled afterwards in the same process that calls it links its
+    bitcode (parsed then) and computes the closed form."""
+    import ast
+    (tmp_path / "kernels_under_test.py").write_text(KERNELS)
+    cache = tmp_path / "cache"
+    path = {"PYTHONPATH": os.pathsep.join([str(tmp_path), str(PACKAGE.parent)])}
+    first = _run(LOAD, cache, **path)   # compiles affine and squares into the cache
+    assert first.returncode == 0, first.stderr[-3000:]
+    assert ast.literal_eval(first.stdout.strip())[:3] == (5.0, 30.0, (0, 0))
+    later = _run(["-c", LOAD, "link"], cache, **path)
+    assert later.returncode == 0, later.stderr[-3000:]
+    a, s, loaded, registries, c = ast.literal_eval(later.stdout.strip())
+    assert (a, s, loaded) == (5.0, 30.0, (1, 1))   # 2*2+1, 0+1+4+9+16, both from the cache
+    assert registries == []
+    assert c == 15.0   # 3*(2*2+1)
+
+
+SLICE = """
+import numpy as np
+from numba import njit
+from catheter_drake.fem._jit import _cheap_shape_error
+_cheap_shape_error()
+
+@njit(cache=False)
+def put(a, b):
+    a[1:3] = b
+    return a
+
+print(put(np.zeros(4), np.array([2.0, 3.0])).tolist())
+try:
+    put(np.zeros(4), np.ones(3))
+except ValueError as e:
+    print("ValueError:", e)
+"""
+
+
+def test_a_slice_assignment_of_another_shape_still_raises_once_its_error_is_cheap(tmp_path):
+    """catheter_drake/fem/_jit.py _cheap_shape_error (done before a process first compiles
+    a package kernel): the assignment itself unchanged, a shape mismatch a ValueError."""
+    p = _run(SLICE, tmp_path / "cache")
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert p.stdout.splitlines() == ["[0.0, 2.0, 3.0, 0.0]",
+                                     "ValueError: cannot assign slice from input of different size"], p.stdout

@@ -8,7 +8,10 @@ Each process imports the package and runs one of every compiled pass on the ship
 models (an FE-loop step through the S-tube with contacts, an equilibrium solve, a
 static-demo equilibrium with sphere and capsule obstacles, a contact LCP and a cold and a
 warm inverse), and prints its wall time. The numba cache goes to a fresh temporary folder
-(``NUMBA_CACHE_DIR``), so the repository's own cache is neither used nor touched.
+(``NUMBA_CACHE_DIR``), so the repository's own cache is neither used nor touched. Python
+caches the package's bytecode as an installed package has it (``PYTHONDONTWRITEBYTECODE``
+removed from the runs' environment; ``--no-bytecode-cache`` keeps it: each process then
+compiles the package's sources again, about 0.35 s).
 
 With ``--base REV`` the package of git revision REV (``git archive``) is timed too, its
 runs alternating with this tree's, so that both see the same load; the CPU seconds (the
@@ -21,12 +24,13 @@ seconds, exclusive of the compilations nested in them) and its share in LLVM's
 finalisation (each library's linked module optimised and turned into machine code, the
 callees' code included).
 
-    python -m tools.bench_compile [--repeat 3] [--base REV] [--no-serial]
+    python -m tools.bench_compile [--repeat 3] [--later 2] [--base REV] [--no-serial] [--no-bytecode-cache]
     python -m tools.bench_compile --profile [GROUP ...] [--top 12]
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import resource
 import subprocess
@@ -138,10 +142,13 @@ def profile(groups: list[str], top: int) -> None:
                     print(f"      {sig}")
 
 
-def run_once(cache: str, ahead: bool = True, root: str | None = None) -> tuple[float, float]:
+def run_once(cache: str, ahead: bool = True, root: str | None = None, bytecode: bool = True) -> tuple[float, float]:
     """(wall, CPU) seconds of one benchmark process (CPU: user + system of it and the
-    compiling workers it waited for), on the package under ``root`` (default: this tree)."""
+    compiling workers it waited for), on the package under ``root`` (default: this tree);
+    with ``bytecode``, Python's bytecode cache on (as in an installed package)."""
     env = dict(os.environ, NUMBA_CACHE_DIR=cache, CATHETER_DRAKE_PRECOMPILE="1" if ahead else "0")
+    if bytecode:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
     if root is not None:
         env["PYTHONPATH"] = os.pathsep.join([root] + [q for q in [os.environ.get("PYTHONPATH")] if q])
     t0 = time.perf_counter()
@@ -178,10 +185,14 @@ def _line(label: str, runs: list[tuple[float, float]]) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--repeat", type=int, default=3, help="fresh caches to time (each: one cold, two warm runs)")
+    ap.add_argument("--repeat", type=int, default=3, help="fresh caches to time (each: one first run)")
+    ap.add_argument("--later", type=int, default=2,
+                    help="later runs on each fresh cache (with --base: the trees' alternately)")
     ap.add_argument("--base", help="also time this git revision, alternately with this tree (A/B)")
     ap.add_argument("--no-serial", action="store_true",
                     help="skip the first run with each kernel compiled at its first call")
+    ap.add_argument("--no-bytecode-cache", action="store_true",
+                    help="keep PYTHONDONTWRITEBYTECODE (each process compiles the package's sources again)")
     ap.add_argument("--profile", nargs="*", metavar="GROUP",
                     help="instead: per-kernel compile CPU seconds of these groups of catheter_drake.cli.compile "
                          "(all without names)")
@@ -194,24 +205,29 @@ def main(argv=None) -> int:
             raise SystemExit(f"error: --profile: unknown group(s) {bad}; known: {sorted(GROUPS)}")
         profile(a.profile or list(GROUPS), a.top)
         return 0
-    if a.repeat < 1:
-        raise SystemExit("error: --repeat must be >= 1")
+    if a.repeat < 1 or a.later < 1:
+        raise SystemExit("error: --repeat and --later must be >= 1")
     with tempfile.TemporaryDirectory(prefix="bench-compile-base-") as base_dir:
         roots = {"this tree": str(ROOT)}
         if a.base:
             roots = {f"base {a.base}": extract(a.base, base_dir), **roots}
         res = {k: {"cold": [], "serial": [], "warm": []} for k in roots}
         loads = []
+        bc = not a.no_bytecode_cache
         for _ in range(a.repeat):
-            for name, root in roots.items():
-                r = res[name]
-                loads.append(os.getloadavg()[0])
-                if not a.no_serial:
-                    with tempfile.TemporaryDirectory(prefix="numba-cache-") as d:
-                        r["serial"].append(run_once(d, ahead=False, root=root))
-                with tempfile.TemporaryDirectory(prefix="numba-cache-") as d:
-                    r["cold"].append(run_once(d, root=root))
-                    r["warm"] += [run_once(d, root=root), run_once(d, root=root)]
+            with contextlib.ExitStack() as stack:
+                caches = {}
+                for name, root in roots.items():
+                    r = res[name]
+                    loads.append(os.getloadavg()[0])
+                    if not a.no_serial:
+                        with tempfile.TemporaryDirectory(prefix="numba-cache-") as d:
+                            r["serial"].append(run_once(d, ahead=False, root=root, bytecode=bc))
+                    caches[name] = stack.enter_context(tempfile.TemporaryDirectory(prefix="numba-cache-"))
+                    r["cold"].append(run_once(caches[name], root=root, bytecode=bc))
+                for _ in range(a.later):   # the trees' later runs alternately
+                    for name, root in roots.items():
+                        res[name]["warm"].append(run_once(caches[name], root=root, bytecode=bc))
         for name, r in res.items():
             print(f"[{name}]")
             print("  " + _line(f"first run, kernels compiled ahead in parallel ({os.cpu_count()} CPUs)", r["cold"]))
@@ -223,6 +239,7 @@ def main(argv=None) -> int:
             for case in ("cold", "warm"):
                 print(f"ratio this tree / base, {case}: wall {np.median([x[0] for x in rb[case]]) / np.median([x[0] for x in ra[case]]):.2f}, "
                       f"CPU {np.median([x[1] for x in rb[case]]) / np.median([x[1] for x in ra[case]]):.2f}")
+    print(f"Python's bytecode cache: {'off (PYTHONDONTWRITEBYTECODE kept)' if a.no_bytecode_cache else 'on'}")
     print(f"load average (1 min) at the runs' starts: median {np.median(loads):.2f} (min {min(loads):.2f}, "
           f"max {max(loads):.2f}), now {os.getloadavg()[0]:.2f}")
     return 0

@@ -18,18 +18,41 @@ MESSAGE = "compiling FE kernels (first run only)…"
 FRICTION_MESSAGE = "compiling the friction kernels (first use only)…"
 
 
+def _cheap_shape_error() -> None:
+    """Make numba's slice assignments (in this process) raise numba's own message for
+    targets without strings on a shape mismatch ("cannot assign slice from input of
+    different size", no shapes): formatting the shapes compiles numba's string machinery,
+    3-4 s of CPU in each process that compiles a slice assignment. Done before a process's
+    first compilation of a package kernel."""
+    from numba.core.registry import cpu_target
+    from numba.np import arrayobj
+    cpu_target.target_context.refresh()   # (numba's registries, as its compiler loads them)
+    fnty = cpu_target.typing_context.resolve_value_type(arrayobj.raise_with_shape_context)
+    for t in fnty.templates:
+        if getattr(t, "_overload_func", None) is arrayobj.ol_raise_with_shape_context_cpu:
+            t._overload_func = staticmethod(arrayobj.ol_raise_with_shape_context_generic)
+
+
 class _FirstCompile(event.Listener):
-    """Prints :data:`MESSAGE` once, at the first cache miss of a catheter_drake kernel."""
+    """At the first cache miss of a catheter_drake kernel: prints :data:`MESSAGE` (once a
+    process) and makes slice assignments' shape error cheap to compile (:func:`_cheap_shape_error`)."""
 
     said = False
+    patched = False
 
     def on_start(self, ev):
-        if not _FirstCompile.said and ev.data is not None:
-            disp = ev.data.get("dispatcher")
-            mod = getattr(getattr(disp, "py_func", None), "__module__", "") or ""
-            if mod.startswith("catheter_drake"):
-                _FirstCompile.said = True
-                print(MESSAGE, file=sys.stderr, flush=True)
+        if (_FirstCompile.said and _FirstCompile.patched) or ev.data is None:
+            return
+        disp = ev.data.get("dispatcher")
+        mod = getattr(getattr(disp, "py_func", None), "__module__", "") or ""
+        if not mod.startswith("catheter_drake"):
+            return
+        if not _FirstCompile.patched:
+            _FirstCompile.patched = True
+            _cheap_shape_error()
+        if not _FirstCompile.said:
+            _FirstCompile.said = True
+            print(MESSAGE, file=sys.stderr, flush=True)
 
     def on_end(self, ev):
         pass
@@ -39,13 +62,90 @@ event.register("numba:compile", _FirstCompile())
 
 
 def njit(fn=None, **kw):
-    """``numba.njit(cache=True, nogil=True, error_model="numpy")`` (options may be added)."""
+    """``numba.njit(cache=True, nogil=True, error_model="numpy")`` (options may be added),
+    its on-disk cache loading as :class:`_Cache` does."""
     kw.setdefault("cache", True)
     kw.setdefault("nogil", True)
     kw.setdefault("error_model", "numpy")
     if fn is None:
-        return lambda f: numba.njit(**kw)(f)
-    return numba.njit(**kw)(fn)
+        return lambda f: njit(f, **kw)
+    cache = kw.pop("cache")
+    disp = numba.njit(**kw)(fn)
+    if cache:
+        disp._cache = _Cache(disp.py_func)   # (what numba's Dispatcher.enable_caching does, with our class)
+    return disp
+
+
+# ----------------------------------------------------------------------------- loading
+# A later run's cost is mostly numba loading the cached kernels. numba's cache loads each
+# kernel's machine code and, before that, (1) refreshes the target context: imports every
+# typing and lowering registry of numba (numba.np.linalg's BLAS check imports scipy.linalg),
+# which only compiling needs (numba's compiler refreshes the context itself before
+# compiling), and (2) parses the kernel's whole LLVM bitcode (its callees' included) and
+# lists its symbols, which only linking the kernel into a caller compiled later needs. The
+# cache below does neither at load: it starts numba's runtime (NRT, which the machine code
+# calls) and loads the machine code; the bitcode is parsed if a caller is compiled.
+
+from numba.core import caching as _caching, compiler as _compiler   # noqa: E402
+from numba.core.codegen import JITCodeLibrary as _JITCodeLibrary   # noqa: E402
+
+
+class _Library(_JITCodeLibrary):
+    """A kernel's code library loaded from the cache: machine code, and the bitcode (for
+    linking into a caller compiled later) parsed at its first use."""
+
+    _bitcode = None
+
+    def _get_module_for_linking(self):
+        if self._shared_module is None and self._bitcode is not None:
+            from llvmlite import binding
+            self._shared_module = binding.parse_bitcode(self._bitcode)
+            self._bitcode = None
+            self._codegen._engine._load_defined_symbols(self._shared_module)
+        return super()._get_module_for_linking()
+
+    def get_pointer_to_function(self, name):
+        if self._bitcode is not None and not self._codegen._engine.is_symbol_defined(name):
+            self._get_module_for_linking()   # (its symbols listed)
+        return super().get_pointer_to_function(name)
+
+
+class _CacheImpl(_caching.CompileResultCacheImpl):
+    """numba's compile-result cache, rebuilding a nopython kernel with :class:`_Library`."""
+
+    def rebuild(self, target_context, payload):
+        # payload: CompileResult._reduce() of numba 0.5x-0.6x; anything else numba's way
+        if len(payload) != 9 or payload[0][1] != "object" or payload[4] or payload[5] or payload[7]:
+            return super().rebuild(target_context, payload)
+        (name, _, (object_code, bitcode)), fndesc, env, signature, _, lifted, typeann, _, envs = payload
+        codegen = target_context.codegen()
+        lib = _Library(codegen, name)
+        lib.enable_object_caching()
+        lib._set_compiled_object(object_code)
+        lib._bitcode = bitcode
+        lib._finalize_final_module()
+        codegen._engine._defined_symbols.add(fndesc.llvm_cpython_wrapper_name)
+        cres = _compiler.CompileResult(
+            target_context=target_context, typing_context=target_context.typing_context, library=lib,
+            environment=env, entry_point=target_context.get_executable(lib, fndesc, env), fndesc=fndesc,
+            type_annotation=typeann, signature=signature, objectmode=False, lifted=lifted, typing_error=None,
+            call_helper=None, metadata=None, reload_init=[], referenced_envs=envs)
+        for e in envs:
+            codegen.set_env(e.env_name, e)
+        return cres
+
+
+class _Cache(_caching.FunctionCache):
+    """numba's on-disk cache of a kernel (same files, same index), loading without the
+    context refresh and the bitcode parse (see above)."""
+
+    _impl_class = _CacheImpl
+
+    def load_overload(self, sig, target_context):
+        from numba.core.runtime import rtsys
+        rtsys.initialize(target_context)
+        with self._guard_against_spurious_io_errors():
+            return self._load_overload(sig, target_context)
 
 
 # ----------------------------------------------------------------------------- first run
