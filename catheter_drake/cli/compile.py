@@ -172,8 +172,8 @@ NEEDS = {"mode_qp": ("lcp",), "lcp": (), "cables": (), "inverse": ("mode_qp", "l
 have filled the cache, so that it loads them from there instead of compiling them again
 in its own process (the mode search calls the LCP module's least squares and SVD)."""
 
-COST = {"mode_qp": 19.0, "lcp": 11.0, "inverse": 17.5, "cables": 5.0, "model": 58.0, "detection": 25.0,
-        "friction": 28.0, "friction_plan": 27.0, "solvers": 5.0}
+COST = {"mode_qp": 12.0, "lcp": 9.0, "inverse": 12.5, "cables": 5.0, "model": 34.5, "detection": 18.5,
+        "friction": 17.5, "friction_plan": 16.5, "solvers": 13.0}
 """Each group's compile CPU seconds (as measured with :data:`LOG_ENV`, on a cache holding
 its :data:`NEEDS`): only the order of :func:`next_group` depends on them."""
 
