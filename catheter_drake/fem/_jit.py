@@ -116,6 +116,7 @@ class _CacheImpl(_caching.CompileResultCacheImpl):
     def rebuild(self, target_context, payload):
         # payload: CompileResult._reduce() of numba 0.5x-0.6x; anything else numba's way
         if len(payload) != 9 or payload[0][1] != "object" or payload[4] or payload[5] or payload[7]:
+            target_context.refresh()   # (as numba's load_overload does)
             return super().rebuild(target_context, payload)
         (name, _, (object_code, bitcode)), fndesc, env, signature, _, lifted, typeann, _, envs = payload
         codegen = target_context.codegen()
