@@ -88,7 +88,8 @@ from ..fem._jit import njit
 from ..fem.constraint_space import ConstraintSpace
 from .lcp import _F as _LF
 from .lcp import _L as _LL
-from .lcp import LcpResidual, _first_stage, _lcp_residual_free, _pivot, _residual_free_kernel, solve_lcp
+from .lcp import (LcpResidual, _first_stage, _lcp_residual_free, _pivot, _residual_free_kernel, _solve_checked,
+                  solve_lcp)
 from .mode_qp import _INSIDE as _QP_INSIDE
 from .mode_qp import _NOT_PD as _QP_NOT_PD
 from .mode_qp import _OUTSIDE as _QP_OUTSIDE
@@ -284,13 +285,19 @@ class _Contacts:
         # of a validated constraint space, or non-finite entries make the residual NaN (not
         # accepted) and solve_lcp below raises on them, as it would have
         lam0 = None if lam_c0 is None else np.asarray(lam_c0, float)
+        r = None
         if lam0 is None or (lam0.shape == q.shape and np.isfinite(lam0).all()):
-            lam, w, _, _, res = _first_stage(self.Wcc, q, self.u, None, lam0, 10 * self.n_c + 20)
+            t0 = time.perf_counter()
+            first = _first_stage(self.Wcc, q, self.u, None, lam0, 10 * self.n_c + 20)
+            lam, w, _, _, res = first
             if res is not None and res.rel <= tol:   # = solve_lcp's "solved"
                 if not full:
                     return lam
                 return ContactForces(self.P, self.N, lam, lam[:, None] * self.N, w, res, "solved")
-        r = solve_lcp(self.Wcc, q, tol=tol, lam0=lam_c0)
+            if np.isfinite(q).all():   # (solve_lcp's checks passed: on from its stage 2)
+                r = _solve_checked(self.Wcc, q, self.u, None, tol, lam0, 10 * self.n_c + 20, t0, first)
+        if r is None:
+            r = solve_lcp(self.Wcc, q, tol=tol, lam0=lam_c0)
         lam_c = r.lam if r.ok else np.maximum(r.lam, 0.0)
         if not full:
             return lam_c

@@ -181,7 +181,7 @@ def _check_args(W, q, upper):
     if not np.isfinite(q).all():
         raise ValueError("solve_lcp: q contains non-finite entries")
     if upper is None:
-        u = np.full(n, np.inf)
+        u = _no_bounds(n)
     else:
         u = np.broadcast_to(np.asarray(upper, float), (n,)).copy()
         if np.any(np.isnan(u)) or np.any(u < 0):
@@ -548,7 +548,26 @@ def solve_lcp(W: np.ndarray, q: np.ndarray, upper: np.ndarray | None = None,
         lam0 = np.asarray(lam0, float)
         if lam0.shape != (n,) or not np.isfinite(lam0).all():
             raise ValueError(f"solve_lcp: lam0 must be finite with shape ({n},), got {lam0.shape}")
-    lam, w, its, code, res = _first_stage(W, q, u, upper, lam0, max_iter)
+    return _solve_checked(W, q, u, upper, tol, lam0, max_iter, t0)
+
+
+_INF = np.full(1024, np.inf)   # (no upper bounds: slices of it as the (n,) bounds; never written)
+
+
+def _no_bounds(n: int) -> np.ndarray:
+    """The (n,) bounds array of an LCP without upper bounds (all inf; read only by the solvers)."""
+    return _INF[:n] if n <= _INF.shape[0] else np.full(n, np.inf)
+
+
+def _solve_checked(W, q, u, upper, tol, lam0, max_iter, t0, first=None) -> LcpResult:
+    """:func:`solve_lcp` from its stage 1 on arguments it has checked (or that are known
+    valid): W (n, n) and q (n,) finite float arrays with n > 0, ``u`` the (n,) bounds
+    (:func:`_no_bounds` for none), ``upper`` None exactly when there are none, ``lam0`` None
+    or finite (n,), ``max_iter`` an int, ``t0`` the perf_counter start of the solve.
+    ``first``: the result of :func:`_first_stage` already run on these arguments (a caller
+    that tried stage 1 alone); the solve then continues from stage 2 without repeating it."""
+    n = q.shape[0]
+    lam, w, its, code, res = _first_stage(W, q, u, upper, lam0, max_iter) if first is None else first
     reason = _REASONS[code]
     if code == _OK:
         if res.rel <= tol:

@@ -47,7 +47,7 @@ from .constraint_space import ConstraintSpace
 from .contacts import ContactSampler, Contacts, _jacobian_rows, curvature_kernel
 from ..geometry.environment import _NO_PIECES, _NO_TUBE
 from ..control.friction import solve_friction
-from ..control.lcp import solve_lcp
+from ..control.lcp import _no_bounds, _solve_checked, solve_lcp
 
 __all__ = ["BeamState", "Inputs", "StepResult", "FEModel", "CatheterSim", "Linearisation", "ModelError"]
 
@@ -642,7 +642,13 @@ class FEModel:
         if b > u and n_t:
             lam[u:b], comp, comp_rel, status = self._friction_forces(lin, np.arange(u, b), Wu, qu, lam0)
         elif b > u:
-            res = solve_lcp(0.5 * (Wu + Wu.T), qu, lam0=lam0[u:b] if lam0 is not None else None)
+            Ws, n = 0.5 * (Wu + Wu.T), b - u
+            l0 = lam0[u:b] if lam0 is not None else None
+            if _all_finite(Ws.reshape(-1), qu) and (l0 is None or _all_finite(l0, _NO_VEC)):
+                # (what solve_lcp would check, passed: its solve without the checks)
+                res = _solve_checked(Ws, qu, _no_bounds(n), None, 1e-12, l0, 10 * n + 20, time.perf_counter())
+            else:
+                res = solve_lcp(Ws, qu, lam0=l0)   # (raises on the non-finite entries)
             lam[u:b] = res.lam
             if not res.status.startswith("solved"):
                 status = f"lcp {res.status}"
