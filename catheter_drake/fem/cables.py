@@ -214,12 +214,11 @@ def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, sense, want_K, delta
     if not want_K:
         return -1
     P = np.empty((3, 3))
-    E = np.zeros((3, 12))
-    PE = np.empty((3, 12))
+    Sa = np.zeros((3, 3))   # E = [I, Sa, -I, Sb]: Sa = -[w_a]x, Sb = [w_b]x
+    Sb = np.zeros((3, 3))
+    PA = np.empty((3, 3))
+    PB = np.empty((3, 3))
     acc = np.empty((12, 12))   # one element's block (lower triangle), all its cables' spans added
-    for r in range(3):
-        E[r, r] = 1.0
-        E[r, 6 + r] = -1.0
     for e in range(N - 1):
         loaded = False
         for k in range(a):
@@ -230,32 +229,36 @@ def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, sense, want_K, delta
                     for c in range(r + 1):
                         acc[r, c] = K[e, r, c]
                 loaded = True
-            # span block E^T P E, P = (T / l)(I - t t^T), E = [I, -[w_a]x, -I, [w_b]x]
+            # span block E^T P E, P = (T / l)(I - t t^T) (exactly symmetric), E = [I, Sa, -I, Sb]:
+            # its lower 3 x 3 blocks X_i^T P X_j (X = I, Sa, -I, Sb), each entry the sum over the
+            # three rows in order, as the full product's (to the last bit); spans added in
+            # cable order onto the guide terms; K stays exactly symmetric (its guide terms are).
             sc = (T[k] * ratio[e, k] if fric else T[k]) / ln[e, k]
             for r in range(3):
                 for c in range(3):
                     P[r, c] = sc * ((1.0 if r == c else 0.0) - tt[e, k, r] * tt[e, k, c])
             wa0, wa1, wa2 = w[e, k, 0], w[e, k, 1], w[e, k, 2]
             wb0, wb1, wb2 = w[e + 1, k, 0], w[e + 1, k, 1], w[e + 1, k, 2]
-            E[0, 4], E[0, 5], E[1, 3], E[1, 5], E[2, 3], E[2, 4] = wa2, -wa1, -wa2, wa0, wa1, -wa0
-            E[0, 10], E[0, 11], E[1, 9], E[1, 11], E[2, 9], E[2, 10] = -wb2, wb1, wb2, -wb0, -wb1, wb0
-            # E^T P E from its blocks: E's position columns are +-I (rows 0-2 and 6-8 of the
-            # product are +-P E, exactly), only its rotation columns need sums; each sum runs
-            # over all three rows in order, its zero terms exact, so the result is that of the
-            # full product to the last bit. The spans are added in cable order, as one by one
-            # into K, and K stays exactly symmetric (its guide terms are).
+            Sa[0, 1], Sa[0, 2], Sa[1, 0], Sa[1, 2], Sa[2, 0], Sa[2, 1] = wa2, -wa1, -wa2, wa0, wa1, -wa0
+            Sb[0, 1], Sb[0, 2], Sb[1, 0], Sb[1, 2], Sb[2, 0], Sb[2, 1] = -wb2, wb1, wb2, -wb0, -wb1, wb0
             for r in range(3):
-                for c in range(12):
-                    PE[r, c] = P[r, 0] * E[0, c] + P[r, 1] * E[1, c] + P[r, 2] * E[2, c]
-            for r in range(12):
-                blk = r // 3
-                for c in range(r + 1):
-                    if blk == 0:
-                        acc[r, c] += PE[r, c]
-                    elif blk == 2:
-                        acc[r, c] += -PE[r - 6, c]
-                    else:
-                        acc[r, c] += E[0, r] * PE[0, c] + E[1, r] * PE[1, c] + E[2, r] * PE[2, c]
+                for c in range(3):
+                    PA[r, c] = P[r, 0] * Sa[0, c] + P[r, 1] * Sa[1, c] + P[r, 2] * Sa[2, c]
+                    PB[r, c] = P[r, 0] * Sb[0, c] + P[r, 1] * Sb[1, c] + P[r, 2] * Sb[2, c]
+            for i in range(3):
+                for j in range(3):
+                    pij, paij, pbji = P[i, j], PA[i, j], PB[j, i]
+                    if j <= i:
+                        acc[i, j] += pij
+                        acc[3 + i, 3 + j] += Sa[0, i] * PA[0, j] + Sa[1, i] * PA[1, j] + Sa[2, i] * PA[2, j]
+                        acc[6 + i, 6 + j] += pij
+                        acc[9 + i, 9 + j] += Sb[0, i] * PB[0, j] + Sb[1, i] * PB[1, j] + Sb[2, i] * PB[2, j]
+                    acc[3 + i, j] += PA[j, i]
+                    acc[6 + i, j] += -pij
+                    acc[6 + i, 3 + j] += -paij
+                    acc[9 + i, j] += pbji
+                    acc[9 + i, 3 + j] += Sb[0, i] * PA[0, j] + Sb[1, i] * PA[1, j] + Sb[2, i] * PA[2, j]
+                    acc[9 + i, 6 + j] += -pbji
         if loaded:
             for r in range(12):
                 for c in range(r + 1):

@@ -408,6 +408,13 @@ class FEModel:
             f[-1, 3:] += np.asarray(inputs.tip_moment, float)
         return f.reshape(-1)
 
+    def _frictional(self, env) -> bool:
+        """``env.frictional``, evaluated once per friction array of the environment."""
+        fr = env.friction
+        if getattr(self, "_friction_of", None) is not fr:
+            self._friction_of, self._any_friction = fr, env.frictional
+        return self._any_friction
+
     def _linearise(self, state: BeamState, inputs: Inputs, with_contacts: bool = True,
                    rot=None, anchor: BeamState | None = None, held: np.ndarray | None = None) -> _Linearisation:
         """Steps 1-4 of the module docstring at ``state``: contact detection and the cable
@@ -455,7 +462,7 @@ class FEModel:
         tube = env.tube_data if curv else _NO_TUBE
         tab = env.tube_tables if curv else _NO_PIECES
         sel = None
-        if anchor is not None and n_c and env.frictional:
+        if anchor is not None and n_c and self._frictional(env):
             sel = np.flatnonzero(env.friction[contacts.source] > 0.0)
         if sel is not None and len(sel):
             n_t = 2 * len(sel)
