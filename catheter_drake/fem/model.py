@@ -424,7 +424,9 @@ class FEModel:
         material point since the anchor. ``held``: the cables' held span tensions with
         tendon-sheath friction (default ``state.cable_profile``)."""
         p, R = state.p, state.R
-        contacts = self.sampler.detect(p, self.environment, R) if with_contacts else Contacts.empty()
+        # (_E: the shared empty contacts, as detect's for no environment: no entries to change)
+        contacts = self.sampler.detect(p, self.environment, R) if with_contacts and self.environment is not None \
+            else _E
         N = self.n_nodes
         T = None
         fr = None
