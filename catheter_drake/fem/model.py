@@ -65,6 +65,7 @@ _NO_Z = np.zeros((0, 0))
 _NO_ORDER = np.zeros(0, np.int64)
 _NO_ROT_TERMS = (np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 6, 3)))
 _E = Contacts.empty()
+_NO_FRICTION_CONTACTS = np.zeros(0, dtype=int)   # ConstraintSpace's default without friction
 # _linearise_kernel's arguments after the cables' without contacts, tangential or prescribed rows
 _NO_CONTACT_ARGS = (_E.element, _E.weight, _E.normal, _E.rot, _E.gap, _E.compliance, _E.xi, _E.sample, _E.source,
                     _E.s, _E.radius, _NO_VEC, _NO_TUBE, _NO_PIECES, _NO_TAN, _NO_ROWS, _NO_VEC, _NO_ORDER, _NO_D)
@@ -568,20 +569,22 @@ class FEModel:
         W = lin.Wfull[:m, lin.n_e:m]
         dfree = lin.dfree[:m].copy()
         c = lin.contacts
-        if not lin.n_t:
+        if not lin.n_t:   # (the shared empty friction arrays: no entries to change)
             return ConstraintSpace(W.copy(), dfree, lin.n_e, lin.n_a, lin.n_c, c.point, c.normal,
-                                   c.surface_point, c.source)
+                                   c.surface_point, c.source, 0, _NO_FRICTION_CONTACTS, _NO_ROT)
         return ConstraintSpace(W.copy(), dfree, lin.n_e, lin.n_a, lin.n_c, c.point, c.normal,
                                c.surface_point, c.source, lin.n_t, lin.friction_sel, lin.tangents)
 
     def _with_insertion(self, state: BeamState, inputs: Inputs) -> BeamState:
         ins = state.insertion if inputs.insertion is None else float(inputs.insertion)
-        p0, R0 = self.base_pose(ins)
-        if ins == state.insertion and state.p[0].tolist() == p0.tolist():
+        # base_pose(ins) in Python floats (the same products and sums; numpy's are 1-3 us here)
+        b, a = self.base_position.tolist(), self.axis.tolist()
+        p0 = [b[0] + ins * a[0], b[1] + ins * a[1], b[2] + ins * a[2]]
+        if ins == state.insertion and state.p[0].tolist() == p0:
             return state
         s = state.copy()
         s.p[0] = p0
-        s.R[0] = R0
+        s.R[0] = self.base_rotation
         s.insertion = ins
         return s
 
