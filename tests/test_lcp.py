@@ -195,3 +195,36 @@ def test_invalid_arguments_raise_value_error(args, name):
         solve_lcp(*args)
     with pytest.raises(ValueError, match="upper"):
         solve_lcp(np.eye(2), np.zeros(2), upper=np.array([-1.0, 1.0]))
+
+
+def test_continuation_from_stage_two_against_enumeration(monkeypatch):
+    """_solve_checked given the stage-1 result a caller already has (FEModel._forces,
+    fem_controller._Contacts.solve) goes on from stage 2 without running stage 1 again, and
+    reaches the enumerated solution where block pivoting alone fell short."""
+    from catheter_drake.control import lcp as L
+    rng = np.random.default_rng(5)
+    short = solved = 0
+    calls = []
+    first_stage = L._first_stage
+    for _ in range(400):
+        n = int(rng.integers(3, 11))
+        W = w_rank_deficient(rng, n)
+        q = rng.standard_normal(n)   # (not planted: often unsolvable, stage 1 then fails)
+        u = L._no_bounds(n)
+        first = first_stage(W, q, u, None, None, 10 * n + 20)
+        if first[4] is not None and first[4].rel <= 1e-12:
+            continue
+        short += 1
+        monkeypatch.setattr(L, "_first_stage", lambda *a: calls.append(a) or first_stage(*a))
+        r = L._solve_checked(W, q, u, None, 1e-12, None, 10 * n + 20, 0.0, first)
+        monkeypatch.setattr(L, "_first_stage", first_stage)
+        assert not calls, "stage 1 was run again"
+        sols = enumerate_lcp(W, q)
+        assert r.ok == bool(sols), (r.status, len(sols))
+        if sols:
+            s = max(1.0, np.abs(q).max(), np.abs(sols[0][1]).max())
+            assert r.residual.rel <= 1e-9 and np.allclose(r.w, sols[0][1], atol=1e-8 * s)
+            solved += 1
+        if short >= 12:
+            break
+    assert short >= 12 and solved >= 1, f"{short} instances where stage 1 fell short, {solved} solvable"
