@@ -47,7 +47,7 @@ from .constraint_space import ConstraintSpace
 from .contacts import ContactSampler, Contacts, _jacobian_rows, curvature_kernel
 from ..geometry.environment import _NO_PIECES, _NO_TUBE
 from ..control.friction import solve_friction
-from ..control.lcp import solve_lcp
+from ..control.lcp import _no_bounds, _solve_checked, solve_lcp
 
 __all__ = ["BeamState", "Inputs", "StepResult", "FEModel", "CatheterSim", "Linearisation", "ModelError"]
 
@@ -65,6 +65,7 @@ _NO_Z = np.zeros((0, 0))
 _NO_ORDER = np.zeros(0, np.int64)
 _NO_ROT_TERMS = (np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 6, 3)))
 _E = Contacts.empty()
+_NO_FRICTION_CONTACTS = np.zeros(0, dtype=int)   # ConstraintSpace's default without friction
 # _linearise_kernel's arguments after the cables' without contacts, tangential or prescribed rows
 _NO_CONTACT_ARGS = (_E.element, _E.weight, _E.normal, _E.rot, _E.gap, _E.compliance, _E.xi, _E.sample, _E.source,
                     _E.s, _E.radius, _NO_VEC, _NO_TUBE, _NO_PIECES, _NO_TAN, _NO_ROWS, _NO_VEC, _NO_ORDER, _NO_D)
@@ -408,6 +409,13 @@ class FEModel:
             f[-1, 3:] += np.asarray(inputs.tip_moment, float)
         return f.reshape(-1)
 
+    def _frictional(self, env) -> bool:
+        """``env.frictional``, evaluated once per friction array of the environment."""
+        fr = env.friction
+        if getattr(self, "_friction_of", None) is not fr:
+            self._friction_of, self._any_friction = fr, env.frictional
+        return self._any_friction
+
     def _linearise(self, state: BeamState, inputs: Inputs, with_contacts: bool = True,
                    rot=None, anchor: BeamState | None = None, held: np.ndarray | None = None) -> _Linearisation:
         """Steps 1-4 of the module docstring at ``state``: contact detection and the cable
@@ -417,7 +425,9 @@ class FEModel:
         material point since the anchor. ``held``: the cables' held span tensions with
         tendon-sheath friction (default ``state.cable_profile``)."""
         p, R = state.p, state.R
-        contacts = self.sampler.detect(p, self.environment, R) if with_contacts else Contacts.empty()
+        # (_E: the shared empty contacts, as detect's for no environment: no entries to change)
+        contacts = self.sampler.detect(p, self.environment, R) if with_contacts and self.environment is not None \
+            else _E
         N = self.n_nodes
         T = None
         fr = None
@@ -455,7 +465,7 @@ class FEModel:
         tube = env.tube_data if curv else _NO_TUBE
         tab = env.tube_tables if curv else _NO_PIECES
         sel = None
-        if anchor is not None and n_c and env.frictional:
+        if anchor is not None and n_c and self._frictional(env):
             sel = np.flatnonzero(env.friction[contacts.source] > 0.0)
         if sel is not None and len(sel):
             n_t = 2 * len(sel)
@@ -559,20 +569,22 @@ class FEModel:
         W = lin.Wfull[:m, lin.n_e:m]
         dfree = lin.dfree[:m].copy()
         c = lin.contacts
-        if not lin.n_t:
+        if not lin.n_t:   # (the shared empty friction arrays: no entries to change)
             return ConstraintSpace(W.copy(), dfree, lin.n_e, lin.n_a, lin.n_c, c.point, c.normal,
-                                   c.surface_point, c.source)
+                                   c.surface_point, c.source, 0, _NO_FRICTION_CONTACTS, _NO_ROT)
         return ConstraintSpace(W.copy(), dfree, lin.n_e, lin.n_a, lin.n_c, c.point, c.normal,
                                c.surface_point, c.source, lin.n_t, lin.friction_sel, lin.tangents)
 
     def _with_insertion(self, state: BeamState, inputs: Inputs) -> BeamState:
         ins = state.insertion if inputs.insertion is None else float(inputs.insertion)
-        p0, R0 = self.base_pose(ins)
-        if ins == state.insertion and state.p[0].tolist() == p0.tolist():
+        # base_pose(ins) in Python floats (the same products and sums; numpy's are 1-3 us here)
+        b, a = self.base_position.tolist(), self.axis.tolist()
+        p0 = [b[0] + ins * a[0], b[1] + ins * a[1], b[2] + ins * a[2]]
+        if ins == state.insertion and state.p[0].tolist() == p0:
             return state
         s = state.copy()
         s.p[0] = p0
-        s.R[0] = R0
+        s.R[0] = self.base_rotation
         s.insertion = ins
         return s
 
@@ -642,7 +654,13 @@ class FEModel:
         if b > u and n_t:
             lam[u:b], comp, comp_rel, status = self._friction_forces(lin, np.arange(u, b), Wu, qu, lam0)
         elif b > u:
-            res = solve_lcp(0.5 * (Wu + Wu.T), qu, lam0=lam0[u:b] if lam0 is not None else None)
+            Ws, n = 0.5 * (Wu + Wu.T), b - u
+            l0 = lam0[u:b] if lam0 is not None else None
+            if _all_finite(Ws.reshape(-1), qu) and (l0 is None or _all_finite(l0, _NO_VEC)):
+                # (what solve_lcp would check, passed: its solve without the checks)
+                res = _solve_checked(Ws, qu, _no_bounds(n), None, 1e-12, l0, 10 * n + 20, time.perf_counter())
+            else:
+                res = solve_lcp(Ws, qu, lam0=l0)   # (raises on the non-finite entries)
             lam[u:b] = res.lam
             if not res.status.startswith("solved"):
                 status = f"lcp {res.status}"
