@@ -391,6 +391,21 @@ def test_rotation_terms_match_closed_forms(angle):
         np.testing.assert_allclose(JM[e, 3:], 0.5 * jr(v / 2) @ Jinv, rtol=0, atol=1e-14)
 
 
+def test_stored_series_tables_are_their_exact_derivations():
+    """The rotation kernel's stored constants (beam._SERIES, beam._TERMS_BELOW) are bit for
+    bit what their derivations give: the Taylor coefficients from exact rationals
+    (Bernoulli numbers, Fractions) and the degree each angle needs; and the first column,
+    t / sin t, against its closed form at small angles."""
+    from catheter_drake.fem import beam
+    exact = beam._series_coefficients(beam._SERIES.shape[0] - 1)
+    assert beam._SERIES.shape == (19, 10)
+    assert np.array_equal(beam._SERIES, exact)
+    assert np.array_equal(beam._TERMS_BELOW, beam._terms_needed(exact))
+    t = np.array([0.05, 0.3, 0.8])
+    series = np.polyval(beam._SERIES[::-1, 0], t * t)
+    np.testing.assert_allclose(series, t / np.sin(t), rtol=2e-16, atol=0)
+
+
 def test_energy_kernel_matches_closed_forms_and_the_gradient():
     """_energy_kernel: a uniformly stretched, a uniformly twisted and a uniformly bent
     chain (nodes on a circular arc, frames along it) against L/2 (EA eps^2), L/2 GJ tau^2
