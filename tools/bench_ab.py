@@ -15,9 +15,10 @@ as ``catheter_drake.cli.bench_fe``), the k = 1 elastica to equilibrium (50 eleme
 inverse solve (``solve_inverse``, 4 cables, 0 / 20 contacts, the instances of
 ``tools.bench_controller``; each version warm-started from its own previous solution on
 the same sequence of targets, cable forces checked to agree to 1e-9 N), and
-``FEControlLoop.step`` of the paper catheter through the rigid S-tube on an insertion
-ramp (``--rate`` Hz, ``--speed`` m/s; effort weight 1e-10 as in the scenarios), reported
-without and with contact candidates. The FE cases' results are checked to agree (tips to
+``FEControlLoop.step`` of the paper catheter through the rigid and the soft S-tube on an
+insertion ramp (``--rate`` Hz, ``--speed`` m/s, to 0.13 m in the rigid tube, 0.18 m in the
+soft one; effort weight 1e-10 as in the scenarios), reported by contact count (rigid: none / some; soft: 1-19 / 20-22, the count of the
+tracking_soft_* scenarios' end), median, p90 and p99. The FE cases' results are checked to agree (tips to
 1e-9 m), so that equal work is timed.
 
     python -m tools.bench_ab --base 2fa9a51 [--rate 500] [--speed 0.01] [--reps 300]
@@ -39,6 +40,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 FILES = (ROOT / "models/catheters/paper_catheter.yaml", ROOT / "models/environments/paper_rigid_tube.yaml")
+SOFT_TUBE = ROOT / "models/environments/paper_soft_tube.yaml"   # (as the tracking_soft_* scenarios)
 
 
 def load_base(rev: str, where: Path | None = None):
@@ -158,10 +160,14 @@ def interleaved(fa, fb, reps):
     return np.array(ta), np.array(tb)
 
 
-def fe_loop_ramp(new, base, rate, speed, stop=0.13):
+def fe_loop_ramp(new, base, rate, speed, stop=0.13, environment=FILES[1]):
+    """Both versions' ``FEControlLoop.step`` on the insertion ramp 0 .. ``stop`` m at
+    ``speed`` m/s, ``rate`` Hz, the paper catheter in ``environment`` (a YAML file);
+    returns the contact count and the step times (s) of each step, and the largest tip
+    difference of the two trajectories (m)."""
     loops = {}
     for name, m in (("new", new), ("base", base)):
-        model = m["model"].FEModel.from_files(*FILES)
+        model = m["model"].FEModel.from_files(FILES[0], environment)
         loop = m["fe_loop"].FEControlLoop(model, model.environment.centreline, effort_weight=1e-10)
         s = model.rest_state(0.0)
         loops[name] = [loop, s, loop.initial_memory(s)]
@@ -211,15 +217,20 @@ def main(argv=None):
         tn, tb = interleaved(inverse_case(new, cs, targets), inverse_case(base, cs, targets), 4 * a.reps)
         print(f"  {f'inverse (modes), n_c = {n_c}, warm':34s} new {np.median(tn) * 1e6:7.1f} us   "
               f"base {np.median(tb) * 1e6:7.1f} us   new/base {np.median(tn) / np.median(tb):.2f}")
-    n_c, tn, tb, dtip = fe_loop_ramp(new, base, a.rate, a.speed)
-    for lo, hi, label in ((0, 0, "no contacts"), (1, 10 ** 6, "with contacts")):
-        m = (n_c >= lo) & (n_c <= hi)
-        if m.any():
-            print(f"  FEControlLoop.step, {label:13s} ({m.sum():5d} steps) new {np.median(tn[m]) * 1e3:7.3f} ms"
-                  f"   base {np.median(tb[m]) * 1e3:7.3f} ms   new/base {np.median(tn[m]) / np.median(tb[m]):.2f}"
-                  f"   (p90 {np.percentile(tn[m], 90) * 1e3:.3f} / {np.percentile(tb[m], 90) * 1e3:.3f} ms,"
-                  f" p99 {np.percentile(tn[m], 99) * 1e3:.3f} / {np.percentile(tb[m], 99) * 1e3:.3f} ms)")
-    print(f"  FE tips of the two versions agree to {dtip:.1e} m over the ramp")
+    for tube, where, stop, bins in (
+            ("rigid S-tube", FILES[1], 0.13, ((0, 0, "no contacts"), (1, 10 ** 6, "with contacts"))),
+            ("soft S-tube", SOFT_TUBE, 0.18, ((1, 19, "1-19 contacts"), (20, 22, "20-22 contacts")))):
+        n_c, tn, tb, dtip = fe_loop_ramp(new, base, a.rate, a.speed, stop, environment=where)
+        for lo, hi, label in bins:
+            m = (n_c >= lo) & (n_c <= hi)
+            if m.any():
+                print(f"  FEControlLoop.step, {tube}, {label:14s} ({m.sum():5d} steps)"
+                      f" new {np.median(tn[m]) * 1e3:6.3f} ms   base {np.median(tb[m]) * 1e3:6.3f} ms"
+                      f"   new/base {np.median(tn[m]) / np.median(tb[m]):.3f}"
+                      f"   (p90 {np.percentile(tn[m], 90) * 1e3:.3f} / {np.percentile(tb[m], 90) * 1e3:.3f} ms,"
+                      f" p99 {np.percentile(tn[m], 99) * 1e3:.3f} / {np.percentile(tb[m], 99) * 1e3:.3f} ms)")
+        print(f"  FE tips of the two versions, {tube}, agree to {dtip:.1e} m over the ramp"
+              f" (contacts up to {n_c.max()})")
 
 
 if __name__ == "__main__":
