@@ -125,6 +125,29 @@ def test_s_tube_gap_from_radial_offset():
     np.testing.assert_allclose(q.s, s, atol=1e-12)
 
 
+def test_s_tube_candidates_with_a_small_margin_are_the_points_near_the_wall():
+    """With a margin of 1 mm the nearest-point search stops early for points nearer the
+    centreline than the wall allows (on lines and arcs, no exact nearest point needed):
+    the candidates must still be exactly the points whose closed-form gap 0.014 - rho -
+    RAD is below the margin, with that gap, normal and arc length."""
+    env = load_environment(MODELS / "paper_rigid_tube.yaml")
+    c = env.centreline
+    rng = np.random.default_rng(3)
+    s = rng.uniform(0.001, c.length - 0.001, 2000)
+    F = c.frames(s)
+    ang = rng.uniform(0, 2 * math.pi, len(s))
+    u = np.cos(ang)[:, None] * F[:, :, 1] + np.sin(ang)[:, None] * F[:, :, 2]
+    rho = rng.uniform(0.0, 0.0104, len(s))   # the wall's margin band starts at rho = 0.0095
+    margin = 1e-3
+    q = env.query(c.point(s) + rho[:, None] * u, RAD, margin)
+    gap = 0.014 - rho - RAD
+    np.testing.assert_array_equal(q.index, np.flatnonzero(gap < margin))
+    assert 0 < q.count < 0.2 * len(s)
+    np.testing.assert_allclose(q.gap, gap[q.index], atol=1e-12)
+    np.testing.assert_allclose(q.normal, -u[q.index], atol=1e-9)
+    np.testing.assert_allclose(q.s, s[q.index], atol=1e-12)
+
+
 def test_soft_tube_reports_its_winkler_modulus():
     env = load_environment(MODELS / "paper_soft_tube.yaml")
     q = env.query(np.array([[0.01, 0.0, 0.012]]), RAD, 0.01)

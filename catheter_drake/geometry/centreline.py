@@ -368,7 +368,7 @@ class _PieceCurve:
             lo = np.ascontiguousarray(bounds[0], dtype=float)
             hi = np.ascontiguousarray(bounds[1], dtype=float)
         _closest_pieces(np.ascontiguousarray(x, dtype=float), lo, hi, self._kO, self._kD1, self._kD2, self._kR,
-                        self._kH, self._kS0, self._kL, self._kArc, self.length, s, point, tangent, dist)
+                        self._kH, self._kS0, self._kL, self._kArc, self.length, s, point, tangent, dist, _NO_BOUNDS)
         return s, point, tangent, dist
 
 
@@ -376,7 +376,7 @@ _NO_BOUNDS = np.empty(0)
 
 
 @njit
-def _closest_pieces(x, lo, hi, O, D1, D2, R, H, S0, L, arc, length, s_out, p_out, t_out, d_out):
+def _closest_pieces(x, lo, hi, O, D1, D2, R, H, S0, L, arc, length, s_out, p_out, t_out, d_out, near):
     """Nearest points on a curve of lines and circular arcs to the points ``x`` (n, 3).
 
     Lines: q = clip((x - O).E1, 0, L). Arcs, in the plane basis (e1m, e2m) centred on the
@@ -389,11 +389,20 @@ def _closest_pieces(x, lo, hi, O, D1, D2, R, H, S0, L, arc, length, s_out, p_out
     An arc is skipped (no trigonometry) when its full circle, at squared distance
     (w . (D1 x D2))^2 + (|w_plane| - R)^2 <= that of any point of the arc, is farther than
     the best piece so far by more than round-off (relative 1e-8): a piece that could win or
-    tie is always evaluated, so the result is the exhaustive search's, bit for bit."""
+    tie is always evaluated, so the result is the exhaustive search's, bit for bit.
+
+    ``near`` (n,) m, or empty (none): the search of point i stops at the first piece found
+    closer than near[i]; its distance (< near[i]) and s are then those of a point of the
+    curve (an arc's, met inside its wedge without trigonometry and without a window: the
+    arc's middle s), its point and tangent not meaningful. For the tube's candidates
+    (:func:`~.environment._tube_rows`): a point nearer the centreline than near[i] cannot
+    touch the wall, and its exact nearest point is not needed."""
     n = x.shape[0]
     m = O.shape[0]
     bounded = lo.shape[0] == n
+    early = near.shape[0] == n
     D3 = np.empty((m, 3))   # the arcs' plane normals
+    CH, SH = np.cos(H), np.sin(H)   # the arcs' half-angle (wedge test)
     for c in range(m):
         D3[c, 0] = D1[c, 1] * D2[c, 2] - D1[c, 2] * D2[c, 1]
         D3[c, 1] = D1[c, 2] * D2[c, 0] - D1[c, 0] * D2[c, 2]
@@ -401,6 +410,7 @@ def _closest_pieces(x, lo, hi, O, D1, D2, R, H, S0, L, arc, length, s_out, p_out
     for i in range(n):
         x0, x1, x2 = x[i, 0], x[i, 1], x[i, 2]
         best = np.inf
+        stop = near[i] * abs(near[i]) if early else -1.0   # (squared; a negative bound: never)
         bs = 0.0
         bp0 = bp1 = bp2 = bt0 = bt1 = bt2 = 0.0
         for c in range(m):
@@ -420,11 +430,16 @@ def _closest_pieces(x, lo, hi, O, D1, D2, R, H, S0, L, arc, length, s_out, p_out
             else:
                 b = w0 * D2[c, 0] + w1 * D2[c, 1] + w2 * D2[c, 2]
                 Rc, h = R[c], H[c]
-                if best < np.inf:   # lower bound: the distance to the whole circle
+                if best < np.inf or early:   # lower bound: the distance to the whole circle
                     z = w0 * D3[c, 0] + w1 * D3[c, 1] + w2 * D3[c, 2]
                     u = np.sqrt(a * a + b * b) - Rc
                     if z * z + u * u > best * (1.0 + 1e-8) + 1e-30:
                         continue
+                    # within the arc's wedge (|phi| < h <= pi/2) the circle's distance is the arc's
+                    if z * z + u * u < stop and not bounded and h <= 0.5 * np.pi and \
+                            abs(b) * CH[c] < a * SH[c] * (1.0 - 1e-12):
+                        best, bs = z * z + u * u, S0[c] + Rc * h
+                        break
                 phi = np.arctan2(b, a)
                 plo, phi_hi = qlo / Rc - h, qhi / Rc - h
                 if plo <= phi <= phi_hi:
@@ -444,6 +459,8 @@ def _closest_pieces(x, lo, hi, O, D1, D2, R, H, S0, L, arc, length, s_out, p_out
             if dd < best:
                 best, bs = dd, sq
                 bp0, bp1, bp2, bt0, bt1, bt2 = p0, p1, p2, t0, t1, t2
+                if dd < stop:
+                    break
         s_out[i] = min(max(bs, 0.0), length)
         p_out[i, 0], p_out[i, 1], p_out[i, 2] = bp0, bp1, bp2
         t_out[i, 0], t_out[i, 1], t_out[i, 2] = bt0, bt1, bt2
@@ -460,7 +477,7 @@ def _project_kernel(x, lo, hi, O, D1, D2, R, H, S0, L, arc, length, f_s0, f_arc,
     s, P, t, d = np.empty(1), np.empty((1, 3)), np.empty((1, 3)), np.empty(1)
     bl, bh = np.empty(1), np.empty(1)
     bl[0], bh[0] = lo, hi
-    _closest_pieces(x.reshape(1, 3), bl, bh, O, D1, D2, R, H, S0, L, arc, length, s, P, t, d)
+    _closest_pieces(x.reshape(1, 3), bl, bh, O, D1, D2, R, H, S0, L, arc, length, s, P, t, d, np.empty(0))
     sv = min(max(s[0], 0.0), length)
     j = 0   # the last piece starting at or before sv (= bisect_right - 1, clipped to the pieces)
     for k in range(1, f_s0.shape[0]):

@@ -428,7 +428,15 @@ def _tube_rows(x, rad, margin, lo, hi, par, prof, caps, tab, pre, out, k):
     ps, pr, slopes = prof
     if par[1] != 0.0:
         s, c, t, d = np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty(n)
-        _closest_pieces(x, lo, hi, tab[0], tab[1], tab[2], tab[3], tab[4], tab[5], tab[6], tab[7], L, s, c, t, d)
+        # A point nearer the centreline than near (m) has g > margin |grad g| (the wall at
+        # least the narrowest radius away; 1 nm for round-off): no row, and the nearest
+        # point search may stop at any piece that near.
+        near = np.empty(n)
+        r_min = pr.min()
+        for i in range(n):
+            near[i] = r_min - rad[i] - margin * grad_max - 1e-9
+        _closest_pieces(x, lo, hi, tab[0], tab[1], tab[2], tab[3], tab[4], tab[5], tab[6], tab[7], L, s, c, t, d,
+                        near)
     else:
         s, c, t, d = pre[0], pre[1], pre[2], pre[3]
     idx, gap, nrm, sp, stf, src, s_out = out
