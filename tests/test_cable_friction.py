@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from catheter_drake.fem import so3
-from catheter_drake.fem.cables import CableFriction, Cables
+from catheter_drake.fem.cables import CableFriction, Cables, tangent_into_band
 from catheter_drake.fem.catheter import Sections, load_catheter
 from catheter_drake.fem.model import FEModel, Inputs
 from catheter_drake.yamlio import ConfigError
@@ -267,6 +267,10 @@ def test_loads_and_tangent_with_a_held_profile_derive_from_its_potential():
     assert np.abs(K - fd).max() < 1e-5 * np.abs(fd).max()
     rot = (np.arange(n6) % 6) >= 3
     assert np.abs(K[np.ix_(rot, rot)] - fd[np.ix_(rot, rot)]).max() < 1e-4 * np.abs(fd[np.ix_(rot, rot)]).max()
+    band = np.zeros((n6, 12))   # the linearisation's path: the span tensions' tangent into the band
+    tangent_into_band(cab.evaluate(p, R, np.array([T0]), held, CableFriction(), into_band=True)[2], band)
+    for r in range(12):
+        assert np.abs(band[:n6 - r, r] - np.diagonal(fd, -r)).max() < 1e-5 * np.abs(fd).max()
 
 
 def test_zero_friction_is_the_frictionless_model_exactly():

@@ -133,6 +133,12 @@ def test_cable_rows_and_load_tangent_match_finite_differences_of_the_path_length
             fd[i, j] = fd[j, i] = (phi(hh * (E[i] + E[j])) - phi(hh * (E[i] - E[j]))
                                    - phi(hh * (E[j] - E[i])) + phi(-hh * (E[i] + E[j]))) / (4 * hh * hh)
     assert np.abs(K - fd).max() < 1e-5 * np.abs(fd).max()   # O(hh^2 / l^2) truncation
+    # the same tangent added straight into the lower band (the linearisation's path, no blocks)
+    from catheter_drake.fem.cables import tangent_into_band
+    band = np.zeros((n, 12))
+    tangent_into_band(cab.evaluate(p, R, T, into_band=True)[2], band)
+    for r in range(12):
+        assert np.abs(band[:n - r, r] - np.diagonal(fd, -r)).max() < 1e-5 * np.abs(fd).max()
     # The rotation-rotation part (guide terms of the offsets' second-order rotation, far
     # smaller than the span stiffness) on its own scale.
     rot = (np.arange(n) % 6) >= 3

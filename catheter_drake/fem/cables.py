@@ -69,7 +69,7 @@ import numpy as np
 from ._jit import njit
 from .catheter import CatheterSpec
 
-__all__ = ["Cables", "CableFriction", "capstan_profile"]
+__all__ = ["Cables", "CableFriction", "capstan_profile", "tangent_into_band"]
 
 
 @njit
@@ -135,11 +135,13 @@ def _guide_row(out, f, w):
 
 @njit
 def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, sense, want_K, delta, H, K, theta, prof, ratio,
-                  slope, Hs):
+                  slope, Hs, w, tt, ln):
     """Path lengths, rows and load tangent of every cable (see :meth:`Cables.evaluate`).
 
-    Writes delta (a,) = L0 - L(x), H (a, N, 6) and, where ``want_K`` and T[k] > 0, adds the
-    tangent of the cable loads into K (ne, 12, 12). With ``fric``: the wrap angles theta
+    Writes delta (a,) = L0 - L(x), H (a, N, 6), the guide offsets w (N, a, 3) m (world),
+    unit span directions tt (N - 1, a, 3) (to be given zero) and span lengths ln (N - 1, a)
+    m (to be given ones) and, where ``want_K`` and T[k] > 0, the tangent of the cable loads
+    into K (ne, 12, 12) (:func:`_tangent_block`). With ``fric``: the wrap angles theta
     (N, a), the span tensions prof, ratios and slopes (N - 1, a) from the actuator tensions
     T0 and the held profile (:func:`capstan_profile`); H is then the row weighted by the
     slopes (the loads' change per unit of T0), Hs (a, N, 6) the one weighted by the ratios
@@ -147,9 +149,6 @@ def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, sense, want_K, delta
     e * a + k for the first zero-length span (e, k)."""
     N = p.shape[0]
     a = off.shape[0]
-    w = np.empty((N, a, 3))
-    tt = np.zeros((N - 1, a, 3))
-    ln = np.ones((N - 1, a))
     for i in range(N):
         for k in range(a):
             for r in range(3):
@@ -201,70 +200,108 @@ def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, sense, want_K, delta
                 _guide_row(H[k, i], fs, w[i, k])
             else:
                 _guide_row(H[k, i], f, w[i, k])
-            if want_K and T[k] > 0.0:
-                # guide term T (sym(f w^T) - (f . w) I) on node i's rotation
-                fw = f[0] * w[i, k, 0] + f[1] * w[i, k, 1] + f[2] * w[i, k, 2]
-                e, o = (i, 3) if i < N - 1 else (N - 2, 9)
-                for r in range(3):
-                    for c in range(3):
-                        v = 0.5 * T[k] * (f[r] * w[i, k, c] + f[c] * w[i, k, r])
-                        if r == c:
-                            v -= T[k] * fw
-                        K[e, o + r, o + c] += v
-    if not want_K:
-        return -1
-    P = np.empty((3, 3))
-    Sa = np.zeros((3, 3))   # E = [I, Sa, -I, Sb]: Sa = -[w_a]x, Sb = [w_b]x
-    Sb = np.zeros((3, 3))
-    PA = np.empty((3, 3))
-    PB = np.empty((3, 3))
-    acc = np.empty((12, 12))   # one element's block (lower triangle), all its cables' spans added
-    for e in range(N - 1):
-        loaded = False
-        for k in range(a):
-            if not (T[k] > 0.0 and on[e, k] and on[e + 1, k]):
-                continue
-            if not loaded:
-                for r in range(12):
-                    for c in range(r + 1):
-                        acc[r, c] = K[e, r, c]
-                loaded = True
-            # span block E^T P E, P = (T / l)(I - t t^T) (exactly symmetric), E = [I, Sa, -I, Sb]:
-            # its lower 3 x 3 blocks X_i^T P X_j (X = I, Sa, -I, Sb), each entry the sum over the
-            # three rows in order, as the full product's (to the last bit); spans added in
-            # cable order onto the guide terms; K stays exactly symmetric (its guide terms are).
-            sc = (T[k] * ratio[e, k] if fric else T[k]) / ln[e, k]
-            for r in range(3):
-                for c in range(3):
-                    P[r, c] = sc * ((1.0 if r == c else 0.0) - tt[e, k, r] * tt[e, k, c])
-            wa0, wa1, wa2 = w[e, k, 0], w[e, k, 1], w[e, k, 2]
-            wb0, wb1, wb2 = w[e + 1, k, 0], w[e + 1, k, 1], w[e + 1, k, 2]
-            Sa[0, 1], Sa[0, 2], Sa[1, 0], Sa[1, 2], Sa[2, 0], Sa[2, 1] = wa2, -wa1, -wa2, wa0, wa1, -wa0
-            Sb[0, 1], Sb[0, 2], Sb[1, 0], Sb[1, 2], Sb[2, 0], Sb[2, 1] = -wb2, wb1, wb2, -wb0, -wb1, wb0
-            for r in range(3):
-                for c in range(3):
-                    PA[r, c] = P[r, 0] * Sa[0, c] + P[r, 1] * Sa[1, c] + P[r, 2] * Sa[2, c]
-                    PB[r, c] = P[r, 0] * Sb[0, c] + P[r, 1] * Sb[1, c] + P[r, 2] * Sb[2, c]
-            for i in range(3):
-                for j in range(3):
-                    pij, paij, pbji = P[i, j], PA[i, j], PB[j, i]
-                    if j <= i:
-                        acc[i, j] += pij
-                        acc[3 + i, 3 + j] += Sa[0, i] * PA[0, j] + Sa[1, i] * PA[1, j] + Sa[2, i] * PA[2, j]
-                        acc[6 + i, 6 + j] += pij
-                        acc[9 + i, 9 + j] += Sb[0, i] * PB[0, j] + Sb[1, i] * PB[1, j] + Sb[2, i] * PB[2, j]
-                    acc[3 + i, j] += PA[j, i]
-                    acc[6 + i, j] += -pij
-                    acc[6 + i, 3 + j] += -paij
-                    acc[9 + i, j] += pbji
-                    acc[9 + i, 3 + j] += Sb[0, i] * PA[0, j] + Sb[1, i] * PA[1, j] + Sb[2, i] * PA[2, j]
-                    acc[9 + i, 6 + j] += -pbji
-        if loaded:
+    if want_K:
+        acc = np.empty((12, 12))
+        sc = np.empty((5, 3, 3))
+        for e in range(N - 1):
+            _tangent_block(e, w, tt, ln, T, ratio, on, fric, acc, sc, f)
             for r in range(12):
                 for c in range(r + 1):
                     K[e, r, c] = acc[r, c]
                     K[e, c, r] = acc[r, c]
     return -1
+
+
+@njit
+def _tangent_block(e, w, tt, ln, T, ratio, on, fric, acc, sc, f):
+    """Element e's block (12, 12) of the cable load tangent into acc (its lower triangle;
+    the rest is left as it was): the guide terms T (sym(f w^T) - (f . w) I) on the rotation
+    of node e (and of the last node, for the last element), then each cable's span block,
+    in cable order. w, tt, ln, ratio as :func:`_cable_kernel` wrote them, T (a,) N the
+    actuator tensions (cables with T <= 0 add nothing); sc (5, 3, 3) and f (3,) scratch."""
+    N = w.shape[0]
+    a = w.shape[1]
+    for r in range(12):
+        for c in range(r + 1):
+            acc[r, c] = 0.0
+    for k in range(a):
+        if not T[k] > 0.0:
+            continue
+        for i in range(e, N if e == N - 2 else e + 1):
+            for r in range(3):
+                fa = tt[i - 1, k, r] if i > 0 else 0.0
+                fb = tt[i, k, r] if i < N - 1 else 0.0
+                if fric:
+                    fa = fa * ratio[i - 1, k] if i > 0 else 0.0
+                    fb = fb * ratio[i, k] if i < N - 1 else 0.0
+                f[r] = fa - fb
+            # guide term T (sym(f w^T) - (f . w) I) on node i's rotation
+            fw = f[0] * w[i, k, 0] + f[1] * w[i, k, 1] + f[2] * w[i, k, 2]
+            o = 3 if i == e else 9
+            for r in range(3):
+                for c in range(r + 1):
+                    v = 0.5 * T[k] * (f[r] * w[i, k, c] + f[c] * w[i, k, r])
+                    if r == c:
+                        v -= T[k] * fw
+                    acc[o + r, o + c] += v
+    P, Sa, Sb, PA, PB = sc[0], sc[1], sc[2], sc[3], sc[4]
+    for k in range(a):
+        if not (T[k] > 0.0 and on[e, k] and on[e + 1, k]):
+            continue
+        # span block E^T P E, P = (T / l)(I - t t^T) (exactly symmetric), E = [I, Sa, -I, Sb]
+        # (Sa = -[w_a]x, Sb = [w_b]x): its lower 3 x 3 blocks X_i^T P X_j (X = I, Sa, -I, Sb),
+        # each entry the sum over the three rows in order, as the full product's (to the last
+        # bit); spans added in cable order onto the guide terms.
+        s = (T[k] * ratio[e, k] if fric else T[k]) / ln[e, k]
+        for r in range(3):
+            for c in range(3):
+                P[r, c] = s * ((1.0 if r == c else 0.0) - tt[e, k, r] * tt[e, k, c])
+        wa0, wa1, wa2 = w[e, k, 0], w[e, k, 1], w[e, k, 2]
+        wb0, wb1, wb2 = w[e + 1, k, 0], w[e + 1, k, 1], w[e + 1, k, 2]
+        for r in range(3):
+            Sa[r, r] = 0.0
+            Sb[r, r] = 0.0
+        Sa[0, 1], Sa[0, 2], Sa[1, 0], Sa[1, 2], Sa[2, 0], Sa[2, 1] = wa2, -wa1, -wa2, wa0, wa1, -wa0
+        Sb[0, 1], Sb[0, 2], Sb[1, 0], Sb[1, 2], Sb[2, 0], Sb[2, 1] = -wb2, wb1, wb2, -wb0, -wb1, wb0
+        for r in range(3):
+            for c in range(3):
+                PA[r, c] = P[r, 0] * Sa[0, c] + P[r, 1] * Sa[1, c] + P[r, 2] * Sa[2, c]
+                PB[r, c] = P[r, 0] * Sb[0, c] + P[r, 1] * Sb[1, c] + P[r, 2] * Sb[2, c]
+        for i in range(3):
+            for j in range(3):
+                pij, paij, pbji = P[i, j], PA[i, j], PB[j, i]
+                if j <= i:
+                    acc[i, j] += pij
+                    acc[3 + i, 3 + j] += Sa[0, i] * PA[0, j] + Sa[1, i] * PA[1, j] + Sa[2, i] * PA[2, j]
+                    acc[6 + i, 6 + j] += pij
+                    acc[9 + i, 9 + j] += Sb[0, i] * PB[0, j] + Sb[1, i] * PB[1, j] + Sb[2, i] * PB[2, j]
+                acc[3 + i, j] += PA[j, i]
+                acc[6 + i, j] += -pij
+                acc[6 + i, 3 + j] += -paij
+                acc[9 + i, j] += pbji
+                acc[9 + i, 3 + j] += Sb[0, i] * PA[0, j] + Sb[1, i] * PA[1, j] + Sb[2, i] * PA[2, j]
+                acc[9 + i, 6 + j] += -pbji
+
+
+@njit
+def tangent_into_band(tangent, band):
+    """Add the cable load tangent ``tangent`` (the tuple :meth:`Cables.evaluate` gives with
+    ``into_band``) to the lower band ``band`` (6N, 12) (out[6e + c, r - c] += K_e[r, c], in
+    element order, as :func:`~.banded._assemble_band` adds per-element blocks). Nothing
+    when its span lengths are not (N - 1, a) (no tensioned cable)."""
+    w, tt, ln, T, ratio, on, fric = tangent
+    ne = w.shape[0] - 1
+    if ln.shape[0] != ne or ne < 1:
+        return
+    acc = np.empty((12, 12))
+    sc = np.zeros((5, 3, 3))
+    f = np.empty(3)
+    for e in range(ne):
+        _tangent_block(e, w, tt, ln, T, ratio, on, fric, acc, sc, f)
+        o = 6 * e
+        for c in range(12):
+            for r in range(c, 12):
+                band[o + c, r - c] += acc[r, c]
 
 
 class Cables:
@@ -335,7 +372,8 @@ class Cables:
         delta = np.empty(a)
         _cable_kernel(np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(R, dtype=float), self.offsets,
                       self._routing(), np.zeros(a), np.zeros(a), False, self.friction, _NO_T, _NO_P, _NO_T, False,
-                      delta, np.empty((a, self.n_nodes, 6)), _NO_K, _NO_P, _NO_P, _NO_P, _NO_P, _NO_H)
+                      delta, np.empty((a, self.n_nodes, 6)), _NO_K, _NO_P, _NO_P, _NO_P, _NO_P, _NO_H,
+                      *self._span_buffers())
         return -delta
 
     def guide_points(self, p: np.ndarray, R: np.ndarray) -> list[np.ndarray]:
@@ -354,9 +392,11 @@ class Cables:
 
     def evaluate(self, p: np.ndarray, R: np.ndarray, tensions: np.ndarray | None = None,
                  held: np.ndarray | None = None, friction: "CableFriction | None" = None,
-                 sense: np.ndarray | None = None):
+                 sense: np.ndarray | None = None, into_band: bool = False):
         """delta_a (a,), H_a (a, 6N) and, with ``tensions`` (N), the tangent of the cable
-        loads T d^2 L / dq^2 as per-element blocks (ne, 12, 12) (else None).
+        loads T d^2 L / dq^2 as per-element blocks (ne, 12, 12) (else None); with
+        ``into_band`` instead the tuple :func:`tangent_into_band` adds to a band (the
+        per-element blocks are then never formed; with no tensioned cable, None as well).
 
         A tensioned cable resists being pulled off its straight spans: each span (guides
         at nodes i, i+1) adds E^T (T / l)(I - t t^T) E with E = [I, -[w_a]x, -I, [w_b]x],
@@ -379,8 +419,9 @@ class Cables:
         if not a:
             return np.zeros(0), np.zeros((0, 6 * N)), None
         want_K = tensions is not None
-        T = np.asarray(tensions, dtype=float) if want_K else np.zeros(a)
-        K = np.zeros((N - 1, 12, 12)) if want_K and (T > 0).any() else _NO_K
+        T = np.ascontiguousarray(tensions, dtype=float) if want_K else np.zeros(a)
+        loaded = want_K and bool((T > 0).any())
+        K = np.zeros((N - 1, 12, 12)) if loaded and not into_band else _NO_K
         delta, H = np.empty(a), np.empty((a, N, 6))
         fric = friction is not None
         if fric:
@@ -395,16 +436,26 @@ class Cables:
             args = (hp, sn, friction.theta, friction.profile, friction.ratio, friction.slope, Hs)
         else:
             args = (_NO_P, _NO_T, _NO_P, _NO_P, _NO_P, _NO_P, _NO_H)
+        spans = self._span_buffers()
         bad = _cable_kernel(np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(R, dtype=float),
                             self.offsets, self._routing(), self.L0, T, fric, self.friction, T, args[0], args[1],
-                            K.shape[0] > 0, delta, H, K, *args[2:])
+                            K.shape[0] > 0, delta, H, K, *args[2:], *spans)
         if bad >= 0:
             e, k = divmod(bad, a)
             raise FloatingPointError(f"cable {self.names[k]}: two guides coincide (zero-length span at "
                                      f"nodes {e}-{e + 1})")
         if fric:
             friction.secant = Hs.reshape(a, -1)
+        if into_band:
+            tangent = (*spans, T, friction.ratio if fric else _NO_P, self._routing(), fric) if loaded else None
+            return delta, H.reshape(a, -1), tangent
         return delta, H.reshape(a, -1), (K if K.shape[0] else None)
+
+    def _span_buffers(self):
+        """Fresh guide offsets (N, a, 3), span directions (zeros) and lengths (ones) for
+        :func:`_cable_kernel`."""
+        N, a = self.n_nodes, self.count
+        return np.empty((N, a, 3)), np.zeros((N - 1, a, 3)), np.ones((N - 1, a))
 
     def profile(self, friction: "CableFriction", tensions: np.ndarray) -> np.ndarray:
         """Span tensions (N - 1, a), N, for actuator tensions ``tensions`` (a,) with the wrap

@@ -37,11 +37,11 @@ import numpy as np
 from . import so3
 from .so3 import _exp_kernel
 from ._jit import ensure_compiled, njit
-from .banded import (BandAssembler, BandedCholesky, NotPositiveDefinite, _assemble_band, _assemble_vector, _backward,
+from .banded import (BandAssembler, BandedCholesky, NotPositiveDefinite, _assemble_vector, _backward,
                      _cholesky, _projected_compliance)
 from .beam import (_SERIES, _SERIES_MAX, _chord_kernel, _element_kernel, _energy_kernel, _rotation_kernel,
                    chord_consistent_positions, effective_shear, element_terms, mid_frames, rotation_terms)
-from .cables import CableFriction, Cables
+from .cables import CableFriction, Cables, tangent_into_band
 from .catheter import CatheterSpec, Sections, load_catheter
 from .constraint_space import ConstraintSpace
 from .contacts import ContactSampler, Contacts, _jacobian_rows, curvature_kernel
@@ -57,7 +57,9 @@ _ROUND_OFF_MARGIN = 2.0  # FEModel._round_off_floor: the floor is twice the boun
 
 _NO_VEC = np.zeros(0)
 _NO_ROWS = np.zeros((0, 0))
-_NO_K = np.zeros((0, 12, 12))
+# the cable tangent of Cables.evaluate(..., into_band=True) when no cable is tensioned
+_NO_KC = (np.zeros((0, 0, 3)), np.zeros((0, 0, 3)), np.zeros((0, 0)), np.zeros(0), np.zeros((0, 0)),
+          np.zeros((0, 0), dtype=np.bool_), False)
 _NO_ROT = np.zeros((0, 2, 3))
 _NO_TAN = np.zeros((0, 3))
 _NO_D = np.zeros((0, 3))
@@ -446,13 +448,14 @@ class FEModel:
                         - self.cables.L0
                 else:
                     sense = T - last
-                da, Ha, Kc = self.cables.evaluate(p, R, T, state.cable_profile if held is None else held, fr, sense)
+                da, Ha, Kc = self.cables.evaluate(p, R, T, state.cable_profile if held is None else held, fr, sense,
+                                                  into_band=True)
                 if not self.geometric_stiffness:
                     Kc = None
                 # The cables' loads are T Hs^T = T H^T + (their part that holds whatever T does).
                 f_ext = f_ext + (fr.secant - Ha).T @ T
             else:
-                da, Ha, Kc = self.cables.evaluate(p, R, T if self.geometric_stiffness else None)
+                da, Ha, Kc = self.cables.evaluate(p, R, T if self.geometric_stiffness else None, into_band=True)
         else:
             da, Ha, Kc = _NO_VEC, _NO_ROWS, None
         n_c = contacts.count
@@ -479,7 +482,7 @@ class FEModel:
         out = _linearise_kernel(
             np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(R, dtype=float),
             *(_NO_ROT_TERMS if rot is None else rot), rot is not None, _SERIES, _SERIES_MAX,
-            self.L0, self.C_gamma, self.C_kappa, self.geometric_stiffness, _NO_K if Kc is None else Kc,
+            self.L0, self.C_gamma, self.C_kappa, self.geometric_stiffness, _NO_KC if Kc is None else Kc,
             f_ext, self.tip_offset, np.ascontiguousarray(Ha), da, self._cable_first,
             contacts.element, contacts.xi if contacts.weight is None else contacts.weight, contacts.normal,
             _NO_ROT if contacts.rot is None else contacts.rot, contacts.gap, contacts.compliance,
@@ -920,7 +923,7 @@ class FEModel:
         R = np.ascontiguousarray(s.R, dtype=float)
         rot, given, U = _NO_ROT_TERMS, False, np.nan
         it_total = 0
-        head = (_SERIES, _SERIES_MAX, self.L0, self.C_gamma, self.C_kappa, self.geometric_stiffness, _NO_K)
+        head = (_SERIES, _SERIES_MAX, self.L0, self.C_gamma, self.C_kappa, self.geometric_stiffness, _NO_KC)
         for j in range(1, load_steps + 1):
             inp = _scaled(inputs, j / load_steps) if load_steps > 1 else inputs
             f_ext = self._external(s, inp)
@@ -1074,7 +1077,7 @@ def _linearise_kernel(p, R, phi, Eh, JM, rot_given, series, series_max, L0, Cg, 
                       c_source, c_s, c_radius, lam_sample, tube, tab, tangents, Ht, dt, t_first, D):
     """One linearisation (steps 1-4 of the module docstring) from the contacts and cable
     rows already found: the element pass (:func:`~.beam._element_kernel`, rotation terms
-    unless ``rot_given``) with the cable load tangent ``Kc`` (when of length ne) and the
+    unless ``rot_given``) with the cable load tangent ``Kc`` (:func:`~.cables.tangent_into_band`) and the
     tube contacts' curvature blocks (:func:`~.contacts.curvature_kernel`, when
     ``lam_sample`` is given) added, the band of K over the free DOFs factored (the material
     part alone when the geometric one makes it indefinite), f = f_ext + F(x),
@@ -1100,11 +1103,10 @@ def _linearise_kernel(p, R, phi, Eh, JM, rot_given, series, series_max, L0, Cg, 
     # tangent alone (for the fallback below) is recomputed only when the geometric one fails.
     n = 6 * N
     band = np.zeros((n, 12))
-    no_k = np.empty((0, 12, 12))   # (not the global _NO_K: numba would type it read-only)
+    no_k = np.empty((0, 12, 12))   # (not a global: numba would type it read-only)
     _element_kernel(p, R, L0, Cg, Ck, np.zeros((ne, 3)), phi, Eh, JM, np.bool_(True), geometric,
                     grad, no_k, no_k, band, Rm, gam, kap, nf, mf)
-    if Kc.shape[0] == ne:   # (given with the geometric terms only, as lam_sample)
-        _assemble_band(Kc, band)
+    tangent_into_band(Kc, band)   # (given with the geometric terms only, as lam_sample)
     if lam_sample.shape[0] > 0:
         el, blocks = curvature_kernel(c_el, c_xi, c_n, c_sample, c_source, c_s, c_radius, c_gap,
                                       lam_sample, tube, tab, tangents)
