@@ -202,9 +202,8 @@ def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, sense, want_K, delta
                 _guide_row(H[k, i], f, w[i, k])
     if want_K:
         acc = np.empty((12, 12))
-        sc = np.empty((5, 3, 3))
         for e in range(N - 1):
-            _tangent_block(e, w, tt, ln, T, ratio, on, fric, acc, sc, f)
+            _tangent_block(e, w, tt, ln, T, ratio, on, fric, acc, f)
             for r in range(12):
                 for c in range(r + 1):
                     K[e, r, c] = acc[r, c]
@@ -213,12 +212,12 @@ def _cable_kernel(p, R, off, on, L0, T, fric, mu, T0, held, sense, want_K, delta
 
 
 @njit
-def _tangent_block(e, w, tt, ln, T, ratio, on, fric, acc, sc, f):
+def _tangent_block(e, w, tt, ln, T, ratio, on, fric, acc, f):
     """Element e's block (12, 12) of the cable load tangent into acc (its lower triangle;
     the rest is left as it was): the guide terms T (sym(f w^T) - (f . w) I) on the rotation
     of node e (and of the last node, for the last element), then each cable's span block,
     in cable order. w, tt, ln, ratio as :func:`_cable_kernel` wrote them, T (a,) N the
-    actuator tensions (cables with T <= 0 add nothing); sc (5, 3, 3) and f (3,) scratch."""
+    actuator tensions (cables with T <= 0 add nothing); f (3,) scratch."""
     N = w.shape[0]
     a = w.shape[1]
     for r in range(12):
@@ -244,43 +243,122 @@ def _tangent_block(e, w, tt, ln, T, ratio, on, fric, acc, sc, f):
                     if r == c:
                         v -= T[k] * fw
                     acc[o + r, o + c] += v
-    P, Sa, Sb, PA, PB = sc[0], sc[1], sc[2], sc[3], sc[4]
     for k in range(a):
         if not (T[k] > 0.0 and on[e, k] and on[e + 1, k]):
             continue
         # span block E^T P E, P = (T / l)(I - t t^T) (exactly symmetric), E = [I, Sa, -I, Sb]
         # (Sa = -[w_a]x, Sb = [w_b]x): its lower 3 x 3 blocks X_i^T P X_j (X = I, Sa, -I, Sb),
         # each entry the sum over the three rows in order, as the full product's (to the last
-        # bit); spans added in cable order onto the guide terms.
+        # bit, the zeros of Sa and Sb included), written out in scalars (PA = P Sa, PB = P Sb);
+        # spans added in cable order onto the guide terms.
         s = (T[k] * ratio[e, k] if fric else T[k]) / ln[e, k]
-        for r in range(3):
-            for c in range(3):
-                P[r, c] = s * ((1.0 if r == c else 0.0) - tt[e, k, r] * tt[e, k, c])
+        t0, t1, t2 = tt[e, k, 0], tt[e, k, 1], tt[e, k, 2]
+        P00 = s * (1.0 - t0 * t0)
+        P10 = s * (0.0 - t1 * t0)
+        P11 = s * (1.0 - t1 * t1)
+        P20 = s * (0.0 - t2 * t0)
+        P21 = s * (0.0 - t2 * t1)
+        P22 = s * (1.0 - t2 * t2)
         wa0, wa1, wa2 = w[e, k, 0], w[e, k, 1], w[e, k, 2]
         wb0, wb1, wb2 = w[e + 1, k, 0], w[e + 1, k, 1], w[e + 1, k, 2]
-        for r in range(3):
-            Sa[r, r] = 0.0
-            Sb[r, r] = 0.0
-        Sa[0, 1], Sa[0, 2], Sa[1, 0], Sa[1, 2], Sa[2, 0], Sa[2, 1] = wa2, -wa1, -wa2, wa0, wa1, -wa0
-        Sb[0, 1], Sb[0, 2], Sb[1, 0], Sb[1, 2], Sb[2, 0], Sb[2, 1] = -wb2, wb1, wb2, -wb0, -wb1, wb0
-        for r in range(3):
-            for c in range(3):
-                PA[r, c] = P[r, 0] * Sa[0, c] + P[r, 1] * Sa[1, c] + P[r, 2] * Sa[2, c]
-                PB[r, c] = P[r, 0] * Sb[0, c] + P[r, 1] * Sb[1, c] + P[r, 2] * Sb[2, c]
-        for i in range(3):
-            for j in range(3):
-                pij, paij, pbji = P[i, j], PA[i, j], PB[j, i]
-                if j <= i:
-                    acc[i, j] += pij
-                    acc[3 + i, 3 + j] += Sa[0, i] * PA[0, j] + Sa[1, i] * PA[1, j] + Sa[2, i] * PA[2, j]
-                    acc[6 + i, 6 + j] += pij
-                    acc[9 + i, 9 + j] += Sb[0, i] * PB[0, j] + Sb[1, i] * PB[1, j] + Sb[2, i] * PB[2, j]
-                acc[3 + i, j] += PA[j, i]
-                acc[6 + i, j] += -pij
-                acc[6 + i, 3 + j] += -paij
-                acc[9 + i, j] += pbji
-                acc[9 + i, 3 + j] += Sb[0, i] * PA[0, j] + Sb[1, i] * PA[1, j] + Sb[2, i] * PA[2, j]
-                acc[9 + i, 6 + j] += -pbji
+        nwa0, nwa1, nwa2, nwb0, nwb1, nwb2 = -wa0, -wa1, -wa2, -wb0, -wb1, -wb2
+        PA00 = P00 * 0.0 + P10 * nwa2 + P20 * wa1
+        PA01 = P00 * wa2 + P10 * 0.0 + P20 * nwa0
+        PA02 = P00 * nwa1 + P10 * wa0 + P20 * 0.0
+        PA10 = P10 * 0.0 + P11 * nwa2 + P21 * wa1
+        PA11 = P10 * wa2 + P11 * 0.0 + P21 * nwa0
+        PA12 = P10 * nwa1 + P11 * wa0 + P21 * 0.0
+        PA20 = P20 * 0.0 + P21 * nwa2 + P22 * wa1
+        PA21 = P20 * wa2 + P21 * 0.0 + P22 * nwa0
+        PA22 = P20 * nwa1 + P21 * wa0 + P22 * 0.0
+        PB00 = P00 * 0.0 + P10 * wb2 + P20 * nwb1
+        PB01 = P00 * nwb2 + P10 * 0.0 + P20 * wb0
+        PB02 = P00 * wb1 + P10 * nwb0 + P20 * 0.0
+        PB10 = P10 * 0.0 + P11 * wb2 + P21 * nwb1
+        PB11 = P10 * nwb2 + P11 * 0.0 + P21 * wb0
+        PB12 = P10 * wb1 + P11 * nwb0 + P21 * 0.0
+        PB20 = P20 * 0.0 + P21 * wb2 + P22 * nwb1
+        PB21 = P20 * nwb2 + P21 * 0.0 + P22 * wb0
+        PB22 = P20 * wb1 + P21 * nwb0 + P22 * 0.0
+        acc[0, 0] += P00
+        acc[3, 3] += 0.0 * PA00 + nwa2 * PA10 + wa1 * PA20
+        acc[6, 6] += P00
+        acc[9, 9] += 0.0 * PB00 + wb2 * PB10 + nwb1 * PB20
+        acc[3, 0] += PA00
+        acc[6, 0] += -P00
+        acc[6, 3] += -PA00
+        acc[9, 0] += PB00
+        acc[9, 3] += 0.0 * PA00 + wb2 * PA10 + nwb1 * PA20
+        acc[9, 6] += -PB00
+        acc[3, 1] += PA10
+        acc[6, 1] += -P10
+        acc[6, 4] += -PA01
+        acc[9, 1] += PB10
+        acc[9, 4] += 0.0 * PA01 + wb2 * PA11 + nwb1 * PA21
+        acc[9, 7] += -PB10
+        acc[3, 2] += PA20
+        acc[6, 2] += -P20
+        acc[6, 5] += -PA02
+        acc[9, 2] += PB20
+        acc[9, 5] += 0.0 * PA02 + wb2 * PA12 + nwb1 * PA22
+        acc[9, 8] += -PB20
+        acc[1, 0] += P10
+        acc[4, 3] += wa2 * PA00 + 0.0 * PA10 + nwa0 * PA20
+        acc[7, 6] += P10
+        acc[10, 9] += nwb2 * PB00 + 0.0 * PB10 + wb0 * PB20
+        acc[4, 0] += PA01
+        acc[7, 0] += -P10
+        acc[7, 3] += -PA10
+        acc[10, 0] += PB01
+        acc[10, 3] += nwb2 * PA00 + 0.0 * PA10 + wb0 * PA20
+        acc[10, 6] += -PB01
+        acc[1, 1] += P11
+        acc[4, 4] += wa2 * PA01 + 0.0 * PA11 + nwa0 * PA21
+        acc[7, 7] += P11
+        acc[10, 10] += nwb2 * PB01 + 0.0 * PB11 + wb0 * PB21
+        acc[4, 1] += PA11
+        acc[7, 1] += -P11
+        acc[7, 4] += -PA11
+        acc[10, 1] += PB11
+        acc[10, 4] += nwb2 * PA01 + 0.0 * PA11 + wb0 * PA21
+        acc[10, 7] += -PB11
+        acc[4, 2] += PA21
+        acc[7, 2] += -P21
+        acc[7, 5] += -PA12
+        acc[10, 2] += PB21
+        acc[10, 5] += nwb2 * PA02 + 0.0 * PA12 + wb0 * PA22
+        acc[10, 8] += -PB21
+        acc[2, 0] += P20
+        acc[5, 3] += nwa1 * PA00 + wa0 * PA10 + 0.0 * PA20
+        acc[8, 6] += P20
+        acc[11, 9] += wb1 * PB00 + nwb0 * PB10 + 0.0 * PB20
+        acc[5, 0] += PA02
+        acc[8, 0] += -P20
+        acc[8, 3] += -PA20
+        acc[11, 0] += PB02
+        acc[11, 3] += wb1 * PA00 + nwb0 * PA10 + 0.0 * PA20
+        acc[11, 6] += -PB02
+        acc[2, 1] += P21
+        acc[5, 4] += nwa1 * PA01 + wa0 * PA11 + 0.0 * PA21
+        acc[8, 7] += P21
+        acc[11, 10] += wb1 * PB01 + nwb0 * PB11 + 0.0 * PB21
+        acc[5, 1] += PA12
+        acc[8, 1] += -P21
+        acc[8, 4] += -PA21
+        acc[11, 1] += PB12
+        acc[11, 4] += wb1 * PA01 + nwb0 * PA11 + 0.0 * PA21
+        acc[11, 7] += -PB12
+        acc[2, 2] += P22
+        acc[5, 5] += nwa1 * PA02 + wa0 * PA12 + 0.0 * PA22
+        acc[8, 8] += P22
+        acc[11, 11] += wb1 * PB02 + nwb0 * PB12 + 0.0 * PB22
+        acc[5, 2] += PA22
+        acc[8, 2] += -P22
+        acc[8, 5] += -PA22
+        acc[11, 2] += PB22
+        acc[11, 5] += wb1 * PA02 + nwb0 * PA12 + 0.0 * PA22
+        acc[11, 8] += -PB22
+
 
 
 @njit
@@ -294,10 +372,9 @@ def tangent_into_band(tangent, band):
     if ln.shape[0] != ne or ne < 1:
         return
     acc = np.empty((12, 12))
-    sc = np.zeros((5, 3, 3))
     f = np.empty(3)
     for e in range(ne):
-        _tangent_block(e, w, tt, ln, T, ratio, on, fric, acc, sc, f)
+        _tangent_block(e, w, tt, ln, T, ratio, on, fric, acc, f)
         o = 6 * e
         for c in range(12):
             for r in range(c, 12):
