@@ -88,8 +88,8 @@ from ..fem._jit import njit
 from ..fem.constraint_space import ConstraintSpace
 from .lcp import _F as _LF
 from .lcp import _L as _LL
-from .lcp import (LcpResidual, _first_stage, _lcp_residual_free, _pivot, _residual_free_kernel, _solve_checked,
-                  solve_lcp)
+from .lcp import (LcpResidual, _first_stage, _lcp_residual_free, _no_bounds, _pivot, _residual_free_kernel,
+                  _solve_checked, solve_lcp)
 from .mode_qp import _INSIDE as _QP_INSIDE
 from .mode_qp import _NOT_PD as _QP_NOT_PD
 from .mode_qp import _OUTSIDE as _QP_OUTSIDE
@@ -269,7 +269,7 @@ class _Contacts:
         self.Wcc = 0.5 * (Wcc + Wcc.T)
         self.dcf = d[c0:]
         self.P, self.N = _contact_geometry(cs)
-        self.u = np.full(nc, np.inf)   # no upper bounds (solve_lcp's array for none)
+        self.u = _no_bounds(nc)   # no upper bounds (solve_lcp's array for none; read only)
 
     def solve(self, lam_a, lam_c0=None, tol: float = 1e-12, full=True):
         """:func:`estimate_contact_forces` (validated ``lam_a``): the LCP solved exactly.
@@ -1143,7 +1143,9 @@ def _solve_modes_compiled(cs, W, dfree, C, delta_d, lam_a_max, lam_c_max, eps, w
     (:func:`_inverse_kernel`), or None when that call hands the solve back (see there) or
     an argument has an unexpected shape or type: the general path then takes over."""
     ne, na, nc = cs.n_e, cs.n_a, cs.n_c
-    dd, amax, cmax = _as_vec(delta_d, ne), _as_vec(lam_a_max, na), _as_vec(lam_c_max, nc)
+    dd, amax = _as_vec(delta_d, ne), _as_vec(lam_a_max, na)
+    # (no cap, the FE loop's case: the shared all-inf bounds, which the kernel only reads)
+    cmax = _no_bounds(nc) if type(lam_c_max) is float and lam_c_max == math.inf else _as_vec(lam_c_max, nc)
     if dd is None or amax is None or cmax is None:
         return None
     if not (_finite_scalar(eps) and eps >= 0 and _finite_scalar(effort_weight) and effort_weight >= 0):
