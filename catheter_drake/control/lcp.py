@@ -56,7 +56,7 @@ from ..fem._jit import njit
 
 __all__ = ["LcpResidual", "LcpResult", "lcp_residual", "solve_lcp"]
 
-_L, _F, _U = 0, 1, 2  # labels: at lower bound, free, at upper bound
+_L, _F, _U = 0, 1, 2  # labels: at lower bound, free, at upper bound (_first_stage relies on _L = 0, _F = 1)
 
 
 @dataclass(frozen=True)
@@ -506,16 +506,20 @@ def _first_stage(W, q, u, upper, lam0, max_iter):
     of ``lam0`` (and its components at their bound), or from the signs of q, and the
     residual of its solution when the pivoting ends without error. Returns (lam, w,
     iterations, code, :class:`LcpResidual` or None)."""
+    # (_F = 1 where the test holds, else _L = 0: the booleans as integer labels)
     if lam0 is None:
-        labels = np.where(q < 0, _F, _L)
+        labels = np.less(q, 0.0).astype(np.int64)
     else:
-        labels = np.where(lam0 > 0, _F, _L)
+        labels = np.greater(lam0, 0.0).astype(np.int64)
         if upper is not None:   # (else every u_i is inf: no index starts at its upper bound)
             fin = np.isfinite(u)
             labels[fin & (lam0 >= np.where(fin, u, 0.0))] = _U
     lam, w, its, code = _pivot(W, q, u, labels, max_iter, False, 3)
-    res = lcp_residual(W, q, lam, upper if upper is None else u, w) if code == _OK else None
-    return lam, w, its, code, res
+    if code != _OK:
+        return lam, w, its, code, None
+    if upper is None:   # (= lcp_residual(W, q, lam, None, w); n > 0)
+        return lam, w, its, code, _lcp_residual_free(lam, w, q, W @ lam)
+    return lam, w, its, code, lcp_residual(W, q, lam, u, w)
 
 
 def solve_lcp(W: np.ndarray, q: np.ndarray, upper: np.ndarray | None = None,
