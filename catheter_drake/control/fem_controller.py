@@ -265,8 +265,8 @@ class _Contacts:
         self.n_c = nc
         c0 = ne + na
         self.Wca = W[c0:, :na]
-        Wcc = W[c0:, na:]
-        self.Wcc = 0.5 * (Wcc + Wcc.T)
+        # (the compiled symmetrisation the inverse's kernel uses, on its argument type)
+        self.Wcc = _sym_contact_block(_kernel_array(W), c0, na, nc)
         self.dcf = d[c0:]
         self.P, self.N = _contact_geometry(cs)
         self.u = _no_bounds(nc)   # no upper bounds (solve_lcp's array for none; read only)
