@@ -88,8 +88,8 @@ from ..fem._jit import njit
 from ..fem.constraint_space import ConstraintSpace
 from .lcp import _F as _LF
 from .lcp import _L as _LL
-from .lcp import (LcpResidual, _first_stage, _lcp_residual_free, _no_bounds, _pivot, _residual_free_kernel,
-                  _solve_checked, solve_lcp)
+from .lcp import (LcpResidual, _first_stage, _lcp_residual_free, _max_iter, _no_bounds, _pivot,
+                  _residual_free_kernel, _solve_checked, solve_lcp)
 from .mode_qp import _INSIDE as _QP_INSIDE
 from .mode_qp import _NOT_PD as _QP_NOT_PD
 from .mode_qp import _OUTSIDE as _QP_OUTSIDE
@@ -288,14 +288,14 @@ class _Contacts:
         r = None
         if lam0 is None or (lam0.shape == q.shape and np.isfinite(lam0).all()):
             t0 = time.perf_counter()
-            first = _first_stage(self.Wcc, q, self.u, None, lam0, 10 * self.n_c + 20)
+            first = _first_stage(self.Wcc, q, self.u, None, lam0, _max_iter(self.n_c))
             lam, w, _, _, res = first
             if res is not None and res.rel <= tol:   # = solve_lcp's "solved"
                 if not full:
                     return lam
                 return ContactForces(self.P, self.N, lam, lam[:, None] * self.N, w, res, "solved")
             if np.isfinite(q).all():   # (solve_lcp's checks passed: on from its stage 2)
-                r = _solve_checked(self.Wcc, q, self.u, None, tol, lam0, 10 * self.n_c + 20, t0, first)
+                r = _solve_checked(self.Wcc, q, self.u, None, tol, lam0, _max_iter(self.n_c), t0, first)
         if r is None:
             r = solve_lcp(self.Wcc, q, tol=tol, lam0=lam_c0)
         lam_c = r.lam if r.ok else np.maximum(r.lam, 0.0)

@@ -168,6 +168,10 @@ def _residual_free_kernel(lam, w, q, Wl):
     return comp, comp_rel, lam_v, w_v, lam_min, w_min, rel
 
 
+TOL = 1e-12
+"""solve_lcp's default acceptance threshold on the relative residual."""
+
+
 def _check_args(W, q, upper):
     W = np.asarray(W, float)
     q = np.asarray(q, float)
@@ -523,7 +527,7 @@ def _first_stage(W, q, u, upper, lam0, max_iter):
 
 
 def solve_lcp(W: np.ndarray, q: np.ndarray, upper: np.ndarray | None = None,
-              tol: float = 1e-12, lam0: np.ndarray | None = None,
+              tol: float = TOL, lam0: np.ndarray | None = None,
               max_iter: int | None = None) -> LcpResult:
     """Solve ``0 <= lam (<= upper) ⊥ w = W lam + q`` exactly (see module doc).
 
@@ -547,12 +551,17 @@ def solve_lcp(W: np.ndarray, q: np.ndarray, upper: np.ndarray | None = None,
         res = LcpResidual(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # = lcp_residual of n = 0
         return LcpResult(np.zeros(0), np.zeros(0), res, "solved", 0, time.perf_counter() - t0)
     if max_iter is None:
-        max_iter = 10 * n + 20
+        max_iter = _max_iter(n)
     if lam0 is not None:
         lam0 = np.asarray(lam0, float)
         if lam0.shape != (n,) or not np.isfinite(lam0).all():
             raise ValueError(f"solve_lcp: lam0 must be finite with shape ({n},), got {lam0.shape}")
     return _solve_checked(W, q, u, upper, tol, lam0, max_iter, t0)
+
+
+def _max_iter(n: int) -> int:
+    """solve_lcp's default pivoting iteration limit per stage for n rows."""
+    return 10 * n + 20
 
 
 _INF = np.full(1024, np.inf)   # (no upper bounds: slices of it as the (n,) bounds; never written)

@@ -47,7 +47,8 @@ from .constraint_space import ConstraintSpace
 from .contacts import ContactSampler, Contacts, _jacobian_rows, curvature_kernel
 from ..geometry.environment import _NO_PIECES, _NO_TUBE
 from ..control.friction import solve_friction
-from ..control.lcp import _no_bounds, _solve_checked, solve_lcp
+from ..control.lcp import TOL as _LCP_TOL
+from ..control.lcp import _max_iter, _no_bounds, _solve_checked, solve_lcp
 
 __all__ = ["BeamState", "Inputs", "StepResult", "FEModel", "CatheterSim", "Linearisation", "ModelError"]
 
@@ -283,7 +284,9 @@ class FEModel:
 
     def base_pose(self, insertion: float) -> tuple[np.ndarray, np.ndarray]:
         """World position and frame of the clamped base node for an insertion (m)."""
-        return self.base_position + insertion * self.axis, self.base_rotation
+        # (in Python floats: the same products and sums as numpy's, 1.0 against 1.3 us)
+        b, a, s = self.base_position.tolist(), self.axis.tolist(), float(insertion)
+        return np.array([b[0] + s * a[0], b[1] + s * a[1], b[2] + s * a[2]]), self.base_rotation
 
     def rest_state(self, insertion: float = 0.0) -> BeamState:
         """The straight, unloaded catheter along the insertion axis."""
@@ -411,13 +414,6 @@ class FEModel:
             f[-1, 3:] += np.asarray(inputs.tip_moment, float)
         return f.reshape(-1)
 
-    def _frictional(self, env) -> bool:
-        """``env.frictional``, evaluated once per friction array of the environment."""
-        fr = env.friction
-        if getattr(self, "_friction_of", None) is not fr:
-            self._friction_of, self._any_friction = fr, env.frictional
-        return self._any_friction
-
     def _linearise(self, state: BeamState, inputs: Inputs, with_contacts: bool = True,
                    rot=None, anchor: BeamState | None = None, held: np.ndarray | None = None) -> _Linearisation:
         """Steps 1-4 of the module docstring at ``state``: contact detection and the cable
@@ -468,7 +464,7 @@ class FEModel:
         tube = env.tube_data if curv else _NO_TUBE
         tab = env.tube_tables if curv else _NO_PIECES
         sel = None
-        if anchor is not None and n_c and self._frictional(env):
+        if anchor is not None and n_c and env.frictional:
             sel = np.flatnonzero(env.friction[contacts.source] > 0.0)
         if sel is not None and len(sel):
             n_t = 2 * len(sel)
@@ -580,14 +576,12 @@ class FEModel:
 
     def _with_insertion(self, state: BeamState, inputs: Inputs) -> BeamState:
         ins = state.insertion if inputs.insertion is None else float(inputs.insertion)
-        # base_pose(ins) in Python floats (the same products and sums; numpy's are 1-3 us here)
-        b, a = self.base_position.tolist(), self.axis.tolist()
-        p0 = [b[0] + ins * a[0], b[1] + ins * a[1], b[2] + ins * a[2]]
-        if ins == state.insertion and state.p[0].tolist() == p0:
+        p0, R0 = self.base_pose(ins)
+        if ins == state.insertion and state.p[0].tolist() == p0.tolist():
             return state
         s = state.copy()
         s.p[0] = p0
-        s.R[0] = self.base_rotation
+        s.R[0] = R0
         s.insertion = ins
         return s
 
@@ -661,7 +655,7 @@ class FEModel:
             l0 = lam0[u:b] if lam0 is not None else None
             if _all_finite(Ws.reshape(-1), qu) and (l0 is None or _all_finite(l0, _NO_VEC)):
                 # (what solve_lcp would check, passed: its solve without the checks)
-                res = _solve_checked(Ws, qu, _no_bounds(n), None, 1e-12, l0, 10 * n + 20, time.perf_counter())
+                res = _solve_checked(Ws, qu, _no_bounds(n), None, _LCP_TOL, l0, _max_iter(n), time.perf_counter())
             else:
                 res = solve_lcp(Ws, qu, lam0=l0)   # (raises on the non-finite entries)
             lam[u:b] = res.lam

@@ -789,7 +789,8 @@ class Environment:
     def frictional(self) -> bool:
         """Whether any wall or obstacle has a Coulomb coefficient > 0 (``friction[source]``:
         the coefficient of a contact's source, 0 = tube, 1 + i = obstacle i)."""
-        return bool(np.any(self.friction > 0.0))
+        # (a few entries, read every linearisation: Python's any, not numpy's reduction)
+        return any(mu > 0.0 for mu in self.friction.tolist())
 
     @property
     def has_point_obstacles(self) -> bool:
